@@ -1,0 +1,142 @@
+"""DMA microbenchmarks, built as task graphs on the runtime and timed by the machine model.
+
+Patterns (``cellsim bench dma``):
+
+* ``get`` / ``put``: each of ``spes`` SPEs moves ``commands`` transfers of ``size`` bytes between main
+  memory and its local store, keeping at most ``depth`` outstanding (tag per slot, wait on the oldest);
+* ``ls-ls``: ``pairs`` SPE pairs, each consumer getting from its producer's local store;
+* ``hotspot``: ``spes`` SPEs all putting into SPE0's local store;
+* ``latency``: one 128-byte get, from memory and from another local store.
+
+``gbps`` is bytes moved over the simulated time; ``ns`` is the simulated time per command on one SPE
+(for ``latency``: the one command's issue-to-completion time).
+"""
+from __future__ import annotations
+
+from typing import Iterator
+
+from .errors import CellsimError
+from .graph import Cost, TaskGraph
+from .machine import Machine
+from .plan import PeerBuffer
+from .sim import simulate
+
+NO_COMPUTE = {"spu": Cost(), "ppu": Cost(), "k8": Cost()}
+SIZES = [128 << k for k in range(8)]        # 128 B .. 16 KB
+SPE_COUNTS = [1, 2, 4, 6, 8]
+DEPTHS = [1, 16]
+
+
+def _require_cell(m: Machine) -> None:
+    if m.kind != "cell":
+        raise CellsimError(f"bench dma measures MFC transfers; machine {m.name!r} is a {m.kind} machine with no "
+                           f"MFC. Use a cell machine (cell-be or a file of kind 'cell')")
+
+
+def _stream_task(g: TaskGraph, name: str, spe: int, *, size: int, depth: int, commands: int,
+                 far, put: bool, far_base: int = 0) -> None:
+    """One SPE moving ``commands`` transfers of ``size`` bytes with at most ``depth`` in flight."""
+    p = g.plan(name, check_hazards=False)  # contents are discarded: slots may share a buffer
+    fit = (p.ls.capacity - p.ls.reserved) // size
+    bufs = [p.ls.alloc(f"slot{i}", size) for i in range(max(1, min(depth, fit)))]
+    peer = isinstance(far, PeerBuffer)
+    span = far.buffer.size if peer else far.size
+    move = p.put if put else p.get
+    for c in range(commands):
+        slot = c % depth
+        if c >= depth:
+            p.wait(slot)
+        off = ((0 if peer else far_base) + c * size) % span
+        move(bufs[slot % len(bufs)], far, size, slot, **({"dst_off": off} if put else {"src_off": off}))
+    p.wait_all()
+    regions = {} if peer else ({"writes": [far]} if put else {"reads": [far]})
+    g.spe_task(name, "stream", p, cost=NO_COMPUTE, spe=spe, **regions)
+
+
+def _point(m: Machine, g: TaskGraph, pattern: str, spes: int, size: int, depth: int, commands: int,
+           per_spe: bool = True) -> dict:
+    res = simulate(g, m)
+    ns = res.makespan_ns
+    total = res.bytes_moved
+    return {"pattern": pattern, "spes": spes, "size": size, "depth": depth,
+            "gbps": total / ns if ns else 0.0,
+            "ns": ns / commands if per_spe else ns, "commands": res.commands}
+
+
+def memory_point(m: Machine, pattern: str, spes: int, size: int, depth: int, commands: int = 64) -> dict:
+    g = TaskGraph(m, f"{pattern}-{spes}x{size}-d{depth}")
+    region = g.region("buf", nbytes=max(spes * commands * size, 1 << 20))
+    for s in range(spes):
+        _stream_task(g, f"{pattern}{s}", s, size=size, depth=depth, commands=commands, far=region,
+                     put=pattern == "put", far_base=s * commands * size)
+    return _point(m, g, pattern, spes, size, depth, commands)
+
+
+def ls_ls_point(m: Machine, pairs: int, size: int, depth: int = 16, commands: int = 64) -> dict:
+    g = TaskGraph(m, f"ls-ls-{pairs}x{size}")
+    for i in range(pairs):
+        src_ls = g.local_store(f"src{i}")
+        block = src_ls.alloc("block", min(m.ls_data_bytes, max(size, 64 << 10)))
+        _stream_task(g, f"pair{i}", 2 * i, size=size, depth=depth, commands=commands,
+                     far=PeerBuffer(2 * i + 1, block), put=False)
+    return _point(m, g, "ls-ls", 2 * pairs, size, depth, commands)
+
+
+def hotspot_point(m: Machine, writers: int, size: int, depth: int = 16, commands: int = 64) -> dict:
+    g = TaskGraph(m, f"hotspot-{writers}x{size}")
+    target = g.local_store("target").alloc("inbox", min(m.ls_data_bytes, 128 << 10))
+    for s in range(1, writers + 1):
+        _stream_task(g, f"writer{s}", s, size=size, depth=depth, commands=commands,
+                     far=PeerBuffer(0, target), put=True)
+    return _point(m, g, "hotspot", writers, size, depth, commands)
+
+
+def latency_points(m: Machine) -> list[dict]:
+    out = []
+    g = TaskGraph(m, "latency-mem")
+    r = g.region("buf", nbytes=4096)
+    _stream_task(g, "lat", 0, size=128, depth=1, commands=1, far=r, put=False)
+    p = _point(m, g, "latency", 1, 128, 1, 1)
+    p["source"] = "memory"
+    out.append(p)
+    if m.spe.count >= 2:
+        g = TaskGraph(m, "latency-ls")
+        blk = g.local_store("peer").alloc("block", 4096)
+        _stream_task(g, "lat", 0, size=128, depth=1, commands=1, far=PeerBuffer(1, blk), put=False)
+        p = _point(m, g, "latency", 1, 128, 1, 1)
+        p["source"] = "local-store"
+        out.append(p)
+    return out
+
+
+def dma_points(m: Machine, quick: bool = False) -> Iterator[tuple[str, callable]]:
+    """(label, thunk) for every point, so the caller can show progress."""
+    _require_cell(m)
+    sizes = SIZES[::3] + [SIZES[-1]] if quick else SIZES
+    counts = [c for c in SPE_COUNTS if c <= m.spe.count]
+    for pattern in ("get", "put"):
+        for spes in counts:
+            for depth in DEPTHS:
+                for size in sizes:
+                    yield (f"{pattern} {spes} SPE {size} B d{depth}",
+                           lambda pattern=pattern, spes=spes, size=size, depth=depth:
+                           memory_point(m, pattern, spes, size, depth))
+    for pairs in range(1, min(4, m.spe.count // 2) + 1):
+        for size in sizes:
+            yield (f"ls-ls {pairs} pairs {size} B", lambda pairs=pairs, size=size: ls_ls_point(m, pairs, size))
+    for writers in sorted({w for w in (1, 2, 4, m.spe.count - 1) if 1 <= w < m.spe.count}):
+        yield (f"hotspot {writers} -> SPE0", lambda w=writers: hotspot_point(m, w, 16384))
+    yield ("latency", lambda: latency_points(m))
+
+
+def bench_dma(m: Machine, *, quick: bool = False, progress: bool = False) -> dict:
+    points = list(dma_points(m, quick))
+    results = []
+    it = points
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(points, desc="bench dma", unit="pt", leave=False)
+    for _label, thunk in it:
+        r = thunk()
+        results.extend(r if isinstance(r, list) else [r])
+    return {"machine": m.name, "results": results}

@@ -1,0 +1,162 @@
+"""``cellsim``: the command line. Every command takes ``--machine NAME|FILE``; errors print as one line."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from . import __version__
+from .errors import CellsimError
+from .machine import builtin_machines, load_machine
+
+PC = "opteron280x2"
+
+
+def _machines(args) -> list:
+    return [load_machine(name) for name in args.machine]
+
+
+def cmd_info(args) -> int:
+    for m in _machines(args):
+        eff = m.effective()
+        if args.json:
+            print(json.dumps(eff, indent=2))
+            continue
+        print(f"{m.name} ({m.kind}): {m.description}\n  file: {m.path}")
+        for sec in m.sections:
+            print(f"  [{sec}]")
+            for k, v in eff[sec].items():
+                print(f"    {k:34s} = {v!r:>14}   # {m.sources.get(f'{sec}.{k}', 'default')}")
+        print("  [derived]")
+        for k, v in eff["derived"].items():
+            print(f"    {k:34s} = {v:>14.6g}")
+    return 0
+
+
+def _simulated(graph, machines, trace: bool):
+    from .sim import simulate, summarise
+    results, out = [], {}
+    for m in machines:
+        res = simulate(graph, m, trace=trace)
+        results.append(res)
+        out[m.name] = summarise(res)
+    return results, out
+
+
+def cmd_run(args) -> int:
+    from .examples import BUILDERS
+    from .report import make_report, write_report
+    from .runtime import run_functional
+    import numpy as np
+
+    cell = load_machine(args.machine[0])
+    kw = {}
+    if args.app == "stream":
+        kw = {k: v for k, v in (("nbytes", args.size), ("chunk", args.chunk), ("buffers", args.buffers),
+                                ("spes", args.spes)) if v is not None}
+    graph, expected = BUILDERS[args.app](cell, **kw)
+    sim_machines = [cell] + [load_machine(n) for n in (args.compare or [PC]) if n != cell.name]
+    results, simulated = _simulated(graph, sim_machines, bool(args.trace))
+    fr = run_functional(graph)
+    exact = all(np.array_equal(fr.read(r), want.reshape(-1).view(np.uint8)) for r, want in expected.items())
+    rep = make_report(
+        args.app, config={"machine": cell.effective(), "compared": [m.name for m in sim_machines]},
+        workload=graph.summary(),
+        host={"device": fr.device, "ms_total": fr.seconds * 1e3, "launches": fr.launches},
+        simulated=simulated, quality={"matches_numpy": exact})
+    _emit(args, rep, results)
+    for name, s in simulated.items():
+        print(f"{name:14s} {s['ms_total']:10.4f} ms simulated  {s['bandwidth_gbps']:7.2f} GB/s  "
+              f"bound by {s['bound_by']} ({s['bound_by_reason']})")
+    print(f"{'host':14s} {fr.seconds * 1e3:10.4f} ms on {fr.device}; result equals numpy: {exact}")
+    return 0 if exact else 1
+
+
+def _emit(args, rep, results) -> None:
+    from .report import write_report
+    from .trace import write_trace
+    if getattr(args, "report", None):
+        write_report(args.report, rep)
+        print(f"report: {args.report}", file=sys.stderr)
+    if getattr(args, "trace", None):
+        write_trace(args.trace, results)
+        print(f"trace: {args.trace} (open in https://ui.perfetto.dev)", file=sys.stderr)
+
+
+def cmd_bench(args) -> int:
+    from .bench import bench_dma
+    m = load_machine(args.machine[0])
+    out = bench_dma(m, quick=args.quick, progress=not args.json and sys.stderr.isatty())
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"{'pattern':8s} {'spes':>4s} {'size':>6s} {'depth':>5s} {'GB/s':>8s} {'ns/cmd':>9s}")
+        for r in out["results"]:
+            print(f"{r['pattern']:8s} {r['spes']:4d} {r['size']:6d} {r['depth']:5d} {r['gbps']:8.2f} {r['ns']:9.1f}"
+                  + (f"  ({r['source']})" if "source" in r else ""))
+    if args.out:
+        from .report import atomic_write
+        atomic_write(args.out, json.dumps(out, indent=2))
+    return 0
+
+
+def cmd_demo(args) -> int:
+    """The main job on built-in data: every runtime graph for real and timed, plus the DMA benchmark."""
+    from .demo import demo
+    return demo(Path(args.out), load_machine(args.machine[0]), load_machine(PC))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cellsim", description="Cell BE-style multi-core simulator and dataflow "
+                                "runtime: task graphs run for real on PoCL and timed on machine models.")
+    p.add_argument("--version", action="version", version=f"cellsim {__version__}")
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+    mach = dict(action="append", metavar="NAME|FILE",
+                help=f"machine description: built-in {builtin_machines()} or a .toml file")
+
+    s = sub.add_parser("info", help="print the effective machine description (every value the model uses)")
+    s.add_argument("--machine", **mach)
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(fn=cmd_info, default_machine=["cell-be"])
+
+    s = sub.add_parser("run", help="run a task graph for real on PoCL and time it on the machine models")
+    s.add_argument("app", choices=["stream", "gather", "exchange"])
+    s.add_argument("--machine", **mach)
+    s.add_argument("--compare", action="append", metavar="NAME|FILE", help=f"also time on (default {PC})")
+    s.add_argument("--size", type=int, help="stream: bytes to stream")
+    s.add_argument("--chunk", type=int, help="stream: bytes per DMA command")
+    s.add_argument("--buffers", type=int, help="stream: buffers per SPE (2 = double buffering)")
+    s.add_argument("--spes", type=int, help="stream: SPE tasks")
+    s.add_argument("--report", metavar="FILE", help="write the JSON report here")
+    s.add_argument("--trace", metavar="FILE", help="write a Chrome/Perfetto trace here")
+    s.set_defaults(fn=cmd_run, default_machine=["cell-be"])
+
+    s = sub.add_parser("bench", help="microbenchmarks as task graphs on the machine model")
+    s.add_argument("what", choices=["dma"])
+    s.add_argument("--machine", **mach)
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--quick", action="store_true", help="fewer sizes")
+    s.add_argument("--out", metavar="FILE", help="also write the JSON here")
+    s.set_defaults(fn=cmd_bench, default_machine=["cell-be"])
+
+    s = sub.add_parser("demo", help="the main job on built-in data (what `make demo` runs)")
+    s.add_argument("--machine", **mach)
+    s.add_argument("--out", default="out", metavar="DIR")
+    s.set_defaults(fn=cmd_demo, default_machine=["cell-be"])
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if not args.machine:
+        args.machine = args.default_machine
+    try:
+        return args.fn(args)
+    except CellsimError as e:
+        print(f"cellsim: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

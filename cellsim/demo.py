@@ -1,0 +1,50 @@
+"""``make demo``: the runtime's graphs run for real and timed on both machines, plus the DMA benchmark."""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .bench import bench_dma
+from .examples import BUILDERS
+from .machine import Machine
+from .report import atomic_write, make_report, write_report
+from .runtime import run_functional
+from .sim import simulate, summarise
+from .trace import write_trace
+
+
+def demo(out: Path, cell: Machine, pc: Machine) -> int:
+    out.mkdir(parents=True, exist_ok=True)
+    ok = True
+    summary = {}
+    for app, build in BUILDERS.items():
+        graph, expected = build(cell)
+        results = [simulate(graph, m, trace=True) for m in (cell, pc)]
+        sims = {r.machine.name: summarise(r) for r in results}
+        fr = run_functional(graph)
+        exact = all(np.array_equal(fr.read(r), w.reshape(-1).view(np.uint8)) for r, w in expected.items())
+        ok &= exact
+        rep = make_report(app, config={"machine": cell.effective(), "compared": [pc.name]},
+                          workload=graph.summary(),
+                          host={"device": fr.device, "ms_total": fr.seconds * 1e3, "launches": fr.launches},
+                          simulated=sims, quality={"matches_numpy": exact})
+        write_report(out / f"{app}.report.json", rep)
+        write_trace(out / f"{app}.trace.json", results)
+        summary[app] = {"matches_numpy": exact, "host_ms": round(fr.seconds * 1e3, 3),
+                        **{n: {"ms": round(s["ms_total"], 4), "bound_by": s["bound_by"]} for n, s in sims.items()}}
+        line = "  ".join(f"{n} {s['ms_total']:.4f} ms ({s['bound_by']})" for n, s in sims.items())
+        print(f"{app:9s} equals numpy: {exact!s:5s}  host {fr.seconds * 1e3:8.2f} ms  simulated: {line}")
+    t = time.perf_counter()
+    dma = bench_dma(cell, progress=True)
+    atomic_write(out / "bench-dma.json", json.dumps(dma, indent=2))
+    best = max((r for r in dma["results"] if r["pattern"] == "get"), key=lambda r: r["gbps"])
+    lat = {r["source"]: r["ns"] for r in dma["results"] if r["pattern"] == "latency"}
+    print(f"bench dma: {len(dma['results'])} points in {time.perf_counter() - t:.1f} s; best get "
+          f"{best['gbps']:.2f} GB/s ({best['spes']} SPEs, {best['size']} B, depth {best['depth']}); "
+          f"128 B get latency {lat.get('memory', 0):.0f} ns from memory, {lat.get('local-store', 0):.1f} ns from a local store")
+    atomic_write(out / "summary.json", json.dumps(summary, indent=2))
+    print(f"wrote {out}/: *.report.json, *.trace.json (open in https://ui.perfetto.dev), bench-dma.json")
+    return 0 if ok else 1

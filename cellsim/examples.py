@@ -1,0 +1,113 @@
+"""The runtime's own task graphs: streaming transform, gather by DMA list, SPE-to-SPE exchange.
+
+Each builder returns ``(graph, expected)`` where ``expected`` maps output regions to the numpy result the
+functional run must equal exactly. They are the runtime's acceptance tests and ``cellsim run``'s workloads.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .graph import Cost, TaskGraph
+from .machine import Machine
+from .plan import PeerBuffer, stream_plan
+
+# Declared costs (cycles per byte) until the compute-cost pathway derives them from the kernels:
+# an SPU XOR of 16 bytes is one even-pipe instruction plus a load and a store on the odd pipe, so one
+# cycle per quadword when dual-issued; a K8 core runs the 128-bit XOR as two 64-bit halves.
+XOR_COST = {"spu": Cost(16, 1 / 16), "k8": Cost(16, 2 / 16), "ppu": Cost(16, 1 / 16)}
+COPY_COST = XOR_COST
+ADD_COST = XOR_COST
+FN_COPY, FN_XOR, FN_SAXPY, FN_ADDU8 = 0, 1, 2, 3
+
+
+def _data(nbytes: int, seed: int) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, nbytes, dtype=np.uint8)
+
+
+def stream_graph(machine: Machine, *, nbytes: int = 8 << 20, chunk: int = 16384, buffers: int = 2,
+                 spes: int | None = None, seed: int = 0) -> tuple[TaskGraph, dict]:
+    """XOR ``nbytes`` with a 16-byte key, split over ``spes`` SPE tasks, streamed ``buffers``-deep."""
+    spes = spes or machine.spe.count
+    g = TaskGraph(machine, "stream")
+    x = _data(nbytes, seed)
+    key = np.arange(1, 17, dtype=np.uint8) * 37
+    src, dst = g.region("x", x), g.region("y", nbytes=nbytes)
+    per = -(-nbytes // spes // 16) * 16
+    for i in range(spes):
+        lo = i * per
+        n = min(per, nbytes - lo)
+        if n <= 0:
+            break
+        p = g.plan(f"xor{i}")
+        stream_plan(p, src, dst, chunk, fn=FN_XOR, buffers=buffers, src_off=lo, dst_off=lo, nbytes=n)
+        g.spe_task(f"xor{i}", "stream", p, reads=[src.slice(lo, n)], writes=[dst.slice(lo, n)],
+                   cost=XOR_COST, params=key)
+    return g, {dst: x ^ np.resize(key, nbytes)}
+
+
+def gather_graph(machine: Machine, *, rows: int = 4096, row_bytes: int = 128, per_task: int = 256,
+                 seed: int = 1) -> tuple[TaskGraph, dict]:
+    """Gather rows of a table by an index list with DMA lists, add 1 (saturating), write them densely."""
+    g = TaskGraph(machine, "gather")
+    table = _data(rows * row_bytes, seed).reshape(rows, row_bytes)
+    idx = np.random.default_rng(seed + 1).permutation(rows)
+    src = g.region("table", table)
+    dst = g.region("gathered", nbytes=rows * row_bytes)
+    for k, start in enumerate(range(0, rows, per_task)):
+        sel = idx[start:start + per_task]
+        p = g.plan(f"gather{k}")
+        buf = p.ls.alloc("rows", len(sel) * row_bytes)
+        lst = p.ls.alloc("list", len(sel) * machine.mfc.list_element_bytes, align=8)
+        p.getl(buf, lst, [(src, int(r) * row_bytes, row_bytes) for r in sel], tag=0)
+        p.wait(0)
+        p.compute(FN_ADDU8, buf, buf, buf.size, arg=1)
+        _put_chunks(p, buf, dst, start * row_bytes, tag=1)
+        p.wait(1)
+        g.spe_task(f"gather{k}", "stream", p, reads=[src], writes=[dst.slice(start * row_bytes, buf.size)],
+                   cost=ADD_COST)
+    want = np.minimum(table[idx].astype(np.int16) + 1, 255).astype(np.uint8)
+    return g, {dst: want.reshape(-1)}
+
+
+def _put_chunks(p, buf, dst, dst_off: int, tag: int) -> None:
+    mx = p.machine.mfc.max_transfer_bytes
+    for off in range(0, buf.size, mx):
+        p.put(buf, dst, min(mx, buf.size - off), tag, buf_off=off, dst_off=dst_off + off)
+
+
+def exchange_graph(machine: Machine, *, pairs: int | None = None, nbytes: int = 64 << 10,
+                   seed: int = 2) -> tuple[TaskGraph, dict]:
+    """Producer SPE 2i XORs a block into its local store; consumer SPE 2i+1 gets it straight from the
+    producer's local store over the EIB, adds 1, and puts the result to memory."""
+    pairs = pairs or machine.spe.count // 2
+    g = TaskGraph(machine, "exchange")
+    key = np.full(16, 0x5A, np.uint8)
+    expected = {}
+    mx = machine.mfc.max_transfer_bytes
+    for i in range(pairs):
+        x = _data(nbytes, seed + i)
+        src, dst = g.region(f"in{i}", x), g.region(f"out{i}", nbytes=nbytes)
+        prod, cons = 2 * i, 2 * i + 1
+        p = g.plan(f"produce{i}")
+        block = p.ls.alloc("block", nbytes)
+        for off in range(0, nbytes, mx):
+            p.get(block, src, min(mx, nbytes - off), 0, buf_off=off, src_off=off)
+        p.wait(0)
+        p.compute(FN_XOR, block, block, nbytes)
+        p.export(block)
+        g.spe_task(f"produce{i}", "stream", p, reads=[src], cost=XOR_COST, spe=prod, params=key)
+        c = g.plan(f"consume{i}")
+        mine = c.ls.alloc("block", nbytes)
+        for off in range(0, nbytes, mx):
+            c.get(mine, PeerBuffer(prod, block), min(mx, nbytes - off), 0, buf_off=off, src_off=off)
+        c.wait(0)
+        c.compute(FN_ADDU8, mine, mine, nbytes, arg=1)
+        _put_chunks(c, mine, dst, 0, tag=1)
+        c.wait(1)
+        g.spe_task(f"consume{i}", "stream", c, writes=[dst], cost=ADD_COST, spe=cons,
+                   after=[f"produce{i}"])
+        expected[dst] = np.minimum((x ^ 0x5A).astype(np.int16) + 1, 255).astype(np.uint8)
+    return g, expected
+
+
+BUILDERS = {"stream": stream_graph, "gather": gather_graph, "exchange": exchange_graph}

@@ -1,0 +1,243 @@
+"""Task graphs: main-memory regions, SPE tasks (a kernel plus its DMA plan) and PPE steps, with dependencies.
+
+Dependencies come from the regions each task reads and writes, in the order tasks are added (read after
+write, write after read, write after write), plus any explicit ``after=``. The same graph is executed for
+real by :mod:`cellsim.runtime` and timed by :mod:`cellsim.sim`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+
+from .errors import GraphError
+from .machine import Machine
+from .plan import DmaPlan, LocalStore, Op
+
+
+@dataclass(frozen=True)
+class Region:
+    """A named, aligned range of main memory (an effective-address range).
+
+    ``slice()`` gives a sub-range that keeps the root's name, so tasks touching disjoint slices of one
+    buffer do not depend on each other, while overlapping ones do.
+    """
+    name: str
+    ea: int
+    size: int
+    root: str = ""
+
+    def slice(self, off: int, size: int) -> "Region":
+        if off < 0 or size <= 0 or off + size > self.size:
+            raise GraphError(f"region {self.name!r}: slice {off}+{size} outside its {self.size} B")
+        return Region(f"{self.key}[{off}:{off + size}]", self.ea + off, size, self.key)
+
+    @property
+    def key(self) -> str:
+        return self.root or self.name
+
+    def overlaps(self, other: "Region") -> bool:
+        return self.ea < other.ea + other.size and other.ea < self.ea + self.size
+
+
+class MainMemory:
+    """The effective-address space: one page-aligned byte arena that regions are carved from."""
+
+    def __init__(self, nbytes: int, align: int = 128):
+        self.capacity = nbytes
+        self.align = align
+        self.top = 0
+        self.regions: dict[str, Region] = {}
+        self._init: dict[str, np.ndarray] = {}
+
+    def alloc(self, name: str, nbytes: int, init: np.ndarray | None = None) -> Region:
+        if name in self.regions:
+            raise GraphError(f"main memory: region {name!r} allocated twice")
+        base = -(-self.top // self.align) * self.align
+        if base + nbytes > self.capacity:
+            raise GraphError(f"main memory: region {name!r} ({nbytes} B) does not fit: {base} B used of "
+                             f"{self.capacity} B")
+        r = Region(name, base, int(nbytes))
+        self.regions[name] = r
+        self.top = base + nbytes
+        if init is not None:
+            data = np.ascontiguousarray(init).view(np.uint8).reshape(-1)
+            if data.size != nbytes:
+                raise GraphError(f"region {name!r}: initial data has {data.size} B, region has {nbytes} B")
+            self._init[name] = data
+        return r
+
+    def initial_image(self) -> np.ndarray:
+        """The arena as it is before any task runs: zeros plus each region's initial data."""
+        img = aligned_empty(max(self.top, 16))
+        img[:] = 0
+        for name, data in self._init.items():
+            r = self.regions[name]
+            img[r.ea:r.ea + r.size] = data
+        return img
+
+
+def aligned_empty(nbytes: int, align: int = 4096) -> np.ndarray:
+    """A uint8 array whose data pointer is ``align``-byte aligned (PoCL needs this for host pointers)."""
+    raw = np.empty(nbytes + align, np.uint8)
+    off = (-raw.ctypes.data) % align
+    return raw[off:off + nbytes]
+
+
+@dataclass(frozen=True)
+class Cost:
+    """Declared compute cost of one COMPUTE step: ``per_call + per_unit * units`` cycles."""
+    per_call: float = 0.0
+    per_unit: float = 0.0
+
+    def cycles(self, units: float) -> float:
+        return self.per_call + self.per_unit * units
+
+
+@dataclass
+class Task:
+    """One unit of work: an SPE program (``kernel`` + ``plan``) or, with ``kernel=None``, a PPE step."""
+    name: str
+    kernel: str | None
+    plan: DmaPlan | None
+    reads: tuple[Region, ...]
+    writes: tuple[Region, ...]
+    cost: Mapping[str, Cost]
+    spe: int | None = None
+    params: np.ndarray | None = None
+    ppe_fn: Callable | None = None
+    after: tuple[str, ...] = ()
+    units: float = 1.0
+    index: int = -1
+    deps: tuple[int, ...] = ()
+
+    @property
+    def is_spe(self) -> bool:
+        return self.kernel is not None
+
+    def cost_for(self, processor: str) -> Cost:
+        try:
+            return self.cost[processor]
+        except KeyError:
+            raise GraphError(f"task {self.name!r} declares no compute cost for processor {processor!r} "
+                             f"(it has {sorted(self.cost)})") from None
+
+
+def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: Sequence[Region]) -> None:
+    """Every main-memory byte a plan moves must lie in a region the task declares (dependencies rely on it)."""
+    for s in plan.dma_steps():
+        if s.peer >= 0:
+            continue
+        declared = reads if s.op in (Op.GET, Op.GETL) else writes
+        spans = s.elements or ((s.ea, s.size),)
+        for ea, size in spans:
+            if not any(r.ea <= ea and ea + size <= r.ea + r.size for r in declared):
+                kind = "reads" if s.op in (Op.GET, Op.GETL) else "writes"
+                raise GraphError(f"task {name!r}: {s.name} moves ea {ea:#x}+{size}, outside every region in "
+                                 f"its {kind}= ({[r.name for r in declared]})")
+
+
+class TaskGraph:
+    """An application's work for one run (or one frame): memory regions plus tasks in program order."""
+
+    def __init__(self, machine: Machine, name: str = "graph"):
+        self.machine = machine
+        self.name = name
+        self.memory = MainMemory(machine.memory.bytes if machine.kind == "cell" else 1 << 31)
+        self.tasks: list[Task] = []
+        self._by_name: dict[str, Task] = {}
+        self._writers: dict[str, list[tuple[Region, int]]] = {}
+        self._readers: dict[str, list[tuple[Region, int]]] = {}
+
+    # -------------------------------------------------------------- building
+    def region(self, name: str, data: np.ndarray | None = None, nbytes: int | None = None) -> Region:
+        if data is not None:
+            nbytes = np.asarray(data).nbytes
+        if nbytes is None:
+            raise GraphError(f"region {name!r}: give data or nbytes")
+        return self.memory.alloc(name, nbytes, data)
+
+    def local_store(self, task: str, reserved: int | None = None) -> LocalStore:
+        return LocalStore(self.machine, task, reserved)
+
+    def plan(self, task: str, reserved: int | None = None, *, check_hazards: bool = True) -> DmaPlan:
+        return DmaPlan(self.machine, task, self.local_store(task, reserved), check_hazards=check_hazards)
+
+    def spe_task(self, name: str, kernel: str, plan: DmaPlan, *, reads: Sequence[Region] = (),
+                 writes: Sequence[Region] = (), cost: Mapping[str, Cost], spe: int | None = None,
+                 params: np.ndarray | None = None, after: Sequence[str] = ()) -> Task:
+        if plan.task != name:
+            raise GraphError(f"task {name!r} was given the plan of task {plan.task!r}")
+        if plan._inflight:
+            plan.finish()
+        if (plan.peers or plan.uses_image) and spe is None:
+            raise GraphError(f"task {name!r} addresses local stores directly (peers {sorted(plan.peers)}, "
+                             f"image={plan.uses_image}): pin it with spe=N")
+        if spe is not None and not 0 <= spe < self.machine.units:
+            raise GraphError(f"task {name!r}: spe={spe} outside 0..{self.machine.units - 1}")
+        _check_declared(name, plan, reads, writes)
+        return self._add(Task(name, kernel, plan, tuple(reads), tuple(writes), dict(cost), spe,
+                              params, None, tuple(after)))
+
+    def ppe_step(self, name: str, fn: Callable | None, *, reads: Sequence[Region] = (),
+                 writes: Sequence[Region] = (), cost: Mapping[str, Cost], units: float = 1.0,
+                 after: Sequence[str] = ()) -> Task:
+        return self._add(Task(name, None, None, tuple(reads), tuple(writes), dict(cost), None, None, fn,
+                              tuple(after), float(units)))
+
+    def _add(self, task: Task) -> Task:
+        if task.name in self._by_name:
+            raise GraphError(f"task {task.name!r} added twice")
+        idx = len(self.tasks)
+        deps: set[int] = set()
+        for a in task.after:
+            if a not in self._by_name:
+                raise GraphError(f"task {task.name!r}: after={a!r} names no earlier task")
+            deps.add(self._by_name[a].index)
+        for r in task.reads:      # read after write
+            deps.update(i for w, i in self._writers.get(r.key, ()) if w.overlaps(r))
+        for r in task.writes:     # write after write, write after read
+            deps.update(i for w, i in self._writers.get(r.key, ()) if w.overlaps(r))
+            deps.update(i for q, i in self._readers.get(r.key, ()) if q.overlaps(r))
+        for r in task.reads:
+            self._readers.setdefault(r.key, []).append((r, idx))
+        for r in task.writes:
+            # a later write fully covering an earlier access supersedes it (keeps the lists short)
+            for table in (self._writers, self._readers):
+                table[r.key] = [(q, i) for q, i in table.get(r.key, ())
+                                if not (r.ea <= q.ea and q.ea + q.size <= r.ea + r.size)]
+            self._writers[r.key].append((r, idx))
+        deps.discard(idx)
+        task.index = idx
+        task.deps = tuple(sorted(deps))
+        self.tasks.append(task)
+        self._by_name[task.name] = task
+        return task
+
+    def __getitem__(self, name: str) -> Task:
+        return self._by_name[name]
+
+    def __len__(self) -> int:
+        return len(self.tasks)
+
+    def dependents(self) -> list[list[int]]:
+        out: list[list[int]] = [[] for _ in self.tasks]
+        for t in self.tasks:
+            for d in t.deps:
+                out[d].append(t.index)
+        return out
+
+    def summary(self) -> dict:
+        plans = [t.plan for t in self.tasks if t.plan is not None]
+        return {
+            "tasks": len(self.tasks),
+            "spe_tasks": sum(t.is_spe for t in self.tasks),
+            "ppe_steps": sum(not t.is_spe for t in self.tasks),
+            "dma_commands": sum(p.stats.commands for p in plans),
+            "list_elements": sum(p.stats.list_elements for p in plans),
+            "bytes_in": sum(p.stats.bytes_in for p in plans),
+            "bytes_out": sum(p.stats.bytes_out for p in plans),
+            "misaligned128": sum(p.stats.misaligned128 for p in plans),
+            "max_local_store_bytes": max((p.ls.used for p in plans), default=0),
+        }

@@ -1,0 +1,350 @@
+"""Machine descriptions: TOML data validated into frozen dataclasses.
+
+A description is data, not code (gem5 style). Each section of the file is one dataclass below;
+the loader rejects unknown and missing keys, wrong types, non-positive values and sizes that the
+hardware requires to be powers of two, naming the file, the key and the value. Every numeric
+figure must have a citation in the file's ``[sources]`` table. ``Machine.effective()`` is the
+complete description the models use, defaults included (``cellsim info`` prints it).
+"""
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+from .errors import MachineFileError
+
+MACHINE_DIR = Path(__file__).parent / "machines"
+
+
+def _rule(*, pow2: bool = False, lo: float | None = None, hi: float | None = None,
+          positive: bool = True, doc: str = "") -> dict:
+    return {"pow2": pow2, "lo": lo, "hi": hi, "positive": positive, "doc": doc}
+
+
+def _f(default=dataclasses.MISSING, **rule):
+    return field(default=default, metadata=_rule(**rule))
+
+
+# ---------------------------------------------------------------- Cell BE sections
+@dataclass(frozen=True, kw_only=True)
+class Clock:
+    core_hz: float = _f(doc="processor clock")
+    bus_hz: float = _f(0.0, positive=False, doc="EIB clock (Cell only)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Spe:
+    count: int = _f(lo=1, hi=64, doc="number of SPEs")
+    local_store_bytes: int = _f(pow2=True, doc="local store size")
+    reserved_bytes: int = _f(32768, positive=False, doc="code + stack kept out of the data budget")
+    mfc_issue_cycles: int = _f(doc="SPU cycles to issue one MFC command")
+    tag_wait_cycles: int = _f(doc="SPU cycles to wait on a tag mask that is already complete")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Mfc:
+    queue_depth: int = _f(doc="SPU-side MFC command queue entries")
+    proxy_queue_depth: int = _f(doc="PPE-side (proxy) queue entries")
+    tag_groups: int = _f(doc="tag ids 0..tag_groups-1")
+    max_transfer_bytes: int = _f(pow2=True, doc="largest single DMA command")
+    best_alignment: int = _f(pow2=True, doc="preferred alignment of both ends and of the size")
+    list_max_elements: int = _f(doc="largest DMA list")
+    list_element_bytes: int = _f(pow2=True, doc="local-store bytes per list element")
+    chip_max_in_flight: int = _f(doc="transfers in flight on the whole chip")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Eib:
+    rings: int = _f(doc="data rings (half each direction)")
+    ring_bytes_per_bus_cycle: int = _f(pow2=True, doc="ring width")
+    ring_start_interval_bus_cycles: int = _f(doc="a ring starts a packet at most this often")
+    ring_max_concurrent: int = _f(doc="non-overlapping transfers on one ring at once")
+    packet_bytes: int = _f(pow2=True, doc="one ring transfer")
+    port_bytes_per_bus_cycle: int = _f(pow2=True, doc="each ring stop's port, per direction")
+    ring_stops: tuple = _f(doc="ring stops in ring order")
+    command_latency_bus_cycles: int = _f(positive=False, doc="command/snoop phase per DMA")
+    hop_latency_bus_cycles: int = _f(positive=False, doc="data latency per ring stop passed")
+
+
+@dataclass(frozen=True, kw_only=True)
+class CellMemory:
+    bandwidth_bytes_per_s: float = _f(doc="XDR bandwidth, all channels")
+    channels: int = _f(doc="XDR channels")
+    latency_cycles: int = _f(doc="DRAM access latency seen by a DMA, core cycles")
+    bytes: int = _f(pow2=True, doc="main memory size")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Ppe:
+    threads: int = _f(doc="hardware threads")
+    vmx_flops_per_cycle: int = _f(doc="VMX single-precision flops per cycle")
+    mailbox_write_cycles: int = _f(positive=False, doc="PPE cycles to write an SPE's inbound mailbox")
+    mailbox_read_cycles: int = _f(positive=False, doc="PPE cycles to read an SPE's outbound mailbox")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Mailbox:
+    inbound_entries: int = _f(doc="PPE-to-SPE mailbox depth")
+    outbound_entries: int = _f(doc="SPE-to-PPE mailbox depth")
+    signal_registers: int = _f(doc="signal-notification registers")
+
+
+# ---------------------------------------------------------------- SMP (Opteron) sections
+@dataclass(frozen=True, kw_only=True)
+class Cores:
+    sockets: int = _f(lo=1, hi=64)
+    cores_per_socket: int = _f(lo=1, hi=64)
+    issue_width: int = _f()
+    simd_bits: int = _f(pow2=True)
+    simd_datapath_bits: int = _f(pow2=True)
+    sp_flops_per_cycle: int = _f()
+    load_store_bytes_per_cycle: int = _f(pow2=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Cache:
+    l1d_bytes: int = _f(pow2=True)
+    l1i_bytes: int = _f(pow2=True)
+    l1_assoc: int = _f(pow2=True)
+    l2_bytes: int = _f(pow2=True)
+    l2_assoc: int = _f(pow2=True)
+    line_bytes: int = _f(pow2=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SmpMemory:
+    bandwidth_bytes_per_s_per_socket: float = _f()
+    write_allocate: bool = _f(True)
+    interleave_sockets: bool = _f(True)
+
+
+_SECTIONS = {
+    "cell": {"clock": Clock, "spe": Spe, "mfc": Mfc, "eib": Eib, "memory": CellMemory,
+             "ppe": Ppe, "mailbox": Mailbox},
+    "smp": {"clock": Clock, "cores": Cores, "cache": Cache, "memory": SmpMemory},
+}
+_TOP = ("name", "kind", "description", "sources")
+
+
+@dataclass(frozen=True)
+class Machine:
+    """One validated machine description; sections are attributes (``m.spe.count``)."""
+
+    name: str
+    kind: str
+    description: str
+    sections: Mapping[str, Any]
+    sources: Mapping[str, str]
+    path: str
+
+    def __getattr__(self, item):
+        try:
+            return self.__dict__["sections"][item]
+        except KeyError:
+            raise AttributeError(
+                f"machine {self.__dict__.get('name')!r} (kind {self.__dict__.get('kind')!r}) "
+                f"has no section {item!r}; it has {sorted(self.__dict__['sections'])}") from None
+
+    # derived figures, computed once here so every model agrees on them
+    @property
+    def units(self) -> int:
+        """Workers the PPE (or the OS) schedules tasks on: SPEs on a Cell, cores on an SMP."""
+        if self.kind == "cell":
+            return self.spe.count
+        return self.cores.sockets * self.cores.cores_per_socket
+
+    @property
+    def ls_data_bytes(self) -> int:
+        return self.spe.local_store_bytes - self.spe.reserved_bytes
+
+    def effective(self) -> dict:
+        """Every value the models use, flat-keyed sections plus identity and the derived figures."""
+        out: dict[str, Any] = {"name": self.name, "kind": self.kind,
+                               "description": self.description, "file": self.path}
+        for sec, obj in self.sections.items():
+            out[sec] = {k: (list(v) if isinstance(v, tuple) else v)
+                        for k, v in dataclasses.asdict(obj).items()}
+        out["derived"] = self.derived()
+        out["sources"] = dict(self.sources)
+        # the short keys other tools look for
+        if self.kind == "cell":
+            out.update(spes=self.spe.count, local_store_bytes=self.spe.local_store_bytes,
+                       mfc_queue_depth=self.mfc.queue_depth, tag_groups=self.mfc.tag_groups,
+                       clock_hz=self.clock.core_hz)
+        else:
+            out.update(cores=self.units, clock_hz=self.clock.core_hz)
+        return out
+
+    def derived(self) -> dict:
+        if self.kind == "cell":
+            bus = self.clock.bus_hz
+            return {
+                "spe_port_gbps": self.eib.port_bytes_per_bus_cycle * bus / 1e9,
+                "ring_segment_gbps": self.eib.ring_bytes_per_bus_cycle * bus / 1e9,
+                "ring_start_gbps": self.eib.packet_bytes / self.eib.ring_start_interval_bus_cycles * bus / 1e9,
+                "memory_gbps": self.memory.bandwidth_bytes_per_s / 1e9,
+                "memory_latency_ns": self.memory.latency_cycles / self.clock.core_hz * 1e9,
+                "ls_data_bytes": self.ls_data_bytes,
+                "spu_peak_sp_gflops": 8 * self.clock.core_hz / 1e9,
+            }
+        return {
+            "cores": self.units,
+            "memory_gbps_per_socket": self.memory.bandwidth_bytes_per_s_per_socket / 1e9,
+            "memory_gbps_total": self.memory.bandwidth_bytes_per_s_per_socket * self.cores.sockets / 1e9,
+            "core_load_gbps": self.cores.load_store_bytes_per_cycle * self.clock.core_hz / 1e9,
+            "peak_sp_gflops": self.cores.sp_flops_per_cycle * self.clock.core_hz * self.units / 1e9,
+        }
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> "Machine":
+        """A copy with ``{"section.key": value}`` replaced and validated again (for sweeps)."""
+        raw = self.to_raw()
+        for dotted, value in overrides.items():
+            sec, _, key = dotted.partition(".")
+            if sec not in raw or not isinstance(raw[sec], dict) or key not in raw[sec]:
+                raise MachineFileError(f"{self.path}: override {dotted!r}: no such key in machine {self.name!r}")
+            raw[sec][key] = value
+            raw["sources"].setdefault(dotted, "override")
+            raw["sources"][dotted] = f"override of ({raw['sources'][dotted]})"
+        if "spe.count" in overrides and "eib.ring_stops" not in overrides and self.kind == "cell":
+            raw["eib"]["ring_stops"] = ring_layout(int(overrides["spe.count"]))
+            raw["sources"]["eib.ring_stops"] = "derived: ring_layout() extends the Kistler et al. 2006 order"
+        return _build(raw, f"{self.path} + overrides {dict(overrides)}")
+
+    def to_raw(self) -> dict:
+        raw: dict[str, Any] = {"name": self.name, "kind": self.kind, "description": self.description,
+                               "sources": dict(self.sources)}
+        for sec, obj in self.sections.items():
+            raw[sec] = dataclasses.asdict(obj)
+        return raw
+
+
+def _check_value(where: str, key: str, value, f: dataclasses.Field):
+    rule = f.metadata
+    want = f.type if isinstance(f.type, str) else f.type.__name__
+    if want == "tuple":
+        if not isinstance(value, (list, tuple)) or not value:
+            raise MachineFileError(f"{where}: key {key!r} = {value!r}: expected a non-empty list")
+        return tuple(value)
+    if want == "bool":
+        if not isinstance(value, bool):
+            raise MachineFileError(f"{where}: key {key!r} = {value!r}: expected true or false")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise MachineFileError(f"{where}: key {key!r} = {value!r}: expected a number")
+    if want == "int":
+        if isinstance(value, float) and not value.is_integer():
+            raise MachineFileError(f"{where}: key {key!r} = {value!r}: expected an integer")
+        value = int(value)
+    else:
+        value = float(value)
+    if rule["positive"] and value <= 0:
+        raise MachineFileError(f"{where}: key {key!r} = {value!r}: must be positive")
+    if not rule["positive"] and value < 0:
+        raise MachineFileError(f"{where}: key {key!r} = {value!r}: must not be negative")
+    if rule["pow2"] and (int(value) != value or int(value) & (int(value) - 1)):
+        raise MachineFileError(f"{where}: key {key!r} = {value!r}: must be a power of two")
+    if rule["lo"] is not None and not (rule["lo"] <= value <= rule["hi"]):
+        raise MachineFileError(
+            f"{where}: key {key!r} = {value!r}: must be in {rule['lo']}..{rule['hi']}")
+    return value
+
+
+def _build(raw: dict, where: str) -> Machine:
+    for key in ("name", "kind"):
+        if key not in raw:
+            raise MachineFileError(f"{where}: missing top-level key {key!r}")
+    kind = raw["kind"]
+    if kind not in _SECTIONS:
+        raise MachineFileError(f"{where}: key 'kind' = {kind!r}: expected one of {sorted(_SECTIONS)}")
+    schema = _SECTIONS[kind]
+    for key in raw:
+        if key not in schema and key not in _TOP:
+            raise MachineFileError(f"{where}: unknown key {key!r} (a {kind} machine has sections "
+                                   f"{sorted(schema)})")
+    sources = raw.get("sources", {})
+    if not isinstance(sources, dict):
+        raise MachineFileError(f"{where}: key 'sources' must be a table of 'section.key' = 'citation'")
+    sections = {}
+    for sec, cls in schema.items():
+        table = raw.get(sec)
+        if not isinstance(table, dict):
+            raise MachineFileError(f"{where}: missing section [{sec}]")
+        known = {f.name: f for f in fields(cls)}
+        for key in table:
+            if key not in known:
+                raise MachineFileError(f"{where}: unknown key '{sec}.{key}' (known: {sorted(known)})")
+        values = {}
+        for name, f in known.items():
+            dotted = f"{sec}.{name}"
+            if name not in table:
+                if f.default is dataclasses.MISSING:
+                    raise MachineFileError(f"{where}: missing key {dotted!r}")
+                values[name] = f.default
+                sources = {**sources, dotted: f"default (not in the file): {f.metadata['doc']}"}
+                continue
+            values[name] = _check_value(where, dotted, table[name], f)
+            if dotted not in sources:
+                raise MachineFileError(f"{where}: key {dotted!r} = {table[name]!r} has no entry in "
+                                       f"[sources]: cite REFERENCES.md or a datasheet")
+        sections[sec] = cls(**values)
+    m = Machine(name=str(raw["name"]), kind=kind, description=str(raw.get("description", "")),
+                sections=sections, sources=dict(sources), path=where)
+    _check_consistency(m, where)
+    return m
+
+
+def _check_consistency(m: Machine, where: str) -> None:
+    if m.kind != "cell":
+        return
+    if m.clock.bus_hz <= 0:
+        raise MachineFileError(f"{where}: key 'clock.bus_hz' = {m.clock.bus_hz!r}: a cell machine needs its EIB clock")
+    if m.spe.reserved_bytes >= m.spe.local_store_bytes:
+        raise MachineFileError(f"{where}: key 'spe.reserved_bytes' = {m.spe.reserved_bytes}: must be smaller "
+                               f"than spe.local_store_bytes = {m.spe.local_store_bytes}")
+    stops = m.eib.ring_stops
+    spes = [s for s in stops if s.startswith("SPE")]
+    if "MIC" not in stops or "PPE" not in stops:
+        raise MachineFileError(f"{where}: key 'eib.ring_stops' = {list(stops)}: needs 'PPE' and 'MIC'")
+    want = {f"SPE{i}" for i in range(m.spe.count)}
+    if set(spes) != want or len(spes) != len(want):
+        raise MachineFileError(
+            f"{where}: key 'eib.ring_stops' = {list(stops)}: must name each of SPE0..SPE{m.spe.count - 1} "
+            f"once (spe.count = {m.spe.count}); with a changed spe.count, give ring_stops too or let "
+            f"with_overrides() lay them out")
+    if m.eib.rings % 2:
+        raise MachineFileError(f"{where}: key 'eib.rings' = {m.eib.rings}: rings come in pairs (one per direction)")
+
+
+def ring_layout(spes: int) -> list[str]:
+    """Ring-stop order for any SPE count, following the Cell's: PPE, odd SPEs up, IOIFs, even SPEs down, MIC.
+
+    For 8 SPEs this is exactly the published order (Kistler et al. 2006, fig. 3).
+    """
+    odd = [f"SPE{i}" for i in range(1, spes, 2)]
+    even = [f"SPE{i}" for i in range(0, spes, 2)][::-1]
+    return ["PPE", *odd, "IOIF1", "IOIF0", *even, "MIC"]
+
+
+def load_machine(name_or_path: str | Path) -> Machine:
+    """Load ``cell-be`` / ``opteron280x2`` (built in) or a TOML file path."""
+    p = Path(name_or_path)
+    if not p.suffix:
+        builtin = MACHINE_DIR / f"{name_or_path}.toml"
+        if not builtin.exists():
+            raise MachineFileError(f"no machine {str(name_or_path)!r}: built-in machines are "
+                                   f"{builtin_machines()}, or give a .toml file path")
+        p = builtin
+    if not p.exists():
+        raise MachineFileError(f"{p}: machine file not found")
+    try:
+        raw = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise MachineFileError(f"{p}: not valid TOML: {e}") from None
+    return _build(raw, str(p))
+
+
+def builtin_machines() -> list[str]:
+    return sorted(q.stem for q in MACHINE_DIR.glob("*.toml"))

@@ -1,0 +1,364 @@
+"""DMA plans and local-store layouts: the one place where the MFC's rules and the local-store budget live.
+
+A plan is the exact program of one SPE task: MFC commands (get, put, get-list, put-list), tag waits and
+compute steps over local-store buffers. The functional runtime (PoCL) and the timed models both execute the
+same plan, so a plan that breaks a rule fails before either runs. Rules (REFERENCES.md, "MFC"):
+
+* a transfer is 1, 2, 4 or 8 bytes naturally aligned with matching low 4 address bits on both ends, or a
+  multiple of 16 bytes with both ends 16-byte aligned, and never more than ``mfc.max_transfer_bytes``;
+* tags are ``0 .. mfc.tag_groups-1``; a wait names a tag mask;
+* a list has at most ``mfc.list_max_elements`` elements, each following the transfer rule, and lives in the
+  local store (``mfc.list_element_bytes`` per element, 8-byte aligned);
+* buffers plus the reserved code/stack fit ``spe.local_store_bytes``;
+* 128-byte alignment is preferred, not required: misaligned commands are counted (``PlanStats``) and the
+  timed model charges the extra EIB packets they cause.
+
+The queue depth (16) is a timing rule, not a validity rule: a 17th outstanding command stalls the SPU until
+a slot frees, which the simulator models.
+
+The builder also refuses data hazards an SPU programmer would get wrong silently: computing on (or putting
+from) a buffer whose get has not been waited on, and overwriting a buffer whose put is still in flight.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import TYPE_CHECKING, Iterable, Sequence
+
+from .errors import (DmaAlignmentError, DmaListError, DmaRangeError, DmaSizeError, DmaTagError,
+                     LocalStoreOverflow, PlanError)
+
+if TYPE_CHECKING:
+    from .graph import Region
+    from .machine import Machine
+
+
+class Op(IntEnum):
+    """Plan opcodes; the numbers are shared with ``kernels/spe.h``."""
+    GET = 1
+    PUT = 2
+    GETL = 3
+    PUTL = 4
+    WAIT = 5
+    COMPUTE = 6
+    IMPORT = 7   # functional only: reload this SPE's local-store image (written by peers' puts)
+    EXPORT = 8   # functional only: publish a buffer so peers can get it (the LS is memory-mapped on a Cell)
+
+
+DMA_OPS = (Op.GET, Op.PUT, Op.GETL, Op.PUTL)
+SMALL_SIZES = (1, 2, 4, 8)
+
+
+@dataclass(frozen=True)
+class Buffer:
+    """A named range of one task's local store."""
+    name: str
+    offset: int
+    size: int
+
+    def at(self, off: int = 0) -> int:
+        return self.offset + off
+
+
+class LocalStore:
+    """The local-store layout of one task: reserved code/stack at the bottom, then 128-byte aligned buffers."""
+
+    def __init__(self, machine: "Machine", task: str, reserved: int | None = None):
+        self.machine, self.task = machine, task
+        self.capacity = machine.spe.local_store_bytes
+        self.reserved = machine.spe.reserved_bytes if reserved is None else reserved
+        self.top = self.reserved
+        self.buffers: list[Buffer] = []
+
+    def alloc(self, name: str, size: int, align: int | None = None) -> Buffer:
+        align = align or self.machine.mfc.best_alignment
+        if size <= 0:
+            raise PlanError(f"task {self.task!r}: buffer {name!r}: size {size} must be positive")
+        base = -(-self.top // align) * align
+        if base + size > self.capacity:
+            used = sum(b.size for b in self.buffers)
+            raise LocalStoreOverflow(
+                f"task {self.task!r}: buffer {name!r} ({size} B) does not fit: {self.reserved} B reserved "
+                f"+ {used} B of buffers already placed + {size} B = {base + size - (base - self.top)} B "
+                f"> local store {self.capacity} B (short by {base + size - self.capacity} B)")
+        buf = Buffer(name, base, size)
+        self.buffers.append(buf)
+        self.top = base + size
+        return buf
+
+    @property
+    def used(self) -> int:
+        return self.top
+
+
+@dataclass
+class PlanStats:
+    commands: int = 0
+    list_elements: int = 0
+    bytes_in: int = 0
+    bytes_out: int = 0
+    misaligned128: int = 0
+
+
+@dataclass(frozen=True)
+class Step:
+    """One plan step. For DMA: ``ea`` is a main-memory address, or a peer's local-store offset when
+    ``peer >= 0``; ``elements`` holds a list's (ea, size) pairs. For WAIT ``tag`` is a mask. For COMPUTE
+    ``fn`` selects the kernel function, ``ls``/``ea`` are its input/output buffer offsets, ``size`` bytes of
+    input, ``units`` the amount of work the cost model is charged for, ``arg`` a free integer."""
+    op: Op
+    tag: int = 0
+    ls: int = 0
+    ea: int = 0
+    size: int = 0
+    peer: int = -1
+    elements: tuple = ()
+    list_ls: int = 0
+    fn: int = 0
+    units: float = 0.0
+    arg: int = 0
+    name: str = ""
+
+
+def check_transfer(where: str, size: int, ls: int, ea: int, machine: "Machine") -> None:
+    """Raise unless one transfer (a command or a list element) obeys the MFC size and alignment rules."""
+    mx = machine.mfc.max_transfer_bytes
+    if size <= 0:
+        raise DmaSizeError(f"{where}: size {size} B: a transfer moves at least 1 byte")
+    if size > mx:
+        raise DmaSizeError(f"{where}: size {size} B exceeds the MFC limit of {mx} B per command; "
+                           f"split it or use a DMA list")
+    if size in SMALL_SIZES:
+        if ls % size or ea % size:
+            raise DmaAlignmentError(f"{where}: {size}-byte transfer must be naturally aligned "
+                                    f"(ls {ls:#x}, ea {ea:#x})")
+        if (ls & 15) != (ea & 15):
+            raise DmaAlignmentError(f"{where}: {size}-byte transfer needs the same low 4 address bits on "
+                                    f"both ends (ls {ls:#x}, ea {ea:#x})")
+        return
+    if size % 16:
+        raise DmaSizeError(f"{where}: size {size} B must be 1, 2, 4, 8 or a multiple of 16")
+    if ls % 16 or ea % 16:
+        raise DmaAlignmentError(f"{where}: transfers of 16 B or more need 16-byte aligned ends "
+                                f"(ls {ls:#x}, ea {ea:#x}, limit: 16)")
+
+
+class DmaPlan:
+    """The checked program of one SPE task. Build it with the methods below; every call validates."""
+
+    def __init__(self, machine: "Machine", task: str, ls: LocalStore | None = None, *,
+                 check_hazards: bool = True):
+        if machine.kind != "cell":
+            raise PlanError(f"task {task!r}: DMA plans are built for a Cell machine (MFC rules, local store); "
+                            f"{machine.name!r} is a {machine.kind} machine. Build the graph for cell-be and "
+                            f"simulate it on {machine.name!r}")
+        self.machine, self.task = machine, task
+        self.check_hazards = check_hazards
+        self.ls = ls or LocalStore(machine, task)
+        self.steps: list[Step] = []
+        self.stats = PlanStats()
+        self.peers: set[int] = set()
+        self.uses_image = False
+        self._inflight: list[tuple[int, int, int, Op, str]] = []   # (tag, lo, hi, op, name)
+
+    # ----------------------------------------------------------------- checks
+    def _where(self, what: str) -> str:
+        return f"task {self.task!r}: {what} (step {len(self.steps)})"
+
+    def _tag(self, tag: int, what: str) -> None:
+        n = self.machine.mfc.tag_groups
+        if not (0 <= tag < n):
+            raise DmaTagError(f"{self._where(what)}: tag {tag} outside 0..{n - 1}")
+
+    def _in_buffer(self, buf: Buffer, off: int, size: int, what: str) -> int:
+        if off < 0 or off + size > buf.size:
+            raise DmaRangeError(f"{self._where(what)}: bytes {off}..{off + size} outside local-store buffer "
+                                f"{buf.name!r} of {buf.size} B")
+        return buf.offset + off
+
+    def _in_region(self, region: "Region", off: int, size: int, what: str) -> int:
+        if off < 0 or off + size > region.size:
+            raise DmaRangeError(f"{self._where(what)}: bytes {off}..{off + size} outside main-memory region "
+                                f"{region.name!r} of {region.size} B")
+        ea = region.ea + off
+        if ea + size > self.machine.memory.bytes:
+            raise DmaRangeError(f"{self._where(what)}: ea {ea:#x}+{size} beyond main memory "
+                                f"({self.machine.memory.bytes} B)")
+        return ea
+
+    def _hazard(self, lo: int, hi: int, op: Op, what: str) -> None:
+        if not self.check_hazards:
+            return
+        for tag, a, b, o, name in self._inflight:
+            if a < hi and lo < b:
+                reading = op in (Op.PUT, Op.PUTL, Op.COMPUTE, Op.EXPORT)
+                if (o in (Op.GET, Op.GETL)) or (not reading and o in (Op.PUT, Op.PUTL)):
+                    raise PlanError(f"{self._where(what)}: local-store bytes {lo}..{hi} are still in flight "
+                                    f"in {name} (tag {tag}); wait on tag {tag} first")
+
+    def _count(self, size: int, ls: int, ea: int, out: bool) -> None:
+        a = self.machine.mfc.best_alignment
+        if ls % a or ea % a or size % a:
+            self.stats.misaligned128 += 1
+        if out:
+            self.stats.bytes_out += size
+        else:
+            self.stats.bytes_in += size
+
+    # ----------------------------------------------------------------- commands
+    def get(self, buf: Buffer, src: "Region | PeerBuffer", size: int, tag: int, *,
+            buf_off: int = 0, src_off: int = 0) -> None:
+        """Main memory (or a peer SPE's local store) -> this local store."""
+        self._dma(Op.GET, buf, src, size, tag, buf_off, src_off)
+
+    def put(self, buf: Buffer, dst: "Region | PeerBuffer", size: int, tag: int, *,
+            buf_off: int = 0, dst_off: int = 0) -> None:
+        """This local store -> main memory (or a peer SPE's local store)."""
+        self._dma(Op.PUT, buf, dst, size, tag, buf_off, dst_off)
+
+    def _dma(self, op: Op, buf: Buffer, far, size: int, tag: int, buf_off: int, far_off: int) -> None:
+        name = f"{op.name.lower()} {buf.name!r}"
+        self._tag(tag, name)
+        ls = self._in_buffer(buf, buf_off, size, name)
+        if isinstance(far, PeerBuffer):
+            ea = far.check(self, far_off, size, name)
+            peer = far.spe
+            self.peers.add(peer)
+        else:
+            ea = self._in_region(far, far_off, size, name)
+            peer = -1
+        check_transfer(self._where(f"{name} <-> {getattr(far, 'name', far)!r}"), size, ls, ea, self.machine)
+        self._hazard(ls, ls + size, op, name)
+        self._count(size, ls, ea, op == Op.PUT)
+        self.stats.commands += 1
+        self.steps.append(Step(op, tag=tag, ls=ls, ea=ea, size=size, peer=peer, name=name))
+        self._inflight.append((tag, ls, ls + size, op, name))
+
+    def getl(self, buf: Buffer, list_buf: Buffer, elements: Sequence[tuple["Region", int, int]], tag: int) -> None:
+        """Gather ``(region, offset, size)`` elements contiguously into ``buf`` with one list command."""
+        self._list(Op.GETL, buf, list_buf, elements, tag)
+
+    def putl(self, buf: Buffer, list_buf: Buffer, elements: Sequence[tuple["Region", int, int]], tag: int) -> None:
+        """Scatter ``buf``'s contiguous bytes to ``(region, offset, size)`` elements with one list command."""
+        self._list(Op.PUTL, buf, list_buf, elements, tag)
+
+    def _list(self, op: Op, buf: Buffer, list_buf: Buffer, elements, tag: int) -> None:
+        name = f"{op.name.lower()} {buf.name!r}"
+        mfc = self.machine.mfc
+        self._tag(tag, name)
+        n = len(elements)
+        if not 1 <= n <= mfc.list_max_elements:
+            raise DmaListError(f"{self._where(name)}: list of {n} elements; the MFC takes 1..{mfc.list_max_elements}")
+        if list_buf.offset % 8:
+            raise DmaListError(f"{self._where(name)}: list buffer {list_buf.name!r} at {list_buf.offset} "
+                               f"must be 8-byte aligned")
+        if n * mfc.list_element_bytes > list_buf.size:
+            raise DmaListError(f"{self._where(name)}: {n} elements need {n * mfc.list_element_bytes} B of list "
+                               f"buffer {list_buf.name!r}, which has {list_buf.size} B")
+        pairs, off = [], 0
+        for i, (region, roff, size) in enumerate(elements):
+            where = f"{name} element {i}"
+            ls = self._in_buffer(buf, off, size, where)
+            ea = self._in_region(region, roff, size, where)
+            check_transfer(self._where(where), size, ls, ea, self.machine)
+            self._count(size, ls, ea, op == Op.PUTL)
+            pairs.append((ea, size))
+            off += size
+        self._hazard(buf.offset, buf.offset + off, op, name)
+        self.stats.commands += 1
+        self.stats.list_elements += n
+        self.steps.append(Step(op, tag=tag, ls=buf.offset, size=off, elements=tuple(pairs),
+                               list_ls=list_buf.offset, name=name))
+        self._inflight.append((tag, buf.offset, buf.offset + off, op, name))
+
+    def wait(self, *tags: int) -> None:
+        """Block until every command in the named tag groups has completed."""
+        mask = 0
+        for t in tags:
+            self._tag(t, "wait")
+            mask |= 1 << t
+        self._inflight = [x for x in self._inflight if not (mask >> x[0]) & 1]
+        self.steps.append(Step(Op.WAIT, tag=mask, name=f"wait {sorted(tags)}"))
+
+    def wait_all(self) -> None:
+        tags = sorted({x[0] for x in self._inflight})
+        if tags:
+            self.wait(*tags)
+
+    def compute(self, fn: int, src: Buffer, dst: Buffer, size: int, *, units: float | None = None,
+                arg: int = 0, src_off: int = 0, dst_off: int = 0, name: str = "") -> None:
+        """Run kernel function ``fn`` over ``size`` bytes of ``src`` into ``dst`` (may be the same buffer)."""
+        what = name or f"compute fn {fn}"
+        a = self._in_buffer(src, src_off, size, what)
+        b = self._in_buffer(dst, dst_off, size, what)
+        self._hazard(a, a + size, Op.COMPUTE, what)
+        self._hazard(b, b + size, Op.GET, what)
+        self.steps.append(Step(Op.COMPUTE, ls=a, ea=b, size=size, fn=fn,
+                               units=float(size if units is None else units), arg=arg, name=what))
+
+    def export(self, buf: Buffer) -> None:
+        self._hazard(buf.offset, buf.offset + buf.size, Op.EXPORT, f"export {buf.name!r}")
+        self.uses_image = True
+        self.steps.append(Step(Op.EXPORT, ls=buf.offset, size=buf.size, name=f"export {buf.name!r}"))
+
+    def import_(self, buf: Buffer) -> None:
+        self.uses_image = True
+        self.steps.append(Step(Op.IMPORT, ls=buf.offset, size=buf.size, name=f"import {buf.name!r}"))
+
+    def finish(self) -> "DmaPlan":
+        """Close the plan: every command must have been waited on before the task ends."""
+        if self._inflight:
+            tags = sorted({x[0] for x in self._inflight})
+            raise PlanError(f"task {self.task!r}: plan ends with commands still in flight on tags {tags}; "
+                            f"wait on them before the task completes")
+        return self
+
+    def dma_steps(self) -> Iterable[Step]:
+        return (s for s in self.steps if s.op in DMA_OPS)
+
+
+@dataclass(frozen=True)
+class PeerBuffer:
+    """A buffer in another SPE's local store, addressed through the memory-mapped LS alias."""
+    spe: int
+    buffer: Buffer
+    name: str = field(default="")
+
+    def check(self, plan: DmaPlan, off: int, size: int, what: str) -> int:
+        if not 0 <= self.spe < plan.machine.spe.count:
+            raise DmaRangeError(f"{plan._where(what)}: peer SPE {self.spe} outside 0..{plan.machine.spe.count - 1}")
+        if off < 0 or off + size > self.buffer.size:
+            raise DmaRangeError(f"{plan._where(what)}: bytes {off}..{off + size} outside SPE{self.spe}'s buffer "
+                                f"{self.buffer.name!r} of {self.buffer.size} B")
+        return self.buffer.offset + off
+
+
+def stream_plan(plan: DmaPlan, src: "Region", dst: "Region", chunk: int, *, fn: int, arg: int = 0,
+                buffers: int = 2, src_off: int = 0, dst_off: int = 0, nbytes: int | None = None,
+                units_per_byte: float = 1.0) -> DmaPlan:
+    """Stream ``nbytes`` of ``src`` through the local store in ``chunk``-byte pieces, ``buffers``-deep.
+
+    Chunk i lives in buffer i % buffers and uses tag i % buffers for its get and tag buffers + i % buffers
+    for its put: the get of chunk i+buffers-1 overlaps the compute of chunk i (double buffering when 2).
+    """
+    nbytes = src.size - src_off if nbytes is None else nbytes
+    bufs = [plan.ls.alloc(f"stream{i}", chunk) for i in range(buffers)]
+    n = -(-nbytes // chunk)
+    sizes = [min(chunk, nbytes - i * chunk) for i in range(n)]
+
+    def issue(i):
+        b = i % buffers
+        plan.wait(buffers + b) if i >= buffers else None
+        plan.get(bufs[b], src, sizes[i], b, src_off=src_off + i * chunk)
+
+    for i in range(min(buffers - 1, n)):
+        issue(i)
+    for i in range(n):
+        if i + buffers - 1 < n:
+            issue(i + buffers - 1)
+        b = i % buffers
+        plan.wait(b)
+        plan.compute(fn, bufs[b], bufs[b], sizes[i], units=sizes[i] * units_per_byte, arg=arg)
+        plan.put(bufs[b], dst, sizes[i], buffers + b, dst_off=dst_off + i * chunk)
+    plan.wait_all()
+    return plan.finish()

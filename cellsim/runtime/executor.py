@@ -1,0 +1,172 @@
+"""Run a task graph for real: SPE tasks as OpenCL work-groups on PoCL, PPE steps as host code.
+
+Ready SPE tasks that share a kernel are launched together, one work-group per SPE (at most the machine's
+SPE count per launch, pinned tasks on their own SPE), each work-group executing its task's DMA plan from the
+encoded records (``kernels/spe.h``). Main memory is one device buffer holding the graph's whole
+effective-address arena, so the plan's effective addresses are real byte offsets.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import GraphError, KernelError
+from ..graph import Region, Task, TaskGraph, aligned_empty
+from ..plan import Op
+from .ocl import OclDevice, get_device
+
+WORK_ITEMS = 64  # work-items per work-group (per SPE); the copies and compute loops stride by this
+
+
+def encode_plan(task: Task, list_base: int) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """The int8 records of one plan (layout in ``kernels/spe.h``) and its list elements."""
+    steps = task.plan.steps
+    rec = np.zeros((len(steps), 8), np.int32)
+    lists: list[tuple[int, int]] = []
+    for i, s in enumerate(steps):
+        if s.op in (Op.GET, Op.PUT):
+            rec[i, :6] = (s.op, s.tag, s.ls, s.ea, s.size, s.peer)
+        elif s.op in (Op.GETL, Op.PUTL):
+            rec[i, :7] = (s.op, s.tag, s.ls, 0, s.size, list_base + len(lists), len(s.elements))
+            lists.extend(s.elements)
+        elif s.op == Op.WAIT:
+            rec[i, :2] = (s.op, np.uint32(s.tag).view(np.int32))
+        elif s.op == Op.COMPUTE:
+            rec[i, :7] = (s.op, 0, s.ls, s.ea, s.size, s.fn, s.arg)
+        else:  # IMPORT / EXPORT
+            rec[i, :5] = (s.op, 0, s.ls, 0, s.size)
+    return rec, lists
+
+
+@dataclass
+class FunctionalResult:
+    """Main memory after the run, and how long this host took."""
+    graph: TaskGraph
+    image: np.ndarray
+    device: str
+    seconds: float
+    launches: int
+    launch_seconds: list[float] = field(default_factory=list)
+
+    def read(self, region: Region, dtype=np.uint8, shape=None) -> np.ndarray:
+        a = self.image[region.ea:region.ea + region.size].view(dtype)
+        return a.reshape(shape) if shape is not None else a
+
+
+class _Memory:
+    """Host view of the device arena for PPE steps."""
+
+    def __init__(self, dev: OclDevice, buf, image: np.ndarray):
+        self.dev, self.buf, self.image = dev, buf, image
+
+    def read(self, region: Region, dtype=np.uint8, shape=None) -> np.ndarray:
+        out = aligned_empty(region.size)
+        self.dev.cl.enqueue_copy(self.dev.queue, out, self.buf, src_offset=region.ea)
+        a = out.view(dtype)
+        return a.reshape(shape) if shape is not None else a
+
+    def write(self, region: Region, data: np.ndarray) -> None:
+        data = np.ascontiguousarray(data).view(np.uint8).reshape(-1)
+        if data.size != region.size:
+            raise GraphError(f"PPE write to region {region.name!r}: {data.size} B for a {region.size} B region")
+        self.dev.cl.enqueue_copy(self.dev.queue, self.buf, data, dst_offset=region.ea)
+
+
+def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
+                   work_items: int = WORK_ITEMS) -> FunctionalResult:
+    dev = device or get_device()
+    cl = dev.cl
+    m = graph.machine
+    spes = m.spe.count if m.kind == "cell" else m.units
+    ls_bytes = m.spe.local_store_bytes if m.kind == "cell" else 262144
+    if ls_bytes > dev.local_mem_bytes:
+        raise KernelError(f"device local memory {dev.local_mem_bytes} B is smaller than one local store "
+                          f"({ls_bytes} B)")
+    for k in {t.kernel for t in graph.tasks if t.is_spe}:
+        dev.kernel(k)  # build before the clock starts
+
+    mf = cl.mem_flags
+    image = graph.memory.initial_image()
+    t0 = time.perf_counter()
+    mem = cl.Buffer(dev.ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=image)
+    needs_img = any(t.plan is not None and (t.plan.peers or t.plan.uses_image) for t in graph.tasks)
+    lsimg = cl.Buffer(dev.ctx, mf.READ_WRITE, ls_bytes * spes if needs_img else 16)
+    host_mem = _Memory(dev, mem, image)
+
+    remaining = [len(t.deps) for t in graph.tasks]
+    dependents = graph.dependents()
+    ready = [t.index for t in graph.tasks if not t.deps]
+    done = 0
+    launches, launch_s = 0, []
+    while ready:
+        ready.sort()
+        first = graph.tasks[ready[0]]
+        if not first.is_spe:
+            batch = [first]
+            if first.ppe_fn is not None:
+                first.ppe_fn(host_mem)
+        else:
+            batch, used = [], set()
+            for i in ready:
+                t = graph.tasks[i]
+                if t.kernel != first.kernel or len(batch) == spes:
+                    continue
+                if t.spe is not None and t.spe in used:
+                    continue
+                batch.append(t)
+                if t.spe is not None:
+                    used.add(t.spe)
+            free = [s for s in range(spes) if s not in used]
+            assign = [t.spe if t.spe is not None else free.pop(0) for t in batch]
+            ts = time.perf_counter()
+            _launch(dev, batch, assign, mem, lsimg, ls_bytes, work_items)
+            launch_s.append(time.perf_counter() - ts)
+            launches += 1
+        for t in batch:
+            ready.remove(t.index)
+            done += 1
+            for d in dependents[t.index]:
+                remaining[d] -= 1
+                if remaining[d] == 0:
+                    ready.append(d)
+    if done != len(graph.tasks):
+        raise GraphError(f"graph {graph.name!r}: {len(graph.tasks) - done} tasks never became ready (a cycle?)")
+    cl.enqueue_copy(dev.queue, image, mem)
+    dev.queue.finish()
+    return FunctionalResult(graph, image, dev.description, time.perf_counter() - t0, launches, launch_s)
+
+
+def _launch(dev: OclDevice, batch: list[Task], assign: list[int], mem, lsimg, ls_bytes: int,
+            work_items: int) -> None:
+    cl = dev.cl
+    recs, groups, lists, params = [], [], [], bytearray()
+    start = 0
+    for t, spe in zip(batch, assign):
+        enc = getattr(t, "_encoded", None)
+        if enc is None or enc[2] != len(lists):
+            enc = (*encode_plan(t, len(lists)), len(lists))
+            t._encoded = enc  # type: ignore[attr-defined]
+        rec, lst, _ = enc
+        p = b"" if t.params is None else np.ascontiguousarray(t.params).tobytes()
+        groups.append((start, len(rec), spe, len(params)))
+        params += p + bytes(-len(p) % 16)
+        recs.append(rec)
+        lists.extend(lst)
+        start += len(rec)
+    mf = cl.mem_flags
+    ops = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.concatenate(recs))
+    grp = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.array(groups, np.int32))
+    lst_arr = np.array(lists or [(0, 0)], np.int32)
+    lst = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=lst_arr)
+    prm = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.frombuffer(bytes(params) or bytes(16), np.uint8))
+    ls_used = max(t.plan.ls.used for t in batch)
+    ls_used = -(-ls_used // 16) * 16
+    k = dev.kernel(batch[0].kernel)
+    try:
+        k(dev.queue, (work_items * len(batch),), (work_items,), ops, grp, lst, mem, lsimg,
+          cl.LocalMemory(ls_used), prm, np.int32(ls_bytes))
+        dev.queue.finish()
+    except cl.Error as e:
+        raise KernelError(f"kernel {batch[0].kernel!r} failed on tasks {[t.name for t in batch]}: {e}") from None

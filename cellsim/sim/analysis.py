@@ -1,0 +1,64 @@
+"""What a simulated run means: utilisation, bandwidth and the resource that bounds it.
+
+``bound_by`` is decided by the model's own counters, in this order:
+
+1. a link class (``memory_bandwidth``, ``eib``, ``spe_port``) busy at least ``SATURATED`` of the run and at
+   least as busy as the workers' compute: the run is bandwidth-bound on that class;
+2. otherwise the largest share of worker time: ``compute`` (SPU/core cycles), ``dma_latency`` (waiting on tags
+   or a full MFC queue while no link is saturated) or ``parallelism`` (workers idle: too few ready tasks);
+3. ``ppe`` instead of ``parallelism`` when the PPE itself is busy at least ``SATURATED`` of the run.
+"""
+from __future__ import annotations
+
+SATURATED = 0.7
+_LINK_CLASS = {"memory": "memory_bandwidth", "eib": "eib", "port": "spe_port"}
+
+
+def summarise(res) -> dict:
+    span = res.makespan_ns or 1.0
+    n = len(res.workers)
+    compute = sum(w.compute_ns for w in res.workers) / (n * span)
+    waiting = sum(w.dma_wait_ns + w.queue_stall_ns for w in res.workers) / (n * span)
+    issuing = sum(w.issue_ns for w in res.workers) / (n * span)
+    busy = sum(w.busy_ns for w in res.workers) / (n * span)
+    idle = max(0.0, 1.0 - busy)
+    links: dict[str, float] = {}
+    busiest: dict[str, tuple[str, float]] = {}
+    for l in res.links:
+        u = l.busy / span
+        links[l.name] = round(u, 4)
+        c = _LINK_CLASS[l.kind]
+        if c not in busiest or u > busiest[c][1]:
+            busiest[c] = (l.name, u)
+    for lanes in res.lanes:  # a ring's packet-start budget is a resource of its own
+        u = lanes.packets * lanes.interval / span
+        links[f"{lanes.name}.starts"] = round(u, 4)
+        if "eib" not in busiest or u > busiest["eib"][1]:
+            busiest["eib"] = (f"{lanes.name}.starts", u)
+    ppe = res.ppe_busy_ns / span / res.ppe_threads
+
+    bound, why = None, ""
+    link_cls, (link_name, link_u) = max(busiest.items(), key=lambda kv: kv[1][1]) if busiest else (None, ("", 0))
+    if link_cls and link_u >= SATURATED and link_u >= compute:
+        bound, why = link_cls, f"{link_name} busy {link_u:.0%} of the run"
+    else:
+        shares = {"compute": compute, "dma_latency": waiting, "parallelism": idle}
+        bound = max(shares, key=shares.get)
+        why = f"workers {compute:.0%} computing, {waiting:.0%} waiting on DMA, {idle:.0%} idle"
+        if bound == "parallelism" and ppe >= SATURATED:
+            bound, why = "ppe", f"PPE busy {ppe:.0%} of the run"
+    seconds = span / 1e9
+    return {
+        "ms_total": span / 1e6,
+        "utilisation": {
+            "workers_compute": round(compute, 4), "workers_dma_wait": round(waiting, 4),
+            "workers_issue": round(issuing, 4), "workers_idle": round(idle, 4),
+            "ppe": round(ppe, 4), "links": links,
+        },
+        "bytes_moved": int(res.bytes_moved),
+        "bandwidth_gbps": res.bytes_moved / seconds / 1e9 if seconds else 0.0,
+        "dma_commands": res.commands,
+        "bound_by": bound,
+        "bound_by_reason": why,
+        "busiest_link": {c: {"link": nm, "utilisation": round(u, 4)} for c, (nm, u) in busiest.items()},
+    }

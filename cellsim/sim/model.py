@@ -1,0 +1,534 @@
+"""The timed machine models: the same task graph and DMA plans, executed on a simulated Cell or SMP.
+
+``PlanMachine`` holds what both share: the PPE (or OS) scheduler that dispatches ready tasks onto workers,
+and the interpreter that runs each task's plan step by step on its worker (MFC queue slots, tag groups,
+compute). Subclasses supply the memory system through ``transfer()`` and the dispatch costs.
+
+Time is in nanoseconds. Bandwidths are bytes per nanosecond (= GB/s).
+"""
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass, field
+
+from ..graph import Task, TaskGraph
+from ..machine import Machine
+from ..plan import Op
+from .engine import Engine
+from .resources import Lanes, Link
+
+# compiled step kinds
+_DMA, _LIST, _WAIT, _COMPUTE, _NOP = range(5)
+
+
+_MASKS: dict[int, tuple[int, ...]] = {}
+
+
+def _mask_tags(mask: int) -> tuple[int, ...]:
+    tags = _MASKS.get(mask)
+    if tags is None:
+        tags = _MASKS[mask] = tuple(i for i in range(mask.bit_length()) if (mask >> i) & 1)
+    return tags
+
+
+@dataclass
+class WorkerStats:
+    compute_ns: float = 0.0
+    dma_wait_ns: float = 0.0
+    queue_stall_ns: float = 0.0
+    issue_ns: float = 0.0
+    busy_ns: float = 0.0
+    tasks: int = 0
+    commands: int = 0
+
+
+@dataclass
+class SimResult:
+    machine: Machine
+    makespan_ns: float
+    tasks: list[dict]
+    workers: list[WorkerStats]
+    links: list[Link]
+    lanes: list[Lanes]
+    ppe_busy_ns: float
+    commands: int
+    bytes_moved: int
+    events: int
+    trace: dict = field(default_factory=dict)
+    ppe_threads: int = 1
+
+    def link_utilisation(self) -> dict[str, float]:
+        span = self.makespan_ns or 1.0
+        return {l.name: l.busy / span for l in self.links}
+
+
+class _Worker:
+    __slots__ = ("idx", "task", "ops", "pc", "queue", "tagdone", "stats", "t", "tstart", "slots", "ls_used",
+                 "cost_call", "cost_unit")
+
+    def __init__(self, idx: int):
+        self.idx = idx
+        self.task: Task | None = None
+        self.ops: list = []
+        self.pc = 0
+        self.queue: list[float] = []
+        self.tagdone = [0.0] * 64
+        self.stats = WorkerStats()
+        self.t = 0.0
+        self.tstart = 0.0
+        self.slots: list[float] = []
+        self.ls_used = 0
+
+
+class PlanMachine:
+    """Shared scheduler and plan interpreter. Subclasses set ``processor``, ``worker_processor`` and
+    implement ``transfer()``."""
+
+    processor = "spu"        # cost key for worker tasks
+    host_processor = "ppu"   # cost key for PPE steps
+    worker_label = "SPE"
+
+    def __init__(self, machine: Machine, *, trace: bool = False):
+        self.m = machine
+        self.trace_on = trace
+        self.engine = Engine()
+        self.workers = [_Worker(i) for i in range(machine.units)]
+        self.links: list[Link] = []
+        self.lanes: list[Lanes] = []
+        self.commands = 0
+        self.bytes_moved = 0
+        self.ppe_free: list[float] = [0.0]
+        self.ppe_busy = 0.0
+        self.ev_compute: list = []
+        self.ev_dma: list = []
+        self.ev_ppe: list = []
+        self.chip_inflight: list[float] = []
+        self.queue_depth = 1 << 30
+        self.chip_limit = 1 << 30
+        self.issue_ns = 0.0
+        self.wait_ns = 0.0
+        self.cycle_ns = 1e9 / machine.clock.core_hz
+
+    # ------------------------------------------------------------ to implement
+    def transfer(self, t: float, w: int, op: int, ea: int, size: int, peer: int) -> float:
+        raise NotImplementedError
+
+    def dispatch_ns(self) -> float:
+        return 0.0
+
+    def complete_ns(self) -> float:
+        return 0.0
+
+    # ------------------------------------------------------------ compile plans
+    @staticmethod
+    def _compile(task: Task) -> list:
+        """The plan as flat tuples for the interpreter; machine-independent, so cached on the plan."""
+        cached = getattr(task.plan, "_compiled", None)
+        if cached is not None and cached[0] == len(task.plan.steps):
+            return cached[1]
+        out = []
+        for s in task.plan.steps:
+            if s.op in (Op.GET, Op.PUT):
+                out.append((_DMA, s.tag, int(s.op), s.ea, s.size, s.peer, s.name))
+            elif s.op in (Op.GETL, Op.PUTL):
+                out.append((_LIST, s.tag, int(s.op) - 2, s.elements, s.size, -1, s.name))
+            elif s.op == Op.WAIT:
+                out.append((_WAIT, _mask_tags(s.tag)))
+            elif s.op == Op.COMPUTE:
+                out.append((_COMPUTE, s.units, s.name))
+        task.plan._compiled = (len(task.plan.steps), out)
+        return out
+
+    # ------------------------------------------------------------ scheduling
+    def run(self, graph: TaskGraph) -> SimResult:
+        self.graph = graph
+        n = len(graph.tasks)
+        self.remaining = [len(t.deps) for t in graph.tasks]
+        self.dependents = graph.dependents()
+        self.ready: list[int] = []
+        self.records: list[dict | None] = [None] * n
+        self.compiled = [self._compile(t) if t.is_spe else None for t in graph.tasks]
+        self.done = 0
+        for t in graph.tasks:
+            if not t.deps:
+                heapq.heappush(self.ready, t.index)
+        self.engine.at(0.0, self._schedule)
+        end = self.engine.run()
+        if self.done != n:
+            stuck = [graph.tasks[i].name for i in range(n) if self.records[i] is None][:5]
+            raise RuntimeError(f"simulation of {graph.name!r} ended with {n - self.done} tasks unfinished: {stuck}")
+        return SimResult(self.m, end, self.records, [w.stats for w in self.workers], self.links, self.lanes,
+                         self.ppe_busy, self.commands, self.bytes_moved, self.engine.events,
+                         self._trace_data() if self.trace_on else {}, len(self.ppe_free))
+
+    def _ppe_thread(self, t: float, dur: float, name: str) -> float:
+        """Run ``dur`` ns of PPE work on the earliest-free PPE thread from ``t``; return its end."""
+        i = min(range(len(self.ppe_free)), key=self.ppe_free.__getitem__)
+        start = max(t, self.ppe_free[i])
+        self.ppe_free[i] = start + dur
+        self.ppe_busy += dur
+        if self.trace_on and dur > 0:
+            self.ev_ppe.append((i, name, start, dur))
+        return start + dur
+
+    def _schedule(self, _=None) -> None:
+        now = self.engine.now
+        tasks = self.graph.tasks
+        keep = []
+        while self.ready:
+            i = heapq.heappop(self.ready)
+            t = tasks[i]
+            if not t.is_spe:
+                cyc = t.cost_for(self.host_processor).cycles(t.units)
+                end = self._ppe_thread(now, cyc * 1e9 / self.m.clock.core_hz, t.name)
+                self.records[i] = {"task": t.name, "unit": "PPE", "start": end - cyc * 1e9 / self.m.clock.core_hz,
+                                   "end": end}
+                self.engine.at(end, self._finish, i)
+                continue
+            w = self._free_worker(t)
+            if w is None:
+                keep.append(i)
+                continue
+            start = self._ppe_thread(now, self.dispatch_ns(), f"dispatch {t.name}")
+            w.task = t
+            self.engine.at(start, self._start, (w, i))
+        for i in keep:
+            heapq.heappush(self.ready, i)
+
+    def _free_worker(self, t: Task):
+        if t.spe is not None:
+            w = self.workers[t.spe % len(self.workers)]
+            return w if w.task is None else None
+        for w in self.workers:
+            if w.task is None:
+                return w
+        return None
+
+    def _start(self, arg) -> None:
+        w, i = arg
+        w.ops = self.compiled[i]
+        w.pc = 0
+        w.t = w.tstart = self.engine.now
+        task = self.graph.tasks[i]
+        w.ls_used = task.plan.ls.used
+        cost = task.cost_for(self.processor)
+        w.cost_call, w.cost_unit = cost.per_call, cost.per_unit
+        w.stats.tasks += 1
+        self._step(w)
+
+    def _finish(self, i: int) -> None:
+        self.done += 1
+        for d in self.dependents[i]:
+            self.remaining[d] -= 1
+            if self.remaining[d] == 0:
+                heapq.heappush(self.ready, d)
+        self._schedule()
+
+    def _task_end(self, w: _Worker) -> None:
+        t = w.task
+        now = self.engine.now
+        w.stats.busy_ns += now - w.tstart
+        self.records[t.index] = {"task": t.name, "unit": f"{self.worker_label}{w.idx}", "start": w.tstart,
+                                 "end": now, "ls_bytes": w.ls_used}
+        w.task = None
+        end = self._ppe_thread(now, self.complete_ns(), f"complete {t.name}")
+        self.engine.at(end, self._finish, t.index)
+        # a freed worker may take a waiting task right away
+        self.engine.at(now, self._schedule)
+
+    # ------------------------------------------------------------ plan interpreter
+    def _step(self, w: _Worker) -> None:
+        """Run ``w``'s plan from its pc until it blocks. Between blocking points the worker runs ahead of
+        the event heap only while no other event is due first, so every command is issued in global time
+        order (first come, first served at every link)."""
+        eng = self.engine
+        now = eng.now
+        t = now if now > w.t else w.t
+        ops, st, pc, n = w.ops, w.stats, w.pc, len(w.ops)
+        heap = eng._heap
+        q, tagdone = w.queue, w.tagdone
+        depth, issue_ns, wait_ns = self.queue_depth, self.issue_ns, self.wait_ns
+        chip_binds = self.chip_limit < depth * len(self.workers)
+        ci = self.chip_inflight
+        transfer = self.transfer
+        trace = self.trace_on
+        commands = nbytes = 0
+        block = None
+        while pc < n:
+            op = ops[pc]
+            kind = op[0]
+            if t > now:
+                if heap and heap[0][0] <= t:
+                    block = t
+                    break
+                now = eng.now = t
+            if kind <= _LIST:
+                while q and q[0] <= t:
+                    heapq.heappop(q)
+                if len(q) >= depth:               # the 17th command waits for a free slot
+                    st.queue_stall_ns += q[0] - t
+                    block = q[0]
+                    break
+                if chip_binds:
+                    while ci and ci[0] <= t:
+                        heapq.heappop(ci)
+                    if len(ci) >= self.chip_limit:
+                        st.queue_stall_ns += ci[0] - t
+                        block = ci[0]
+                        break
+                t_ready = t + issue_ns
+                if kind == _DMA:
+                    done = transfer(t_ready, w.idx, op[2], op[3], op[4], op[5])
+                else:
+                    done = t_ready
+                    for ea, size in op[3]:
+                        d = transfer(t_ready, w.idx, op[2], ea, size, -1)
+                        if d > done:
+                            done = d
+                commands += 1
+                nbytes += op[4]
+                heapq.heappush(q, done)
+                if chip_binds:
+                    heapq.heappush(ci, done)
+                if done > tagdone[op[1]]:
+                    tagdone[op[1]] = done
+                if trace:
+                    self._trace_dma(w, op, t, done)
+                t = t_ready
+                pc += 1
+            elif kind == _WAIT:
+                t += wait_ns
+                tmax = t
+                for tag in op[1]:
+                    if tagdone[tag] > tmax:
+                        tmax = tagdone[tag]
+                pc += 1
+                if tmax > t:
+                    st.dma_wait_ns += tmax - t
+                    t = tmax
+            elif kind == _COMPUTE:
+                dur = (w.cost_call + w.cost_unit * op[1]) * self.cycle_ns
+                st.compute_ns += dur
+                if trace:
+                    self.ev_compute.append((w.idx, w.task.name, op[2], t, dur, w.ls_used))
+                pc += 1
+                t += dur
+            else:
+                pc += 1
+        w.pc = pc
+        st.commands += commands
+        st.issue_ns += commands * issue_ns
+        self.commands += commands
+        self.bytes_moved += nbytes
+        if block is not None:
+            w.t = block
+            eng.at(block, self._step, w)
+            return
+        w.t = t
+        if t > now:
+            eng.at(t, self._step, w)
+            return
+        self._task_end(w)
+
+    # ------------------------------------------------------------ tracing
+    def _trace_dma(self, w: _Worker, op, issue: float, done: float) -> None:
+        slots = w.slots
+        for k, free in enumerate(slots):
+            if free <= issue:
+                slots[k] = done
+                break
+        else:
+            k = len(slots)
+            slots.append(done)
+        self.ev_dma.append((w.idx, k, op[6], issue, done - issue, op[4]))
+
+    def _trace_data(self) -> dict:
+        return {"compute": self.ev_compute, "dma": self.ev_dma, "ppe": self.ev_ppe,
+                "links": {l.name: l.intervals for l in self.links if l.intervals},
+                "lanes": {l.name: l.intervals for l in self.lanes if l.intervals}}
+
+
+class CellModel(PlanMachine):
+    """Cell BE: SPEs with MFC queues, per-SPE EIB ports, four rings of segments, the MIC and XDR memory."""
+
+    processor = "spu"
+    host_processor = "ppu"
+    worker_label = "SPE"
+
+    def __init__(self, machine: Machine, *, trace: bool = False):
+        super().__init__(machine, trace=trace)
+        m = machine
+        core_ns = 1e9 / m.clock.core_hz
+        bus_ns = 1e9 / m.clock.bus_hz
+        self.queue_depth = m.mfc.queue_depth
+        self.chip_limit = m.mfc.chip_max_in_flight
+        self.issue_ns = m.spe.mfc_issue_cycles * core_ns
+        self.wait_ns = m.spe.tag_wait_cycles * core_ns
+        self.ppe_free = [0.0] * m.ppe.threads
+        self.mem_latency_ns = m.memory.latency_cycles * core_ns
+        self.cmd_latency_ns = m.eib.command_latency_bus_cycles * bus_ns
+        self.hop_ns = m.eib.hop_latency_bus_cycles * bus_ns
+        self._dispatch = m.ppe.mailbox_write_cycles * core_ns
+        self._complete = m.ppe.mailbox_read_cycles * core_ns
+        port = m.eib.port_bytes_per_bus_cycle / bus_ns
+        seg = m.eib.ring_bytes_per_bus_cycle / bus_ns
+        rec = trace
+        self.xdr = Link("XDR", "memory", m.memory.bandwidth_bytes_per_s / 1e9, rec)
+        self.mic_out = Link("MIC.out", "port", port, rec)
+        self.mic_in = Link("MIC.in", "port", port, rec)
+        self.spe_in = [Link(f"SPE{i}.in", "port", port, rec) for i in range(m.spe.count)]
+        self.spe_out = [Link(f"SPE{i}.out", "port", port, rec) for i in range(m.spe.count)]
+        stops = list(m.eib.ring_stops)
+        self.nstops = len(stops)
+        self.stop = {name: k for k, name in enumerate(stops)}
+        self.rings = m.eib.rings
+        self.segs = [[Link(f"ring{r}.seg{k}", "eib", seg, rec) for k in range(self.nstops)]
+                     for r in range(self.rings)]
+        start_ns = m.eib.ring_start_interval_bus_cycles * bus_ns
+        self.lanes = [Lanes(f"ring{r}", m.eib.ring_max_concurrent, start_ns, rec) for r in range(self.rings)]
+        self.links = [self.xdr, self.mic_out, self.mic_in, *self.spe_in, *self.spe_out,
+                      *[s for ring in self.segs for s in ring]]
+        self.packet = m.eib.packet_bytes
+        self._paths: dict[tuple[int, int], list] = {}
+        self._routes: dict[tuple[int, int, int], tuple] = {}
+
+    def dispatch_ns(self) -> float:
+        return self._dispatch
+
+    def complete_ns(self) -> float:
+        return self._complete
+
+    def _candidates(self, a: int, b: int) -> list:
+        """Rings (and their segments) that can carry a transfer from stop a to stop b: the shorter
+        direction, both when the stops are exactly opposite (a transfer never goes more than halfway)."""
+        key = (a, b)
+        c = self._paths.get(key)
+        if c is None:
+            n, half = self.nstops, self.nstops // 2
+            cw, ccw = (b - a) % n, (a - b) % n
+            c = []
+            for r in range(self.rings):
+                clockwise = r < self.rings // 2
+                hops = cw if clockwise else ccw
+                if hops == 0 or hops > half:
+                    continue
+                segs = [self.segs[r][(a + k) % n if clockwise else (a - k - 1) % n] for k in range(hops)]
+                c.append((self.lanes[r], segs, hops))
+            self._paths[key] = c
+        return c
+
+    def _route(self, w: int, op: int, peer: int) -> tuple:
+        """The fixed links, ring candidates and latency of a transfer kind (cached per SPE, op, peer)."""
+        get = op == 1
+        me = self.stop[f"SPE{w}"]
+        if peer >= 0:
+            other = self.stop[f"SPE{peer}"]
+            src, dst = (other, me) if get else (me, other)
+            fixed = (self.spe_out[peer], self.spe_in[w]) if get else (self.spe_out[w], self.spe_in[peer])
+            lat = self.cmd_latency_ns
+        elif get:
+            src, dst = self.stop["MIC"], me
+            fixed = (self.xdr, self.mic_out, self.spe_in[w])
+            lat = self.cmd_latency_ns + self.mem_latency_ns
+        else:
+            src, dst = me, self.stop["MIC"]
+            fixed = (self.spe_out[w], self.mic_in, self.xdr)
+            lat = self.cmd_latency_ns
+        cands = [(lanes, segs, hops, (*fixed, *segs)) for lanes, segs, hops in self._candidates(src, dst)]
+        return fixed, cands, lat
+
+    def transfer(self, t: float, w: int, op: int, ea: int, size: int, peer: int) -> float:
+        """Reserve the path of one transfer issued (ready to move) at ``t``; return its completion time."""
+        key = (w, op, peer)
+        route = self._routes.get(key)
+        if route is None:
+            route = self._routes[key] = self._route(w, op, peer)
+        fixed, candidates, lat = route
+        ready = t + lat
+        wire = (((ea & 15) + size + 15) >> 4) << 4
+        packets = ((ea % self.packet) + size + self.packet - 1) // self.packet
+        base = ready
+        for link in fixed:
+            if link.free > base:
+                base = link.free
+        best = None
+        for cand in candidates:
+            lanes = cand[0]
+            s = min(lanes.free)
+            if lanes.start_free > s:
+                s = lanes.start_free
+            if s < base:
+                s = base
+            for sg in cand[1]:
+                if sg.free > s:
+                    s = sg.free
+            if best is None or s < best_s:
+                best, best_s = cand, s
+        start = best_s
+        lanes, segs, hops, path = best
+        dur = 0.0
+        for link in path:  # fixed links, then ring segments: inlined Link.hold
+            d = wire / link.bw
+            link.free = start + d
+            link.bytes += wire
+            link.busy += d
+            if d > dur:
+                dur = d
+            if link.intervals is not None:
+                link.intervals.append((start, start + d, wire))
+        end = start + dur
+        lanes.hold(start, end, packets)
+        return end + hops * self.hop_ns
+
+
+class SmpModel(PlanMachine):
+    """A shared-memory multiprocessor (the Opteron PC): the same plans, with each DMA command standing for
+    the loads or stores that stream the same bytes through the caches, prefetched (no latency exposed),
+    served by the sockets' memory controllers; a store stream also reads its lines when caches write-allocate.
+    Tasks run on cores with no dispatch cost (threads are started once); PPE steps run on a core too."""
+
+    processor = "k8"
+    host_processor = "k8"
+    worker_label = "core"
+
+    def __init__(self, machine: Machine, *, trace: bool = False):
+        super().__init__(machine, trace=trace)
+        m = machine
+        bw = m.memory.bandwidth_bytes_per_s_per_socket / 1e9
+        self.mc = [Link(f"socket{s}.mem", "memory", bw, trace) for s in range(m.cores.sockets)]
+        port = m.cores.load_store_bytes_per_cycle * m.clock.core_hz / 1e9
+        self.port = [Link(f"core{c}.ls", "port", port, trace) for c in range(m.units)]
+        self.links = [*self.mc, *self.port]
+        self.ppe_free = [0.0]  # the main thread's own core time is modelled by the PPE-step costs
+        self.line = m.cache.line_bytes
+        self.write_allocate = m.memory.write_allocate
+        self.interleave = m.memory.interleave_sockets
+
+    def transfer(self, t: float, w: int, op: int, ea: int, size: int, peer: int) -> float:
+        lines = (((ea % self.line) + size + self.line - 1) // self.line) * self.line
+        port = self.port[w]
+        if peer >= 0:  # cache-to-cache: the consumer's load port only
+            s = max(t, port.free)
+            return s + port.hold(s, lines)
+        mem_bytes = lines * (2 if (op == 2 and self.write_allocate) else 1)
+        mcs = self.mc if self.interleave else [self.mc[w // self.m.cores.cores_per_socket]]
+        share = mem_bytes // len(mcs)
+        s = max([t, port.free] + [mc.free for mc in mcs])
+        dur = port.hold(s, lines)
+        for mc in mcs:
+            dur = max(dur, mc.hold(s, share))
+        return s + dur
+
+
+def make_model(machine: Machine, *, trace: bool = False) -> PlanMachine:
+    if machine.kind == "cell":
+        return CellModel(machine, trace=trace)
+    if machine.kind == "smp":
+        return SmpModel(machine, trace=trace)
+    raise ValueError(f"machine {machine.name!r}: no timed model for kind {machine.kind!r}")
+
+
+def simulate(graph: TaskGraph, machine: Machine | None = None, *, trace: bool = False) -> SimResult:
+    """Time ``graph`` on ``machine`` (default: the machine the graph's plans were built for)."""
+    return make_model(machine or graph.machine, trace=trace).run(graph)

@@ -1,0 +1,35 @@
+import pytest
+
+from cellsim.machine import load_machine
+
+
+@pytest.fixture(scope="session")
+def cell():
+    return load_machine("cell-be")
+
+
+@pytest.fixture(scope="session")
+def pc():
+    return load_machine("opteron280x2")
+
+
+@pytest.fixture(scope="session")
+def device():
+    """The PoCL device; tests that need OpenCL take this fixture."""
+    from cellsim.runtime import get_device
+    return get_device()
+
+
+@pytest.fixture
+def machine_file(tmp_path):
+    """Write a variant of the built-in cell-be TOML with one line replaced (or removed) and return its path."""
+    from cellsim.machine import MACHINE_DIR
+    base = (MACHINE_DIR / "cell-be.toml").read_text()
+
+    def make(old: str, new: str | None) -> str:
+        assert old in base, old
+        text = base.replace(old, new if new is not None else "", 1)
+        p = tmp_path / "variant.toml"
+        p.write_text(text)
+        return str(p)
+    return make

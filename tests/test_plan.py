@@ -1,0 +1,141 @@
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from cellsim.errors import (DmaAlignmentError, DmaListError, DmaRangeError, DmaSizeError, DmaTagError,
+                            LocalStoreOverflow, PlanError)
+from cellsim.graph import TaskGraph
+from cellsim.plan import DmaPlan, LocalStore, Op, check_transfer, stream_plan
+
+
+@pytest.fixture
+def g(cell):
+    return TaskGraph(cell, "t")
+
+
+def test_rule_errors_name_task_buffer_value_and_limit(g):
+    """Each MFC rule has its own exception whose message names the task, the buffer and the limit."""
+    r = g.region("r", nbytes=1 << 20)
+    p = g.plan("task7")
+    b = p.ls.alloc("inbuf", 32768)
+    with pytest.raises(DmaSizeError, match=r"task 'task7'.*'inbuf'.*20000 B exceeds the MFC limit of 16384"):
+        p.get(b, r, 20000, 0)
+    with pytest.raises(DmaSizeError, match="multiple of 16"):
+        p.get(b, r, 24, 0)
+    with pytest.raises(DmaAlignmentError, match="16-byte aligned"):
+        p.get(b, r, 32, 0, src_off=8)
+    with pytest.raises(DmaAlignmentError, match="naturally aligned"):
+        p.get(b, r, 4, 0, buf_off=2, src_off=2)
+    with pytest.raises(DmaAlignmentError, match="low 4 address bits"):
+        p.get(b, r, 4, 0, buf_off=4, src_off=8)
+    with pytest.raises(DmaTagError, match="tag 32 outside 0..31"):
+        p.get(b, r, 128, 32)
+    with pytest.raises(DmaRangeError, match="outside main-memory region 'r'"):
+        p.get(b, r, 128, 0, src_off=(1 << 20) - 64)
+    with pytest.raises(DmaRangeError, match="outside local-store buffer 'inbuf'"):
+        p.get(b, r, 128, 0, buf_off=32768 - 64)
+
+
+def test_small_transfers_follow_the_natural_alignment_rule(g):
+    r = g.region("r", nbytes=4096)
+    p = g.plan("t")
+    b = p.ls.alloc("b", 256)
+    for size in (1, 2, 4, 8):
+        p.get(b, r, size, 0, buf_off=16 + size, src_off=32 + size)
+    assert p.stats.commands == 4
+
+
+def test_local_store_overflow_names_the_buffer_and_shortfall(cell):
+    ls = LocalStore(cell, "big")
+    ls.alloc("a", 128 << 10)
+    with pytest.raises(LocalStoreOverflow) as e:
+        ls.alloc("b", 100 << 10)
+    msg = str(e.value)
+    assert "task 'big'" in msg and "'b'" in msg and "262144" in msg and "32768 B reserved" in msg
+    assert "short by" in msg
+
+
+def test_lists_check_length_and_each_element(g, cell):
+    r = g.region("r", nbytes=1 << 20)
+    p = g.plan("l")
+    b = p.ls.alloc("rows", 64 << 10)
+    lst = p.ls.alloc("list", 8 * 2049, align=8)
+    with pytest.raises(DmaListError, match="list of 2049 elements; the MFC takes 1..2048"):
+        p.getl(b, lst, [(r, 0, 16)] * 2049, 0)
+    with pytest.raises(DmaAlignmentError, match="element 1"):
+        p.getl(b, lst, [(r, 0, 128), (r, 136, 128)], 0)
+    p.getl(b, lst, [(r, 0, 128), (r, 4096, 256)], 0)
+    assert p.steps[-1].elements == ((r.ea, 128), (r.ea + 4096, 256))
+
+
+def test_hazards_are_refused(g):
+    """Computing on a buffer whose get has not been waited on, or refilling a buffer mid-put, is refused."""
+    r = g.region("r", nbytes=4096)
+    p = g.plan("h")
+    b = p.ls.alloc("b", 1024)
+    p.get(b, r, 1024, 3)
+    with pytest.raises(PlanError, match="wait on tag 3 first"):
+        p.compute(0, b, b, 1024)
+    p.wait(3)
+    p.compute(0, b, b, 1024)
+    p.put(b, r, 1024, 4)
+    with pytest.raises(PlanError, match="still in flight"):
+        p.get(b, r, 1024, 5)
+    with pytest.raises(PlanError, match="still in flight on tags"):
+        p.finish()
+
+
+def test_plans_need_a_cell_machine(pc):
+    with pytest.raises(PlanError, match="Build the graph for cell-be"):
+        DmaPlan(pc, "x")
+
+
+def test_stream_plan_double_buffers(g):
+    """A streaming plan overlaps the get of chunk i+1 with the compute of chunk i."""
+    src, dst = g.region("a", nbytes=64 << 10), g.region("b", nbytes=64 << 10)
+    p = stream_plan(g.plan("s"), src, dst, 16384, fn=0)
+    ops = [s.op for s in p.steps]
+    first_compute = ops.index(Op.COMPUTE)
+    assert ops[:first_compute].count(Op.GET) == 2
+    assert p.stats.bytes_in == p.stats.bytes_out == 64 << 10
+    assert len(p.ls.buffers) == 2
+
+
+def _legal(size, ls, ea):
+    if size in (1, 2, 4, 8):
+        return ls % size == 0 and ea % size == 0 and (ls & 15) == (ea & 15)
+    return 16 <= size <= 16384 and size % 16 == 0 and ls % 16 == 0 and ea % 16 == 0
+
+
+@settings(max_examples=400, deadline=None)
+@given(size=st.one_of(st.sampled_from([1, 2, 4, 8, 16, 128, 16384, 16400]), st.integers(0, 20000)),
+       ls=st.integers(0, 1 << 17), ea=st.integers(0, 1 << 24))
+def test_transfer_rule_matches_the_mfc_definition(cell, size, ls, ea):
+    """Property: check_transfer accepts exactly the transfers the MFC rules allow."""
+    try:
+        check_transfer("t", size, ls, ea, cell)
+        ok = True
+    except (DmaSizeError, DmaAlignmentError):
+        ok = False
+    assert ok == _legal(size, ls, ea)
+
+
+@settings(max_examples=200, deadline=None)
+@given(sizes=st.lists(st.integers(1, 96 << 10), min_size=1, max_size=8))
+def test_local_store_budget_property(cell, sizes):
+    """Property: buffers are placed 128-aligned, never overlap, and overflow exactly when they cannot fit."""
+    ls = LocalStore(cell, "p")
+    top = cell.spe.reserved_bytes
+    placed = []
+    for i, s in enumerate(sizes):
+        base = -(-top // 128) * 128
+        if base + s > cell.spe.local_store_bytes:
+            with pytest.raises(LocalStoreOverflow):
+                ls.alloc(f"b{i}", s)
+            break
+        b = ls.alloc(f"b{i}", s)
+        assert b.offset == base and b.offset % 128 == 0
+        placed.append(b)
+        top = base + s
+    for a, b in zip(placed, placed[1:]):
+        assert a.offset + a.size <= b.offset
+    assert ls.used <= cell.spe.local_store_bytes

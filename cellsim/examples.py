@@ -17,7 +17,7 @@ from .plan import PeerBuffer, stream_plan
 XOR_COST = {"spu": Cost(16, 1 / 16), "k8": Cost(16, 2 / 16), "ppu": Cost(16, 1 / 16)}
 COPY_COST = XOR_COST
 ADD_COST = XOR_COST
-FN_COPY, FN_XOR, FN_SAXPY, FN_ADDU8 = 0, 1, 2, 3
+FN_COPY, FN_XOR, FN_SAXPY, FN_ADDU8, FN_XORRED = 0, 1, 2, 3, 4
 
 
 def _data(nbytes: int, seed: int) -> np.ndarray:
@@ -110,4 +110,53 @@ def exchange_graph(machine: Machine, *, pairs: int | None = None, nbytes: int = 
     return g, expected
 
 
-BUILDERS = {"stream": stream_graph, "gather": gather_graph, "exchange": exchange_graph}
+
+
+def read_graph(machine: Machine, *, nbytes: int = 8 << 20, chunk: int = 16384, buffers: int = 2,
+               spes: int | None = None, work_items: int | None = None, seed: int = 3) -> tuple[TaskGraph, dict]:
+    """Streaming read: each SPE gets its share chunk by chunk (``buffers``-deep) and XOR-reduces it into a
+    per-work-item accumulator in its local store, then puts the accumulators (one quadword per work-item).
+
+    The expected value assumes the runtime's ``work_items`` per work-group (quadword i of a chunk is folded
+    by work-item i % work_items)."""
+    from .runtime.executor import WORK_ITEMS
+    work_items = work_items or WORK_ITEMS
+    spes = spes or machine.spe.count
+    g = TaskGraph(machine, "read")
+    x = _data(nbytes, seed)
+    src = g.region("x", x)
+    acc_bytes = 16 * work_items
+    out = g.region("acc", nbytes=acc_bytes * spes)
+    per = -(-nbytes // spes // chunk) * chunk
+    want = np.zeros((spes, work_items, 16), np.uint8)
+    for i in range(spes):
+        lo, n = i * per, min(per, nbytes - i * per)
+        if n <= 0:
+            break
+        p = g.plan(f"read{i}")
+        acc = p.ls.alloc("acc", acc_bytes)
+        bufs = [p.ls.alloc(f"in{b}", chunk) for b in range(buffers)]
+        sizes = [min(chunk, n - k) for k in range(0, n, chunk)]
+        for k in range(min(buffers - 1, len(sizes))):
+            p.get(bufs[k % buffers], src, sizes[k], k % buffers, src_off=lo + k * chunk)
+        for k, size in enumerate(sizes):
+            nxt = k + buffers - 1
+            if nxt < len(sizes):
+                p.get(bufs[nxt % buffers], src, sizes[nxt], nxt % buffers, src_off=lo + nxt * chunk)
+            p.wait(k % buffers)
+            p.compute(FN_XORRED, bufs[k % buffers], acc, size, dst_size=acc_bytes, arg=int(k == 0),
+                      name="xor-reduce")
+        p.put(acc, out, acc_bytes, 31, dst_off=i * acc_bytes)
+        p.wait(31)
+        g.spe_task(f"read{i}", "stream", p, reads=[src.slice(lo, n)], writes=[out.slice(i * acc_bytes, acc_bytes)],
+                   cost=XOR_COST)
+        q = x[lo:lo + n].reshape(-1, 16)
+        for k in range(0, len(sizes)):
+            blk = q[k * chunk // 16:(k * chunk + sizes[k]) // 16]
+            idx = np.arange(len(blk)) % work_items
+            for wi in range(min(work_items, len(blk))):
+                want[i, wi] ^= np.bitwise_xor.reduce(blk[idx == wi], axis=0)
+    return g, {out: want.reshape(-1)}
+
+
+BUILDERS = {"stream": stream_graph, "read": read_graph, "gather": gather_graph, "exchange": exchange_graph}

@@ -175,7 +175,7 @@ class Machine:
                        mfc_queue_depth=self.mfc.queue_depth, tag_groups=self.mfc.tag_groups,
                        clock_hz=self.clock.core_hz)
         else:
-            out.update(cores=self.units, clock_hz=self.clock.core_hz)
+            out.update(core_count=self.units, clock_hz=self.clock.core_hz)
         return out
 
     def derived(self) -> dict:

@@ -286,13 +286,16 @@ class DmaPlan:
             self.wait(*tags)
 
     def compute(self, fn: int, src: Buffer, dst: Buffer, size: int, *, units: float | None = None,
-                arg: int = 0, src_off: int = 0, dst_off: int = 0, name: str = "") -> None:
-        """Run kernel function ``fn`` over ``size`` bytes of ``src`` into ``dst`` (may be the same buffer)."""
+                arg: int = 0, src_off: int = 0, dst_off: int = 0, dst_size: int | None = None,
+                name: str = "") -> None:
+        """Run kernel function ``fn`` over ``size`` bytes of ``src`` into ``dst_size`` (default ``size``)
+        bytes of ``dst`` (may be the same buffer)."""
         what = name or f"compute fn {fn}"
+        dst_size = size if dst_size is None else dst_size
         a = self._in_buffer(src, src_off, size, what)
-        b = self._in_buffer(dst, dst_off, size, what)
+        b = self._in_buffer(dst, dst_off, dst_size, what)
         self._hazard(a, a + size, Op.COMPUTE, what)
-        self._hazard(b, b + size, Op.GET, what)
+        self._hazard(b, b + dst_size, Op.GET, what)
         self.steps.append(Step(Op.COMPUTE, ls=a, ea=b, size=size, fn=fn,
                                units=float(size if units is None else units), arg=arg, name=what))
 

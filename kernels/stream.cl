@@ -3,6 +3,8 @@
  *   fn 1 XOR    dst = src ^ key            (uchar16; key = params[0..15])
  *   fn 2 SAXPY  dst = a * src + b          (float4; a, b = params as float[0], float[1])
  *   fn 3 ADDU8  dst = sat(src + arg)       (uchar16, saturating)
+ *   fn 4 XORRED dst[lid] ^= XOR of src quadwords lid, lid + lsz, ... (arg = 1 starts from zero) (uchar16 streaming-read reduction; dst
+ *               holds one 16-byte accumulator per work-item)
  */
 #include "spe.h"
 
@@ -23,6 +25,10 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
     } else if (fn == 3) {
         const uchar16 k = (uchar16)((uchar)arg);
         for (int i = lid; i < nq; i += lsz) d16[i] = add_sat(s16[i], k);
+    } else if (fn == 4) {
+        uchar16 acc = arg ? (uchar16)(0) : d16[lid];   /* arg = 1: first chunk, start from zero */
+        for (int i = lid; i < nq; i += lsz) acc ^= s16[i];
+        d16[lid] = acc;
     }
     barrier(CLK_LOCAL_MEM_FENCE);
 }

@@ -17,7 +17,7 @@ from ..graph import Region, Task, TaskGraph, aligned_empty
 from ..plan import Op
 from .ocl import OclDevice, get_device
 
-WORK_ITEMS = 64  # work-items per work-group (per SPE); the copies and compute loops stride by this
+WORK_ITEMS = 16  # work-items per work-group (per SPE); 16 measured fastest on PoCL here (perf/run.py)
 
 
 def encode_plan(task: Task, list_base: int) -> tuple[np.ndarray, list[tuple[int, int]]]:

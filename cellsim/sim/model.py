@@ -447,15 +447,21 @@ class CellModel(PlanMachine):
         fixed, candidates, lat = route
         ready = t + lat
         wire = (((ea & 15) + size + 15) >> 4) << 4
-        packets = ((ea % self.packet) + size + self.packet - 1) // self.packet
+        packet = self.packet
+        packets = ((ea % packet) + size + packet - 1) // packet
         base = ready
         for link in fixed:
             if link.free > base:
                 base = link.free
         best = None
+        best_s = 0.0
         for cand in candidates:
             lanes = cand[0]
-            s = min(lanes.free)
+            lf = lanes.free
+            s = lf[0] if lf[0] < lf[-1] else lf[-1]
+            for x in lf:
+                if x < s:
+                    s = x
             if lanes.start_free > s:
                 s = lanes.start_free
             if s < base:
@@ -466,19 +472,26 @@ class CellModel(PlanMachine):
             if best is None or s < best_s:
                 best, best_s = cand, s
         start = best_s
-        lanes, segs, hops, path = best
+        lanes, _segs, hops, path = best
         dur = 0.0
-        for link in path:  # fixed links, then ring segments: inlined Link.hold
+        record = self.trace_on
+        for link in path:  # fixed links, then ring segments: Link.hold inlined (hot path)
             d = wire / link.bw
             link.free = start + d
             link.bytes += wire
             link.busy += d
             if d > dur:
                 dur = d
-            if link.intervals is not None:
+            if record:
                 link.intervals.append((start, start + d, wire))
         end = start + dur
-        lanes.hold(start, end, packets)
+        lf = lanes.free  # Lanes.hold inlined: the earliest-free lane carries it
+        i = lf.index(min(lf))
+        lf[i] = end
+        lanes.start_free = start + packets * lanes.interval
+        lanes.packets += packets
+        if record:
+            lanes.intervals.append((start, end, i))
         return end + hops * self.hop_ns
 
 

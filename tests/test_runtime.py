@@ -1,0 +1,93 @@
+import numpy as np
+import pytest
+
+from cellsim.examples import exchange_graph, gather_graph, stream_graph
+from cellsim.graph import Cost, TaskGraph
+from cellsim.plan import PeerBuffer
+from cellsim.runtime import run_functional
+
+
+def _exact(res, expected):
+    return all(np.array_equal(res.read(r), w.reshape(-1).view(np.uint8)) for r, w in expected.items())
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(buffers=3, chunk=4096), dict(spes=3, nbytes=(1 << 20) + 4096),
+                                dict(chunk=128, nbytes=64 << 10, spes=1)])
+def test_streaming_transform_equals_numpy(cell, device, kw):
+    """Streaming XOR through the local stores equals numpy exactly, for any chunking and SPE count."""
+    kw.setdefault("nbytes", 2 << 20)
+    g, want = stream_graph(cell, **kw)
+    res = run_functional(g, device)
+    assert _exact(res, want)
+    assert res.launches == 1
+
+
+def test_gather_by_dma_list_equals_numpy(cell, device):
+    """Rows gathered by DMA lists (then incremented) equal numpy fancy indexing."""
+    g, want = gather_graph(cell, rows=2048, per_task=256)
+    assert len(g) == 8
+    assert _exact(run_functional(g, device), want)
+
+
+def test_spe_to_spe_exchange_equals_numpy(cell, device):
+    """A consumer SPE reading its producer's local store over the EIB gets the producer's result."""
+    g, want = exchange_graph(cell, pairs=4, nbytes=32 << 10)
+    res = run_functional(g, device)
+    assert _exact(res, want)
+    assert res.launches == 2  # producers together, then consumers
+
+
+def test_saxpy_float4(cell, device):
+    """The float4 kernel path: y = a*x + b computed in the local store."""
+    g = TaskGraph(cell, "saxpy")
+    x = np.random.default_rng(5).standard_normal(1 << 16).astype(np.float32)
+    src, dst = g.region("x", x), g.region("y", nbytes=x.nbytes)
+    from cellsim.plan import stream_plan
+    p = stream_plan(g.plan("s"), src, dst, 8192, fn=2)
+    g.spe_task("s", "stream", p, reads=[src], writes=[dst], cost={"spu": Cost()},
+               params=np.array([2.5, -1.0], np.float32))
+    y = run_functional(g, device).read(dst, np.float32)
+    np.testing.assert_allclose(y, np.float32(2.5) * x - 1, rtol=1e-6, atol=1e-6)
+
+
+def test_hotspot_puts_into_one_local_store(cell, device):
+    """Several SPEs put into SPE0's local store; SPE0 then imports and writes it out."""
+    g = TaskGraph(cell, "hot")
+    target = g.local_store("sink").alloc("inbox", 7 * 1024)
+    ins = []
+    for s in range(1, 8):
+        data = np.full(1024, s, np.uint8)
+        r = g.region(f"in{s}", data)
+        ins.append(data)
+        p = g.plan(f"w{s}")
+        b = p.ls.alloc("b", 1024)
+        p.get(b, r, 1024, 0)
+        p.wait(0)
+        p.put(b, PeerBuffer(0, target), 1024, 1, dst_off=(s - 1) * 1024)
+        p.wait(1)
+        g.spe_task(f"w{s}", "stream", p, reads=[r], cost={"spu": Cost()}, spe=s)
+    out = g.region("out", nbytes=7 * 1024)
+    p = g.plan("sink")
+    inbox = p.ls.alloc("inbox", 7 * 1024)
+    assert inbox.offset == target.offset
+    p.import_(inbox)
+    p.put(inbox, out, 7 * 1024, 0)
+    p.wait(0)
+    g.spe_task("sink", "stream", p, writes=[out], cost={"spu": Cost()}, spe=0,
+               after=[f"w{s}" for s in range(1, 8)])
+    assert np.array_equal(run_functional(g, device).read(out), np.concatenate(ins))
+
+
+def test_ppe_step_reads_and_writes_memory(cell, device):
+    """PPE steps run on the host between SPE tasks and see their results."""
+    g, want = stream_graph(cell, nbytes=64 << 10, spes=2)
+    (y,) = want
+    total = g.region("sum", nbytes=16)
+
+    def reduce(mem):
+        mem.write(total, np.array([mem.read(y).astype(np.uint64).sum(), 0], np.uint64))
+
+    g.ppe_step("reduce", reduce, reads=[y], writes=[total], cost={"ppu": Cost(100, 0)})
+    res = run_functional(g, device)
+    assert res.read(total, np.uint64)[0] == want[y].astype(np.uint64).sum()
+    assert g["reduce"].deps == (0, 1)

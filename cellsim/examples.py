@@ -61,18 +61,12 @@ def gather_graph(machine: Machine, *, rows: int = 4096, row_bytes: int = 128, pe
         p.getl(buf, lst, [(src, int(r) * row_bytes, row_bytes) for r in sel], tag=0)
         p.wait(0)
         p.compute(FN_ADDU8, buf, buf, buf.size, arg=1)
-        _put_chunks(p, buf, dst, start * row_bytes, tag=1)
+        p.put_span(buf, dst, buf.size, 1, dst_off=start * row_bytes)
         p.wait(1)
         g.spe_task(f"gather{k}", "stream", p, reads=[src], writes=[dst.slice(start * row_bytes, buf.size)],
                    cost=ADD_COST)
     want = np.minimum(table[idx].astype(np.int16) + 1, 255).astype(np.uint8)
     return g, {dst: want.reshape(-1)}
-
-
-def _put_chunks(p, buf, dst, dst_off: int, tag: int) -> None:
-    mx = p.machine.mfc.max_transfer_bytes
-    for off in range(0, buf.size, mx):
-        p.put(buf, dst, min(mx, buf.size - off), tag, buf_off=off, dst_off=dst_off + off)
 
 
 def exchange_graph(machine: Machine, *, pairs: int | None = None, nbytes: int = 64 << 10,
@@ -83,26 +77,23 @@ def exchange_graph(machine: Machine, *, pairs: int | None = None, nbytes: int = 
     g = TaskGraph(machine, "exchange")
     key = np.full(16, 0x5A, np.uint8)
     expected = {}
-    mx = machine.mfc.max_transfer_bytes
     for i in range(pairs):
         x = _data(nbytes, seed + i)
         src, dst = g.region(f"in{i}", x), g.region(f"out{i}", nbytes=nbytes)
         prod, cons = 2 * i, 2 * i + 1
         p = g.plan(f"produce{i}")
         block = p.ls.alloc("block", nbytes)
-        for off in range(0, nbytes, mx):
-            p.get(block, src, min(mx, nbytes - off), 0, buf_off=off, src_off=off)
+        p.get_span(block, src, nbytes, 0)
         p.wait(0)
         p.compute(FN_XOR, block, block, nbytes)
         p.export(block)
         g.spe_task(f"produce{i}", "stream", p, reads=[src], cost=XOR_COST, spe=prod, params=key)
         c = g.plan(f"consume{i}")
         mine = c.ls.alloc("block", nbytes)
-        for off in range(0, nbytes, mx):
-            c.get(mine, PeerBuffer(prod, block), min(mx, nbytes - off), 0, buf_off=off, src_off=off)
+        c.get_span(mine, PeerBuffer(prod, block), nbytes, 0)
         c.wait(0)
         c.compute(FN_ADDU8, mine, mine, nbytes, arg=1)
-        _put_chunks(c, mine, dst, 0, tag=1)
+        c.put_span(mine, dst, nbytes, 1)
         c.wait(1)
         g.spe_task(f"consume{i}", "stream", c, writes=[dst], cost=ADD_COST, spe=cons,
                    after=[f"produce{i}"])
@@ -138,11 +129,11 @@ def read_graph(machine: Machine, *, nbytes: int = 8 << 20, chunk: int = 16384, b
         bufs = [p.ls.alloc(f"in{b}", chunk) for b in range(buffers)]
         sizes = [min(chunk, n - k) for k in range(0, n, chunk)]
         for k in range(min(buffers - 1, len(sizes))):
-            p.get(bufs[k % buffers], src, sizes[k], k % buffers, src_off=lo + k * chunk)
+            p.get_span(bufs[k % buffers], src, sizes[k], k % buffers, src_off=lo + k * chunk)
         for k, size in enumerate(sizes):
             nxt = k + buffers - 1
             if nxt < len(sizes):
-                p.get(bufs[nxt % buffers], src, sizes[nxt], nxt % buffers, src_off=lo + nxt * chunk)
+                p.get_span(bufs[nxt % buffers], src, sizes[nxt], nxt % buffers, src_off=lo + nxt * chunk)
             p.wait(k % buffers)
             p.compute(FN_XORRED, bufs[k % buffers], acc, size, dst_size=acc_bytes, arg=int(k == 0),
                       name="xor-reduce")

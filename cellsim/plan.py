@@ -216,6 +216,20 @@ class DmaPlan:
         """This local store -> main memory (or a peer SPE's local store)."""
         self._dma(Op.PUT, buf, dst, size, tag, buf_off, dst_off)
 
+    def get_span(self, buf: Buffer, src: "Region | PeerBuffer", size: int, tag: int, *,
+                 buf_off: int = 0, src_off: int = 0) -> None:
+        """A get of any size, issued as consecutive MFC-sized commands on one tag."""
+        mx = self.machine.mfc.max_transfer_bytes
+        for off in range(0, size, mx):
+            self.get(buf, src, min(mx, size - off), tag, buf_off=buf_off + off, src_off=src_off + off)
+
+    def put_span(self, buf: Buffer, dst: "Region | PeerBuffer", size: int, tag: int, *,
+                 buf_off: int = 0, dst_off: int = 0) -> None:
+        """A put of any size, issued as consecutive MFC-sized commands on one tag."""
+        mx = self.machine.mfc.max_transfer_bytes
+        for off in range(0, size, mx):
+            self.put(buf, dst, min(mx, size - off), tag, buf_off=buf_off + off, dst_off=dst_off + off)
+
     def _dma(self, op: Op, buf: Buffer, far, size: int, tag: int, buf_off: int, far_off: int) -> None:
         name = f"{op.name.lower()} {buf.name!r}"
         self._tag(tag, name)

@@ -28,14 +28,19 @@
 #define OP_IMPORT 7
 #define OP_EXPORT 8
 
-/* One transfer, by 16-byte quadwords when both ends and the size allow it (the MFC's common case). */
+/* One transfer. The copy stands for the MFC, not for SPU code, so it may use the host's widest vectors:
+ * 64-byte elements when both ends and the size allow it, else 16-byte quadwords, else bytes. */
 inline event_t spe_copy_in(__local uchar *ls, __global const uchar *src, int n, event_t ev) {
+    if (((n | (int)((size_t)src & 63) | (int)((size_t)ls & 63)) & 63) == 0)
+        return async_work_group_copy((__local ulong8 *)ls, (__global const ulong8 *)src, n >> 6, ev);
     if (((n | (int)((size_t)src & 15) | (int)((size_t)ls & 15)) & 15) == 0)
         return async_work_group_copy((__local uchar16 *)ls, (__global const uchar16 *)src, n >> 4, ev);
     return async_work_group_copy(ls, src, n, ev);
 }
 
 inline event_t spe_copy_out(__global uchar *dst, __local const uchar *ls, int n, event_t ev) {
+    if (((n | (int)((size_t)dst & 63) | (int)((size_t)ls & 63)) & 63) == 0)
+        return async_work_group_copy((__global ulong8 *)dst, (__local const ulong8 *)ls, n >> 6, ev);
     if (((n | (int)((size_t)dst & 15) | (int)((size_t)ls & 15)) & 15) == 0)
         return async_work_group_copy((__global uchar16 *)dst, (__local const uchar16 *)ls, n >> 4, ev);
     return async_work_group_copy(dst, ls, n, ev);

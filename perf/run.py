@@ -5,9 +5,11 @@ Each figure is printed with its ratio to a baseline measured in the same run:
 1. simulator throughput: simulated MFC commands per second of host time, for a streaming graph on 8 SPEs
    and for the DMA benchmark suite; baseline: a bare heapq event loop doing one push and one pop per
    command (the floor any Python event simulator pays), and the issue's target of 200,000 commands/s;
-2. functional streaming through local stores on PoCL (bytes read per second, XOR through 8 work-groups,
-   double-buffered 16 KB DMA); baseline: this machine's streaming-read bandwidth measured now, with numpy
-   (one thread) and with an OpenCL read kernel (all cores), the larger taken as the roof.
+2. functional streaming through local stores on PoCL: a streaming read (8 SPE work-groups get 32 KB chunks, two 16 KB commands each,
+   double-buffered into their local stores and XOR-reduce them) in bytes read per second, and a streaming
+   transform (XOR in, put out) in bytes read per second; baseline: this machine's streaming-read bandwidth
+   measured now, with numpy (one thread) and with an OpenCL read kernel (all cores), the larger taken as
+   the roof.
 """
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cellsim.examples import stream_graph  # noqa: E402
+from cellsim.examples import read_graph, stream_graph  # noqa: E402
 from cellsim.machine import load_machine  # noqa: E402
 from cellsim.runtime import get_device, run_functional  # noqa: E402
 from cellsim.sim import simulate  # noqa: E402
@@ -91,8 +93,8 @@ def read_roof(dev, nbytes: int) -> dict:
     return {"numpy_gbps": nbytes / dt_np / 1e9, "opencl_gbps": nbytes / dt_cl / 1e9}
 
 
-def functional_stream(cell, dev, nbytes: int) -> dict:
-    g, want = stream_graph(cell, nbytes=nbytes, chunk=16384)
+def functional_stream(cell, dev, nbytes: int, build=stream_graph, chunk: int = 16384) -> dict:
+    g, want = build(cell, nbytes=nbytes, chunk=chunk)
     res = run_functional(g, dev)
     (dst, expected), = want.items()
     assert np.array_equal(res.read(dst), expected), "functional stream result differs from numpy"
@@ -118,15 +120,20 @@ def main() -> int:
           f"{s['bench_cmds_per_s']:,.0f} commands/s = {s['bench_cmds_per_s'] / TARGET_CMDS:.2f}x target")
     nbytes = args.mbytes << 20
     roof = read_roof(dev, nbytes)
-    f = functional_stream(cell, dev, nbytes)
+    f = functional_stream(cell, dev, nbytes, read_graph, chunk=32768)
+    x = functional_stream(cell, dev, nbytes, stream_graph)
     top = max(roof["numpy_gbps"], roof["opencl_gbps"])
     print(f"streaming-read roof (this machine, now): numpy {roof['numpy_gbps']:.2f} GB/s, "
           f"OpenCL {roof['opencl_gbps']:.2f} GB/s")
-    print(f"functional streaming through local stores: kernel {f['kernel_gbps']:.2f} GB/s read "
-          f"= {f['kernel_gbps'] / top:.2f}x the roof (target >= 0.5x); end to end with upload/download "
-          f"{f['end_to_end_gbps']:.2f} GB/s")
+    print(f"functional streaming read through local stores: {f['kernel_gbps']:.2f} GB/s "
+          f"= {f['kernel_gbps'] / top:.2f}x the roof (target >= 0.5x)")
+    print(f"functional streaming transform (read + write): {x['kernel_gbps']:.2f} GB/s read "
+          f"= {x['kernel_gbps'] / top:.2f}x the read roof (it also writes as many bytes)")
+    print(f"end to end incl. building the arena, upload and download: read {f['end_to_end_gbps']:.2f} GB/s, "
+          f"transform {x['end_to_end_gbps']:.2f} GB/s")
     if args.json:
-        Path(args.json).write_text(json.dumps({"sim": s, "roof": roof, "functional": f}, indent=2))
+        Path(args.json).write_text(json.dumps({"sim": s, "roof": roof, "functional_read": f,
+                                               "functional_transform": x}, indent=2))
     return 0
 
 

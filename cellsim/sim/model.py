@@ -155,12 +155,16 @@ class PlanMachine:
                 heapq.heappush(self.ready, t.index)
         self.engine.at(0.0, self._schedule)
         end = self.engine.run()
+        self._settle()
         if self.done != n:
             stuck = [graph.tasks[i].name for i in range(n) if self.records[i] is None][:5]
             raise RuntimeError(f"simulation of {graph.name!r} ended with {n - self.done} tasks unfinished: {stuck}")
         return SimResult(self.m, end, self.records, [w.stats for w in self.workers], self.links, self.lanes,
                          self.ppe_busy, self.commands, self.bytes_moved, self.engine.events,
                          self._trace_data() if self.trace_on else {}, len(self.ppe_free))
+
+    def _settle(self) -> None:
+        """Fold per-path byte counts into the links (subclasses that account per path)."""
 
     def _ppe_thread(self, t: float, dur: float, name: str) -> float:
         """Run ``dur`` ns of PPE work on the earliest-free PPE thread from ``t``; return its end."""
@@ -391,10 +395,18 @@ class CellModel(PlanMachine):
                       *[s for ring in self.segs for s in ring]]
         self.packet = m.eib.packet_bytes
         self._paths: dict[tuple[int, int], list] = {}
-        self._routes: dict[tuple[int, int, int], tuple] = {}
+        self._routes: dict[int, tuple] = {}
+        self.path_links: list[tuple] = []
+        self.path_bytes: list[int] = []
 
     def dispatch_ns(self) -> float:
         return self._dispatch
+
+    def _settle(self) -> None:
+        for links, nbytes in zip(self.path_links, self.path_bytes):
+            for link in links:
+                link.bytes += nbytes
+        self.path_bytes = [0] * len(self.path_bytes)
 
     def complete_ns(self) -> float:
         return self._complete
@@ -435,12 +447,19 @@ class CellModel(PlanMachine):
             src, dst = me, self.stop["MIC"]
             fixed = (self.spe_out[w], self.mic_in, self.xdr)
             lat = self.cmd_latency_ns
-        cands = [(lanes, segs, hops, (*fixed, *segs)) for lanes, segs, hops in self._candidates(src, dst)]
+        cands = []
+        for lanes, segs, hops in self._candidates(src, dst):
+            path = (*fixed, *segs)
+            bws = {l.bw for l in path}
+            self.path_links.append(path)
+            self.path_bytes.append(0)
+            cands.append((lanes, segs, hops, path, 1.0 / bws.pop() if len(bws) == 1 else 0.0,
+                          len(self.path_links) - 1))
         return fixed, cands, lat
 
     def transfer(self, t: float, w: int, op: int, ea: int, size: int, peer: int) -> float:
         """Reserve the path of one transfer issued (ready to move) at ``t``; return its completion time."""
-        key = (w, op, peer)
+        key = ((w << 8) + peer + 1) * 4 + op
         route = self._routes.get(key)
         if route is None:
             route = self._routes[key] = self._route(w, op, peer)
@@ -457,11 +476,7 @@ class CellModel(PlanMachine):
         best_s = 0.0
         for cand in candidates:
             lanes = cand[0]
-            lf = lanes.free
-            s = lf[0] if lf[0] < lf[-1] else lf[-1]
-            for x in lf:
-                if x < s:
-                    s = x
+            s = min(lanes.free)
             if lanes.start_free > s:
                 s = lanes.start_free
             if s < base:
@@ -472,25 +487,35 @@ class CellModel(PlanMachine):
             if best is None or s < best_s:
                 best, best_s = cand, s
         start = best_s
-        lanes, _segs, hops, path = best
-        dur = 0.0
-        record = self.trace_on
-        for link in path:  # fixed links, then ring segments: Link.hold inlined (hot path)
-            d = wire / link.bw
-            link.free = start + d
-            link.bytes += wire
-            link.busy += d
-            if d > dur:
-                dur = d
-            if record:
+        lanes, _segs, hops, path, inv_bw, pid = best
+        self.path_bytes[pid] += wire   # per-link bytes are summed from the paths at the end of the run
+        if self.trace_on:
+            dur = 0.0
+            for link in path:
+                d = wire / link.bw
+                link.free = start + d
                 link.intervals.append((start, start + d, wire))
+                if d > dur:
+                    dur = d
+        elif inv_bw:                   # every link on the path has the same bandwidth (the Cell's case)
+            dur = wire * inv_bw
+            end = start + dur
+            for link in path:
+                link.free = end
+        else:
+            dur = 0.0
+            for link in path:
+                d = wire / link.bw
+                link.free = start + d
+                if d > dur:
+                    dur = d
         end = start + dur
         lf = lanes.free  # Lanes.hold inlined: the earliest-free lane carries it
         i = lf.index(min(lf))
         lf[i] = end
         lanes.start_free = start + packets * lanes.interval
         lanes.packets += packets
-        if record:
+        if self.trace_on:
             lanes.intervals.append((start, end, i))
         return end + hops * self.hop_ns
 

@@ -9,20 +9,23 @@ from __future__ import annotations
 
 
 class Link:
-    __slots__ = ("name", "kind", "bw", "free", "bytes", "busy", "intervals")
+    __slots__ = ("name", "kind", "bw", "free", "bytes", "intervals")
 
     def __init__(self, name: str, kind: str, bytes_per_ns: float, record: bool = False):
         self.name, self.kind, self.bw = name, kind, bytes_per_ns
         self.free = 0.0
         self.bytes = 0
-        self.busy = 0.0
         self.intervals: list | None = [] if record else None
+
+    @property
+    def busy(self) -> float:
+        """Nanoseconds this link was held: exclusive, so exactly its bytes over its bandwidth."""
+        return self.bytes / self.bw
 
     def hold(self, start: float, nbytes: int) -> float:
         dur = nbytes / self.bw
         self.free = start + dur
         self.bytes += nbytes
-        self.busy += dur
         if self.intervals is not None:
             self.intervals.append((start, start + dur, nbytes))
         return dur

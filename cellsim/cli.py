@@ -121,7 +121,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_info, default_machine=["cell-be"])
 
     s = sub.add_parser("run", help="run a task graph for real on PoCL and time it on the machine models")
-    s.add_argument("app", choices=["stream", "gather", "exchange"])
+    s.add_argument("app", choices=["stream", "read", "gather", "exchange"],
+                   help="stream: XOR transform; read: streaming-read reduction; gather: DMA-list gather; "
+                        "exchange: SPE-to-SPE through local stores")
     s.add_argument("--machine", **mach)
     s.add_argument("--compare", action="append", metavar="NAME|FILE", help=f"also time on (default {PC})")
     s.add_argument("--size", type=int, help="stream: bytes to stream")
@@ -156,6 +158,9 @@ def main(argv: list[str] | None = None) -> int:
     except CellsimError as e:
         print(f"cellsim: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `cellsim ... | head`
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

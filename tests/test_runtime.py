@@ -91,3 +91,10 @@ def test_ppe_step_reads_and_writes_memory(cell, device):
     res = run_functional(g, device)
     assert res.read(total, np.uint64)[0] == want[y].astype(np.uint64).sum()
     assert g["reduce"].deps == (0, 1)
+
+
+def test_streaming_read_reduction_equals_numpy(cell, device):
+    """Gets of 32 KB (two commands per chunk) XOR-reduced in the local store equal numpy."""
+    from cellsim.examples import read_graph
+    g, want = read_graph(cell, nbytes=(3 << 20) + 32768, chunk=32768)
+    assert _exact(run_functional(g, device), want)

@@ -50,7 +50,7 @@ class OclDevice:
     @property
     def description(self) -> str:
         d = self.device
-        return f"{d.platform.name} {d.platform.version.split()[-1] if d.platform.version else ''}: {d.name.strip()}, {d.max_compute_units} compute units"
+        return f"{d.platform.name} {d.driver_version}: {d.name.strip()}, {d.max_compute_units} compute units"
 
     @property
     def local_mem_bytes(self) -> int:

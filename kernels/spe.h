@@ -12,7 +12,9 @@
  *
  * Record layout (keep in sync with cellsim/runtime/executor.py):
  *   s0 op, s1 tag (WAIT: tag mask), s2 ls, s3 ea, s4 size, s5 peer / list index / fn, s6 list length / arg,
- *   s7 unused.
+ *   s7 unused. Local-store offsets (s2, and s3 of COMPUTE) are relative to the task's data area (the local
+ *   store above its reserved code/stack), which is all the __local buffer holds; image offsets (s3 of a peer
+ *   transfer, IMPORT, EXPORT) are absolute local-store addresses.
  * Local-store images (lsimg, one slot of ls_bytes per SPE) stand for the memory-mapped LS alias: a peer's
  * get reads the peer's image; EXPORT/IMPORT publish and reload it. They cost nothing in the timed model.
  */
@@ -46,7 +48,24 @@ inline event_t spe_copy_out(__global uchar *dst, __local const uchar *ls, int n,
     return async_work_group_copy(dst, ls, n, ev);
 }
 
-#define SPE_KERNEL(NAME)                                                                              \
+/* NAME_cost: the compute function alone, for instruction counting (cellsim calibrate). The local store is
+ * filled from `in` and written back to `out` in both runs; only `run` = 1 calls spe_compute, so the
+ * difference of two counted launches is the compute function's own instruction stream. Launched with one
+ * work-item, that stream is what one SPU executes. */
+#define SPE_COST_HARNESS(NAME)                                                                           \
+__kernel void NAME##_cost(__global const uchar *in, __global uchar *out, __local uchar *ls,              \
+                          const int ls_bytes, const int fn, const int src_off, const int dst_off,        \
+                          const int nbytes, const int arg, __global const uchar *params, const int run) { \
+    for (int i = get_local_id(0); i < ls_bytes; i += get_local_size(0)) ls[i] = in[i];                   \
+    barrier(CLK_LOCAL_MEM_FENCE);                                                                        \
+    if (run) spe_compute(fn, ls + src_off, ls + dst_off, nbytes, arg, params);                           \
+    barrier(CLK_LOCAL_MEM_FENCE);                                                                        \
+    for (int i = get_local_id(0); i < ls_bytes; i += get_local_size(0)) out[i] = ls[i];                  \
+}
+
+#define SPE_KERNEL(NAME) SPE_COST_HARNESS(NAME) SPE_PROGRAM(NAME)
+
+#define SPE_PROGRAM(NAME)                                                                                \
 __kernel void NAME(__global const int8 *ops, __global const int4 *groups, __global const int2 *lists,   \
                    __global uchar *mem, __global uchar *lsimg, __local uchar *ls,                        \
                    __global const uchar *params, const int ls_bytes) {                                   \
@@ -86,10 +105,10 @@ __kernel void NAME(__global const int8 *ops, __global const int4 *groups, __glob
         } else if (o.s0 == OP_COMPUTE) {                                                                 \
             spe_compute(o.s5, ls + o.s2, ls + o.s3, o.s4, o.s6, prm);                                    \
         } else if (o.s0 == OP_EXPORT) {                                                                  \
-            event_t e = spe_copy_out(self_img + o.s2, ls + o.s2, o.s4, (event_t)0);                      \
+            event_t e = spe_copy_out(self_img + o.s3, ls + o.s2, o.s4, (event_t)0);                      \
             wait_group_events(1, &e);                                                                    \
         } else if (o.s0 == OP_IMPORT) {                                                                  \
-            event_t e = spe_copy_in(ls + o.s2, self_img + o.s2, o.s4, (event_t)0);                       \
+            event_t e = spe_copy_in(ls + o.s2, self_img + o.s3, o.s4, (event_t)0);                       \
             wait_group_events(1, &e);                                                                    \
         }                                                                                                \
     }                                                                                                    \

@@ -23,20 +23,21 @@ WORK_ITEMS = 16  # work-items per work-group (per SPE); 16 measured fastest on P
 def encode_plan(task: Task, list_base: int) -> tuple[np.ndarray, list[tuple[int, int]]]:
     """The int8 records of one plan (layout in ``kernels/spe.h``) and its list elements."""
     steps = task.plan.steps
+    base = task.plan.ls.reserved  # the __local buffer holds the data area only
     rec = np.zeros((len(steps), 8), np.int32)
     lists: list[tuple[int, int]] = []
     for i, s in enumerate(steps):
         if s.op in (Op.GET, Op.PUT):
-            rec[i, :6] = (s.op, s.tag, s.ls, s.ea, s.size, s.peer)
+            rec[i, :6] = (s.op, s.tag, s.ls - base, s.ea, s.size, s.peer)
         elif s.op in (Op.GETL, Op.PUTL):
-            rec[i, :7] = (s.op, s.tag, s.ls, 0, s.size, list_base + len(lists), len(s.elements))
+            rec[i, :7] = (s.op, s.tag, s.ls - base, 0, s.size, list_base + len(lists), len(s.elements))
             lists.extend(s.elements)
         elif s.op == Op.WAIT:
             rec[i, :2] = (s.op, np.uint32(s.tag).view(np.int32))
         elif s.op == Op.COMPUTE:
-            rec[i, :7] = (s.op, 0, s.ls, s.ea, s.size, s.fn, s.arg)
-        else:  # IMPORT / EXPORT
-            rec[i, :5] = (s.op, 0, s.ls, 0, s.size)
+            rec[i, :7] = (s.op, 0, s.ls - base, s.ea - base, s.size, s.fn, s.arg)
+        else:  # IMPORT / EXPORT: the image is addressed by absolute local-store offsets
+            rec[i, :5] = (s.op, 0, s.ls - base, s.ls, s.size)
     return rec, lists
 
 
@@ -161,7 +162,7 @@ def _launch(dev: OclDevice, batch: list[Task], assign: list[int], mem, lsimg, ls
     lst_arr = np.array(lists or [(0, 0)], np.int32)
     lst = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=lst_arr)
     prm = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.frombuffer(bytes(params) or bytes(16), np.uint8))
-    ls_used = max(t.plan.ls.used for t in batch)
+    ls_used = max(t.plan.ls.used - t.plan.ls.reserved for t in batch)
     ls_used = -(-ls_used // 16) * 16
     k = dev.kernel(batch[0].kernel)
     try:

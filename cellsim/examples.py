@@ -7,16 +7,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .graph import Cost, TaskGraph
+from .graph import TaskGraph
 from .machine import Machine
 from .plan import PeerBuffer, stream_plan
 
-# Declared costs (cycles per byte) until the compute-cost pathway derives them from the kernels:
-# an SPU XOR of 16 bytes is one even-pipe instruction plus a load and a store on the odd pipe, so one
-# cycle per quadword when dual-issued; a K8 core runs the 128-bit XOR as two 64-bit halves.
-XOR_COST = {"spu": Cost(16, 1 / 16), "k8": Cost(16, 2 / 16), "ppu": Cost(16, 1 / 16)}
-COPY_COST = XOR_COST
-ADD_COST = XOR_COST
+# Compute costs come from the kernels' profiles (kernels/profiles/, `cellsim calibrate`).
 FN_COPY, FN_XOR, FN_SAXPY, FN_ADDU8, FN_XORRED = 0, 1, 2, 3, 4
 
 
@@ -40,8 +35,7 @@ def stream_graph(machine: Machine, *, nbytes: int = 8 << 20, chunk: int = 16384,
             break
         p = g.plan(f"xor{i}")
         stream_plan(p, src, dst, chunk, fn=FN_XOR, buffers=buffers, src_off=lo, dst_off=lo, nbytes=n)
-        g.spe_task(f"xor{i}", "stream", p, reads=[src.slice(lo, n)], writes=[dst.slice(lo, n)],
-                   cost=XOR_COST, params=key)
+        g.spe_task(f"xor{i}", "stream", p, reads=[src.slice(lo, n)], writes=[dst.slice(lo, n)], params=key)
     return g, {dst: x ^ np.resize(key, nbytes)}
 
 
@@ -63,8 +57,7 @@ def gather_graph(machine: Machine, *, rows: int = 4096, row_bytes: int = 128, pe
         p.compute(FN_ADDU8, buf, buf, buf.size, arg=1)
         p.put_span(buf, dst, buf.size, 1, dst_off=start * row_bytes)
         p.wait(1)
-        g.spe_task(f"gather{k}", "stream", p, reads=[src], writes=[dst.slice(start * row_bytes, buf.size)],
-                   cost=ADD_COST)
+        g.spe_task(f"gather{k}", "stream", p, reads=[src], writes=[dst.slice(start * row_bytes, buf.size)])
     want = np.minimum(table[idx].astype(np.int16) + 1, 255).astype(np.uint8)
     return g, {dst: want.reshape(-1)}
 
@@ -87,7 +80,7 @@ def exchange_graph(machine: Machine, *, pairs: int | None = None, nbytes: int = 
         p.wait(0)
         p.compute(FN_XOR, block, block, nbytes)
         p.export(block)
-        g.spe_task(f"produce{i}", "stream", p, reads=[src], cost=XOR_COST, spe=prod, params=key)
+        g.spe_task(f"produce{i}", "stream", p, reads=[src], spe=prod, params=key)
         c = g.plan(f"consume{i}")
         mine = c.ls.alloc("block", nbytes)
         c.get_span(mine, PeerBuffer(prod, block), nbytes, 0)
@@ -95,7 +88,7 @@ def exchange_graph(machine: Machine, *, pairs: int | None = None, nbytes: int = 
         c.compute(FN_ADDU8, mine, mine, nbytes, arg=1)
         c.put_span(mine, dst, nbytes, 1)
         c.wait(1)
-        g.spe_task(f"consume{i}", "stream", c, writes=[dst], cost=ADD_COST, spe=cons,
+        g.spe_task(f"consume{i}", "stream", c, writes=[dst], spe=cons,
                    after=[f"produce{i}"])
         expected[dst] = np.minimum((x ^ 0x5A).astype(np.int16) + 1, 255).astype(np.uint8)
     return g, expected
@@ -139,8 +132,7 @@ def read_graph(machine: Machine, *, nbytes: int = 8 << 20, chunk: int = 16384, b
                       name="xor-reduce")
         p.put(acc, out, acc_bytes, 31, dst_off=i * acc_bytes)
         p.wait(31)
-        g.spe_task(f"read{i}", "stream", p, reads=[src.slice(lo, n)], writes=[out.slice(i * acc_bytes, acc_bytes)],
-                   cost=XOR_COST)
+        g.spe_task(f"read{i}", "stream", p, reads=[src.slice(lo, n)], writes=[out.slice(i * acc_bytes, acc_bytes)])
         q = x[lo:lo + n].reshape(-1, 16)
         for k in range(0, len(sizes)):
             blk = q[k * chunk // 16:(k * chunk + sizes[k]) // 16]

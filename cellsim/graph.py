@@ -103,7 +103,7 @@ class Task:
     plan: DmaPlan | None
     reads: tuple[Region, ...]
     writes: tuple[Region, ...]
-    cost: Mapping[str, Cost]
+    cost: Mapping[str, Cost]   # declared cycles per processor; SPE tasks default to their kernel's profile
     spe: int | None = None
     params: np.ndarray | None = None
     ppe_fn: Callable | None = None
@@ -165,8 +165,10 @@ class TaskGraph:
         return DmaPlan(self.machine, task, self.local_store(task, reserved), check_hazards=check_hazards)
 
     def spe_task(self, name: str, kernel: str, plan: DmaPlan, *, reads: Sequence[Region] = (),
-                 writes: Sequence[Region] = (), cost: Mapping[str, Cost], spe: int | None = None,
-                 params: np.ndarray | None = None, after: Sequence[str] = ()) -> Task:
+                 writes: Sequence[Region] = (), cost: Mapping[str, Cost] | None = None,
+                 spe: int | None = None, params: np.ndarray | None = None, after: Sequence[str] = ()) -> Task:
+        """An SPE task. Its compute steps cost what the kernel's profile and the machine's issue model say,
+        unless ``cost`` declares cycles for a processor (``spu``, ``ppu``, ``k8``)."""
         if plan.task != name:
             raise GraphError(f"task {name!r} was given the plan of task {plan.task!r}")
         if plan._inflight:
@@ -177,7 +179,7 @@ class TaskGraph:
         if spe is not None and not 0 <= spe < self.machine.units:
             raise GraphError(f"task {name!r}: spe={spe} outside 0..{self.machine.units - 1}")
         _check_declared(name, plan, reads, writes)
-        return self._add(Task(name, kernel, plan, tuple(reads), tuple(writes), dict(cost), spe,
+        return self._add(Task(name, kernel, plan, tuple(reads), tuple(writes), dict(cost or {}), spe,
                               params, None, tuple(after)))
 
     def ppe_step(self, name: str, fn: Callable | None, *, reads: Sequence[Region] = (),

@@ -56,11 +56,14 @@ inline event_t spe_copy_out(__global uchar *dst, __local const uchar *ls, int n,
 __kernel void NAME##_cost(__global const uchar *in, __global uchar *out, __local uchar *ls,              \
                           const int ls_bytes, const int fn, const int src_off, const int dst_off,        \
                           const int nbytes, const int arg, __global const uchar *params, const int run) { \
-    for (int i = get_local_id(0); i < ls_bytes; i += get_local_size(0)) ls[i] = in[i];                   \
+    __local uint4 *l4 = (__local uint4 *)ls;                                                             \
+    for (int i = get_local_id(0); i < ls_bytes / 16; i += get_local_size(0))                             \
+        l4[i] = ((__global const uint4 *)in)[i];                                                         \
     barrier(CLK_LOCAL_MEM_FENCE);                                                                        \
     if (run) spe_compute(fn, ls + src_off, ls + dst_off, nbytes, arg, params);                           \
     barrier(CLK_LOCAL_MEM_FENCE);                                                                        \
-    for (int i = get_local_id(0); i < ls_bytes; i += get_local_size(0)) out[i] = ls[i];                  \
+    for (int i = get_local_id(0); i < ls_bytes / 16; i += get_local_size(0))                             \
+        ((__global uint4 *)out)[i] = l4[i];                                                              \
 }
 
 #define SPE_KERNEL(NAME) SPE_COST_HARNESS(NAME) SPE_PROGRAM(NAME)

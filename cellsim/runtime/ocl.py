@@ -32,13 +32,15 @@ def kernel_source_hash(name: str) -> str:
 class OclDevice:
     """A PoCL CPU device with its context, an in-order queue and caches of built programs and kernels."""
 
-    def __init__(self):
+    def __init__(self, platform: str | None = None):
         import pyopencl as cl
         self.cl = cl
-        os.environ.setdefault("PYOPENCL_NO_CACHE", "0")
         platforms = cl.get_platforms()
-        pocl = [p for p in platforms if "Portable Computing Language" in p.name or "pocl" in p.name.lower()]
-        plat = (pocl or platforms)[0]
+        want = platform or os.environ.get("CELLSIM_OPENCL_PLATFORM") or "Portable Computing Language"
+        chosen = [p for p in platforms if want.lower() in p.name.lower()]
+        if not chosen:
+            raise KernelError(f"no OpenCL platform matching {want!r}; found {[p.name for p in platforms]}")
+        plat = chosen[0]
         devices = plat.get_devices()
         if not devices:
             raise KernelError(f"OpenCL platform {plat.name!r} has no devices")

@@ -65,7 +65,7 @@ class SimResult:
 
 class _Worker:
     __slots__ = ("idx", "task", "ops", "pc", "queue", "tagdone", "stats", "t", "tstart", "slots", "ls_used",
-                 "cost_call", "cost_unit")
+                 "costs")
 
     def __init__(self, idx: int):
         self.idx = idx
@@ -109,6 +109,7 @@ class PlanMachine:
         self.issue_ns = 0.0
         self.wait_ns = 0.0
         self.cycle_ns = 1e9 / machine.clock.core_hz
+        self._cost_cache: dict[int, dict] = {}
 
     # ------------------------------------------------------------ to implement
     def transfer(self, t: float, w: int, op: int, ea: int, size: int, peer: int) -> float:
@@ -136,7 +137,7 @@ class PlanMachine:
             elif s.op == Op.WAIT:
                 out.append((_WAIT, _mask_tags(s.tag)))
             elif s.op == Op.COMPUTE:
-                out.append((_COMPUTE, s.units, s.name))
+                out.append((_COMPUTE, s.units, s.name, s.fn))
         task.plan._compiled = (len(task.plan.steps), out)
         return out
 
@@ -165,6 +166,19 @@ class PlanMachine:
 
     def _settle(self) -> None:
         """Fold per-path byte counts into the links (subclasses that account per path)."""
+
+    def _task_costs(self, task: Task) -> dict:
+        """fn -> cost (``.cycles(units)``) of every compute step of ``task`` on this model's workers: the
+        task's declared cost for this processor if it has one, else the kernel's cost profile."""
+        costs = self._cost_cache.get(task.index)
+        if costs is None:
+            from ..cost.profile import profiled_cost
+            declared = task.cost.get(self.processor)
+            fns = {s.fn for s in task.plan.steps if s.op == Op.COMPUTE}
+            costs = {fn: declared if declared is not None else profiled_cost(task.kernel, fn, self.processor)
+                     for fn in fns}
+            self._cost_cache[task.index] = costs
+        return costs
 
     def _ppe_thread(self, t: float, dur: float, name: str) -> float:
         """Run ``dur`` ns of PPE work on the earliest-free PPE thread from ``t``; return its end."""
@@ -216,8 +230,7 @@ class PlanMachine:
         w.t = w.tstart = self.engine.now
         task = self.graph.tasks[i]
         w.ls_used = task.plan.ls.used
-        cost = task.cost_for(self.processor)
-        w.cost_call, w.cost_unit = cost.per_call, cost.per_unit
+        w.costs = self._task_costs(task)
         w.stats.tasks += 1
         self._step(w)
 
@@ -312,7 +325,7 @@ class PlanMachine:
                     st.dma_wait_ns += tmax - t
                     t = tmax
             elif kind == _COMPUTE:
-                dur = (w.cost_call + w.cost_unit * op[1]) * self.cycle_ns
+                dur = w.costs[op[3]].cycles(op[1]) * self.cycle_ns
                 st.compute_ns += dur
                 if trace:
                     self.ev_compute.append((w.idx, w.task.name, op[2], t, dur, w.ls_used))

@@ -1,0 +1,141 @@
+"""Counting real instructions of real kernels: Oclgrind plus cellsim's width-recording plugin.
+
+Oclgrind interprets the kernel's LLVM IR; ``counter_plugin.cpp`` records every executed instruction with the
+width of its result (lanes x lane bytes) and, for loads and stores, the address space. Counting happens in a
+subprocess (Oclgrind reads its settings from the environment when it loads) that runs the kernel's cost
+harness (``spe.h``) twice per size, without and with the compute call; the difference is the compute
+function's own instruction stream, on one work-item, i.e. what one SPU executes.
+
+Needs (Debian): ``oclgrind liboclgrind-dev opencl-c-headers`` (they bring LLVM 14's headers) and g++;
+``make test`` installs them when it runs as root.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections import Counter
+from pathlib import Path
+
+from ..errors import CellsimError
+
+ICD_LIB = Path("/usr/lib/oclgrind/liboclgrind-rt-icd.so")
+OCLGRIND_LIB = "liboclgrind-21.10.so"
+PLUGIN_SRC = Path(__file__).with_name("counter_plugin.cpp")
+LLVM_CONFIG = "llvm-config-14"
+INSTALL_HINT = "apt-get install oclgrind liboclgrind-dev opencl-c-headers g++ (make test does this as root)"
+
+Key = tuple[str, int, int, int]  # opcode, lanes, lane bytes, address space
+
+
+class CounterUnavailable(CellsimError):
+    """Oclgrind or the tools to build the counting plugin are missing."""
+
+
+def missing() -> list[str]:
+    """What the counter needs and this machine lacks (empty when counting works)."""
+    out = []
+    if not ICD_LIB.exists():
+        out.append(f"Oclgrind runtime ({ICD_LIB})")
+    if not shutil.which("g++"):
+        out.append("g++")
+    if not shutil.which(LLVM_CONFIG):
+        out.append(f"{LLVM_CONFIG} (LLVM 14 headers)")
+    if not Path("/usr/include/oclgrind/Plugin.h").exists():
+        out.append("Oclgrind plugin headers (/usr/include/oclgrind)")
+    if not Path("/usr/include/CL/cl.h").exists():
+        out.append("OpenCL C headers (/usr/include/CL/cl.h)")
+    return out
+
+
+def cache_dir() -> Path:
+    d = Path(os.environ.get("CELLSIM_CACHE", Path.home() / ".cache" / "cellsim"))
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def plugin_path() -> Path:
+    """Build the counting plugin once per source version and return its path."""
+    lack = missing()
+    if lack:
+        raise CounterUnavailable(f"instruction counting needs {', '.join(lack)}: {INSTALL_HINT}")
+    digest = hashlib.sha256(PLUGIN_SRC.read_bytes()).hexdigest()[:12]
+    lib = cache_dir() / f"libcellsim-counter-{digest}.so"
+    if not lib.exists():
+        flags = subprocess.run([LLVM_CONFIG, "--cxxflags"], capture_output=True, text=True, check=True).stdout.split()
+        tmp = lib.with_suffix(".tmp.so")
+        cmd = ["g++", "-O2", "-shared", "-fPIC", "-fno-rtti", *flags, "-std=c++17", "-o", str(tmp),
+               str(PLUGIN_SRC), f"-l:{OCLGRIND_LIB}"]
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode:
+            raise CounterUnavailable(f"building the Oclgrind plugin failed ({' '.join(cmd)}):\n{r.stderr[-2000:]}")
+        os.replace(tmp, lib)
+    return lib
+
+
+def oclgrind_env(*, counts_file: Path | None = None, checks: bool = False) -> dict:
+    """Environment for a subprocess that sees Oclgrind as an OpenCL platform."""
+    if not ICD_LIB.exists():
+        raise CounterUnavailable(f"Oclgrind is not installed ({ICD_LIB} missing): {INSTALL_HINT}")
+    vendors = cache_dir() / "icd"
+    vendors.mkdir(exist_ok=True)
+    (vendors / "oclgrind.icd").write_text(f"{ICD_LIB}\n")
+    env = dict(os.environ, OCL_ICD_VENDORS=str(vendors), CELLSIM_OPENCL_PLATFORM="Oclgrind")
+    if counts_file is not None:
+        env.update(OCLGRIND_PLUGINS=str(plugin_path()), CELLSIM_COUNTS=str(counts_file))
+    if checks:
+        env.update(OCLGRIND_CHECK_API="1", OCLGRIND_DATA_RACES="1", OCLGRIND_UNINITIALIZED="1")
+    return env
+
+
+def run_worker(job: dict, *, counts: bool = False, checks: bool = False, timeout: float = 600):
+    """Run ``job`` in ``python -m cellsim.cost.worker`` under Oclgrind.
+
+    Returns (the worker's JSON result, the counted histograms in launch order, Oclgrind's log text)."""
+    with tempfile.TemporaryDirectory() as td:
+        cf = Path(td) / "counts.txt" if counts else None
+        env = oclgrind_env(counts_file=cf, checks=checks)
+        r = subprocess.run([sys.executable, "-m", "cellsim.cost.worker"], input=json.dumps(job), env=env,
+                           capture_output=True, text=True, timeout=timeout)
+        if r.returncode:
+            raise CellsimError(f"Oclgrind run of {job.get('kernel') or job.get('builder')!r} failed "
+                               f"(exit {r.returncode}): {r.stderr.strip()[-1500:]}")
+        lines = r.stdout.strip().splitlines()
+        result = json.loads(lines[-1]) if lines else {}
+        blocks = parse_counts(cf.read_text()) if cf is not None and cf.exists() else []
+        return result, blocks, r.stderr
+
+
+def parse_counts(text: str) -> list[tuple[str, Counter]]:
+    blocks, cur, name = [], None, None
+    for line in text.splitlines():
+        if line.startswith("kernel "):
+            name, cur = line[7:], Counter()
+        elif line == "end":
+            blocks.append((name, cur))
+            cur = None
+        elif cur is not None and line:
+            op, lanes, nbytes, space, n = line.rsplit("\t", 4)
+            cur[(op, int(lanes), int(nbytes), int(space))] += int(n)
+    return blocks
+
+
+def count_function(spec, sizes) -> dict[int, Counter]:
+    """Instruction histogram of ``spec``'s compute function alone, for each unit count in ``sizes``."""
+    job = {"type": "harness", "kernel": spec.kernel, "fn": spec.fn, "params": spec.params.hex(),
+           "runs": [list(spec.layout(n)) for n in sizes]}
+    _, blocks, log = run_worker(job, counts=True)
+    if len(blocks) != 2 * len(sizes):
+        raise CellsimError(f"counting {spec.kernel}.{spec.name}: expected {2 * len(sizes)} counted launches, "
+                           f"got {len(blocks)}; Oclgrind said: {log.strip()[-800:]}")
+    out = {}
+    for i, n in enumerate(sizes):
+        base, full = blocks[2 * i][1], blocks[2 * i + 1][1]
+        diff = Counter(full)
+        diff.subtract(base)
+        out[n] = Counter({k: v for k, v in diff.items() if v})
+    return out

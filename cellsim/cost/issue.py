@@ -1,0 +1,287 @@
+"""Issue models: instruction histograms (from the counter) to cycles, one model per processor.
+
+An instruction is keyed ``(opcode, lanes, lane_bytes, address_space)``. ``classify`` maps it to a class
+(the table below); each model maps classes to its pipes and gives the cycles of a whole histogram as the
+throughput bound of its busiest resource. Constants cite ``docs/REFERENCES.md``.
+
+What costs nothing, on every model, and why:
+* ``phi``, ``bitcast``: SSA and type artefacts, no machine instruction;
+* ``sext``/``zext``/``trunc`` of scalars: the 64-bit address arithmetic of the counting host; the SPU's
+  local-store addresses are 32-bit and x86-64 zero-extends 32-bit results implicitly;
+* ``getelementptr`` up to the number of loads and stores: folded into the SPU's d-form/x-form and the
+  x86's base+index addressing; any excess is an integer add;
+* work-item builtins (``get_local_id``...) and ``barrier``: an SPU runs one work-item, they are constants.
+Latency is assumed hidden (the kernels keep enough independent work in flight, which the micro-kernels
+check); dependent chains are not modelled.
+"""
+from __future__ import annotations
+
+import re
+from collections import Counter
+from dataclasses import dataclass, field
+
+from ..errors import CellsimError
+
+INT = {"add", "sub", "and", "or", "xor", "icmp", "select"}
+SHIFT = {"shl", "lshr", "ashr"}
+FP = {"fadd", "fsub", "fmul", "fneg", "fcmp"}
+FPCONV = {"sitofp", "uitofp", "fptosi", "fptoui", "fpext", "fptrunc"}
+SHUFFLE = {"shufflevector", "extractelement", "insertelement"}
+CONVERT = {"sext", "zext", "trunc"}
+FREE = {"phi", "bitcast", "unreachable", "ptrtoint", "inttoptr", "freeze"}
+BRANCH = {"br", "switch", "ret"}
+FREE_CALLS = {"get_local_id", "get_local_size", "get_group_id", "get_num_groups", "get_global_id",
+              "get_global_size", "barrier", "mem_fence"}
+FMA_CALLS = {"mad", "fma", "llvm.fmuladd", "llvm.fma"}
+# builtins an SPU has no single instruction for: (class, instructions) per 128-bit register
+SPU_EXPANSIONS = {"add_sat": ("int", 3), "sub_sat": ("int", 3)}  # add, compare, select (SPU ISA has no
+                                                                   # saturating byte add)
+
+
+class UnknownInstruction(CellsimError):
+    """The counter saw an instruction no issue model maps; say how it should cost before using it."""
+
+
+def builtin_name(op: str) -> str | None:
+    """``call _Z3madDv4_fS_S_`` -> ``mad``; ``call llvm.fmuladd.v4f32`` -> ``llvm.fmuladd``."""
+    if not op.startswith("call "):
+        return None
+    f = op[5:]
+    m = re.match(r"_Z(\d+)", f)
+    if m:
+        n = int(m.group(1))
+        start = m.end()
+        return f[start:start + n]
+    if f.startswith("llvm."):
+        return ".".join(f.split(".")[:2])
+    return f
+
+
+def classify(key) -> str:
+    op, lanes, nbytes, space = key
+    call = builtin_name(op)
+    if call is not None:
+        if call in FREE_CALLS:
+            return "free"
+        if call in FMA_CALLS:
+            return "dfma" if nbytes == 8 else "fma"
+        if call.startswith("vload"):
+            return "load"
+        if call.startswith("vstore"):
+            return "store"
+        if call in SPU_EXPANSIONS:
+            return f"call:{call}"
+        if call == "spe_compute":
+            return "branch"
+        raise UnknownInstruction(f"no issue-model mapping for builtin {call!r} ({op}); add it to "
+                                 f"cellsim/cost/issue.py")
+    if op in FREE:
+        return "free"
+    if op in CONVERT:
+        return "free" if lanes == 1 else "shuffle"
+    if op == "getelementptr":
+        return "gep"
+    if op in INT:
+        return "int"
+    if op in SHIFT:
+        return "shift"
+    if op in ("mul",):
+        return "imul"
+    if op in ("sdiv", "udiv", "srem", "urem"):
+        return "idiv"
+    if op in FP:
+        return "dfp" if nbytes == 8 else "fp"
+    if op in ("fdiv", "frem"):
+        return "fdiv"
+    if op in FPCONV:
+        return "fpconv"
+    if op in SHUFFLE:
+        return "shuffle"
+    if op in BRANCH:
+        return "branch"
+    if op == "load":
+        return "load"
+    if op == "store":
+        return "store"
+    if op in ("alloca", "call"):
+        return "free"
+    raise UnknownInstruction(f"no issue-model mapping for IR opcode {op!r}; add it to cellsim/cost/issue.py")
+
+
+def regs(lanes: int, nbytes: int, width: int = 16) -> int:
+    """Registers of ``width`` bytes one value occupies (at least one)."""
+    return max(1, -(-lanes * max(nbytes, 1) // width))
+
+
+@dataclass
+class IssueResult:
+    cycles: float
+    slots: dict = field(default_factory=dict)   # resource -> busy cycles
+    flops: float = 0.0
+    instructions: float = 0.0
+
+    @property
+    def bound(self) -> str:
+        return max(self.slots, key=self.slots.get) if self.slots else "none"
+
+
+class IssueModel:
+    processor = ""
+
+    def cycles(self, hist) -> IssueResult:
+        raise NotImplementedError
+
+    @staticmethod
+    def _split(hist):
+        """(class, key, count) with GEPs folded into loads/stores."""
+        items = [(classify(k), k, n) for k, n in hist.items() if n]
+        memops = sum(n for c, _, n in items if c in ("load", "store"))
+        geps = sum(n for c, _, n in items if c == "gep")
+        out = [(c, k, n) for c, k, n in items if c != "gep"]
+        excess = max(0.0, geps - memops)
+        if excess:
+            out.append(("int", ("getelementptr", 1, 8, 0), excess))
+        return out
+
+    @staticmethod
+    def flops(items) -> float:
+        f = 0.0
+        for c, (op, lanes, nbytes, _), n in items:
+            if c in ("fp", "dfp") and op != "fcmp":
+                f += n * lanes
+            elif c in ("fma", "dfma"):
+                f += 2 * n * lanes
+        return f
+
+
+class SpuIssue(IssueModel):
+    """SPU: in order, an even (arithmetic) and an odd (load/store, shuffle, branch, channel) pipe, one
+    instruction each per cycle (R: SPU issue). Every instruction works on one 128-bit register, so a wider
+    OpenCL value is several instructions and a scalar costs a whole one. Loads and stores move aligned
+    quadwords only (R: SPU loads/stores): a scalar load also needs a rotate to its preferred slot (odd), a
+    scalar store a load, a shuffle and the store (read-modify-write). Double precision issues once per 7
+    cycles (R: SPU double precision). The SPU has no 32-bit integer multiply (16x16 only): a 32-bit
+    multiply is 5 instructions (3 multiplies, 2 adds, as GCC's spu.md expands mulsi3); division and
+    float division are software sequences, charged 20 and 8 even-pipe instructions (division is
+    unsourced: avoid it in SPE kernels). Branches are assumed hinted (no 18-cycle penalty)."""
+    processor = "spu"
+    EVEN = {"int": 1, "shift": 1, "fp": 1, "fma": 1, "fpconv": 1, "imul": 5, "idiv": 20, "fdiv": 8,
+            "dfp": 7, "dfma": 7}
+    ODD = {"load": 1, "store": 1, "shuffle": 1, "branch": 1}
+
+    def cycles(self, hist) -> IssueResult:
+        items = self._split(hist)
+        even = odd = 0.0
+        ins = 0.0
+        for c, (op, lanes, nbytes, space), n in items:
+            if c == "free":
+                continue
+            r = regs(lanes, nbytes)
+            if c.startswith("call:"):
+                cls, k = SPU_EXPANSIONS[c[5:]]
+                even += n * r * k
+                ins += n * r * k
+                continue
+            if c in self.EVEN:
+                even += n * r * self.EVEN[c]
+            elif c in self.ODD:
+                odd += n * r
+                scalar = lanes * nbytes < 16
+                if c == "load" and scalar:
+                    odd += n           # rotate into the preferred slot
+                elif c == "store" and scalar:
+                    odd += 2 * n       # load the quadword, shuffle the value in (then the store)
+            ins += n * r
+        return IssueResult(max(even, odd), {"even": even, "odd": odd}, self.flops(items), ins)
+
+
+class PpuIssue(IssueModel):
+    """PPE (PPU with VMX): in order; charged one instruction per cycle per thread (REFERENCES gives no
+    issue width: this is the conservative bound). VMX works on 128-bit registers like the SPU; scalar
+    loads and stores need no rotate (the PPU has scalar loads). Double precision on the scalar FPU at 2
+    flops/cycle (R: PPE: 6.4 GFLOPS DP)."""
+    processor = "ppu"
+    COST = {"int": 1, "shift": 1, "fp": 1, "fma": 1, "fpconv": 1, "imul": 1, "idiv": 20, "fdiv": 8,
+            "dfp": 1, "dfma": 1, "load": 1, "store": 1, "shuffle": 1, "branch": 1}
+
+    def cycles(self, hist) -> IssueResult:
+        items = self._split(hist)
+        total = 0.0
+        for c, (op, lanes, nbytes, space), n in items:
+            if c == "free":
+                continue
+            if c.startswith("call:"):
+                total += n * regs(lanes, nbytes)
+                continue
+            total += n * regs(lanes, nbytes) * self.COST[c]
+        return IssueResult(total, {"issue": total}, self.flops(items), total)
+
+
+class K8Issue(IssueModel):
+    """AMD K8 (Opteron 280) core: decode/issue of 3 macro-ops per cycle, 3 integer ALUs, three FP pipes
+    (FADD, FMUL, FSTORE), two 64-bit loads or stores per cycle (R: PC baseline). SSE2 128-bit operations
+    execute as two 64-bit halves (R), so a float4 op is two half-ops on its pipe and two macro-ops; there is
+    no fused multiply-add, so a mad is a multiply (FMUL) and an add (FADD). Packed-integer and shuffle
+    half-ops go to FADD or FMUL, whichever is free. Scalar integer work (loop counters, address
+    arithmetic, branches) runs on the ALUs."""
+    processor = "k8"
+
+    def cycles(self, hist) -> IssueResult:
+        items = self._split(hist)
+        mops = alu = mem = fadd = fmul = either = fstore = 0.0
+        for c, (op, lanes, nbytes, space), n in items:
+            if c == "free":
+                continue
+            vector = lanes > 1
+            halves = regs(lanes, nbytes, 8) if vector else 1
+            if c in ("load", "store"):
+                mem += n * halves
+                mops += n * halves
+                if c == "store" and vector:
+                    fstore += n * halves
+            elif c in ("fp", "dfp", "fpconv"):
+                if op == "fmul":
+                    fmul += n * halves
+                else:
+                    fadd += n * halves
+                mops += n * halves
+            elif c in ("fma", "dfma"):
+                fmul += n * halves
+                fadd += n * halves
+                mops += 2 * n * halves
+            elif c in ("fdiv",):
+                fmul += n * halves * 8   # unsourced: reciprocal sequence, as on the SPU
+                mops += n * halves
+            elif c in ("int", "shift", "shuffle", "imul", "idiv") or c.startswith("call:"):
+                k = 20 if c == "idiv" else 1
+                if vector:
+                    either += n * halves * k
+                    mops += n * halves * k
+                else:
+                    alu += n * k
+                    mops += n * k
+            elif c == "branch":
+                alu += n
+                mops += n
+        slots = {"decode": mops / 3, "alu": alu / 3, "loadstore": mem / 2, "fadd": fadd, "fmul": fmul,
+                 "fp-pair": (fadd + fmul + either) / 2, "fstore": fstore}
+        return IssueResult(max(slots.values()), slots, self.flops(items), mops)
+
+
+MODELS = {"spu": SpuIssue(), "ppu": PpuIssue(), "k8": K8Issue()}
+
+
+def model_for(processor: str) -> IssueModel:
+    try:
+        return MODELS[processor]
+    except KeyError:
+        raise CellsimError(f"no issue model for processor {processor!r} (have {sorted(MODELS)})") from None
+
+
+def combine(per_call: Counter, per_unit: Counter, units: float) -> Counter:
+    out = Counter()
+    for k, v in per_call.items():
+        out[k] += v
+    for k, v in per_unit.items():
+        out[k] += v * units
+    return out

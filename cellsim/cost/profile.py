@@ -1,0 +1,134 @@
+"""Cost profiles: per-call and per-unit instruction histograms of each kernel function, fitted from counts
+at two sizes and checked at a third, stored as JSON beside the kernels (``kernels/profiles/``) and keyed by
+the kernel's source hash, so a profile whose kernel changed is refused by name, never silently used.
+"""
+from __future__ import annotations
+
+import json
+from collections import Counter
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+from ..errors import CellsimError
+from ..runtime.ocl import KERNEL_DIR, kernel_source_hash
+from .issue import IssueModel, combine, model_for
+
+PROFILE_DIR = KERNEL_DIR / "profiles"
+COUNTED_WITH = "Oclgrind 21.10 + cellsim width plugin (cellsim/cost/counter_plugin.cpp), one work-item"
+
+
+class StaleProfile(CellsimError):
+    """A kernel's source changed after its profile was counted."""
+
+
+class MissingProfile(CellsimError):
+    """No profile for a kernel function the model needs."""
+
+
+def _rows(c: Counter) -> list:
+    return [[*k, round(v, 6)] for k, v in sorted(c.items()) if abs(v) > 1e-9]
+
+
+def _counter(rows) -> Counter:
+    return Counter({(r[0], int(r[1]), int(r[2]), int(r[3])): float(r[4]) for r in rows})
+
+
+def fit(counts: dict[int, Counter], sizes) -> tuple[Counter, Counter, float]:
+    """Linear fit ``count = per_call + per_unit * n`` per instruction key from the first two sizes;
+    returns (per_call, per_unit, relative error of the prediction at the third size, worst of the total
+    instruction count and the SPU cycles)."""
+    n1, n2, n3 = sizes
+    c1, c2, c3 = counts[n1], counts[n2], counts[n3]
+    per_call, per_unit = Counter(), Counter()
+    for k in set(c1) | set(c2):
+        b = (c2.get(k, 0) - c1.get(k, 0)) / (n2 - n1)
+        per_unit[k] = b
+        per_call[k] = c1.get(k, 0) - b * n1
+    pred = combine(per_call, per_unit, n3)
+    err_n = abs(sum(pred.values()) - sum(c3.values())) / max(1.0, sum(c3.values()))
+    spu = model_for("spu")
+    got, want = spu.cycles(pred).cycles, spu.cycles(c3).cycles
+    err_c = abs(got - want) / max(1.0, want)
+    return per_call, per_unit, max(err_n, err_c)
+
+
+def calibrate_kernel(kernel: str, *, progress=None) -> dict:
+    """Count every registered function of ``kernel`` and write its profile; returns the profile."""
+    from .counter import count_function
+    from ..kernels.registry import functions_of
+    specs = functions_of(kernel)
+    if not specs:
+        raise CellsimError(f"kernel {kernel!r} has no registered compute functions (kernels/registry.py)")
+    prof = {"kernel": kernel, "source_hash": kernel_source_hash(kernel), "counted_with": COUNTED_WITH,
+            "functions": {}}
+    for spec in specs:
+        counts = count_function(spec, spec.sizes)
+        per_call, per_unit, err = fit(counts, spec.sizes)
+        prof["functions"][str(spec.fn)] = {
+            "name": spec.name, "unit": spec.unit, "description": spec.description,
+            "fit_sizes": list(spec.sizes[:2]), "check_size": spec.sizes[2], "check_error": round(err, 6),
+            "per_call": _rows(per_call), "per_unit": _rows(per_unit)}
+        if progress:
+            progress(spec, err)
+    PROFILE_DIR.mkdir(exist_ok=True)
+    (PROFILE_DIR / f"{kernel}.json").write_text(json.dumps(prof, indent=1) + "\n")
+    load_profile.cache_clear()
+    return prof
+
+
+@lru_cache(maxsize=None)
+def load_profile(kernel: str) -> dict:
+    p = PROFILE_DIR / f"{kernel}.json"
+    if not p.exists():
+        raise MissingProfile(f"kernel {kernel!r} has no cost profile ({p}): run `cellsim calibrate {kernel}`")
+    prof = json.loads(p.read_text())
+    now = kernel_source_hash(kernel)
+    if prof["source_hash"] != now:
+        raise StaleProfile(f"cost profile of kernel {kernel!r} was counted from source {prof['source_hash']}, "
+                           f"but kernels/{kernel}.cl (with spe.h) is now {now}: run `cellsim calibrate {kernel}`")
+    return prof
+
+
+def function_profile(kernel: str, fn: int) -> dict:
+    prof = load_profile(kernel)
+    try:
+        return prof["functions"][str(fn)]
+    except KeyError:
+        raise MissingProfile(f"kernel {kernel!r} profile has no function {fn} "
+                             f"(has {sorted(prof['functions'])}): register it and run `cellsim calibrate {kernel}`") from None
+
+
+@dataclass(frozen=True)
+class ProfiledCost:
+    """Cycles of one kernel function on one processor: ``max over resources of (a_r + b_r * units)``, from
+    the issue model's resource slots of the per-call and per-unit histograms."""
+    kernel: str
+    fn: int
+    processor: str
+    a: tuple
+    b: tuple
+
+    def cycles(self, units: float) -> float:
+        best = 0.0
+        for a, b in zip(self.a, self.b):
+            c = a + b * units
+            if c > best:
+                best = c
+        return best
+
+
+@lru_cache(maxsize=None)
+def profiled_cost(kernel: str, fn: int, processor: str) -> ProfiledCost:
+    fp = function_profile(kernel, fn)
+    model: IssueModel = model_for(processor)
+    sa = model.cycles(_counter(fp["per_call"])).slots
+    sb = model.cycles(_counter(fp["per_unit"])).slots
+    keys = sorted(set(sa) | set(sb))
+    return ProfiledCost(kernel, fn, processor, tuple(sa.get(k, 0.0) for k in keys),
+                        tuple(sb.get(k, 0.0) for k in keys))
+
+
+def histogram(kernel: str, fn: int, units: float) -> Counter:
+    fp = function_profile(kernel, fn)
+    return combine(_counter(fp["per_call"]), _counter(fp["per_unit"]), units)

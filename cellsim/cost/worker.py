@@ -1,0 +1,54 @@
+"""Subprocess entry point for Oclgrind runs (``python -m cellsim.cost.worker`` reads one JSON job on stdin).
+
+* ``harness``: launch a kernel's ``NAME_cost`` harness without and with its compute call for each layout;
+* ``graph``: build one of :mod:`cellsim.examples`'s graphs and run it functionally on this process's
+  OpenCL platform (Oclgrind, with its checks on), then say whether the result equals numpy.
+"""
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+
+
+def harness(job: dict) -> dict:
+    from ..runtime.ocl import get_device
+    dev = get_device()
+    cl = dev.cl
+    k = dev.kernel(job["kernel"], f"{job['kernel']}_cost")
+    mf = cl.mem_flags
+    params = bytes.fromhex(job["params"]) or bytes(16)
+    prm = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.frombuffer(params, np.uint8))
+    rng = np.random.default_rng(7)
+    for ls_bytes, src_off, dst_off, nbytes, arg in job["runs"]:
+        ls_bytes = -(-ls_bytes // 16) * 16
+        data = rng.standard_normal(ls_bytes // 4).astype(np.float32).view(np.uint8)  # finite floats, any bytes
+        inp = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=data)
+        out = cl.Buffer(dev.ctx, mf.READ_WRITE, ls_bytes)
+        for run in (0, 1):
+            k(dev.queue, (1,), (1,), inp, out, cl.LocalMemory(ls_bytes), np.int32(ls_bytes), np.int32(job["fn"]),
+              np.int32(src_off), np.int32(dst_off), np.int32(nbytes), np.int32(arg), prm, np.int32(run))
+            dev.queue.finish()
+    return {"ok": True}
+
+
+def graph(job: dict) -> dict:
+    from ..examples import BUILDERS
+    from ..machine import load_machine
+    from ..runtime import run_functional
+    g, want = BUILDERS[job["builder"]](load_machine(job.get("machine", "cell-be")), **job.get("kwargs", {}))
+    res = run_functional(g, work_items=job.get("work_items", 4))
+    exact = all(np.array_equal(res.read(r), w.reshape(-1).view(np.uint8)) for r, w in want.items())
+    return {"exact": bool(exact), "device": res.device, "tasks": len(g.tasks)}
+
+
+def main() -> int:
+    job = json.loads(sys.stdin.read())
+    out = {"harness": harness, "graph": graph}[job["type"]](job)
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,65 @@
+"""The compute functions of the SPE kernels: what each one's ``units`` counts and how to lay out a small
+real input for counting its instructions (``cellsim calibrate``).
+
+``layout(n)`` returns ``(ls_bytes, src_off, dst_off, nbytes, arg)`` for the cost harness (``spe.h``): the
+local-store bytes to fill, where the function reads and writes, its ``nbytes`` argument and its ``arg``.
+``sizes`` are the unit counts: the first two fit the per-call and per-unit counts, the third checks them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+
+@dataclass(frozen=True)
+class FnSpec:
+    kernel: str
+    fn: int
+    name: str
+    unit: str
+    layout: Callable[[int], tuple[int, int, int, int, int]]
+    sizes: tuple[int, int, int] = (1024, 4096, 2048)
+    params: bytes = bytes(64)
+    description: str = ""
+
+
+def _in_place(n):
+    return n, 0, 0, n, 0
+
+
+def _reduce(n):            # src then one 16-byte accumulator (one work-item in the harness)
+    return n + 16, 0, n, n, 1
+
+
+def _mad(n):               # n bytes of float4 input, 16 accumulators written after it
+    return n + 256, 0, n, n, 0
+
+
+def _sgemm(k):             # C(32x32) += A(32xk) B(kx32), floats; units = k
+    a, b, c = 32 * k * 4, k * 32 * 4, 32 * 32 * 4
+    return a + b + c, 0, a + b, a, k
+
+
+FUNCTIONS: dict[tuple[str, int], FnSpec] = {}
+
+
+def _add(spec: FnSpec) -> None:
+    FUNCTIONS[(spec.kernel, spec.fn)] = spec
+
+
+_add(FnSpec("stream", 0, "copy", "byte", _in_place, description="dst = src (uchar16)"))
+_add(FnSpec("stream", 1, "xor", "byte", _in_place, params=bytes(range(1, 17)) * 4,
+            description="dst = src ^ key (uchar16)"))
+_add(FnSpec("stream", 2, "saxpy", "byte", _in_place, params=bytes(64),
+            description="dst = a*src + b (float4 mad)"))
+_add(FnSpec("stream", 3, "addu8", "byte", _in_place, description="dst = sat(src + arg) (uchar16)"))
+_add(FnSpec("stream", 4, "xor-reduce", "byte", _reduce, description="acc ^= src (uchar16)"))
+_add(FnSpec("micro", 0, "fma16", "byte", _mad, sizes=(1024, 4096, 2048),
+            description="16 independent float4 mad chains over the input (SPU peak test)"))
+_add(FnSpec("micro", 1, "xor", "byte", _in_place, description="uchar16 xor, 4-way unrolled"))
+_add(FnSpec("sgemm", 0, "tile", "k", _sgemm, sizes=(16, 32, 24),
+            description="C(32x32) += A(32xk) B(kx32), 4x4 float4 register blocking"))
+
+
+def functions_of(kernel: str) -> list[FnSpec]:
+    return [s for (k, _), s in sorted(FUNCTIONS.items()) if k == kernel]

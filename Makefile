@@ -4,7 +4,10 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test bench clean
+.PHONY: install tools demo test bench calibrate clean
+
+# Oclgrind (instruction counts and out-of-bounds/race checks) comes from Debian; installed when root.
+OCLGRIND_PKGS := oclgrind liboclgrind-dev opencl-c-headers g++
 
 install: $(STAMP)
 
@@ -17,8 +20,22 @@ $(STAMP): pyproject.toml
 demo: install
 	$(BIN)/cellsim demo --out out
 
-test: install
+tools:
+	@if [ ! -e /usr/lib/oclgrind/liboclgrind-rt-icd.so ] || [ ! -e /usr/include/oclgrind/Plugin.h ] || \
+	    [ ! -e /usr/include/CL/cl.h ] || ! command -v g++ >/dev/null; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "installing $(OCLGRIND_PKGS) (Debian)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(OCLGRIND_PKGS) >/dev/null; \
+	  else \
+	    echo "note: Oclgrind tests will be skipped; to run them: apt-get install $(OCLGRIND_PKGS)"; \
+	  fi; \
+	fi
+
+test: install tools
 	$(BIN)/python -m pytest -q
+
+calibrate: install tools
+	$(BIN)/cellsim calibrate
 
 bench: install
 	$(BIN)/python perf/run.py

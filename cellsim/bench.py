@@ -140,3 +140,47 @@ def bench_dma(m: Machine, *, quick: bool = False, progress: bool = False) -> dic
         r = thunk()
         results.extend(r if isinstance(r, list) else [r])
     return {"machine": m.name, "results": results}
+
+
+def peak_gflops(m: Machine, units: int) -> float:
+    """Single-precision peak of ``units`` workers (R: SPU 8 flops/cycle; PC 4 flops/cycle per core)."""
+    per = 8 if m.kind == "cell" else m.cores.sp_flops_per_cycle
+    return per * m.clock.core_hz * units / 1e9
+
+
+def with_units(m: Machine, units: int) -> Machine:
+    """``m`` cut down to ``units`` workers (an SMP keeps one socket for one core)."""
+    if m.kind == "cell":
+        return m if units == m.spe.count else m.with_overrides({"spe.count": units})
+    if units == m.units:
+        return m
+    if units == 1:
+        return m.with_overrides({"cores.sockets": 1, "cores.cores_per_socket": 1})
+    per = m.cores.cores_per_socket
+    if units % per:
+        raise CellsimError(f"{m.name}: {units} cores is not a whole number of {per}-core sockets")
+    return m.with_overrides({"cores.sockets": units // per})
+
+
+def bench_sgemm(m: Machine, *, sizes=(256, 512), progress: bool = False) -> dict:
+    """Predicted GFLOPS of the SPU-style sgemm (``examples.sgemm_graph``) on 1 and all workers of ``m``."""
+    from .examples import sgemm_graph
+    from .machine import load_machine
+    from .sim import summarise
+    builder = m if m.kind == "cell" else load_machine("cell-be")  # plans need a Cell; timed on ``m``
+    results = []
+    todo = [(n, u) for n in sizes for u in sorted({1, m.units})]
+    it = todo
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(todo, desc="bench sgemm", unit="pt", leave=False)
+    graphs = {}
+    for n, units in it:
+        if n not in graphs:
+            graphs[n] = sgemm_graph(builder, n=n)[0]
+        mu = with_units(m, units)
+        s = summarise(simulate(graphs[n], mu))
+        gflops = 2 * n ** 3 / (s["ms_total"] * 1e6)
+        results.append({"units": units, "n": n, "gflops": gflops, "peak_gflops": peak_gflops(m, units),
+                        "ms": s["ms_total"], "bound_by": s["bound_by"]})
+    return {"machine": m.name, "results": results}

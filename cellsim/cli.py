@@ -45,7 +45,7 @@ def _simulated(graph, machines, trace: bool):
 
 
 def cmd_run(args) -> int:
-    from .examples import BUILDERS
+    from .examples import BUILDERS, matches
     from .report import make_report, write_report
     from .runtime import run_functional
     import numpy as np
@@ -59,7 +59,7 @@ def cmd_run(args) -> int:
     sim_machines = [cell] + [load_machine(n) for n in (args.compare or [PC]) if n != cell.name]
     results, simulated = _simulated(graph, sim_machines, bool(args.trace))
     fr = run_functional(graph)
-    exact = all(np.array_equal(fr.read(r), want.reshape(-1).view(np.uint8)) for r, want in expected.items())
+    exact = matches(fr, expected)
     rep = make_report(
         args.app, config={"machine": cell.effective(), "compared": [m.name for m in sim_machines]},
         workload=graph.summary(),
@@ -85,9 +85,20 @@ def _emit(args, rep, results) -> None:
 
 
 def cmd_bench(args) -> int:
-    from .bench import bench_dma
+    from .bench import bench_dma, bench_sgemm
     m = load_machine(args.machine[0])
-    out = bench_dma(m, quick=args.quick, progress=not args.json and sys.stderr.isatty())
+    progress = not args.json and sys.stderr.isatty()
+    if args.what == "sgemm":
+        out = bench_sgemm(m, sizes=args.n or (256, 512), progress=progress)
+        if args.json:
+            print(json.dumps(out, indent=2))
+        else:
+            print(f"{'n':>5s} {'units':>5s} {'GFLOPS':>8s} {'peak':>7s} {'ms':>9s}  bound by")
+            for r in out["results"]:
+                print(f"{r['n']:5d} {r['units']:5d} {r['gflops']:8.2f} {r['peak_gflops']:7.1f} {r['ms']:9.4f}  "
+                      f"{r['bound_by']}")
+        return 0
+    out = bench_dma(m, quick=args.quick, progress=progress)
     if args.json:
         print(json.dumps(out, indent=2))
     else:
@@ -98,6 +109,55 @@ def cmd_bench(args) -> int:
     if args.out:
         from .report import atomic_write
         atomic_write(args.out, json.dumps(out, indent=2))
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    from .cost.profile import PROFILE_DIR, calibrate_kernel, load_profile
+    from .kernels.registry import FUNCTIONS
+    kernels = args.kernel or sorted({k for k, _ in FUNCTIONS})
+    if args.status:
+        bad = 0
+        for k in kernels:
+            try:
+                prof = load_profile(k)
+                print(f"{k:10s} ok      {prof['source_hash']}  {len(prof['functions'])} functions")
+            except CellsimError as e:
+                bad += 1
+                print(f"{k:10s} {type(e).__name__}: {e}")
+        return 1 if bad else 0
+    from tqdm import tqdm
+    bar = tqdm(total=sum(1 for k, _ in FUNCTIONS if k in kernels), desc="calibrate", unit="fn",
+               disable=not sys.stderr.isatty())
+    for k in kernels:
+        def done(spec, err):
+            bar.update()
+            bar.write(f"{spec.kernel}.{spec.name}: counted at {spec.sizes[0]} and {spec.sizes[1]} {spec.unit}s, "
+                      f"predicts {spec.sizes[2]} within {err:.2%}")
+        calibrate_kernel(k, progress=done)
+    bar.close()
+    print(f"profiles written to {PROFILE_DIR}")
+    return 0
+
+
+def cmd_roofline(args) -> int:
+    from .roofline import plot_roofline, roofline
+    name = args.machine[0]
+    data = roofline(name, args.kernel)
+    if not data["kernels"]:
+        raise CellsimError(f"no workload uses kernel {args.kernel!r}")
+    if args.plot:
+        plot_roofline(data, args.plot)
+        print(f"plot: {args.plot}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(data, indent=2))
+    else:
+        r = data["roofs"]
+        print(f"{data['machine']}: memory {r['bandwidth_gbps']:.1f} GB/s, fp32 {r['peak_gflops']:.1f} GFLOPS, "
+              f"int8 {r['peak_gops_int8']:.1f} Gop/s ({r['source']})")
+        for p in data["kernels"]:
+            print(f"  {p['workload']:9s} {p['op']:7s} intensity {p['intensity']:8.3f}  {p['gops']:8.2f} G/s  "
+                  f"= {p['fraction_of_roof']:4.0%} of its {p['bound']} roof {p['roof_gops']:.1f}")
     return 0
 
 
@@ -121,9 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_info, default_machine=["cell-be"])
 
     s = sub.add_parser("run", help="run a task graph for real on PoCL and time it on the machine models")
-    s.add_argument("app", choices=["stream", "read", "gather", "exchange"],
+    s.add_argument("app", choices=["stream", "read", "gather", "exchange", "sgemm"],
                    help="stream: XOR transform; read: streaming-read reduction; gather: DMA-list gather; "
-                        "exchange: SPE-to-SPE through local stores")
+                        "exchange: SPE-to-SPE through local stores; sgemm: blocked matrix multiply")
     s.add_argument("--machine", **mach)
     s.add_argument("--compare", action="append", metavar="NAME|FILE", help=f"also time on (default {PC})")
     s.add_argument("--size", type=int, help="stream: bytes to stream")
@@ -135,12 +195,26 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_run, default_machine=["cell-be"])
 
     s = sub.add_parser("bench", help="microbenchmarks as task graphs on the machine model")
-    s.add_argument("what", choices=["dma"])
+    s.add_argument("what", choices=["dma", "sgemm"])
+    s.add_argument("--n", type=int, action="append", help="sgemm: matrix size (repeatable; default 256, 512)")
     s.add_argument("--machine", **mach)
     s.add_argument("--json", action="store_true")
     s.add_argument("--quick", action="store_true", help="fewer sizes")
     s.add_argument("--out", metavar="FILE", help="also write the JSON here")
     s.set_defaults(fn=cmd_bench, default_machine=["cell-be"])
+
+    s = sub.add_parser("calibrate", help="count kernel instructions under Oclgrind and write cost profiles")
+    s.add_argument("kernel", nargs="*", help="kernels to count (default: all registered)")
+    s.add_argument("--status", action="store_true", help="only say whether each profile is current")
+    s.set_defaults(fn=cmd_calibrate, default_machine=["cell-be"])
+
+    s = sub.add_parser("roofline", help="kernels under the machine's compute and bandwidth roofs")
+    s.add_argument("--machine", action="append", metavar="NAME|FILE|host",
+                   help="a machine, or 'host' for measured PoCL performance under measured roofs")
+    s.add_argument("--kernel", help="only workloads using this kernel")
+    s.add_argument("--plot", metavar="FILE.png")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(fn=cmd_roofline, default_machine=["cell-be"])
 
     s = sub.add_parser("demo", help="the main job on built-in data (what `make demo` runs)")
     s.add_argument("--machine", **mach)
@@ -151,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if not args.machine:
+    if not getattr(args, "machine", None):
         args.machine = args.default_machine
     try:
         return args.fn(args)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .bench import bench_dma
-from .examples import BUILDERS
+from .examples import BUILDERS, matches
 from .machine import Machine
 from .report import atomic_write, make_report, write_report
 from .runtime import run_functional
@@ -25,7 +25,7 @@ def demo(out: Path, cell: Machine, pc: Machine) -> int:
         results = [simulate(graph, m, trace=True) for m in (cell, pc)]
         sims = {r.machine.name: summarise(r) for r in results}
         fr = run_functional(graph)
-        exact = all(np.array_equal(fr.read(r), w.reshape(-1).view(np.uint8)) for r, w in expected.items())
+        exact = matches(fr, expected)
         ok &= exact
         rep = make_report(app, config={"machine": cell.effective(), "compared": [pc.name]},
                           workload=graph.summary(),

@@ -143,3 +143,81 @@ def read_graph(machine: Machine, *, nbytes: int = 8 << 20, chunk: int = 16384, b
 
 
 BUILDERS = {"stream": stream_graph, "read": read_graph, "gather": gather_graph, "exchange": exchange_graph}
+
+
+def sgemm_graph(machine: Machine, *, n: int = 256, kb: int = 64, buffers: int = 2, seed: int = 4,
+                tasks: int | None = None) -> tuple[TaskGraph, dict]:
+    """C = A @ B for n x n float32 matrices, one SPE task per 32 x 32 tile of C.
+
+    A task streams its A row panel and B column panel through the local store ``kb`` columns/rows at a
+    time with DMA lists (the panels are strided in main memory), ``buffers``-deep, runs the SPU-style tile
+    kernel (``kernels/sgemm.cl``) on each pair, and puts its C tile back as one 4 KB command: C is stored
+    tile-major (each 32 x 32 tile contiguous, tiles in row order), the blocked layout Cell codes used, so
+    every task writes one contiguous slice and tasks stay independent."""
+    if n % 32 or kb % 4 or n % kb:
+        raise ValueError(f"sgemm: n={n} must be a multiple of 32 and of kb={kb}; kb a multiple of 4")
+    g = TaskGraph(machine, f"sgemm{n}")
+    rng = np.random.default_rng(seed)
+    a = rng.standard_normal((n, n)).astype(np.float32)
+    b = rng.standard_normal((n, n)).astype(np.float32)
+    A, B = g.region("A", a), g.region("B", b)
+    C = g.region("C", nbytes=n * n * 4)
+    row = n * 4
+    tiles = [(ti, tj) for ti in range(n // 32) for tj in range(n // 32)][:tasks]
+    esz = machine.mfc.list_element_bytes
+    for ti, tj in tiles:
+        name = f"tile{ti}_{tj}"
+        p = g.plan(name)
+        panel = (32 * kb + kb * 32) * 4
+        ab = [p.ls.alloc(f"ab{i}", panel) for i in range(buffers)]
+        la = [p.ls.alloc(f"listA{i}", 32 * esz, align=8) for i in range(buffers)]
+        lb = [p.ls.alloc(f"listB{i}", kb * esz, align=8) for i in range(buffers)]
+        c = p.ls.alloc("C", 32 * 32 * 4)
+        c_off = (ti * (n // 32) + tj) * c.size
+        p.compute(1, c, c, c.size, name="zero C")
+        steps = n // kb
+
+        def fetch(k):  # the compute that last used this slot has finished: compute steps are synchronous
+            s = k % buffers
+            a_rows = [(A, (ti * 32 + r) * row + k * kb * 4, kb * 4) for r in range(32)]
+            b_rows = [(B, (k * kb + r) * row + tj * 128, 128) for r in range(kb)]
+            _getl_part(p, ab[s], 0, la[s], a_rows, s)
+            _getl_part(p, ab[s], 32 * kb * 4, lb[s], b_rows, s)
+
+        for k in range(min(buffers - 1, steps)):
+            fetch(k)
+        for k in range(steps):
+            if k + buffers - 1 < steps:
+                fetch(k + buffers - 1)
+            p.wait(k % buffers)
+            p.compute(0, ab[k % buffers], c, 32 * kb * 4, dst_size=c.size, units=kb, arg=kb,
+                      name="sgemm tile")
+        p.put(c, C, c.size, 30, dst_off=c_off)
+        p.wait(30)
+        g.spe_task(name, "sgemm", p, reads=[A, B], writes=[C.slice(c_off, c.size)])
+    want = (a.astype(np.float64) @ b.astype(np.float64)).astype(np.float32)
+    tiled = want.reshape(n // 32, 32, n // 32, 32).transpose(0, 2, 1, 3)
+    return g, {C: np.ascontiguousarray(tiled)}
+
+
+def _getl_part(p, buf, off, list_buf, elements, tag):
+    """A list get into ``buf`` starting at byte ``off`` (a list fills its target contiguously)."""
+    from .plan import Buffer
+    part = Buffer(buf.name, buf.offset + off, buf.size - off)
+    p.getl(part, list_buf, elements, tag)
+
+
+BUILDERS["sgemm"] = sgemm_graph
+
+
+def matches(result, expected: dict) -> bool:
+    """Does a functional run equal the numpy reference? Integer results exactly; float results to the
+    rounding a different summation order gives (rtol 1e-4)."""
+    for region, want in expected.items():
+        got = result.read(region, want.dtype).reshape(want.shape)
+        if np.issubdtype(want.dtype, np.floating):
+            if not np.allclose(got, want, rtol=1e-4, atol=1e-4):
+                return False
+        elif not np.array_equal(got, want):
+            return False
+    return True

@@ -59,6 +59,7 @@ _add(FnSpec("micro", 0, "fma16", "byte", _mad, sizes=(1024, 4096, 2048),
 _add(FnSpec("micro", 1, "xor", "byte", _in_place, description="uchar16 xor, 4-way unrolled"))
 _add(FnSpec("sgemm", 0, "tile", "k", _sgemm, sizes=(16, 32, 24),
             description="C(32x32) += A(32xk) B(kx32), 4x4 float4 register blocking"))
+_add(FnSpec("sgemm", 1, "zero", "byte", _in_place, description="dst = 0 (float4)"))
 
 
 def functions_of(kernel: str) -> list[FnSpec]:

@@ -1,6 +1,7 @@
 /* sgemm.cl: single-precision matrix multiply, written for the SPU (float4, 4x4 register blocking).
  *   fn 0 TILE  C(32x32) += A(32xK) * B(Kx32), row-major floats, K = arg (a multiple of 4).
  *              src -> A then B (contiguous), dst -> C. Work-items share the 16 blocks of 4 rows x 16 columns.
+ *   fn 1 ZERO  dst[0:nbytes] = 0 (float4 stores)
  * Per 4 values of k a block does 64 float4 mads (512 flops) from 4 A loads, 16 B loads and 16 splats; every
  * access is a constant offset from a stepped pointer (d-form addressing on an SPU).
  */
@@ -45,6 +46,9 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
             }
             STOREC(0) STOREC(1) STOREC(2) STOREC(3)
         }
+    } else if (fn == 1) {
+        __local float4 *d = (__local float4 *)dst;
+        for (int i = lid; i < (nbytes >> 4); i += lsz) d[i] = (float4)(0.0f);
     }
     barrier(CLK_LOCAL_MEM_FENCE);
 }

@@ -33,3 +33,21 @@ def machine_file(tmp_path):
         p.write_text(text)
         return str(p)
     return make
+
+
+def _oclgrind_missing():
+    from cellsim.cost.counter import missing
+    return missing()
+
+
+@pytest.fixture(scope="session")
+def oclgrind():
+    """Skip (or, with CELLSIM_REQUIRE_OCLGRIND=1 as in CI, fail) when Oclgrind cannot run here."""
+    import os
+    lack = _oclgrind_missing()
+    if lack:
+        msg = f"Oclgrind unavailable: needs {', '.join(lack)} (make tools installs them as root)"
+        if os.environ.get("CELLSIM_REQUIRE_OCLGRIND") == "1":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return True

@@ -139,3 +139,15 @@ def count_function(spec, sizes) -> dict[int, Counter]:
         diff.subtract(base)
         out[n] = Counter({k: v for k, v in diff.items() if v})
     return out
+
+
+# pyopencl asks every device for properties Oclgrind does not implement; Oclgrind's API checker reports
+# each as CL_INVALID_VALUE. Those queries are the host library probing, not kernel faults.
+_BENIGN = ("Function: clGetDeviceInfo", "For argument 'param_name'")
+
+
+def oclgrind_problems(log: str) -> list[str]:
+    """The diagnostics in an Oclgrind log that are real faults (each as one block of text)."""
+    blocks = [b.strip() for b in log.replace("\r", "").split("\n\n") if b.strip()]
+    return [b for b in blocks if not all(m in b for m in _BENIGN)
+            and any(w in b for w in ("Invalid", "race", "ninitiali", "error", "Error"))]

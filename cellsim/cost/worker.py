@@ -34,12 +34,12 @@ def harness(job: dict) -> dict:
 
 
 def graph(job: dict) -> dict:
-    from ..examples import BUILDERS
+    from ..examples import BUILDERS, matches
     from ..machine import load_machine
     from ..runtime import run_functional
     g, want = BUILDERS[job["builder"]](load_machine(job.get("machine", "cell-be")), **job.get("kwargs", {}))
     res = run_functional(g, work_items=job.get("work_items", 4))
-    exact = all(np.array_equal(res.read(r), w.reshape(-1).view(np.uint8)) for r, w in want.items())
+    exact = matches(res, want)
     return {"exact": bool(exact), "device": res.device, "tasks": len(g.tasks)}
 
 

@@ -82,9 +82,6 @@ def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
     m = graph.machine
     spes = m.spe.count if m.kind == "cell" else m.units
     ls_bytes = m.spe.local_store_bytes if m.kind == "cell" else 262144
-    if ls_bytes > dev.local_mem_bytes:
-        raise KernelError(f"device local memory {dev.local_mem_bytes} B is smaller than one local store "
-                          f"({ls_bytes} B)")
     for k in {t.kernel for t in graph.tasks if t.is_spe}:
         dev.kernel(k)  # build before the clock starts
 
@@ -164,6 +161,10 @@ def _launch(dev: OclDevice, batch: list[Task], assign: list[int], mem, lsimg, ls
     prm = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.frombuffer(bytes(params) or bytes(16), np.uint8))
     ls_used = max(t.plan.ls.used - t.plan.ls.reserved for t in batch)
     ls_used = -(-ls_used // 16) * 16
+    if ls_used > dev.local_mem_bytes:
+        big = max(batch, key=lambda t: t.plan.ls.used)
+        raise KernelError(f"task {big.name!r} needs {ls_used} B of local store data, more than this OpenCL "
+                          f"device's {dev.local_mem_bytes} B of local memory ({dev.description})")
     k = dev.kernel(batch[0].kernel)
     try:
         k(dev.queue, (work_items * len(batch),), (work_items,), ops, grp, lst, mem, lsimg,

@@ -46,9 +46,8 @@ def _simulated(graph, machines, trace: bool):
 
 def cmd_run(args) -> int:
     from .examples import BUILDERS, matches
-    from .report import make_report, write_report
+    from .report import make_report
     from .runtime import run_functional
-    import numpy as np
 
     cell = load_machine(args.machine[0])
     kw = {}

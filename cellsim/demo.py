@@ -5,7 +5,6 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
 
 from .bench import bench_dma
 from .examples import BUILDERS, matches

@@ -6,7 +6,7 @@ real by :mod:`cellsim.runtime` and timed by :mod:`cellsim.sim`.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
@@ -109,6 +109,7 @@ class Task:
     ppe_fn: Callable | None = None
     after: tuple[str, ...] = ()
     units: float = 1.0
+    cost_kernel: tuple[str, int] | None = None
     index: int = -1
     deps: tuple[int, ...] = ()
 
@@ -183,10 +184,16 @@ class TaskGraph:
                               params, None, tuple(after)))
 
     def ppe_step(self, name: str, fn: Callable | None, *, reads: Sequence[Region] = (),
-                 writes: Sequence[Region] = (), cost: Mapping[str, Cost], units: float = 1.0,
+                 writes: Sequence[Region] = (), cost: Mapping[str, Cost] | None = None,
+                 cost_kernel: tuple[str, int] | None = None, units: float = 1.0,
                  after: Sequence[str] = ()) -> Task:
-        return self._add(Task(name, None, None, tuple(reads), tuple(writes), dict(cost), None, None, fn,
-                              tuple(after), float(units)))
+        """A PPE step: ``fn(memory)`` runs on the host. Its time is ``units`` of the kernel function
+        ``cost_kernel = (kernel, fn)`` costed by the processor's issue model (the PPE's VMX on a Cell, a
+        core on the PC), or the cycles ``cost`` declares per processor."""
+        if cost is None and cost_kernel is None:
+            raise GraphError(f"PPE step {name!r} needs cost= or cost_kernel=")
+        return self._add(Task(name, None, None, tuple(reads), tuple(writes), dict(cost or {}), None, None,
+                              fn, tuple(after), float(units), cost_kernel))
 
     def _add(self, task: Task) -> Task:
         if task.name in self._by_name:

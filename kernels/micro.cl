@@ -3,6 +3,8 @@
  *               quadword loaded, enough chains to cover the 6-cycle FP latency); dst = the 16 accumulators
  *   fn 1 XOR    dst = src ^ 0x5a, 8 quadwords per iteration (uchar16), pointers stepped so that every
  *               access is a constant offset from them (d-form addressing on an SPU)
+ *   fn 2 CHAIN  one float4 mad chain over the input (a = mad(a, x, x)): each mad waits for the last, so
+ *               an SPU is bound by the 6-cycle FP latency, not by its pipes
  */
 #include "spe.h"
 
@@ -28,6 +30,13 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
             acc[0] = a0; acc[1] = a1; acc[2] = a2; acc[3] = a3; acc[4] = a4; acc[5] = a5;
             acc[6] = a6; acc[7] = a7; acc[8] = a8; acc[9] = a9; acc[10] = a10; acc[11] = a11;
             acc[12] = a12; acc[13] = a13; acc[14] = a14; acc[15] = a15;
+        }
+    } else if (fn == 2) {
+        __local const float4 *x = (__local const float4 *)src;
+        if (lid == 0) {
+            float4 a = 0;
+            for (int i = 0; i < nq; ++i) a = mad(a, x[i], x[i]);
+            ((__local float4 *)dst)[0] = a;
         }
     } else if (fn == 1) {
         __local const uchar16 *s = (__local const uchar16 *)src;

@@ -7,7 +7,7 @@ local-store bytes to fill, where the function reads and writes, its ``nbytes`` a
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 
@@ -56,7 +56,8 @@ _add(FnSpec("stream", 3, "addu8", "byte", _in_place, description="dst = sat(src 
 _add(FnSpec("stream", 4, "xor-reduce", "byte", _reduce, description="acc ^= src (uchar16)"))
 _add(FnSpec("micro", 0, "fma16", "byte", _mad, sizes=(1024, 4096, 2048),
             description="16 independent float4 mad chains over the input (SPU peak test)"))
-_add(FnSpec("micro", 1, "xor", "byte", _in_place, description="uchar16 xor, 4-way unrolled"))
+_add(FnSpec("micro", 1, "xor", "byte", _in_place, description="uchar16 xor, 8-way unrolled"))
+_add(FnSpec("micro", 2, "chain", "byte", _mad, description="one dependent float4 mad chain (latency-bound)"))
 _add(FnSpec("sgemm", 0, "tile", "k", _sgemm, sizes=(16, 32, 24),
             description="C(32x32) += A(32xk) B(kx32), 4x4 float4 register blocking"))
 _add(FnSpec("sgemm", 1, "zero", "byte", _in_place, description="dst = 0 (float4)"))

@@ -48,11 +48,29 @@ def test_spu_model_by_hand():
     r = spu.cycles(h)
     assert (r.slots["even"], r.slots["odd"], r.cycles) == (100, 200, 200)
     h = Counter({V("load", 1, 4, 3): 10, V("store", 1, 4, 3): 10, V("add", 1, 4): 5})
-    assert spu.cycles(h).slots == {"even": 5, "odd": 10 * 2 + 10 * 3}
+    s = spu.cycles(h).slots
+    assert (s["even"], s["odd"]) == (5, 10 * 2 + 10 * 3)
     wide = Counter({V("xor", 32, 1): 10})  # a 256-bit value is two SPU registers
     assert spu.cycles(wide).cycles == 20
     geps = Counter({V("getelementptr", 1, 8): 12, V("load", space=3): 10})  # 10 folded, 2 are adds
     assert spu.cycles(geps).slots["even"] == 2
+
+
+def test_spu_latency_and_branch_penalties_by_hand():
+    """A dependency chain longer than the pipes' work bounds the time; each mispredicted branch adds 18."""
+    spu = model_for("spu")
+    h = Counter({V("xor"): 100, ("@critical", 0, 0, 0): 600})
+    assert spu.cycles(h).cycles == 600
+    h[("branch.miss", 1, 0, 0)] = 3
+    assert spu.cycles(h).cycles == 600 + 3 * 18
+
+
+def test_a_dependent_chain_is_latency_bound():
+    """One float4 mad chain costs the 6-cycle FP latency per element on an SPU (counted, not assumed)."""
+    h = prof.histogram("micro", 2, 4096)
+    r = model_for("spu").cycles(h)
+    assert r.bound == "critical"
+    assert 6.0 <= r.cycles / 256 <= 6.5   # 256 quadwords, 6 cycles each, plus loop entry and exit
 
 
 def test_k8_model_by_hand():
@@ -114,3 +132,16 @@ def test_counts_scale_linearly(oclgrind):
     assert err <= 0.02
     stored = prof._counter(prof.function_profile("stream", 4)["per_unit"])
     assert {k: round(v, 6) for k, v in per_unit.items() if abs(v) > 1e-9} == dict(stored)
+
+
+def test_ppe_steps_cost_from_a_kernel_profile(cell, pc):
+    """A PPE step costed by a kernel profile takes the PPE's (VMX) time on a Cell and a core's on the PC."""
+    from cellsim.graph import TaskGraph
+    from cellsim.sim import simulate
+    g = TaskGraph(cell, "ppe")
+    g.ppe_step("xor on the PPE", None, cost_kernel=("stream", 1), units=1 << 20)
+    t_cell = simulate(g, cell).makespan_ns
+    t_pc = simulate(g, pc).makespan_ns
+    ppu = prof.profiled_cost("stream", 1, "ppu").cycles(1 << 20) / 3.2
+    k8 = prof.profiled_cost("stream", 1, "k8").cycles(1 << 20) / 2.4
+    assert t_cell == pytest.approx(ppu) and t_pc == pytest.approx(k8)

@@ -1,6 +1,5 @@
 import json
 
-import numpy as np
 import pytest
 
 from cellsim.bench import latency_points, memory_point

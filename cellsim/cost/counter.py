@@ -92,13 +92,16 @@ def oclgrind_env(*, counts_file: Path | None = None, checks: bool = False) -> di
     return env
 
 
-def run_worker(job: dict, *, counts: bool = False, checks: bool = False, timeout: float = 600):
+def run_worker(job: dict, *, counts: bool = False, checks: bool = False, latency: str | None = None,
+               timeout: float = 600):
     """Run ``job`` in ``python -m cellsim.cost.worker`` under Oclgrind.
 
     Returns (the worker's JSON result, the counted histograms in launch order, Oclgrind's log text)."""
     with tempfile.TemporaryDirectory() as td:
         cf = Path(td) / "counts.txt" if counts else None
         env = oclgrind_env(counts_file=cf, checks=checks)
+        if latency:
+            env["CELLSIM_LATENCY"] = latency
         r = subprocess.run([sys.executable, "-m", "cellsim.cost.worker"], input=json.dumps(job), env=env,
                            capture_output=True, text=True, timeout=timeout)
         if r.returncode:
@@ -110,11 +113,16 @@ def run_worker(job: dict, *, counts: bool = False, checks: bool = False, timeout
         return result, blocks, r.stderr
 
 
+CRITICAL = ("@critical", 0, 0, 0)  # the dependency-critical path, carried in the histogram as a pseudo-key
+
+
 def parse_counts(text: str) -> list[tuple[str, Counter]]:
     blocks, cur, name = [], None, None
     for line in text.splitlines():
         if line.startswith("kernel "):
             name, cur = line[7:], Counter()
+        elif line.startswith("critical\t"):
+            cur[CRITICAL] = float(line.split("\t")[1])
         elif line == "end":
             blocks.append((name, cur))
             cur = None
@@ -125,10 +133,17 @@ def parse_counts(text: str) -> list[tuple[str, Counter]]:
 
 
 def count_function(spec, sizes) -> dict[int, Counter]:
-    """Instruction histogram of ``spec``'s compute function alone, for each unit count in ``sizes``."""
+    """Instruction histogram of ``spec``'s compute function alone, for each unit count in ``sizes``, with
+    its SPU dependency-critical path under the key ``CRITICAL``.
+
+    Two passes: the first learns which opcodes the function executes, the second gives the plugin their
+    SPU latencies (``issue.SpuIssue.LATENCY``) so it can follow the dependency chains."""
+    from .issue import spu_latency_table
     job = {"type": "harness", "kernel": spec.kernel, "fn": spec.fn, "params": spec.params.hex(),
            "runs": [list(spec.layout(n)) for n in sizes]}
-    _, blocks, log = run_worker(job, counts=True)
+    _, first, _ = run_worker(job, counts=True)
+    ops = {k for _, c in first for k in c}
+    _, blocks, log = run_worker(job, counts=True, latency=spu_latency_table(ops))
     if len(blocks) != 2 * len(sizes):
         raise CellsimError(f"counting {spec.kernel}.{spec.name}: expected {2 * len(sizes)} counted launches, "
                            f"got {len(blocks)}; Oclgrind said: {log.strip()[-800:]}")

@@ -11,8 +11,12 @@ What costs nothing, on every model, and why:
 * ``getelementptr`` up to the number of loads and stores: folded into the SPU's d-form/x-form and the
   x86's base+index addressing; any excess is an integer add;
 * work-item builtins (``get_local_id``...) and ``barrier``: an SPU runs one work-item, they are constants.
-Latency is assumed hidden (the kernels keep enough independent work in flight, which the micro-kernels
-check); dependent chains are not modelled.
+Latency: the counter follows every dependency chain of the SPU's latencies (``SpuIssue.LATENCY``) through
+the executed instructions and reports the longest (the ``@critical`` pseudo-instruction); the SPU model
+takes the larger of that and its pipes' throughput. Branches: an SPU compiler hints each branch site one
+way; the counter reports, per site, how often it went the minority way (``branch.miss``: the mispredicts
+of the best static hint), and each pays the SPU's mispredict penalty. The PPE and K8 models are
+throughput bounds only: REFERENCES.md gives neither their latencies nor their branch penalties.
 """
 from __future__ import annotations
 
@@ -59,6 +63,10 @@ def builtin_name(op: str) -> str | None:
 
 def classify(key) -> str:
     op, lanes, nbytes, space = key
+    if op == "@critical":
+        return "free"
+    if op == "branch.miss":
+        return "jump"
     call = builtin_name(op)
     if call is not None:
         if call in FREE_CALLS:
@@ -116,9 +124,10 @@ def regs(lanes: int, nbytes: int, width: int = 16) -> int:
 @dataclass
 class IssueResult:
     cycles: float
-    slots: dict = field(default_factory=dict)   # resource -> busy cycles
+    slots: dict = field(default_factory=dict)   # resource -> busy cycles (cycles = max of these + extra)
     flops: float = 0.0
     instructions: float = 0.0
+    extra: float = 0.0                          # stalls added on top (SPU branch mispredicts)
 
     @property
     def bound(self) -> str:
@@ -168,12 +177,23 @@ class SpuIssue(IssueModel):
     EVEN = {"int": 1, "shift": 1, "fp": 1, "fma": 1, "fpconv": 1, "imul": 5, "idiv": 20, "fdiv": 8,
             "dfp": 7, "dfma": 7}
     ODD = {"load": 1, "store": 1, "shuffle": 1, "branch": 1}
+    # R: SPU latencies (cycles): simple fixed 2, shift/rotate/byte 4, SP FP 6, FP-int conversion 7,
+    # DP 13, load 6, shuffle 4. imul: mpy is 7 in GCC's spu.md (the 5-instruction 32-bit sequence has a
+    # 2-multiply + 2-add chain: 7 + 7 + 2 + 2 = 18); idiv, fdiv: unsourced sequence estimates.
+    LATENCY = {"int": 2, "shift": 4, "fp": 6, "fma": 6, "fpconv": 7, "dfp": 13, "dfma": 13, "load": 6,
+               "shuffle": 4, "imul": 18, "idiv": 40, "fdiv": 18, "call:add_sat": 6, "call:sub_sat": 6,
+               "gep": 2}
+    JUMP_PENALTY = 18  # R: mispredicted/unhinted taken branch: 18-19 cycles
 
     def cycles(self, hist) -> IssueResult:
         items = self._split(hist)
         even = odd = 0.0
         ins = 0.0
+        jumps = 0.0
         for c, (op, lanes, nbytes, space), n in items:
+            if c == "jump":
+                jumps += n
+                continue
             if c == "free":
                 continue
             r = regs(lanes, nbytes)
@@ -192,7 +212,10 @@ class SpuIssue(IssueModel):
                 elif c == "store" and scalar:
                     odd += 2 * n       # load the quadword, shuffle the value in (then the store)
             ins += n * r
-        return IssueResult(max(even, odd), {"even": even, "odd": odd}, self.flops(items), ins)
+        critical = float(hist.get(("@critical", 0, 0, 0), 0.0))
+        slots = {"even": even, "odd": odd, "critical": critical}
+        extra = jumps * self.JUMP_PENALTY
+        return IssueResult(max(slots.values()) + extra, slots, self.flops(items), ins, extra)
 
 
 class PpuIssue(IssueModel):
@@ -208,7 +231,7 @@ class PpuIssue(IssueModel):
         items = self._split(hist)
         total = 0.0
         for c, (op, lanes, nbytes, space), n in items:
-            if c == "free":
+            if c in ("free", "jump"):
                 continue
             if c.startswith("call:"):
                 total += n * regs(lanes, nbytes)
@@ -230,7 +253,7 @@ class K8Issue(IssueModel):
         items = self._split(hist)
         mops = alu = mem = fadd = fmul = either = fstore = 0.0
         for c, (op, lanes, nbytes, space), n in items:
-            if c == "free":
+            if c in ("free", "jump"):
                 continue
             vector = lanes > 1
             halves = regs(lanes, nbytes, 8) if vector else 1
@@ -269,6 +292,19 @@ class K8Issue(IssueModel):
 
 
 MODELS = {"spu": SpuIssue(), "ppu": PpuIssue(), "k8": K8Issue()}
+
+
+def spu_latency_table(keys) -> str:
+    """``op=cycles;...`` for the counter plugin: the SPU latency of each opcode string it will see."""
+    lat: dict[str, float] = {}
+    for key in keys:
+        try:
+            c = classify(key)
+        except UnknownInstruction:
+            continue
+        v = SpuIssue.LATENCY.get(c, 0)
+        lat[key[0]] = max(lat.get(key[0], 0), v)
+    return ";".join(f"{op}={v}" for op, v in sorted(lat.items()) if v)
 
 
 def model_for(processor: str) -> IssueModel:

@@ -8,7 +8,6 @@ import json
 from collections import Counter
 from dataclasses import dataclass
 from functools import lru_cache
-from pathlib import Path
 
 from ..errors import CellsimError
 from ..runtime.ocl import KERNEL_DIR, kernel_source_hash
@@ -101,13 +100,16 @@ def function_profile(kernel: str, fn: int) -> dict:
 
 @dataclass(frozen=True)
 class ProfiledCost:
-    """Cycles of one kernel function on one processor: ``max over resources of (a_r + b_r * units)``, from
-    the issue model's resource slots of the per-call and per-unit histograms."""
+    """Cycles of one kernel function on one processor: ``max over resources of (a_r + b_r * units)`` plus
+    the stalls ``extra_a + extra_b * units``, from the issue model applied to the per-call and per-unit
+    histograms separately (each resource's slots are linear in the counts)."""
     kernel: str
     fn: int
     processor: str
     a: tuple
     b: tuple
+    extra_a: float = 0.0
+    extra_b: float = 0.0
 
     def cycles(self, units: float) -> float:
         best = 0.0
@@ -115,18 +117,18 @@ class ProfiledCost:
             c = a + b * units
             if c > best:
                 best = c
-        return best
+        return best + self.extra_a + self.extra_b * units
 
 
 @lru_cache(maxsize=None)
 def profiled_cost(kernel: str, fn: int, processor: str) -> ProfiledCost:
     fp = function_profile(kernel, fn)
     model: IssueModel = model_for(processor)
-    sa = model.cycles(_counter(fp["per_call"])).slots
-    sb = model.cycles(_counter(fp["per_unit"])).slots
+    ra, rb = model.cycles(_counter(fp["per_call"])), model.cycles(_counter(fp["per_unit"]))
+    sa, sb = ra.slots, rb.slots
     keys = sorted(set(sa) | set(sb))
     return ProfiledCost(kernel, fn, processor, tuple(sa.get(k, 0.0) for k in keys),
-                        tuple(sb.get(k, 0.0) for k in keys))
+                        tuple(sb.get(k, 0.0) for k in keys), ra.extra, rb.extra)
 
 
 def histogram(kernel: str, fn: int, units: float) -> Counter:

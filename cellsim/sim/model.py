@@ -9,7 +9,6 @@ Time is in nanoseconds. Bandwidths are bytes per nanosecond (= GB/s).
 from __future__ import annotations
 
 import heapq
-import math
 from dataclasses import dataclass, field
 
 from ..graph import Task, TaskGraph
@@ -167,6 +166,12 @@ class PlanMachine:
     def _settle(self) -> None:
         """Fold per-path byte counts into the links (subclasses that account per path)."""
 
+    def _host_cycles(self, t: Task) -> float:
+        if self.host_processor in t.cost or t.cost_kernel is None:
+            return t.cost_for(self.host_processor).cycles(t.units)
+        from ..cost.profile import profiled_cost
+        return profiled_cost(*t.cost_kernel, self.host_processor).cycles(t.units)
+
     def _task_costs(self, task: Task) -> dict:
         """fn -> cost (``.cycles(units)``) of every compute step of ``task`` on this model's workers: the
         task's declared cost for this processor if it has one, else the kernel's cost profile."""
@@ -198,7 +203,7 @@ class PlanMachine:
             i = heapq.heappop(self.ready)
             t = tasks[i]
             if not t.is_spe:
-                cyc = t.cost_for(self.host_processor).cycles(t.units)
+                cyc = self._host_cycles(t)
                 end = self._ppe_thread(now, cyc * 1e9 / self.m.clock.core_hz, t.name)
                 self.records[i] = {"task": t.name, "unit": "PPE", "start": end - cyc * 1e9 / self.m.clock.core_hz,
                                    "end": end}

@@ -21,6 +21,7 @@ class FnSpec:
     sizes: tuple[int, int, int] = (1024, 4096, 2048)
     params: bytes = bytes(64)
     description: str = ""
+    inputs: str | None = None   # "module:function", n -> (local-store bytes, params bytes): real input data
 
 
 def _in_place(n):
@@ -61,6 +62,16 @@ _add(FnSpec("micro", 2, "chain", "byte", _mad, description="one dependent float4
 _add(FnSpec("sgemm", 0, "tile", "k", _sgemm, sizes=(16, 32, 24),
             description="C(32x32) += A(32xk) B(kx32), 4x4 float4 register blocking"))
 _add(FnSpec("sgemm", 1, "zero", "byte", _in_place, description="dst = 0 (float4)"))
+
+
+def _render(n):            # a posed body's first n (shuffled) triangles, one 64-row band of a 64-wide image
+    from cellsim.apps.mocap.render import cost_layout
+    return cost_layout(n)
+
+
+_add(FnSpec("render", 0, "render", "triangle", _render, sizes=(300, 900, 600),
+            inputs="cellsim.apps.mocap.render:cost_input",
+            description="part-labelled z-buffered rasterisation of a posed body (M170-92, golf swing)"))
 
 
 def functions_of(kernel: str) -> list[FnSpec]:

@@ -2,7 +2,7 @@
 the shapes the runtime's graphs use (scaled to Oclgrind's 32 KB local memory)."""
 import pytest
 
-from cellsim.cost.counter import oclgrind_problems, run_worker
+from cellsim.cost.counter import harness_job, oclgrind_problems, run_worker
 from cellsim.kernels.registry import FUNCTIONS
 
 SHAPES = [
@@ -30,8 +30,8 @@ def test_a_real_fault_is_reported(oclgrind):
     local buffer)."""
     spec = FUNCTIONS[("stream", 0)]
     ls_bytes, src, dst, n, arg = spec.layout(1024)
-    job = {"type": "harness", "kernel": "stream", "fn": 0, "params": spec.params.hex(),
-           "runs": [[ls_bytes, src, dst + 512, n, arg]]}   # dst runs 512 B past the local buffer
+    job = harness_job(spec, (1024,))
+    job["runs"] = [[ls_bytes, src, dst + 512, n, arg]]   # dst runs 512 B past the local buffer
     _, _, log = run_worker(job, checks=True)
     assert any("Invalid" in b for b in oclgrind_problems(log))
 
@@ -39,8 +39,6 @@ def test_a_real_fault_is_reported(oclgrind):
 def test_cost_harnesses_run_clean_under_oclgrind(oclgrind):
     """Each registered compute function, as counted by `cellsim calibrate`, is clean too."""
     for (kernel, fn), spec in sorted(FUNCTIONS.items()):
-        job = {"type": "harness", "kernel": kernel, "fn": fn, "params": spec.params.hex(),
-               "runs": [list(spec.layout(spec.sizes[0]))]}
-        _, _, log = run_worker(job, checks=True)
+        _, _, log = run_worker(harness_job(spec, spec.sizes[:1]), checks=True)
         found = oclgrind_problems(log)
         assert not found, f"{kernel}.{spec.name}: " + "\n\n".join(found[:5])

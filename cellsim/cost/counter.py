@@ -132,6 +132,12 @@ def parse_counts(text: str) -> list[tuple[str, Counter]]:
     return blocks
 
 
+def harness_job(spec, sizes) -> dict:
+    """The worker job that runs ``spec``'s cost harness at each unit count in ``sizes``."""
+    return {"type": "harness", "kernel": spec.kernel, "fn": spec.fn, "params": spec.params.hex(),
+            "runs": [list(spec.layout(n)) for n in sizes], "units": list(sizes), "inputs": spec.inputs}
+
+
 def count_function(spec, sizes) -> dict[int, Counter]:
     """Instruction histogram of ``spec``'s compute function alone, for each unit count in ``sizes``, with
     its SPU dependency-critical path under the key ``CRITICAL``.
@@ -139,8 +145,7 @@ def count_function(spec, sizes) -> dict[int, Counter]:
     Two passes: the first learns which opcodes the function executes, the second gives the plugin their
     SPU latencies (``issue.SpuIssue.LATENCY``) so it can follow the dependency chains."""
     from .issue import spu_latency_table
-    job = {"type": "harness", "kernel": spec.kernel, "fn": spec.fn, "params": spec.params.hex(),
-           "runs": [list(spec.layout(n)) for n in sizes]}
+    job = harness_job(spec, sizes)
     _, first, _ = run_worker(job, counts=True)
     ops = {k for _, c in first for k in c}
     _, blocks, log = run_worker(job, counts=True, latency=spu_latency_table(ops))

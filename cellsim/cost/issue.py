@@ -37,9 +37,18 @@ BRANCH = {"br", "switch", "ret"}
 FREE_CALLS = {"get_local_id", "get_local_size", "get_group_id", "get_num_groups", "get_global_id",
               "get_global_size", "barrier", "mem_fence"}
 FMA_CALLS = {"mad", "fma", "llvm.fmuladd", "llvm.fma"}
-# builtins an SPU has no single instruction for: (class, instructions) per 128-bit register
-SPU_EXPANSIONS = {"add_sat": ("int", 3), "sub_sat": ("int", 3)}  # add, compare, select (SPU ISA has no
-                                                                   # saturating byte add)
+# builtins that are short instruction sequences: [(class, instructions)] per 128-bit register, as an SPU
+# compiler expands them (the same sequences are charged on the PPE and K8 models)
+EXPANSIONS = {
+    "add_sat": [("int", 3)], "sub_sat": [("int", 3)],      # add, compare, select: no saturating add on an SPU
+    "max": [("int", 2)], "min": [("int", 2)],              # compare, select
+    "fmax": [("fp", 1), ("int", 1)], "fmin": [("fp", 1), ("int", 1)],   # fcgt, selb
+    "fabs": [("int", 1)],                                  # and with the sign mask
+    "floor": [("fpconv", 2), ("fp", 1), ("int", 1)],       # to int and back, compare, select
+    "ceil": [("fpconv", 2), ("fp", 1), ("int", 1)],
+    "clamp": [("int", 4)],
+}
+SPU_EXPANSIONS = EXPANSIONS
 
 
 class UnknownInstruction(CellsimError):
@@ -182,7 +191,8 @@ class SpuIssue(IssueModel):
     # 2-multiply + 2-add chain: 7 + 7 + 2 + 2 = 18); idiv, fdiv: unsourced sequence estimates.
     LATENCY = {"int": 2, "shift": 4, "fp": 6, "fma": 6, "fpconv": 7, "dfp": 13, "dfma": 13, "load": 6,
                "shuffle": 4, "imul": 18, "idiv": 40, "fdiv": 18, "call:add_sat": 6, "call:sub_sat": 6,
-               "gep": 2}
+               "call:max": 4, "call:min": 4, "call:fmax": 8, "call:fmin": 8, "call:fabs": 2,
+               "call:floor": 21, "call:ceil": 21, "call:clamp": 8, "gep": 2}
     JUMP_PENALTY = 18  # R: mispredicted/unhinted taken branch: 18-19 cycles
 
     def cycles(self, hist) -> IssueResult:
@@ -198,9 +208,12 @@ class SpuIssue(IssueModel):
                 continue
             r = regs(lanes, nbytes)
             if c.startswith("call:"):
-                cls, k = SPU_EXPANSIONS[c[5:]]
-                even += n * r * k
-                ins += n * r * k
+                for cls, k in EXPANSIONS[c[5:]]:
+                    if cls in self.ODD:
+                        odd += n * r * k
+                    else:
+                        even += n * r * k * self.EVEN[cls]
+                    ins += n * r * k
                 continue
             if c in self.EVEN:
                 even += n * r * self.EVEN[c]
@@ -234,7 +247,7 @@ class PpuIssue(IssueModel):
             if c in ("free", "jump"):
                 continue
             if c.startswith("call:"):
-                total += n * regs(lanes, nbytes)
+                total += n * regs(lanes, nbytes) * sum(k for _, k in EXPANSIONS[c[5:]])
                 continue
             total += n * regs(lanes, nbytes) * self.COST[c]
         return IssueResult(total, {"issue": total}, self.flops(items), total)
@@ -276,7 +289,7 @@ class K8Issue(IssueModel):
                 fmul += n * halves * 8   # unsourced: reciprocal sequence, as on the SPU
                 mops += n * halves
             elif c in ("int", "shift", "shuffle", "imul", "idiv") or c.startswith("call:"):
-                k = 20 if c == "idiv" else 1
+                k = 20 if c == "idiv" else (sum(n_ for _, n_ in EXPANSIONS[c[5:]]) if c.startswith("call:") else 1)
                 if vector:
                     either += n * halves * k
                     mops += n * halves * k

@@ -21,9 +21,20 @@ def harness(job: dict) -> dict:
     params = bytes.fromhex(job["params"]) or bytes(16)
     prm = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.frombuffer(params, np.uint8))
     rng = np.random.default_rng(7)
-    for ls_bytes, src_off, dst_off, nbytes, arg in job["runs"]:
+    factory = None
+    if job.get("inputs"):
+        import importlib
+        mod, fn = job["inputs"].split(":")
+        factory = getattr(importlib.import_module(mod), fn)
+    for run_index, (ls_bytes, src_off, dst_off, nbytes, arg) in enumerate(job["runs"]):
         ls_bytes = -(-ls_bytes // 16) * 16
-        data = rng.standard_normal(ls_bytes // 4).astype(np.float32).view(np.uint8)  # finite floats, any bytes
+        if factory is not None:   # real input: the function's own data and parameters
+            content, p = factory(job["units"][run_index])
+            data = np.zeros(ls_bytes, np.uint8)
+            data[:len(content)] = content
+            prm = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.frombuffer(p, np.uint8))
+        else:
+            data = rng.standard_normal(ls_bytes // 4).astype(np.float32).view(np.uint8)  # finite floats
         inp = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=data)
         out = cl.Buffer(dev.ctx, mf.READ_WRITE, ls_bytes)
         for run in (0, 1):

@@ -76,3 +76,18 @@ _add(FnSpec("render", 0, "render", "triangle", _render, sizes=(300, 900, 600),
 
 def functions_of(kernel: str) -> list[FnSpec]:
     return [s for (k, _), s in sorted(FUNCTIONS.items()) if k == kernel]
+
+
+# units = pixels compared (templates x S^2); counted as 1 and 2 templates of 64 x 64, checked on 3 of 48 x 48
+XORDIST_SHAPES = {4096: (1, 64), 8192: (2, 64), 6912: (3, 48)}
+
+
+def _xordist(n):           # the observation then k templates of an S x S silhouette
+    k, S = XORDIST_SHAPES[n]
+    px = S * S
+    return 2 * px * (k + 1) + 4 * k, 0, 2 * px * (k + 1), 2 * px * k, px
+
+
+_add(FnSpec("silhouette", 0, "xordist", "pixel", _xordist, sizes=(4096, 8192, 6912),
+            inputs="cellsim.apps.mocap.silhouette:cost_input",
+            description="normalised centre-weighted XOR numerators of templates against one observation"))

@@ -82,14 +82,21 @@ def classify(key) -> str:
             return "free"
         if call in FMA_CALLS:
             return "dfma" if nbytes == 8 else "fma"
+        if call.startswith("convert_"):
+            # int <-> int widening/narrowing is a shuffle (SPU: byte/halfword unpack); to or from float a
+            # conversion instruction
+            src_float = op.rstrip("_").endswith(("f", "d")) and not op.endswith("Dv8_h")
+            if "float" in call or "double" in call or src_float:
+                return "fpconv"
+            return "shuffle"
         if call.startswith("vload"):
             return "load"
         if call.startswith("vstore"):
             return "store"
         if call in SPU_EXPANSIONS:
             return f"call:{call}"
-        if call == "spe_compute":
-            return "branch"
+        if not op[5:].startswith(("_Z", "llvm.")):
+            return "branch"   # a call of the kernel's own function (its body is counted as it executes)
         raise UnknownInstruction(f"no issue-model mapping for builtin {call!r} ({op}); add it to "
                                  f"cellsim/cost/issue.py")
     if op in FREE:

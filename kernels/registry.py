@@ -91,3 +91,38 @@ def _xordist(n):           # the observation then k templates of an S x S silhou
 _add(FnSpec("silhouette", 0, "xordist", "pixel", _xordist, sizes=(4096, 8192, 6912),
             inputs="cellsim.apps.mocap.silhouette:cost_input",
             description="normalised centre-weighted XOR numerators of templates against one observation"))
+
+
+XORBITS_SHAPES = {4: (4, 48), 16: (16, 48), 8: (8, 48)}  # templates -> (templates, S)
+
+
+def _xorbits(k):           # the observation's 5 bit planes then k templates' (S = 48: 288 bytes a plane)
+    n, S = XORBITS_SHAPES[k]
+    plane = S * S // 8
+    return 5 * plane * (n + 1) + 4 * n, 0, 5 * plane * (n + 1), 5 * plane * n, plane
+
+
+_add(FnSpec("silhouette", 1, "xorbits", "template", _xorbits, sizes=(4, 16, 8),
+            inputs="cellsim.apps.mocap.silhouette:cost_input_bits",
+            description="the same numerators from 5-bit-plane templates (48 x 48)"))
+
+
+
+def _prior(k):             # 64 particles, then log-weights, inverse variances, k candidates
+    M = 64
+    head = 192 * M + 4 * M + 192
+    return head + 192 * k + 4 * k, 0, head + 192 * k, 192 * k, M
+
+
+_add(FnSpec("motion", 0, "prior", "candidate", _prior, sizes=(16, 64, 32),
+            inputs="cellsim.apps.mocap.timing:prior_cost_input",
+            description="log prior of candidates under the random walk from 64 weighted particles"))
+
+
+def _bgsub(n):             # n pixels of RGB frame and background
+    return 6 * n + n, 0, 6 * n, 3 * n, 40
+
+
+_add(FnSpec("bgsub", 0, "bgsub", "pixel", _bgsub, sizes=(1024, 4096, 2048),
+            inputs="cellsim.apps.mocap.timing:bgsub_cost_input",
+            description="|frame - background| summed over RGB, thresholded, 16 pixels a step"))

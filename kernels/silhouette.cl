@@ -4,6 +4,11 @@
  *                 num = sum_p (w_x & m_x & ~m_o) + (w_o & m_o & ~m_x), masks 0x00 / 0xff.
  * Work-items share the templates. Byte sums are widened to ushort8 and flushed to uint4 every 64 quadwords,
  * so nothing overflows for any silhouette size.
+ *   fn 1 XORBITS  the same numerators from bit planes (5 bits a pixel: how templates are stored in main
+ *                 memory): src: the observation's planes then K templates' (mask, w0, w1, w2, w3; each
+ *                 plane `arg` bytes, a multiple of 16); nbytes = K * 5 * arg; dst: K uint.
+ *                 num = sum_b 2^b (popcount(w_x,b & ~m_o) + popcount(w_o,b & ~m_x)), popcount per byte
+ *                 (the SPU's cntb), summed in ushort8.
  */
 #include "spe.h"
 
@@ -34,6 +39,24 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
                 acc += widen(part);
             }
             out[t] = acc.x + acc.y + acc.z + acc.w;
+        }
+    } else if (fn == 1) {
+        const int nq = arg >> 4, k = nbytes / (5 * arg);
+        __local const uchar16 *o = (__local const uchar16 *)src;
+        __local uint *out = (__local uint *)dst;
+        for (int t = lid; t < k; t += lsz) {
+            __local const uchar16 *x = (__local const uchar16 *)(src + 5 * arg * (t + 1));
+            uint total = 0;
+            for (int b = 0; b < 4; ++b) {
+                ushort8 part = 0;
+                for (int q = 0; q < nq; ++q) {
+                    const uchar16 c = popcount(x[(1 + b) * nq + q] & ~o[q]) + popcount(o[(1 + b) * nq + q] & ~x[q]);
+                    part += convert_ushort8(c.lo) + convert_ushort8(c.hi);
+                }
+                const uint4 s4 = widen(part);
+                total += (s4.x + s4.y + s4.z + s4.w) << b;
+            }
+            out[t] = total;
         }
     }
     barrier(CLK_LOCAL_MEM_FENCE);

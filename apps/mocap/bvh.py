@@ -95,6 +95,28 @@ def axis_rotation(axis: int, degrees) -> np.ndarray:
     return R
 
 
+# cgspeed's 3dsMax-friendly names -> the MotionBuilder-friendly names the body rig uses (data/README.md)
+MAX_TO_MB = {
+    "LeftHip": "LeftUpLeg", "LeftKnee": "LeftLeg", "LeftAnkle": "LeftFoot", "LeftToe": "LeftToeBase",
+    "RightHip": "RightUpLeg", "RightKnee": "RightLeg", "RightAnkle": "RightFoot", "RightToe": "RightToeBase",
+    "lowerback": "LowerBack", "Chest": "Spine", "Chest2": "Spine1", "lowerneck": "Neck", "Neck": "Neck1",
+    "LeftCollar": "LeftShoulder", "LeftShoulder": "LeftArm", "LeftElbow": "LeftForeArm", "LeftWrist": "LeftHand",
+    "lhand": "LeftFingerBase", "LFingers": "LeftHandIndex1",
+    "RightCollar": "RightShoulder", "RightShoulder": "RightArm", "RightElbow": "RightForeArm",
+    "RightWrist": "RightHand", "rhand": "RightFingerBase", "RFingers": "RightHandIndex1",
+}
+
+
+def canonical(motion: Motion) -> Motion:
+    """Rename a 3dsMax-named CMU skeleton to the MotionBuilder names (in place); MB files are unchanged."""
+    names = {j.name for j in motion.joints}
+    if "LeftHip" in names and "LeftUpLeg" not in names:
+        for j in motion.joints:
+            j.name = MAX_TO_MB.get(j.name, j.name)
+        motion.index = {j.name: i for i, j in enumerate(motion.joints)}
+    return motion
+
+
 def read_bvh(path: str | Path) -> Motion:
     path = Path(path)
     try:
@@ -103,7 +125,7 @@ def read_bvh(path: str | Path) -> Motion:
         raise BvhError(f"{path}: cannot read: {e.strerror}") from None
     except UnicodeDecodeError:
         raise BvhError(f"{path}: not a text file") from None
-    return parse_bvh(text, str(path))
+    return canonical(parse_bvh(text, str(path)))
 
 
 def parse_bvh(text: str, name: str = "<bvh>") -> Motion:

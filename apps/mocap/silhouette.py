@@ -13,7 +13,8 @@ the distance compares shapes, not positions; the camera's scale is fixed.
   (a grey dilation of the distance transform), which is the same quantity for limbs; ``tau_ref`` = 6
   pixels at S = 64 (scaled with S). Thin parts (arms) therefore count as much as thick ones (the torso).
 
-Weights are quantised to bytes (``round(40 w)``, at most 240) so that the kernel works in ``uchar16``.
+Weights are quantised to 16 levels (``round(2.5 w)``, 0..15, one byte per pixel for the SPE kernel, four
+bit planes for the host's tree construction: both give the same integers).
 
 **Distance.** With masks ``m`` and weights ``w`` of a template ``x`` and the observation ``o``::
 
@@ -27,8 +28,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-QUANT = 40.0
+QUANT = 2.5
+LEVELS = 15
 MAX_RATIO = 4.0
+PLANES = 4
 
 
 def crop(mask: np.ndarray, S: int, labels: np.ndarray | None = None):
@@ -56,7 +59,7 @@ def centre_weights(S: int) -> np.ndarray:
 
 
 def _quantise(w: np.ndarray) -> np.ndarray:
-    return np.clip(np.round(w * QUANT), 0, 240).astype(np.uint8)
+    return np.clip(np.round(w * QUANT), 0, LEVELS).astype(np.uint8)
 
 
 def template_features(labels: np.ndarray, S: int):
@@ -121,3 +124,63 @@ def cost_input(n: int):
         lab = render_reference(COST_CAMERA.to_camera(V[i], p[i, 0]), body.faces, body.face_part, COST_CAMERA)
         feats.append(np.concatenate([f.ravel() for f in template_features(lab, S)]))
     return np.concatenate(feats), bytes(16)
+
+
+# ---------------------------------------------------------------------------- bit planes (host side)
+def pack(mask_bytes: np.ndarray, weight_bytes: np.ndarray) -> np.ndarray:
+    """One silhouette as ``[1 + PLANES, words]`` uint64: its mask bits, then weight bit-planes 0..3."""
+    m = np.packbits(mask_bytes.ravel() > 0)
+    planes = [np.packbits(((weight_bytes.ravel() >> k) & 1).astype(bool)) for k in range(PLANES)]
+    return np.stack([m, *planes]).view(np.uint64)
+
+
+def weighted_area(packed: np.ndarray) -> np.ndarray:
+    """sum_p m(p) w(p) of packed silhouettes ``[..., 1 + PLANES, words]``."""
+    planes = packed[..., 1:, :]
+    counts = np.bitwise_count(planes).sum(axis=-1).astype(np.int64)
+    return (counts * (1 << np.arange(PLANES))).sum(axis=-1)
+
+
+def numerators_packed(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Weighted XOR numerators between packed ``a [..., 5, W]`` and ``b [..., 5, W]`` (broadcasting), equal
+    to the kernel's: sum w_a [m_a & ~m_b] + w_b [m_b & ~m_a]."""
+    ma, mb = a[..., :1, :], b[..., :1, :]
+    ta = np.bitwise_count(a[..., 1:, :] & ~mb).sum(axis=-1).astype(np.int64)
+    tb = np.bitwise_count(b[..., 1:, :] & ~ma).sum(axis=-1).astype(np.int64)
+    return ((ta + tb) * (1 << np.arange(PLANES))).sum(axis=-1)
+
+
+def distance_packed(a, b, area_a=None, area_b=None) -> np.ndarray:
+    area_a = weighted_area(a) if area_a is None else area_a
+    area_b = weighted_area(b) if area_b is None else area_b
+    return numerators_packed(a, b) / np.maximum(1, area_a + area_b)
+
+
+def planes_bytes(packed: np.ndarray) -> np.ndarray:
+    """Packed silhouettes ``[..., 5, words]`` as the bit-plane bytes the SPE kernel reads (plane-major)."""
+    return np.ascontiguousarray(packed).view(np.uint8).reshape(packed.shape[:-2] + (-1,))
+
+
+def cost_input_bits(k: int):
+    """Real bit-plane silhouettes for the cost harness: observation + k templates at 48 x 48."""
+    from cellsim.kernels.registry import XORBITS_SHAPES
+    from .render import render_reference
+    from .dictionary import camera_for
+    from .assets import bvh_path
+    from .body import load_body
+    from .bvh import read_bvh
+    from .skin import Rig
+    n, S = XORBITS_SHAPES[k]
+    body = load_body("M170-92")
+    motion = read_bvh(bvh_path("63_07"))
+    rig = Rig(body, motion)
+    frames = [200] + list(np.linspace(20, 370, n).astype(int))
+    R, _ = motion.world(frames)
+    Q, p = rig.bone_transforms(R)
+    V = rig.pose_vertices(Q, p)
+    cam = camera_for(S)
+    out = []
+    for i in range(len(frames)):
+        lab = render_reference(cam.to_camera(V[i], p[i, 0]), body.faces, body.face_part, cam)
+        out.append(planes_bytes(pack(*template_features(lab, S))))
+    return np.concatenate(out), bytes(16)

@@ -73,12 +73,16 @@ class Rig:
         return Q, p
 
     def pose_vertices(self, Q: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """Skinned vertices ``[F, V, 3]``."""
+        """Skinned vertices ``[F, V, 3]``: each vertex's blended affine map ``sum_b w_vb [Q_b | p_b - Q_b h_b]``
+        (one matrix product over the bones for all frames) applied to its rest position."""
         b = self.body
-        rel = b.vertices[None, None, :, :] - b.heads[None, :, None, :]          # [1, B, V, 3]
-        moved = np.einsum("fbij,fbvj->fbvi", Q, np.broadcast_to(rel, (len(Q),) + rel.shape[1:])) \
-            + p[:, :, None, :]
-        return np.einsum("vb,fbvi->fvi", b.weights, moved)
+        F, B = Q.shape[:2]
+        t = p - np.einsum("fbij,bj->fbi", Q, b.heads)
+        T = np.concatenate([Q.reshape(F, B, 9), t], axis=2)                     # [F, B, 12]
+        M = (b.weights.astype(np.float64) @ T.transpose(1, 0, 2).reshape(B, F * 12)).reshape(-1, F, 12)
+        M = M.transpose(1, 0, 2)                                                # [F, V, 12]
+        v = b.vertices.astype(np.float64)
+        return np.einsum("fvij,vj->fvi", M[..., :9].reshape(F, -1, 3, 3), v) + M[..., 9:]
 
 
 def yaw(theta) -> np.ndarray:

@@ -47,8 +47,17 @@ EXPANSIONS = {
     "floor": [("fpconv", 2), ("fp", 1), ("int", 1)],       # to int and back, compare, select
     "ceil": [("fpconv", 2), ("fp", 1), ("int", 1)],
     "clamp": [("int", 4)],
+    "popcount": [("shift", 1)],                            # SPU cntb: ones per byte (even pipe, byte op)
+    "abs_diff": [("int", 1)],                              # SPU absdb
+    # exp and log as SIMD-math-library style sequences (range reduction, degree-6 polynomial, exponent
+    # insert): instruction counts of the algorithm, not a cited figure
+    "exp": [("fp", 8), ("fpconv", 1), ("int", 2)],
+    "log": [("fp", 9), ("fpconv", 1), ("int", 2)],
 }
 SPU_EXPANSIONS = EXPANSIONS
+# where the K8 differs: SSE2 has no population count (POPCNT came with K10): the shift-and-mask sequence
+K8_EXPANSIONS = {**EXPANSIONS, "popcount": [("int", 9)],
+                 "abs_diff": [("int", 3)]}   # psubusb twice and por
 
 
 class UnknownInstruction(CellsimError):
@@ -88,6 +97,8 @@ def classify(key) -> str:
             src_float = op.rstrip("_").endswith(("f", "d")) and not op.endswith("Dv8_h")
             if "float" in call or "double" in call or src_float:
                 return "fpconv"
+            return "shuffle"
+        if call in ("shuffle", "shuffle2"):
             return "shuffle"
         if call.startswith("vload"):
             return "load"
@@ -199,7 +210,8 @@ class SpuIssue(IssueModel):
     LATENCY = {"int": 2, "shift": 4, "fp": 6, "fma": 6, "fpconv": 7, "dfp": 13, "dfma": 13, "load": 6,
                "shuffle": 4, "imul": 18, "idiv": 40, "fdiv": 18, "call:add_sat": 6, "call:sub_sat": 6,
                "call:max": 4, "call:min": 4, "call:fmax": 8, "call:fmin": 8, "call:fabs": 2,
-               "call:floor": 21, "call:ceil": 21, "call:clamp": 8, "gep": 2}
+               "call:floor": 21, "call:ceil": 21, "call:clamp": 8, "call:popcount": 4, "call:abs_diff": 2,
+               "call:exp": 60, "call:log": 66, "gep": 2}
     JUMP_PENALTY = 18  # R: mispredicted/unhinted taken branch: 18-19 cycles
 
     def cycles(self, hist) -> IssueResult:
@@ -296,7 +308,7 @@ class K8Issue(IssueModel):
                 fmul += n * halves * 8   # unsourced: reciprocal sequence, as on the SPU
                 mops += n * halves
             elif c in ("int", "shift", "shuffle", "imul", "idiv") or c.startswith("call:"):
-                k = 20 if c == "idiv" else (sum(n_ for _, n_ in EXPANSIONS[c[5:]]) if c.startswith("call:") else 1)
+                k = 20 if c == "idiv" else (sum(n_ for _, n_ in K8_EXPANSIONS[c[5:]]) if c.startswith("call:") else 1)
                 if vector:
                     either += n * halves * k
                     mops += n * halves * k

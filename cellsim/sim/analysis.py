@@ -35,7 +35,7 @@ def summarise(res) -> dict:
         links[f"{lanes.name}.starts"] = round(u, 4)
         if "eib" not in busiest or u > busiest["eib"][1]:
             busiest["eib"] = (f"{lanes.name}.starts", u)
-    ppe = res.ppe_busy_ns / span / res.ppe_threads
+    ppe = min(1.0, res.ppe_busy_ns / span)   # the busiest PPE thread is at least this busy when one runs
 
     bound, why = None, ""
     link_cls, (link_name, link_u) = max(busiest.items(), key=lambda kv: kv[1][1]) if busiest else (None, ("", 0))

@@ -1,0 +1,83 @@
+"""The motion-capture application end to end: dictionary, tree, input video, tracking, error."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cellsim.machine import Machine
+
+from .assets import bvh_path
+from .body import load_body
+from .bvh import read_bvh
+from .dictionary import build_dictionary
+from .filter import FilterParams, TreeFilter, joint_sigmas
+from .poses import PAPER_POSES, build_space, pose_vectors
+from .silhouette import observed_features, pack, weighted_area
+from .skin import Rig
+from .tree import build_tree
+from .video import subtract_background, synthesize, to_template_scale
+
+DEFAULT_CLIPS = ("63_07", "69_17")     # a golf swing and a turn, held out, as in the paper's experiment
+FPS = 15.0                              # the paper's sequence rate
+
+
+@dataclass
+class Config:
+    clip: str = "63_07"
+    body: str = "M170-92"
+    poses: int = PAPER_POSES
+    silhouette: int = 48
+    thresholds: tuple = (0.30, 0.20, 0.12)
+    frames: int | None = None
+    params: FilterParams = field(default_factory=FilterParams)
+
+
+@dataclass
+class Run:
+    config: Config
+    space: object
+    dictionary: object
+    tree: object
+    clip: object
+    results: list
+    masks: list
+    errors_mm: np.ndarray
+    seconds: dict
+
+
+def track(machine: Machine, cfg: Config, progress: bool = True) -> Run:
+    secs = {}
+    t = time.perf_counter()
+    body = load_body(cfg.body)
+    space = build_space(body, [cfg.clip], n=cfg.poses)
+    secs["pose_space"] = time.perf_counter() - t
+    t = time.perf_counter()
+    D = build_dictionary(machine, body, space, cfg.silhouette, progress=progress)
+    secs["dictionary"] = time.perf_counter() - t
+    t = time.perf_counter()
+    tree = build_tree(space, D, cfg.thresholds, progress=progress)
+    secs["tree"] = time.perf_counter() - t
+    motion = read_bvh(bvh_path(cfg.clip))
+    t = time.perf_counter()
+    clip = synthesize(machine, body, motion, fps=FPS, frames=cfg.frames, S=cfg.silhouette)
+    secs["input_video"] = time.perf_counter() - t
+    step = max(1, int(round(motion.fps / FPS)))
+    sig = joint_sigmas(body, space.files, step)
+    rest = read_bvh(bvh_path(cfg.clip))
+    R0 = np.tile(np.eye(3), (1, len(rest.joints), 1, 1))
+    init = pose_vectors(Rig(body, rest), R0, np.zeros(1))[0]
+    flt = TreeFilter(tree, space, D, sig, cfg.params, init)
+    results, masks, errs = [], [], []
+    t = time.perf_counter()
+    for k in range(len(clip.frames)):
+        mask = to_template_scale(subtract_background(clip.frames[k], clip.background))
+        m, w = observed_features(mask, cfg.silhouette)
+        obs = pack(m, w)
+        r = flt.step(obs, int(weighted_area(obs[None])[0]))
+        results.append(r)
+        masks.append(m)
+        errs.append(np.linalg.norm(space.vectors[r.best] - clip.true_vectors[k], axis=1).mean() * 1000)
+    secs["tracking"] = time.perf_counter() - t
+    return Run(cfg, space, D, tree, clip, results, masks, np.array(errs), secs)

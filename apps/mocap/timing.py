@@ -1,0 +1,207 @@
+"""Each tracked frame as task graphs on the runtime, and their cost on the machine models.
+
+A frame's work, phase by phase (each phase a graph; phases run one after another):
+
+1. ``bgsub``: SPE tasks stream the 320 x 240 RGB frame and the background through their local stores in
+   row bands and put the foreground mask (``kernels/bgsub.cl``).
+2. ``features``: a PPE step: halve the mask, crop at its centroid, distance transform, weights, bit planes.
+   Declared cost (no kernel): per full-resolution pixel 2 (halving), per template pixel 40 (two chamfer
+   passes of 8, a 5 x 5 grey dilation done separably 10, centre weight and thickness ratio 6, 5 bit planes
+   8, crop and centroid 8) cycles, charged on the PPE (and on a K8 core on the PC).
+3. for every tree level and for the leaf samples: ``prior`` SPE tasks (``kernels/motion.cl``) over the
+   candidates' pose vectors against the previous frame's particles, gathered by DMA list, then
+   ``likelihood`` SPE tasks (``kernels/silhouette.cl`` fn 1) gathering the candidates' bit-plane templates
+   by DMA list, double-buffered, against the observation; a PPE step normalises and selects
+   (declared 30 cycles per candidate: exp, sum, compare).
+
+The candidates and particles per phase are those the filter actually used on that frame (recorded by
+``TreeFilter``), so the timed work is the tracked work.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from cellsim.graph import Cost, TaskGraph
+from cellsim.machine import Machine
+
+FEATURE_CYCLES_PER_FRAME_PIXEL = 2
+FEATURE_CYCLES_PER_TEMPLATE_PIXEL = 40
+SELECT_CYCLES_PER_CANDIDATE = 30
+TEMPLATE_BATCH = 16
+PRIOR_BATCH = 64
+PARTICLES = 64
+
+
+def _split(n: int, parts: int) -> list[tuple[int, int]]:
+    per = -(-n // parts)
+    return [(a, min(n, a + per)) for a in range(0, n, per)]
+
+
+def bgsub_graph(m: Machine, width: int = 320, height: int = 240, frame=None, background=None):
+    g = TaskGraph(m, "bgsub")
+    n = width * height
+    fr = g.region("frame", frame.reshape(-1) if frame is not None else None, nbytes=3 * n)
+    bg = g.region("background", background.reshape(-1) if background is not None else None, nbytes=3 * n)
+    mask = g.region("mask", nbytes=n)
+    band = 16 * width                    # 16 rows a chunk: 15 KB of frame + 15 KB of background
+    spes = m.spe.count
+    rows = _split(height // 16, spes)
+    for s, (a, b) in enumerate(rows):
+        name = f"bgsub{s}"
+        p = g.plan(name)
+        bufs = [(p.ls.alloc(f"in{i}", 6 * band), p.ls.alloc(f"out{i}", band)) for i in range(2)]
+        for i, r in enumerate(range(a, b)):
+            inb, outb = bufs[i % 2]
+            if i >= 2:
+                p.wait(2 + i % 2)
+            p.get_span(inb, fr, 3 * band, i % 2, src_off=3 * band * r)
+            p.get_span(inb, bg, 3 * band, i % 2, buf_off=3 * band, src_off=3 * band * r)
+            p.wait(i % 2)
+            p.compute(0, inb, outb, 3 * band, dst_size=band, units=band, arg=40, name="bgsub")
+            p.put_span(outb, mask, band, 2 + i % 2, dst_off=band * r)
+        p.wait_all()
+        g.spe_task(name, "bgsub", p, reads=[fr.slice(3 * band * a, 3 * band * (b - a)),
+                                            bg.slice(3 * band * a, 3 * band * (b - a))],
+                   writes=[mask.slice(band * a, band * (b - a))])
+    return g, mask
+
+
+def features_graph(m: Machine, S: int, width: int = 320, height: int = 240):
+    g = TaskGraph(m, "features")
+    cycles = FEATURE_CYCLES_PER_FRAME_PIXEL * width * height + FEATURE_CYCLES_PER_TEMPLATE_PIXEL * S * S
+    g.ppe_step("observation features", None, cost={"ppu": Cost(cycles, 0), "k8": Cost(cycles, 0)})
+    return g
+
+
+def level_graph(m: Machine, name: str, candidates: np.ndarray, S: int, n_samples: int, particles: int,
+                templates=None, obs=None):
+    """Priors and likelihoods of ``candidates`` (sample indices) on the SPEs, then the PPE's selection."""
+    g = TaskGraph(m, name)
+    plane = S * S // 8
+    tsize = 5 * plane
+    dic = g.region("templates", templates, nbytes=n_samples * tsize)
+    vec = g.region("pose_vectors", nbytes=n_samples * 192)
+    head_size = 192 * particles + 4 * (-(-particles // 4) * 4) + 192   # particles, log-weights, 1/(2 sigma^2)
+    part = g.region("particles", nbytes=head_size)
+    ob = g.region("observation", obs, nbytes=tsize)
+    K = len(candidates)
+    nums = g.region("numerators", nbytes=-(-4 * K // 16) * 16 + 16)
+    priors = g.region("priors", nbytes=-(-4 * K // 16) * 16 + 16)
+    esz = m.mfc.list_element_bytes
+    spes = m.spe.count
+    for s, (a, b) in enumerate(_split(K, spes)):
+        outsz = -(-4 * (b - a) // 16) * 16
+        # prior task: [particles | candidates] in each of two buffers; candidates gathered by list
+        tn = f"{name}.prior{s}"
+        p = g.plan(tn)
+        nb = min(PRIOR_BATCH, b - a)
+        work = [p.ls.alloc(f"work{i}", head_size + 192 * nb) for i in range(2)]
+        lbuf = [p.ls.alloc(f"list{i}", esz * nb, align=8) for i in range(2)]
+        out = p.ls.alloc("out", outsz)
+        for i in range(2):
+            p.get_span(work[i], part, head_size, 0)
+        p.wait(0)
+        chunks = list(range(a, b, nb))
+
+        def fetch_vec(i):
+            c0, c1 = chunks[i], min(b, chunks[i] + nb)
+            part_buf = _view(work[i % 2], head_size)
+            p.getl(part_buf, lbuf[i % 2], [(vec, int(candidates[j]) * 192, 192) for j in range(c0, c1)], 1 + i % 2)
+        fetch_vec(0)
+        for i, c0 in enumerate(chunks):
+            if i + 1 < len(chunks):
+                fetch_vec(i + 1)
+            p.wait(1 + i % 2)
+            c1 = min(b, c0 + nb)
+            p.compute(0, work[i % 2], out, 192 * (c1 - c0), units=c1 - c0, arg=particles, dst_off=4 * (c0 - a),
+                      dst_size=4 * (c1 - c0), name="prior")
+        p.put_span(out, priors, outsz, 3, dst_off=-(-4 * a // 16) * 16)
+        p.wait_all()
+        g.spe_task(tn, "motion", p, reads=[vec, part], writes=[priors.slice(-(-4 * a // 16) * 16, outsz)])
+        # likelihood task: [observation | templates] in each of two buffers; templates gathered by list
+        tn = f"{name}.lik{s}"
+        p = g.plan(tn)
+        nb = min(TEMPLATE_BATCH, b - a)
+        tb = [p.ls.alloc(f"work{i}", tsize * (nb + 1)) for i in range(2)]
+        lb = [p.ls.alloc(f"list{i}", esz * nb, align=8) for i in range(2)]
+        out = p.ls.alloc("numerators", outsz)
+        for i in range(2):
+            p.get_span(tb[i], ob, tsize, 0)
+        p.wait(0)
+        chunks = list(range(a, b, nb))
+
+        def fetch(i):
+            c0, c1 = chunks[i], min(b, chunks[i] + nb)
+            p.getl(_view(tb[i % 2], tsize), lb[i % 2],
+                   [(dic, int(candidates[j]) * tsize, tsize) for j in range(c0, c1)], 1 + i % 2)
+        fetch(0)
+        for i, c0 in enumerate(chunks):
+            if i + 1 < len(chunks):
+                fetch(i + 1)
+            p.wait(1 + i % 2)
+            c1 = min(b, c0 + nb)
+            p.compute(1, tb[i % 2], out, tsize * (c1 - c0), units=c1 - c0, arg=plane, dst_off=4 * (c0 - a),
+                      dst_size=4 * (c1 - c0), name="xorbits")
+        p.put_span(out, nums, outsz, 3, dst_off=-(-4 * a // 16) * 16)
+        p.wait_all()
+        g.spe_task(tn, "silhouette", p, reads=[ob, dic], writes=[nums.slice(-(-4 * a // 16) * 16, outsz)])
+    g.ppe_step(f"{name}.select", None, reads=[nums, priors], writes=[part],
+               cost={"ppu": Cost(SELECT_CYCLES_PER_CANDIDATE * K, 0), "k8": Cost(SELECT_CYCLES_PER_CANDIDATE * K, 0)})
+    return g
+
+
+def _view(buf, off: int):
+    """The part of a local-store buffer from byte ``off`` on (a list fills its target contiguously)."""
+    from cellsim.plan import Buffer
+    return Buffer(buf.name, buf.offset + off, buf.size - off)
+
+
+# ---------------------------------------------------------------------------- cost harness inputs
+def prior_cost_input(k: int):
+    rng = np.random.default_rng(3)
+    M = PARTICLES
+    X = rng.normal(0, 0.3, (M, 48)).astype(np.float32)
+    lw = np.log(np.full(M, 1.0 / M, np.float32))
+    inv = np.full(48, -1 / (2 * 0.05 ** 2), np.float32)
+    C = (X[rng.integers(0, M, k)] + rng.normal(0, 0.05, (k, 48))).astype(np.float32)
+    data = np.concatenate([X.ravel().view(np.uint8), lw.view(np.uint8), inv.view(np.uint8), C.ravel().view(np.uint8)])
+    return data, bytes(16)
+
+
+def bgsub_cost_input(n: int):
+    from .video import background_photo
+    bg = background_photo(320, 240).reshape(-1)[: 3 * n]
+    rng = np.random.default_rng(4)
+    fr = bg.astype(np.int16) + rng.normal(0, 3, bg.shape)
+    fr[: len(fr) // 4] = 200   # a foreground block
+    return np.concatenate([np.clip(fr, 0, 255).astype(np.uint8), bg]), bytes(16)
+
+
+def frame_phases(m: Machine, result, candidates_per_level: list, S: int, n_samples: int,
+                 width: int = 320, height: int = 240) -> list[tuple[str, TaskGraph]]:
+    """The phase graphs of one tracked frame (``result``: the filter's FrameResult; candidates per level:
+    the sample indices it evaluated)."""
+    phases = [("bgsub", bgsub_graph(m, width, height)[0]), ("features", features_graph(m, S, width, height))]
+    M = PARTICLES if result.prior_pairs and result.prior_pairs[0] > len(candidates_per_level[0]) else 1
+    for lvl, cand in enumerate(candidates_per_level):
+        name = f"level{lvl + 1}" if lvl + 1 < len(candidates_per_level) else "leaf samples"
+        if len(cand):
+            phases.append((name, level_graph(m, name.replace(" ", "_"), np.asarray(cand), S, n_samples,
+                                             max(1, M))))
+    return phases
+
+
+def time_frame(phases, machines) -> dict:
+    """Simulated milliseconds per phase and in all, and each phase's bound, per machine."""
+    from cellsim.sim import simulate, summarise
+    out = {}
+    for mach in machines:
+        ph = {}
+        total = 0.0
+        for name, g in phases:
+            s = summarise(simulate(g, mach))
+            ph[name] = {"ms": s["ms_total"], "bound_by": s["bound_by"], "bytes_moved": s["bytes_moved"],
+                        "compute": s["utilisation"]["workers_compute"]}
+            total += s["ms_total"]
+        out[mach.name] = {"ms": total, "phases": ph}
+    return out

@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install tools demo test bench calibrate clean
+.PHONY: install tools demo test bench paper calibrate clean
 
 # Oclgrind (instruction counts and out-of-bounds/race checks) comes from Debian; installed when root.
 OCLGRIND_PKGS := oclgrind liboclgrind-dev opencl-c-headers g++
@@ -19,6 +19,7 @@ $(STAMP): pyproject.toml
 
 demo: install
 	$(BIN)/cellsim demo --out out
+	$(BIN)/cellsim run mocap --report out/mocap.report.json --video out/mocap.mp4 --trace out/mocap.trace.json
 
 tools:
 	@if [ ! -e /usr/lib/oclgrind/liboclgrind-rt-icd.so ] || [ ! -e /usr/include/oclgrind/Plugin.h ] || \
@@ -39,6 +40,9 @@ calibrate: install tools
 
 bench: install
 	$(BIN)/python perf/run.py
+
+paper: install
+	$(BIN)/python perf/mocap_paper.py
 
 clean:
 	rm -rf $(VENV) out build *.egg-info

@@ -44,7 +44,33 @@ def _simulated(graph, machines, trace: bool):
     return results, out
 
 
+def cmd_run_mocap(args) -> int:
+    from .apps.mocap.app import PAPER_THRESHOLDS, run
+    from .report import write_report
+    m = load_machine(args.machine[0])
+    rep = run(m, bvh=args.bvh or "63_07", frames=args.frames, body=args.body, height=args.height,
+              chest=args.chest, resolution=args.resolution, poses=args.poses, silhouette=args.silhouette,
+              thresholds=args.thresholds or PAPER_THRESHOLDS, video=args.video, trace=args.trace,
+              progress=sys.stderr.isatty())
+    if args.report:
+        write_report(args.report, rep)
+        print(f"report: {args.report}", file=sys.stderr)
+    q, w = rep["quality"], rep["workload"]
+    print(f"mocap {rep['config']['clip']} (held out) on body {rep['config']['body']}: {q['frames']} frames, "
+          f"MPJPE {q['mpjpe_mm']:.0f} mm (median {q['median_error_mm']:.0f}), front/back flips {q['front_back_flips']}")
+    print(f"  pose space {w['poses']} poses from {', '.join(w['dictionary_files'])}; tree {w['tree_nodes']}; "
+          f"{w['evaluations_per_frame']:.0f} evaluations per frame")
+    for name, s in rep["simulated"].items():
+        print(f"  {name:13s} {s['ms_per_frame']:8.3f} ms/frame simulated (paper {s['paper_ms_per_frame']:.0f} ms, "
+              f"ratio {s['ms_per_frame'] / s['paper_ms_per_frame']:.3f}); slowest phase {s['bound_phase']} "
+              f"bound by {s['bound_by']}")
+    print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame tracking on this machine")
+    return 0
+
+
 def cmd_run(args) -> int:
+    if args.app == "mocap":
+        return cmd_run_mocap(args)
     from .examples import BUILDERS, matches
     from .report import make_report
     from .runtime import run_functional
@@ -180,9 +206,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_info, default_machine=["cell-be"])
 
     s = sub.add_parser("run", help="run a task graph for real on PoCL and time it on the machine models")
-    s.add_argument("app", choices=["stream", "read", "gather", "exchange", "sgemm"],
-                   help="stream: XOR transform; read: streaming-read reduction; gather: DMA-list gather; "
-                        "exchange: SPE-to-SPE through local stores; sgemm: blocked matrix multiply")
+    s.add_argument("app", choices=["mocap", "stream", "read", "gather", "exchange", "sgemm"],
+                   help="mocap: marker-less motion capture (the paper's section 4); stream: XOR transform; "
+                        "read: streaming-read reduction; gather: DMA-list gather; exchange: SPE-to-SPE "
+                        "through local stores; sgemm: blocked matrix multiply")
     s.add_argument("--machine", **mach)
     s.add_argument("--compare", action="append", metavar="NAME|FILE", help=f"also time on (default {PC})")
     s.add_argument("--size", type=int, help="stream: bytes to stream")
@@ -191,6 +218,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--spes", type=int, help="stream: SPE tasks")
     s.add_argument("--report", metavar="FILE", help="write the JSON report here")
     s.add_argument("--trace", metavar="FILE", help="write a Chrome/Perfetto trace here")
+    g = s.add_argument_group("mocap")
+    g.add_argument("--bvh", help="held-out clip to track (a carried CMU clip name or a .bvh path; default 63_07)")
+    g.add_argument("--frames", type=int, help="frames to track (default: the whole clip at 15 fps)")
+    g.add_argument("--body", help="body model id (e.g. M170-92)")
+    g.add_argument("--height", type=float, help="person's height in cm (selects the closest body model)")
+    g.add_argument("--chest", type=float, help="person's chest girth in cm")
+    g.add_argument("--resolution", default="320x240", help="video frame size")
+    g.add_argument("--poses", type=int, default=57136, help="pose-space size (the paper's 57,136)")
+    g.add_argument("--silhouette", type=int, default=48, help="template silhouette side in pixels")
+    g.add_argument("--thresholds", type=float, nargs=3, metavar="T", help="tree level thresholds T1 T2 T3")
+    g.add_argument("--video", metavar="OUT.mp4", help="write input | silhouette | estimate side by side")
     s.set_defaults(fn=cmd_run, default_machine=["cell-be"])
 
     s = sub.add_parser("bench", help="microbenchmarks as task graphs on the machine model")

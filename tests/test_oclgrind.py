@@ -42,3 +42,10 @@ def test_cost_harnesses_run_clean_under_oclgrind(oclgrind):
         _, _, log = run_worker(harness_job(spec, spec.sizes[:1]), checks=True)
         found = oclgrind_problems(log)
         assert not found, f"{kernel}.{spec.name}: " + "\n\n".join(found[:5])
+
+
+def test_tree_kernels_run_clean_under_oclgrind(oclgrind):
+    """kernels/treedist.cl (the tree builder's host kernels) equals numpy and is clean under the checks."""
+    res, _, log = run_worker({"type": "treedist"}, checks=True)
+    assert res["exact"] and "Oclgrind" in res["device"]
+    assert not oclgrind_problems(log)

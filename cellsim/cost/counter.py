@@ -88,7 +88,9 @@ def oclgrind_env(*, counts_file: Path | None = None, checks: bool = False) -> di
     if counts_file is not None:
         env.update(OCLGRIND_PLUGINS=str(plugin_path()), CELLSIM_COUNTS=str(counts_file))
     if checks:
-        env.update(OCLGRIND_CHECK_API="1", OCLGRIND_DATA_RACES="1", OCLGRIND_UNINITIALIZED="1")
+        # out-of-bounds checking is always on in Oclgrind; add the API and data-race checks. (Its
+        # uninitialised-value tracker, OCLGRIND_UNINITIALIZED, crashes Oclgrind 21.10 on silhouette.cl.)
+        env.update(OCLGRIND_CHECK_API="1", OCLGRIND_DATA_RACES="1")
     return env
 
 

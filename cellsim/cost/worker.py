@@ -54,9 +54,27 @@ def graph(job: dict) -> dict:
     return {"exact": bool(exact), "device": res.device, "tasks": len(g.tasks)}
 
 
+def treedist(job: dict) -> dict:
+    """The tree builder's host kernels on this platform, against numpy, on random bit-plane silhouettes."""
+    from ..apps.mocap.silhouette import numerators_packed, weighted_area
+    from ..apps.mocap.treedist import TreeDistances
+    rng = np.random.default_rng(5)
+    P = rng.integers(0, 1 << 63, (40, 5, 36), dtype=np.uint64)
+    P[:, 1:] &= P[:, :1]                     # weights only inside the mask
+    A = weighted_area(P)
+    t = TreeDistances(P, A)
+    idx = np.arange(1, 40)
+    d = t.dist_one(t.upload_index(idx), idx, 0, A)
+    ok1 = np.allclose(d, numerators_packed(P[idx], P[0][None]) / np.maximum(1, A[idx] + A[0]))
+    reps = np.array([0, 7, 19])
+    best, _ = t.nearest(np.arange(40), reps)
+    D = np.stack([numerators_packed(P, P[r][None]) / np.maximum(1, A + A[r]) for r in reps], axis=1)
+    return {"exact": bool(ok1 and np.array_equal(best, D.argmin(axis=1))), "device": t.dev.description}
+
+
 def main() -> int:
     job = json.loads(sys.stdin.read())
-    out = {"harness": harness, "graph": graph}[job["type"]](job)
+    out = {"harness": harness, "graph": graph, "treedist": treedist}[job["type"]](job)
     print(json.dumps(out))
     return 0
 

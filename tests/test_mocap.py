@@ -1,0 +1,216 @@
+"""The motion-capture application at small scale: its parts against references, and the whole pipeline."""
+import json
+
+import numpy as np
+import pytest
+
+from cellsim.apps.mocap import bvh as B
+from cellsim.apps.mocap.assets import bvh_path
+from cellsim.cli import main
+
+GOOD = bvh_path("63_07").read_text()
+
+
+@pytest.fixture(scope="module")
+def body():
+    from cellsim.apps.mocap.body import load_body
+    return load_body("M170-92")
+
+
+@pytest.fixture(scope="module")
+def small(cell):
+    from cellsim.apps.mocap.pipeline import Config, track
+    return track(cell, Config(clip="69_17", poses=1500, thresholds=(0.25, 0.15, 0.08), frames=8), progress=False)
+
+
+def _bad(tmp_path, text):
+    p = tmp_path / "bad.bvh"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (lambda t: t.split("MOTION")[0], "no MOTION section"),
+    (lambda t: t.replace("MOTION", "MOTON"), ":185: unexpected 'MOTON' after the root joint"),
+    (lambda t: t.replace("Frames: 377", "Frames: 380"), "'Frames: 380' but 377 motion lines follow"),
+    (lambda t: t.replace("CHANNELS 3 Zrotation Yrotation Xrotation", "CHANNELS 3 Zrotation Yrotation Wrotation", 1),
+     "unknown channel 'Wrotation'"),
+    (lambda t: t.replace("HIERARCHY", "HIERARCH"), ":1: file must start with HIERARCHY"),
+    (lambda t: t.replace("OFFSET", "OFFSET 0.0 zero", 1), "OFFSET y: 'zero' is not a number"),
+])
+def test_malformed_bvh_names_line_and_reason(tmp_path, edit, needle):
+    with pytest.raises(B.BvhError) as e:
+        B.read_bvh(_bad(tmp_path, edit(GOOD)))
+    assert needle in str(e.value) and "bad.bvh" in str(e.value)
+
+
+def test_short_motion_line_names_its_line(tmp_path):
+    lines = GOOD.splitlines()
+    k = next(i for i, ln in enumerate(lines) if ln.startswith("Frame Time")) + 5
+    lines[k] = " ".join(lines[k].split()[:-1])
+    with pytest.raises(B.BvhError, match=rf":{k + 1}: frame 4 has 95 numbers; the hierarchy declares 96"):
+        B.read_bvh(_bad(tmp_path, "\n".join(lines)))
+
+
+def test_cli_reports_a_bad_bvh_in_one_line(tmp_path, capsys):
+    p = _bad(tmp_path, GOOD.split("MOTION")[0])
+    assert main(["run", "mocap", "--bvh", str(p), "--poses", "200", "--frames", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "no MOTION section" in err
+
+
+def test_bvh_forward_kinematics_and_both_rigs():
+    """Every carried clip parses; the 3dsMax-named clips are renamed to the rig's names; bones keep length."""
+    for clip in ("63_07", "131_01"):
+        m = B.read_bvh(bvh_path(clip))
+        assert "LeftUpLeg" in m.index and len(m.joints) == 31
+        R, P = m.world([1, 50])
+        j = m.index["LeftLeg"]
+        par = m.joints[j].parent
+        assert np.allclose(np.linalg.norm(P[:, j] - P[:, par], axis=1), np.linalg.norm(m.joints[j].offset))
+        assert np.allclose(R[0] @ np.swapaxes(R[0], -1, -2), np.eye(3), atol=1e-9)
+
+
+def test_body_models_fit_their_size(body):
+    """A model has the size's stature exactly, its chest within 1 cm, a few thousand triangles, 14 parts."""
+    from cellsim.apps.mocap.body import SIZES, closest_size
+    assert len(SIZES) == 24 and sum(s[1] for s in SIZES) == 10
+    assert body.measured["stature_cm"] == pytest.approx(170, abs=0.1)
+    assert body.measured["chest_cm"] == pytest.approx(92, abs=1.0)
+    assert 2500 <= body.triangles <= 3500
+    assert set(np.unique(body.face_part)) == set(range(1, 15))
+    assert np.allclose(body.weights.sum(axis=1), 1, atol=1e-5)
+    assert closest_size(171, 93) == "M170-92" and closest_size(157, 84, gender=0) == "F158-83"
+
+
+def test_render_kernel_equals_numpy(cell, device, body):
+    from cellsim.apps.mocap.dictionary import camera_for
+    from cellsim.apps.mocap.render import pack_mesh, render_graph, render_reference
+    from cellsim.apps.mocap.skin import Rig
+    from cellsim.runtime import run_functional
+    m = B.read_bvh(bvh_path("63_07"))
+    rig = Rig(body, m)
+    R, _ = m.world([40, 200, 330])
+    Q, p = rig.bone_transforms(R)
+    V = rig.pose_vertices(Q, p)
+    cam = camera_for(48)
+    cams = [cam.to_camera(V[k], p[k, 0]) for k in range(3)]
+    g, out = render_graph(cell, [pack_mesh(c, body.faces, body.face_part) for c in cams], len(body.vertices),
+                          len(body.faces), cam)
+    got = run_functional(g, device).read(out).reshape(3, 48, 48)
+    for k in range(3):
+        want = render_reference(cams[k], body.faces, body.face_part, cam)
+        assert np.array_equal(got[k], want) and (want > 0).sum() > 100
+
+
+def test_silhouette_kernels_equal_numpy(cell, device, small):
+    """Both SPE distance kernels give exactly the host's integers on real silhouettes."""
+    from cellsim.apps.mocap.silhouette import numerators_packed, numerators_reference, planes_bytes
+    from cellsim.graph import TaskGraph
+    from cellsim.runtime import run_functional
+    D = small.dictionary
+    idx = np.arange(0, 60, 4)
+    obs = D.packed[100]
+    want = numerators_packed(D.packed[idx], obs[None])
+    # fn 1: bit planes
+    data = np.concatenate([planes_bytes(obs)] + [planes_bytes(D.packed[i]) for i in idx])
+    g = TaskGraph(cell, "xorbits")
+    src, dst = g.region("in", data), g.region("out", nbytes=16 * 4)
+    p = g.plan("t")
+    buf, out = p.ls.alloc("in", len(data)), p.ls.alloc("out", 64)
+    p.get_span(buf, src, len(data), 0)
+    p.wait(0)
+    plane = 48 * 48 // 8
+    p.compute(1, buf, out, 5 * plane * len(idx), dst_size=4 * len(idx), arg=plane, units=len(idx))
+    p.put(out, dst, 64, 1)
+    p.wait(1)
+    g.spe_task("t", "silhouette", p, reads=[src], writes=[dst])
+    assert np.array_equal(run_functional(g, device).read(dst, np.uint32)[:len(idx)], want)
+    # fn 0: bytes, against the byte reference
+    T = D.template_bytes(idx).reshape(len(idx), 2, -1)
+    o = D.template_bytes(np.array([100]))[0].reshape(2, -1)
+    assert np.array_equal(numerators_reference(o, T), want)
+
+
+def test_bgsub_and_prior_kernels_equal_numpy(cell, device):
+    from cellsim.apps.mocap.timing import bgsub_graph, prior_cost_input
+    from cellsim.apps.mocap.video import background_photo
+    from cellsim.runtime import run_functional
+    bg = background_photo(320, 240)
+    fr = bg.copy()
+    fr[60:180, 100:160] = (30, 60, 160)
+    g, mask = bgsub_graph(cell, frame=fr, background=bg)
+    got = run_functional(g, device).read(mask).reshape(240, 320) > 0
+    want = np.abs(fr.astype(int) - bg.astype(int)).sum(axis=2) > 40
+    assert np.array_equal(got, want)
+    # the prior: log-sum-exp of the random walk from weighted particles
+    data, _ = prior_cost_input(8)
+    M = 64
+    X = data[:192 * M].view(np.float32).reshape(M, 48)
+    lw = data[192 * M:196 * M].view(np.float32)
+    inv = data[196 * M:196 * M + 192].view(np.float32)
+    C = data[196 * M + 192:].view(np.float32).reshape(8, 48)
+    a = lw[None] + (((C[:, None] - X[None]) ** 2) * inv).sum(axis=2)
+    ref = a.max(axis=1) + np.log(np.exp(a - a.max(axis=1, keepdims=True)).sum(axis=1))
+    from cellsim.graph import TaskGraph
+    g = TaskGraph(cell, "prior")
+    src, dst = g.region("in", data), g.region("out", nbytes=32)
+    p = g.plan("t")
+    buf, out = p.ls.alloc("in", len(data)), p.ls.alloc("out", 32)
+    p.get_span(buf, src, len(data), 0)
+    p.wait(0)
+    p.compute(0, buf, out, 192 * 8, dst_size=32, arg=M, units=8)
+    p.put(out, dst, 32, 1)
+    p.wait(1)
+    g.spe_task("t", "motion", p, reads=[src], writes=[dst])
+    np.testing.assert_allclose(run_functional(g, device).read(dst, np.float32), ref, rtol=1e-4, atol=1e-3)
+
+
+def test_tree_is_deterministic_cached_and_resumable(small, tmp_path, monkeypatch):
+    """The PoCL splitter equals the numpy one; a second build loads the cache; a checkpoint resumes."""
+    from cellsim.apps.mocap import tree as T
+    from cellsim.apps.mocap.treedist import TreeDistances
+    sp, D = small.space, small.dictionary
+    S = np.arange(len(sp))
+    r1, p1 = T.split(S, sp, D, 0.25)
+    r2, p2 = T.split_large(S, sp, D, 0.25, TreeDistances(D.packed, D.area))
+    assert sorted(r1) == sorted(r2)
+    assert small.tree.counts[0] == len(r1)
+    assert all(sum(len(m) for m in lvl) == len(sp) for lvl in small.tree.members)
+    monkeypatch.setenv("CELLSIM_CACHE", str(tmp_path))
+    th = (0.25, 0.15, 0.08)
+    key = T._key(sp, D, th)
+    ckpt = (tmp_path / "trees" / f"tree-{key}.npz").with_suffix(".partial.npz")
+    partial = T.Tree(list(th))
+    partial.rep.append(small.tree.rep[0])
+    partial.parent.append(small.tree.parent[0])
+    partial.members.append(small.tree.members[0])
+    T._save_partial(ckpt, partial, 2, [], [], [], 0)   # as if interrupted after level 1
+    resumed = T.build_tree(sp, D, th, progress=False)
+    assert resumed.counts == small.tree.counts and not ckpt.exists()
+    assert T.build_tree(sp, D, th, progress=False).counts == small.tree.counts   # from the cache
+
+
+def test_the_pipeline_tracks_a_held_out_turn(small):
+    """At small scale the turn is followed (error well below a body's size) and the clip never leaks in."""
+    assert all("69_17" not in f for f in small.space.files)
+    assert small.errors_mm.mean() < 200
+    assert all(r.evaluations[0] == small.tree.counts[0] for r in small.results)
+
+
+def test_run_mocap_report_video_and_trace(tmp_path, capsys):
+    rep, vid, tr = tmp_path / "r.json", tmp_path / "v.mp4", tmp_path / "t.json"
+    assert main(["run", "mocap", "--bvh", "69_17", "--poses", "1500", "--frames", "6", "--thresholds", "0.25",
+                 "0.15", "0.08", "--report", str(rep), "--video", str(vid), "--trace", str(tr)]) == 0
+    r = json.loads(rep.read_text())
+    assert r["app"] == "mocap" and r["quality"]["frames"] == 6 and r["quality"]["mpjpe_mm"] > 0
+    assert r["workload"]["silhouette"] == [48, 48] and len(r["workload"]["tree_nodes"]) == 3
+    assert r["workload"]["poses"] == 1500 and r["workload"]["held_out"] == "69_17.bvh"
+    for name in ("cell-be", "opteron280x2"):
+        s = r["simulated"][name]
+        assert s["ms_per_frame"] > 0 and s["bound_by"] and "level1" in s["phases"]
+    assert r["host"]["ms_per_frame"] > 0
+    import cv2
+    cap = cv2.VideoCapture(str(vid))
+    assert cap.isOpened() and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 6
+    assert json.loads(tr.read_text())["traceEvents"]

@@ -51,13 +51,14 @@ def cmd_run_mocap(args) -> int:
     rep = run(m, bvh=args.bvh or "63_07", frames=args.frames, body=args.body, height=args.height,
               chest=args.chest, resolution=args.resolution, poses=args.poses, silhouette=args.silhouette,
               thresholds=args.thresholds or PAPER_THRESHOLDS, video=args.video, trace=args.trace,
-              progress=sys.stderr.isatty())
+              progress=sys.stderr.isatty(), input_video=args.input, background=args.background)
     if args.report:
         write_report(args.report, rep)
         print(f"report: {args.report}", file=sys.stderr)
     q, w = rep["quality"], rep["workload"]
-    print(f"mocap {rep['config']['clip']} (held out) on body {rep['config']['body']}: {q['frames']} frames, "
-          f"MPJPE {q['mpjpe_mm']:.0f} mm (median {q['median_error_mm']:.0f}), front/back flips {q['front_back_flips']}")
+    err = (f"MPJPE {q['mpjpe_mm']:.0f} mm (median {q['median_error_mm']:.0f}), front/back flips "
+           f"{q['front_back_flips']}" if q["mpjpe_mm"] is not None else "no ground truth (user video)")
+    print(f"mocap {rep['config']['clip']} (held out) on body {rep['config']['body']}: {q['frames']} frames, {err}")
     print(f"  pose space {w['poses']} poses from {', '.join(w['dictionary_files'])}; tree {w['tree_nodes']}; "
           f"{w['evaluations_per_frame']:.0f} evaluations per frame")
     for name, s in rep["simulated"].items():
@@ -229,6 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--silhouette", type=int, default=48, help="template silhouette side in pixels")
     g.add_argument("--thresholds", type=float, nargs=3, metavar="T", help="tree level thresholds T1 T2 T3")
     g.add_argument("--video", metavar="OUT.mp4", help="write input | silhouette | estimate side by side")
+    g.add_argument("--input", metavar="VIDEO", help="track a user's video instead of the rendered clip")
+    g.add_argument("--background", metavar="IMAGE", help="with --input: a frame of the empty scene")
     s.set_defaults(fn=cmd_run, default_machine=["cell-be"])
 
     s = sub.add_parser("bench", help="microbenchmarks as task graphs on the machine model")

@@ -214,3 +214,24 @@ def test_run_mocap_report_video_and_trace(tmp_path, capsys):
     cap = cv2.VideoCapture(str(vid))
     assert cap.isOpened() and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 6
     assert json.loads(tr.read_text())["traceEvents"]
+
+
+def test_a_user_video_is_tracked_and_a_corrupt_one_refused(tmp_path, capsys):
+    """A user's video plus a background frame runs; a corrupt video is refused by name."""
+    import cv2
+    from cellsim.apps.mocap.pipeline import Config
+    from cellsim.apps.mocap.video import synthesize, write_video
+    from cellsim.apps.mocap.body import load_body
+    from cellsim.machine import load_machine
+    clip = synthesize(load_machine("cell-be"), load_body("M170-92"), B.read_bvh(bvh_path("69_17")), frames=3)
+    vid, bg = tmp_path / "user.mp4", tmp_path / "bg.png"
+    write_video(str(vid), list(clip.frames), 15)
+    cv2.imwrite(str(bg), cv2.cvtColor(clip.background, cv2.COLOR_RGB2BGR))
+    args = ["run", "mocap", "--bvh", "69_17", "--poses", "1500", "--thresholds", "0.25", "0.15", "0.08"]
+    assert main(args + ["--input", str(vid), "--background", str(bg), "--report", str(tmp_path / "r.json")]) == 0
+    r = json.loads((tmp_path / "r.json").read_text())
+    assert r["quality"]["frames"] == 3 and r["quality"]["mpjpe_mm"] is None
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(b"\x00" * 1000)
+    assert main(args + ["--input", str(bad), "--background", str(bg)]) == 2
+    assert "bad.mp4" in capsys.readouterr().err

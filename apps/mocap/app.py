@@ -20,7 +20,12 @@ from .timing import frame_phases, time_frame
 
 # Chosen, before looking at any tracking result, so that the paper-scale tree's node counts land near the
 # paper's 7,828 / 26,805 / 44,108 (see docs/MOCAP.md for the runs that set them).
-PAPER_THRESHOLDS = (0.20, 0.13, 0.07)
+PAPER_THRESHOLDS = (0.165, 0.058, 0.013)
+
+
+def _num(x):
+    """A float, or None where there is no ground truth (a user's video)."""
+    return None if not np.isfinite(x) else float(x)
 
 
 def flipped(est: np.ndarray, true: np.ndarray) -> bool:
@@ -46,7 +51,8 @@ def side_by_side(frame, mask, template_mask, S) -> np.ndarray:
 def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body: str | None = None,
         height: float | None = None, chest: float | None = None, resolution: str = "320x240",
         poses: int = PAPER_POSES, silhouette: int = 48, thresholds=PAPER_THRESHOLDS,
-        video: str | None = None, trace: str | None = None, progress: bool = True) -> dict:
+        video: str | None = None, trace: str | None = None, progress: bool = True,
+        input_video: str | None = None, background: str | None = None) -> dict:
     from cellsim.report import make_report
     if machine.kind != "cell":
         raise CellsimError(f"mocap builds its task graphs for a cell machine; {machine.name!r} is {machine.kind}")
@@ -64,8 +70,22 @@ def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body
     clip_path = bvh_path(bvh)
     cfg = Config(clip=str(clip_path), body=body, poses=poses, silhouette=silhouette, thresholds=tuple(thresholds),
                  frames=frames)
+    user = None
+    if input_video:
+        from .video import read_video
+        if not background:
+            raise CellsimError("--input needs --background IMAGE (a frame of the empty scene)")
+        bg = cv2.imread(background)
+        if bg is None:
+            raise CellsimError(f"{background}: not an image OpenCV can read")
+        frames = read_video(input_video, frames)
+        bg = cv2.cvtColor(bg, cv2.COLOR_BGR2RGB)
+        if bg.shape[:2] != frames.shape[1:3] or frames.shape[1:3] != (h, w):
+            raise CellsimError(f"{input_video}: frames {frames.shape[2]}x{frames.shape[1]} and background "
+                               f"{bg.shape[1]}x{bg.shape[0]} must both be {w}x{h}")
+        user = (frames, bg)
     t0 = time.perf_counter()
-    r = track(machine, cfg, progress=progress)
+    r = track(machine, cfg, progress=progress, user_video=user)
     pc = load_machine("opteron280x2")
     timings = [time_frame(frame_phases(machine, fr, fr.candidates, silhouette, len(r.space)), [machine, pc])
                for fr in r.results]
@@ -102,8 +122,8 @@ def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body
               "ms_per_frame": r.seconds["tracking"] * 1e3 / max(1, n_frames),
               "build_seconds": {k: round(v, 2) for k, v in r.seconds.items()}},
         simulated=sim,
-        quality={"mpjpe_mm": float(r.errors_mm.mean()), "median_error_mm": float(np.median(r.errors_mm)),
-                 "frames": n_frames, "per_frame_error_mm": [round(float(e), 1) for e in r.errors_mm],
+        quality={"mpjpe_mm": _num(r.errors_mm.mean()), "median_error_mm": _num(np.median(r.errors_mm)),
+                 "frames": n_frames, "per_frame_error_mm": [_num(round(float(e), 1)) for e in r.errors_mm],
                  "front_back_flips": int(sum(flips)), "frames_over_200mm": bad.tolist(),
                  "occluded_joints_per_frame": float(np.mean([len(fr.occluded) for fr in r.results]))})
     if video:

@@ -29,7 +29,7 @@ class Config:
     body: str = "M170-92"
     poses: int = PAPER_POSES
     silhouette: int = 48
-    thresholds: tuple = (0.30, 0.20, 0.12)
+    thresholds: tuple = (0.165, 0.058, 0.013)   # = app.PAPER_THRESHOLDS
     frames: int | None = None
     params: FilterParams = field(default_factory=FilterParams)
 
@@ -47,7 +47,9 @@ class Run:
     seconds: dict
 
 
-def track(machine: Machine, cfg: Config, progress: bool = True) -> Run:
+def track(machine: Machine, cfg: Config, progress: bool = True, user_video=None) -> Run:
+    """Track ``cfg.clip`` rendered over a photograph, or ``user_video = (frames, background)`` (RGB arrays;
+    then there is no true pose and the errors are NaN; the clip only names what the pose space leaves out)."""
     secs = {}
     t = time.perf_counter()
     body = load_body(cfg.body)
@@ -61,7 +63,14 @@ def track(machine: Machine, cfg: Config, progress: bool = True) -> Run:
     secs["tree"] = time.perf_counter() - t
     motion = read_bvh(bvh_path(cfg.clip))
     t = time.perf_counter()
-    clip = synthesize(machine, body, motion, fps=FPS, frames=cfg.frames, S=cfg.silhouette)
+    if user_video is None:
+        clip = synthesize(machine, body, motion, fps=FPS, frames=cfg.frames, S=cfg.silhouette)
+    else:
+        from .video import Clip
+        frames, bg = user_video
+        frames = frames[: cfg.frames] if cfg.frames else frames
+        clip = Clip(frames, bg, np.full((len(frames), 16, 3), np.nan, np.float32), np.arange(len(frames)),
+                    np.zeros(frames.shape[:3], np.uint8))
     secs["input_video"] = time.perf_counter() - t
     step = max(1, int(round(motion.fps / FPS)))
     sig = joint_sigmas(body, space.files, step)

@@ -85,11 +85,13 @@ def level_graph(m: Machine, name: str, candidates: np.ndarray, S: int, n_samples
     part = g.region("particles", nbytes=head_size)
     ob = g.region("observation", obs, nbytes=tsize)
     K = len(candidates)
-    nums = g.region("numerators", nbytes=-(-4 * K // 16) * 16 + 16)
-    priors = g.region("priors", nbytes=-(-4 * K // 16) * 16 + 16)
     esz = m.mfc.list_element_bytes
     spes = m.spe.count
-    for s, (a, b) in enumerate(_split(K, spes)):
+    splits = _split(K, spes)
+    slot = -(-4 * max(b - a for a, b in splits) // 16) * 16   # each task's results in its own aligned slot
+    nums = g.region("numerators", nbytes=slot * len(splits))
+    priors = g.region("priors", nbytes=slot * len(splits))
+    for s, (a, b) in enumerate(splits):
         outsz = -(-4 * (b - a) // 16) * 16
         # prior task: [particles | candidates] in each of two buffers; candidates gathered by list
         tn = f"{name}.prior{s}"
@@ -115,9 +117,9 @@ def level_graph(m: Machine, name: str, candidates: np.ndarray, S: int, n_samples
             c1 = min(b, c0 + nb)
             p.compute(0, work[i % 2], out, 192 * (c1 - c0), units=c1 - c0, arg=particles, dst_off=4 * (c0 - a),
                       dst_size=4 * (c1 - c0), name="prior")
-        p.put_span(out, priors, outsz, 3, dst_off=-(-4 * a // 16) * 16)
+        p.put_span(out, priors, outsz, 3, dst_off=s * slot)
         p.wait_all()
-        g.spe_task(tn, "motion", p, reads=[vec, part], writes=[priors.slice(-(-4 * a // 16) * 16, outsz)])
+        g.spe_task(tn, "motion", p, reads=[vec, part], writes=[priors.slice(s * slot, outsz)])
         # likelihood task: [observation | templates] in each of two buffers; templates gathered by list
         tn = f"{name}.lik{s}"
         p = g.plan(tn)
@@ -142,9 +144,9 @@ def level_graph(m: Machine, name: str, candidates: np.ndarray, S: int, n_samples
             c1 = min(b, c0 + nb)
             p.compute(1, tb[i % 2], out, tsize * (c1 - c0), units=c1 - c0, arg=plane, dst_off=4 * (c0 - a),
                       dst_size=4 * (c1 - c0), name="xorbits")
-        p.put_span(out, nums, outsz, 3, dst_off=-(-4 * a // 16) * 16)
+        p.put_span(out, nums, outsz, 3, dst_off=s * slot)
         p.wait_all()
-        g.spe_task(tn, "silhouette", p, reads=[ob, dic], writes=[nums.slice(-(-4 * a // 16) * 16, outsz)])
+        g.spe_task(tn, "silhouette", p, reads=[ob, dic], writes=[nums.slice(s * slot, outsz)])
     g.ppe_step(f"{name}.select", None, reads=[nums, priors], writes=[part],
                cost={"ppu": Cost(SELECT_CYCLES_PER_CANDIDATE * K, 0), "k8": Cost(SELECT_CYCLES_PER_CANDIDATE * K, 0)})
     return g

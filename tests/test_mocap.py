@@ -235,3 +235,27 @@ def test_a_user_video_is_tracked_and_a_corrupt_one_refused(tmp_path, capsys):
     bad.write_bytes(b"\x00" * 1000)
     assert main(args + ["--input", str(bad), "--background", str(bg)]) == 2
     assert "bad.mp4" in capsys.readouterr().err
+
+
+def test_the_big_split_resumes_from_its_checkpoint(small, tmp_path, monkeypatch):
+    """An interrupted level-1 split (step 2 part done) resumes from its checkpoint to the same result."""
+    from cellsim.apps.mocap import tree as T
+    from cellsim.apps.mocap.treedist import TreeDistances
+    sp, D = small.space, small.dictionary
+    g = TreeDistances(D.packed, D.area)
+    S = np.arange(len(sp))
+    want, _ = T.split_large(S, sp, D, 0.25, g)
+    monkeypatch.setattr(T, "CHECKPOINT_SECONDS", -1.0)   # checkpoint after every representative
+    ck = tmp_path / "node.npz"
+
+    class Interrupt(Exception):
+        pass
+
+    def stop_at_40(k, c):
+        if k == 40:
+            raise Interrupt
+    with pytest.raises(Interrupt):
+        T.split_large(S, sp, D, 0.25, g, progress=stop_at_40, checkpoint=ck)
+    assert ck.exists() and len(np.load(ck)["reps"]) == 39
+    got, _ = T.split_large(S, sp, D, 0.25, g, checkpoint=ck)
+    assert sorted(got) == sorted(want) and not ck.exists()

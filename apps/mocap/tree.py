@@ -10,8 +10,8 @@ For each node's sample set S at level l-1 (level 0 is one node holding the whole
 
 Distances are ``silhouette.distance_packed`` on the dictionary's bit planes, one new representative
 against all of S at a time (the running minimum and sum give steps 2 and 3). The build is cached on disk
-keyed by its inputs, checkpointed after every parent node so an interrupted build resumes where it
-stopped, shows progress, and can split the parent nodes of a level over a Dask cluster.
+keyed by its inputs, checkpointed every few seconds (between parent nodes, and inside the big level-1
+split) so an interrupted build resumes where it stopped, shows progress, and can split the parent nodes of a level over a Dask cluster.
 """
 from __future__ import annotations
 
@@ -52,13 +52,14 @@ class Tree:
         return [np.array(c, dtype=np.int64) for c in kids]
 
 
+CHECKPOINT_SECONDS = 10
 LARGE = 4000  # nodes with more samples than this use the PoCL kernels (kernels/treedist.cl)
 
 
-def split(samples: np.ndarray, space: PoseSpace, D: Dictionary, T: float, gpu=None):
+def split(samples: np.ndarray, space: PoseSpace, D: Dictionary, T: float, gpu=None, checkpoint=None):
     """Steps 1-4 for one node's samples; returns (representatives, partition of each sample)."""
     if gpu is not None and len(samples) > LARGE:
-        return split_large(samples, space, D, T, gpu)
+        return split_large(samples, space, D, T, gpu, checkpoint=checkpoint)
     S = samples
     P, A = D.packed[S], D.area[S]
     first = space.mean_index(S)
@@ -94,19 +95,24 @@ def split(samples: np.ndarray, space: PoseSpace, D: Dictionary, T: float, gpu=No
     return reps, parts
 
 
-def split_large(samples, space, D, T, gpu, progress=None):
+def split_large(samples, space, D, T, gpu, progress=None, checkpoint=None):
     """The same steps for a big node: step 2 follows only the samples still beyond T of every
     representative (their number only falls), step 3 assigns all samples to the final representatives in
     one pass; distances on PoCL. Same result as ``split``: a sample's nearest representative and its
     candidacy depend only on the distances, which the kernels compute with the same integers."""
     S = samples
-    first = space.mean_index(S)
-    reps = [first]
-    cand = S[S != first]
-    idx = gpu.upload_index(cand)
-    d = gpu.dist_one(idx, cand, first, D.area)
-    keep = d > T
-    cand, mind, sumd = cand[keep], d[keep], d[keep].copy()
+    if checkpoint is not None and checkpoint.exists():   # resume step 2 where an interrupted build stopped
+        z = np.load(checkpoint)
+        reps, cand, mind, sumd = list(z["reps"]), z["cand"], z["mind"], z["sumd"]
+    else:
+        first = space.mean_index(S)
+        reps = [first]
+        cand = S[S != first]
+        idx = gpu.upload_index(cand)
+        d = gpu.dist_one(idx, cand, first, D.area)
+        keep = d > T
+        cand, mind, sumd = cand[keep], d[keep], d[keep].copy()
+    last = time.monotonic()
     while len(cand):
         j = int(np.argmax(sumd))
         i = int(cand[j])
@@ -123,6 +129,14 @@ def split_large(samples, space, D, T, gpu, progress=None):
         cand, mind, sumd = cand[keep], mind[keep], sumd[keep]
         if progress:
             progress(len(reps), len(cand))
+        if checkpoint is not None and time.monotonic() - last > CHECKPOINT_SECONDS:
+            checkpoint.parent.mkdir(parents=True, exist_ok=True)
+            tmp = checkpoint.with_suffix(".tmp.npz")
+            np.savez(tmp, reps=np.array(reps, np.int64), cand=cand, mind=mind, sumd=sumd)
+            tmp.replace(checkpoint)
+            last = time.monotonic()
+    if checkpoint is not None:
+        checkpoint.unlink(missing_ok=True)
     nearest, _ = gpu.nearest(S, np.array(reps))
     for k, i in enumerate(reps):
         nearest[S == i] = k
@@ -181,7 +195,8 @@ def build_tree(space: PoseSpace, D: Dictionary, thresholds, *, progress: bool = 
                 if len(pm) == 1:
                     r, parts = [int(pm[0])], [pm]
                 else:
-                    r, parts = split(pm, space, D, T, gpu)
+                    node_ckpt = ckpt.with_name(f"{ckpt.stem}.l{level}n{k}.npz") if cache else None
+                    r, parts = split(pm, space, D, T, gpu, checkpoint=node_ckpt)
                 reps += r
                 parent += [k] * len(r)
                 members += parts

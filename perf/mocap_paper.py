@@ -40,11 +40,16 @@ def sweep(cell, pc, n_samples=57136):
     sizes = [32, 48, 64, 96, 128]
     evals = [2000, 8000, 32000, 128000]
     table = {}
+    from cellsim.errors import CellsimError
     for S in sizes:
         for E in evals:
             fr = _Frame(E, n_samples, rng)
-            t = time_frame(frame_phases(cell, fr, fr.candidates, S, n_samples), [cell, pc])
-            table[(S, E)] = (t["cell-be"]["ms"], t["opteron280x2"]["ms"])
+            try:
+                t = time_frame(frame_phases(cell, fr, fr.candidates, S, n_samples), [cell, pc])
+                table[(S, E)] = (t["cell-be"]["ms"], t["opteron280x2"]["ms"])
+            except CellsimError as e:   # e.g. the dictionary does not fit the Cell's main memory
+                table[(S, E)] = (float("nan"), float("nan"))
+                print(f"  S={S} E={E}: invalid point: {e}")
     return sizes, evals, table
 
 
@@ -55,7 +60,10 @@ def plot(sizes, evals, table, marks, path):
     fig, axs = plt.subplots(1, 2, figsize=(11, 4.5), sharey=True)
     for ax, k, name, paper in ((axs[0], 0, "cell-be", 86), (axs[1], 1, "opteron280x2", 128)):
         for S in sizes:
-            ax.loglog(evals, [table[(S, E)][k] for E in evals], "o-", label=f"{S} x {S}")
+            ys = [table[(S, E)][k] for E in evals]
+            if all(np.isnan(ys)):
+                continue
+            ax.loglog(evals, ys, "o-", label=f"{S} x {S}")
         ax.axhline(paper, color="red", ls="--", label=f"paper: {paper} ms")
         for clip, (e, ms) in marks.get(name, {}).items():
             ax.plot([e], [ms], "k*", ms=12)
@@ -93,7 +101,9 @@ def main() -> int:
     print(f"sweep: {OUT / 'mocap-sweep.png'}")
     for S in sizes:
         print(f"  {S:3d}x{S:<3d} " + "  ".join(f"E={E:6d}: cell {table[(S, E)][0]:7.2f} pc {table[(S, E)][1]:7.2f} ms"
-                                              for E in evals))
+                                              for E in evals)
+              + ("   (the 57,136-template dictionary does not fit the 256 MB of cell-be)"
+                 if np.isnan(table[(S, evals[0])][0]) else ""))
     (OUT / "mocap-paper.json").write_text(json.dumps(
         {c: {"quality": r["quality"], "workload": r["workload"], "simulated": r["simulated"], "host": r["host"]}
          for c, r in reports.items()}, indent=1, default=str))

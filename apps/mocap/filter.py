@@ -91,7 +91,9 @@ class TreeFilter:
             return -0.5 * d2.sum(axis=1)
         px, lw = self.particles
         s = self.sigmas * np.where(self.occluded, self.p.occlusion_factor, 1.0)
-        d2 = (((x[:, None] - px[None]) ** 2).sum(axis=3) / s ** 2).sum(axis=2)   # [K, M]
+        cs = (x / s[None, :, None]).reshape(len(x), -1)                         # scaled, [K, 48]
+        xs = (px / s[None, :, None]).reshape(len(px), -1)                       # [M, 48]
+        d2 = (cs ** 2).sum(1)[:, None] + (xs ** 2).sum(1)[None] - 2 * cs @ xs.T   # [K, M], by one product
         a = lw[None] - 0.5 * d2
         mx = a.max(axis=1, keepdims=True)
         return (mx + np.log(np.exp(a - mx).sum(axis=1, keepdims=True)))[:, 0]

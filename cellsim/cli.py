@@ -51,7 +51,8 @@ def cmd_run_mocap(args) -> int:
     rep = run(m, bvh=args.bvh or "63_07", frames=args.frames, body=args.body, height=args.height,
               chest=args.chest, resolution=args.resolution, poses=args.poses, silhouette=args.silhouette,
               thresholds=args.thresholds or PAPER_THRESHOLDS, video=args.video, trace=args.trace,
-              progress=sys.stderr.isatty(), input_video=args.input, background=args.background)
+              progress=sys.stderr.isatty(), input_video=args.input, background=args.background,
+              scheduler=args.scheduler)
     if args.report:
         write_report(args.report, rep)
         print(f"report: {args.report}", file=sys.stderr)
@@ -232,6 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--video", metavar="OUT.mp4", help="write input | silhouette | estimate side by side")
     g.add_argument("--input", metavar="VIDEO", help="track a user's video instead of the rendered clip")
     g.add_argument("--background", metavar="IMAGE", help="with --input: a frame of the empty scene")
+    g.add_argument("--scheduler", metavar="ADDRESS", help="build the pose tree's levels on this Dask scheduler")
     s.set_defaults(fn=cmd_run, default_machine=["cell-be"])
 
     s = sub.add_parser("bench", help="microbenchmarks as task graphs on the machine model")

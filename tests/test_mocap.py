@@ -259,3 +259,16 @@ def test_the_big_split_resumes_from_its_checkpoint(small, tmp_path, monkeypatch)
     assert ck.exists() and len(np.load(ck)["reps"]) == 39
     got, _ = T.split_large(S, sp, D, 0.25, g, checkpoint=ck)
     assert sorted(got) == sorted(want) and not ck.exists()
+
+
+def test_tree_levels_build_on_a_dask_cluster(small):
+    """Splitting a level's parent nodes over a 2-worker LocalCluster gives the serial tree."""
+    from dask.distributed import Client, LocalCluster
+    from cellsim.apps.mocap.tree import build_tree
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        t = build_tree(small.space, small.dictionary, (0.25, 0.15, 0.08), progress=False, client=client,
+                       cache=False)
+    assert t.counts == small.tree.counts
+    for a, b in zip(t.rep, small.tree.rep):
+        assert np.array_equal(np.sort(a), np.sort(b))

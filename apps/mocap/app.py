@@ -52,7 +52,7 @@ def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body
         height: float | None = None, chest: float | None = None, resolution: str = "320x240",
         poses: int = PAPER_POSES, silhouette: int = 48, thresholds=PAPER_THRESHOLDS,
         video: str | None = None, trace: str | None = None, progress: bool = True,
-        input_video: str | None = None, background: str | None = None) -> dict:
+        input_video: str | None = None, background: str | None = None, scheduler: str | None = None) -> dict:
     from cellsim.report import make_report
     if machine.kind != "cell":
         raise CellsimError(f"mocap builds its task graphs for a cell machine; {machine.name!r} is {machine.kind}")
@@ -85,7 +85,18 @@ def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body
                                f"{bg.shape[1]}x{bg.shape[0]} must both be {w}x{h}")
         user = (frames, bg)
     t0 = time.perf_counter()
-    r = track(machine, cfg, progress=progress, user_video=user)
+    client = None
+    if scheduler:
+        from dask.distributed import Client
+        try:
+            client = Client(scheduler, timeout=10)
+        except OSError as e:
+            raise CellsimError(f"--scheduler {scheduler!r}: cannot connect: {e}") from None
+    try:
+        r = track(machine, cfg, progress=progress, user_video=user, client=client)
+    finally:
+        if client is not None:
+            client.close()
     pc = load_machine("opteron280x2")
     timings = [time_frame(frame_phases(machine, fr, fr.candidates, silhouette, len(r.space)), [machine, pc])
                for fr in r.results]

@@ -47,7 +47,7 @@ class Run:
     seconds: dict
 
 
-def track(machine: Machine, cfg: Config, progress: bool = True, user_video=None) -> Run:
+def track(machine: Machine, cfg: Config, progress: bool = True, user_video=None, client=None) -> Run:
     """Track ``cfg.clip`` rendered over a photograph, or ``user_video = (frames, background)`` (RGB arrays;
     then there is no true pose and the errors are NaN; the clip only names what the pose space leaves out)."""
     secs = {}
@@ -59,7 +59,7 @@ def track(machine: Machine, cfg: Config, progress: bool = True, user_video=None)
     D = build_dictionary(machine, body, space, cfg.silhouette, progress=progress)
     secs["dictionary"] = time.perf_counter() - t
     t = time.perf_counter()
-    tree = build_tree(space, D, cfg.thresholds, progress=progress)
+    tree = build_tree(space, D, cfg.thresholds, progress=progress, client=client)
     secs["tree"] = time.perf_counter() - t
     motion = read_bvh(bvh_path(cfg.clip))
     t = time.perf_counter()

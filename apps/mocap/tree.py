@@ -181,7 +181,8 @@ def build_tree(space: PoseSpace, D: Dictionary, thresholds, *, progress: bool = 
                    disable=not progress)
         todo = list(range(done, len(parents_members)))
         if client is not None and len(todo) > 1:
-            futs = client.map(lambda pm: split(pm, space, D, T), [parents_members[k] for k in todo])
+            sp_f, d_f = client.scatter([space, D], broadcast=True)   # sent once, not with every task
+            futs = client.map(split, [parents_members[k] for k in todo], space=sp_f, D=d_f, T=T, pure=False)
             results = client.gather(futs)
             for k, (r, parts) in zip(todo, results):
                 reps += r

@@ -180,7 +180,7 @@ class PlanMachine:
             from ..cost.profile import profiled_cost
             declared = task.cost.get(self.processor)
             fns = {s.fn for s in task.plan.steps if s.op == Op.COMPUTE}
-            costs = {fn: declared if declared is not None else profiled_cost(task.kernel, fn, self.processor)
+            costs = {fn: {"cost": declared if declared is not None else profiled_cost(task.kernel, fn, self.processor)}
                      for fn in fns}
             self._cost_cache[task.index] = costs
         return costs
@@ -330,7 +330,10 @@ class PlanMachine:
                     st.dma_wait_ns += tmax - t
                     t = tmax
             elif kind == _COMPUTE:
-                dur = w.costs[op[3]].cycles(op[1]) * self.cycle_ns
+                memo = w.costs[op[3]]          # per (task, fn): units -> ns, computed once per distinct size
+                dur = memo.get(op[1])
+                if dur is None:
+                    dur = memo[op[1]] = memo["cost"].cycles(op[1]) * self.cycle_ns
                 st.compute_ns += dur
                 if trace:
                     self.ev_compute.append((w.idx, w.task.name, op[2], t, dur, w.ls_used))

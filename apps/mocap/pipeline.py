@@ -81,7 +81,7 @@ def track(machine: Machine, cfg: Config, progress: bool = True, user_video=None,
     results, masks, errs = [], [], []
     t = time.perf_counter()
     for k in range(len(clip.frames)):
-        mask = to_template_scale(subtract_background(clip.frames[k], clip.background))
+        mask = to_template_scale(subtract_background(clip.frames[k], clip.background, machine=machine))
         m, w = observed_features(mask, cfg.silhouette)
         obs = pack(m, w)
         r = flt.step(obs, int(weighted_area(obs[None])[0]))

@@ -4,8 +4,9 @@ A frame's work, phase by phase (each phase a graph; phases run one after another
 
 1. ``bgsub``: SPE tasks stream the 320 x 240 RGB frame and the background through their local stores in
    row bands and put the foreground mask (``kernels/bgsub.cl``).
-2. ``features``: a PPE step: halve the mask, crop at its centroid, distance transform, weights, bit planes.
-   Declared cost (no kernel): per full-resolution pixel 2 (halving), per template pixel 40 (two chamfer
+2. ``features``: a PPE step: open and close the mask (3 x 3), halve it, crop at its centroid, distance
+   transform, weights, bit planes. Declared cost (no kernel): per full-resolution pixel 20 (four 3 x 3
+   min/max passes done separably, 4.5 each, and the halving, 2), per template pixel 40 (two chamfer
    passes of 8, a 5 x 5 grey dilation done separably 10, centre weight and thickness ratio 6, 5 bit planes
    8, crop and centroid 8) cycles, charged on the PPE (and on a K8 core on the PC).
 3. for every tree level and for the leaf samples: ``prior`` SPE tasks (``kernels/motion.cl``) over the
@@ -24,7 +25,7 @@ import numpy as np
 from cellsim.graph import Cost, TaskGraph
 from cellsim.machine import Machine
 
-FEATURE_CYCLES_PER_FRAME_PIXEL = 2
+FEATURE_CYCLES_PER_FRAME_PIXEL = 20
 FEATURE_CYCLES_PER_TEMPLATE_PIXEL = 40
 SELECT_CYCLES_PER_CANDIDATE = 30
 TEMPLATE_BATCH = 16

@@ -81,10 +81,20 @@ def synthesize(machine, body: BodyModel, motion: Motion, *, fps: float = 15.0, f
     return Clip(out, bg, vec, idx, labels)
 
 
-def subtract_background(frame: np.ndarray, background: np.ndarray, threshold: int = 40) -> np.ndarray:
-    """Foreground mask: summed absolute colour difference above ``threshold``, opened and closed."""
-    diff = np.abs(frame.astype(np.int16) - background.astype(np.int16)).sum(axis=2)
-    mask = (diff > threshold).astype(np.uint8)
+def subtract_background(frame: np.ndarray, background: np.ndarray, threshold: int = 40,
+                        machine=None, device=None) -> np.ndarray:
+    """Foreground mask: summed absolute colour difference above ``threshold`` (on the SPEs, the bgsub
+    kernel run on PoCL, when ``machine`` is given; numpy otherwise), then opened and closed (host)."""
+    if machine is not None:
+        from cellsim.runtime import run_functional
+        from .timing import bgsub_graph
+        h, w = frame.shape[:2]
+        g, region = bgsub_graph(machine, w, h, frame=np.ascontiguousarray(frame),
+                                background=np.ascontiguousarray(background))
+        mask = (run_functional(g, device).read(region).reshape(h, w) > 0).astype(np.uint8)
+    else:
+        diff = np.abs(frame.astype(np.int16) - background.astype(np.int16)).sum(axis=2)
+        mask = (diff > threshold).astype(np.uint8)
     k = np.ones((3, 3), np.uint8)
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, k)
     mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, k)

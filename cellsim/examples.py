@@ -181,8 +181,8 @@ def sgemm_graph(machine: Machine, *, n: int = 256, kb: int = 64, buffers: int = 
             s = k % buffers
             a_rows = [(A, (ti * 32 + r) * row + k * kb * 4, kb * 4) for r in range(32)]
             b_rows = [(B, (k * kb + r) * row + tj * 128, 128) for r in range(kb)]
-            _getl_part(p, ab[s], 0, la[s], a_rows, s)
-            _getl_part(p, ab[s], 32 * kb * 4, lb[s], b_rows, s)
+            p.getl(ab[s], la[s], a_rows, s)
+            p.getl(ab[s].view(32 * kb * 4), lb[s], b_rows, s)
 
         for k in range(min(buffers - 1, steps)):
             fetch(k)
@@ -198,13 +198,6 @@ def sgemm_graph(machine: Machine, *, n: int = 256, kb: int = 64, buffers: int = 
     want = (a.astype(np.float64) @ b.astype(np.float64)).astype(np.float32)
     tiled = want.reshape(n // 32, 32, n // 32, 32).transpose(0, 2, 1, 3)
     return g, {C: np.ascontiguousarray(tiled)}
-
-
-def _getl_part(p, buf, off, list_buf, elements, tag):
-    """A list get into ``buf`` starting at byte ``off`` (a list fills its target contiguously)."""
-    from .plan import Buffer
-    part = Buffer(buf.name, buf.offset + off, buf.size - off)
-    p.getl(part, list_buf, elements, tag)
 
 
 BUILDERS["sgemm"] = sgemm_graph

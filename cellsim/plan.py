@@ -59,6 +59,11 @@ class Buffer:
     def at(self, off: int = 0) -> int:
         return self.offset + off
 
+    def view(self, off: int) -> "Buffer":
+        """The buffer from byte ``off`` on: where a DMA list (which fills its target contiguously) lands
+        behind data already in the buffer."""
+        return Buffer(self.name, self.offset + off, self.size - off)
+
 
 class LocalStore:
     """The local-store layout of one task: reserved code/stack at the bottom, then 128-byte aligned buffers."""

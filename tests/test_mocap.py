@@ -219,7 +219,6 @@ def test_run_mocap_report_video_and_trace(tmp_path, capsys):
 def test_a_user_video_is_tracked_and_a_corrupt_one_refused(tmp_path, capsys):
     """A user's video plus a background frame runs; a corrupt video is refused by name."""
     import cv2
-    from cellsim.apps.mocap.pipeline import Config
     from cellsim.apps.mocap.video import synthesize, write_video
     from cellsim.apps.mocap.body import load_body
     from cellsim.machine import load_machine

@@ -86,77 +86,55 @@ def level_graph(m: Machine, name: str, candidates: np.ndarray, S: int, n_samples
     part = g.region("particles", nbytes=head_size)
     ob = g.region("observation", obs, nbytes=tsize)
     K = len(candidates)
-    esz = m.mfc.list_element_bytes
     spes = m.spe.count
     splits = _split(K, spes)
     slot = -(-4 * max(b - a for a, b in splits) // 16) * 16   # each task's results in its own aligned slot
     nums = g.region("numerators", nbytes=slot * len(splits))
     priors = g.region("priors", nbytes=slot * len(splits))
     for s, (a, b) in enumerate(splits):
-        outsz = -(-4 * (b - a) // 16) * 16
-        # prior task: [particles | candidates] in each of two buffers; candidates gathered by list
-        tn = f"{name}.prior{s}"
-        p = g.plan(tn)
-        nb = min(PRIOR_BATCH, b - a)
-        work = [p.ls.alloc(f"work{i}", head_size + 192 * nb) for i in range(2)]
-        lbuf = [p.ls.alloc(f"list{i}", esz * nb, align=8) for i in range(2)]
-        out = p.ls.alloc("out", outsz)
-        for i in range(2):
-            p.get_span(work[i], part, head_size, 0)
-        p.wait(0)
-        chunks = list(range(a, b, nb))
-
-        def fetch_vec(i):
-            c0, c1 = chunks[i], min(b, chunks[i] + nb)
-            part_buf = _view(work[i % 2], head_size)
-            p.getl(part_buf, lbuf[i % 2], [(vec, int(candidates[j]) * 192, 192) for j in range(c0, c1)], 1 + i % 2)
-        fetch_vec(0)
-        for i, c0 in enumerate(chunks):
-            if i + 1 < len(chunks):
-                fetch_vec(i + 1)
-            p.wait(1 + i % 2)
-            c1 = min(b, c0 + nb)
-            p.compute(0, work[i % 2], out, 192 * (c1 - c0), units=c1 - c0, arg=particles, dst_off=4 * (c0 - a),
-                      dst_size=4 * (c1 - c0), name="prior")
-        p.put_span(out, priors, outsz, 3, dst_off=s * slot)
-        p.wait_all()
-        g.spe_task(tn, "motion", p, reads=[vec, part], writes=[priors.slice(s * slot, outsz)])
-        # likelihood task: [observation | templates] in each of two buffers; templates gathered by list
-        tn = f"{name}.lik{s}"
-        p = g.plan(tn)
-        nb = min(TEMPLATE_BATCH, b - a)
-        tb = [p.ls.alloc(f"work{i}", tsize * (nb + 1)) for i in range(2)]
-        lb = [p.ls.alloc(f"list{i}", esz * nb, align=8) for i in range(2)]
-        out = p.ls.alloc("numerators", outsz)
-        for i in range(2):
-            p.get_span(tb[i], ob, tsize, 0)
-        p.wait(0)
-        chunks = list(range(a, b, nb))
-
-        def fetch(i):
-            c0, c1 = chunks[i], min(b, chunks[i] + nb)
-            p.getl(_view(tb[i % 2], tsize), lb[i % 2],
-                   [(dic, int(candidates[j]) * tsize, tsize) for j in range(c0, c1)], 1 + i % 2)
-        fetch(0)
-        for i, c0 in enumerate(chunks):
-            if i + 1 < len(chunks):
-                fetch(i + 1)
-            p.wait(1 + i % 2)
-            c1 = min(b, c0 + nb)
-            p.compute(1, tb[i % 2], out, tsize * (c1 - c0), units=c1 - c0, arg=plane, dst_off=4 * (c0 - a),
-                      dst_size=4 * (c1 - c0), name="xorbits")
-        p.put_span(out, nums, outsz, 3, dst_off=s * slot)
-        p.wait_all()
-        g.spe_task(tn, "silhouette", p, reads=[ob, dic], writes=[nums.slice(s * slot, outsz)])
+        cand = candidates[a:b]
+        _gather_task(g, f"{name}.prior{s}", "motion", 0, part, vec, 192, cand, PRIOR_BATCH, particles,
+                     priors, s * slot, "prior")
+        _gather_task(g, f"{name}.lik{s}", "silhouette", 1, ob, dic, tsize, cand, TEMPLATE_BATCH, plane,
+                     nums, s * slot, "xorbits")
     g.ppe_step(f"{name}.select", None, reads=[nums, priors], writes=[part],
                cost={"ppu": Cost(SELECT_CYCLES_PER_CANDIDATE * K, 0), "k8": Cost(SELECT_CYCLES_PER_CANDIDATE * K, 0)})
     return g
 
 
-def _view(buf, off: int):
-    """The part of a local-store buffer from byte ``off`` on (a list fills its target contiguously)."""
-    from cellsim.plan import Buffer
-    return Buffer(buf.name, buf.offset + off, buf.size - off)
+def _gather_task(g: TaskGraph, name: str, kernel: str, fn: int, head, items, item_size: int, index,
+                 batch: int, arg: int, results, slot_off: int, what: str) -> None:
+    """One SPE task: ``head`` (a region every compute needs first in its source) into two work buffers,
+    then the ``item_size``-byte items ``index`` of ``items`` gathered by DMA list behind it, ``batch`` at a
+    time and double-buffered, one uint/float result per item into an aligned slot of ``results``."""
+    p = g.plan(name)
+    n = len(index)
+    nb = min(batch, n)
+    esz = g.machine.mfc.list_element_bytes
+    work = [p.ls.alloc(f"work{i}", head.size + item_size * nb) for i in range(2)]
+    lists = [p.ls.alloc(f"list{i}", esz * nb, align=8) for i in range(2)]
+    outsz = -(-4 * n // 16) * 16
+    out = p.ls.alloc("results", outsz)
+    for w in work:
+        p.get_span(w, head, head.size, 0)
+    p.wait(0)
+    chunks = list(range(0, n, nb))
+
+    def fetch(i):
+        c0, c1 = chunks[i], min(n, chunks[i] + nb)
+        p.getl(work[i % 2].view(head.size), lists[i % 2],
+               [(items, int(index[j]) * item_size, item_size) for j in range(c0, c1)], 1 + i % 2)
+    fetch(0)
+    for i, c0 in enumerate(chunks):
+        if i + 1 < len(chunks):
+            fetch(i + 1)
+        p.wait(1 + i % 2)
+        c1 = min(n, c0 + nb)
+        p.compute(fn, work[i % 2], out, item_size * (c1 - c0), units=c1 - c0, arg=arg, dst_off=4 * c0,
+                  dst_size=4 * (c1 - c0), name=what)
+    p.put_span(out, results, outsz, 3, dst_off=slot_off)
+    p.wait_all()
+    g.spe_task(name, kernel, p, reads=[head, items], writes=[results.slice(slot_off, outsz)])
 
 
 # ---------------------------------------------------------------------------- cost harness inputs

@@ -111,28 +111,36 @@ def _emit(args, rep, results) -> None:
         print(f"trace: {args.trace} (open in https://ui.perfetto.dev)", file=sys.stderr)
 
 
+def _dma_row(r) -> str:
+    return (f"{r['pattern']:8s} {r['spes']:4d} {r['size']:6d} {r['depth']:5d} {r['gbps']:8.2f} {r['ns']:9.1f}"
+            + (f"  ({r['source']})" if "source" in r else ""))
+
+
+def _sgemm_row(r) -> str:
+    return f"{r['n']:5d} {r['units']:5d} {r['gflops']:8.2f} {r['peak_gflops']:7.1f} {r['ms']:9.4f}  {r['bound_by']}"
+
+
+BENCH_TABLES = {
+    "dma": (f"{'pattern':8s} {'spes':>4s} {'size':>6s} {'depth':>5s} {'GB/s':>8s} {'ns/cmd':>9s}", _dma_row),
+    "sgemm": (f"{'n':>5s} {'units':>5s} {'GFLOPS':>8s} {'peak':>7s} {'ms':>9s}  bound by", _sgemm_row),
+}
+
+
 def cmd_bench(args) -> int:
     from .bench import bench_dma, bench_sgemm
     m = load_machine(args.machine[0])
     progress = not args.json and sys.stderr.isatty()
     if args.what == "sgemm":
         out = bench_sgemm(m, sizes=args.n or (256, 512), progress=progress)
-        if args.json:
-            print(json.dumps(out, indent=2))
-        else:
-            print(f"{'n':>5s} {'units':>5s} {'GFLOPS':>8s} {'peak':>7s} {'ms':>9s}  bound by")
-            for r in out["results"]:
-                print(f"{r['n']:5d} {r['units']:5d} {r['gflops']:8.2f} {r['peak_gflops']:7.1f} {r['ms']:9.4f}  "
-                      f"{r['bound_by']}")
-        return 0
-    out = bench_dma(m, quick=args.quick, progress=progress)
+    else:
+        out = bench_dma(m, quick=args.quick, progress=progress)
     if args.json:
         print(json.dumps(out, indent=2))
     else:
-        print(f"{'pattern':8s} {'spes':>4s} {'size':>6s} {'depth':>5s} {'GB/s':>8s} {'ns/cmd':>9s}")
+        header, row = BENCH_TABLES[args.what]
+        print(header)
         for r in out["results"]:
-            print(f"{r['pattern']:8s} {r['spes']:4d} {r['size']:6d} {r['depth']:5d} {r['gbps']:8.2f} {r['ns']:9.1f}"
-                  + (f"  ({r['source']})" if "source" in r else ""))
+            print(row(r))
     if args.out:
         from .report import atomic_write
         atomic_write(args.out, json.dumps(out, indent=2))

@@ -206,7 +206,6 @@ class Machine:
             if sec not in raw or not isinstance(raw[sec], dict) or key not in raw[sec]:
                 raise MachineFileError(f"{self.path}: override {dotted!r}: no such key in machine {self.name!r}")
             raw[sec][key] = value
-            raw["sources"].setdefault(dotted, "override")
             raw["sources"][dotted] = f"override of ({raw['sources'][dotted]})"
         if "spe.count" in overrides and "eib.ring_stops" not in overrides and self.kind == "cell":
             raw["eib"]["ring_stops"] = ring_layout(int(overrides["spe.count"]))

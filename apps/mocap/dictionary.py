@@ -54,7 +54,6 @@ def render_labels(machine: Machine, body: BodyModel, space: PoseSpace, idx: np.n
                   device=None) -> np.ndarray:
     """Part-labelled renderings ``[len(idx), S, S]`` of poses, on the runtime (SPE render tasks on PoCL)."""
     from cellsim.runtime import run_functional
-    meshes = []
     by_clip: dict = {}
     for j, i in enumerate(idx):
         by_clip.setdefault(int(space.clip[i]), []).append(j)
@@ -68,8 +67,7 @@ def render_labels(machine: Machine, body: BodyModel, space: PoseSpace, idx: np.n
         V = rig.pose_vertices(Q, p)
         for k, j in enumerate(js):
             out[j] = pack_mesh(cam.to_camera(V[k], p[k, 0]), body.faces, body.face_part)
-    meshes = out
-    g, region = render_graph(machine, meshes, len(body.vertices), len(body.faces), cam, name="dict")
+    g, region = render_graph(machine, out, len(body.vertices), len(body.faces), cam, name="dict")
     res = run_functional(g, device)
     return res.read(region).reshape(len(idx), cam.height, cam.width)
 

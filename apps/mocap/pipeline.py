@@ -74,9 +74,8 @@ def track(machine: Machine, cfg: Config, progress: bool = True, user_video=None,
     secs["input_video"] = time.perf_counter() - t
     step = max(1, int(round(motion.fps / FPS)))
     sig = joint_sigmas(body, space.files, step)
-    rest = read_bvh(bvh_path(cfg.clip))
-    R0 = np.tile(np.eye(3), (1, len(rest.joints), 1, 1))
-    init = pose_vectors(Rig(body, rest), R0, np.zeros(1))[0]
+    R0 = np.tile(np.eye(3), (1, len(motion.joints), 1, 1))      # the rest (T) pose, facing the camera
+    init = pose_vectors(Rig(body, motion), R0, np.zeros(1))[0]
     flt = TreeFilter(tree, space, D, sig, cfg.params, init)
     results, masks, errs = [], [], []
     t = time.perf_counter()

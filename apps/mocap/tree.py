@@ -228,9 +228,10 @@ def _unflat(flat, sizes):
     return np.split(flat, np.cumsum(sizes)[:-1]) if len(sizes) else []
 
 
-def _save(path, tree: Tree):
+def _write(path, tree: Tree, **extra):
+    """The built levels of ``tree`` (plus ``extra`` arrays) to ``path``, atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {"thresholds": np.array(tree.thresholds)}
+    arrays = dict(extra)
     for l, (r, p, m) in enumerate(zip(tree.rep, tree.parent, tree.members), start=1):
         flat, sizes = _flat(m)
         arrays.update({f"rep{l}": r, f"parent{l}": p, f"members{l}": flat, f"sizes{l}": sizes})
@@ -239,37 +240,35 @@ def _save(path, tree: Tree):
     tmp.replace(path)
 
 
-def _load(path, tree: Tree) -> Tree:
-    z = np.load(path)
-    l = 1
+def _levels(z) -> list[dict]:
+    out, l = [], 1
     while f"rep{l}" in z:
-        tree.rep.append(z[f"rep{l}"])
-        tree.parent.append(z[f"parent{l}"])
-        tree.members.append(_unflat(z[f"members{l}"], z[f"sizes{l}"]))
+        out.append({"rep": z[f"rep{l}"], "parent": z[f"parent{l}"],
+                    "members": _unflat(z[f"members{l}"], z[f"sizes{l}"])})
         l += 1
+    return out
+
+
+def _save(path, tree: Tree):
+    _write(path, tree, thresholds=np.array(tree.thresholds))
+
+
+def _load(path, tree: Tree) -> Tree:
+    for lv in _levels(np.load(path)):
+        tree.rep.append(lv["rep"])
+        tree.parent.append(lv["parent"])
+        tree.members.append(lv["members"])
     return tree
 
 
 def _save_partial(path, tree, level, reps, parent, members, done):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {"level": level, "done": done, "reps": np.array(reps, np.int64), "parent": np.array(parent, np.int64)}
     flat, sizes = _flat(members)
-    arrays.update(members=flat, sizes=sizes)
-    for l, (r, p, m) in enumerate(zip(tree.rep, tree.parent, tree.members), start=1):
-        f, s = _flat(m)
-        arrays.update({f"rep{l}": r, f"parent{l}": p, f"members{l}": f, f"sizes{l}": s})
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(path)
+    _write(path, tree, level=level, done=done, reps=np.array(reps, np.int64), parent=np.array(parent, np.int64),
+           members=flat, sizes=sizes)
 
 
 def _load_partial(path):
     z = np.load(path)
-    levels = []
-    l = 1
-    while f"rep{l}" in z:
-        levels.append({"rep": z[f"rep{l}"], "parent": z[f"parent{l}"],
-                       "members": _unflat(z[f"members{l}"], z[f"sizes{l}"])})
-        l += 1
+    levels = _levels(z)
     return {"level": int(z["level"]), "done": int(z["done"]), "reps": list(z["reps"]), "parent": list(z["parent"]),
             "members": _unflat(z["members"], z["sizes"]), "levels": levels}

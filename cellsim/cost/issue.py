@@ -54,7 +54,6 @@ EXPANSIONS = {
     "exp": [("fp", 8), ("fpconv", 1), ("int", 2)],
     "log": [("fp", 9), ("fpconv", 1), ("int", 2)],
 }
-SPU_EXPANSIONS = EXPANSIONS
 # where the K8 differs: SSE2 has no population count (POPCNT came with K10): the shift-and-mask sequence
 K8_EXPANSIONS = {**EXPANSIONS, "popcount": [("int", 9)],
                  "abs_diff": [("int", 3)]}   # psubusb twice and por
@@ -104,7 +103,7 @@ def classify(key) -> str:
             return "load"
         if call.startswith("vstore"):
             return "store"
-        if call in SPU_EXPANSIONS:
+        if call in EXPANSIONS:
             return f"call:{call}"
         if not op[5:].startswith(("_Z", "llvm.")):
             return "branch"   # a call of the kernel's own function (its body is counted as it executes)

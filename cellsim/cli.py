@@ -196,6 +196,77 @@ def cmd_roofline(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from .sweep import APPS, ALIASES, Sweep, cross_product, load_app, parse_set, read_design, run_sweep
+    machine = args.machine[0]
+    if args.list_keys:
+        app = load_app(args.app)
+        m = load_machine(machine)
+        print(f"workload keys of {args.app}:")
+        for k, (default, doc) in app.workload_keys.items():
+            print(f"  {k:28s} default {default!s:>10}   {doc}")
+        print(f"machine keys of {m.name} (section.key; `cellsim info --machine {m.name}` shows their values):")
+        eff = m.effective()
+        for sec in m.sections:
+            print("  " + "  ".join(f"{sec}.{k}" for k in eff[sec]))
+        print("aliases: " + ", ".join(f"{a}={k}" for a, k in sorted(ALIASES.get(m.kind, {}).items())))
+        print("values: V1,V2,... or A..B (integers); 256KB = 262144, 1.6G = 1.6e9, x0.5 = half the base value;"
+              " key `machine` picks machines (names or files)")
+        return 0
+    if not args.out:
+        raise CellsimError("sweep: give --out DIR (the study directory: results stream into DIR/results.csv)")
+    points = []
+    if args.set:
+        points += cross_product([parse_set(a) for a in args.set])
+    if args.design:
+        points += read_design(args.design)
+    record = {}
+    if args.app == "mocap":
+        record = {k: v for k, v in (("clip", args.clip), ("frames", args.frames), ("track_frames", args.track_frames),
+                                    ("poses", args.track_poses), ("thresholds", args.thresholds),
+                                    ("body", args.body)) if v is not None}
+        if "thresholds" in record:
+            record["thresholds"] = list(record["thresholds"])
+    elif any(v is not None for v in (args.clip, args.frames, args.track_frames, args.track_poses, args.thresholds)):
+        raise CellsimError(f"sweep {args.app}: --clip/--frames/--track-* are mocap recording options")
+    assert args.app in APPS
+    sw = Sweep(args.app, Path(args.out), points, machine=machine, record=record)
+    workers = 0 if args.serial else args.workers
+    progress = sys.stderr.isatty() and not args.quiet
+    try:
+        c = run_sweep(sw, workers=workers, scheduler=args.scheduler, progress=progress,
+                      pocl_threads=args.pocl_threads)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: the finished points are in {args.out}/results.csv; run the same command to "
+              "resume", file=sys.stderr)
+        return 130
+    print(f"sweep {args.app}: {c['points']} points ({c['resumed']} already done, {c['ok']} ok, "
+          f"{c['invalid']} invalid, {c['failed']} failed) in {c['seconds']:.1f} s -> {args.out}/results.csv")
+    from .sweep import read_results
+    meta, rows = read_results(args.out)
+    keys = meta["keys"]
+    print("  " + "  ".join(f"{k:>12s}" for k in keys) + f"  {'ms/frame':>10s}  bound by")
+    for r in sorted(rows, key=lambda r: r["index"]):
+        vals = "  ".join(f"{str(r[k]):>12s}" for k in keys)
+        if r["status"] == "ok":
+            print(f"  {vals}  {r['ms_per_frame']:10.4f}  {r['bound_by']} ({r['bound_share']:.0%}; slowest phase "
+                  f"{r['bound_phase']})")
+        else:
+            print(f"  {vals}  {r['status']:>10s}  {r['error'][:100]}")
+    print(f"report: cellsim study report {args.out}", file=sys.stderr)
+    return 1 if c["failed"] else 0
+
+
+def cmd_study(args) -> int:
+    from .study import report
+    r = report(args.dir)
+    print(f"study {args.dir}: {r['points']} points ({r['ok']} ok, {r['invalid']} invalid or failed)")
+    for f in r["findings"]:
+        print("  " + f.replace("**", ""))
+    print("wrote " + ", ".join(r["files"]))
+    return 0
+
+
 def cmd_demo(args) -> int:
     """The main job on built-in data: every runtime graph for real and timed, plus the DMA benchmark."""
     from .demo import demo
@@ -265,6 +336,36 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plot", metavar="FILE.png")
     s.add_argument("--json", action="store_true")
     s.set_defaults(fn=cmd_roofline, default_machine=["cell-be"])
+
+    s = sub.add_parser("sweep", help="a design-space study: many simulated runs of one application, on Dask",
+                       description="Each point is one simulated run of APP's task graphs with the given machine "
+                                   "and workload keys; the recorded workload is shared, so a point costs model "
+                                   "time. Results stream into DIR/results.csv; rerunning resumes.")
+    s.add_argument("app", choices=["mocap", "stream", "read", "gather", "exchange", "sgemm"])
+    s.add_argument("--set", action="append", metavar="KEY=V1,V2,...",
+                   help="a swept key and its values (repeat for the cross product); KEY=A..B for integers")
+    s.add_argument("--design", metavar="FILE.csv|FILE.json", help="a listed design: one point per row")
+    s.add_argument("--machine", **mach)
+    s.add_argument("--out", metavar="DIR", help="the study directory (created, or resumed)")
+    s.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
+    s.add_argument("--serial", action="store_true", help="no Dask: run the points one after another here")
+    s.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler (tcp://host:8786)")
+    s.add_argument("--pocl-threads", type=int, default=1, help="PoCL threads per worker (default 1)")
+    s.add_argument("--list-keys", action="store_true", help="print the keys APP and the machine accept")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    g = s.add_argument_group("mocap: how the workload is recorded (tracked once per study)")
+    g.add_argument("--clip", help="held-out clip to track (default 63_07)")
+    g.add_argument("--frames", type=int, help="time this many of the tracked frames, evenly spaced (default all)")
+    g.add_argument("--track-frames", type=int, help="track only the clip's first N frames")
+    g.add_argument("--track-poses", type=int, help="pose-space size to track with (default 57,136)")
+    g.add_argument("--thresholds", type=float, nargs=3, metavar="T", help="tree thresholds to track with")
+    g.add_argument("--body", help="body model to track with (default M170-92)")
+    s.set_defaults(fn=cmd_sweep, default_machine=["cell-be"])
+
+    s = sub.add_parser("study", help="analyse a sweep: plots and a markdown summary")
+    s.add_argument("action", choices=["report"])
+    s.add_argument("dir", metavar="DIR", help="a study directory written by `cellsim sweep`")
+    s.set_defaults(fn=cmd_study, default_machine=["cell-be"])
 
     s = sub.add_parser("demo", help="the main job on built-in data (what `make demo` runs)")
     s.add_argument("--machine", **mach)

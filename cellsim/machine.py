@@ -141,12 +141,14 @@ class Machine:
     path: str
 
     def __getattr__(self, item):
+        if item.startswith("__"):      # pickle and copy probe dunders before __dict__ is filled
+            raise AttributeError(item)
         try:
             return self.__dict__["sections"][item]
         except KeyError:
             raise AttributeError(
                 f"machine {self.__dict__.get('name')!r} (kind {self.__dict__.get('kind')!r}) "
-                f"has no section {item!r}; it has {sorted(self.__dict__['sections'])}") from None
+                f"has no section {item!r}; it has {sorted(self.__dict__.get('sections', {}))}") from None
 
     # derived figures, computed once here so every model agrees on them
     @property
@@ -325,6 +327,14 @@ def ring_layout(spes: int) -> list[str]:
     odd = [f"SPE{i}" for i in range(1, spes, 2)]
     even = [f"SPE{i}" for i in range(0, spes, 2)][::-1]
     return ["PPE", *odd, "IOIF1", "IOIF0", *even, "MIC"]
+
+
+def graph_machine(m: Machine) -> Machine:
+    """The Cell description task graphs are built against to time them on ``m``: ``m`` itself, or for an SMP
+    the built-in Cell with one task per core (the plans' local-store buffers stand for the PC's caches)."""
+    if m.kind == "cell":
+        return m
+    return load_machine("cell-be").with_overrides({"spe.count": m.units})
 
 
 def load_machine(name_or_path: str | Path) -> Machine:

@@ -126,6 +126,22 @@ def host_roofs(dev, nbytes: int = 64 << 20) -> dict:
             "source": f"measured now on {dev.description}"}
 
 
+def graph_point(name: str, g, seconds: float, roofs: dict) -> dict:
+    """One graph under ``roofs``: its operations (flops, else 8-bit lane operations), main-memory bytes,
+    intensity and performance over ``seconds``."""
+    flops, intops, used = graph_ops(g)
+    op = "flop" if flops else "int8-op"
+    ops = flops or intops
+    nbytes = memory_bytes(g)
+    gops = ops / seconds / 1e9 if seconds else 0.0
+    peak = roofs["peak_gflops"] if op == "flop" else roofs["peak_gops_int8"]
+    ai = ops / nbytes if nbytes else float("inf")
+    roof = min(peak, roofs["bandwidth_gbps"] * ai)
+    return {"workload": name, "kernels": sorted(used), "op": op, "ops": ops, "bytes": nbytes,
+            "intensity": ai, "gops": gops, "roof_gops": roof, "fraction_of_roof": gops / roof if roof else 0.0,
+            "bound": "bandwidth" if roofs["bandwidth_gbps"] * ai < peak else "compute"}
+
+
 def roofline(machine: str, kernel: str | None = None) -> dict:
     cell = load_machine("cell-be")
     host = machine == "host"
@@ -140,24 +156,13 @@ def roofline(machine: str, kernel: str | None = None) -> dict:
         g, _ = BUILDERS[name](cell, **kw)
         if kernel and not any(t.kernel == kernel for t in g.tasks):
             continue
-        flops, intops, used = graph_ops(g)
-        op = "flop" if flops else "int8-op"
-        ops = flops or intops
-        nbytes = memory_bytes(g)
         if host:
             from .runtime import run_functional
             run_functional(g, dev)  # warm: PoCL compiles work-group functions on first launch
             seconds = min(sum(run_functional(g, dev).launch_seconds) for _ in range(2))
         else:
             seconds = simulate(g, m).makespan_ns / 1e9
-        gops = ops / seconds / 1e9
-        peak = roofs["peak_gflops"] if op == "flop" else roofs["peak_gops_int8"]
-        ai = ops / nbytes if nbytes else float("inf")
-        roof = min(peak, roofs["bandwidth_gbps"] * ai)
-        points.append({"workload": name, "kernels": sorted(used), "op": op, "ops": ops, "bytes": nbytes,
-                       "intensity": ai, "gops": gops, "roof_gops": roof,
-                       "fraction_of_roof": gops / roof if roof else 0.0,
-                       "bound": "bandwidth" if roofs["bandwidth_gbps"] * ai < peak else "compute"})
+        points.append(graph_point(name, g, seconds, roofs))
     return {"machine": machine, "roofs": roofs, "kernels": points}
 
 

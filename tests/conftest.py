@@ -20,6 +20,13 @@ def device():
     return get_device()
 
 
+@pytest.fixture(scope="session")
+def small(cell):
+    """The motion capture at small scale: 1,500 poses, a coarse tree, 8 frames of the held-out turn."""
+    from cellsim.apps.mocap.pipeline import Config, track
+    return track(cell, Config(clip="69_17", poses=1500, thresholds=(0.25, 0.15, 0.08), frames=8), progress=False)
+
+
 @pytest.fixture
 def machine_file(tmp_path):
     """Write a variant of the built-in cell-be TOML with one line replaced (or removed) and return its path."""

@@ -17,12 +17,6 @@ def body():
     return load_body("M170-92")
 
 
-@pytest.fixture(scope="module")
-def small(cell):
-    from cellsim.apps.mocap.pipeline import Config, track
-    return track(cell, Config(clip="69_17", poses=1500, thresholds=(0.25, 0.15, 0.08), frames=8), progress=False)
-
-
 def _bad(tmp_path, text):
     p = tmp_path / "bad.bvh"
     p.write_text(text)
@@ -208,7 +202,7 @@ def test_run_mocap_report_video_and_trace(tmp_path, capsys):
     assert r["workload"]["poses"] == 1500 and r["workload"]["held_out"] == "69_17.bvh"
     for name in ("cell-be", "opteron280x2"):
         s = r["simulated"][name]
-        assert s["ms_per_frame"] > 0 and s["bound_by"] and "level1" in s["phases"]
+        assert s["ms_per_frame"] > 0 and s["bound_by"] and {"level1 prior", "level1 likelihood"} <= set(s["phases"])
     assert r["host"]["ms_per_frame"] > 0
     import cv2
     cap = cv2.VideoCapture(str(vid))

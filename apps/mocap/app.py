@@ -16,7 +16,7 @@ from .assets import bvh_path
 from .body import SIZES, closest_size
 from .pipeline import FPS, Config, track
 from .poses import MAIN_JOINTS, PAPER_POSES
-from .timing import frame_phases, time_frame
+from .timing import frame_phases, time_frames
 
 # Chosen, before looking at any tracking result, so that the paper-scale tree's node counts land near the
 # paper's 7,828 / 26,805 / 44,108 (see docs/MOCAP.md for the runs that set them).
@@ -87,22 +87,18 @@ def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body
     t0 = time.perf_counter()
     client = None
     if scheduler:
-        from dask.distributed import Client
-        try:
-            client = Client(scheduler, timeout=10)
-        except OSError as e:
-            raise CellsimError(f"--scheduler {scheduler!r}: cannot connect: {e}") from None
+        from cellsim.sweep import connect
+        client = connect(scheduler)
     try:
         r = track(machine, cfg, progress=progress, user_video=user, client=client)
     finally:
         if client is not None:
             client.close()
     pc = load_machine("opteron280x2")
-    timings = [time_frame(frame_phases(machine, fr, fr.candidates, silhouette, len(r.space)), [machine, pc])
-               for fr in r.results]
+    timings = {m.name: time_frames(m, r.results, silhouette, len(r.space)) for m in (machine, pc)}
     sim = {}
     for mname in (machine.name, pc.name):
-        per = [t[mname] for t in timings]
+        per = timings[mname]
         names = list(per[0]["phases"])
         phases = {n: {"ms": float(np.mean([p["phases"][n]["ms"] for p in per if n in p["phases"]])),
                       "bound_by": Counter(p["phases"][n]["bound_by"] for p in per if n in p["phases"]).most_common(1)[0][0]}
@@ -149,8 +145,8 @@ def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body
         from cellsim.sim import simulate
         from cellsim.trace import write_trace
         mid = r.results[len(r.results) // 2]
-        phases = frame_phases(machine, mid, mid.candidates, silhouette, len(r.space))
-        g = phases[2][1] if len(phases) > 2 else phases[0][1]
+        phases = dict(frame_phases(machine, mid, mid.candidates, silhouette, len(r.space)))
+        g = phases.get("level1 likelihood", phases["bgsub"])     # the bandwidth-hungry phase
         write_trace(trace, [simulate(g, machine, trace=True), simulate(g, pc, trace=True)])
     rep["host"]["seconds_total"] = time.perf_counter() - t0
     return rep

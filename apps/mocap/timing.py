@@ -3,17 +3,23 @@
 A frame's work, phase by phase (each phase a graph; phases run one after another):
 
 1. ``bgsub``: SPE tasks stream the 320 x 240 RGB frame and the background through their local stores in
-   row bands and put the foreground mask (``kernels/bgsub.cl``).
+   row bands (16 rows, or fewer when a smaller local store cannot hold two bands) and put the foreground
+   mask (``kernels/bgsub.cl``).
 2. ``features``: a PPE step: open and close the mask (3 x 3), halve it, crop at its centroid, distance
    transform, weights, bit planes. Declared cost (no kernel): per full-resolution pixel 20 (four 3 x 3
    min/max passes done separably, 4.5 each, and the halving, 2), per template pixel 40 (two chamfer
    passes of 8, a 5 x 5 grey dilation done separably 10, centre weight and thickness ratio 6, 5 bit planes
    8, crop and centroid 8) cycles, charged on the PPE (and on a K8 core on the PC).
-3. for every tree level and for the leaf samples: ``prior`` SPE tasks (``kernels/motion.cl``) over the
-   candidates' pose vectors against the previous frame's particles, gathered by DMA list, then
+3. for every tree level and for the leaf samples (``leaves``), two phases: ``prior`` SPE tasks (``kernels/motion.cl``) over the
+   candidates' pose vectors against the previous frame's particles, gathered by DMA list, and
    ``likelihood`` SPE tasks (``kernels/silhouette.cl`` fn 1) gathering the candidates' bit-plane templates
    by DMA list, double-buffered, against the observation; a PPE step normalises and selects
-   (declared 30 cycles per candidate: exp, sum, compare).
+   (declared 30 cycles per candidate: exp, sum, compare). The priors are a phase of their own, before the
+   likelihoods: a prior costs about seven times a likelihood but moves an eighth of the bytes, so the two
+   are bound by different resources, and one phase would report only the longer part's bound. (Both in
+   one graph, the PPE's in-order dispatch puts the priors first anyway: longest first keeps the SPEs
+   balanced, and interleaving them left some SPEs with a prior and four likelihoods.)
+   Batches (64 priors, 16 templates) shrink to what two work buffers in the local store can hold.
 
 The candidates and particles per phase are those the filter actually used on that frame (recorded by
 ``TreeFilter``), so the timed work is the tracked work.
@@ -23,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from cellsim.graph import Cost, TaskGraph
-from cellsim.machine import Machine
+from cellsim.machine import Machine, graph_machine
 
 FEATURE_CYCLES_PER_FRAME_PIXEL = 20
 FEATURE_CYCLES_PER_TEMPLATE_PIXEL = 40
@@ -44,9 +50,10 @@ def bgsub_graph(m: Machine, width: int = 320, height: int = 240, frame=None, bac
     fr = g.region("frame", frame.reshape(-1) if frame is not None else None, nbytes=3 * n)
     bg = g.region("background", background.reshape(-1) if background is not None else None, nbytes=3 * n)
     mask = g.region("mask", nbytes=n)
-    band = 16 * width                    # 16 rows a chunk: 15 KB of frame + 15 KB of background
+    rows_per = _band_rows(m, width, height)
+    band = rows_per * width              # 16 rows: 15 KB of frame + 15 KB of background a chunk
     spes = m.spe.count
-    rows = _split(height // 16, spes)
+    rows = _split(height // rows_per, spes)
     for s, (a, b) in enumerate(rows):
         name = f"bgsub{s}"
         p = g.plan(name)
@@ -67,6 +74,15 @@ def bgsub_graph(m: Machine, width: int = 320, height: int = 240, frame=None, bac
     return g, mask
 
 
+def _band_rows(m: Machine, width: int, height: int) -> int:
+    """Rows per bgsub chunk: 16, halved until two (6 + 1)-byte-per-pixel buffers fit the local store."""
+    budget = m.ls_data_bytes - 2 * m.mfc.best_alignment
+    rows = 16
+    while rows > 1 and (2 * 7 * rows * width > budget or height % rows):
+        rows //= 2
+    return rows
+
+
 def features_graph(m: Machine, S: int, width: int = 320, height: int = 240):
     g = TaskGraph(m, "features")
     cycles = FEATURE_CYCLES_PER_FRAME_PIXEL * width * height + FEATURE_CYCLES_PER_TEMPLATE_PIXEL * S * S
@@ -75,8 +91,9 @@ def features_graph(m: Machine, S: int, width: int = 320, height: int = 240):
 
 
 def level_graph(m: Machine, name: str, candidates: np.ndarray, S: int, n_samples: int, particles: int,
-                templates=None, obs=None):
-    """Priors and likelihoods of ``candidates`` (sample indices) on the SPEs, then the PPE's selection."""
+                templates=None, obs=None, parts=("prior", "likelihood", "select")):
+    """Priors and likelihoods of ``candidates`` (sample indices) on the SPEs, then the PPE's selection
+    (``parts`` keeps only some of the three, e.g. one kernel's tasks for a roofline)."""
     g = TaskGraph(m, name)
     plane = S * S // 8
     tsize = 5 * plane
@@ -91,12 +108,14 @@ def level_graph(m: Machine, name: str, candidates: np.ndarray, S: int, n_samples
     slot = -(-4 * max(b - a for a, b in splits) // 16) * 16   # each task's results in its own aligned slot
     nums = g.region("numerators", nbytes=slot * len(splits))
     priors = g.region("priors", nbytes=slot * len(splits))
-    for s, (a, b) in enumerate(splits):
-        cand = candidates[a:b]
-        _gather_task(g, f"{name}.prior{s}", "motion", 0, part, vec, 192, cand, PRIOR_BATCH, particles,
-                     priors, s * slot, "prior")
-        _gather_task(g, f"{name}.lik{s}", "silhouette", 1, ob, dic, tsize, cand, TEMPLATE_BATCH, plane,
-                     nums, s * slot, "xorbits")
+    for s, (a, b) in enumerate(splits if "prior" in parts else []):   # the long tasks first (see above)
+        _gather_task(g, f"{name}.prior{s}", "motion", 0, part, vec, 192, candidates[a:b], PRIOR_BATCH,
+                     particles, priors, s * slot, "prior")
+    for s, (a, b) in enumerate(splits if "likelihood" in parts else []):
+        _gather_task(g, f"{name}.lik{s}", "silhouette", 1, ob, dic, tsize, candidates[a:b], TEMPLATE_BATCH,
+                     plane, nums, s * slot, "xorbits")
+    if "select" not in parts:
+        return g
     g.ppe_step(f"{name}.select", None, reads=[nums, priors], writes=[part],
                cost={"ppu": Cost(SELECT_CYCLES_PER_CANDIDATE * K, 0), "k8": Cost(SELECT_CYCLES_PER_CANDIDATE * K, 0)})
     return g
@@ -109,11 +128,14 @@ def _gather_task(g: TaskGraph, name: str, kernel: str, fn: int, head, items, ite
     time and double-buffered, one uint/float result per item into an aligned slot of ``results``."""
     p = g.plan(name)
     n = len(index)
-    nb = min(batch, n)
-    esz = g.machine.mfc.list_element_bytes
+    m = g.machine
+    esz = m.mfc.list_element_bytes
+    outsz = -(-4 * n // 16) * 16
+    # the batch shrinks to what fits: two work buffers and two lists next to the results (+ alignment slack)
+    room = m.ls_data_bytes - outsz - 2 * head.size - 6 * m.mfc.best_alignment
+    nb = max(1, min(batch, n, room // (2 * (item_size + esz))))
     work = [p.ls.alloc(f"work{i}", head.size + item_size * nb) for i in range(2)]
     lists = [p.ls.alloc(f"list{i}", esz * nb, align=8) for i in range(2)]
-    outsz = -(-4 * n // 16) * 16
     out = p.ls.alloc("results", outsz)
     for w in work:
         p.get_span(w, head, head.size, 0)
@@ -165,24 +187,23 @@ def frame_phases(m: Machine, result, candidates_per_level: list, S: int, n_sampl
     phases = [("bgsub", bgsub_graph(m, width, height)[0]), ("features", features_graph(m, S, width, height))]
     M = PARTICLES if result.prior_pairs and result.prior_pairs[0] > len(candidates_per_level[0]) else 1
     for lvl, cand in enumerate(candidates_per_level):
-        name = f"level{lvl + 1}" if lvl + 1 < len(candidates_per_level) else "leaf samples"
+        name = f"level{lvl + 1}" if lvl + 1 < len(candidates_per_level) else "leaves"
         if len(cand):
-            phases.append((name, level_graph(m, name.replace(" ", "_"), np.asarray(cand), S, n_samples,
-                                             max(1, M))))
+            for part, parts in (("prior", ("prior",)), ("likelihood", ("likelihood", "select"))):
+                phases.append((f"{name} {part}", level_graph(m, name, np.asarray(cand), S, n_samples, max(1, M),
+                                                             parts=parts)))
     return phases
+
+
+def time_frames(machine: Machine, frames, S: int, n_samples: int, width: int = 320, height: int = 240) -> list:
+    """``time_frame`` of each recorded frame (objects with ``candidates`` and ``prior_pairs``) on ``machine``,
+    its graphs built for it (``graph_machine``)."""
+    gm = graph_machine(machine)
+    return [time_frame(frame_phases(gm, fr, fr.candidates, S, n_samples, width, height), [machine])[machine.name]
+            for fr in frames]
 
 
 def time_frame(phases, machines) -> dict:
     """Simulated milliseconds per phase and in all, and each phase's bound, per machine."""
-    from cellsim.sim import simulate, summarise
-    out = {}
-    for mach in machines:
-        ph = {}
-        total = 0.0
-        for name, g in phases:
-            s = summarise(simulate(g, mach))
-            ph[name] = {"ms": s["ms_total"], "bound_by": s["bound_by"], "bytes_moved": s["bytes_moved"],
-                        "compute": s["utilisation"]["workers_compute"]}
-            total += s["ms_total"]
-        out[mach.name] = {"ms": total, "phases": ph}
-    return out
+    from cellsim.sim.analysis import time_phases
+    return {m.name: time_phases(phases, m) for m in machines}

@@ -62,3 +62,19 @@ def summarise(res) -> dict:
         "bound_by_reason": why,
         "busiest_link": {c: {"link": nm, "utilisation": round(u, 4)} for c, (nm, u) in busiest.items()},
     }
+
+
+def time_phases(phases, machine) -> dict:
+    """Simulate ``phases`` (``[(name, graph)]``, run one after another) on ``machine``: the milliseconds in
+    all and, per phase, its milliseconds, bound, bytes and the utilisations a study aggregates."""
+    from .model import simulate
+    ph = {}
+    total = 0.0
+    for name, g in phases:
+        s = summarise(simulate(g, machine))
+        ph[name] = {"ms": s["ms_total"], "bound_by": s["bound_by"], "reason": s["bound_by_reason"],
+                    "bytes_moved": s["bytes_moved"], "compute": s["utilisation"]["workers_compute"],
+                    "ppe": s["utilisation"]["ppe"],
+                    "links": {c: v["utilisation"] for c, v in s["busiest_link"].items()}}
+        total += s["ms_total"]
+    return {"ms": total, "phases": ph}

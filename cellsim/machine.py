@@ -331,10 +331,11 @@ def ring_layout(spes: int) -> list[str]:
 
 def graph_machine(m: Machine) -> Machine:
     """The Cell description task graphs are built against to time them on ``m``: ``m`` itself, or for an SMP
-    the built-in Cell with one task per core (the plans' local-store buffers stand for the PC's caches)."""
+    the built-in Cell with one task per core (the plans' local-store buffers stand for the PC's caches) and
+    no main-memory capacity check (the PC files give no memory size, so none is assumed: 1 TB)."""
     if m.kind == "cell":
         return m
-    return load_machine("cell-be").with_overrides({"spe.count": m.units})
+    return load_machine("cell-be").with_overrides({"spe.count": m.units, "memory.bytes": 1 << 40})
 
 
 def load_machine(name_or_path: str | Path) -> Machine:

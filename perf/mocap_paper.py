@@ -5,8 +5,11 @@
    (a golf swing and a turn) and prints, per clip, the predicted Cell and PC milliseconds per frame next
    to the paper's 86 and 128 with the ratio, the tracking error, and this machine's own ms per frame
    against the paper's 15 fps (66.7 ms) as the host goal.
-2. Sweeps silhouette resolution x evaluations per frame on the machine models (the recorded workload's
-   other phases kept) and draws it with the paper's two figures marked: perf/results/mocap-sweep.png.
+2. Sweeps silhouette resolution x evaluations per frame on both machine models with `cellsim sweep`'s
+   engine (the golf clip's recorded workload; results in perf/results/sweep-63_07/) and draws it with the
+   paper's two figures marked: perf/results/mocap-sweep.png.
+3. The SPE-count study: SPEs 1..16 on cell-be, all recorded frames, and its study report
+   (perf/results/study-spes/report/summary.md), printing where the scaling flattens and why.
 """
 from __future__ import annotations
 
@@ -20,37 +23,36 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cellsim.apps.mocap.app import run  # noqa: E402
 from cellsim.apps.mocap.pipeline import DEFAULT_CLIPS  # noqa: E402
-from cellsim.apps.mocap.timing import frame_phases, time_frame  # noqa: E402
 from cellsim.machine import load_machine  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "results"
 
 
-class _Frame:
-    """A synthetic frame workload: E level-1 evaluations, the rest as a typical tracked frame."""
-
-    def __init__(self, evals: int, n_samples: int, rng):
-        self.candidates = [rng.integers(0, n_samples, evals), rng.integers(0, n_samples, 200),
-                           rng.integers(0, n_samples, 200), rng.integers(0, n_samples, 300)]
-        self.prior_pairs = [evals * 64, 200 * 64, 200 * 64, 300 * 64]
+SIZES = [32, 48, 64, 96, 128]
+EVALS = [0.25, 1.0, 4.0, 16.0]      # multiples of the recorded candidates per level
 
 
-def sweep(cell, pc, n_samples=57136):
-    rng = np.random.default_rng(0)
-    sizes = [32, 48, 64, 96, 128]
-    evals = [2000, 8000, 32000, 128000]
+def sweep(clip: str):
+    """Silhouette side x evaluations per frame, on both machines, with the sweep engine (cellsim sweep):
+    the clip's recorded workload, 8 of its frames timed per point. Returns {(S, E): (cell ms, pc ms)} and
+    the recorded evaluations per frame."""
+    from cellsim.sweep import Sweep, cross_product, read_results, run_sweep
+    d = OUT / f"sweep-{clip}"
+    pts = cross_product([("machine", ["cell-be", "opteron280x2"]), ("silhouette", SIZES), ("evaluations", EVALS)])
+    run_sweep(Sweep("mocap", d, pts, record={"clip": clip, "frames": 8}), workers=None, progress=sys.stderr.isatty())
+    meta, rows = read_results(d)
+    e0 = meta["workload"]["evaluations_per_frame"]
     table = {}
-    from cellsim.errors import CellsimError
-    for S in sizes:
-        for E in evals:
-            fr = _Frame(E, n_samples, rng)
-            try:
-                t = time_frame(frame_phases(cell, fr, fr.candidates, S, n_samples), [cell, pc])
-                table[(S, E)] = (t["cell-be"]["ms"], t["opteron280x2"]["ms"])
-            except CellsimError as e:   # e.g. the dictionary does not fit the Cell's main memory
-                table[(S, E)] = (float("nan"), float("nan"))
-                print(f"  S={S} E={E}: invalid point: {e}")
-    return sizes, evals, table
+    for S in SIZES:
+        for E in EVALS:
+            got = {r["machine"]: r for r in rows if r["silhouette"] == S and r["evaluations"] == E}
+            ms = [got[m]["ms_per_frame"] if m in got and got[m]["status"] == "ok" else float("nan")
+                  for m in ("cell-be", "opteron280x2")]
+            for r in rows:
+                if r["silhouette"] == S and r["evaluations"] == E and r["status"] != "ok":
+                    print(f"  S={S} E={E * e0:.0f}: invalid point: {r['error']}")
+            table[(S, round(E * e0))] = tuple(ms)
+    return SIZES, [round(E * e0) for E in EVALS], table
 
 
 def plot(sizes, evals, table, marks, path):
@@ -96,7 +98,7 @@ def main() -> int:
                   f"ratio {s['ms_per_frame'] / paper:.4f}   slowest phase {s['bound_phase']} ({s['bound_by']})")
         print(f"  host (this machine) {rep['host']['ms_per_frame']:.1f} ms/frame; the paper's 15 fps is 66.7 ms "
               f"(ratio {rep['host']['ms_per_frame'] / 66.7:.2f})")
-    sizes, evals, table = sweep(cell, pc)
+    sizes, evals, table = sweep(DEFAULT_CLIPS[0])
     plot(sizes, evals, table, marks, OUT / "mocap-sweep.png")
     print(f"sweep: {OUT / 'mocap-sweep.png'}")
     for S in sizes:
@@ -104,6 +106,15 @@ def main() -> int:
                                               for E in evals)
               + ("   (the 57,136-template dictionary does not fit the 256 MB of cell-be)"
                  if np.isnan(table[(S, evals[0])][0]) else ""))
+    from cellsim.study import report
+    from cellsim.sweep import Sweep, run_sweep
+    d = OUT / "study-spes"
+    run_sweep(Sweep("mocap", d, [{"spes": n} for n in range(1, 17)], record={"clip": DEFAULT_CLIPS[0]}),
+              progress=sys.stderr.isatty())
+    r = report(d)
+    print(f"SPE-count study ({d / 'report' / 'summary.md'}):")
+    for f in r["findings"]:
+        print("  " + f.replace("**", ""))
     (OUT / "mocap-paper.json").write_text(json.dumps(
         {c: {"quality": r["quality"], "workload": r["workload"], "simulated": r["simulated"], "host": r["host"]}
          for c, r in reports.items()}, indent=1, default=str))

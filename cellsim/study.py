@@ -196,7 +196,10 @@ def _stacked(plt, ok, keys, parts, what, path, paper, scale_by_total=False) -> l
             else:
                 off.append(f"paper {m}: {ms:g} ms, off scale")
     what = what + (f" ({'; '.join(off)})" if off else "")
-    ax.set_xticks(range(len(rows)), [_label(r, keys) for r in rows], rotation=60, ha="right", fontsize=7)
+    labels = [_label(r, keys) for r in rows]
+    if max(map(len, labels)) > 40:     # a listed design of many keys: points by their index in summary.md
+        labels = [f"#{r['index']}" for r in rows]
+    ax.set_xticks(range(len(rows)), labels, rotation=60, ha="right", fontsize=7)
     ax.set_ylabel("simulated ms per frame")
     ax.set_title(f"frame time {what}")
     ax.legend(fontsize=7)
@@ -283,13 +286,13 @@ def _summary(meta, rows, ok, bad, keys, phases, findings, files, rep) -> str:
                      f"{_label(lo, keys)}.")
         L.append("")
         L += ["## Points", ""]
-        head = [*keys, "ms/frame", *(["vs paper"] if paper else []), "bound by", "share", "slowest phase",
+        head = ["#", *keys, "ms/frame", *(["vs paper"] if paper else []), "bound by", "share", "slowest phase",
                 "SPE compute", "memory", "EIB"]
         L.append("| " + " | ".join(head) + " |")
         L.append("|" + "---|" * len(head))
         for r in sorted(ok, key=lambda r: r["index"]):
             vs = [f"{r['ms_per_frame'] / paper[r['machine']]:.3f}x" if r["machine"] in paper else ""] if paper else []
-            L.append("| " + " | ".join([*(str(r[k]) for k in keys), f"{r['ms_per_frame']:.4g}", *vs, r["bound_by"],
+            L.append("| " + " | ".join([str(r["index"]), *(str(r[k]) for k in keys), f"{r['ms_per_frame']:.4g}", *vs, r["bound_by"],
                                         f"{r['bound_share']:.0%}", r["bound_phase"],
                                         f"{r['util:spe_compute']:.0%}", f"{r['util:memory_bandwidth']:.0%}",
                                         f"{r['util:eib']:.0%}"]) + " |")

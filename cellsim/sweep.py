@@ -115,7 +115,8 @@ def cross_product(sets: list[tuple[str, list]]) -> list[dict]:
 
 
 def read_design(path: str) -> list[dict]:
-    """A listed design: a CSV file (header = keys, one point a row) or a JSON list of ``{key: value}``."""
+    """A listed design: a CSV file (header = keys, one point a row; an empty cell keeps the base value) or
+    a JSON list of ``{key: value}``."""
     p = Path(path)
     if not p.exists():
         raise CellsimError(f"--design {path}: file not found")
@@ -138,7 +139,10 @@ def read_design(path: str) -> list[dict]:
             continue
         if len(r) != len(head):
             raise CellsimError(f"--design {path}: line {n} has {len(r)} values for {len(head)} keys {head}")
-        out.append({k: parse_value(v) for k, v in zip(head, r)})
+        try:   # an empty cell leaves that key at the base value for this point
+            out.append({k: parse_value(v) for k, v in zip(head, r) if v.strip()})
+        except CellsimError as e:
+            raise CellsimError(f"--design {path}: line {n}: {e}") from None
     return out
 
 

@@ -29,14 +29,16 @@ def test_values_ranges_units_and_relative():
 
 
 def test_listed_designs_csv_and_json(tmp_path):
-    (tmp_path / "d.csv").write_text("spes,local_store\n4,128KB\n8,256KB\n")
-    assert read_design(str(tmp_path / "d.csv")) == [{"spes": 4, "local_store": 131072},
-                                                    {"spes": 8, "local_store": 262144}]
+    (tmp_path / "d.csv").write_text("spes,local_store\n4,128KB\n8,\n")     # empty: the base value
+    assert read_design(str(tmp_path / "d.csv")) == [{"spes": 4, "local_store": 131072}, {"spes": 8}]
     (tmp_path / "d.json").write_text(json.dumps([{"spes": 2, "memory_bandwidth": "x0.5"}]))
     assert read_design(str(tmp_path / "d.json")) == [{"spes": 2, "memory_bandwidth": Relative(0.5)}]
     (tmp_path / "bad.csv").write_text("spes,local_store\n4\n")
     with pytest.raises(CellsimError, match="line 2 has 1 values for 2 keys"):
         read_design(str(tmp_path / "bad.csv"))
+    (tmp_path / "bad2.csv").write_text("spes,memory_bandwidth\n4,x1\n8,x1e\n")
+    with pytest.raises(CellsimError, match="bad2.csv: line 3: value .x1e."):
+        read_design(str(tmp_path / "bad2.csv"))
 
 
 def test_an_unknown_key_is_refused_before_any_work(tmp_path):

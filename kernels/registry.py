@@ -126,3 +126,23 @@ def _bgsub(n):             # n pixels of RGB frame and background
 _add(FnSpec("bgsub", 0, "bgsub", "pixel", _bgsub, sizes=(1024, 4096, 2048),
             inputs="cellsim.apps.mocap.timing:bgsub_cost_input",
             description="|frame - background| summed over RGB, thresholded, 16 pixels a step"))
+
+
+def _haar_integral(n):     # a 56-pixel-wide tile of n / 56 rows (descriptor, rows, then its sums)
+    from cellsim.apps.gesture.detect import integral_cost_layout
+    return integral_cost_layout(n)
+
+
+def _haar_cascade(n):      # 8 x 8 windows through n / 64 stumps each (integrals, then the packed cascade)
+    from cellsim.apps.gesture.detect import cascade_cost_layout
+    return cascade_cost_layout(n)
+
+
+_add(FnSpec("haar", 0, "integral", "pixel", _haar_integral, sizes=(896, 2688, 1792),
+            inputs="cellsim.apps.gesture.detect:integral_cost_input",
+            description="tile-local sum and squared-sum integral images (row pass, then column pass)"))
+_add(FnSpec("haar", 1, "cascade", "feature evaluation", _haar_cascade, sizes=(512, 2048, 1024),
+            inputs="cellsim.apps.gesture.detect:cascade_cost_input",
+            description="Joint Haar-like cascade over a tile's windows: variance normalisation, features "
+                        "(2-3 rectangle sums each), joint codes, tables, stage tests; real photograph, "
+                        "OpenCV's frontal-face stumps"))

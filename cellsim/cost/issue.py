@@ -53,7 +53,11 @@ EXPANSIONS = {
     # insert): instruction counts of the algorithm, not a cited figure
     "exp": [("fp", 8), ("fpconv", 1), ("int", 2)],
     "log": [("fp", 9), ("fpconv", 1), ("int", 2)],
+    # sqrt: the SPU's reciprocal-square-root estimate (frsqest, fi), one Newton-Raphson step and x * r:
+    # an instruction-count estimate of the sequence, like exp and log
+    "sqrt": [("fp", 3), ("fma", 4)],
 }
+LLVM_MINMAX = {"llvm.smax", "llvm.smin", "llvm.umax", "llvm.umin"}
 # where the K8 differs: SSE2 has no population count (POPCNT came with K10): the shift-and-mask sequence
 K8_EXPANSIONS = {**EXPANSIONS, "popcount": [("int", 9)],
                  "abs_diff": [("int", 3)]}   # psubusb twice and por
@@ -103,6 +107,8 @@ def classify(key) -> str:
             return "load"
         if call.startswith("vstore"):
             return "store"
+        if call in LLVM_MINMAX:                 # LLVM's integer min/max intrinsics: compare, select
+            return "call:max"
         if call in EXPANSIONS:
             return f"call:{call}"
         if not op[5:].startswith(("_Z", "llvm.")):
@@ -210,7 +216,7 @@ class SpuIssue(IssueModel):
                "shuffle": 4, "imul": 18, "idiv": 40, "fdiv": 18, "call:add_sat": 6, "call:sub_sat": 6,
                "call:max": 4, "call:min": 4, "call:fmax": 8, "call:fmin": 8, "call:fabs": 2,
                "call:floor": 21, "call:ceil": 21, "call:clamp": 8, "call:popcount": 4, "call:abs_diff": 2,
-               "call:exp": 60, "call:log": 66, "gep": 2}
+               "call:exp": 60, "call:log": 66, "call:sqrt": 36, "gep": 2}
     JUMP_PENALTY = 18  # R: mispredicted/unhinted taken branch: 18-19 cycles
 
     def cycles(self, hist) -> IssueResult:

@@ -1,0 +1,1 @@
+"""Hand-gesture recognition (the paper's section 2): boosted cascades of Joint Haar-like features."""

@@ -1,0 +1,427 @@
+"""Multi-scale cascade detection as SPE task graphs (``kernels/haar.cl``), OpenCV's ``detectMultiScale``
+semantics, and its cost on the machine models.
+
+The frame is scaled as OpenCV does (factor 1, f, f^2 ... while the scaled image holds a window; bilinear,
+``cv2.resize``: a PPE step with a declared cost), window positions ``step`` apart (2 while the factor is
+at most 2, else 1). Each scale's positions are cut into tiles of T x T positions; a **task** is one
+detector over a band of tiles of one scale: it gets its packed cascade into the local store once, then
+for each tile gets the tile's descriptor and pixel rows by one DMA list (double-buffered), computes the
+tile's integral images (fn 0) and the cascade (fn 1), and puts the stages each window passed. T is the
+largest of 32, 24, 16 and 8 whose two work buffers fit the local store beside the cascade, so a big cascade
+gets small tiles and a local store too small for the cascade is a ``LocalStoreOverflow``.
+
+Detections are OpenCV's: windows passing every stage, grouped by ``group_rectangles`` (``minNeighbors``,
+eps 0.2), so OpenCV's own cascades give what ``cv2.CascadeClassifier.detectMultiScale`` gives.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from cellsim.errors import CellsimError
+from cellsim.graph import Cost, TaskGraph
+from cellsim.machine import Machine
+
+from .cascade import Cascade
+
+RESIZE_CYCLES_PER_PIXEL = 12   # declared: bilinear, 4 taps x (load, multiply-add) + address, per output pixel
+TILE_SIDES = (32, 24, 16, 8)
+DESC = 32
+
+
+@dataclass
+class Scale:
+    factor: float
+    size: tuple[int, int]          # scaled image (w, h)
+    window: tuple[int, int]        # window in original pixels
+    step: int
+    xs: np.ndarray                 # window positions in the scaled image
+    ys: np.ndarray
+
+
+def scales(img_wh, win, scale_factor=1.1, min_size=None, max_size=None, max_scales=None) -> list[Scale]:
+    """OpenCV's scale list (CascadeClassifierImpl::detectMultiScaleNoGrouping)."""
+    if scale_factor <= 1.0:
+        raise CellsimError(f"--scale-factor {scale_factor}: must be above 1")
+    W, H = img_wh
+    out = []
+    factor = 1.0
+    while True:
+        ww, wh = int(round(win[0] * factor)), int(round(win[1] * factor))
+        sw, sh = int(round(W / factor)), int(round(H / factor))
+        if sw < win[0] or sh < win[1]:
+            break
+        if max_size and (ww > max_size[0] or wh > max_size[1]):
+            break
+        if not (min_size and (ww < min_size[0] or wh < min_size[1])):
+            step = 1 if factor > 2.0 else 2
+            out.append(Scale(factor, (sw, sh), (ww, wh), step,
+                             np.arange(0, max(sw - win[0], 0), step), np.arange(0, max(sh - win[1], 0), step)))
+            if max_scales and len(out) == max_scales:
+                break
+        factor *= scale_factor
+    return out
+
+
+def tile_side(m: Machine, cascade_bytes: int, win, step: int) -> int:
+    """The largest tile (positions per side) whose two work buffers fit beside the cascade."""
+    budget = m.ls_data_bytes - cascade_bytes - 8 * m.mfc.best_alignment
+    for T in TILE_SIDES:
+        span = (T - 1) * step + max(win)
+        work = _work_bytes(span, span)
+        tile_in = DESC + span * -(-(span + 15) // 16) * 16
+        if 2 * (work + tile_in + -(-T * T // 16) * 16) + 2 * 8 * (span + 1) <= budget:
+            return T
+    return TILE_SIDES[-1]
+
+
+def _work_bytes(cw, ch):
+    return DESC + 2 * 4 * (cw + 1) * (ch + 1)
+
+
+def _tile_in_bytes(rw, ch):
+    return DESC + ch * rw
+
+
+@dataclass
+class Tile:
+    scale: int
+    x0: int                 # first position (scaled-image pixels)
+    y0: int
+    tw: int
+    th: int
+    ox: int                 # x0 - floor16(x0)
+    cw: int
+    ch: int
+    rw: int                 # bytes per fetched row
+
+
+@dataclass
+class Plan:
+    """What a detection graph computes: for each detector its scales' tiles and where their results go."""
+    cascades: list
+    scales: list
+    tiles: dict = field(default_factory=dict)        # detector index -> [Tile]
+    out_off: dict = field(default_factory=dict)      # (detector, tile index) -> byte offset in the results
+
+
+def _tiles(sc: Scale, si: int, win, T: int) -> list[Tile]:
+    out = []
+    st = sc.step
+    for ty in range(0, len(sc.ys), T):
+        for tx in range(0, len(sc.xs), T):
+            x0, y0 = int(sc.xs[tx]), int(sc.ys[ty])
+            tw, th = min(T, len(sc.xs) - tx), min(T, len(sc.ys) - ty)
+            cw, ch = (tw - 1) * st + win[0], (th - 1) * st + win[1]
+            a = x0 // 16 * 16
+            rw = -(-(x0 + cw) // 16) * 16 - a
+            out.append(Tile(si, x0, y0, tw, th, x0 - a, cw, ch, rw))
+    return out
+
+
+def build_graph(m: Machine, cascades: list[Cascade], gray: np.ndarray | None, img_wh, *, scale_factor=1.1,
+                min_size=None, max_size=None, max_scales=None, units=None, name="detect"):
+    """The detection graph of ``cascades`` over one frame. ``units[(d, t)]``: feature evaluations of
+    detector d's tile t (from a functional run); without them each window is charged its first stage."""
+    g = TaskGraph(m, name)
+    packed = [c.pack() for c in cascades]
+    win = cascades[0].window
+    for c in cascades:
+        if c.window != win:
+            raise CellsimError(f"detectors in one graph need one window size: {cascades[0].name} is {win}, "
+                               f"{c.name} is {c.window}")
+    scs = scales(img_wh, win, scale_factor, min_size, max_size, max_scales)
+    if not scs:
+        raise CellsimError(f"image {img_wh[0]}x{img_wh[1]} is smaller than the {win[0]}x{win[1]} window")
+    # the scaled images, each row padded to 16 bytes (DMA rows), made by the PPE
+    levels, regions = [], []
+    for si, sc in enumerate(scs):
+        sw, sh = sc.size
+        stride = -(-(sw + 16) // 16) * 16
+        data = None
+        if gray is not None:
+            img = gray if si == 0 and sc.size == (gray.shape[1], gray.shape[0]) else \
+                cv2.resize(gray, (sw, sh), interpolation=cv2.INTER_LINEAR_EXACT)
+            data = np.zeros((sh + 1, stride), np.uint8)
+            data[:sh, :sw] = img
+        levels.append(stride)
+        regions.append(g.region(f"scale{si}", data, nbytes=(sh + 1) * stride))
+    g.ppe_step("pyramid", None, writes=regions,
+               cost={p: Cost(RESIZE_CYCLES_PER_PIXEL * sum(s.size[0] * s.size[1] for s in scs[1:]), 0)
+                     for p in ("ppu", "k8")})
+    plan = Plan(cascades, scs)
+    off = 0
+    casc_regions = [g.region(f"cascade{d}", p) for d, p in enumerate(packed)]
+    for d, c in enumerate(cascades):
+        tl = []
+        for si, sc in enumerate(scs):
+            T = tile_side(m, packed[d].nbytes, win, sc.step)
+            tl += _tiles(sc, si, win, T)
+        plan.tiles[d] = tl
+        for t, tile in enumerate(tl):
+            plan.out_off[(d, t)] = off
+            off += -(-tile.tw * tile.th // 16) * 16
+    results = g.region("stages", nbytes=max(off, 16))
+    descs = {}
+    for d in range(len(cascades)):
+        arr = np.array([[t.ox, t.cw, t.ch, t.rw, t.tw, t.th, scs[t.scale].step, 0] for t in plan.tiles[d]], np.int32)
+        descs[d] = g.region(f"tiles{d}", arr)
+    spes = m.spe.count
+    for d, c in enumerate(cascades):
+        tl = plan.tiles[d]
+        # bands: consecutive tiles, about an equal share of windows per SPE
+        weights = np.array([t.tw * t.th for t in tl], np.float64)
+        cuts = np.searchsorted(np.cumsum(weights), np.linspace(0, weights.sum(), spes + 1)[1:-1])
+        bounds = [0, *[int(x) for x in cuts], len(tl)]
+        for b in range(spes):
+            lo, hi = bounds[b], bounds[b + 1]
+            if hi <= lo:
+                continue
+            _detect_task(g, f"{c.name}.band{b}", d, tl[lo:hi], lo, regions, levels, casc_regions[d], descs[d],
+                         results, plan, units)
+    return g, plan, results
+
+
+def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results, plan, units) -> None:
+    p = g.plan(name)
+    m = g.machine
+    esz = m.mfc.list_element_bytes
+    cbuf = p.ls.alloc("cascade", casc.size)
+    p.get_span(cbuf, casc, casc.size, 0)
+    max_in = max(_tile_in_bytes(t.rw, t.ch) for t in tiles)
+    max_work = max(_work_bytes(t.cw, t.ch) for t in tiles)
+    max_out = max(-(-t.tw * t.th // 16) * 16 for t in tiles)
+    max_rows = max(t.ch for t in tiles)
+    ins = [p.ls.alloc(f"tile{i}", max_in) for i in range(2)]
+    lists = [p.ls.alloc(f"list{i}", esz * (1 + max_rows), align=8) for i in range(2)]
+    works = [p.ls.alloc(f"sums{i}", max_work) for i in range(2)]
+    outs = [p.ls.alloc(f"out{i}", max_out) for i in range(2)]
+    p.wait(0)
+
+    def fetch(i):
+        t = tiles[i]
+        base = t.y0 * strides[t.scale] + (t.x0 - t.ox)
+        els = [(desc, (first + i) * DESC, DESC)] + \
+              [(regions[t.scale], base + r * strides[t.scale], t.rw) for r in range(t.ch)]
+        p.getl(ins[i % 2], lists[i % 2], els, 1 + i % 2)
+    fetch(0)
+    touched = set()
+    for i, t in enumerate(tiles):
+        if i + 1 < len(tiles):
+            if i >= 1:
+                p.wait(3 + (i + 1) % 2)     # the put that last used this output buffer
+            fetch(i + 1)
+        p.wait(1 + i % 2)
+        k = i % 2
+        npx = t.cw * t.ch
+        p.compute(0, ins[k], works[k], _tile_in_bytes(t.rw, t.ch), dst_size=_work_bytes(t.cw, t.ch), units=npx,
+                  name="integral")
+        nwin = t.tw * t.th
+        u = units.get((d, first + i)) if units else None
+        if u is None:
+            u = nwin * sum(len(w.features) for w in plan.cascades[d].stages[0].weak)
+        osz = -(-nwin // 16) * 16
+        p.compute(1, works[k], outs[k], _work_bytes(t.cw, t.ch), dst_size=osz, units=max(1, u),
+                  arg=cbuf.offset - works[k].offset, name="cascade")
+        p.put_span(outs[k], results, osz, 3 + k, dst_off=plan.out_off[(d, first + i)])
+        touched.add(t.scale)
+    p.wait_all()
+    lo = plan.out_off[(d, first)]
+    last = tiles[-1]
+    hi = plan.out_off[(d, first + len(tiles) - 1)] + -(-last.tw * last.th // 16) * 16
+    g.spe_task(name, "haar", p, reads=[casc, desc, *(regions[s] for s in sorted(touched))],
+               writes=[results.slice(lo, hi - lo)])
+
+
+def feature_evals(cascade: Cascade, passed: np.ndarray) -> int:
+    """Feature evaluations the kernel did for windows that passed ``passed`` stages each."""
+    per_stage = np.array([sum(len(w.features) for w in s.weak) for s in cascade.stages], np.int64)
+    cum = np.concatenate([[0], np.cumsum(per_stage)])
+    n = len(cascade.stages)
+    evaluated = np.minimum(passed.astype(np.int64) + 1, n)
+    return int(cum[evaluated].sum())
+
+
+@dataclass
+class Detections:
+    boxes: dict            # detector name -> [(x, y, w, h)] after grouping
+    raw: dict              # detector name -> [(x, y, w, h)] every window passing
+    windows: int
+    feature_evaluations: int
+    graph: object          # the timed graph (units from this run)
+    plan: Plan
+
+
+def detect(m: Machine, cascades: list[Cascade], gray: np.ndarray, *, scale_factor=1.1, min_neighbors=3,
+           min_size=None, max_size=None, max_scales=None, device=None) -> Detections:
+    """Run the detectors for real (PoCL) and return the grouped detections and the timed graph."""
+    from cellsim.runtime import run_functional
+    if gray.ndim != 2 or gray.dtype != np.uint8:
+        raise CellsimError(f"detect: expected a 2-D uint8 grey image, got {gray.dtype} {gray.shape}")
+    wh = (gray.shape[1], gray.shape[0])
+    g, plan, res = build_graph(m, cascades, gray, wh, scale_factor=scale_factor, min_size=min_size,
+                               max_size=max_size, max_scales=max_scales)
+    out = run_functional(g, device).read(res)
+    boxes, raw, units = {}, {}, {}
+    windows = evals = 0
+    for d, c in enumerate(cascades):
+        n = len(c.stages)
+        found = []
+        for t, tile in enumerate(plan.tiles[d]):
+            o = plan.out_off[(d, t)]
+            passed = out[o:o + tile.tw * tile.th]
+            units[(d, t)] = u = feature_evals(c, passed)
+            evals += u
+            windows += tile.tw * tile.th
+            sc = plan.scales[tile.scale]
+            for k in np.nonzero(passed == n)[0]:
+                x = tile.x0 + (k % tile.tw) * sc.step
+                y = tile.y0 + (k // tile.tw) * sc.step
+                found.append((int(round(x * sc.factor)), int(round(y * sc.factor)), sc.window[0], sc.window[1]))
+        raw[c.name] = found
+        boxes[c.name] = group_rectangles(found, min_neighbors)
+    timed, _, _ = build_graph(m, cascades, None, wh, scale_factor=scale_factor, min_size=min_size,
+                              max_size=max_size, max_scales=max_scales, units=units, name="detect(timed)")
+    return Detections(boxes, raw, windows, evals, timed, plan)
+
+
+# ---------------------------------------------------------------------- OpenCV's grouping
+def _similar(a, b, eps):
+    delta = eps * (min(a[2], b[2]) + min(a[3], b[3])) * 0.5
+    return (abs(a[0] - b[0]) <= delta and abs(a[1] - b[1]) <= delta and
+            abs(a[0] + a[2] - b[0] - b[2]) <= delta and abs(a[1] + a[3] - b[1] - b[3]) <= delta)
+
+
+def group_rectangles(rects, min_neighbors: int, eps: float = 0.2) -> list[tuple[int, int, int, int]]:
+    """cv::groupRectangles: classes of similar rectangles (transitive), averaged; classes with more than
+    ``min_neighbors`` members kept, except those inside a bigger, better-supported one."""
+    if min_neighbors <= 0 or not rects:
+        return list(rects)
+    n = len(rects)
+    parent = list(range(n))
+
+    def root(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+    for i in range(n):
+        for j in range(i + 1, n):
+            if _similar(rects[i], rects[j], eps):
+                ri, rj = root(i), root(j)
+                if ri != rj:
+                    parent[rj] = ri
+    labels = {}
+    cls = [labels.setdefault(root(i), len(labels)) for i in range(n)]
+    k = len(labels)
+    sums = np.zeros((k, 4))
+    cnt = np.zeros(k, int)
+    for i, c in enumerate(cls):
+        sums[c] += rects[i]
+        cnt[c] += 1
+    avg = [tuple(int(np.rint(v / cnt[c])) for v in sums[c]) for c in range(k)]
+    out = []
+    for i in range(k):
+        r1, n1 = avg[i], cnt[i]
+        if n1 <= min_neighbors:
+            continue
+        inside = False
+        for j in range(k):
+            n2 = cnt[j]
+            if j == i or n2 <= min_neighbors:
+                continue
+            r2 = avg[j]
+            dx, dy = int(np.rint(r2[2] * eps)), int(np.rint(r2[3] * eps))
+            if (r1[0] >= r2[0] - dx and r1[1] >= r2[1] - dy and r1[0] + r1[2] <= r2[0] + r2[2] + dx and
+                    r1[1] + r1[3] <= r2[1] + r2[3] + dy and (n2 > max(3, n1) or n1 < 3)):
+                inside = True
+                break
+        if not inside:
+            out.append(r1)
+    return out
+
+
+def iou(a, b) -> float:
+    x0, y0 = max(a[0], b[0]), max(a[1], b[1])
+    x1, y1 = min(a[0] + a[2], b[0] + b[2]), min(a[1] + a[3], b[1] + b[3])
+    inter = max(0, x1 - x0) * max(0, y1 - y0)
+    return inter / float(a[2] * a[3] + b[2] * b[3] - inter) if inter else 0.0
+
+
+def agreement(mine, theirs, thr: float = 0.5) -> float:
+    """Matched detections over all (both sides' count, a match counted once per side) at IoU >= thr."""
+    if not mine and not theirs:
+        return 1.0
+    used = set()
+    matched = 0
+    for a in mine:
+        best = max(((iou(a, b), j) for j, b in enumerate(theirs) if j not in used), default=(0.0, -1))
+        if best[0] >= thr:
+            used.add(best[1])
+            matched += 1
+    return 2 * matched / (len(mine) + len(theirs))
+
+
+# ---------------------------------------------------------------------- cost harness inputs (cellsim calibrate)
+COST_COLS = 56          # integral: a 56-pixel-wide tile, units / 56 rows
+COST_WIN = 8            # cascade: 8 x 8 windows of 24 x 24, step 1, every window through N stumps
+
+
+def _cost_tile(rows: int, cols: int) -> np.ndarray:
+    from skimage import data
+    g = cv2.cvtColor(data.astronaut(), cv2.COLOR_RGB2GRAY)
+    return np.ascontiguousarray(g[100:100 + rows, 150:150 + cols])
+
+
+def integral_cost_layout(n: int):
+    ch = n // COST_COLS
+    rw = -(-COST_COLS // 16) * 16
+    src = _tile_in_bytes(rw, ch)
+    return src + _work_bytes(COST_COLS, ch), 0, src, src, 0
+
+
+def integral_cost_input(n: int):
+    ch = n // COST_COLS
+    rw = -(-COST_COLS // 16) * 16
+    px = np.zeros((ch, rw), np.uint8)
+    px[:, :COST_COLS] = _cost_tile(ch, COST_COLS)
+    desc = np.array([0, COST_COLS, ch, rw, 1, 1, 1, 0], np.int32)
+    body = np.concatenate([desc.view(np.uint8), px.ravel()])
+    return np.concatenate([body, np.zeros(_work_bytes(COST_COLS, ch), np.uint8)]), bytes(16)
+
+
+def _cost_cascade(k: int) -> Cascade:
+    """The first ``k`` stumps of OpenCV's frontal-face cascade as one stage that never rejects."""
+    from .cascade import Stage, load_cascade
+    c = load_cascade("haarcascade_frontalface_default")
+    weak = [w for s in c.stages for w in s.weak][:k]
+    used = sorted({f for w in weak for f in w.features})
+    remap = {f: i for i, f in enumerate(used)}
+    from .cascade import Weak
+    return Cascade("cost", c.window, [c.features[f] for f in used],
+                   [Stage(-1e30, [Weak([remap[f] for f in w.features], w.thresholds, w.table) for w in weak])])
+
+
+def cascade_cost_layout(n: int):
+    k = n // (COST_WIN * COST_WIN)
+    cw = COST_WIN - 1 + 24
+    work = _work_bytes(cw, cw)
+    cas = _cost_cascade(k).pack().nbytes
+    return work + cas + 64, 0, work + cas, work, work
+
+
+def cascade_cost_input(n: int):
+    k = n // (COST_WIN * COST_WIN)
+    cw = COST_WIN - 1 + 24
+    img = _cost_tile(cw, cw).astype(np.uint64)
+    I = np.zeros((cw + 1, cw + 1), np.uint32)
+    Q = np.zeros_like(I)
+    I[1:, 1:] = img.cumsum(0).cumsum(1)
+    Q[1:, 1:] = (img * img).cumsum(0).cumsum(1)
+    desc = np.array([0, cw, cw, 32, COST_WIN, COST_WIN, 1, 0], np.int32)
+    cas = _cost_cascade(k).pack()
+    ls = np.concatenate([desc.view(np.uint8), I.view(np.uint8).ravel(), Q.view(np.uint8).ravel(),
+                         cas.view(np.uint8), np.zeros(64, np.uint8)])
+    return ls, bytes(16)

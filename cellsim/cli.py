@@ -70,9 +70,37 @@ def cmd_run_mocap(args) -> int:
     return 0
 
 
+def cmd_run_gesture(args) -> int:
+    from .apps.gesture.app import run
+    from .report import write_report
+    m = load_machine(args.machine[0])
+    rep = run(m, video=args.video, camera_sim=args.camera_sim, video_out=args.video_out, frames=args.frames,
+              quality=not args.no_quality, progress=sys.stderr.isatty())
+    if args.report:
+        write_report(args.report, rep)
+        print(f"report: {args.report}", file=sys.stderr)
+    q, w = rep["quality"], rep["workload"]
+    print(f"gesture ({rep['config']['source']}): {w['frames']} frames of {w['frame'][0]}x{w['frame'][1]}, "
+          f"{len(w['detectors'])} detectors x {w['scales']} scales, {w['windows_per_frame']:.0f} windows and "
+          f"{w['feature_evaluations_per_frame']:.0f} feature evaluations per frame")
+    for c in q["commands"]:
+        print(f"  frame {c['frame']:4d}: {c['gesture']} -> {c['command']}")
+    if "commands_correct" in q:
+        print(f"  commands as scripted ({', '.join(q['commands_expected'])}): {q['commands_correct']}")
+    if "detection_rate" in q:
+        print(f"  held out: detection rate {q['detection_rate']}, false positives per frame "
+              f"{q['false_positives_per_frame']:.2f}; OpenCV face cascade agreement {q['opencv_agreement']:.3f}")
+    for name, s in rep["simulated"].items():
+        print(f"  {name:13s} {s['ms_per_frame']:8.3f} ms/frame simulated ({s['fps']:.0f} fps), bound by {s['bound_by']}")
+    print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame on {rep['host']['device']}")
+    return 0
+
+
 def cmd_run(args) -> int:
     if args.app == "mocap":
         return cmd_run_mocap(args)
+    if args.app == "gesture":
+        return cmd_run_gesture(args)
     from .examples import BUILDERS, matches
     from .report import make_report
     from .runtime import run_functional
@@ -227,6 +255,10 @@ def cmd_sweep(args) -> int:
                                     ("body", args.body)) if v is not None}
         if "thresholds" in record:
             record["thresholds"] = list(record["thresholds"])
+    elif args.app == "gesture":
+        if any(v is not None for v in (args.clip, args.track_frames, args.track_poses, args.thresholds)):
+            raise CellsimError("sweep gesture: --clip/--track-* are mocap recording options (gesture takes --frames)")
+        record = {"frames": args.frames} if args.frames else {}
     elif any(v is not None for v in (args.clip, args.frames, args.track_frames, args.track_poses, args.thresholds)):
         raise CellsimError(f"sweep {args.app}: --clip/--frames/--track-* are mocap recording options")
     assert args.app in APPS
@@ -267,6 +299,40 @@ def cmd_study(args) -> int:
     return 0
 
 
+def cmd_train(args) -> int:
+    from .apps.gesture.train import train_all
+    m = load_machine(args.machine[0])
+    out = train_all(m, args.out, detectors=args.detector, stages=args.stages, pool=args.pool, hands=args.positives,
+                    n_neg=args.negatives, progress=sys.stderr.isatty())
+    for name, path in out.items():
+        print(f"{name}: {path}")
+    return 0
+
+
+def cmd_detect(args) -> int:
+    import cv2
+    from .apps.gesture.cascade import load_cascade
+    from .apps.gesture.detect import detect
+    casc = load_cascade(args.cascade)
+    img = cv2.imread(args.image, cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise CellsimError(f"--image {args.image}: not an image OpenCV can read")
+    m = load_machine(args.machine[0])
+    det = detect(m, [casc], img, scale_factor=args.scale_factor, min_neighbors=args.min_neighbors)
+    boxes = det.boxes[casc.name]
+    if args.json:
+        from .sim import simulate
+        print(json.dumps({"cascade": casc.name, "image": args.image, "size": [img.shape[1], img.shape[0]],
+                          "scale_factor": args.scale_factor, "min_neighbors": args.min_neighbors,
+                          "detections": [list(map(int, b)) for b in boxes], "windows": det.windows,
+                          "feature_evaluations": det.feature_evaluations,
+                          "simulated_ms": {m.name: simulate(det.graph, m).makespan_ns / 1e6}}, indent=1))
+    else:
+        for b in boxes:
+            print(*b)
+    return 0
+
+
 def cmd_demo(args) -> int:
     """The main job on built-in data: every runtime graph for real and timed, plus the DMA benchmark."""
     from .demo import demo
@@ -287,8 +353,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_info, default_machine=["cell-be"])
 
     s = sub.add_parser("run", help="run a task graph for real on PoCL and time it on the machine models")
-    s.add_argument("app", choices=["mocap", "stream", "read", "gather", "exchange", "sgemm"],
-                   help="mocap: marker-less motion capture (the paper's section 4); stream: XOR transform; "
+    s.add_argument("app", choices=["mocap", "gesture", "stream", "read", "gather", "exchange", "sgemm"],
+                   help="mocap: marker-less motion capture (the paper's section 4); gesture: hand-gesture "
+                        "recognition (section 2); stream: XOR transform; "
                         "read: streaming-read reduction; gather: DMA-list gather; exchange: SPE-to-SPE "
                         "through local stores; sgemm: blocked matrix multiply")
     s.add_argument("--machine", **mach)
@@ -309,10 +376,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--poses", type=int, default=57136, help="pose-space size (the paper's 57,136)")
     g.add_argument("--silhouette", type=int, default=48, help="template silhouette side in pixels")
     g.add_argument("--thresholds", type=float, nargs=3, metavar="T", help="tree level thresholds T1 T2 T3")
-    g.add_argument("--video", metavar="OUT.mp4", help="write input | silhouette | estimate side by side")
+    g.add_argument("--video", metavar="FILE", help="mocap: write input | silhouette | estimate side by side "
+                   "to this .mp4; gesture: the input video (default: the built-in demo clip)")
     g.add_argument("--input", metavar="VIDEO", help="track a user's video instead of the rendered clip")
     g.add_argument("--background", metavar="IMAGE", help="with --input: a frame of the empty scene")
     g.add_argument("--scheduler", metavar="ADDRESS", help="build the pose tree's levels on this Dask scheduler")
+    g = s.add_argument_group("gesture")
+    g.add_argument("--camera-sim", action="store_true", help="a simulated camera: the demo scene with sensor noise")
+    g.add_argument("--video-out", metavar="OUT.mp4", help="write the annotated video")
+    g.add_argument("--no-quality", action="store_true", help="skip the held-out and OpenCV checks")
     s.set_defaults(fn=cmd_run, default_machine=["cell-be"])
 
     s = sub.add_parser("bench", help="microbenchmarks as task graphs on the machine model")
@@ -341,7 +413,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Each point is one simulated run of APP's task graphs with the given machine "
                                    "and workload keys; the recorded workload is shared, so a point costs model "
                                    "time. Results stream into DIR/results.csv; rerunning resumes.")
-    s.add_argument("app", choices=["mocap", "stream", "read", "gather", "exchange", "sgemm"])
+    s.add_argument("app", choices=["mocap", "gesture", "stream", "read", "gather", "exchange", "sgemm"])
     s.add_argument("--set", action="append", metavar="KEY=V1,V2,...",
                    help="a swept key and its values (repeat for the cross product); KEY=A..B for integers")
     s.add_argument("--design", metavar="FILE.csv|FILE.json", help="a listed design: one point per row")
@@ -366,6 +438,28 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("action", choices=["report"])
     s.add_argument("dir", metavar="DIR", help="a study directory written by `cellsim sweep`")
     s.set_defaults(fn=cmd_study, default_machine=["cell-be"])
+
+    s = sub.add_parser("train", help="train detectors (gesture: three hand shapes and the face)")
+    s.add_argument("app", choices=["gesture"])
+    s.add_argument("--out", metavar="DIR", help="where to write NAME.cascade.json (default: the built-in detectors)")
+    s.add_argument("--detector", action="append", choices=["palm", "fist", "vsign", "face"],
+                   help="train only these (repeatable)")
+    s.add_argument("--stages", type=int, default=12)
+    s.add_argument("--pool", type=int, default=4000, help="Haar-like features sampled for the pool")
+    s.add_argument("--positives", type=int, default=1500, help="rendered hands per shape")
+    s.add_argument("--negatives", type=int, default=2000, help="negative windows per stage")
+    s.add_argument("--machine", **mach)
+    s.set_defaults(fn=cmd_train, default_machine=["cell-be"])
+
+    s = sub.add_parser("detect", help="one detector on one image: boxes as x y w h")
+    s.add_argument("--cascade", required=True, metavar="FILE.xml|FILE.json|NAME",
+                   help="an OpenCV cascade, a cellsim cascade, or a name (palm, fist, vsign, face, haarcascade_...)")
+    s.add_argument("--image", required=True)
+    s.add_argument("--scale-factor", type=float, default=1.1)
+    s.add_argument("--min-neighbors", type=int, default=3)
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--machine", **mach)
+    s.set_defaults(fn=cmd_detect, default_machine=["cell-be"])
 
     s = sub.add_parser("demo", help="the main job on built-in data (what `make demo` runs)")
     s.add_argument("--machine", **mach)

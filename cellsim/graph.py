@@ -159,6 +159,13 @@ class TaskGraph:
             raise GraphError(f"region {name!r}: give data or nbytes")
         return self.memory.alloc(name, nbytes, data)
 
+    def set_data(self, region: Region, data: np.ndarray) -> None:
+        """Replace a region's initial contents (the next frame of a graph that is run again)."""
+        a = np.ascontiguousarray(data).view(np.uint8).reshape(-1)
+        if a.size != region.size:
+            raise GraphError(f"region {region.name!r}: new data has {a.size} B, region has {region.size} B")
+        self.memory._init[region.name] = a
+
     def local_store(self, task: str, reserved: int | None = None) -> LocalStore:
         return LocalStore(self.machine, task, reserved)
 

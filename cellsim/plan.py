@@ -21,6 +21,8 @@ from) a buffer whose get has not been waited on, and overwriting a buffer whose 
 """
 from __future__ import annotations
 
+import dataclasses
+
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import TYPE_CHECKING, Iterable, Sequence
@@ -317,6 +319,16 @@ class DmaPlan:
         self._hazard(b, b + dst_size, Op.GET, what)
         self.steps.append(Step(Op.COMPUTE, ls=a, ea=b, size=size, fn=fn,
                                units=float(size if units is None else units), arg=arg, name=what))
+
+    def set_units(self, index: int, units: float) -> None:
+        """Charge compute step ``index`` ``units`` of work (data-dependent work measured by a functional
+        run, e.g. the feature evaluations a cascade actually did); the models see it at the next run."""
+        s = self.steps[index]
+        if s.op != Op.COMPUTE:
+            raise PlanError(f"task {self.task!r}: step {index} is {s.op.name}, not a compute step")
+        self.steps[index] = dataclasses.replace(s, units=float(units))
+        if hasattr(self, "_compiled"):
+            del self._compiled
 
     def export(self, buf: Buffer) -> None:
         self._hazard(buf.offset, buf.offset + buf.size, Op.EXPORT, f"export {buf.name!r}")

@@ -39,7 +39,8 @@ from .errors import CellsimError, MachineFileError
 from .machine import Machine, load_machine
 
 STUDY_SCHEMA = "cellsim.study/1"
-APPS = {"mocap": "cellsim.apps.mocap.study", "stream": "cellsim.graph_study", "read": "cellsim.graph_study",
+APPS = {"mocap": "cellsim.apps.mocap.study", "gesture": "cellsim.apps.gesture.study",
+        "stream": "cellsim.graph_study", "read": "cellsim.graph_study",
         "gather": "cellsim.graph_study", "exchange": "cellsim.graph_study", "sgemm": "cellsim.graph_study"}
 
 # Short names for the machine keys a study changes most; any full ``section.key`` works too.

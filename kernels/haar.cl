@@ -16,10 +16,6 @@
  */
 #include "spe.h"
 
-inline uint rect_sum(__local const uint *I, int stride, int x, int y, int w, int h) {
-    return I[(y + h) * stride + x + w] - I[y * stride + x + w] - I[(y + h) * stride + x] + I[y * stride + x];
-}
-
 void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int arg,
                  __global const uchar *params) {
     const int lid = get_local_id(0), lsz = get_local_size(0);
@@ -63,11 +59,15 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
         __local const int *weak = C + C[7];
         __local const float *tab = (__local const float *)(C + C[8]);
         const long area = (long)((W - 2) * (H - 2));
+        int rowoff[33];                                   /* y * stride without multiplies per rectangle */
+        for (int y = 0; y <= H && y < 33; ++y) rowoff[y] = y * stride;
         for (int w = lid; w < tw * th; w += lsz) {
             const int wx = (w % tw) * step, wy = (w / tw) * step;
             __local const uint *Iw = I + wy * stride + wx;
-            const long s = rect_sum(I + wy * stride + wx, stride, 1, 1, W - 2, H - 2);
-            const long q = rect_sum(Q + wy * stride + wx, stride, 1, 1, W - 2, H - 2);
+            __local const uint *Qw = Q + wy * stride + wx;
+            const int n0 = rowoff[1] + 1, n1 = rowoff[1] + W - 1, n2 = rowoff[H - 1] + 1, n3 = rowoff[H - 1] + W - 1;
+            const long s = (long)(Iw[n3] - Iw[n1] - Iw[n2] + Iw[n0]);
+            const long q = (long)(Qw[n3] - Qw[n1] - Qw[n2] + Qw[n0]);
             const long nf = area * q - s * s;
             const float inv = nf > 0 ? 1.0f / sqrt((float)nf) : 1.0f;
             int passed = 0;
@@ -81,11 +81,11 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
                     for (int f = 0; f < F; ++f) {
                         __local const int *fr = feat + 6 * wp[1 + 2 * f];
                         float v = 0.0f;
-                        for (int r = 0; r < 3; ++r) {
+                        for (int r = 0; r < 3; ++r) {     /* an unused third rectangle is 0 x 0, weight 0 */
                             const uint g = (uint)fr[2 * r];
-                            const float wt = as_float(fr[2 * r + 1]);
-                            if (wt != 0.0f)
-                                v += wt * (float)rect_sum(Iw, stride, g & 255u, (g >> 8) & 255u, (g >> 16) & 255u, g >> 24);
+                            const int x = g & 255u, y = (g >> 8) & 255u, rw_ = (g >> 16) & 255u, rh = g >> 24;
+                            const int a = rowoff[y] + x, c = rowoff[y + rh] + x;
+                            v += as_float(fr[2 * r + 1]) * (float)(Iw[c + rw_] - Iw[a + rw_] - Iw[c] + Iw[a]);
                         }
                         code |= (v * inv >= as_float(wp[2 + 2 * f])) << f;
                     }

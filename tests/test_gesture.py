@@ -74,3 +74,70 @@ def test_bad_cascade_files_are_named(tmp_path):
         load_cascade(str(p))
     with pytest.raises(CellsimError, match="no cascade 'nope'"):
         load_cascade("nope")
+
+
+def test_training_a_small_joint_haar_cascade(cell, device, tmp_path):
+    """Real AdaBoost with joint features: a 2-stage palm detector from 150 rendered hands keeps nearly all
+    of them, rejects most held-out negatives, round-trips through its file and runs on the runtime."""
+    from cellsim.apps.gesture import train as T
+    from cellsim.apps.gesture.cascade import Cascade
+    from cellsim.apps.gesture.data import negatives, positives
+    rng = np.random.default_rng(0)
+    pos = positives("palm", 150)
+    c = T.train_cascade("palm", pos, lambda casc, n: T.mine_negatives(cell, casc, n, rng, device), stages=2,
+                        pool=600, n_neg=300)
+    assert len(c.stages) == 2 and any(len(w.features) > 1 for s in c.stages for w in s.weak)
+    p = tmp_path / "palm.cascade.json"
+    c.save(p)
+    c2 = load_cascade(str(p))
+    assert isinstance(c2, Cascade) and c2.pack().tolist() == c.pack().tolist()
+    tpr = T.stage_accept(c2, pos).mean()
+    fpr = T.stage_accept(c2, negatives(300, "test", 5)).mean()
+    assert tpr > 0.97 and fpr < 0.35, (tpr, fpr)
+    img = np.zeros((96, 96), np.uint8)
+    img[:] = negatives(1, "test", 6)[0].repeat(4, 0).repeat(4, 1)
+    img[24:72, 24:72] = cv2.resize(pos[0], (48, 48))
+    det = detect(cell, [c2], img, scale_factor=1.2, min_neighbors=0, device=device)
+    assert any(abs(x - 24) <= 8 and abs(w - 48) <= 14 for x, y, w, h in det.raw["palm"])
+
+
+def test_group_rectangles_follows_opencv(face):
+    rects = [(10, 10, 40, 40), (11, 10, 40, 40), (12, 11, 41, 41), (100, 100, 30, 30)]
+    got = group_rectangles(rects, 2)
+    cv, _ = cv2.groupRectangles([list(r) for r in rects], 2, 0.2)
+    assert sorted(got) == sorted(tuple(int(v) for v in r) for r in cv)
+
+
+def test_run_gesture_report_video_and_commands(tmp_path, capsys):
+    """The built-in clip end to end: the report's schema and figures, the annotated video."""
+    import json
+    from cellsim.cli import main
+    rep, vid = tmp_path / "g.json", tmp_path / "g.mp4"
+    assert main(["run", "gesture", "--frames", "40", "--report", str(rep), "--video-out", str(vid)]) == 0
+    r = json.loads(rep.read_text())
+    assert r["app"] == "gesture" and r["workload"]["scales"] == 12
+    assert r["workload"]["detectors"] == ["palm", "fist", "vsign", "face"] and r["workload"]["frame"] == [320, 240]
+    assert r["workload"]["windows_per_frame"] > 1e5
+    q = r["quality"]
+    assert set(q["detection_rate"]) == {"palm", "fist", "vsign", "face"} and q["false_positives_per_frame"] >= 0
+    assert q["opencv_agreement"] > 0.9
+    for name in ("cell-be", "opteron280x2"):
+        assert r["simulated"][name]["ms_per_frame"] > 0 and r["simulated"][name]["bound_by"]
+    assert r["host"]["ms_per_frame"] > 0
+    cap = cv2.VideoCapture(str(vid))
+    assert cap.isOpened() and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 40
+    assert main(["run", "gesture", "--video", str(tmp_path / "missing.mp4"), "--no-quality"]) == 2
+    assert "not a video" in capsys.readouterr().err
+
+
+def test_cli_detect_prints_boxes(tmp_path, capsys, astronaut):
+    import json
+    from cellsim.cli import main
+    p = tmp_path / "a.png"
+    cv2.imwrite(str(p), astronaut)
+    assert main(["detect", "--cascade", "haarcascade_frontalface_default", "--image", str(p), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    cv = cv2.CascadeClassifier(cv2.data.haarcascades + "haarcascade_frontalface_default.xml")
+    want = [list(map(int, b)) for b in cv.detectMultiScale(astronaut, scaleFactor=1.1, minNeighbors=3)]
+    assert sorted(out["detections"]) == sorted(want) and out["simulated_ms"]["cell-be"] > 0
+    assert main(["detect", "--cascade", "palm", "--image", str(tmp_path / "none.png")]) == 2

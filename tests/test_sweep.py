@@ -141,3 +141,14 @@ def test_cli_sweep_records_the_workload_and_reports(tmp_path, small, capsys):
     assert main(["sweep", "mocap", "--set", "spes=4", "--out", str(tmp_path / "x"), "--serial",
                  "--set", "nope=1"]) == 2
     assert "unknown key 'nope'" in capsys.readouterr().err
+
+
+def test_a_gesture_sweep_measures_and_times_each_point(tmp_path):
+    """Gesture points run the detectors for real at the point's local store, then time them."""
+    pts = [{"spes": 2}, {"spes": 8}, {"spes": 8, "local_store": 131072}, {"spes": 8, "scales": 6}]
+    c = run_sweep(Sweep("gesture", tmp_path / "g", pts, record={"frames": 2}), workers=0, progress=False)
+    assert c["ok"] == 4 and c["failed"] == 0
+    rows = {(r["spes"], r["local_store"], r["scales"]): r for r in read_results(tmp_path / "g")[1]}
+    assert rows[(2, "", "")]["ms_per_frame"] > rows[(8, "", "")]["ms_per_frame"]
+    assert rows[(8, "", 6)]["ms_per_frame"] < rows[(8, "", "")]["ms_per_frame"]
+    assert rows[(8, "", "")]["bound_by"] in ("compute", "parallelism", "ppe")

@@ -105,6 +105,9 @@ class Plan:
     scales: list
     tiles: dict = field(default_factory=dict)        # detector index -> [Tile]
     out_off: dict = field(default_factory=dict)      # (detector, tile index) -> byte offset in the results
+    levels: list = field(default_factory=list)       # the scaled images' regions
+    strides: list = field(default_factory=list)
+    steps: dict = field(default_factory=dict)        # (detector, tile index) -> (plan, step index) of fn 1
 
 
 def _tiles(sc: Scale, si: int, win, T: int) -> list[Tile]:
@@ -140,18 +143,14 @@ def build_graph(m: Machine, cascades: list[Cascade], gray: np.ndarray | None, im
     for si, sc in enumerate(scs):
         sw, sh = sc.size
         stride = -(-(sw + 16) // 16) * 16
-        data = None
-        if gray is not None:
-            img = gray if si == 0 and sc.size == (gray.shape[1], gray.shape[0]) else \
-                cv2.resize(gray, (sw, sh), interpolation=cv2.INTER_LINEAR_EXACT)
-            data = np.zeros((sh + 1, stride), np.uint8)
-            data[:sh, :sw] = img
         levels.append(stride)
-        regions.append(g.region(f"scale{si}", data, nbytes=(sh + 1) * stride))
+        regions.append(g.region(f"scale{si}", nbytes=(sh + 1) * stride))
     g.ppe_step("pyramid", None, writes=regions,
                cost={p: Cost(RESIZE_CYCLES_PER_PIXEL * sum(s.size[0] * s.size[1] for s in scs[1:]), 0)
                      for p in ("ppu", "k8")})
-    plan = Plan(cascades, scs)
+    plan = Plan(cascades, scs, levels=regions, strides=levels)
+    if gray is not None:
+        fill(g, plan, gray)
     off = 0
     casc_regions = [g.region(f"cascade{d}", p) for d, p in enumerate(packed)]
     for d, c in enumerate(cascades):
@@ -225,6 +224,7 @@ def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results
         osz = -(-nwin // 16) * 16
         p.compute(1, works[k], outs[k], _work_bytes(t.cw, t.ch), dst_size=osz, units=max(1, u),
                   arg=cbuf.offset - works[k].offset, name="cascade")
+        plan.steps[(d, first + i)] = (p, len(p.steps) - 1)
         p.put_span(outs[k], results, osz, 3 + k, dst_off=plan.out_off[(d, first + i)])
         touched.add(t.scale)
     p.wait_all()
@@ -233,6 +233,47 @@ def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results
     hi = plan.out_off[(d, first + len(tiles) - 1)] + -(-last.tw * last.th // 16) * 16
     g.spe_task(name, "haar", p, reads=[casc, desc, *(regions[s] for s in sorted(touched))],
                writes=[results.slice(lo, hi - lo)])
+
+
+def fill(g: TaskGraph, plan: Plan, gray: np.ndarray) -> None:
+    """Write a frame's scaled images (OpenCV's pyramid: bilinear, ``INTER_LINEAR_EXACT``) into the graph."""
+    for si, (sc, reg, stride) in enumerate(zip(plan.scales, plan.levels, plan.strides)):
+        sw, sh = sc.size
+        img = gray if sc.size == (gray.shape[1], gray.shape[0]) else \
+            cv2.resize(gray, (sw, sh), interpolation=cv2.INTER_LINEAR_EXACT)
+        data = np.zeros((sh + 1, stride), np.uint8)
+        data[:sh, :sw] = img
+        g.set_data(reg, data)
+
+
+def charge(plan: Plan, units: dict) -> None:
+    """Set each tile's cascade step to the feature evaluations measured for it."""
+    for key, (p, idx) in plan.steps.items():
+        p.set_units(idx, max(1, units[key]))
+
+
+_GRAPHS: dict = {}
+
+
+def cached_graph(m: Machine, cascades: list[Cascade], wh, **scan):
+    """The detection graph for this machine, detectors, frame size and scan, built once and reused: a
+    frame only refills its scaled images and recharges the cascade steps."""
+    key = (id(m), tuple(id(c) for c in cascades), tuple(wh), tuple(sorted(scan.items())))
+    hit = _GRAPHS.get(key)
+    if hit is None or hit[0] is not m or any(a is not b for a, b in zip(hit[1], cascades)):
+        if len(_GRAPHS) > 16:
+            _GRAPHS.clear()
+        hit = (m, list(cascades), build_graph(m, cascades, None, wh, **scan))
+        _GRAPHS[key] = hit
+    return hit[2]
+
+
+def timed_graph(m: Machine, cascades: list[Cascade], wh, units: dict, **scan):
+    """The detection graph on ``m`` charged with measured ``units`` (from a run on any machine whose local
+    store is the same size: the tiles depend on it, not on the SPE count)."""
+    g, plan, _ = cached_graph(m, cascades, wh, **scan)
+    charge(plan, units)
+    return g
 
 
 def feature_evals(cascade: Cascade, passed: np.ndarray) -> int:
@@ -248,10 +289,13 @@ def feature_evals(cascade: Cascade, passed: np.ndarray) -> int:
 class Detections:
     boxes: dict            # detector name -> [(x, y, w, h)] after grouping
     raw: dict              # detector name -> [(x, y, w, h)] every window passing
+    hits: dict             # detector name -> [(scale index, x, y)] the same, in scaled-image positions
     windows: int
     feature_evaluations: int
-    graph: object          # the timed graph (units from this run)
+    graph: object          # the graph, charged with this run's work (shared: valid until the next detect())
     plan: Plan
+    units: dict            # (detector, tile) -> feature evaluations, for timing the same work elsewhere
+    scores: dict           # detector name -> windows grouped into each box (OpenCV's neighbours)
 
 
 def detect(m: Machine, cascades: list[Cascade], gray: np.ndarray, *, scale_factor=1.1, min_neighbors=3,
@@ -261,14 +305,15 @@ def detect(m: Machine, cascades: list[Cascade], gray: np.ndarray, *, scale_facto
     if gray.ndim != 2 or gray.dtype != np.uint8:
         raise CellsimError(f"detect: expected a 2-D uint8 grey image, got {gray.dtype} {gray.shape}")
     wh = (gray.shape[1], gray.shape[0])
-    g, plan, res = build_graph(m, cascades, gray, wh, scale_factor=scale_factor, min_size=min_size,
-                               max_size=max_size, max_scales=max_scales)
+    scan = dict(scale_factor=scale_factor, min_size=min_size, max_size=max_size, max_scales=max_scales)
+    g, plan, res = cached_graph(m, cascades, wh, **scan)
+    fill(g, plan, gray)
     out = run_functional(g, device).read(res)
-    boxes, raw, units = {}, {}, {}
+    boxes, raw, units, hits, scores = {}, {}, {}, {}, {}
     windows = evals = 0
     for d, c in enumerate(cascades):
         n = len(c.stages)
-        found = []
+        found, pos = [], []
         for t, tile in enumerate(plan.tiles[d]):
             o = plan.out_off[(d, t)]
             passed = out[o:o + tile.tw * tile.th]
@@ -280,11 +325,12 @@ def detect(m: Machine, cascades: list[Cascade], gray: np.ndarray, *, scale_facto
                 x = tile.x0 + (k % tile.tw) * sc.step
                 y = tile.y0 + (k // tile.tw) * sc.step
                 found.append((int(round(x * sc.factor)), int(round(y * sc.factor)), sc.window[0], sc.window[1]))
+                pos.append((tile.scale, int(x), int(y)))
         raw[c.name] = found
-        boxes[c.name] = group_rectangles(found, min_neighbors)
-    timed, _, _ = build_graph(m, cascades, None, wh, scale_factor=scale_factor, min_size=min_size,
-                              max_size=max_size, max_scales=max_scales, units=units, name="detect(timed)")
-    return Detections(boxes, raw, windows, evals, timed, plan)
+        hits[c.name] = pos
+        boxes[c.name], scores[c.name] = group_rectangles(found, min_neighbors, with_counts=True)
+    charge(plan, units)
+    return Detections(boxes, raw, hits, windows, evals, g, plan, units, scores)
 
 
 # ---------------------------------------------------------------------- OpenCV's grouping
@@ -294,11 +340,12 @@ def _similar(a, b, eps):
             abs(a[0] + a[2] - b[0] - b[2]) <= delta and abs(a[1] + a[3] - b[1] - b[3]) <= delta)
 
 
-def group_rectangles(rects, min_neighbors: int, eps: float = 0.2) -> list[tuple[int, int, int, int]]:
+def group_rectangles(rects, min_neighbors: int, eps: float = 0.2, with_counts: bool = False):
     """cv::groupRectangles: classes of similar rectangles (transitive), averaged; classes with more than
-    ``min_neighbors`` members kept, except those inside a bigger, better-supported one."""
+    ``min_neighbors`` members kept, except those inside a bigger, better-supported one. ``with_counts``:
+    also each kept rectangle's member count (OpenCV's weights)."""
     if min_neighbors <= 0 or not rects:
-        return list(rects)
+        return (list(rects), [1] * len(rects)) if with_counts else list(rects)
     n = len(rects)
     parent = list(range(n))
 
@@ -322,7 +369,7 @@ def group_rectangles(rects, min_neighbors: int, eps: float = 0.2) -> list[tuple[
         sums[c] += rects[i]
         cnt[c] += 1
     avg = [tuple(int(np.rint(v / cnt[c])) for v in sums[c]) for c in range(k)]
-    out = []
+    out, counts = [], []
     for i in range(k):
         r1, n1 = avg[i], cnt[i]
         if n1 <= min_neighbors:
@@ -340,7 +387,8 @@ def group_rectangles(rects, min_neighbors: int, eps: float = 0.2) -> list[tuple[
                 break
         if not inside:
             out.append(r1)
-    return out
+            counts.append(int(n1))
+    return (out, counts) if with_counts else out
 
 
 def iou(a, b) -> float:

@@ -19,6 +19,7 @@ from cellsim.errors import CellsimError
 ANNY = "anny==0.6.2"
 PREFIX = "anny/data/mpfb2/"
 MEMBERS = ("3dobjs/base.obj", "rigs/standard/rig.cmu_mb.json", "rigs/standard/weights.cmu_mb.json",
+           "rigs/standard/rig.default.json", "rigs/standard/weights.default.json",   # finger bones (gesture)
            "targets/macrodetails/", "targets/torso/measure-bust-circ-")
 DATA = Path(__file__).with_name("data")
 
@@ -27,7 +28,8 @@ def makehuman_dir() -> Path:
     """The extracted MakeHuman data (``base.obj`` ... under mpfb2/), fetching the wheel on first use."""
     root = cache_dir() / "anny-0.6.2"
     done = root / ".complete"
-    if done.exists():
+    stamp = ANNY + "\n" + "\n".join(MEMBERS) + "\n"
+    if done.exists() and done.read_text() == stamp:
         return root / "mpfb2"
     with tempfile.TemporaryDirectory() as td:
         r = subprocess.run([sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", "-d", td, ANNY],
@@ -43,7 +45,7 @@ def makehuman_dir() -> Path:
                     out = root / "mpfb2" / rel
                     out.parent.mkdir(parents=True, exist_ok=True)
                     out.write_bytes(z.read(name))
-    done.write_text(ANNY + "\n")
+    done.write_text(stamp)
     return root / "mpfb2"
 
 

@@ -35,7 +35,8 @@ CONVERT = {"sext", "zext", "trunc"}
 FREE = {"phi", "bitcast", "unreachable", "ptrtoint", "inttoptr", "freeze"}
 BRANCH = {"br", "switch", "ret"}
 FREE_CALLS = {"get_local_id", "get_local_size", "get_group_id", "get_num_groups", "get_global_id",
-              "get_global_size", "barrier", "mem_fence"}
+              "get_global_size", "barrier", "mem_fence",
+              "llvm.lifetime"}     # a private array's lifetime markers: no instruction
 FMA_CALLS = {"mad", "fma", "llvm.fmuladd", "llvm.fma"}
 # builtins that are short instruction sequences: [(class, instructions)] per 128-bit register, as an SPU
 # compiler expands them (the same sequences are charged on the PPE and K8 models)

@@ -1,0 +1,277 @@
+"""``cellsim run gesture``: the four detectors at 12 scales over every frame on the runtime, a gesture
+decision per frame with temporal smoothing, commands, the report, the annotated video.
+
+Detectors: ``palm``, ``fist``, ``vsign`` (hand shapes) and ``face``, trained by ``cellsim train gesture``
+(``apps/gesture/detectors/``). Commands: an open palm held selects, a V sign plays, a fist stops; a
+command is issued when the smoothed gesture (the majority of the last ``SMOOTH`` frames' decisions) has
+held for ``HOLD`` frames and differs from the gesture of the last command.
+"""
+from __future__ import annotations
+
+import time
+from collections import Counter, deque
+
+import cv2
+import numpy as np
+
+from cellsim.errors import CellsimError
+from cellsim.machine import Machine, graph_machine, load_machine
+
+from .cascade import load_cascade
+from .data import DETECTORS, WIN, photo
+from .detect import detect, iou, timed_graph
+
+COMMANDS = {"palm": "select", "vsign": "play", "fist": "stop"}
+HANDS = ("palm", "fist", "vsign")
+SCALES = 12
+SCALE_FACTOR = 1.18            # 12 scales: windows of 24 to 24 x 1.18^11 = 147 pixels
+MIN_NEIGHBORS = 3
+SMOOTH, HOLD = 5, 4
+COLOURS = {"palm": (0, 255, 0), "fist": (255, 64, 64), "vsign": (64, 160, 255), "face": (255, 255, 0)}
+FPS = 15.0
+
+
+def detectors() -> list:
+    return [load_cascade(n) for n in DETECTORS]
+
+
+def scene(w: int, h: int, name: str = "stereo_motorcycle") -> np.ndarray:
+    """A held-out photograph (never a training negative) as an RGB frame."""
+    from skimage import data
+    img = getattr(data, name)()
+    img = img[0] if isinstance(img, tuple) else img
+    img = cv2.resize(np.asarray(img)[..., :3].astype(np.uint8), (w, h), interpolation=cv2.INTER_AREA)
+    return img if img.ndim == 3 else np.repeat(img[..., None], 3, 2)
+
+
+def demo_clip(w: int = 320, h: int = 240, seed: int = 5, noise: float = 0.0):
+    """The built-in clip: hand shapes (held-out renders) over a held-out photograph, with a held-out
+    LFW face in the corner; returns RGB frames and the true (label, box) per frame."""
+    from .data import faces as face_windows
+    from .data import hand_over
+    rng = np.random.default_rng(seed)
+    bg = scene(w, h)
+    script = [(None, 12), ("palm", 24), (None, 10), ("vsign", 24), (None, 10), ("fist", 24), (None, 8)]
+    face = face_windows("test", per_face=1)[3]
+    fs = 56
+    face_img = cv2.resize(face, (fs, fs), interpolation=cv2.INTER_CUBIC)
+    frames, truth = [], []
+    for label, n in script:
+        hand_seed = int(rng.integers(1 << 20))
+        for k in range(n):
+            f = bg.copy()
+            f[8:8 + fs, w - fs - 8:w - 8] = face_img[..., None]
+            t = [("face", (w - fs - 8, 8, fs, fs))]
+            if label is not None:
+                s = 72
+                x = int(60 + 40 * np.sin(k / 6.0))
+                y = int(70 + 10 * np.cos(k / 5.0))
+                patch = cv2.cvtColor(np.ascontiguousarray(f[y:y + s, x:x + s]), cv2.COLOR_RGB2GRAY)
+                hand = hand_over(patch, label, np.random.default_rng(hand_seed))   # one hand, moving
+                f[y:y + s, x:x + s] = hand[..., None]
+                t.append((label, (x, y, s, s)))
+            if noise:
+                f = np.clip(f + rng.normal(0, noise, f.shape), 0, 255).astype(np.uint8)
+            frames.append(f)
+            truth.append(t)
+    return frames, truth
+
+
+class Decider:
+    """Per-frame gesture: the hand detection with the most grouped windows (OpenCV's neighbours: the
+    strongest evidence when two hand detectors fire on one hand); smoothed over the last SMOOTH frames."""
+
+    def __init__(self):
+        self.recent: deque = deque(maxlen=SMOOTH)
+        self.held = 0
+        self.state = None
+        self.last_command_gesture = None
+
+    def step(self, boxes: dict, scores: dict) -> tuple[str | None, str | None]:
+        best = None
+        for name in HANDS:
+            for b, sc in zip(boxes.get(name, []), scores.get(name, [])):
+                if best is None or sc > best[1]:
+                    best = (name, sc)
+        self.recent.append(best[0] if best else None)
+        smoothed = Counter(self.recent).most_common(1)[0][0]
+        self.held = self.held + 1 if smoothed == self.state else 1
+        self.state = smoothed
+        cmd = None
+        if smoothed and self.held == HOLD and smoothed != self.last_command_gesture:
+            cmd = COMMANDS[smoothed]
+            self.last_command_gesture = smoothed
+        if smoothed is None and self.held >= HOLD:
+            self.last_command_gesture = None
+        return smoothed, cmd
+
+
+def annotate(frame, boxes, gesture, banner) -> np.ndarray:
+    out = frame.copy()
+    for name, bs in boxes.items():
+        for (x, y, w, h) in bs:
+            cv2.rectangle(out, (x, y), (x + w, y + h), COLOURS[name], 2)
+            cv2.putText(out, name, (x, max(10, y - 3)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, COLOURS[name], 1)
+    cv2.putText(out, f"gesture: {gesture or '-'}", (6, out.shape[0] - 24), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                (255, 255, 255), 1)
+    if banner:
+        cv2.putText(out, f"command: {banner}", (6, out.shape[0] - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.55,
+                    (255, 255, 0), 2)
+    return out
+
+
+def held_out_quality(m: Machine, cascs, per_shape: int = 25, seed: int = 11, device=None) -> dict:
+    """Detection rate and false positives per frame of the four detectors on held-out frames: held-out
+    hand renders and LFW faces pasted into held-out photographs at random places and sizes, and empty
+    held-out frames."""
+    from .data import TEST_PHOTOS
+    from .data import faces as face_windows
+    from .data import hand_over
+    rng = np.random.default_rng(seed)
+    W, H = 320, 240
+    frames, truth = [], []
+    test_faces = face_windows("test", per_face=1)
+    for name in (*HANDS, "face", None):
+        for i in range(per_shape):
+            f = scene(W, H, TEST_PHOTOS[int(rng.integers(len(TEST_PHOTOS)))])
+            f = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
+            t = None
+            if name is not None:
+                s = int(rng.integers(36, 110))
+                x, y = int(rng.integers(0, W - s)), int(rng.integers(0, H - s))
+                if name == "face":
+                    o = test_faces[int(rng.integers(len(test_faces)))]
+                    f[y:y + s, x:x + s] = cv2.resize(o, (s, s), interpolation=cv2.INTER_CUBIC)
+                else:
+                    f[y:y + s, x:x + s] = hand_over(np.ascontiguousarray(f[y:y + s, x:x + s]), name, rng)
+                t = (name, (x, y, s, s))
+            frames.append(f)
+            truth.append(t)
+    hit = {n: 0 for n in DETECTORS}
+    tot = {n: 0 for n in DETECTORS}
+    fp = 0
+    for f, t in zip(frames, truth):
+        det = detect(m, cascs, f, scale_factor=SCALE_FACTOR, min_neighbors=MIN_NEIGHBORS, max_scales=SCALES,
+                     device=device)
+        for c in cascs:
+            for b in det.boxes[c.name]:
+                if t is not None and c.name == t[0] and iou(b, t[1]) >= 0.4:
+                    continue
+                fp += 1
+        if t is not None:
+            tot[t[0]] += 1
+            hit[t[0]] += any(iou(b, t[1]) >= 0.4 for b in det.boxes[t[0]])
+    return {"detection_rate": {n: hit[n] / tot[n] for n in DETECTORS if tot[n]},
+            "detection_rate_mean": float(np.mean([hit[n] / tot[n] for n in DETECTORS if tot[n]])),
+            "false_positives_per_frame": fp / len(frames), "held_out_frames": len(frames),
+            "match": "IoU >= 0.4 with the pasted object's square"}
+
+
+def opencv_agreement(m: Machine, device=None) -> dict:
+    """OpenCV's frontal-face cascade through this evaluator against cv2.CascadeClassifier on real photos."""
+    from .detect import agreement
+    casc = load_cascade("haarcascade_frontalface_default")
+    cv = cv2.CascadeClassifier(cv2.data.haarcascades + "haarcascade_frontalface_default.xml")
+    mine_all, theirs_all, per = 0, 0, {}
+    matched = 0.0
+    for name in ("astronaut", "camera", "coffee", "chelsea"):
+        g = photo(name)
+        g = cv2.resize(g, (320, int(round(320 * g.shape[0] / g.shape[1]))), interpolation=cv2.INTER_AREA)
+        d = detect(m, [casc], g, scale_factor=1.1, min_neighbors=3, device=device).boxes[casc.name]
+        c = [tuple(int(v) for v in r) for r in cv.detectMultiScale(g, scaleFactor=1.1, minNeighbors=3)]
+        a = agreement(d, c)
+        per[name] = {"cellsim": len(d), "opencv": len(c), "agreement": a}
+        matched += a * (len(d) + len(c)) / 2
+        mine_all += len(d)
+        theirs_all += len(c)
+    total = (mine_all + theirs_all) / 2
+    return {"agreement": matched / total if total else 1.0, "per_image": per}
+
+
+def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False, video_out: str | None = None,
+        frames: int | None = None, quality: bool = True, progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    from cellsim.report import make_report
+    from cellsim.sim import simulate, summarise
+    if machine.kind != "cell":
+        raise CellsimError(f"gesture builds its task graphs for a cell machine; {machine.name!r} is {machine.kind}")
+    cascs = detectors()
+    truth = None
+    if video:
+        from cellsim.apps.mocap.video import read_video
+        clip = list(read_video(video, frames))
+        if not clip:
+            raise CellsimError(f"{video}: no frames could be decoded")
+        source = video
+    else:
+        clip, truth = demo_clip(noise=4.0 if camera_sim else 0.0, seed=9 if camera_sim else 5)
+        clip, truth = (clip[:frames], truth[:frames]) if frames else (clip, truth)
+        source = "camera-sim" if camera_sim else "built-in demo clip"
+    pc = load_machine("opteron280x2")
+    pc_graph = graph_machine(pc)
+    scan = dict(scale_factor=SCALE_FACTOR, min_size=None, max_size=None, max_scales=SCALES)
+    dec = Decider()
+    out_frames, log, sims, host_ms = [], [], {machine.name: [], pc.name: []}, []
+    windows = evals = 0
+    banner, banner_left = None, 0
+    from cellsim.runtime import get_device
+    dev = get_device()
+    for k, f in enumerate(tqdm(clip, desc="gesture", unit="frame", disable=not progress)):
+        gray = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
+        t0 = time.perf_counter()
+        det = detect(machine, cascs, gray, scale_factor=SCALE_FACTOR, min_neighbors=MIN_NEIGHBORS,
+                     max_scales=SCALES, device=dev)
+        gesture, cmd = dec.step(det.boxes, det.scores)
+        host_ms.append((time.perf_counter() - t0) * 1e3)
+        windows += det.windows
+        evals += det.feature_evaluations
+        if cmd:
+            banner, banner_left = cmd, int(FPS * 1.5)
+            log.append({"frame": k, "gesture": gesture, "command": cmd})
+        sims[machine.name].append(summarise(simulate(det.graph, machine)))
+        g_pc = timed_graph(pc_graph, cascs, (gray.shape[1], gray.shape[0]), det.units, **scan)
+        sims[pc.name].append(summarise(simulate(g_pc, pc)))
+        if video_out:
+            out_frames.append(annotate(f, det.boxes, gesture, banner if banner_left > 0 else None))
+        banner_left -= 1
+    n = len(clip)
+    simulated = {}
+    for mname, ss in sims.items():
+        ms = float(np.mean([s["ms_total"] for s in ss]))
+        bound = Counter(s["bound_by"] for s in ss).most_common(1)[0][0]
+        simulated[mname] = {"ms_per_frame": ms, "fps": 1e3 / ms if ms else 0.0, "bound_by": bound,
+                            "bound_by_reason": ss[len(ss) // 2]["bound_by_reason"],
+                            "utilisation": ss[len(ss) // 2]["utilisation"],
+                            "bytes_moved": float(np.mean([s["bytes_moved"] for s in ss])),
+                            "bandwidth_gbps": float(np.mean([s["bandwidth_gbps"] for s in ss]))}
+    q = {"commands": log}
+    if truth is not None:   # the script's gestures, in order, each held long enough to command
+        seq = []
+        for t in truth:
+            lbl = next((n for n, _ in t if n in HANDS), None)
+            if lbl and (not seq or seq[-1][0] != lbl):
+                seq.append([lbl, 0])
+            if lbl:
+                seq[-1][1] += 1
+        expected = [COMMANDS[lbl] for lbl, n in seq if n >= SMOOTH // 2 + HOLD]
+        q["commands_expected"] = expected
+        q["commands_correct"] = [c["command"] for c in log] == expected
+    if quality:
+        q.update(held_out_quality(machine, cascs, device=dev))
+        q["opencv_agreement"] = opencv_agreement(machine, device=dev)["agreement"]
+    if video_out:
+        from cellsim.apps.mocap.video import write_video
+        write_video(video_out, out_frames, FPS)
+    h, w = clip[0].shape[:2]
+    return make_report(
+        "gesture",
+        config={"machine": machine.effective(), "compared": [pc.name], "source": source,
+                "scale_factor": SCALE_FACTOR, "min_neighbors": MIN_NEIGHBORS, "smooth": SMOOTH, "hold": HOLD},
+        workload={"frame": [w, h], "frames": n, "detectors": [c.name for c in cascs], "scales": SCALES,
+                  "window": [WIN, WIN], "windows_per_frame": windows / n,
+                  "feature_evaluations_per_frame": evals / n,
+                  "weak_classifiers": {c.name: c.n_weak for c in cascs}},
+        host={"device": dev.description, "ms_per_frame": float(np.mean(host_ms))},
+        simulated=simulated, quality=q)
+

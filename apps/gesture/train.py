@@ -1,0 +1,289 @@
+"""Training a cascade of Joint Haar-like features with real AdaBoost (Mita, Kaneko, Hori, ICCV 2005).
+
+- **Features**: a pool of upright Haar-like features in the 24 x 24 window (two-rectangle edges, three-
+  rectangle lines, centre-surround and diagonal; OpenCV's weight convention: the whole rectangle -1 and
+  its inner part +2, +3 or +9), values variance-normalised exactly as the evaluator computes them.
+- **Binarisation**: each feature's threshold is chosen, under the current weights, among 15 quantiles of
+  its values, to minimise real AdaBoost's bound Z = 2 sum_j sqrt(W+_j W-_j) of that feature alone.
+- **Joint features** (the variant): sequential forward selection, as in Mita et al.: the weak classifier
+  starts from the single feature with the least Z; the feature (among the 300 best singles) whose bit
+  added to the joint code lowers Z most is added, up to F = 3, while Z falls by at least 1%. The weak
+  classifier outputs h(j) = 1/2 ln((W+_j + e) / (W-_j + e)) for its code j (real AdaBoost), and the
+  weights are multiplied by exp(-y h).
+- **Cascade**: weak classifiers are added to a stage until, with the stage threshold set to keep 99.5% of
+  the training positives, at most 40% of its negatives pass; each new stage's negatives are windows of the
+  training photographs that every stage so far accepts (found by running the cascade so far on the
+  runtime's detector), until none are left or the stage limit is reached.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .cascade import Cascade, Stage, Weak, integrals
+
+WIN = 24
+N_CAND = 15
+TOP = 300
+F_MAX = 3
+EPS = 1e-4
+
+
+def feature_pool(win: int = WIN, step: int = 2, min_side: int = 2) -> list:
+    feats = []
+
+    def add(rects):
+        for (x, y, w, h, _) in rects:
+            if x < 0 or y < 0 or x + w > win or y + h > win or w <= 0 or h <= 0:
+                return
+        feats.append(rects)
+    for a in range(min_side, win + 1, 2):
+        for b in range(min_side, win + 1, 2):
+            for x in range(0, win, step):
+                for y in range(0, win, step):
+                    add([(x, y, 2 * a, b, -1.0), (x + a, y, a, b, 2.0)])        # edge, left/right
+                    add([(x, y, a, 2 * b, -1.0), (x, y + b, a, b, 2.0)])        # edge, top/bottom
+                    add([(x, y, 3 * a, b, -1.0), (x + a, y, a, b, 3.0)])        # line, vertical bar
+                    add([(x, y, a, 3 * b, -1.0), (x, y + b, a, b, 3.0)])        # line, horizontal bar
+                    add([(x, y, 2 * a, 2 * b, -1.0), (x, y, a, b, 2.0), (x + a, y + b, a, b, 2.0)])  # diagonal
+                    add([(x, y, 3 * a, 3 * b, -1.0), (x + a, y + b, a, b, 9.0)])  # centre-surround
+    return feats
+
+
+def subsample_pool(feats: list, n: int, seed: int = 0) -> list:
+    if len(feats) <= n:
+        return feats
+    idx = np.sort(np.random.default_rng(seed).choice(len(feats), n, replace=False))
+    return [feats[i] for i in idx]
+
+
+def feature_values(feats: list, windows: np.ndarray, win: int = WIN) -> np.ndarray:
+    """[features, samples] float32 values of ``feats`` on 24 x 24 uint8 ``windows``, normalised by each
+    window's inner-rectangle standard deviation as ``Cascade.stages_passed`` (and the kernel) does."""
+    n = len(windows)
+    a = windows.astype(np.int64)
+    ii = np.zeros((n, win + 1, win + 1), np.int64)
+    sq = np.zeros_like(ii)
+    ii[:, 1:, 1:] = a.cumsum(1).cumsum(2)
+    sq[:, 1:, 1:] = (a * a).cumsum(1).cumsum(2)
+    I = ii.reshape(n, -1)
+    Q = sq.reshape(n, -1)
+    S = win + 1
+
+    def corners(x, y, w, h):
+        return (y + h) * S + x + w, y * S + x + w, (y + h) * S + x, y * S + x
+    d, b, c, a0 = corners(1, 1, win - 2, win - 2)
+    s = I[:, d] - I[:, b] - I[:, c] + I[:, a0]
+    q = Q[:, d] - Q[:, b] - Q[:, c] + Q[:, a0]
+    nf = (win - 2) * (win - 2) * q - s * s
+    inv = np.where(nf > 0, np.float32(1) / np.sqrt(np.maximum(nf, 1).astype(np.float32)), np.float32(1))
+    rects = sorted({r[:4] for f in feats for r in f})
+    ridx = {r: k for k, r in enumerate(rects)}
+    cs = np.array([corners(*r) for r in rects])                      # [R, 4]
+    RS = (I[:, cs[:, 0]] - I[:, cs[:, 1]] - I[:, cs[:, 2]] + I[:, cs[:, 3]]).astype(np.float32)  # [n, R]
+    out = np.zeros((len(feats), n), np.float32)
+    for i, f in enumerate(feats):
+        acc = np.zeros(n, np.float32)
+        for r in f:
+            acc = acc + np.float32(r[4]) * RS[:, ridx[r[:4]]]
+        out[i] = acc * inv
+    return out
+
+
+class Trainer:
+    """Real AdaBoost with joint features over fixed positive windows and a changing negative set."""
+
+    def __init__(self, feats, pos: np.ndarray, progress=None):
+        self.feats = feats
+        self.pos = pos
+        self.Xp = feature_values(feats, pos)
+        self.progress = progress
+
+    def set_negatives(self, neg: np.ndarray) -> None:
+        self.neg = neg
+        Xn = feature_values(self.feats, neg)
+        X = np.concatenate([self.Xp, Xn], axis=1)
+        self.y = np.concatenate([np.ones(self.Xp.shape[1]), -np.ones(Xn.shape[1])])
+        qs = np.linspace(0, 1, N_CAND + 2)[1:-1]
+        self.cand = np.quantile(X, qs, axis=1).T.astype(np.float32)        # [F, N_CAND]
+        self.Q = np.zeros(X.shape, np.uint8)                                # bin: candidates <= value
+        for t in range(N_CAND):
+            self.Q += (X >= self.cand[:, t:t + 1])
+        self.w = np.where(self.y > 0, 0.5 / (self.y > 0).sum(), 0.5 / (self.y < 0).sum())
+
+    def _best_thresholds(self):
+        nf, ns = self.Q.shape
+        flat = (np.arange(nf, dtype=np.int64)[:, None] * (N_CAND + 1) + self.Q).ravel()
+        wp = np.where(self.y > 0, self.w, 0.0)
+        wn = np.where(self.y < 0, self.w, 0.0)
+        Hp = np.bincount(flat, np.tile(wp, nf), minlength=nf * (N_CAND + 1)).reshape(nf, -1)
+        Hn = np.bincount(flat, np.tile(wn, nf), minlength=nf * (N_CAND + 1)).reshape(nf, -1)
+        P1 = np.cumsum(Hp[:, ::-1], 1)[:, ::-1][:, 1:]     # weight with bin >= t + 1, t = 0..N_CAND-1
+        N1 = np.cumsum(Hn[:, ::-1], 1)[:, ::-1][:, 1:]
+        P0, N0 = np.maximum(wp.sum() - P1, 0), np.maximum(wn.sum() - N1, 0)
+        Z = 2 * (np.sqrt(P0 * N0) + np.sqrt(P1 * N1))
+        t = Z.argmin(1)
+        return t, Z[np.arange(nf), t]
+
+    def weak(self) -> tuple[Weak, np.ndarray]:
+        t, z = self._best_thresholds()
+        order = np.argsort(z)
+        bits = lambda f: (self.Q[f] >= t[f] + 1).astype(np.int64)   # noqa: E731
+        chosen = [int(order[0])]
+        code = bits(chosen[0])
+        best_z = z[order[0]]
+        cands = order[:TOP]
+        wp = np.where(self.y > 0, self.w, 0.0)
+        wn = np.where(self.y < 0, self.w, 0.0)
+        for j in range(1, F_MAX):
+            B = (self.Q[cands] >= (t[cands] + 1)[:, None]).astype(np.int64)      # [TOP, ns]
+            codes = code[None, :] + (B << j)
+            K = 1 << (j + 1)
+            flat = (np.arange(len(cands))[:, None] * K + codes).ravel()
+            Wp = np.bincount(flat, np.tile(wp, len(cands)), minlength=len(cands) * K).reshape(-1, K)
+            Wn = np.bincount(flat, np.tile(wn, len(cands)), minlength=len(cands) * K).reshape(-1, K)
+            Z = 2 * np.sqrt(Wp * Wn).sum(1)
+            Z[np.isin(cands, chosen)] = np.inf
+            k = int(Z.argmin())
+            if Z[k] > best_z * 0.99:
+                break
+            chosen.append(int(cands[k]))
+            code = codes[k]
+            best_z = Z[k]
+        K = 1 << len(chosen)
+        Wp = np.bincount(code, wp, minlength=K)
+        Wn = np.bincount(code, wn, minlength=K)
+        table = 0.5 * np.log((Wp + EPS) / (Wn + EPS))
+        h = table[code]
+        self.w = self.w * np.exp(-self.y * h)
+        self.w /= self.w.sum()
+        weak = Weak([int(f) for f in chosen], [float(self.cand[f, t[f]]) for f in chosen],
+                    [float(v) for v in table])
+        return weak, h
+
+
+def train_cascade(name: str, pos: np.ndarray, negatives_fn, *, stages: int = 10, pool: int = 4000,
+                  max_weak: int = 40, min_tpr: float = 0.995, max_fpr: float = 0.4, n_neg: int = 2000,
+                  progress=None, seed: int = 0) -> Cascade:
+    """``negatives_fn(cascade, n)``: up to ``n`` training-photograph windows the cascade so far accepts."""
+    feats = subsample_pool(feature_pool(), pool, seed)
+    tr = Trainer(feats, pos)
+    casc = Cascade(name, (WIN, WIN), [], [], {})
+    used: dict[int, int] = {}
+    stage_log = []
+    for s in range(stages):
+        neg = negatives_fn(casc, n_neg)
+        if len(neg) < 50:
+            break
+        tr.set_negatives(neg)
+        npos = tr.Xp.shape[1]
+        score = np.zeros(len(tr.y))
+        weak = []
+        for k in range(max_weak):
+            w, h = tr.weak()
+            weak.append(w)
+            score += h
+            thr = np.quantile(score[:npos], 1 - min_tpr) - 1e-6
+            fpr = float((score[npos:] >= thr).mean())
+            if progress:
+                progress(f"{name}: stage {s + 1}, weak {k + 1}: {fpr:.1%} of {len(neg)} negatives pass")
+            if fpr <= max_fpr and k >= 1:
+                break
+        remapped = []
+        for w in weak:
+            idx = []
+            for f in w.features:
+                if f not in used:
+                    used[f] = len(casc.features)
+                    casc.features.append(list(feats[f]))
+                idx.append(used[f])
+            remapped.append(Weak(idx, w.thresholds, w.table))
+        casc.stages.append(Stage(float(thr), remapped))
+        stage_log.append({"weak": len(weak), "negatives": len(neg), "fpr": fpr,
+                          "tpr": float((score[:npos] >= thr).mean())})
+    casc.meta = {"trained_by": "cellsim train gesture", "method": "real AdaBoost, joint Haar-like features "
+                 "(sequential forward selection, F <= 3), cascade", "positives": int(len(pos)),
+                 "feature_pool": len(feats), "stages": stage_log, "seed": seed}
+    return casc
+
+
+def stage_accept(casc: Cascade, windows: np.ndarray) -> np.ndarray:
+    """Which 24 x 24 windows every stage of ``casc`` accepts (the reference evaluator)."""
+    if not casc.stages:
+        return np.ones(len(windows), bool)
+    ok = np.zeros(len(windows), bool)
+    for i, wdw in enumerate(windows):
+        ii, sq = integrals(wdw)
+        ok[i] = casc.stages_passed(ii, sq, np.array([0]), np.array([0]))[0] == len(casc.stages)
+    return ok
+
+
+def mine_negatives(machine, casc: Cascade, n: int, rng: np.random.Generator, device=None) -> np.ndarray:
+    """Up to ``n`` windows of the training photographs that ``casc`` accepts (random crops when it has no
+    stage yet), found by running ``casc`` on the runtime's detector (PoCL) and cut from the same scaled
+    images the detector scanned."""
+    import cv2
+    from .data import negatives, photos
+    if not casc.stages:
+        return negatives(n, "train", int(rng.integers(1 << 30)))
+    from .detect import detect
+    out = []
+    imgs = photos("train")
+    variants = []
+    for img in imgs:       # each photograph mirrored, turned and shrunk: more windows to mine
+        small = cv2.resize(img, (img.shape[1] * 3 // 4, img.shape[0] * 3 // 4), interpolation=cv2.INTER_AREA)
+        variants += [img, img[:, ::-1].copy(), np.ascontiguousarray(np.rot90(img)), small]
+    for k in rng.permutation(len(variants)):
+        for variant in (variants[k],):
+            det = detect(machine, [casc], variant, scale_factor=1.25, min_neighbors=0, device=device)
+            hits = det.hits[casc.name]
+            if not hits:
+                continue
+            pick = rng.permutation(len(hits))[: max(1, n // len(variants) + 1)]
+            cache = {}
+            for i in pick:
+                si, x, y = hits[i]
+                if si not in cache:
+                    sc = det.plan.scales[si]
+                    cache[si] = variant if si == 0 else cv2.resize(variant, sc.size, interpolation=cv2.INTER_LINEAR_EXACT)
+                out.append(cache[si][y:y + WIN, x:x + WIN])
+    if not out:
+        return np.zeros((0, WIN, WIN), np.uint8)
+    out = np.stack(out)
+    return out[rng.permutation(len(out))[:n]]
+
+
+DETECTOR_DIR = __import__("pathlib").Path(__file__).parent / "detectors"
+
+
+def train_all(machine, out_dir=None, *, detectors=None, stages: int = 12, pool: int = 4000, hands: int = 1500,
+              n_neg: int = 2000, max_weak: int = 40, progress: bool = True, seed: int = 0, device=None) -> dict:
+    """Train the detectors (three hand shapes and the face) and write ``NAME.cascade.json`` files."""
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from .data import DETECTORS, positives
+    out = Path(out_dir) if out_dir else DETECTOR_DIR
+    out.mkdir(parents=True, exist_ok=True)
+    names = list(detectors or DETECTORS)
+    bar = tqdm(total=len(names) * stages, desc="train gesture", unit="stage", disable=not progress)
+    written = {}
+    for name in names:
+        rng = np.random.default_rng(seed)
+        pos = positives(name, hands, "train", seed=seed + 2)
+        done = [0]
+
+        def note(msg, _bar=bar, _done=done):
+            _bar.set_postfix_str(msg[-60:])
+            k = int(msg.split("stage ")[1].split(",")[0])
+            if k > _done[0] + 1:
+                _bar.update(k - 1 - _done[0])
+                _done[0] = k - 1
+        casc = train_cascade(name, pos, lambda c, n: mine_negatives(machine, c, n, rng, device), stages=stages,
+                             pool=pool, n_neg=n_neg, max_weak=max_weak, progress=note, seed=seed)
+        bar.update(stages - done[0])
+        path = out / f"{name}.cascade.json"
+        casc.save(path)
+        written[name] = str(path)
+    bar.close()
+    return written

@@ -1,0 +1,76 @@
+"""Detection speed: `python perf/gesture.py` (or `make bench-gesture`).
+
+At 320x240 and 640x480 (the held-out demo scene), in one run:
+
+1. the same work both ways: OpenCV's frontal-face cascade, 12 scales (factor 1.18), four times (standing
+   for four detectors), through cellsim's SPE graphs on PoCL, against `cv2.CascadeClassifier.
+   detectMultiScale` with the same cascade, scales and minNeighbors; the baseline is OpenCV's time;
+2. cellsim's four trained detectors (palm, fist, vsign, face) at 12 scales, on PoCL, and the machine
+   models' predicted frames per second on cell-be and opteron280x2.
+
+Frames per second are host wall time, best of 3.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import cv2
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from cellsim.apps.gesture.app import MIN_NEIGHBORS, SCALE_FACTOR, SCALES, detectors, scene  # noqa: E402
+from cellsim.apps.gesture.cascade import load_cascade  # noqa: E402
+from cellsim.apps.gesture.detect import detect  # noqa: E402
+from cellsim.machine import load_machine  # noqa: E402
+from cellsim.runtime import get_device  # noqa: E402
+from cellsim.sim import simulate  # noqa: E402
+
+
+def best(fn, n=3):
+    t = []
+    for _ in range(n):
+        s = time.perf_counter()
+        out = fn()
+        t.append(time.perf_counter() - s)
+    return min(t), out
+
+
+def main() -> int:
+    cell, pc = load_machine("cell-be"), load_machine("opteron280x2")
+    dev = get_device()
+    face = load_cascade("haarcascade_frontalface_default")
+    cv = cv2.CascadeClassifier(cv2.data.haarcascades + "haarcascade_frontalface_default.xml")
+    mine = detectors()
+    print(f"host: {dev.description}")
+    for (w, h) in ((320, 240), (640, 480)):
+        gray = cv2.cvtColor(scene(w, h), cv2.COLOR_RGB2GRAY)
+        maxs = int(round(24 * SCALE_FACTOR ** (SCALES - 1))) + 1
+        detect(cell, [face] * 4, gray, scale_factor=SCALE_FACTOR, max_scales=SCALES, device=dev)   # build + warm
+        t_cs, d = best(lambda: detect(cell, [face] * 4, gray, scale_factor=SCALE_FACTOR, max_scales=SCALES,
+                                      min_neighbors=MIN_NEIGHBORS, device=dev))
+        t_cv, r = best(lambda: [cv.detectMultiScale(gray, scaleFactor=SCALE_FACTOR, minNeighbors=MIN_NEIGHBORS,
+                                                    maxSize=(maxs, maxs)) for _ in range(4)])
+        same = sorted(d.boxes[face.name]) == sorted(tuple(int(v) for v in b) for b in r[0])
+        print(f"{w}x{h}, OpenCV frontal-face cascade x 4, 12 scales ({d.windows // 4} windows each):")
+        print(f"  cv2.CascadeClassifier (baseline)   {1 / t_cv:7.2f} fps   1.00x")
+        print(f"  cellsim SPE graphs on PoCL         {1 / t_cs:7.2f} fps   {t_cv / t_cs:.2f}x   same detections: {same}")
+        t_m, dm = best(lambda: detect(cell, mine, gray, scale_factor=SCALE_FACTOR, max_scales=SCALES,
+                                      min_neighbors=MIN_NEIGHBORS, device=dev))
+        ms_cell = simulate(dm.graph, cell).makespan_ns / 1e6
+        print(f"{w}x{h}, cellsim's four detectors, 12 scales ({dm.windows} windows, "
+              f"{dm.feature_evaluations} feature evaluations):")
+        print(f"  on PoCL (this host)                {1 / t_m:7.2f} fps")
+        print(f"  predicted cell-be                  {1e3 / ms_cell:7.2f} fps   ({ms_cell:.2f} ms)")
+        from cellsim.apps.gesture.detect import timed_graph
+        from cellsim.machine import graph_machine
+        g = timed_graph(graph_machine(pc), mine, (w, h), dm.units, scale_factor=SCALE_FACTOR, min_size=None,
+                        max_size=None, max_scales=SCALES)
+        ms_pc = simulate(g, pc).makespan_ns / 1e6
+        print(f"  predicted opteron280x2             {1e3 / ms_pc:7.2f} fps   ({ms_pc:.2f} ms)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -178,7 +178,7 @@ def build_graph(m: Machine, cascades: list[Cascade], gray: np.ndarray | None, im
             lo, hi = bounds[b], bounds[b + 1]
             if hi <= lo:
                 continue
-            _detect_task(g, f"{c.name}.band{b}", d, tl[lo:hi], lo, regions, levels, casc_regions[d], descs[d],
+            _detect_task(g, f"{c.name}#{d}.band{b}", d, tl[lo:hi], lo, regions, levels, casc_regions[d], descs[d],
                          results, plan, units)
     return g, plan, results
 

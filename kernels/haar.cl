@@ -1,34 +1,61 @@
-/* haar.cl: cascades of (Joint) Haar-like features on an SPE, over image tiles in its local store.
+/* haar.cl: cascades of (Joint) Haar-like features on an SPE, over image tiles in its local store,
+ * four windows per SIMD instruction.
  *
- * A tile is a block of window positions (tw x th of them, `step` pixels apart) and the pixels they cover.
- * It arrives by DMA list as a 32-byte descriptor and then `ch` rows of `rw` bytes:
+ * A tile is a block of window positions (tw x th of them, `step` pixels apart, step 1 or 2) and the
+ * pixels they cover. It arrives by DMA list as a 32-byte descriptor and then `ch` rows of `rw` bytes:
  *   int ox, cw, ch, rw, tw, th, step, pad   (ox: first used byte of a row; cw x ch: pixels used)
  *
- *   fn 0 INTEGRAL  src: the tile; dst: the descriptor again, then (ch+1) x (cw+1) uint pixel sums and the
- *                  same of squared pixels (a leading row and column of zeros; tile-local, so the sums of a
- *                  window are exact whatever the tile's place in the image). units: pixels (cw * ch).
+ *   fn 0 INTEGRAL  src: the tile; dst: the descriptor again, then the tile-local integral images of the
+ *                  pixels and of their squares, (ch+1) rows of `stride` uints each plus 8 of padding (a
+ *                  leading row and column of zeros). Columns are stored so that four windows `step`
+ *                  apart read four consecutive uints: column c at c (step 1), or at (c & 1) * h +
+ *                  (c >> 1) (step 2: even and odd columns in two half rows). stride: step 1,
+ *                  ceil4(cw + 4); step 2, 2 * h with h = ceil4((cw + 2) / 2 + 3). units: pixels.
  *   fn 1 CASCADE   src: fn 0's dst; arg: the packed cascade's local-store offset from src (see
  *                  apps/gesture/cascade.py `Cascade.pack`); dst: tw * th bytes, the stages each window
- *                  passes (all of them: detected). Variance normalisation as OpenCV's: the inner rectangle
- *                  (1, 1, W-2, H-2), area * sum(x^2) - sum(x)^2 in 64-bit integers. units: feature
- *                  evaluations (the work is data-dependent: the host counts them from the stages passed).
- * Work-items split rows (fn 0's row pass), columns (its column pass) and windows (fn 1).
+ *                  passes (all of them: detected). Four horizontally adjacent windows run in the lanes of
+ *                  one vector: every corner of a rectangle is two aligned quadword loads and a shuffle
+ *                  (as an SPU reads an unaligned quadword), the stage tests are lane masks, and a group
+ *                  leaves the cascade when no lane is alive. Variance normalisation as OpenCV's: the inner
+ *                  rectangle (1, 1, W-2, H-2), area * sum(x^2) - sum(x)^2 in 64-bit integers. units:
+ *                  feature evaluations of window groups (a group evaluates a stage while any of its
+ *                  lanes is alive; the host counts them from the stages each window passed).
+ * Work-items split rows (fn 0's row pass), columns (its column pass) and window groups (fn 1).
  */
 #include "spe.h"
+
+inline int haar_stride(int cw, int step) {
+    return step == 1 ? ((cw + 4 + 3) & ~3) : 2 * ((((cw + 2) >> 1) + 3 + 3) & ~3);
+}
+
+inline int haar_col(int c, int step, int hrow) {
+    return step == 1 ? c : (c & 1) * hrow + (c >> 1);
+}
+
+/* four consecutive uints from any offset, as an SPU reads an unaligned quadword: two aligned loads and a
+ * shuffle whose mask comes from a table indexed by the misalignment */
+__constant uint4 SHIFT4[4] = {(uint4)(0u, 1u, 2u, 3u), (uint4)(1u, 2u, 3u, 4u), (uint4)(2u, 3u, 4u, 5u),
+                              (uint4)(3u, 4u, 5u, 6u)};
+
+inline uint4 load4(__local const uint *base, int idx) {
+    __local const uint4 *q = (__local const uint4 *)(base + (idx & ~3));
+    return shuffle2(q[0], q[1], SHIFT4[idx & 3]);
+}
 
 void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int arg,
                  __global const uchar *params) {
     const int lid = get_local_id(0), lsz = get_local_size(0);
     __local const int *d = (__local const int *)src;
-    const int ox = d[0], cw = d[1], ch = d[2], rw = d[3];
+    const int ox = d[0], cw = d[1], ch = d[2], rw = d[3], step = d[6];
+    const int stride = haar_stride(cw, step), hrow = stride >> 1;
+    const int plane = (ch + 1) * stride + 8;
     if (fn == 0) {
         __local int *od = (__local int *)dst;
         if (lid < 8) od[lid] = d[lid];
-        const int stride = cw + 1;
         __local uint *I = (__local uint *)(dst + 32);
-        __local uint *Q = I + (ch + 1) * stride;
+        __local uint *Q = I + plane;
         __local const uchar *px = src + 32;
-        for (int c = lid; c < stride; c += lsz) { I[c] = 0u; Q[c] = 0u; }
+        for (int c = lid; c <= cw; c += lsz) { I[haar_col(c, step, hrow)] = 0u; Q[haar_col(c, step, hrow)] = 0u; }
         for (int r = lid; r < ch; r += lsz) {           /* row pass: running sums along each row */
             __local const uchar *row = px + r * rw + ox;
             __local uint *ir = I + (r + 1) * stride;
@@ -38,20 +65,22 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
             for (int c = 0; c < cw; ++c) {
                 const uint v = row[c];
                 s += v; q += v * v;
-                ir[c + 1] = s; qr[c + 1] = q;
+                const int k = haar_col(c + 1, step, hrow);
+                ir[k] = s; qr[k] = q;
             }
         }
         barrier(CLK_LOCAL_MEM_FENCE);
-        for (int c = lid; c < stride; c += lsz)          /* column pass: add the row above */
+        for (int c = lid; c <= cw; c += lsz) {           /* column pass: add the row above */
+            const int k = haar_col(c, step, hrow);
             for (int r = 1; r <= ch; ++r) {
-                I[r * stride + c] += I[(r - 1) * stride + c];
-                Q[r * stride + c] += Q[(r - 1) * stride + c];
+                I[r * stride + k] += I[(r - 1) * stride + k];
+                Q[r * stride + k] += Q[(r - 1) * stride + k];
             }
+        }
     } else if (fn == 1) {
-        const int tw = d[4], th = d[5], step = d[6];
-        const int stride = cw + 1;
+        const int tw = d[4], th = d[5];
         __local const uint *I = (__local const uint *)(src + 32);
-        __local const uint *Q = I + (ch + 1) * stride;
+        __local const uint *Q = I + plane;
         __local const int *C = (__local const int *)(src + arg);
         const int nst = C[1], W = C[2], H = C[3];
         __local const int *feat = C + C[5];
@@ -59,43 +88,58 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
         __local const int *weak = C + C[7];
         __local const float *tab = (__local const float *)(C + C[8]);
         const long area = (long)((W - 2) * (H - 2));
-        int rowoff[33];                                   /* y * stride without multiplies per rectangle */
-        for (int y = 0; y <= H && y < 33; ++y) rowoff[y] = y * stride;
-        for (int w = lid; w < tw * th; w += lsz) {
-            const int wx = (w % tw) * step, wy = (w / tw) * step;
-            __local const uint *Iw = I + wy * stride + wx;
-            __local const uint *Qw = Q + wy * stride + wx;
-            const int n0 = rowoff[1] + 1, n1 = rowoff[1] + W - 1, n2 = rowoff[H - 1] + 1, n3 = rowoff[H - 1] + W - 1;
-            const long s = (long)(Iw[n3] - Iw[n1] - Iw[n2] + Iw[n0]);
-            const long q = (long)(Qw[n3] - Qw[n1] - Qw[n2] + Qw[n0]);
-            const long nf = area * q - s * s;
-            const float inv = nf > 0 ? 1.0f / sqrt((float)nf) : 1.0f;
-            int passed = 0;
+        const int groups = (tw + 3) >> 2;
+        const int4 lane = (int4)(0, 1, 2, 3);
+        int rowoff[33], coloff[33];              /* a rectangle's corners by table, not by multiply */
+        for (int k = 0; k <= H && k < 33; ++k) rowoff[k] = k * stride;
+        for (int k = 0; k <= W && k < 33; ++k) coloff[k] = haar_col(k, step, hrow);
+        for (int gi = lid; gi < groups * th; gi += lsz) {
+            const int gx = (gi % groups) * 4, wy = gi / groups;
+            const int4 live0 = (lane + gx) < tw;               /* lanes past the tile's last column */
+            const int row0 = wy * step * stride;                /* the window row's first integral row */
+            /* corner offsets are rowbase + colbase + lane (the column layout makes lanes consecutive) */
+            const int c1 = haar_col(1, step, hrow) + gx, cW = haar_col(W - 1, step, hrow) + gx;
+            const int r1 = row0 + stride, rH = row0 + (H - 1) * stride;
+            const uint4 s4 = load4(I, rH + cW) - load4(I, r1 + cW) - load4(I, rH + c1) + load4(I, r1 + c1);
+            const uint4 q4 = load4(Q, rH + cW) - load4(Q, r1 + cW) - load4(Q, rH + c1) + load4(Q, r1 + c1);
+            const long4 sl = convert_long4(s4), ql = convert_long4(q4);
+            const long4 nf = area * ql - sl * sl;
+            const float4 inv = select((float4)(1.0f), (float4)(1.0f) / sqrt(convert_float4(nf)), convert_int4(nf > 0));
+            int4 alive = live0;
+            int4 passed = (int4)(0);
             for (int si = 0; si < nst; ++si) {
                 __local const int *sr = stg + 4 * si;
                 __local const int *wp = weak + sr[0];
-                float sum = 0.0f;
+                float4 sum = (float4)(0.0f);
                 for (int k = 0; k < sr[1]; ++k) {
                     const int F = wp[0] & 15, t0 = wp[0] >> 4;
-                    int code = 0;
+                    int4 code = (int4)(0);
                     for (int f = 0; f < F; ++f) {
                         __local const int *fr = feat + 6 * wp[1 + 2 * f];
-                        float v = 0.0f;
+                        float4 v = (float4)(0.0f);
+                        #pragma unroll
                         for (int r = 0; r < 3; ++r) {     /* an unused third rectangle is 0 x 0, weight 0 */
                             const uint g = (uint)fr[2 * r];
-                            const int x = g & 255u, y = (g >> 8) & 255u, rw_ = (g >> 16) & 255u, rh = g >> 24;
-                            const int a = rowoff[y] + x, c = rowoff[y + rh] + x;
-                            v += as_float(fr[2 * r + 1]) * (float)(Iw[c + rw_] - Iw[a + rw_] - Iw[c] + Iw[a]);
+                            const int x = g & 255u, y = (g >> 8) & 255u, w = (g >> 16) & 255u, h = g >> 24;
+                            const int ra = row0 + rowoff[y], rc = row0 + rowoff[y + h];
+                            const int ca = coloff[x] + gx, cb = coloff[x + w] + gx;
+                            const uint4 rs = load4(I, rc + cb) - load4(I, ra + cb) - load4(I, rc + ca) + load4(I, ra + ca);
+                            v += as_float(fr[2 * r + 1]) * convert_float4(rs);
                         }
-                        code |= (v * inv >= as_float(wp[2 + 2 * f])) << f;
+                        code |= (v * inv >= (float4)(as_float(wp[2 + 2 * f]))) & (1 << f);
                     }
-                    sum += tab[t0 + code];
+                    sum += (float4)(tab[t0 + code.x], tab[t0 + code.y], tab[t0 + code.z], tab[t0 + code.w]);
                     wp += 1 + 2 * F;
                 }
-                if (sum < as_float(sr[2])) break;
-                passed = si + 1;
+                alive &= sum >= (float4)(as_float(sr[2]));
+                passed = select(passed, (int4)(si + 1), alive);
+                if (!any(alive)) break;
             }
-            dst[w] = (uchar)passed;
+            const int o = wy * tw + gx;
+            if (live0.x) dst[o] = (uchar)passed.x;
+            if (live0.y) dst[o + 1] = (uchar)passed.y;
+            if (live0.z) dst[o + 2] = (uchar)passed.z;
+            if (live0.w) dst[o + 3] = (uchar)passed.w;
         }
     }
     barrier(CLK_LOCAL_MEM_FENCE);

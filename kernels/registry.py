@@ -133,7 +133,7 @@ def _haar_integral(n):     # a 56-pixel-wide tile of n / 56 rows (descriptor, ro
     return integral_cost_layout(n)
 
 
-def _haar_cascade(n):      # 8 x 8 windows through n / 64 stumps each (integrals, then the packed cascade)
+def _haar_cascade(n):      # 16 groups of 4 windows through n / 16 stumps each (integrals, then the cascade)
     from cellsim.apps.gesture.detect import cascade_cost_layout
     return cascade_cost_layout(n)
 
@@ -141,8 +141,8 @@ def _haar_cascade(n):      # 8 x 8 windows through n / 64 stumps each (integrals
 _add(FnSpec("haar", 0, "integral", "pixel", _haar_integral, sizes=(896, 2688, 1792),
             inputs="cellsim.apps.gesture.detect:integral_cost_input",
             description="tile-local sum and squared-sum integral images (row pass, then column pass)"))
-_add(FnSpec("haar", 1, "cascade", "feature evaluation", _haar_cascade, sizes=(512, 2048, 1024),
+_add(FnSpec("haar", 1, "cascade", "group feature evaluation", _haar_cascade, sizes=(128, 512, 256),
             inputs="cellsim.apps.gesture.detect:cascade_cost_input",
-            description="Joint Haar-like cascade over a tile's windows: variance normalisation, features "
-                        "(2-3 rectangle sums each), joint codes, tables, stage tests; real photograph, "
-                        "OpenCV's frontal-face stumps"))
+            description="Joint Haar-like cascade over a tile's windows, four per vector: variance "
+                        "normalisation, features (2-3 rectangle sums each), joint codes, tables, stage "
+                        "masks; real photograph, OpenCV's frontal-face stumps"))

@@ -52,7 +52,10 @@ def test_the_timed_detection_is_charged_the_measured_work(cell, pc, device, face
     from cellsim.sim import simulate, summarise
     det = detect(cell, [face], astronaut, scale_factor=1.2, device=device)
     steps = [s for t in det.graph.tasks if t.is_spe for s in t.plan.steps if s.op.name == "COMPUTE" and s.fn == 1]
-    assert sum(s.units for s in steps) == det.feature_evaluations
+    charged = sum(s.units for s in steps)
+    assert charged == sum(det.units.values())
+    # a vector of four windows works while any lane is alive: between a quarter of the windows' work and all
+    assert det.feature_evaluations / 4 <= charged <= det.feature_evaluations
     for m in (cell, pc):
         s = summarise(simulate(det.graph, m))
         assert s["ms_total"] > 0 and s["bound_by"]

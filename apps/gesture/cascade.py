@@ -84,6 +84,8 @@ class Cascade:
         tables:     2^F floats per weak classifier
         """
         W, H = self.window
+        if not (3 <= W <= 32 and 3 <= H <= 32):
+            raise CellsimError(f"cascade {self.name!r}: window {W}x{H}: the kernel handles windows up to 32x32")
         feats = np.zeros((len(self.features), 6), np.int32)
         for i, f in enumerate(self.features):
             if not 1 <= len(f) <= 3:

@@ -70,15 +70,22 @@ def tile_side(m: Machine, cascade_bytes: int, win, step: int) -> int:
     budget = m.ls_data_bytes - cascade_bytes - 8 * m.mfc.best_alignment
     for T in TILE_SIDES:
         span = (T - 1) * step + max(win)
-        work = _work_bytes(span, span)
+        work = _work_bytes(span, span, step)
         tile_in = DESC + span * -(-(span + 15) // 16) * 16
         if 2 * (work + tile_in + -(-T * T // 16) * 16) + 2 * 8 * (span + 1) <= budget:
             return T
     return TILE_SIDES[-1]
 
 
-def _work_bytes(cw, ch):
-    return DESC + 2 * 4 * (cw + 1) * (ch + 1)
+def integral_stride(cw: int, step: int) -> int:
+    """uints per integral row in the kernel's layout (kernels/haar.cl: haar_stride)."""
+    if step == 1:
+        return (cw + 4 + 3) & ~3
+    return 2 * ((((cw + 2) >> 1) + 3 + 3) & ~3)
+
+
+def _work_bytes(cw, ch, step=1):
+    return DESC + 2 * 4 * ((ch + 1) * integral_stride(cw, step) + 8)
 
 
 def _tile_in_bytes(rw, ch):
@@ -190,7 +197,8 @@ def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results
     cbuf = p.ls.alloc("cascade", casc.size)
     p.get_span(cbuf, casc, casc.size, 0)
     max_in = max(_tile_in_bytes(t.rw, t.ch) for t in tiles)
-    max_work = max(_work_bytes(t.cw, t.ch) for t in tiles)
+    steps_of = [plan.scales[t.scale].step for t in tiles]
+    max_work = max(_work_bytes(t.cw, t.ch, st) for t, st in zip(tiles, steps_of))
     max_out = max(-(-t.tw * t.th // 16) * 16 for t in tiles)
     max_rows = max(t.ch for t in tiles)
     ins = [p.ls.alloc(f"tile{i}", max_in) for i in range(2)]
@@ -215,14 +223,14 @@ def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results
         p.wait(1 + i % 2)
         k = i % 2
         npx = t.cw * t.ch
-        p.compute(0, ins[k], works[k], _tile_in_bytes(t.rw, t.ch), dst_size=_work_bytes(t.cw, t.ch), units=npx,
-                  name="integral")
+        wb = _work_bytes(t.cw, t.ch, steps_of[i])
+        p.compute(0, ins[k], works[k], _tile_in_bytes(t.rw, t.ch), dst_size=wb, units=npx, name="integral")
         nwin = t.tw * t.th
         u = units.get((d, first + i)) if units else None
         if u is None:
-            u = nwin * sum(len(w.features) for w in plan.cascades[d].stages[0].weak)
+            u = -(-t.tw // 4) * t.th * sum(len(w.features) for w in plan.cascades[d].stages[0].weak)
         osz = -(-nwin // 16) * 16
-        p.compute(1, works[k], outs[k], _work_bytes(t.cw, t.ch), dst_size=osz, units=max(1, u),
+        p.compute(1, works[k], outs[k], wb, dst_size=osz, units=max(1, u),
                   arg=cbuf.offset - works[k].offset, name="cascade")
         plan.steps[(d, first + i)] = (p, len(p.steps) - 1)
         p.put_span(outs[k], results, osz, 3 + k, dst_off=plan.out_off[(d, first + i)])
@@ -276,13 +284,28 @@ def timed_graph(m: Machine, cascades: list[Cascade], wh, units: dict, **scan):
     return g
 
 
-def feature_evals(cascade: Cascade, passed: np.ndarray) -> int:
-    """Feature evaluations the kernel did for windows that passed ``passed`` stages each."""
+def _cum_features(cascade: Cascade) -> np.ndarray:
     per_stage = np.array([sum(len(w.features) for w in s.weak) for s in cascade.stages], np.int64)
-    cum = np.concatenate([[0], np.cumsum(per_stage)])
-    n = len(cascade.stages)
-    evaluated = np.minimum(passed.astype(np.int64) + 1, n)
-    return int(cum[evaluated].sum())
+    return np.concatenate([[0], np.cumsum(per_stage)])
+
+
+def feature_evals(cascade: Cascade, passed: np.ndarray) -> int:
+    """Feature evaluations of windows that passed ``passed`` stages each (a window evaluates the stages it
+    passed and the one that rejected it)."""
+    evaluated = np.minimum(passed.astype(np.int64) + 1, len(cascade.stages))
+    return int(_cum_features(cascade)[evaluated].sum())
+
+
+def group_evals(cascade: Cascade, passed: np.ndarray, tw: int) -> int:
+    """The kernel's work unit: feature evaluations of groups of four horizontally adjacent windows (one
+    vector), a group evaluating each stage while any of its windows is alive."""
+    rows = passed.reshape(-1, tw).astype(np.int64)
+    pad = -tw % 4
+    if pad:
+        rows = np.concatenate([rows, np.full((len(rows), pad), -1, np.int64)], axis=1)
+    best = rows.reshape(len(rows), -1, 4).max(axis=2)
+    evaluated = np.minimum(best + 1, len(cascade.stages))
+    return int(_cum_features(cascade)[evaluated].sum())
 
 
 @dataclass
@@ -294,7 +317,7 @@ class Detections:
     feature_evaluations: int
     graph: object          # the graph, charged with this run's work (shared: valid until the next detect())
     plan: Plan
-    units: dict            # (detector, tile) -> feature evaluations, for timing the same work elsewhere
+    units: dict            # (detector, tile) -> group feature evaluations, to time the same work elsewhere
     scores: dict           # detector name -> windows grouped into each box (OpenCV's neighbours)
 
 
@@ -317,8 +340,8 @@ def detect(m: Machine, cascades: list[Cascade], gray: np.ndarray, *, scale_facto
         for t, tile in enumerate(plan.tiles[d]):
             o = plan.out_off[(d, t)]
             passed = out[o:o + tile.tw * tile.th]
-            units[(d, t)] = u = feature_evals(c, passed)
-            evals += u
+            units[(d, t)] = group_evals(c, passed, tile.tw)
+            evals += feature_evals(c, passed)
             windows += tile.tw * tile.th
             sc = plan.scales[tile.scale]
             for k in np.nonzero(passed == n)[0]:
@@ -414,7 +437,7 @@ def agreement(mine, theirs, thr: float = 0.5) -> float:
 
 # ---------------------------------------------------------------------- cost harness inputs (cellsim calibrate)
 COST_COLS = 56          # integral: a 56-pixel-wide tile, units / 56 rows
-COST_WIN = 8            # cascade: 8 x 8 windows of 24 x 24, step 1, every window through N stumps
+COST_WIN = 8            # cascade: 8 x 8 windows of 24 x 24, step 1 (16 groups of 4), all through N stumps
 
 
 def _cost_tile(rows: int, cols: int) -> np.ndarray:
@@ -427,7 +450,7 @@ def integral_cost_layout(n: int):
     ch = n // COST_COLS
     rw = -(-COST_COLS // 16) * 16
     src = _tile_in_bytes(rw, ch)
-    return src + _work_bytes(COST_COLS, ch), 0, src, src, 0
+    return src + _work_bytes(COST_COLS, ch, 1), 0, src, src, 0
 
 
 def integral_cost_input(n: int):
@@ -437,7 +460,7 @@ def integral_cost_input(n: int):
     px[:, :COST_COLS] = _cost_tile(ch, COST_COLS)
     desc = np.array([0, COST_COLS, ch, rw, 1, 1, 1, 0], np.int32)
     body = np.concatenate([desc.view(np.uint8), px.ravel()])
-    return np.concatenate([body, np.zeros(_work_bytes(COST_COLS, ch), np.uint8)]), bytes(16)
+    return np.concatenate([body, np.zeros(_work_bytes(COST_COLS, ch, 1), np.uint8)]), bytes(16)
 
 
 def _cost_cascade(k: int) -> Cascade:
@@ -453,23 +476,25 @@ def _cost_cascade(k: int) -> Cascade:
 
 
 def cascade_cost_layout(n: int):
-    k = n // (COST_WIN * COST_WIN)
+    k = n // (COST_WIN * COST_WIN // 4)
     cw = COST_WIN - 1 + 24
-    work = _work_bytes(cw, cw)
+    work = _work_bytes(cw, cw, 1)
     cas = _cost_cascade(k).pack().nbytes
     return work + cas + 64, 0, work + cas, work, work
 
 
 def cascade_cost_input(n: int):
-    k = n // (COST_WIN * COST_WIN)
+    k = n // (COST_WIN * COST_WIN // 4)
     cw = COST_WIN - 1 + 24
     img = _cost_tile(cw, cw).astype(np.uint64)
-    I = np.zeros((cw + 1, cw + 1), np.uint32)
-    Q = np.zeros_like(I)
-    I[1:, 1:] = img.cumsum(0).cumsum(1)
-    Q[1:, 1:] = (img * img).cumsum(0).cumsum(1)
+    S = integral_stride(cw, 1)
+    planes = []
+    for v in (img, img * img):
+        P = np.zeros((cw + 1) * S + 8, np.uint32)
+        P[:(cw + 1) * S].reshape(cw + 1, S)[1:, 1:cw + 1] = v.cumsum(0).cumsum(1)
+        planes.append(P)
     desc = np.array([0, cw, cw, 32, COST_WIN, COST_WIN, 1, 0], np.int32)
     cas = _cost_cascade(k).pack()
-    ls = np.concatenate([desc.view(np.uint8), I.view(np.uint8).ravel(), Q.view(np.uint8).ravel(),
+    ls = np.concatenate([desc.view(np.uint8), planes[0].view(np.uint8), planes[1].view(np.uint8),
                          cas.view(np.uint8), np.zeros(64, np.uint8)])
     return ls, bytes(16)

@@ -54,6 +54,8 @@ EXPANSIONS = {
     # insert): instruction counts of the algorithm, not a cited figure
     "exp": [("fp", 8), ("fpconv", 1), ("int", 2)],
     "log": [("fp", 9), ("fpconv", 1), ("int", 2)],
+    "select": [("int", 1)],                                # selb
+    "any": [("shuffle", 1), ("int", 1)],                   # gb (gather the lanes' sign bits), compare
     # sqrt: the SPU's reciprocal-square-root estimate (frsqest, fi), one Newton-Raphson step and x * r:
     # an instruction-count estimate of the sequence, like exp and log
     "sqrt": [("fp", 3), ("fma", 4)],
@@ -217,7 +219,7 @@ class SpuIssue(IssueModel):
                "shuffle": 4, "imul": 18, "idiv": 40, "fdiv": 18, "call:add_sat": 6, "call:sub_sat": 6,
                "call:max": 4, "call:min": 4, "call:fmax": 8, "call:fmin": 8, "call:fabs": 2,
                "call:floor": 21, "call:ceil": 21, "call:clamp": 8, "call:popcount": 4, "call:abs_diff": 2,
-               "call:exp": 60, "call:log": 66, "call:sqrt": 36, "gep": 2}
+               "call:exp": 60, "call:log": 66, "call:sqrt": 36, "call:select": 2, "call:any": 6, "gep": 2}
     JUMP_PENALTY = 18  # R: mispredicted/unhinted taken branch: 18-19 cycles
 
     def cycles(self, hist) -> IssueResult:

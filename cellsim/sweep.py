@@ -432,8 +432,17 @@ def run_sweep(sw: Sweep, *, workers: int | None = None, scheduler: str | None = 
               pocl_threads: int = 1) -> dict:
     """Run every point of ``sw`` not already in ``DIR/results.csv``: serially when ``workers == 0``, else on
     a Dask cluster (``scheduler`` address, or a LocalCluster of ``workers`` processes). Returns counts."""
-    from tqdm import tqdm
     t0 = time.perf_counter()
+    remote = connect(scheduler) if scheduler else None    # a bad address fails before any recording
+    try:
+        return _sweep(sw, t0, remote, workers, progress, pocl_threads)
+    finally:
+        if remote is not None:
+            remote.close()
+
+
+def _sweep(sw: Sweep, t0: float, remote, workers, progress: bool, pocl_threads: int) -> dict:
+    from tqdm import tqdm
     app, machines, workload, results = prepare(sw, progress)
     done = results.done()
     index = {point_id(p): i for i, p in enumerate(sw.points)}
@@ -451,11 +460,11 @@ def run_sweep(sw: Sweep, *, workers: int | None = None, scheduler: str | None = 
         if row["status"] != "ok":
             bar.write(f"  point {row['point']} {params}: {row['status']}: {row['error']}")
     try:
-        if workers == 0 and not scheduler:
+        if workers == 0 and remote is None:
             for p in todo:
                 finish(evaluate_point(sw.app, workload, machines, sw.machine, p), p)
         elif todo:
-            _run_dask(sw, todo, workload, machines, finish, workers, scheduler, pocl_threads)
+            _run_dask(sw, todo, workload, machines, finish, workers, remote, pocl_threads)
     finally:
         bar.close()
     counts["seconds"] = time.perf_counter() - t0
@@ -471,11 +480,11 @@ def connect(scheduler: str):
         raise CellsimError(f"--scheduler {scheduler!r}: cannot connect: {e}") from None
 
 
-def _run_dask(sw, todo, workload, machines, finish, workers, scheduler, pocl_threads) -> None:
+def _run_dask(sw, todo, workload, machines, finish, workers, remote, pocl_threads) -> None:
     from dask.distributed import Client, LocalCluster, as_completed
     cluster = None
-    if scheduler:
-        client = connect(scheduler)
+    if remote is not None:
+        client = remote
     else:
         n = workers or min(len(todo), os.cpu_count() or 1)
         # one thread per worker process, and PoCL capped to match, so workers do not oversubscribe the cores
@@ -491,6 +500,6 @@ def _run_dask(sw, todo, workload, machines, finish, workers, scheduler, pocl_thr
         for fut in as_completed(futs):
             finish(fut.result(), futs[fut])
     finally:
-        client.close()
         if cluster is not None:
+            client.close()
             cluster.close()

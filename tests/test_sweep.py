@@ -152,3 +152,17 @@ def test_a_gesture_sweep_measures_and_times_each_point(tmp_path):
     assert rows[(2, "", "")]["ms_per_frame"] > rows[(8, "", "")]["ms_per_frame"]
     assert rows[(8, "", 6)]["ms_per_frame"] < rows[(8, "", "")]["ms_per_frame"]
     assert rows[(8, "", "")]["bound_by"] in ("compute", "parallelism", "ppe")
+
+
+def test_an_existing_scheduler_runs_the_points_and_a_bad_one_fails_first(tmp_path):
+    from dask.distributed import LocalCluster
+    pts = cross_product([parse_set("spe.count=2,4"), parse_set("nbytes=1MB")])
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
+        c = run_sweep(Sweep("stream", tmp_path / "remote", list(pts)), scheduler=cluster.scheduler_address,
+                      progress=False)
+    assert c["ok"] == 2
+    local = run_sweep(Sweep("stream", tmp_path / "local", list(pts)), workers=0, progress=False)
+    assert local["ok"] == 2 and _rows(tmp_path / "remote") == _rows(tmp_path / "local")
+    with pytest.raises(CellsimError, match="cannot connect"):
+        run_sweep(Sweep("stream", tmp_path / "never", list(pts)), scheduler="tcp://127.0.0.1:9", progress=False)
+    assert not (tmp_path / "never").exists()      # refused before anything was recorded

@@ -146,3 +146,14 @@ _add(FnSpec("haar", 1, "cascade", "group feature evaluation", _haar_cascade, siz
             description="Joint Haar-like cascade over a tile's windows, four per vector: variance "
                         "normalisation, features (2-3 rectangle sums each), joint codes, tables, stage "
                         "masks; real photograph, OpenCV's frontal-face stumps"))
+
+
+def _match(k):             # k points: template + 20 rows of 32 bytes each, then their scores
+    from cellsim.apps.face.match import cost_layout
+    return cost_layout(k)
+
+
+_add(FnSpec("match", 0, "sqdiff", "point", _match, sizes=(4, 16, 8),
+            inputs="cellsim.apps.face.match:cost_input",
+            description="8 x 8 template against 169 positions of its 20 x 20 window, sum of squared "
+                        "differences (TM_SQDIFF), uchar16 rows shuffled from aligned quadwords"))

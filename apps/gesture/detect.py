@@ -465,12 +465,11 @@ def integral_cost_input(n: int):
 
 def _cost_cascade(k: int) -> Cascade:
     """The first ``k`` stumps of OpenCV's frontal-face cascade as one stage that never rejects."""
-    from .cascade import Stage, load_cascade
+    from .cascade import Stage, Weak, load_cascade
     c = load_cascade("haarcascade_frontalface_default")
     weak = [w for s in c.stages for w in s.weak][:k]
     used = sorted({f for w in weak for f in w.features})
     remap = {f: i for i, f in enumerate(used)}
-    from .cascade import Weak
     return Cascade("cost", c.window, [c.features[f] for f in used],
                    [Stage(-1e30, [Weak([remap[f] for f in w.features], w.thresholds, w.table) for w in weak])])
 

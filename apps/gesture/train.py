@@ -233,19 +233,19 @@ def mine_negatives(machine, casc: Cascade, n: int, rng: np.random.Generator, dev
         small = cv2.resize(img, (img.shape[1] * 3 // 4, img.shape[0] * 3 // 4), interpolation=cv2.INTER_AREA)
         variants += [img, img[:, ::-1].copy(), np.ascontiguousarray(np.rot90(img)), small]
     for k in rng.permutation(len(variants)):
-        for variant in (variants[k],):
-            det = detect(machine, [casc], variant, scale_factor=1.25, min_neighbors=0, device=device)
-            hits = det.hits[casc.name]
-            if not hits:
-                continue
-            pick = rng.permutation(len(hits))[: max(1, n // len(variants) + 1)]
-            cache = {}
-            for i in pick:
-                si, x, y = hits[i]
-                if si not in cache:
-                    sc = det.plan.scales[si]
-                    cache[si] = variant if si == 0 else cv2.resize(variant, sc.size, interpolation=cv2.INTER_LINEAR_EXACT)
-                out.append(cache[si][y:y + WIN, x:x + WIN])
+        variant = variants[k]
+        det = detect(machine, [casc], variant, scale_factor=1.25, min_neighbors=0, device=device)
+        hits = det.hits[casc.name]
+        if not hits:
+            continue
+        pick = rng.permutation(len(hits))[: max(1, n // len(variants) + 1)]
+        cache = {}
+        for i in pick:
+            si, x, y = hits[i]
+            if si not in cache:
+                sc = det.plan.scales[si]
+                cache[si] = variant if si == 0 else cv2.resize(variant, sc.size, interpolation=cv2.INTER_LINEAR_EXACT)
+            out.append(cache[si][y:y + WIN, x:x + WIN])
     if not out:
         return np.zeros((0, WIN, WIN), np.uint8)
     out = np.stack(out)

@@ -60,7 +60,7 @@ def scaling(group: list[dict], key: str) -> dict:
         if all(abs(s["elasticity"]) < FLAT for s in steps[i:]):
             knee = i
             break
-    return {"steps": steps, "knee": None if knee is None else group[knee], "knee_index": knee}
+    return {"steps": steps, "knee": None if knee is None else group[knee]}
 
 
 def _shares(row: dict, phases: list[str]) -> str:
@@ -162,10 +162,10 @@ def report(out: str | Path, progress: bool = True) -> dict:
         files += _stacked(plt, ok, keys, [(f"ms:{p}", p) for p in phases], "by phase", rep / "breakdown.png", paper)
         files += _stacked(plt, ok, keys, [(f"share:{b}", BOUND_WORDS[b]) for b in BOUNDS], "by bound",
                           rep / "bounds.png", paper, scale_by_total=True)
-    roof = _roofline(out, meta, rep)
+    roof, roof_points = _roofline(out, meta, rep)
     if roof:
         files.append(roof)
-    md = _summary(meta, rows, ok, bad, keys, phases, findings, files, rep)
+    md = _summary(meta, rows, ok, bad, keys, phases, findings, files, rep, roof_points)
     (rep / "summary.md").write_text(md)
     files.append(rep / "summary.md")
     return {"files": [str(f) for f in files], "points": len(rows), "ok": len(ok), "invalid": len(bad),
@@ -218,18 +218,17 @@ def _roofline(out: Path, meta: dict, rep: Path):
     app = load_app(meta["app"])
     wl_path = out / "workload.pkl"
     if not hasattr(app, "roofline_graphs") or not wl_path.exists():
-        return None
+        return None, []
     with open(wl_path, "rb") as f:
         wl = pickle.load(f)
-    m = load_machine(meta.get("machine_file") or meta["machine"]) if Path(str(meta.get("machine_file"))).exists() \
-        else load_machine(meta["machine"])
+    mf = meta.get("machine_file") or ""
+    m = load_machine(mf if Path(mf).exists() else meta["machine"])
     roofs = machine_roofs(m)
     points = [graph_point(name, g, simulate(g, m).makespan_ns / 1e9, roofs) for name, g in app.roofline_graphs(wl, m)]
     data = {"machine": m.name, "roofs": roofs, "kernels": points}
     path = rep / "roofline.png"
     plot_roofline(data, str(path))
-    meta["_roofline"] = points
-    return path
+    return path, points
 
 
 def _finding_text(key, gkey, g, sc, phases) -> str:
@@ -242,15 +241,15 @@ def _finding_text(key, gkey, g, sc, phases) -> str:
          f"{ratio:.3g}x change. ")
     es = ", ".join(f"{st['from']}->{st['to']}: {st['elasticity']:+.2f}" for st in sc["steps"])
     s += f"Elasticity per step: {es}. "
-    if sc["knee"] is not None and sc["knee_index"] < len(g) - 1:
-        k = sc["knee"]
+    k = sc["knee"]
+    if k is not None:
         s += (f"It flattens from {key}={k[key]} on (every further step gains less than half of proportional): "
               f"there the frame is {explain(k, phases)}. ")
     else:
         s += (f"It does not flatten within the sweep (last step {sc['steps'][-1]['elasticity']:+.2f}). ")
     if last["ms_per_frame"] < first["ms_per_frame"]:
-        fl = floors(sc["knee"] if sc["knee"] is not None and sc["knee_index"] < len(g) - 1 else first, last)
-        frm = sc["knee"] if sc["knee"] is not None and sc["knee_index"] < len(g) - 1 else first
+        frm = k if k is not None else first
+        fl = floors(frm, last)
         if fl:
             s += (f"What did not shrink (or grew) from {key}={frm[key]} to {last[key]}: "
                   + "; ".join(f"{BOUND_WORDS[b]}, {t:.3g} ms at {key}={last[key]} "
@@ -262,7 +261,7 @@ def _finding_text(key, gkey, g, sc, phases) -> str:
     return s
 
 
-def _summary(meta, rows, ok, bad, keys, phases, findings, files, rep) -> str:
+def _summary(meta, rows, ok, bad, keys, phases, findings, files, rep, roof_points) -> str:
     w = meta.get("workload", {})
     paper = meta.get("paper_ms", {})
     L = [f"# Study: {meta['app']} on {meta['machine']}", ""]
@@ -302,9 +301,9 @@ def _summary(meta, rows, ok, bad, keys, phases, findings, files, rep) -> str:
         for r in sorted(bad, key=lambda r: r["index"]):
             L.append(f"- {_label(r, keys)}: {r['status']}: {r['error']}")
         L.append("")
-    if meta.get("_roofline"):
+    if roof_points:
         L += ["## Kernels on the roofline (base machine)", ""]
-        for p in meta["_roofline"]:
+        for p in roof_points:
             L.append(f"- {p['workload']} ({', '.join(p['kernels'])}): intensity {p['intensity']:.3g} {p['op']}/B, "
                      f"{p['gops']:.3g} G{p['op']}/s, {p['fraction_of_roof']:.0%} of its {p['bound']} roof")
         L.append("")

@@ -32,6 +32,7 @@ import pickle
 import re
 import time
 import traceback
+from collections import Counter
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -215,7 +216,7 @@ def evaluate_point(app_name: str, workload, machines: dict, base: str, params: d
 
 
 def aggregate(frames: list[dict], phases: Iterable[str]) -> dict:
-    """Mean per-frame figures of a point from its frames' phase timings (``timing.time_frame`` shape:
+    """Mean per-frame figures of a point from its frames' phase timings (``analysis.time_phases`` shape:
     ``{"ms", "phases": {name: {"ms", "bound_by", "compute", "ppe", "links", "bytes_moved"}}}``).
 
     The point's ``bound_by`` is the bound that holds the most of the frame's time (each phase's time
@@ -232,7 +233,6 @@ def aggregate(frames: list[dict], phases: Iterable[str]) -> dict:
         phase_ms[name] = ms
         out[f"ms:{name}"] = ms
         if vals:
-            from collections import Counter
             bound = Counter(v["bound_by"] for v in vals).most_common(1)[0][0]
             out[f"bound:{name}"] = bound
             for v in vals:
@@ -387,8 +387,7 @@ def prepare(sw: Sweep, progress: bool = True):
     base = machines[sw.machine]
     for k in sw.keys():   # a key no machine of the design has is a typo: refuse it before any work
         if k != "machine" and k not in app.workload_keys and not any(_has_key(m, k) for m in machines.values()):
-            if not _has_key(base, k):
-                raise CellsimError(f"sweep {sw.app}: unknown key {k!r}: not a workload key of {sw.app} "
+            raise CellsimError(f"sweep {sw.app}: unknown key {k!r}: not a workload key of {sw.app} "
                                    f"({', '.join(app.workload_keys) or 'none'}) and not a machine key of "
                                    f"{base.name!r} (`cellsim info --machine {base.name}` lists them; aliases: "
                                    f"{', '.join(sorted(ALIASES.get(base.kind, {})))})")

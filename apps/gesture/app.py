@@ -37,11 +37,8 @@ def detectors() -> list:
 
 def scene(w: int, h: int, name: str = "stereo_motorcycle") -> np.ndarray:
     """A held-out photograph (never a training negative) as an RGB frame."""
-    from skimage import data
-    img = getattr(data, name)()
-    img = img[0] if isinstance(img, tuple) else img
-    img = cv2.resize(np.asarray(img)[..., :3].astype(np.uint8), (w, h), interpolation=cv2.INTER_AREA)
-    return img if img.ndim == 3 else np.repeat(img[..., None], 3, 2)
+    from .data import photo_rgb
+    return cv2.resize(photo_rgb(name), (w, h), interpolation=cv2.INTER_AREA)
 
 
 def demo_clip(w: int = 320, h: int = 240, seed: int = 5, noise: float = 0.0):

@@ -37,6 +37,15 @@ def photo(name: str) -> np.ndarray:
     return img
 
 
+@lru_cache(maxsize=None)
+def photo_rgb(name: str) -> np.ndarray:
+    """A scikit-image photograph as an RGB uint8 image (grey ones repeated in three channels)."""
+    from skimage import data
+    img = getattr(data, name)()
+    img = np.asarray(img[0] if isinstance(img, tuple) else img)[..., :3].astype(np.uint8)
+    return img if img.ndim == 3 else np.repeat(img[..., None], 3, 2)
+
+
 def photos(split: str) -> list[np.ndarray]:
     return [photo(n) for n in (TRAIN_PHOTOS if split == "train" else TEST_PHOTOS)]
 

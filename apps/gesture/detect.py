@@ -132,9 +132,9 @@ def _tiles(sc: Scale, si: int, win, T: int) -> list[Tile]:
 
 
 def build_graph(m: Machine, cascades: list[Cascade], gray: np.ndarray | None, img_wh, *, scale_factor=1.1,
-                min_size=None, max_size=None, max_scales=None, units=None, name="detect"):
-    """The detection graph of ``cascades`` over one frame. ``units[(d, t)]``: feature evaluations of
-    detector d's tile t (from a functional run); without them each window is charged its first stage."""
+                min_size=None, max_size=None, max_scales=None, name="detect"):
+    """The detection graph of ``cascades`` over one frame (``gray``: its pixels, or None to fill later).
+    Each tile is charged its first stage until a run measures its work (``charge``)."""
     g = TaskGraph(m, name)
     packed = [c.pack() for c in cascades]
     win = cascades[0].window
@@ -186,11 +186,11 @@ def build_graph(m: Machine, cascades: list[Cascade], gray: np.ndarray | None, im
             if hi <= lo:
                 continue
             _detect_task(g, f"{c.name}#{d}.band{b}", d, tl[lo:hi], lo, regions, levels, casc_regions[d], descs[d],
-                         results, plan, units)
+                         results, plan)
     return g, plan, results
 
 
-def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results, plan, units) -> None:
+def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results, plan) -> None:
     p = g.plan(name)
     m = g.machine
     esz = m.mfc.list_element_bytes
@@ -226,9 +226,7 @@ def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results
         wb = _work_bytes(t.cw, t.ch, steps_of[i])
         p.compute(0, ins[k], works[k], _tile_in_bytes(t.rw, t.ch), dst_size=wb, units=npx, name="integral")
         nwin = t.tw * t.th
-        u = units.get((d, first + i)) if units else None
-        if u is None:
-            u = -(-t.tw // 4) * t.th * sum(len(w.features) for w in plan.cascades[d].stages[0].weak)
+        u = -(-t.tw // 4) * t.th * sum(len(w.features) for w in plan.cascades[d].stages[0].weak)
         osz = -(-nwin // 16) * 16
         p.compute(1, works[k], outs[k], wb, dst_size=osz, units=max(1, u),
                   arg=cbuf.offset - works[k].offset, name="cascade")

@@ -41,7 +41,7 @@ class GestureStudy:
     def evaluate(self, w, m: Machine, params: dict) -> list[dict]:
         from cellsim.sim.analysis import time_phases
         from .app import MIN_NEIGHBORS, detectors
-        from .detect import detect, timed_graph
+        from .detect import detect
         scales, sf = int(params["scales"]), float(params["scale_factor"])
         if scales < 1 or sf <= 1.0:
             raise CellsimError(f"scales = {scales}, scale_factor = {sf}: need at least 1 scale and a factor above 1")
@@ -50,9 +50,7 @@ class GestureStudy:
         out = []
         for gray in w:
             det = detect(gm, cascs, gray, scale_factor=sf, min_neighbors=MIN_NEIGHBORS, max_scales=scales)
-            g = timed_graph(gm, cascs, (gray.shape[1], gray.shape[0]), det.units, scale_factor=sf, min_size=None,
-                            max_size=None, max_scales=scales)
-            out.append(time_phases([("detect", g)], m))
+            out.append(time_phases([("detect", det.graph)], m))     # charged with this frame's work
         return out
 
     def roofline_graphs(self, w, m: Machine) -> list:

@@ -210,11 +210,9 @@ def stage_accept(casc: Cascade, windows: np.ndarray) -> np.ndarray:
     """Which 24 x 24 windows every stage of ``casc`` accepts (the reference evaluator)."""
     if not casc.stages:
         return np.ones(len(windows), bool)
-    ok = np.zeros(len(windows), bool)
-    for i, wdw in enumerate(windows):
-        ii, sq = integrals(wdw)
-        ok[i] = casc.stages_passed(ii, sq, np.array([0]), np.array([0]))[0] == len(casc.stages)
-    return ok
+    ii, sq = integrals(np.hstack(list(windows)))     # side by side: one integral, every window's sums exact
+    xs = np.arange(len(windows)) * windows.shape[2]
+    return casc.stages_passed(ii, sq, xs, np.zeros_like(xs)) == len(casc.stages)
 
 
 def mine_negatives(machine, casc: Cascade, n: int, rng: np.random.Generator, device=None) -> np.ndarray:

@@ -196,14 +196,9 @@ def frame_phases(m: Machine, result, candidates_per_level: list, S: int, n_sampl
 
 
 def time_frames(machine: Machine, frames, S: int, n_samples: int, width: int = 320, height: int = 240) -> list:
-    """``time_frame`` of each recorded frame (objects with ``candidates`` and ``prior_pairs``) on ``machine``,
-    its graphs built for it (``graph_machine``)."""
-    gm = graph_machine(machine)
-    return [time_frame(frame_phases(gm, fr, fr.candidates, S, n_samples, width, height), [machine])[machine.name]
-            for fr in frames]
-
-
-def time_frame(phases, machines) -> dict:
-    """Simulated milliseconds per phase and in all, and each phase's bound, per machine."""
+    """Each recorded frame's phases (objects with ``candidates`` and ``prior_pairs``) simulated on
+    ``machine``, its graphs built for it (``graph_machine``): ``analysis.time_phases`` per frame."""
     from cellsim.sim.analysis import time_phases
-    return {m.name: time_phases(phases, m) for m in machines}
+    gm = graph_machine(machine)
+    return [time_phases(frame_phases(gm, fr, fr.candidates, S, n_samples, width, height), machine)
+            for fr in frames]

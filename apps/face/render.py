@@ -1,0 +1,135 @@
+"""Cameras, head poses and the reference rasteriser (numpy) of textured face meshes.
+
+Camera space is OpenCV's (x right, y down, z forward); a face model (x to its left, y up, z toward the
+camera) is posed by ``R = C @ Rz(roll) @ Rx(pitch) @ Ry(yaw)`` with ``C = diag(1, -1, -1)`` (facing the
+camera at zero angles), then translated. So ``cv2.solvePnP`` on model points recovers ``R`` and ``t``
+directly.
+
+The rasteriser is vectorised over (triangle, pixel) pairs: every pixel centre (x + 0.5, y + 0.5) inside a
+triangle's clipped bounding box is tested with the edge functions the SPE kernel (``kernels/raster.cl``)
+uses, in float32 in the same order, and the nearest covering triangle wins (ties to the lower triangle
+index, as a sequential z-buffer with ``z < zbuf`` does). Attributes are interpolated perspective-correctly:
+screen barycentrics weighted by 1/z and renormalised.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+C_FLIP = np.diag([1.0, -1.0, -1.0])
+
+
+@dataclass(frozen=True)
+class Camera:
+    width: int = 640
+    height: int = 480
+    focal: float = 800.0       # pixels
+    def K(self) -> np.ndarray:
+        return np.array([[self.focal, 0, self.width / 2], [0, self.focal, self.height / 2], [0, 0, 1.0]])
+
+
+def rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """Model-to-camera rotation for head angles in degrees (yaw about the head's vertical axis, positive
+    turning the face toward image right; pitch nodding, positive up; roll in the image plane)."""
+    y, p, r = np.radians([yaw, pitch, roll])
+    Ry = np.array([[np.cos(y), 0, np.sin(y)], [0, 1, 0], [-np.sin(y), 0, np.cos(y)]])
+    Rx = np.array([[1, 0, 0], [0, np.cos(p), -np.sin(p)], [0, np.sin(p), np.cos(p)]])
+    Rz = np.array([[np.cos(r), -np.sin(r), 0], [np.sin(r), np.cos(r), 0], [0, 0, 1]])
+    return C_FLIP @ Rz @ Rx @ Ry
+
+
+def angles(R: np.ndarray) -> tuple[float, float, float]:
+    """Inverse of ``rotation``: (yaw, pitch, roll) in degrees."""
+    M = C_FLIP @ R                       # Rz Rx Ry
+    pitch = np.degrees(np.arcsin(np.clip(M[2, 1], -1, 1)))
+    yaw = np.degrees(np.arctan2(-M[2, 0], M[2, 2]))
+    roll = np.degrees(np.arctan2(-M[0, 1], M[1, 1]))
+    return float(yaw), float(pitch), float(roll)
+
+
+def rotation_error_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    c = (np.trace(Ra.T @ Rb) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
+
+
+def to_camera(V: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    return V @ R.T + t
+
+
+def project(P: np.ndarray, cam: Camera) -> np.ndarray:
+    """Camera-space points -> pixel coordinates (pixel centres at integer + 0.5)."""
+    return np.stack([cam.focal * P[:, 0] / P[:, 2] + cam.width / 2,
+                     cam.focal * P[:, 1] / P[:, 2] + cam.height / 2], axis=1)
+
+
+def rasterise(P: np.ndarray, F: np.ndarray, cam: Camera, x0: int = 0, y0: int = 0,
+              w: int | None = None, h: int | None = None):
+    """Nearest covering triangle per pixel of the window (x0, y0, w, h) and its perspective-correct
+    barycentrics: (tri [h, w] int32, -1 where none; bary [h, w, 3] float32)."""
+    f32 = np.float32
+    w = cam.width if w is None else w
+    h = cam.height if h is None else h
+    S = project(P, cam).astype(f32)
+    iz = (f32(1) / P[:, 2].astype(f32))
+    a, b, c = S[F[:, 0]], S[F[:, 1]], S[F[:, 2]]
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    front = (P[F, 2] > 0).all(axis=1) & (np.abs(area) > f32(1e-6))
+    xs = np.stack([a[:, 0], b[:, 0], c[:, 0]], 1)
+    ys = np.stack([a[:, 1], b[:, 1], c[:, 1]], 1)
+    bx0 = np.maximum(x0, np.floor(xs.min(1) - f32(0.5)).astype(np.int64))
+    bx1 = np.minimum(x0 + w - 1, np.ceil(xs.max(1) - f32(0.5)).astype(np.int64))
+    by0 = np.maximum(y0, np.floor(ys.min(1) - f32(0.5)).astype(np.int64))
+    by1 = np.minimum(y0 + h - 1, np.ceil(ys.max(1) - f32(0.5)).astype(np.int64))
+    bw, bh = bx1 - bx0 + 1, by1 - by0 + 1
+    ok = front & (bw > 0) & (bh > 0)
+    tri_ids = np.nonzero(ok)[0]
+    n = (bw * bh)[tri_ids]
+    tri = np.repeat(tri_ids, n)
+    start = np.repeat(np.cumsum(n) - n, n)
+    k = np.arange(len(tri)) - start
+    px = bx0[tri] + k % bw[tri]
+    py = by0[tri] + k // bw[tri]
+    fx, fy = px.astype(f32) + f32(0.5), py.astype(f32) + f32(0.5)
+    inv = f32(1) / area[tri]
+    A, B, Cc = a[tri], b[tri], c[tri]
+    w0 = ((B[:, 0] - fx) * (Cc[:, 1] - fy) - (B[:, 1] - fy) * (Cc[:, 0] - fx)) * inv
+    w1 = ((Cc[:, 0] - fx) * (A[:, 1] - fy) - (Cc[:, 1] - fy) * (A[:, 0] - fx)) * inv
+    w2 = f32(1) - w0 - w1
+    inside = (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
+    tri, px, py, w0, w1, w2 = tri[inside], px[inside], py[inside], w0[inside], w1[inside], w2[inside]
+    I = iz[F[tri]]
+    q0, q1, q2 = w0 * I[:, 0], w1 * I[:, 1], w2 * I[:, 2]
+    izp = q0 + q1 + q2                        # 1/z at the pixel; nearest = largest
+    pix = (py - y0) * w + (px - x0)
+    order = np.lexsort((tri, -izp, pix))
+    first = np.ones(len(order), bool)
+    first[1:] = pix[order][1:] != pix[order][:-1]
+    win = order[first]
+    out_t = np.full(h * w, -1, np.int32)
+    out_b = np.zeros((h * w, 3), np.float32)
+    out_t[pix[win]] = tri[win]
+    rz = f32(1) / izp[win]
+    out_b[pix[win]] = np.stack([q0[win] * rz, q1[win] * rz, q2[win] * rz], 1)
+    return out_t.reshape(h, w), out_b.reshape(h, w, 3)
+
+
+def sample_bilinear(tex: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Texture (H x W x C, float or uint8) at normalised (u, v), texel centres at (i + 0.5) / size,
+    clamped at the edges."""
+    H, W = tex.shape[:2]
+    x = np.clip(u * W - 0.5, 0, W - 1)
+    y = np.clip(v * H - 0.5, 0, H - 1)
+    xi, yi = np.minimum(x.astype(np.int64), W - 2), np.minimum(y.astype(np.int64), H - 2)
+    fx, fy = (x - xi)[..., None], (y - yi)[..., None]
+    t = tex.astype(np.float32)
+    return ((t[yi, xi] * (1 - fx) + t[yi, xi + 1] * fx) * (1 - fy)
+            + (t[yi + 1, xi] * (1 - fx) + t[yi + 1, xi + 1] * fx) * fy)
+
+
+def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    n = np.zeros_like(V)
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    for k in range(3):
+        np.add.at(n, F[:, k], fn)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)

@@ -1,0 +1,330 @@
+"""Face tracking: locate, select a model, then track about 500 points and recover pose and expression.
+
+* **Locate** (first frame): the face with OpenCV's frontal-face cascade on the runtime's SPE detector
+  (``apps/gesture/detect.py``), the eyes with OpenCV's eye cascade on the same detector inside the face's
+  upper half, the mouth as the darkest row (the lip line) of the face's lower third between the eyes'
+  columns (OpenCV's smile cascade uses tilted features, which the evaluator does not support). The nose
+  is not detected: it comes from the fitted model.
+* **Select** the model (``model.select_model``) from the eyes, the mouth and chin-contour points given as
+  input, as in the paper; the initial pose from the eyes' similarity (frontal), refined by
+  ``cv2.solvePnP`` on the eyes, mouth and chin contour.
+* **Track**: every point is a model vertex. Each frame its 8 x 8 template (cut from the previous frame at
+  the point) is matched over the 20 x 20 window around its previous position on the SPEs (``match.py``);
+  the best of the 169 positions, refined to sub-pixel by a parabola through its neighbours, is the
+  point's new position.
+* **Pose and expression**: ``cv2.solvePnP`` (iterative, from the previous pose) on the matched points
+  against the model shaped by the previous expression; points more than ``OUTLIER_PX`` from their
+  reprojection are dropped and the pose refitted. Then the expression (jaw, blink, smile) from the
+  residual motion: a linear least-squares step on the blend shapes' image Jacobian, clipped to 0..1;
+  pose and expression alternate twice.
+* **Re-seeding**: a point is lost when its best score is poor (mean squared difference over
+  ``LOST_MSD``), its match lands on the window's edge, it is an outlier, or its vertex turns away or is
+  hidden. Each frame the lost points are replaced by the best-textured visible vertices (Shi-Tomasi
+  score of their 8 x 8 patch) at their projection, at least ``MIN_GAP`` pixels from every kept point.
+  Kept points stay near where they matched (the next template is cut there), moved ``PULL`` (10%) of
+  the way to their reprojection under the fitted pose and expression: templates cut from the previous
+  frame drift by a random walk (about 2 px median over the 90-frame clip with no pull), and a full pull
+  feeds the model's own error back (pose errors up to 4 degrees); on the built-in clip 10% gave 1.2 px
+  and 0.45 degrees median (0.3: 0.9 px but 1.1 degrees).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from cellsim.errors import CellsimError
+from cellsim.machine import Machine
+
+from .match import POS, TPL, WIN, match
+from .model import FaceModel, select_model
+from .render import Camera, project, rasterise, to_camera, vertex_normals
+
+N_POINTS = 500
+LOST_MSD = 600.0            # mean squared grey difference per template pixel
+OUTLIER_PX = 3.0
+MIN_GAP = 5.0
+EXPR = ("jaw", "blink", "smile")
+HALF = (WIN - TPL) // 2     # 6: the window reaches this far either side of the template
+PULL = 0.1                  # kept points move this share of the way to their reprojection
+
+
+@dataclass
+class Located:
+    face: tuple
+    eyes: np.ndarray        # [2, 2]: image-left eye first
+    mouth: np.ndarray       # [2]
+
+
+def locate(m: Machine, gray: np.ndarray, device=None) -> Located:
+    """Eyes and mouth in the first frame, on the runtime's detector."""
+    from cellsim.apps.gesture.cascade import load_opencv_xml
+    from cellsim.apps.gesture.detect import detect
+    face_c = load_opencv_xml(cv2.data.haarcascades + "haarcascade_frontalface_default.xml")
+    eye_c = load_opencv_xml(cv2.data.haarcascades + "haarcascade_eye.xml")
+    faces = detect(m, [face_c], gray, min_size=(60, 60), device=device).boxes[face_c.name]
+    if not faces:
+        raise CellsimError("face: no face found in the first frame")
+    x, y, w, h = max(faces, key=lambda r: r[2] * r[3])
+    y1 = y + int(h * 0.6)
+    roi = np.ascontiguousarray(gray[y:y1, x:x + w])
+    eyes = detect(m, [eye_c], roi, min_size=(w // 8, w // 8), max_size=(w // 3, w // 3),
+                  device=device).boxes[eye_c.name]
+    eyes = sorted(eyes, key=lambda r: -r[2] * r[3])[:2]
+    if len(eyes) < 2:
+        raise CellsimError(f"face: found {len(eyes)} eye(s) in the face at {(x, y, w, h)}; need two")
+    E = np.array(sorted([(x + ex + ew / 2, y + ey + eh / 2) for ex, ey, ew, eh in eyes]))
+    # the lip line: darkest smoothed row of the lower face between the eye columns
+    xa, xb = int(E[0, 0]), int(E[1, 0])
+    ya, yb = int(E[:, 1].mean() + 0.35 * w), min(gray.shape[0], y + h)
+    prof = cv2.GaussianBlur(gray[ya:yb, xa:xb].astype(np.float32), (0, 0), 2).mean(axis=1)
+    mouth = np.array([(E[0, 0] + E[1, 0]) / 2, ya + int(np.argmin(prof)) + 0.5])
+    return Located((x, y, w, h), E, mouth)
+
+
+@dataclass
+class State:
+    model: FaceModel
+    R: np.ndarray
+    t: np.ndarray
+    expr: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    idx: np.ndarray = None          # [N] vertex of each point
+    pos: np.ndarray = None          # [N, 2] image positions
+    ids: np.ndarray = None          # [N] a unique id per point (seeding order)
+    next_id: int = 0
+
+
+def _expr(e) -> dict:
+    return dict(zip(EXPR, e))
+
+
+def _pnp(X, x, cam: Camera, R=None, t=None):
+    K = cam.K()
+    if R is None:
+        ok, rv, tv = cv2.solvePnP(X, x, K, None, flags=cv2.SOLVEPNP_ITERATIVE)
+    else:
+        rv0, _ = cv2.Rodrigues(R)
+        ok, rv, tv = cv2.solvePnP(X, x, K, None, rv0.copy(), t.reshape(3, 1).copy(), useExtrinsicGuess=True,
+                                  flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        raise CellsimError("face: solvePnP failed")
+    return cv2.Rodrigues(rv)[0], tv.ravel()
+
+
+def initial_pose(model: FaceModel, loc: Located, chin: np.ndarray | None, cam: Camera):
+    """The starting pose, facing the camera: distance, roll and position from the frontal fit of the
+    model to the eyes' mid-point, the mouth and the chin points (``model.fit_frontal``), or from the eye
+    distance when no chin points are given. (A ``cv2.solvePnP`` refinement on the same points tilted the
+    head by about 2 degrees: four landmarks, two of them Haar-detected, cannot pin yaw and pitch.)"""
+    from .model import fit_frontal
+    from .render import C_FLIP
+    mid = loc.eyes.mean(0)
+    if chin is None:
+        el, er = model.landmarks["eye_l"], model.landmarks["eye_r"]
+        s = np.linalg.norm(loc.eyes[1] - loc.eyes[0]) / np.linalg.norm(el - er)   # pixels per metre
+        roll = np.arctan2(*(loc.eyes[1] - loc.eyes[0])[::-1])
+    else:
+        S, _ = fit_frontal(model, loc.eyes, loc.mouth, chin, cam.focal)
+        s, roll = np.hypot(*S[:, 0]), np.arctan2(S[1, 0], S[0, 0])
+        mid = S[:, 2]                               # where the fit puts the model's origin
+    z = cam.focal / s
+    c, sn = np.cos(roll), np.sin(roll)
+    R = np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1]]) @ C_FLIP
+    t = np.array([(mid[0] - cam.width / 2) * z / cam.focal, (mid[1] - cam.height / 2) * z / cam.focal, z])
+    return R, t
+
+
+def visible(model: FaceModel, V: np.ndarray, R, t, cam: Camera) -> np.ndarray:
+    """Vertices facing the camera and not hidden (z-buffer), eyeballs excluded: bool [N]."""
+    P = to_camera(V, R, t)
+    n = vertex_normals(P, model.faces)
+    view = P / np.linalg.norm(P, axis=1, keepdims=True)
+    facing = (n * view).sum(1) < -0.25
+    tri, bary = rasterise(P, model.faces, cam)
+    x = project(P, cam)
+    xi = np.clip(x[:, 0].astype(int), 0, cam.width - 1)
+    yi = np.clip(x[:, 1].astype(int), 0, cam.height - 1)
+    t_at = tri[yi, xi]
+    owner = np.zeros(len(V), bool)
+    ok = t_at >= 0
+    owner[ok] = (model.faces[t_at[ok]] == np.arange(len(V))[ok, None]).any(1)
+    # a vertex is shared by several triangles: also accept when its depth matches the surface there
+    eye = np.zeros(len(V), bool)
+    eye[np.unique(model.faces[model.eye_faces])] = True
+    zsurf = np.full(len(V), np.inf)
+    Fv = model.faces[np.maximum(t_at, 0)]
+    zsurf[ok] = (P[Fv[ok], 2] * bary[yi[ok], xi[ok]]).sum(1)
+    near = np.abs(zsurf - P[:, 2]) < 0.004
+    return facing & ~eye & (owner | near)
+
+
+def texture_score(gray: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Shi-Tomasi (min-eigenvalue) score of the 8 x 8 patch centred on each point."""
+    ev = cv2.cornerMinEigenVal(gray, TPL, 3)
+    xi = np.clip(pts[:, 0].astype(int), 0, gray.shape[1] - 1)
+    yi = np.clip(pts[:, 1].astype(int), 0, gray.shape[0] - 1)
+    return ev[yi, xi]
+
+
+def _inside(pts, cam: Camera) -> np.ndarray:
+    lo = HALF + TPL
+    return (pts[:, 0] >= lo) & (pts[:, 1] >= lo) & (pts[:, 0] < cam.width - lo) & (pts[:, 1] < cam.height - lo)
+
+
+def seed(st: State, gray: np.ndarray, cam: Camera, keep: np.ndarray | None = None, n: int = N_POINTS) -> int:
+    """Fill ``st`` up to ``n`` points with well-textured visible vertices; returns how many were added."""
+    V = st.model.shape(_expr(st.expr))
+    P = project(to_camera(V, st.R, st.t), cam)
+    vis = visible(st.model, V, st.R, st.t, cam) & _inside(P, cam)
+    kept_idx = st.idx[keep] if keep is not None else np.zeros(0, int)
+    kept_pos = st.pos[keep] if keep is not None else np.zeros((0, 2))
+    cand = np.nonzero(vis)[0]
+    cand = cand[~np.isin(cand, kept_idx)]
+    score = texture_score(gray, P[cand])
+    order = cand[np.argsort(-score)]
+    taken = list(kept_pos)
+    grid: dict = {}
+    for q in taken:
+        grid.setdefault((int(q[0] // MIN_GAP), int(q[1] // MIN_GAP)), []).append(q)
+    new = []
+    for v in order:
+        if len(kept_idx) + len(new) >= n:
+            break
+        q = P[v]
+        gx, gy = int(q[0] // MIN_GAP), int(q[1] // MIN_GAP)
+        close = False
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                for r in grid.get((gx + dx, gy + dy), ()):
+                    if (r[0] - q[0]) ** 2 + (r[1] - q[1]) ** 2 < MIN_GAP ** 2:
+                        close = True
+                        break
+        if close:
+            continue
+        grid.setdefault((gx, gy), []).append(q)
+        new.append(v)
+    new = np.array(new, int)
+    kept_ids = st.ids[keep] if keep is not None else np.zeros(0, int)
+    st.idx = np.concatenate([kept_idx, new]).astype(int)
+    st.pos = np.vstack([kept_pos, P[new]]) if len(new) else kept_pos
+    st.ids = np.concatenate([kept_ids, st.next_id + np.arange(len(new))]).astype(int)
+    st.next_id += len(new)
+    return len(new)
+
+
+def _subpix(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Best integer position per point of [N, 13, 13] scores, its parabolic sub-pixel offset, the score."""
+    N = len(s)
+    flat = s.reshape(N, -1)
+    k = np.argmin(flat, axis=1)
+    dy, dx = k // POS, k % POS
+    best = flat[np.arange(N), k]
+    off = np.zeros((N, 2))
+    for axis, d in ((0, dx), (1, dy)):
+        inner = (d > 0) & (d < POS - 1)
+        i = np.nonzero(inner)[0]
+        if axis == 0:
+            a, c = s[i, dy[i], dx[i] - 1], s[i, dy[i], dx[i] + 1]
+        else:
+            a, c = s[i, dy[i] - 1, dx[i]], s[i, dy[i] + 1, dx[i]]
+        b = best[i]
+        den = a - 2 * b + c
+        off[i, axis] = np.where(den > 0, 0.5 * (a - c) / np.maximum(den, 1e-9), 0.0)
+    edge = (dx == 0) | (dy == 0) | (dx == POS - 1) | (dy == POS - 1)
+    return np.stack([dx, dy], 1), off, best, edge
+
+
+def windows(pos: np.ndarray, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """Template top-left (the 8 x 8 patch centred at each point) and search-window top-left."""
+    tl = np.floor(pos - TPL / 2 + 0.5).astype(int)
+    return tl, tl - HALF
+
+
+def cut_templates(gray: np.ndarray, tl: np.ndarray) -> np.ndarray:
+    r = np.arange(TPL)
+    return gray[tl[:, 1, None, None] + r[None, :, None], tl[:, 0, None, None] + r[None, None, :]]
+
+
+@dataclass
+class FrameResult:
+    tracked: np.ndarray      # [N, 2] matched positions this frame
+    idx: np.ndarray          # [N] their vertices
+    ids: np.ndarray          # [N] their ids
+    ok: np.ndarray           # [N] kept (not lost)
+    R: np.ndarray
+    t: np.ndarray
+    expr: np.ndarray
+    reseeded: int
+    seeded_ids: np.ndarray   # points seeded on this frame, for the next one: ids and positions
+    seeded_pos: np.ndarray
+    corners: np.ndarray      # [N, 2] the search windows matched (for timing)
+    templates: np.ndarray
+
+
+def fit(st: State, x: np.ndarray, idx: np.ndarray, cam: Camera, iters: int = 2):
+    """Pose, then expression from the residuals, alternating; returns the inlier mask."""
+    inl = np.ones(len(idx), bool)
+    R, t, e = st.R, st.t, st.expr.copy()
+    for it in range(iters):
+        V = st.model.shape(_expr(e))
+        R, t = _pnp(V[idx[inl]], x[inl], cam, R, t)
+        res = np.linalg.norm(project(to_camera(V[idx], R, t), cam) - x, axis=1)
+        inl = res < max(OUTLIER_PX, 2.5 * np.median(res))
+        R, t = _pnp(V[idx[inl]], x[inl], cam, R, t)
+        # expression step: residual ~ J de
+        base = project(to_camera(V[idx[inl]], R, t), cam)
+        r = (x[inl] - base).ravel()
+        J = np.stack([(project(to_camera(V[idx[inl]] + 0.1 * st.model.blend[k][idx[inl]], R, t), cam) - base)
+                      .ravel() / 0.1 for k in EXPR], 1)
+        de = np.linalg.solve(J.T @ J + 1e-3 * np.eye(3) * np.trace(J.T @ J) / 3, J.T @ r)
+        e = np.clip(e + de, 0, 1)
+    V = st.model.shape(_expr(e))
+    R, t = _pnp(V[idx[inl]], x[inl], cam, R, t)
+    res = np.linalg.norm(project(to_camera(V[idx], R, t), cam) - x, axis=1)
+    st.R, st.t, st.expr = R, t, e
+    return res < max(OUTLIER_PX, 2.5 * np.median(res))
+
+
+class Tracker:
+    """Holds the state between frames; ``step`` tracks one frame on the runtime."""
+
+    def __init__(self, m: Machine, first_rgb: np.ndarray, cam: Camera, chin: np.ndarray | None,
+                 device=None, models=None, n_points: int = N_POINTS):
+        from .model import load_model
+        self.m, self.cam, self.device, self.n = m, cam, device, n_points
+        gray = cv2.cvtColor(first_rgb, cv2.COLOR_RGB2GRAY)
+        self.loc = locate(m, gray, device)
+        if chin is not None and len(chin):
+            model, self.selection = select_model(self.loc.eyes, self.loc.mouth, chin, cam.focal, models)
+        else:
+            model, self.selection, chin = load_model("neutral"), {}, None
+        R, t = initial_pose(model, self.loc, chin, cam)
+        self.st = State(model, R, t)
+        seed(self.st, gray, cam, n=n_points)
+        self.prev = gray
+
+    def step(self, rgb: np.ndarray) -> FrameResult:
+        st, cam = self.st, self.cam
+        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+        tl, corners = windows(st.pos, cam)
+        tpl = cut_templates(self.prev, tl)
+        scores = match(self.m, gray, tpl, corners, self.device)
+        d, off, best, edge = _subpix(scores)
+        tracked = corners + d + off + (st.pos - tl)          # the template's centre moved with it
+        ok = (best / (TPL * TPL) < LOST_MSD) & ~edge
+        inl = np.zeros(len(ok), bool)
+        if ok.sum() >= 6:
+            inl[ok] = fit(st, tracked[ok], st.idx[ok], cam)
+        ok &= inl
+        V = st.model.shape(_expr(st.expr))
+        P = project(to_camera(V, st.R, st.t), cam)
+        vis = visible(st.model, V, st.R, st.t, cam) & _inside(P, cam)
+        keep = ok & vis[st.idx]
+        result = (tracked, st.idx.copy(), st.ids.copy(), keep.copy())
+        st.pos = (1 - PULL) * tracked + PULL * P[st.idx]
+        added = seed(st, gray, cam, keep=keep, n=self.n)
+        self.prev = gray
+        return FrameResult(*result, st.R.copy(), st.t.copy(), st.expr.copy(), added,
+                           st.ids[-added:] if added else st.ids[:0], st.pos[-added:] if added else st.pos[:0],
+                           corners, tpl)

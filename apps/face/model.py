@@ -12,8 +12,9 @@ shapes of ``faceunits01`` (jaw open, blink, smile), landmarks, make-up regions a
   the face toward the camera.
 * **Blend shapes** (per-vertex displacements, in the same normalised metres): ``jaw`` (jawOpen),
   ``blink`` (eyeBlinkLeft + eyeBlinkRight), ``smile`` (mouthSmileLeft + mouthSmileRight).
-* **Regions** for make-up, from what the blend shapes move (no hand-painted masks): lips (mouthPucker +
-  mouthFunnel), upper eyelids (the blink), cheeks (cheekPuff); each a per-vertex weight in 0..1.
+* **Regions** for make-up, from what the blend shapes move (no hand-painted masks): lips (mouthRollLower
+  + mouthRollUpper), upper eyelids (what the blink moves above the eyes' centres), cheeks (the cheek
+  squints, over the cheekbones); each a per-vertex weight in 0..1.
 * **Landmarks**: eye centres (the eye joint cubes), the mouth (the lips' centre), the nose tip (the
   front-most vertex between them), the chin contour (the frontal silhouette below the mouth).
 * **Texture coordinates**: a frontal planar projection of the neutral head over its bounding box, the same
@@ -45,8 +46,8 @@ MODELS: dict[str, dict[str, float]] = {
 }
 EXPRESSIONS = {"jaw": ("jawOpen",), "blink": ("eyeBlinkLeft", "eyeBlinkRight"),
                "smile": ("mouthSmileLeft", "mouthSmileRight")}
-REGIONS = {"lips": ("mouthPucker", "mouthFunnel"), "eyelids": ("eyeBlinkLeft", "eyeBlinkRight"),
-           "cheeks": ("cheekPuff",)}
+REGIONS = {"lips": ("mouthRollLower", "mouthRollUpper"), "eyelids": ("eyeBlinkLeft", "eyeBlinkRight"),
+           "cheeks": ("cheekSquintLeft", "cheekSquintRight")}
 UNIT = 0.1                   # MakeHuman's base mesh is in decimetres
 BEHIND_EYES = 0.5            # mesh units (5 cm): the face's back plane
 CHIN_ANGLES = np.arange(200.0, 341.0, 10.0)   # degrees about the mouth, counter-clockwise on screen: the chin
@@ -146,6 +147,8 @@ def load_model(name: str = "neutral") -> FaceModel:
         mag = np.linalg.norm(_dense(n, names), axis=1)[used]
         regions[r] = np.clip(mag / np.percentile(mag[mag > 0], 90), 0, 1)
     V = _raw(name)
+    eye_y = _cube(V0, groups, "joint-l-eye")[1]
+    regions["eyelids"] = regions["eyelids"] * (V0[used, 1] > eye_y)      # upper lids only
     eyes = np.array([_cube(V, groups, "joint-l-eye"), _cube(V, groups, "joint-r-eye")])
     mid = eyes.mean(axis=0)
     mouth = _lips_centre(V, regions["lips"], used)

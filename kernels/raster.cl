@@ -1,0 +1,128 @@
+/* raster.cl: the make-up renderer (the paper's section 3): perspective-correct texture mapping of the face
+ * mesh with an RGBA make-up texture, z-buffered, alpha-blended onto the frame, one screen tile at a time.
+ *
+ * A tile buffer in the local store (all three functions work in place on it; nbytes is its size):
+ *   [0, 16)        descriptor int4: tile x0, y0, triangle count n, tile side TS
+ *   [16, +4 TS^2)  the frame's tile, RGBA bytes, row-major (the DMA list fetched TS rows)
+ *   records        n x 64 bytes: per vertex (sx, sy, iz, u, v) as floats, 3 vertices, one pad float:
+ *                  screen position (pixel centres at integer + 0.5), 1/z, texture coordinates
+ *   setup          n x 32 bytes: inv area (float), clipped box x0, x1, y0, y1 (ints), valid, pad, pad
+ *   visibility     TS^2 floats (nearest 1/z so far), then TS^2 ints (its triangle, -1 for none)
+ * arg: the make-up texture's offset from the tile buffer (an MT x MT RGBA image resident in the local
+ * store); params: int MT.
+ *
+ *   fn 0 SETUP       per triangle: signed area, 1/area, the box of pixel centres it may cover clipped to
+ *                    the tile, and whether it can cover any (every z > 0, |area| > 1e-6). units: triangles.
+ *   fn 1 VISIBILITY  per triangle, per box row, four pixels a step (float4, as an SPU does): edge
+ *                    functions, inside test, interpolated 1/z, keep the nearest (largest 1/z; a tie keeps
+ *                    the earlier triangle). units: 4-pixel groups tested.
+ *   fn 2 SHADE       per tile pixel with a triangle: perspective-correct barycentrics (screen weights times
+ *                    1/z, renormalised), texture coordinates, bilinear RGBA sample (texel centres at
+ *                    (i + 0.5) / MT, clamped), out = frame (1 - a) + rgb a, rounded. units: tile pixels.
+ * The arithmetic is the numpy reference's (apps/face/render.py, apps/face/makeup.py), in the same order,
+ * with contraction off, so both give the same pixels. Work-items own tile rows y = lid (mod lsz).
+ */
+#pragma OPENCL FP_CONTRACT OFF
+#include "spe.h"
+
+#define REC_FLOATS 16
+#define SETUP_INTS 8
+
+void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int arg,
+                 __global const uchar *params) {
+    const int lid = get_local_id(0), lsz = get_local_size(0);
+    __local const int4 *desc = (__local const int4 *)src;
+    const int4 d = desc[0];
+    const int x0 = d.x, y0 = d.y, n = d.z, ts = d.w;
+    __local uchar *tile = src + 16;
+    __local const float *rec = (__local const float *)(src + 16 + 4 * ts * ts);
+    __local int *setup = (__local int *)(src + 16 + 4 * ts * ts + 64 * n);
+    __local float *best = (__local float *)(src + 16 + 4 * ts * ts + 96 * n);
+    __local int *owner = (__local int *)(src + 16 + 8 * ts * ts + 96 * n);
+    if (fn == 0) {
+        for (int t = lid; t < n; t += lsz) {
+            __local const float *r = rec + REC_FLOATS * t;
+            const float ax = r[0], ay = r[1], bx = r[5], by = r[6], cx = r[10], cy = r[11];
+            const float area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax);
+            const int ok = (r[2] > 0.0f) && (r[7] > 0.0f) && (r[12] > 0.0f) && (fabs(area) > 1e-6f);
+            /* 1/z > 0 stands for z > 0 (the host writes 1/z; a vertex behind the camera has 1/z <= 0) */
+            const int bx0 = max(x0, (int)floor(fmin(ax, fmin(bx, cx)) - 0.5f));
+            const int bx1 = min(x0 + ts - 1, (int)ceil(fmax(ax, fmax(bx, cx)) - 0.5f));
+            const int by0 = max(y0, (int)floor(fmin(ay, fmin(by, cy)) - 0.5f));
+            const int by1 = min(y0 + ts - 1, (int)ceil(fmax(ay, fmax(by, cy)) - 0.5f));
+            __local int *s = setup + SETUP_INTS * t;
+            ((__local float *)s)[0] = 1.0f / area;
+            s[1] = bx0; s[2] = bx1; s[3] = by0; s[4] = by1;
+            s[5] = ok && bx1 >= bx0 && by1 >= by0;
+        }
+    } else if (fn == 1) {
+        for (int i = lid; i < ts * ts; i += lsz) { best[i] = 0.0f; owner[i] = -1; }
+        barrier(CLK_LOCAL_MEM_FENCE);
+        const float4 lane = (float4)(0.5f, 1.5f, 2.5f, 3.5f);
+        for (int t = 0; t < n; ++t) {
+            __local const int *s = setup + SETUP_INTS * t;
+            if (!s[5]) continue;
+            __local const float *r = rec + REC_FLOATS * t;
+            const float ax = r[0], ay = r[1], iza = r[2], bx = r[5], by = r[6], izb = r[7];
+            const float cx = r[10], cy = r[11], izc = r[12];
+            const float inv = ((__local const float *)s)[0];
+            const int bx0 = s[1], bx1 = s[2], by0 = s[3], by1 = s[4];
+            const int ys = by0 + ((lid - (by0 - y0)) % lsz + lsz) % lsz;
+            for (int y = ys; y <= by1; y += lsz) {
+                const float4 fy = (float4)((float)y + 0.5f);
+                for (int x = bx0; x <= bx1; x += 4) {
+                    const float4 fx = (float4)((float)x) + lane;
+                    const float4 w0 = ((bx - fx) * (cy - fy) - (by - fy) * (cx - fx)) * inv;
+                    const float4 w1 = ((cx - fx) * (ay - fy) - (cy - fy) * (ax - fx)) * inv;
+                    const float4 w2 = 1.0f - w0 - w1;
+                    const float4 iz = w0 * iza + w1 * izb + w2 * izc;
+                    const int4 xs = (int4)(x) + (int4)(0, 1, 2, 3);
+                    const int4 in = (w0 >= 0.0f) & (w1 >= 0.0f) & (w2 >= 0.0f) & (xs <= bx1);
+                    const int base = (y - y0) * ts + (x - x0);
+                    /* the last group of a box may reach past the tile's edge: only lanes with xs <= bx1 */
+                    for (int k = 0; k < 4; ++k) {
+                        const int lane_in = k == 0 ? in.s0 : k == 1 ? in.s1 : k == 2 ? in.s2 : in.s3;
+                        const float z = k == 0 ? iz.s0 : k == 1 ? iz.s1 : k == 2 ? iz.s2 : iz.s3;
+                        if (lane_in && z > best[base + k]) { best[base + k] = z; owner[base + k] = t; }
+                    }
+                }
+            }
+        }
+    } else if (fn == 2) {
+        const int mt = ((__global const int *)params)[0];
+        __local const uchar4 *tex = (__local const uchar4 *)(src + arg);
+        __local uchar4 *px = (__local uchar4 *)tile;
+        const float fmt = (float)mt;
+        for (int i = lid; i < ts * ts; i += lsz) {
+            const int t = owner[i];
+            if (t < 0) continue;
+            __local const float *r = rec + REC_FLOATS * t;
+            const float inv = ((__local const float *)(setup + SETUP_INTS * t))[0];
+            const float fx = (float)(x0 + i % ts) + 0.5f, fy = (float)(y0 + i / ts) + 0.5f;
+            const float ax = r[0], ay = r[1], bx = r[5], by = r[6], cx = r[10], cy = r[11];
+            const float w0 = ((bx - fx) * (cy - fy) - (by - fy) * (cx - fx)) * inv;
+            const float w1 = ((cx - fx) * (ay - fy) - (cy - fy) * (ax - fx)) * inv;
+            const float w2 = 1.0f - w0 - w1;
+            const float q0 = w0 * r[2], q1 = w1 * r[7], q2 = w2 * r[12];
+            const float rz = 1.0f / (q0 + q1 + q2);
+            const float b0 = q0 * rz, b1 = q1 * rz, b2 = q2 * rz;
+            const float u = r[3] * b0 + r[8] * b1 + r[13] * b2;
+            const float v = r[4] * b0 + r[9] * b1 + r[14] * b2;
+            const float xf = clamp(u * fmt - 0.5f, 0.0f, fmt - 1.0f);
+            const float yf = clamp(v * fmt - 0.5f, 0.0f, fmt - 1.0f);
+            const int xi = min((int)xf, mt - 2), yi = min((int)yf, mt - 2);
+            const float ox = xf - (float)xi, oy = yf - (float)yi;
+            const float4 c00 = convert_float4(tex[yi * mt + xi]), c01 = convert_float4(tex[yi * mt + xi + 1]);
+            const float4 c10 = convert_float4(tex[(yi + 1) * mt + xi]);
+            const float4 c11 = convert_float4(tex[(yi + 1) * mt + xi + 1]);
+            const float4 c = (c00 * (1.0f - ox) + c01 * ox) * (1.0f - oy) + (c10 * (1.0f - ox) + c11 * ox) * oy;
+            const float a = c.w / 255.0f;
+            const float4 f = convert_float4(px[i]);
+            const float4 o = f * (1.0f - a) + c * a + 0.5f;
+            px[i] = (uchar4)(convert_uchar_sat(o.x), convert_uchar_sat(o.y), convert_uchar_sat(o.z), px[i].w);
+        }
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+}
+
+SPE_KERNEL(raster)

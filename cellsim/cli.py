@@ -96,11 +96,41 @@ def cmd_run_gesture(args) -> int:
     return 0
 
 
+def cmd_run_face(args) -> int:
+    from .apps.face.app import run
+    from .report import write_report
+    m = load_machine(args.machine[0])
+    none = lambda v: None if v in (None, "none") else v      # noqa: E731
+    rep = run(m, video=args.video, makeup=none(args.makeup), hair=none(args.hair), video_out=args.video_out,
+              frames=args.frames, chin=args.chin, progress=sys.stderr.isatty())
+    if args.report:
+        write_report(args.report, rep)
+        print(f"report: {args.report}", file=sys.stderr)
+    q, w = rep["quality"], rep["workload"]
+    fw, fh = rep["config"]["frame"]
+    print(f"face ({rep['config']['source']}): {w['frames']} frames of {fw}x{fh}, model {q['model']}, {q['points']:.0f} points x "
+          f"{w['positions_per_point']} positions, {w['triangles']} triangles, make-up {rep['config']['makeup']}, "
+          f"hair {rep['config']['hair']} ({w['hair_images']} images)")
+    if "tracking_error_px" in q:
+        print(f"  against ground truth: tracking error {q['tracking_error_px']:.2f} px median "
+              f"({q['tracking_error_p90_px']:.2f} px p90), pose error {q['pose_error_deg']:.2f} deg median "
+              f"({q['pose_error_max_deg']:.2f} max), model {q['model']} "
+              f"({'correct' if q['model_correct'] else 'true: ' + q['true_model']})")
+    for name, s in rep["simulated"].items():
+        ph = ", ".join(f"{k} {v['ms']:.2f} ({v['bound_by']})" for k, v in s["phases"].items())
+        print(f"  {name:13s} {s['ms_per_frame']:7.3f} ms/frame simulated ({s['fps']:.0f} fps; paper budget "
+              f"33.3 ms): {ph}")
+    print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame on {rep['host']['device']}")
+    return 0
+
+
 def cmd_run(args) -> int:
     if args.app == "mocap":
         return cmd_run_mocap(args)
     if args.app == "gesture":
         return cmd_run_gesture(args)
+    if args.app == "face":
+        return cmd_run_face(args)
     from .examples import BUILDERS, matches
     from .report import make_report
     from .runtime import run_functional
@@ -353,9 +383,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_info, default_machine=["cell-be"])
 
     s = sub.add_parser("run", help="run a task graph for real on PoCL and time it on the machine models")
-    s.add_argument("app", choices=["mocap", "gesture", "stream", "read", "gather", "exchange", "sgemm"],
+    s.add_argument("app", choices=["mocap", "gesture", "face", "stream", "read", "gather", "exchange", "sgemm"],
                    help="mocap: marker-less motion capture (the paper's section 4); gesture: hand-gesture "
-                        "recognition (section 2); stream: XOR transform; "
+                        "recognition (section 2); face: face tracking, make-up and hair (section 3); "
+                        "stream: XOR transform; "
                         "read: streaming-read reduction; gather: DMA-list gather; exchange: SPE-to-SPE "
                         "through local stores; sgemm: blocked matrix multiply")
     s.add_argument("--machine", **mach)
@@ -377,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--silhouette", type=int, default=48, help="template silhouette side in pixels")
     g.add_argument("--thresholds", type=float, nargs=3, metavar="T", help="tree level thresholds T1 T2 T3")
     g.add_argument("--video", metavar="FILE", help="mocap: write input | silhouette | estimate side by side "
-                   "to this .mp4; gesture: the input video (default: the built-in demo clip)")
+                   "to this .mp4; gesture, face: the input video (default: the built-in clip)")
     g.add_argument("--input", metavar="VIDEO", help="track a user's video instead of the rendered clip")
     g.add_argument("--background", metavar="IMAGE", help="with --input: a frame of the empty scene")
     g.add_argument("--scheduler", metavar="ADDRESS", help="build the pose tree's levels on this Dask scheduler")
@@ -385,6 +416,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--camera-sim", action="store_true", help="a simulated camera: the demo scene with sensor noise")
     g.add_argument("--video-out", metavar="OUT.mp4", help="write the annotated video")
     g.add_argument("--no-quality", action="store_true", help="skip the held-out and OpenCV checks")
+    g = s.add_argument_group("face")
+    g.add_argument("--makeup", default="glam", help="make-up style: natural, glam, bold or none (default glam)")
+    g.add_argument("--hair", default="bob", help="hairstyle: short, bob, long or none (default bob)")
+    g.add_argument("--chin", metavar="FILE.json", help="chin-contour points on the first frame, [[x, y], ...] "
+                   "(default: the built-in clip's; a user video without them uses the neutral model)")
     s.set_defaults(fn=cmd_run, default_machine=["cell-be"])
 
     s = sub.add_parser("bench", help="microbenchmarks as task graphs on the machine model")

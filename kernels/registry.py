@@ -157,3 +157,29 @@ _add(FnSpec("match", 0, "sqdiff", "point", _match, sizes=(4, 16, 8),
             inputs="cellsim.apps.face.match:cost_input",
             description="8 x 8 template against 169 positions of its 20 x 20 window, sum of squared "
                         "differences (TM_SQDIFF), uchar16 rows shuffled from aligned quadwords"))
+
+
+def _face(fn):             # the face kernels' harness layouts live with their real inputs
+    def layout(n):
+        from cellsim.apps.face import costs
+        return getattr(costs, f"{fn}_layout")(n)
+    return layout
+
+
+_add(FnSpec("raster", 0, "setup", "triangle", _face("setup"), sizes=(16, 64, 32),
+            inputs="cellsim.apps.face.costs:setup_input",
+            description="per triangle: signed area, 1/area, pixel-centre box clipped to the tile"))
+_add(FnSpec("raster", 1, "visibility", "4-pixel group", _face("visibility"), sizes=(64, 256, 128),
+            inputs="cellsim.apps.face.costs:visibility_input",
+            description="edge functions, inside test and 1/z of four pixels a step (float4), nearest kept; "
+                        "real face-mesh triangles in a 16 x 16 cheek tile"))
+_add(FnSpec("raster", 2, "shade", "tile pixel", _face("shade"), sizes=(64, 256, 144),
+            inputs="cellsim.apps.face.costs:shade_input",
+            description="perspective-correct barycentrics, bilinear RGBA make-up sample, alpha blend; a "
+                        "fully covered tile"))
+_add(FnSpec("hair", 0, "blend", "pixel", _face("blend"), sizes=(128, 512, 256),
+            inputs="cellsim.apps.face.costs:blend_input",
+            description="weighted sum of four premultiplied RGBA hairstyle views"))
+_add(FnSpec("hair", 1, "composite", "pixel", _face("composite"), sizes=(64, 256, 128),
+            inputs="cellsim.apps.face.costs:composite_input",
+            description="inverse-similarity bilinear sample of the blended hair, premultiplied alpha over"))

@@ -5,12 +5,17 @@ in screen tiles (``kernels/raster.cl``), and a numpy reference that gives the sa
   from the models' regions (``model.REGIONS``: lips, upper eyelids, cheeks), each region's per-vertex
   weight rasterised in texture space, blurred, times the style's colour and opacity. Styles:
   ``natural``, ``glam``, ``bold`` (``STYLES``).
+* **Frame layout.** The frame is RGBA in main memory, tile-major (32 x 32 tiles of 4 KB, ``to_tiles``):
+  a tile is one DMA transfer, and tasks that own different tiles own disjoint memory (the PPE converts
+  the camera's rows in its frame-prep step).
 * **Tiles.** The PPE projects the mesh (``records``: per triangle its vertices' screen position, 1/z
-  and texture coordinates, 64 bytes) and bins triangles into the TS x TS screen tiles their boxes meet.
-  Each SPE takes tiles in turn. A task fetches the make-up texture once (64 KB at MT = 128), then per tile
-  gathers with one DMA list the tile's descriptor, its TS rows of the frame (RGBA) and its triangles'
-  records, double-buffered; runs setup, visibility and shade in place; and scatters the rows back.
-  TS is 32 pixels, or 16 where a tile's triangles do not fit two buffers beside the texture.
+  and texture coordinates, 64 bytes), culls back faces and the eyeballs (``drawn``), and bins the rest
+  into the TS x TS screen tiles their boxes meet.
+  Each SPE takes frame tiles in turn. A task fetches the make-up texture once (64 KB at MT = 128), then
+  per tile gathers with one DMA list the tile's descriptor, its pixels and its triangles' records,
+  double-buffered; runs setup, visibility and shade in place; and puts the pixels back.
+  A tile is a whole 32 x 32 frame tile, or a 16 x 16 quarter of one with more than ``SPLIT`` (320)
+  triangles (around the eyes and nostrils), so two tile buffers always fit beside the texture.
 * **Cost.** The work is measured when the graph is built (triangles per tile, 4-pixel groups tested,
   tile pixels) and charged to the three compute steps.
 * **Declared PPE cost** (no kernel): the projection, 40 cycles a vertex (a 3 x 4 transform, a divide, the
@@ -23,7 +28,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from cellsim.errors import CellsimError, LocalStoreOverflow
+from cellsim.errors import CellsimError
 from cellsim.graph import Cost, TaskGraph
 from cellsim.machine import Machine
 
@@ -39,6 +44,8 @@ STYLES = {
     "glam": {"lips": ((200, 20, 60), 0.75), "eyelids": ((120, 60, 160), 0.6), "cheeks": ((240, 100, 130), 0.3)},
     "bold": {"lips": ((120, 0, 40), 0.85), "eyelids": ((30, 40, 90), 0.7), "cheeks": ((220, 80, 80), 0.35)},
 }
+FT = 32                       # the frame's tile side in main memory (tile-major RGBA)
+SPLIT = 320                   # a frame tile with more triangles is drawn as four 16 x 16 quarters
 PROJECT_CYCLES_PER_VERTEX = 40
 BIN_CYCLES_PER_TRIANGLE = 60
 
@@ -74,6 +81,31 @@ def makeup_texture(style: str = "glam", size: int = MT) -> np.ndarray:
     return rgba
 
 
+def to_tiles(rgba: np.ndarray) -> np.ndarray:
+    """H x W x 4 -> the tile-major layout (FT x FT tiles, row-major inside, tiles row by row)."""
+    H, W = rgba.shape[:2]
+    return np.ascontiguousarray(rgba.reshape(H // FT, FT, W // FT, FT, 4).transpose(0, 2, 1, 3, 4)).reshape(-1)
+
+
+def from_tiles(flat: np.ndarray, W: int, H: int) -> np.ndarray:
+    return np.ascontiguousarray(flat.reshape(H // FT, W // FT, FT, FT, 4).transpose(0, 2, 1, 3, 4)).reshape(H, W, 4)
+
+
+def tile_rows(W: int, x: int, y: int, ts: int) -> list[tuple[int, int]]:
+    """(offset, bytes) of the rows of the ts x ts tile at (x, y) in the tile-major frame: one element when
+    it is a whole frame tile, else one per row."""
+    base = ((y // FT) * (W // FT) + x // FT) * FT * FT * 4
+    if ts == FT:
+        return [(base, FT * FT * 4)]
+    return [(base + ((y % FT + r) * FT + x % FT) * 4, 4 * ts) for r in range(ts)]
+
+
+def frame_tile_slice(fr, W: int, x: int, y: int):
+    """The frame tile holding pixel (x, y), as a region slice (what a task declares it reads and writes)."""
+    base = ((y // FT) * (W // FT) + x // FT) * FT * FT * 4
+    return fr.slice(base, FT * FT * 4)
+
+
 def records(P: np.ndarray, model: FaceModel, cam: Camera) -> np.ndarray:
     """[T, 16] float32 per triangle: (sx, sy, 1/z, u, v) for each vertex, one pad."""
     f32 = np.float32
@@ -99,103 +131,128 @@ def _valid(R: np.ndarray) -> np.ndarray:
     return (R[:, 2] > 0) & (R[:, 7] > 0) & (R[:, 12] > 0) & (np.abs(area) > np.float32(1e-6))
 
 
+def drawn(R: np.ndarray, model: FaceModel) -> np.ndarray:
+    """The triangles the make-up pass draws: skin (not the eyeballs, which take no make-up and sit behind
+    the lids) facing the camera (negative screen area in this camera's y-down pixels). The PPE culls the
+    rest when it bins, as any rasteriser would."""
+    ax, ay, bx, by, cx, cy = (R[:, k] for k in (0, 1, 5, 6, 10, 11))
+    area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    return np.nonzero(~model.eye_faces & (area < 0))[0]
+
+
 def bin_tiles(R: np.ndarray, cam: Camera, ts: int):
     """{(tx, ty): triangle indices (ascending)} for the tiles any valid triangle's box meets, and the
     4-pixel groups each tile's visibility pass tests."""
     x0, x1, y0, y1 = _boxes(R)
     ok = _valid(R) & (x1 >= 0) & (y1 >= 0) & (x0 < cam.width) & (y0 < cam.height)
-    tiles: dict = {}
-    groups: dict = {}
-    for t in np.nonzero(ok)[0]:
-        for ty in range(max(0, y0[t]) // ts, min(cam.height - 1, y1[t]) // ts + 1):
-            for tx in range(max(0, x0[t]) // ts, min(cam.width - 1, x1[t]) // ts + 1):
-                cx0, cx1 = max(x0[t], tx * ts), min(x1[t], tx * ts + ts - 1)
-                cy0, cy1 = max(y0[t], ty * ts), min(y1[t], ty * ts + ts - 1)
-                if cx1 < cx0 or cy1 < cy0:
-                    continue
-                tiles.setdefault((tx, ty), []).append(t)
-                groups[(tx, ty)] = groups.get((tx, ty), 0) + (cy1 - cy0 + 1) * (-(-(cx1 - cx0 + 1) // 4))
-    return {k: np.array(v) for k, v in tiles.items()}, groups
+    t = np.nonzero(ok)[0]
+    tx0, tx1 = np.maximum(0, x0[t]) // ts, np.minimum(cam.width - 1, x1[t]) // ts
+    ty0, ty1 = np.maximum(0, y0[t]) // ts, np.minimum(cam.height - 1, y1[t]) // ts
+    nx, ny = tx1 - tx0 + 1, ty1 - ty0 + 1
+    n = nx * ny
+    rep = np.repeat(np.arange(len(t)), n)
+    k = np.arange(len(rep)) - np.repeat(np.cumsum(n) - n, n)
+    tx = tx0[rep] + k % nx[rep]
+    ty = ty0[rep] + k // nx[rep]
+    tri = t[rep]
+    cx0, cx1 = np.maximum(x0[tri], tx * ts), np.minimum(x1[tri], tx * ts + ts - 1)
+    cy0, cy1 = np.maximum(y0[tri], ty * ts), np.minimum(y1[tri], ty * ts + ts - 1)
+    g = (cy1 - cy0 + 1) * -(-(cx1 - cx0 + 1) // 4)
+    key = ty * (cam.width // ts + 1) + tx
+    order = np.lexsort((tri, key))
+    key, tri, g, tx, ty = key[order], tri[order], g[order], tx[order], ty[order]
+    starts = np.nonzero(np.r_[True, key[1:] != key[:-1]])[0]
+    ends = np.r_[starts[1:], len(key)]
+    tiles = {(int(tx[a]), int(ty[a])): tri[a:b] for a, b in zip(starts, ends)}
+    groups = {(int(tx[a]), int(ty[a])): int(g[a:b].sum()) for a, b in zip(starts, ends)}
+    return tiles, groups
 
 
 def _tile_bytes(ts: int, n: int) -> int:
     return 16 + 4 * ts * ts + (REC + SETUP) * n + 8 * ts * ts
 
 
+def plan_tiles(R: np.ndarray, cam: Camera):
+    """The tiles to draw: every frame tile (FT) with at most ``SPLIT`` triangles, the 16 x 16 quarters of
+    the denser ones (the eyes and nostrils: their triangles would not fit two tile buffers beside the
+    texture). Returns [(x, y, ts, triangles, 4-pixel groups)] ordered by frame tile."""
+    big, gbig = bin_tiles(R, cam, FT)
+    small, gsmall = bin_tiles(R, cam, FT // 2)
+    out = []
+    for (tx, ty) in sorted(big, key=lambda k: (k[1], k[0])):
+        if len(big[(tx, ty)]) <= SPLIT:
+            out.append((tx * FT, ty * FT, FT, big[(tx, ty)], gbig[(tx, ty)]))
+            continue
+        for qy in (2 * ty, 2 * ty + 1):
+            for qx in (2 * tx, 2 * tx + 1):
+                if (qx, qy) in small:
+                    out.append((qx * FT // 2, qy * FT // 2, FT // 2, small[(qx, qy)], gsmall[(qx, qy)]))
+    return out
+
+
 def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model: FaceModel, cam: Camera,
                  tex: np.ndarray, name: str = "makeup"):
-    """The make-up graph over the frame (H x W x 4 uint8; None to time only). Returns (graph, frame
-    region, tiles drawn)."""
-    R = records(P, model, cam)
-    last = None
-    for ts in (32, 16):
-        try:
-            return _build(m, frame_rgba, R, P, model, cam, tex, ts, name)
-        except LocalStoreOverflow as e:
-            last = e
-    raise last
-
-
-def _build(m, frame_rgba, R, P, model, cam, tex, ts, name):
+    """The make-up graph over the frame (``to_tiles`` layout of an H x W x 4 uint8 frame; None to time
+    only). Returns (graph, frame region, tiles drawn)."""
     W, H = cam.width, cam.height
-    if W % ts or H % ts:
-        raise CellsimError(f"makeup: frame {W}x{H} is not a whole number of {ts}-pixel tiles")
-    tiles, groups = bin_tiles(R, cam, ts)
-    keys = sorted(tiles, key=lambda k: (k[1], k[0]))
+    if W % FT or H % FT:
+        raise CellsimError(f"makeup: frame {W}x{H} is not a whole number of {FT}-pixel tiles")
+    R = records(P, model, cam)
+    R = R[drawn(R, model)]
+    tiles = plan_tiles(R, cam)
+    parents = sorted({(x // FT, y // FT) for x, y, *_ in tiles}, key=lambda q: (q[1], q[0]))
     g = TaskGraph(m, name)
-    nverts = len(P)
-    g.ppe_step("project and bin", None, cost={
-        "ppu": Cost(PROJECT_CYCLES_PER_VERTEX * nverts + BIN_CYCLES_PER_TRIANGLE * len(R), 0),
-        "k8": Cost(PROJECT_CYCLES_PER_VERTEX * nverts + BIN_CYCLES_PER_TRIANGLE * len(R), 0)})
-    fr = g.region("frame", frame_rgba.reshape(-1) if frame_rgba is not None else None, nbytes=4 * W * H)
+    cyc = PROJECT_CYCLES_PER_VERTEX * len(P) + BIN_CYCLES_PER_TRIANGLE * len(model.faces)
+    g.ppe_step("project and bin", None, cost={"ppu": Cost(cyc, 0), "k8": Cost(cyc, 0)})
+    fr = g.region("frame", frame_rgba, nbytes=4 * W * H)
     rec = g.region("records", R.view(np.uint8).reshape(-1))
-    desc = np.zeros((max(1, len(keys)), 4), np.int32)
-    for i, (tx, ty) in enumerate(keys):
-        desc[i] = (tx * ts, ty * ts, len(tiles[(tx, ty)]), ts)
+    desc = np.array([(x, y, len(t), ts) for x, y, ts, t, _ in tiles] or [(0, 0, 0, FT)], np.int32)
     dr = g.region("tiles", desc.view(np.uint8).reshape(-1))
     tr = g.region("makeup texture", np.ascontiguousarray(tex).reshape(-1))
     params = np.array([tex.shape[0], 0, 0, 0], np.int32)
-    spes = m.spe.count
     esz = m.mfc.list_element_bytes
-    for s in range(spes):
-        mine = keys[s::spes]
+    for s in range(m.spe.count):
+        mine_parents = set(parents[s::m.spe.count])
+        mine = [i for i, (x, y, *_) in enumerate(tiles) if (x // FT, y // FT) in mine_parents]
         if not mine:
             break
         p = g.plan(f"{name}{s}")
         tb = p.ls.alloc("texture", tex.nbytes)
         p.get_span(tb, tr, tex.nbytes, 0)
-        nmax = max(len(tiles[k]) for k in mine)
-        bufs = [p.ls.alloc(f"tile{k}", _tile_bytes(ts, nmax)) for k in range(2)]
-        lists = [p.ls.alloc(f"list{k}", esz * (1 + ts + nmax), align=8) for k in range(2)]
+        size_max = max(_tile_bytes(tiles[i][2], len(tiles[i][3])) for i in mine)
+        els_max = max(1 + len(tile_rows(W, tiles[i][0], tiles[i][1], tiles[i][2])) + len(tiles[i][3]) for i in mine)
+        bufs = [p.ls.alloc(f"tile{k}", size_max) for k in range(2)]
+        lists = [p.ls.alloc(f"list{k}", esz * els_max, align=8) for k in range(2)]
         p.wait(0)
 
-        def fetch(i):
-            tx, ty = mine[i]
-            k = keys.index((tx, ty))
-            els = [(dr, 16 * k, 16)] + [(fr, ((ty * ts + r) * W + tx * ts) * 4, 4 * ts) for r in range(ts)]
-            els += [(rec, REC * int(t), REC) for t in tiles[(tx, ty)]]
-            p.getl(bufs[i % 2], lists[i % 2], els, 1 + i % 2)
+        def fetch(j):
+            x, y, ts, tri, _ = tiles[mine[j]]
+            els = [(dr, 16 * mine[j], 16)] + [(fr, o, n) for o, n in tile_rows(W, x, y, ts)]
+            els += [(rec, REC * int(t), REC) for t in tri]
+            p.getl(bufs[j % 2], lists[j % 2], els, 1 + j % 2)
 
         fetch(0)
-        for i, key in enumerate(mine):
-            if i + 1 < len(mine):
-                if i >= 1:
-                    p.wait(3 + (i + 1) % 2)
-                fetch(i + 1)
-            b = bufs[i % 2]
-            p.wait(1 + i % 2)
-            n = len(tiles[key])
-            size = _tile_bytes(ts, n)
+        for j, i in enumerate(mine):
+            if j + 1 < len(mine):
+                if j >= 1:
+                    p.wait(3 + (j + 1) % 2)
+                fetch(j + 1)
+            b = bufs[j % 2]
+            p.wait(1 + j % 2)
+            x, y, ts, tri, groups = tiles[i]
+            size = _tile_bytes(ts, len(tri))
             size += -size % 16
-            p.compute(0, b, b, size, units=n, name="setup")
-            p.compute(1, b, b, size, units=max(1, groups[key]), name="visibility")
+            p.compute(0, b, b, size, units=len(tri), name="setup")
+            p.compute(1, b, b, size, units=max(1, groups), name="visibility")
             p.compute(2, b, b, size, units=ts * ts, arg=tb.offset - b.offset, name="shade")
-            tx, ty = key
-            for r in range(ts):              # the rows back (a list would scatter from the buffer's start)
-                p.put(b, fr, 4 * ts, 3 + i % 2, buf_off=16 + 4 * ts * r, dst_off=((ty * ts + r) * W + tx * ts) * 4)
+            off = 16
+            for o, nb in tile_rows(W, x, y, ts):   # back (a list would scatter from the buffer's start)
+                p.put(b, fr, nb, 3 + j % 2, buf_off=off, dst_off=o)
+                off += nb
         p.wait_all()
-        g.spe_task(f"{name}{s}", "raster", p, reads=[fr, rec, dr, tr], writes=[fr], params=params)
-    return g, fr, len(keys)
+        own = [frame_tile_slice(fr, W, qx * FT, qy * FT) for qx, qy in sorted(mine_parents)]
+        g.spe_task(f"{name}{s}", "raster", p, reads=[*own, rec, dr, tr], writes=own, params=params)
+    return g, fr, len(tiles)
 
 
 def apply_makeup(m: Machine, frame_rgb: np.ndarray, P: np.ndarray, model: FaceModel, cam: Camera,
@@ -203,21 +260,22 @@ def apply_makeup(m: Machine, frame_rgb: np.ndarray, P: np.ndarray, model: FaceMo
     """Run the make-up graph for real (PoCL): (RGB frame with make-up, graph)."""
     from cellsim.runtime import run_functional
     rgba = np.concatenate([frame_rgb, np.full(frame_rgb.shape[:2] + (1,), 255, np.uint8)], axis=2)
-    g, fr, _ = makeup_graph(m, rgba, P, model, cam, tex)
-    out = run_functional(g, device).read(fr, np.uint8).reshape(cam.height, cam.width, 4)
+    g, fr, _ = makeup_graph(m, to_tiles(rgba), P, model, cam, tex)
+    out = from_tiles(run_functional(g, device).read(fr, np.uint8), cam.width, cam.height)
     return np.ascontiguousarray(out[..., :3]), g
 
 
 def makeup_reference(frame_rgb: np.ndarray, P: np.ndarray, model: FaceModel, cam: Camera,
                      tex: np.ndarray) -> np.ndarray:
-    """The same make-up in numpy: rasterise (nearest triangle, perspective-correct barycentrics), sample,
-    blend, in the kernel's float32 order."""
+    """The same make-up in numpy: the same triangles (``drawn``), rasterised (nearest triangle,
+    perspective-correct barycentrics), sampled, blended, in the kernel's float32 order."""
     f32 = np.float32
-    tri, bary = rasterise(P, model.faces, cam)
+    F = model.faces[drawn(records(P, model, cam), model)]
+    tri, bary = rasterise(P, F, cam)
     out = frame_rgb.copy()
     hit = tri >= 0
     b = bary[hit]
-    uv = model.uv.astype(f32)[model.faces[tri[hit]]]
+    uv = model.uv.astype(f32)[F[tri[hit]]]
     u = uv[:, 0, 0] * b[:, 0] + uv[:, 1, 0] * b[:, 1] + uv[:, 2, 0] * b[:, 2]
     v = uv[:, 0, 1] * b[:, 0] + uv[:, 1, 1] * b[:, 1] + uv[:, 2, 1] * b[:, 2]
     mt = tex.shape[0]

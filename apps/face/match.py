@@ -90,7 +90,7 @@ def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: n
             for j, i in enumerate(pts):          # scores back to each point's slot
                 p.put(outs[k], scores, 4 * OUT, 3 + k, buf_off=4 * OUT * j, dst_off=4 * OUT * i)
         p.wait_all()
-        g.spe_task(f"{name}{s}", "match", p, reads=[fr, tp], writes=[scores])
+        g.spe_task(f"{name}{s}", "match", p, reads=[fr, tp], writes=[scores.slice(4 * OUT * lo, 4 * OUT * (hi - lo))])
     return g, scores
 
 

@@ -63,6 +63,12 @@ class FaceModel:
     regions: dict[str, np.ndarray]  # region -> [N] weight 0..1
     landmarks: dict[str, np.ndarray] = field(default_factory=dict)   # name -> [3]
     eye_faces: np.ndarray = None  # [T] bool: the eyeball triangles
+    origin: np.ndarray = None     # base-mesh point at the model's origin (the eyes' mid-point)
+    scale: float = 1.0            # metres per base-mesh unit after size normalisation
+
+    def from_base(self, V_base: np.ndarray) -> np.ndarray:
+        """Base-mesh coordinates (the same shape targets applied) into this model's frame."""
+        return (V_base - self.origin) * self.scale
 
     @property
     def triangles(self) -> int:
@@ -163,12 +169,35 @@ def load_model(name: str = "neutral") -> FaceModel:
     Q = (N0[used] - ref) * UNIT
     lo, hi = Q[:, :2].min(0), Q[:, :2].max(0)
     uv = np.stack([(Q[:, 0] - lo[0]) / (hi[0] - lo[0]), (hi[1] - Q[:, 1]) / (hi[1] - lo[1])], axis=1)
-    m = FaceModel(name, P, F, uv, blend, regions, eye_faces=is_eye)
+    m = FaceModel(name, P, F, uv, blend, regions, eye_faces=is_eye, origin=mid, scale=s)
     mouth_n = (mouth - mid) * s
     between = (P[:, 1] < 0) & (P[:, 1] > mouth_n[1]) & (np.abs(P[:, 0]) < 0.01)
     m.landmarks = {"eye_l": (eyes[0] - mid) * s, "eye_r": (eyes[1] - mid) * s, "mouth": mouth_n,
                    "nose": P[np.argmax(np.where(between, P[:, 2], -np.inf))]}
     return m
+
+
+def shaped_base(name: str) -> np.ndarray:
+    """The whole base mesh with model ``name``'s shape targets (for geometry beyond the face: scalp, skull)."""
+    return _raw(name)
+
+
+def head_faces() -> np.ndarray:
+    """Triangles (base-mesh indices) of the whole head above the neck, back and ears included."""
+    V0, groups = _base()
+    neck_y = _cube(V0, groups, "joint-neck")[1]
+    tris = []
+    for f in groups["body"]:
+        if V0[f, 1].mean() > neck_y:
+            tris += [(f[0], f[k], f[k + 1]) for k in range(1, len(f) - 1)]
+    return np.array(tris, np.int64)
+
+
+def scalp_faces() -> np.ndarray:
+    """Triangles (base-mesh indices) of MakeHuman's hair helper, a cap over the scalp."""
+    _, groups = _base()
+    return np.array([(f[0], f[k], f[k + 1]) for f in groups["helper-hair"] for k in range(1, len(f) - 1)],
+                    np.int64)
 
 
 def all_models() -> list[FaceModel]:

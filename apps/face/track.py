@@ -37,7 +37,7 @@ import numpy as np
 from cellsim.errors import CellsimError
 from cellsim.machine import Machine
 
-from .match import POS, TPL, WIN, match
+from .match import OUT, POS, TPL, WIN, match_graph
 from .model import FaceModel, select_model
 from .render import Camera, project, rasterise, to_camera, vertex_normals
 
@@ -309,7 +309,11 @@ class Tracker:
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         tl, corners = windows(st.pos, cam)
         tpl = cut_templates(self.prev, tl)
-        scores = match(self.m, gray, tpl, corners, self.device)
+        from cellsim.runtime import run_functional
+        g, sc = match_graph(self.m, gray, tpl, corners)
+        raw = run_functional(g, self.device).read(sc, np.uint32).reshape(len(tpl), OUT)[:, :POS * POS]
+        scores = raw.reshape(-1, POS, POS).astype(np.float32)
+        self.graph = g                                       # the timed graph of this frame's matching
         d, off, best, edge = _subpix(scores)
         tracked = corners + d + off + (st.pos - tl)          # the template's centre moved with it
         ok = (best / (TPL * TPL) < LOST_MSD) & ~edge

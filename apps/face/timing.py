@@ -1,0 +1,78 @@
+"""Each face frame as task graphs, and their cost on the machine models.
+
+A frame's work, phase by phase (each phase a graph; phases run one after another):
+
+1. ``frame prep``: a PPE step: the camera's RGB to grey (for matching) and to RGBA (for the renderers).
+   Declared cost (no kernel): 2 cycles a pixel (VMX/SSE byte shuffles and a 3-term dot product, 16
+   pixels a few instructions), on the PPE (a K8 core on the PC).
+2. ``track``: the SPE matcher (``match.py``): every point's template and 20 x 20 window gathered by DMA
+   list into a local store, 169 SSDs, the scores put back.
+3. ``pose``: a PPE step: sub-pixel peaks, ``solvePnP`` and the expression fit, re-seeding. Declared cost:
+   per tracked point 10,500 cycles (seven Levenberg-Marquardt solves of about ten iterations, each
+   projecting the point and accumulating its 2 x 6 Jacobian into the normal equations, about 150 cycles;
+   the expression step's three extra projections are within it), plus 400 cycles per re-seeded point
+   (its 8 x 8 structure tensor) and 20 per template row cut from the previous frame.
+4. ``makeup``: the make-up rasteriser (``makeup.py``), including its PPE projection and binning.
+5. ``hair blend`` and ``hair composite`` (``hair.py``).
+
+The matching, rasterising and hair work are the frame's real work, measured by the functional run (the
+points tracked, the triangles binned, the 4-pixel groups tested, the hair footprint), so the timed work is
+the work that produced the output video.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from cellsim.graph import Cost, TaskGraph
+from cellsim.machine import Machine
+
+PREP_CYCLES_PER_PIXEL = 2
+POSE_CYCLES_PER_POINT = 10_500
+RESEED_CYCLES_PER_POINT = 400
+TEMPLATE_CYCLES_PER_ROW = 20
+
+
+def ppe_phase(m: Machine, name: str, cycles: float) -> TaskGraph:
+    g = TaskGraph(m, name)
+    g.ppe_step(name, None, cost={"ppu": Cost(cycles, 0), "k8": Cost(cycles, 0)})
+    return g
+
+
+def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corners, reseeded: int,
+                 P, model, cam, tex, hair_db, views, weights, hair_A, frame_rgba=None):
+    """The phases of one frame on machine ``m`` (a cell machine, or ``graph_machine`` of a PC)."""
+    from .hair import blend_graph, composite_graph
+    from .makeup import makeup_graph
+    from .match import TPL, match_graph
+    phases = [("frame prep", ppe_phase(m, "frame prep", PREP_CYCLES_PER_PIXEL * width * height))]
+    g, _ = match_graph(m, gray, templates, corners)
+    phases.append(("track", g))
+    n = len(templates)
+    phases.append(("pose", ppe_phase(m, "pose", POSE_CYCLES_PER_POINT * n + RESEED_CYCLES_PER_POINT * reseeded
+                                     + TEMPLATE_CYCLES_PER_ROW * TPL * n)))
+    if tex is not None:
+        g, _, _ = makeup_graph(m, frame_rgba, P, model, cam, tex)
+        phases.append(("makeup", g))
+    if hair_db is not None:
+        g, _ = blend_graph(m, hair_db, views, weights)
+        phases.append(("hair blend", g))
+        g, _ = composite_graph(m, frame_rgba, None, hair_A, cam)
+        phases.append(("hair composite", g))
+    return phases
+
+
+def aggregate(per_frame: list[dict]) -> dict:
+    """Mean milliseconds per frame and per phase, each phase's most common bound."""
+    from collections import Counter
+    names = list(per_frame[0]["phases"])
+    out = {"ms_per_frame": float(np.mean([f["ms"] for f in per_frame])), "phases": {}}
+    for nm in names:
+        rows = [f["phases"][nm] for f in per_frame if nm in f["phases"]]
+        out["phases"][nm] = {
+            "ms": float(np.mean([r["ms"] for r in rows])),
+            "bound_by": Counter(r["bound_by"] for r in rows).most_common(1)[0][0],
+            "reason": rows[len(rows) // 2]["reason"],
+            "bytes_moved": float(np.mean([r["bytes_moved"] for r in rows])),
+            "compute": float(np.mean([r["compute"] for r in rows])),
+        }
+    return out

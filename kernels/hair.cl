@@ -1,0 +1,56 @@
+/* hair.cl: image-based hairstyle rendering (the paper's section 3).
+ *
+ *   fn 0 BLEND      src: K (= arg) chunks of the same rows of K database images, premultiplied RGBA bytes,
+ *                   each nbytes / K long; dst: their weighted sum, rounded (params: K float weights).
+ *                   units: pixels (of one image).
+ *   fn 1 COMPOSITE  src: a band of frame rows, RGBA, after a 16-byte descriptor (int4: band x0, y0,
+ *                   width, rows); the blended hair image (HS x HS premultiplied RGBA) resident at arg
+ *                   bytes from src. params: float inverse affine (a, b, c, d, e, f: hair pixel =
+ *                   (a x + b y + c, d x + e y + f) of frame pixel centre (x + 0.5, y + 0.5)), int HS.
+ *                   Each pixel samples the hair bilinearly (texel centres at i + 0.5; outside the image
+ *                   is clear) and takes out = frame (1 - alpha) + hair, rounded. units: pixels.
+ * The numpy reference (apps/face/hair.py) does the same float32 operations in the same order.
+ */
+#pragma OPENCL FP_CONTRACT OFF
+#include "spe.h"
+
+void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int arg,
+                 __global const uchar *params) {
+    const int lid = get_local_id(0), lsz = get_local_size(0);
+    if (fn == 0) {
+        __global const float *w = (__global const float *)params;
+        const int k = arg, per = nbytes / k;
+        for (int i = lid; i < per / 4; i += lsz) {          /* one RGBA pixel a step */
+            float4 acc = (float4)(0.0f);
+            for (int j = 0; j < k; ++j)
+                acc = acc + convert_float4(((__local const uchar4 *)(src + j * per))[i]) * w[j];
+            ((__local uchar4 *)dst)[i] = convert_uchar4_sat(acc + 0.5f);
+        }
+    } else if (fn == 1) {
+        __global const float *A = (__global const float *)params;
+        const int hs = ((__global const int *)params)[6];
+        const int4 d = ((__local const int4 *)src)[0];
+        __local uchar4 *px = (__local uchar4 *)(src + 16);
+        __local const uchar4 *hair = (__local const uchar4 *)(src + arg);
+        const float lim = (float)hs - 1.0f;
+        for (int i = lid; i < d.z * d.w; i += lsz) {
+            const float fx = (float)(d.x + i % d.z) + 0.5f, fy = (float)(d.y + i / d.z) + 0.5f;
+            const float hx = A[0] * fx + A[1] * fy + A[2] - 0.5f;
+            const float hy = A[3] * fx + A[4] * fy + A[5] - 0.5f;
+            if (!(hx >= 0.0f && hy >= 0.0f && hx <= lim && hy <= lim)) continue;
+            const int xi = min((int)hx, hs - 2), yi = min((int)hy, hs - 2);
+            const float ox = hx - (float)xi, oy = hy - (float)yi;
+            const float4 c00 = convert_float4(hair[yi * hs + xi]), c01 = convert_float4(hair[yi * hs + xi + 1]);
+            const float4 c10 = convert_float4(hair[(yi + 1) * hs + xi]);
+            const float4 c11 = convert_float4(hair[(yi + 1) * hs + xi + 1]);
+            const float4 c = (c00 * (1.0f - ox) + c01 * ox) * (1.0f - oy) + (c10 * (1.0f - ox) + c11 * ox) * oy;
+            const float a = c.w / 255.0f;
+            const float4 f = convert_float4(px[i]);
+            const float4 o = f * (1.0f - a) + c + 0.5f;
+            px[i] = (uchar4)(convert_uchar_sat(o.x), convert_uchar_sat(o.y), convert_uchar_sat(o.z), px[i].w);
+        }
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+}
+
+SPE_KERNEL(hair)

@@ -289,6 +289,11 @@ def cmd_sweep(args) -> int:
         if any(v is not None for v in (args.clip, args.track_frames, args.track_poses, args.thresholds)):
             raise CellsimError("sweep gesture: --clip/--track-* are mocap recording options (gesture takes --frames)")
         record = {"frames": args.frames} if args.frames else {}
+    elif args.app == "face":
+        if any(v is not None for v in (args.clip, args.track_poses, args.thresholds)):
+            raise CellsimError("sweep face: --clip/--track-poses/--thresholds are mocap recording options "
+                               "(face takes --frames and --track-frames)")
+        record = {k: v for k, v in (("frames", args.frames), ("track_frames", args.track_frames)) if v is not None}
     elif any(v is not None for v in (args.clip, args.frames, args.track_frames, args.track_poses, args.thresholds)):
         raise CellsimError(f"sweep {args.app}: --clip/--frames/--track-* are mocap recording options")
     assert args.app in APPS
@@ -449,7 +454,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Each point is one simulated run of APP's task graphs with the given machine "
                                    "and workload keys; the recorded workload is shared, so a point costs model "
                                    "time. Results stream into DIR/results.csv; rerunning resumes.")
-    s.add_argument("app", choices=["mocap", "gesture", "stream", "read", "gather", "exchange", "sgemm"])
+    s.add_argument("app", choices=["mocap", "gesture", "face", "stream", "read", "gather", "exchange", "sgemm"])
     s.add_argument("--set", action="append", metavar="KEY=V1,V2,...",
                    help="a swept key and its values (repeat for the cross product); KEY=A..B for integers")
     s.add_argument("--design", metavar="FILE.csv|FILE.json", help="a listed design: one point per row")
@@ -461,7 +466,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--pocl-threads", type=int, default=1, help="PoCL threads per worker (default 1)")
     s.add_argument("--list-keys", action="store_true", help="print the keys APP and the machine accept")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
-    g = s.add_argument_group("mocap: how the workload is recorded (tracked once per study)")
+    g = s.add_argument_group("mocap (and gesture, face: --frames; face: --track-frames): how the workload "
+                             "is recorded (tracked once per study)")
     g.add_argument("--clip", help="held-out clip to track (default 63_07)")
     g.add_argument("--frames", type=int, help="time this many of the tracked frames, evenly spaced (default all)")
     g.add_argument("--track-frames", type=int, help="track only the clip's first N frames")

@@ -41,6 +41,7 @@ from .machine import Machine, load_machine
 
 STUDY_SCHEMA = "cellsim.study/1"
 APPS = {"mocap": "cellsim.apps.mocap.study", "gesture": "cellsim.apps.gesture.study",
+        "face": "cellsim.apps.face.study",
         "stream": "cellsim.graph_study", "read": "cellsim.graph_study",
         "gather": "cellsim.graph_study", "exchange": "cellsim.graph_study", "sgemm": "cellsim.graph_study"}
 
@@ -313,6 +314,8 @@ class Results:
 
 
 def _fmt(v) -> str:
+    if hasattr(v, "item") and getattr(v, "ndim", None) == 0:     # a numpy scalar: its Python value
+        v = v.item()
     if isinstance(v, float):
         return repr(v)
     return str(v)

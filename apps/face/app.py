@@ -23,7 +23,7 @@ from cellsim.errors import CellsimError
 from cellsim.machine import Machine, graph_machine, load_machine
 
 from . import hair as hairmod
-from .clip import FPS, Anchors, builtin_clip
+from .clip import CLIP_FRAMES, FPS, Anchors, builtin_clip
 from .makeup import STYLES as MAKEUP_STYLES, apply_makeup, makeup_texture
 from .match import POS
 from .model import chin_contour, load_model
@@ -77,9 +77,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         chin_pts = _read_chin(chin) if chin else None
         source = video
     else:
-        clip, truth, cam = builtin_clip(progress=progress)
-        if frames:
-            clip = clip[:frames]
+        clip, truth, cam = builtin_clip(n=frames or CLIP_FRAMES, progress=progress)
         tm = load_model(truth.model)
         P0 = project(to_camera(tm.vertices, truth.R[0], truth.t[0]), cam)
         mouth0 = project(to_camera(tm.landmarks["mouth"][None], truth.R[0], truth.t[0]), cam)[0]
@@ -87,7 +85,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         source = "built-in clip"
     dev = get_device()
     tex = makeup_texture(makeup) if makeup else None
-    db = hairmod.database(progress=progress)[hair] if hair else None
+    db = hairmod.database(hair, progress=progress) if hair else None
     pc = load_machine("opteron280x2")
     pc_graph = graph_machine(pc)
     t0 = time.perf_counter()
@@ -190,8 +188,8 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
 
 def _locate_error(tracker: Tracker, truth, cam: Camera) -> dict:
     tm = load_model(truth.model)
-    X = np.array([tm.landmarks["eye_r"], tm.landmarks["eye_l"], tm.landmarks["mouth"]])
+    X = np.array([tm.landmarks["eye_r"], tm.landmarks["eye_l"], tm.landmarks["mouth"], tm.landmarks["nostrils"]])
     g = project(to_camera(X, truth.R[0], truth.t[0]), cam)
     loc = tracker.loc
     return {"eyes": float(np.linalg.norm(loc.eyes - g[:2], axis=1).mean()),
-            "mouth": float(np.linalg.norm(loc.mouth - g[2]))}
+            "mouth": float(np.linalg.norm(loc.mouth - g[2])), "nose": float(np.linalg.norm(loc.nose - g[3]))}

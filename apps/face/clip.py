@@ -31,6 +31,7 @@ from .render import Camera, rasterise, rotation, sample_bilinear, to_camera, ver
 
 TEX = 256
 FPS = 30
+CLIP_FRAMES = 90
 CLIP_VERSION = 1
 
 
@@ -87,7 +88,7 @@ class Truth:
     expr: np.ndarray       # [T, 3] jaw, blink, smile
 
 
-def motion(n: int = 90, fps: int = FPS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def motion(n: int = CLIP_FRAMES, fps: int = FPS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     t = np.arange(n) / fps
     ang = np.stack([25 * np.sin(2 * np.pi * t / 3), 10 * np.sin(2 * np.pi * t / 2),
                     8 * np.sin(2 * np.pi * t / 2.5)], 1)
@@ -126,8 +127,9 @@ def clip_key(model: str, n: int, cam: Camera) -> str:
     return hashlib.sha1(f"{CLIP_VERSION} {model} {n} {cam}".encode()).hexdigest()[:12]
 
 
-def builtin_clip(model: str = "round", n: int = 90, cam: Camera = Camera(), progress: bool = True):
-    """(frames [T, H, W, 3] uint8 RGB, Truth, Camera), rendered once and cached."""
+def builtin_clip(model: str = "round", n: int = CLIP_FRAMES, cam: Camera = Camera(), progress: bool = True):
+    """(frames [T, H, W, 3] uint8 RGB, Truth, Camera), rendered once and cached; the first ``n`` frames
+    (the motion is a function of time, so a shorter clip is the longer one's start)."""
     ang, tr, expr = motion(n)
     Rs = np.array([rotation(*a) for a in ang])
     truth = Truth(model, Rs, tr, ang, expr)

@@ -159,24 +159,25 @@ def render_view(style: str, yaw: float, pitch: float, model: str = "neutral") ->
     return out
 
 
-def database(model: str = "neutral", progress: bool = True) -> dict[str, np.ndarray]:
-    """{style: [len(PITCHES), len(YAWS), HS, HS, 4]} rendered once and cached."""
-    key = hashlib.sha1(f"{HAIR_VERSION} {model} {HS} {HPX} {CY} {YAWS} {PITCHES} {STYLES}".encode()).hexdigest()[:12]
-    path = cache_dir() / "face" / f"hair-{key}.npz"
+def database(style: str, model: str = "neutral", progress: bool = True) -> np.ndarray:
+    """One style's views, [len(PITCHES), len(YAWS), HS, HS, 4], rendered once and cached."""
+    check_style(style)
+    key = hashlib.sha1(f"{HAIR_VERSION} {style} {STYLES[style]} {model} {HS} {HPX} {CY} {YAWS} {PITCHES}"
+                       .encode()).hexdigest()[:12]
+    path = cache_dir() / "face" / f"hair-{style}-{key}.npy"
     if path.exists():
-        with np.load(path) as z:
-            return {k: z[k] for k in z.files}
-    jobs = [(s, p, y) for s in STYLES for p in PITCHES for y in YAWS]
+        return np.load(path)
+    jobs = [(p, y) for p in PITCHES for y in YAWS]
     it = jobs
     if progress:
         from tqdm import tqdm
-        it = tqdm(jobs, desc="rendering the hair database", unit="view", leave=False)
-    imgs = {s: np.zeros((len(PITCHES), len(YAWS), HS, HS, 4), np.uint8) for s in STYLES}
-    for s, p, y in it:
-        imgs[s][PITCHES.index(p), YAWS.index(y)] = render_view(s, y, p, model)
+        it = tqdm(jobs, desc=f"rendering the {style} hair views", unit="view", leave=False)
+    imgs = np.zeros((len(PITCHES), len(YAWS), HS, HS, 4), np.uint8)
+    for p, y in it:
+        imgs[PITCHES.index(p), YAWS.index(y)] = render_view(style, y, p, model)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, **imgs)
+    tmp = path.with_suffix(".tmp.npy")
+    np.save(tmp, imgs)
     tmp.replace(path)
     return imgs
 

@@ -16,7 +16,9 @@ shapes of ``faceunits01`` (jaw open, blink, smile), landmarks, make-up regions a
   + mouthRollUpper), upper eyelids (what the blink moves above the eyes' centres), cheeks (the cheek
   squints, over the cheekbones); each a per-vertex weight in 0..1.
 * **Landmarks**: eye centres (the eye joint cubes), the mouth (the lips' centre), the nose tip (the
-  front-most vertex between them), the chin contour (the frontal silhouette below the mouth).
+  front-most vertex between them), the nostrils (the centre of the nose's base: within 1.8 cm of the
+  midline, 0.5 to 1.8 cm below the tip, within 2 cm behind it), the chin
+  contour (the frontal outline below the mouth).
 * **Texture coordinates**: a frontal planar projection of the neutral head over its bounding box, the same
   for all models (the texture follows the vertices through shape and expression).
 """
@@ -172,8 +174,11 @@ def load_model(name: str = "neutral") -> FaceModel:
     m = FaceModel(name, P, F, uv, blend, regions, eye_faces=is_eye, origin=mid, scale=s)
     mouth_n = (mouth - mid) * s
     between = (P[:, 1] < 0) & (P[:, 1] > mouth_n[1]) & (np.abs(P[:, 0]) < 0.01)
+    tip = P[np.argmax(np.where(between, P[:, 2], -np.inf))]
+    base = (np.abs(P[:, 0]) < 0.018) & (P[:, 1] < tip[1] - 0.005) & (P[:, 1] > tip[1] - 0.018) & \
+        (P[:, 2] > tip[2] - 0.02)                                    # the nose's base, above the lip
     m.landmarks = {"eye_l": (eyes[0] - mid) * s, "eye_r": (eyes[1] - mid) * s, "mouth": mouth_n,
-                   "nose": P[np.argmax(np.where(between, P[:, 2], -np.inf))]}
+                   "nose": tip, "nostrils": P[base].mean(axis=0)}
     return m
 
 

@@ -55,6 +55,7 @@ class Located:
     face: tuple
     eyes: np.ndarray        # [2, 2]: image-left eye first
     mouth: np.ndarray       # [2]
+    nose: np.ndarray        # [2]
 
 
 def locate(m: Machine, gray: np.ndarray, device=None) -> Located:
@@ -80,7 +81,14 @@ def locate(m: Machine, gray: np.ndarray, device=None) -> Located:
     ya, yb = int(E[:, 1].mean() + 0.35 * w), min(gray.shape[0], y + h)
     prof = cv2.GaussianBlur(gray[ya:yb, xa:xb].astype(np.float32), (0, 0), 2).mean(axis=1)
     mouth = np.array([(E[0, 0] + E[1, 0]) / 2, ya + int(np.argmin(prof)) + 0.5])
-    return Located((x, y, w, h), E, mouth)
+    # the nose: the nostrils' line, the darkest row of the middle third between the eyes, from 45% to
+    # 85% of the way down from the eye line to the mouth
+    ey = E[:, 1].mean()
+    na, nb = int(ey + 0.45 * (mouth[1] - ey)), int(ey + 0.85 * (mouth[1] - ey))
+    third = (xb - xa) // 3
+    nprof = cv2.GaussianBlur(gray[na:nb, xa + third:xb - third].astype(np.float32), (0, 0), 1.5).mean(axis=1)
+    nose = np.array([mouth[0], na + int(np.argmin(nprof)) + 0.5])
+    return Located((x, y, w, h), E, mouth, nose)
 
 
 @dataclass

@@ -38,3 +38,159 @@ def test_matching_is_timed_and_refuses_windows_outside_the_frame(cell, pc):
         assert s["ms_total"] > 0 and s["bound_by"]
     with pytest.raises(CellsimError, match="point 1 at .* leaves the 64x64 frame"):
         match_graph(cell, g, t, np.array([[0, 0], [50, 0], [1, 1]]))
+
+
+# ------------------------------------------------------------------------------------------ the models
+def test_eleven_size_normalised_face_models_of_about_6000_triangles():
+    from cellsim.apps.face.model import MODELS, all_models
+    ms = all_models()
+    assert len(ms) == 11 == len(MODELS)
+    for m in ms:
+        assert 5500 <= m.triangles <= 7000 and np.array_equal(m.faces, ms[0].faces)
+        # size-normalised: the eyes' mid-point at the origin, the same eye-to-mouth height
+        assert np.allclose((m.landmarks["eye_l"] + m.landmarks["eye_r"]) / 2, 0, atol=1e-12)
+        assert m.landmarks["mouth"][1] == pytest.approx(ms[0].landmarks["mouth"][1], abs=1e-9)
+        for k in ("jaw", "blink", "smile"):
+            assert np.abs(m.blend[k]).max() > 0.005                  # metres at full weight
+    widths = {m.name: np.ptp(m.vertices[:, 0]) for m in ms}
+    assert widths["thin"] < widths["neutral"] < widths["wide"]      # the shapes differ as named
+
+
+def test_each_model_is_selected_from_its_own_chin_contour_and_detection_noise(cell):
+    from cellsim.apps.face.model import MODELS, chin_contour, load_model, select_model
+    from cellsim.apps.face.render import Camera, project, rotation, to_camera
+    cam = Camera()
+    for name in MODELS:
+        m = load_model(name)
+        R, t = rotation(0, 0, 0), np.array([0.0, 0.0, 0.6])
+        X = np.array([m.landmarks["eye_r"], m.landmarks["eye_l"], m.landmarks["mouth"]])
+        lm = project(to_camera(X, R, t), cam)
+        chin = chin_contour(project(to_camera(m.vertices, R, t), cam), lm[2], m)
+        eyes = lm[:2] + [[-2.5, 0.0], [2.5, 0.0]]                      # Haar boxes' typical error
+        got, scores = select_model(eyes, lm[2] + [0, 2.5], chin, cam.focal)
+        assert got.name == name, (name, sorted(scores.items(), key=lambda kv: kv[1])[:3])
+
+
+# ------------------------------------------------------------------------------------------ make-up, hair
+def _posed(yaw=20.0, pitch=6.0, roll=8.0, expr=(0.3, 0.0, 0.5)):
+    from cellsim.apps.face.clip import background, face_texture, render_face
+    from cellsim.apps.face.model import load_model
+    from cellsim.apps.face.render import Camera, rotation, to_camera
+    cam = Camera()
+    m = load_model("round")
+    R, t = rotation(yaw, pitch, roll), np.array([0.02, -0.01, 0.62])
+    frame = render_face(m, R, t, np.array(expr), cam, background(cam), face_texture())
+    return m, cam, R, t, frame, to_camera(m.shape(dict(zip(("jaw", "blink", "smile"), expr))), R, t)
+
+
+def test_makeup_rasteriser_on_the_spes_equals_the_numpy_reference(cell, device):
+    from cellsim.apps.face.makeup import apply_makeup, makeup_reference, makeup_texture, plan_tiles, records, drawn
+    m, cam, R, t, frame, P = _posed()
+    tex = makeup_texture("glam")
+    got, g = apply_makeup(cell, frame, P, m, cam, tex, device)
+    want = makeup_reference(frame, P, m, cam, tex)
+    assert np.array_equal(got, want)
+    assert (want != frame).any(axis=2).sum() > 5000                  # lips, lids and cheeks were painted
+    rec = records(P, m, cam)
+    tiles = plan_tiles(rec[drawn(rec, m)], cam)
+    assert any(ts == 16 for _, _, ts, _, _ in tiles) and any(ts == 32 for _, _, ts, _, _ in tiles)
+    assert len([t for t in g.tasks if t.is_spe]) == cell.spe.count
+
+
+def test_hair_blend_and_composite_on_the_spes_equal_the_numpy_reference(cell, device):
+    from cellsim.apps.face import hair
+    m, cam, R, t, frame, _ = _posed()
+    yaw, pitch, _ = hair.angles(R)
+    views, w = hair.nearest_views(yaw, pitch)
+    assert w.sum() == pytest.approx(1) and (yaw, pitch) != (0, 0)
+    db = np.zeros((len(hair.PITCHES), len(hair.YAWS), hair.HS, hair.HS, 4), np.uint8)
+    for pi, yi in views:                                              # only the four views it reads
+        db[pi, yi] = hair.render_view("long", hair.YAWS[yi], hair.PITCHES[pi])
+    rgba = np.concatenate([frame, np.full(frame.shape[:2] + (1,), 255, np.uint8)], axis=2)
+    got, gb, gc, blended = hair.apply_hair(cell, rgba, db, R, t, cam, device)
+    want_blend = hair.blend_reference(db, views, w)
+    assert np.array_equal(blended, want_blend)
+    want = hair.composite_reference(rgba, want_blend, hair.placement(R, t, cam), cam)
+    assert np.array_equal(got, want) and (want != rgba).any(axis=2).sum() > 5000
+
+
+def test_hair_placement_follows_the_head():
+    """The composite's map sends a head point's frame position to where the view renders it."""
+    from cellsim.apps.face import hair
+    from cellsim.apps.face.render import Camera, project, rotation, to_camera
+    cam = Camera()
+    R, t = rotation(10, 5, 12), np.array([0.02, 0.01, 0.6])
+    A = hair.placement(R, t, cam)
+    for X in (np.zeros(3), np.array([0.05, 0.05, 0.0]), np.array([-0.05, -0.08, 0.0])):
+        f = project(to_camera(X[None], R, t), cam)[0]
+        pv = rotation(10, 5, 0) @ X
+        want = [pv[0] * hair.HPX + hair.HS / 2, (pv[1] - hair.CY) * hair.HPX + hair.HS / 2]
+        assert np.allclose(A[:, :2] @ f + A[:, 2], want, atol=0.3)   # the view is orthographic
+
+
+# ------------------------------------------------------------------------------------------ end to end
+@pytest.fixture(scope="module")
+def face_report(cell):
+    from cellsim.apps.face.app import run
+    return run(cell, frames=10, progress=False)
+
+
+def test_face_run_tracks_the_builtin_clip_against_ground_truth(face_report):
+    from cellsim.report import validate_report
+    validate_report(face_report)
+    q, w = face_report["quality"], face_report["workload"]
+    assert q["model_correct"] and q["model"] == "round"
+    assert q["tracking_error_px"] < 1.5 and q["pose_error_deg"] < 1.0
+    assert q["points"] >= 450 and w["positions_per_point"] == 169
+    assert max(q["locate_error_px"].values()) < 5
+    assert w["triangles"] == 6300 and w["hair_images"] == 63
+    assert face_report["host"]["ms_per_frame"] > 0
+
+
+def test_face_frames_are_timed_on_both_machines_with_a_bound_per_phase(face_report):
+    sims = face_report["simulated"]
+    assert set(sims) == {"cell-be", "opteron280x2"}
+    for s in sims.values():
+        assert set(s["phases"]) == {"frame prep", "track", "pose", "makeup", "hair blend", "hair composite"}
+        assert all(p["bound_by"] and p["ms"] > 0 for p in s["phases"].values())
+        assert s["ms_per_frame"] == pytest.approx(sum(p["ms"] for p in s["phases"].values()))
+    assert sims["cell-be"]["ms_per_frame"] <= 1000 / 30                # the paper's claim holds in the model
+
+
+def test_a_user_video_runs_with_the_neutral_model(cell, tmp_path):
+    from cellsim.apps.face.app import run
+    from cellsim.apps.face.clip import builtin_clip
+    from cellsim.apps.mocap.video import write_video
+    frames, _, _ = builtin_clip(n=4, progress=False)
+    path = tmp_path / "me.mp4"
+    write_video(str(path), list(frames), 30)
+    rep = run(cell, video=str(path), frames=3, makeup="natural", hair=None, progress=False)
+    assert rep["quality"]["model"] == "neutral" and "tracking_error_px" not in rep["quality"]
+    assert "hair blend" not in rep["simulated"]["cell-be"]["phases"]
+
+
+def test_bad_face_inputs_are_named(cell, tmp_path):
+    from cellsim.apps.face.app import run
+    with pytest.raises(CellsimError, match="no make-up style 'goth'"):
+        run(cell, makeup="goth", progress=False)
+    with pytest.raises(CellsimError, match="no hairstyle 'mohawk'"):
+        run(cell, hair="mohawk", progress=False)
+    bad = tmp_path / "chin.json"
+    bad.write_text("[[1, 2], [3]]")
+    with pytest.raises(CellsimError, match="chin.json: chin points"):
+        run(cell, frames=2, chin=str(bad), progress=False)
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"not a video at all")
+    with pytest.raises(CellsimError, match="junk.mp4"):
+        run(cell, video=str(junk), progress=False)
+
+
+def test_face_is_sweepable(tmp_path):
+    from cellsim.sweep import Sweep, read_results, run_sweep
+    sw = Sweep("face", tmp_path / "s", [{"spes": 4}, {"spes": 8}, {"points": 200}],
+               record={"frames": 2, "track_frames": 4})
+    c = run_sweep(sw, workers=0, progress=False)
+    assert c["ok"] == 3
+    rows = {r["index"]: r for r in read_results(tmp_path / "s")[1]}
+    assert rows[0]["ms_per_frame"] > rows[1]["ms_per_frame"]           # more SPEs, less time
+    assert rows[2]["ms:track"] < rows[1]["ms:track"]                  # fewer points, less matching

@@ -6,9 +6,10 @@ the camera at 0.6 m in a 640 x 480 frame (the built-in clip's first pose), its t
 32 x 32, and rows of the bob hairstyle's frontal view.
 
 * ``raster`` fn 0 (setup, unit: triangle): the tile's first n triangles (its neighbours' after them).
-* ``raster`` fn 1 (visibility, unit: 4-pixel group): the tile's triangles in order while their groups fit
-  in n, then filler triangles straddling the tile's top edge (clipped to one row of 1 to 4 groups) for
-  the rest, so the input tests exactly n groups; the tile's triangles average about 3 groups each.
+* ``raster`` fn 1 (visibility, unit: 4-pixel group): a block of the tile's triangles in order while
+  their groups fit in 64, then filler triangles straddling the tile's top edge (clipped to one row of 1
+  to 4 groups) for the rest, so the block tests exactly 64 groups; the input is n / 64 copies of the
+  block (linear in n by construction; the tile's triangles average about 3 groups each).
 * ``raster`` fn 2 (shade, unit: tile pixel): a fully covered tile of side sqrt(n), its visibility buffer
   from the numpy reference (an uncovered pixel is skipped, so this is the upper bound per pixel).
 * ``hair`` fn 0 (blend, unit: pixel): n pixels of four views' rows.
@@ -87,7 +88,18 @@ def _filler(x0, y0, groups):
     return r
 
 
+BLOCK = 64                    # 4-pixel groups in one block of the visibility input
+
+
 def _visibility_records(n: int):
+    """``n / BLOCK`` copies of one block of exactly BLOCK groups, so the counts are linear in n."""
+    if n % BLOCK:
+        raise ValueError(f"visibility cost input: {n} is not a multiple of {BLOCK} groups")
+    return np.tile(_visibility_block(BLOCK), (n // BLOCK, 1))
+
+
+@lru_cache(maxsize=None)
+def _visibility_block(n: int):
     from .makeup import _boxes
     _, _, _, R, _ = _scene()
     x0, y0 = TILE

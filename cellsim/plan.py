@@ -277,14 +277,28 @@ class DmaPlan:
             raise DmaListError(f"{self._where(name)}: {n} elements need {n * mfc.list_element_bytes} B of list "
                                f"buffer {list_buf.name!r}, which has {list_buf.size} B")
         pairs, off = [], 0
+        mx, memb, align = mfc.max_transfer_bytes, self.machine.memory.bytes, mfc.best_alignment
+        bsize, boff = buf.size, buf.offset
+        misaligned = 0
         for i, (region, roff, size) in enumerate(elements):
-            where = f"{name} element {i}"
-            ls = self._in_buffer(buf, off, size, where)
-            ea = self._in_region(region, roff, size, where)
-            check_transfer(self._where(where), size, ls, ea, self.machine)
-            self._count(size, ls, ea, op == Op.PUTL)
+            ls, ea = boff + off, region.ea + roff
+            # the common case (a whole number of aligned quadwords, in bounds) checked inline; anything
+            # else goes through the full checks, which accept small transfers or name the rule broken
+            if not (16 <= size <= mx and not (size | ls | ea) & 15 and off + size <= bsize and roff >= 0
+                    and roff + size <= region.size and ea + size <= memb):
+                where = f"{name} element {i}"
+                ls = self._in_buffer(buf, off, size, where)
+                ea = self._in_region(region, roff, size, where)
+                check_transfer(self._where(where), size, ls, ea, self.machine)
+            if ls % align or ea % align or size % align:
+                misaligned += 1
             pairs.append((ea, size))
             off += size
+        self.stats.misaligned128 += misaligned
+        if op == Op.PUTL:
+            self.stats.bytes_out += off
+        else:
+            self.stats.bytes_in += off
         self._hazard(buf.offset, buf.offset + off, op, name)
         self.stats.commands += 1
         self.stats.list_elements += n

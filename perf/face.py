@@ -1,0 +1,101 @@
+"""Face speed: `python perf/face.py` (or `make bench-face`).
+
+In one run, on frames of the built-in clip (640 x 480):
+
+1. tracking: 500 points, each an 8 x 8 template against the 169 positions of its 20 x 20 window, through
+   cellsim's SPE matcher graph on PoCL (templates and windows DMA-gathered), against a Python loop of
+   `cv2.matchTemplate(window, template, TM_SQDIFF)` doing the same 500 x 169 work (the baseline), and the
+   machine models' predicted milliseconds for the same graph;
+2. make-up: the SPE rasteriser graph (the round face, 6,300 triangles, glam make-up) on PoCL, against its
+   numpy reference (the baseline), in frames per second, and the predicted frames per second.
+
+Host times are wall time, best of 3; the first run of each is a warm-up (kernel build).
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from cellsim.apps.face.clip import builtin_clip  # noqa: E402
+from cellsim.apps.face.makeup import apply_makeup, makeup_graph, makeup_reference, makeup_texture, to_tiles  # noqa: E402
+from cellsim.apps.face.match import match, match_graph  # noqa: E402
+from cellsim.apps.face.model import load_model  # noqa: E402
+from cellsim.apps.face.render import to_camera  # noqa: E402
+from cellsim.apps.face.track import seed, State, windows, cut_templates  # noqa: E402
+from cellsim.machine import graph_machine, load_machine  # noqa: E402
+from cellsim.runtime import get_device, run_functional  # noqa: E402
+from cellsim.sim import simulate  # noqa: E402
+
+
+def best(fn, n=3):
+    fn()
+    t = []
+    for _ in range(n):
+        s = time.perf_counter()
+        out = fn()
+        t.append(time.perf_counter() - s)
+    return min(t), out
+
+
+def main() -> int:
+    cell, pc = load_machine("cell-be"), load_machine("opteron280x2")
+    dev = get_device()
+    frames, truth, cam = builtin_clip(n=12, progress=False)
+    m = load_model(truth.model)
+    print(f"host: {dev.description}")
+    # the tracker's own points on frame 10, templates from frame 9
+    k = 10
+    st = State(m, truth.R[k - 1], truth.t[k - 1], truth.expr[k - 1].copy())
+    prev = cv2.cvtColor(frames[k - 1], cv2.COLOR_RGB2GRAY)
+    gray = cv2.cvtColor(frames[k], cv2.COLOR_RGB2GRAY)
+    seed(st, prev, cam)
+    tl, corners = windows(st.pos, cam)
+    tpl = cut_templates(prev, tl)
+    n = len(tpl)
+
+    def opencv_loop():
+        return np.stack([cv2.matchTemplate(gray[y:y + 20, x:x + 20], t, cv2.TM_SQDIFF)
+                         for (x, y), t in zip(corners, tpl)])
+    t_cv, want = best(opencv_loop)
+    t_cs, got = best(lambda: match(cell, gray, tpl, corners, device=dev))
+    same = np.array_equal(got, np.rint(want))
+    t_build, (g, _) = best(lambda: match_graph(cell, gray, tpl, corners))
+    t_run, res = best(lambda: run_functional(g, dev))
+    ms_cell = simulate(g, cell).makespan_ns / 1e6
+    g_pc, _ = match_graph(graph_machine(pc), gray, tpl, corners)
+    ms_pc = simulate(g_pc, pc).makespan_ns / 1e6
+    print(f"tracking, {n} points x 169 positions ({n * 169:,} 8 x 8 SSDs) per frame:")
+    print(f"  cv2.matchTemplate loop (baseline)  {t_cv * 1e3:8.2f} ms   1.00x")
+    print(f"  cellsim SPE matcher on PoCL        {t_cs * 1e3:8.2f} ms   {t_cv / t_cs:.2f}x   same scores: {same}")
+    print(f"    of which the graph's DMA plans   {t_build * 1e3:8.2f} ms (Python), the SPE program run "
+          f"{t_run * 1e3:.2f} ms ({t_cv / t_run:.2f}x)")
+    print(f"  predicted cell-be                  {ms_cell:8.3f} ms")
+    print(f"  predicted opteron280x2             {ms_pc:8.3f} ms")
+
+    tex = makeup_texture("glam")
+    e = dict(zip(("jaw", "blink", "smile"), truth.expr[k]))
+    P = to_camera(m.shape(e), truth.R[k], truth.t[k])
+    t_ref, ref = best(lambda: makeup_reference(frames[k], P, m, cam, tex))
+    t_spe, (out, _) = best(lambda: apply_makeup(cell, frames[k], P, m, cam, tex, dev))
+    rgba = to_tiles(np.concatenate([frames[k], np.full(frames[k].shape[:2] + (1,), 255, np.uint8)], 2))
+    gm, _, tiles = makeup_graph(cell, rgba, P, m, cam, tex)
+    mk_cell = simulate(gm, cell).makespan_ns / 1e6
+    gp, _, _ = makeup_graph(graph_machine(pc), rgba, P, m, cam, tex)
+    mk_pc = simulate(gp, pc).makespan_ns / 1e6
+    print(f"make-up at {cam.width}x{cam.height}, {m.triangles} triangles, {tiles} tiles:")
+    print(f"  numpy reference (baseline)         {1 / t_ref:8.2f} fps  1.00x")
+    print(f"  cellsim SPE rasteriser on PoCL     {1 / t_spe:8.2f} fps  {t_ref / t_spe:.2f}x   same pixels: "
+          f"{np.array_equal(out, ref)}")
+    print(f"  predicted cell-be                  {1e3 / mk_cell:8.1f} fps  ({mk_cell:.3f} ms)")
+    print(f"  predicted opteron280x2             {1e3 / mk_pc:8.1f} fps  ({mk_pc:.3f} ms)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

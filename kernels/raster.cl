@@ -13,9 +13,10 @@
  *
  *   fn 0 SETUP       per triangle: signed area, 1/area, the box of pixel centres it may cover clipped to
  *                    the tile, and whether it can cover any (every z > 0, |area| > 1e-6). units: triangles.
- *   fn 1 VISIBILITY  per triangle, per box row, four pixels a step (float4, as an SPU does): edge
- *                    functions, inside test, interpolated 1/z, keep the nearest (largest 1/z; a tie keeps
- *                    the earlier triangle). units: 4-pixel groups tested.
+ *   fn 1 VISIBILITY  per triangle, per box row, one aligned quad of four pixels a step (float4, as an SPU
+ *                    does): edge functions, inside test, interpolated 1/z, and the quad's nearest-so-far
+ *                    1/z and triangle updated by select where a lane is inside the box and the triangle
+ *                    and nearer (largest 1/z; a tie keeps the earlier triangle). units: quads tested.
  *   fn 2 SHADE       per tile pixel with a triangle: perspective-correct barycentrics (screen weights times
  *                    1/z, renormalised), texture coordinates, bilinear RGBA sample (texel centres at
  *                    (i + 0.5) / MT, clamped), out = frame (1 - a) + rgb a, rounded. units: tile pixels.
@@ -68,23 +69,25 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
             const float inv = ((__local const float *)s)[0];
             const int bx0 = s[1], bx1 = s[2], by0 = s[3], by1 = s[4];
             const int ys = by0 + ((lid - (by0 - y0)) % lsz + lsz) % lsz;
+            const int qx0 = x0 + ((bx0 - x0) & ~3);        /* the box's first aligned quad */
+            __local float4 *best4 = (__local float4 *)best;
+            __local int4 *owner4 = (__local int4 *)owner;
             for (int y = ys; y <= by1; y += lsz) {
                 const float4 fy = (float4)((float)y + 0.5f);
-                for (int x = bx0; x <= bx1; x += 4) {
+                for (int x = qx0; x <= bx1; x += 4) {
                     const float4 fx = (float4)((float)x) + lane;
                     const float4 w0 = ((bx - fx) * (cy - fy) - (by - fy) * (cx - fx)) * inv;
                     const float4 w1 = ((cx - fx) * (ay - fy) - (cy - fy) * (ax - fx)) * inv;
                     const float4 w2 = 1.0f - w0 - w1;
                     const float4 iz = w0 * iza + w1 * izb + w2 * izc;
                     const int4 xs = (int4)(x) + (int4)(0, 1, 2, 3);
-                    const int4 in = (w0 >= 0.0f) & (w1 >= 0.0f) & (w2 >= 0.0f) & (xs <= bx1);
-                    const int base = (y - y0) * ts + (x - x0);
-                    /* the last group of a box may reach past the tile's edge: only lanes with xs <= bx1 */
-                    for (int k = 0; k < 4; ++k) {
-                        const int lane_in = k == 0 ? in.s0 : k == 1 ? in.s1 : k == 2 ? in.s2 : in.s3;
-                        const float z = k == 0 ? iz.s0 : k == 1 ? iz.s1 : k == 2 ? iz.s2 : iz.s3;
-                        if (lane_in && z > best[base + k]) { best[base + k] = z; owner[base + k] = t; }
-                    }
+                    const int q = ((y - y0) * ts + (x - x0)) >> 2;
+                    const float4 b = best4[q];
+                    /* lanes inside the triangle and its box, nearer than what the quad holds: select */
+                    const int4 win = (w0 >= 0.0f) & (w1 >= 0.0f) & (w2 >= 0.0f) & (xs >= bx0) & (xs <= bx1) &
+                                     (iz > b);
+                    best4[q] = select(b, iz, win);
+                    owner4[q] = select(owner4[q], (int4)(t), win);
                 }
             }
         }

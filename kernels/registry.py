@@ -169,10 +169,10 @@ def _face(fn):             # the face kernels' harness layouts live with their r
 _add(FnSpec("raster", 0, "setup", "triangle", _face("setup"), sizes=(16, 64, 32),
             inputs="cellsim.apps.face.costs:setup_input",
             description="per triangle: signed area, 1/area, pixel-centre box clipped to the tile"))
-_add(FnSpec("raster", 1, "visibility", "4-pixel group", _face("visibility"), sizes=(64, 256, 128),
+_add(FnSpec("raster", 1, "visibility", "aligned 4-pixel quad", _face("visibility"), sizes=(64, 256, 128),
             inputs="cellsim.apps.face.costs:visibility_input",
-            description="edge functions, inside test and 1/z of four pixels a step (float4), nearest kept; "
-                        "real face-mesh triangles in a 16 x 16 cheek tile"))
+            description="edge functions, inside test and 1/z of an aligned quad of pixels a step (float4), "
+                        "nearest kept by select; real face-mesh triangles in a 16 x 16 cheek tile"))
 _add(FnSpec("raster", 2, "shade", "tile pixel", _face("shade"), sizes=(64, 256, 144),
             inputs="cellsim.apps.face.costs:shade_input",
             description="perspective-correct barycentrics, bilinear RGBA make-up sample, alpha blend; a "

@@ -6,7 +6,7 @@ the camera at 0.6 m in a 640 x 480 frame (the built-in clip's first pose), its t
 32 x 32, and rows of the bob hairstyle's frontal view.
 
 * ``raster`` fn 0 (setup, unit: triangle): the tile's first n triangles (its neighbours' after them).
-* ``raster`` fn 1 (visibility, unit: 4-pixel group): a block of the tile's triangles in order while
+* ``raster`` fn 1 (visibility, unit: aligned 4-pixel quad): a block of the tile's triangles in order while
   their groups fit in 64, then filler triangles straddling the tile's top edge (clipped to one row of 1
   to 4 groups) for the rest, so the block tests exactly 64 groups; the input is n / 64 copies of the
   block (linear in n by construction; the tile's triangles average about 3 groups each).
@@ -79,7 +79,7 @@ def setup_input(n: int):
 # ------------------------------------------------------------------- raster fn 1: visibility
 def _filler(x0, y0, groups):
     """A triangle straddling the tile's top edge whose box, clipped to the tile, is one row of ``groups``
-    4-pixel groups."""
+    aligned 4-pixel quads (from the tile's left edge)."""
     xa, xb = x0, x0 + 4 * groups - 1
     r = np.zeros(16, np.float32)
     verts = [(xa + 0.5, y0 - 0.5), (xb + 0.5, y0 - 0.5), (xa + 0.5, y0 + 0.5)]
@@ -108,7 +108,7 @@ def _visibility_block(n: int):
     for t in _tile_triangles(x0, y0, TS):
         cx0, cx1 = max(bx0[t], x0), min(bx1[t], x0 + TS - 1)
         cy0, cy1 = max(by0[t], y0), min(by1[t], y0 + TS - 1)
-        g = (cy1 - cy0 + 1) * -(-(cx1 - cx0 + 1) // 4)
+        g = (cy1 - cy0 + 1) * ((cx1 - x0) // 4 - (cx0 - x0) // 4 + 1)
         if used + g > n:
             break
         recs.append(R[t])

@@ -40,7 +40,7 @@ HPX = 300.0                   # pixels per metre in the database images
 CY = 0.04                     # the image centre sits this far below the eyes (metres)
 YAWS = (-45.0, -30.0, -15.0, 0.0, 15.0, 30.0, 45.0)
 PITCHES = (-20.0, 0.0, 20.0)
-HAIR_VERSION = 1
+HAIR_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -150,8 +150,8 @@ def render_view(style: str, yaw: float, pitch: float, model: str = "neutral") ->
     for i in order[vis[order]]:
         p0 = tuple(int(v) for v in np.round(pa[i] * (1 << sh)))
         p1 = tuple(int(v) for v in np.round(pb[i] * (1 << sh)))
-        cv2.line(rgb, p0, p1, tuple(float(c) for c in col[i]), 1, cv2.LINE_AA, sh)
-        cv2.line(alpha, p0, p1, 255, 1, cv2.LINE_AA, sh)
+        cv2.line(rgb, p0, p1, tuple(float(c) for c in col[i]), 2, cv2.LINE_AA, sh)
+        cv2.line(alpha, p0, p1, 255, 2, cv2.LINE_AA, sh)
     out = np.zeros((HS, HS, 4), np.uint8)
     out[..., :3] = cv2.resize(rgb, (HS, HS), interpolation=cv2.INTER_AREA)
     out[..., 3] = cv2.resize(alpha, (HS, HS), interpolation=cv2.INTER_AREA)
@@ -213,11 +213,26 @@ def placement(R: np.ndarray, t: np.ndarray, cam: Camera) -> np.ndarray:
     return A
 
 
-def footprint(A: np.ndarray, cam: Camera) -> tuple[int, int, int, int]:
-    """Frame box (x0, y0, w, h) the hair image lands in; x0 and w multiples of 4 pixels (16-byte rows)."""
+def hair_box(db_style: np.ndarray, views) -> tuple[int, int, int, int]:
+    """The hair-image box (x0, y0, x1, y1) outside which all of ``views`` are clear: the union of their
+    alpha's bounding boxes, one pixel wider for the bilinear sample (the PPE keeps these per view)."""
+    a = np.zeros((HS, HS), bool)
+    for pi, yi in views:
+        a |= db_style[pi, yi, ..., 3] > 0
+    if not a.any():
+        return 0, 0, 0, 0
+    ys, xs = np.nonzero(a)
+    return max(0, xs.min() - 1), max(0, ys.min() - 1), min(HS, xs.max() + 2), min(HS, ys.max() + 2)
+
+
+def footprint(A: np.ndarray, cam: Camera, box=(0, 0, HS, HS)) -> tuple[int, int, int, int]:
+    """Frame box (x0, y0, w, h) the hair image's ``box`` lands in; x0 and w multiples of 4 pixels."""
     M = np.vstack([A, [0, 0, 1]])
     inv = np.linalg.inv(M)
-    corners = np.array([[0, 0, 1], [HS, 0, 1], [0, HS, 1], [HS, HS, 1]], float) @ inv[:2].T
+    bx0, by0, bx1, by1 = box
+    if bx1 <= bx0 or by1 <= by0:
+        return 0, 0, 0, 0
+    corners = np.array([[bx0, by0, 1], [bx1, by0, 1], [bx0, by1, 1], [bx1, by1, 1]], float) @ inv[:2].T
     x0 = max(0, int(np.floor(corners[:, 0].min())) // 4 * 4)
     y0 = max(0, int(np.floor(corners[:, 1].min())))
     x1 = min(cam.width, -(-int(np.ceil(corners[:, 0].max())) // 4) * 4)
@@ -270,12 +285,13 @@ def blend_graph(m: Machine, db: np.ndarray | None, views, w, name: str = "hair b
 
 
 def composite_graph(m: Machine, frame_tiles: np.ndarray | None, hair: np.ndarray | None, A: np.ndarray,
-                    cam: Camera, name: str = "hair composite"):
+                    cam: Camera, box=(0, 0, HS, HS), name: str = "hair composite"):
     """Composite the blended hair (HS x HS x 4) over the frame (``makeup.to_tiles`` layout); returns
-    (graph, frame region). Tasks take the frame tiles the hair's footprint meets, in turn."""
+    (graph, frame region). Tasks take the frame tiles that the hair image's ``box`` (``hair_box``: where
+    any blended view has hair) lands on, in turn; the rest of the frame is untouched."""
     from .makeup import FT, frame_tile_slice, tile_rows
     W, H = cam.width, cam.height
-    x0, y0, bw, bh = footprint(A, cam)
+    x0, y0, bw, bh = footprint(A, cam, box)
     g = TaskGraph(m, name)
     fr = g.region("frame", frame_tiles, nbytes=4 * W * H)
     hr = g.region("hair blended", hair.reshape(-1) if hair is not None else None, nbytes=HS * HS * 4)
@@ -335,7 +351,7 @@ def apply_hair(m: Machine, frame_rgba: np.ndarray, db_style: np.ndarray, R, t, c
     hair = run_functional(gb, device).read(out, np.uint8).reshape(HS, HS, 4)
     from .makeup import from_tiles, to_tiles
     A = placement(R, t, cam)
-    gc, fr = composite_graph(m, to_tiles(frame_rgba), hair, A, cam)
+    gc, fr = composite_graph(m, to_tiles(frame_rgba), hair, A, cam, hair_box(db_style, views))
     res = from_tiles(run_functional(gc, device).read(fr, np.uint8), cam.width, cam.height)
     return res, gb, gc, hair
 
@@ -349,6 +365,7 @@ def blend_reference(db_style: np.ndarray, views, w) -> np.ndarray:
 
 
 def composite_reference(frame_rgba: np.ndarray, hair: np.ndarray, A: np.ndarray, cam: Camera) -> np.ndarray:
+    """Every frame pixel the whole hair image covers (a clear hair pixel leaves the frame as it was)."""
     f32 = np.float32
     out = frame_rgba.copy()
     x0, y0, bw, bh = footprint(A, cam)

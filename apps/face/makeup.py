@@ -142,7 +142,7 @@ def drawn(R: np.ndarray, model: FaceModel) -> np.ndarray:
 
 def bin_tiles(R: np.ndarray, cam: Camera, ts: int):
     """{(tx, ty): triangle indices (ascending)} for the tiles any valid triangle's box meets, and the
-    4-pixel groups each tile's visibility pass tests."""
+    aligned 4-pixel quads each tile's visibility pass tests."""
     x0, x1, y0, y1 = _boxes(R)
     ok = _valid(R) & (x1 >= 0) & (y1 >= 0) & (x0 < cam.width) & (y0 < cam.height)
     t = np.nonzero(ok)[0]
@@ -157,7 +157,7 @@ def bin_tiles(R: np.ndarray, cam: Camera, ts: int):
     tri = t[rep]
     cx0, cx1 = np.maximum(x0[tri], tx * ts), np.minimum(x1[tri], tx * ts + ts - 1)
     cy0, cy1 = np.maximum(y0[tri], ty * ts), np.minimum(y1[tri], ty * ts + ts - 1)
-    g = (cy1 - cy0 + 1) * -(-(cx1 - cx0 + 1) // 4)
+    g = (cy1 - cy0 + 1) * ((cx1 - tx * ts) // 4 - (cx0 - tx * ts) // 4 + 1)     # aligned quads a row
     key = ty * (cam.width // ts + 1) + tx
     order = np.lexsort((tri, key))
     key, tri, g, tx, ty = key[order], tri[order], g[order], tx[order], ty[order]

@@ -41,7 +41,7 @@ def ppe_phase(m: Machine, name: str, cycles: float) -> TaskGraph:
 def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corners, reseeded: int,
                  P, model, cam, tex, hair_db, views, weights, hair_A, frame_rgba=None):
     """The phases of one frame on machine ``m`` (a cell machine, or ``graph_machine`` of a PC)."""
-    from .hair import blend_graph, composite_graph
+    from .hair import blend_graph, composite_graph, hair_box
     from .makeup import makeup_graph
     from .match import TPL, match_graph
     phases = [("frame prep", ppe_phase(m, "frame prep", PREP_CYCLES_PER_PIXEL * width * height))]
@@ -56,7 +56,7 @@ def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corner
     if hair_db is not None:
         g, _ = blend_graph(m, hair_db, views, weights)
         phases.append(("hair blend", g))
-        g, _ = composite_graph(m, frame_rgba, None, hair_A, cam)
+        g, _ = composite_graph(m, frame_rgba, None, hair_A, cam, hair_box(hair_db, views))
         phases.append(("hair composite", g))
     return phases
 

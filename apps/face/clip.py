@@ -124,7 +124,14 @@ def render_face(model: FaceModel, R, t, expr, cam: Camera, bg: np.ndarray, tex: 
 
 
 def clip_key(model: str, n: int, cam: Camera) -> str:
-    return hashlib.sha1(f"{CLIP_VERSION} {model} {n} {cam}".encode()).hexdigest()[:12]
+    """The cache key: the motion's version, the frame count, the camera, and the bytes of what is rendered
+    (the model's vertices, blend shapes, texture coordinates and the texture), so a change to the models
+    re-renders the clip instead of scoring the tracker against a stale one."""
+    m = load_model(model)
+    h = hashlib.sha1(f"{CLIP_VERSION} {model} {n} {cam}".encode())
+    for a in (m.vertices, m.faces, m.uv, *m.blend.values(), face_texture()):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:12]
 
 
 def builtin_clip(model: str = "round", n: int = CLIP_FRAMES, cam: Camera = Camera(), progress: bool = True):

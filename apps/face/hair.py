@@ -162,8 +162,10 @@ def render_view(style: str, yaw: float, pitch: float, model: str = "neutral") ->
 def database(style: str, model: str = "neutral", progress: bool = True) -> np.ndarray:
     """One style's views, [len(PITCHES), len(YAWS), HS, HS, 4], rendered once and cached."""
     check_style(style)
-    key = hashlib.sha1(f"{HAIR_VERSION} {style} {STYLES[style]} {model} {HS} {HPX} {CY} {YAWS} {PITCHES}"
-                       .encode()).hexdigest()[:12]
+    h = hashlib.sha1(f"{HAIR_VERSION} {style} {STYLES[style]} {model} {HS} {HPX} {CY} {YAWS} {PITCHES}".encode())
+    m = load_model(model)
+    h.update(np.ascontiguousarray(m.from_base(shaped_base(model))).tobytes())   # the head the hair is grown on
+    key = h.hexdigest()[:12]
     path = cache_dir() / "face" / f"hair-{style}-{key}.npy"
     if path.exists():
         return np.load(path)

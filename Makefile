@@ -21,7 +21,7 @@ demo: install
 	$(BIN)/cellsim demo --out out
 	$(BIN)/cellsim run mocap --report out/mocap.report.json --video out/mocap.mp4 --trace out/mocap.trace.json
 	$(BIN)/cellsim run gesture --report out/gesture.report.json --video-out out/gesture.mp4
-	$(BIN)/cellsim run face --report out/face.report.json --video-out out/face.mp4
+	$(BIN)/cellsim run face --report out/face.report.json --video-out out/face.mp4 --trace out/face.trace.json
 	$(BIN)/cellsim sweep mocap --set spes=1,2,4,8,16 --frames 8 --out out/study-spes
 	$(BIN)/cellsim study report out/study-spes
 

@@ -102,7 +102,7 @@ def cmd_run_face(args) -> int:
     m = load_machine(args.machine[0])
     none = lambda v: None if v in (None, "none") else v      # noqa: E731
     rep = run(m, video=args.video, makeup=none(args.makeup), hair=none(args.hair), video_out=args.video_out,
-              frames=args.frames, chin=args.chin, progress=sys.stderr.isatty())
+              frames=args.frames, chin=args.chin, trace=args.trace, progress=sys.stderr.isatty())
     if args.report:
         write_report(args.report, rep)
         print(f"report: {args.report}", file=sys.stderr)

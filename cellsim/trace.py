@@ -76,9 +76,20 @@ def _bandwidth_counter(pid: int, name: str, intervals, span_ns: float, bins: int
             for b in range(nb)]
 
 
+def _plain(o):
+    """numpy scalars (a plan's sizes and offsets may be numpy integers) as their Python values."""
+    if hasattr(o, "item"):
+        return o.item()
+    raise TypeError(f"{type(o).__name__} is not JSON serializable")
+
+
+def dump_trace(events: list[dict]) -> str:
+    return json.dumps({"traceEvents": events, "displayTimeUnit": "ns"}, default=_plain)
+
+
 def write_trace(path: str | Path, results: list) -> None:
     """Write one trace holding every simulated machine's run (one process each)."""
     events: list[dict] = []
     for pid, res in enumerate(results, start=1):
         events.extend(trace_events(res, pid))
-    atomic_write(path, json.dumps({"traceEvents": events, "displayTimeUnit": "ns"}))
+    atomic_write(path, dump_trace(events))

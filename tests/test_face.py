@@ -130,9 +130,14 @@ def test_hair_placement_follows_the_head():
 
 # ------------------------------------------------------------------------------------------ end to end
 @pytest.fixture(scope="module")
-def face_report(cell):
+def face_trace(tmp_path_factory):
+    return tmp_path_factory.mktemp("face") / "face.trace.json"
+
+
+@pytest.fixture(scope="module")
+def face_report(cell, face_trace):
     from cellsim.apps.face.app import run
-    return run(cell, frames=10, progress=False)
+    return run(cell, frames=10, trace=str(face_trace), progress=False)
 
 
 def test_face_run_tracks_the_builtin_clip_against_ground_truth(face_report):
@@ -155,6 +160,19 @@ def test_face_frames_are_timed_on_both_machines_with_a_bound_per_phase(face_repo
         assert all(p["bound_by"] and p["ms"] > 0 for p in s["phases"].values())
         assert s["ms_per_frame"] == pytest.approx(sum(p["ms"] for p in s["phases"].values()))
     assert sims["cell-be"]["ms_per_frame"] <= 1000 / 30                # the paper's claim holds in the model
+
+
+def test_the_face_trace_lays_one_frames_phases_end_to_end(face_report, face_trace):
+    import json
+    ev = json.loads(face_trace.read_text())["traceEvents"]
+    for pid, name in ((1, "cell-be"), (2, "opteron280x2")):
+        spans = [e for e in ev if e.get("pid") == pid and e.get("tid") == 99 and e["ph"] == "X"]
+        assert [e["name"] for e in spans] == ["frame prep", "track", "pose", "makeup", "hair blend",
+                                              "hair composite"]
+        for a, b in zip(spans, spans[1:]):
+            assert b["ts"] == pytest.approx(a["ts"] + a["dur"])
+        assert any(e.get("pid") == pid and e["ph"] == "X" and e.get("tid", 0) >= 100 for e in ev)  # SPE work
+        assert any(e.get("pid") == pid and e["ph"] == "M" and e["args"].get("name") == name for e in ev)
 
 
 def test_a_user_video_runs_with_the_neutral_model(cell, tmp_path):

@@ -59,7 +59,7 @@ def _user_clip(video: str, frames: int | None):
 
 def run(machine: Machine, *, video: str | None = None, makeup: str | None = "glam", hair: str | None = "bob",
         video_out: str | None = None, frames: int | None = None, chin: str | None = None,
-        progress: bool = True) -> dict:
+        trace: str | None = None, progress: bool = True) -> dict:
     from tqdm import tqdm
 
     from cellsim.report import make_report
@@ -96,6 +96,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         anchors = Anchors(truth, cam)
         anchors.add(0, st.ids, st.pos)
     out_frames, host_ms, sims = [], [], {machine.name: [], pc.name: []}
+    traced: dict = {}                      # the middle frame's phases per machine, for --trace
     errs, pose_err, expr_err, points, reseeded, lost = [], [], [], [], [], []
     triangles = st.model.triangles
     for k in tqdm(range(len(clip)), desc="face", unit="frame", disable=not progress):
@@ -132,6 +133,8 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                                   corners=res.corners, reseeded=res.reseeded, P=P, model=st.model, cam=cam,
                                   tex=tex, hair_db=db, views=views, weights=w, hair_A=A)
                 sims[mach.name].append(time_phases(ph, mach))
+                if k == len(clip) // 2:
+                    traced[mach.name] = (mach, ph)
             if anchors is not None:
                 g, have = anchors.where(k, res.ids)
                 errs.append(np.linalg.norm(res.tracked[have] - g, axis=1))
@@ -171,6 +174,8 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
     if video_out:
         from cellsim.apps.mocap.video import write_video
         write_video(video_out, out_frames, FPS)
+    if trace and traced:
+        write_frame_trace(trace, list(traced.values()))
     hs = hairmod.HS
     return make_report(
         "face",
@@ -184,6 +189,33 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                   "hair_image": [hs, hs], "hair_views_blended": 4},
         host={"device": dev.description, "ms_per_frame": float(np.mean(host_ms)), "init_ms": init_ms},
         simulated=simulated, quality=q)
+
+
+def write_frame_trace(path: str, runs: list) -> None:
+    """One frame's phases, one after another, per machine (a process each), as a Perfetto trace: every
+    phase simulated with tracing, its events shifted to where the phase starts, plus a ``phases`` track."""
+    from cellsim.report import atomic_write
+    from cellsim.sim import simulate
+    from cellsim.trace import dump_trace, trace_events
+    events: list[dict] = []
+    for pid, (m, phases) in enumerate(runs, start=1):
+        t0, seen = 0.0, set()
+        events.append({"ph": "M", "pid": pid, "tid": 99, "name": "thread_name", "args": {"name": "phases"}})
+        for name, g in phases:
+            res = simulate(g, m, trace=True)
+            for e in trace_events(res, pid):
+                if e["ph"] == "M":
+                    key = (e.get("tid"), e["name"], json.dumps(e.get("args"), sort_keys=True))
+                    if key in seen:
+                        continue
+                    seen.add(key)
+                elif "ts" in e:
+                    e = {**e, "ts": e["ts"] + t0}
+                events.append(e)
+            dur = res.makespan_ns / 1e3
+            events.append({"ph": "X", "pid": pid, "tid": 99, "name": name, "ts": t0, "dur": dur})
+            t0 += dur
+    atomic_write(path, dump_trace(events))
 
 
 def _locate_error(tracker: Tracker, truth, cam: Camera) -> dict:

@@ -18,8 +18,8 @@
   residual motion: a linear least-squares step on the blend shapes' image Jacobian, clipped to 0..1;
   pose and expression alternate twice.
 * **Re-seeding**: a point is lost when its best score is poor (mean squared difference over
-  ``LOST_MSD``), its match lands on the window's edge, it is an outlier, or its vertex turns away or is
-  hidden. Each frame the lost points are replaced by the best-textured visible vertices (Shi-Tomasi
+  ``LOST_MSD``), its match lands on the window's edge, it is an outlier, its vertex turns away or is
+  hidden, or its next window would leave the frame. Each frame the lost points are replaced by the best-textured visible vertices (Shi-Tomasi
   score of their 8 x 8 patch) at their projection, at least ``MIN_GAP`` pixels from every kept point.
   Kept points stay near where they matched (the next template is cut there), moved ``PULL`` (10%) of
   the way to their reprojection under the fitted pose and expression: templates cut from the previous
@@ -321,7 +321,6 @@ class Tracker:
         g, sc = match_graph(self.m, gray, tpl, corners)
         raw = run_functional(g, self.device).read(sc, np.uint32).reshape(len(tpl), OUT)[:, :POS * POS]
         scores = raw.reshape(-1, POS, POS).astype(np.float32)
-        self.graph = g                                       # the timed graph of this frame's matching
         d, off, best, edge = _subpix(scores)
         tracked = corners + d + off + (st.pos - tl)          # the template's centre moved with it
         ok = (best / (TPL * TPL) < LOST_MSD) & ~edge
@@ -332,9 +331,12 @@ class Tracker:
         V = st.model.shape(_expr(st.expr))
         P = project(to_camera(V, st.R, st.t), cam)
         vis = visible(st.model, V, st.R, st.t, cam) & _inside(P, cam)
-        keep = ok & vis[st.idx]
+        new_pos = (1 - PULL) * tracked + PULL * P[st.idx]
+        _, c = windows(new_pos, cam)                         # next frame's window must stay in the frame
+        fits = (c[:, 0] >= 0) & (c[:, 1] >= 0) & (c[:, 0] + WIN <= cam.width) & (c[:, 1] + WIN <= cam.height)
+        keep = ok & vis[st.idx] & fits
         result = (tracked, st.idx.copy(), st.ids.copy(), keep.copy())
-        st.pos = (1 - PULL) * tracked + PULL * P[st.idx]
+        st.pos = new_pos
         added = seed(st, gray, cam, keep=keep, n=self.n)
         self.prev = gray
         return FrameResult(*result, st.R.copy(), st.t.copy(), st.expr.copy(), added,

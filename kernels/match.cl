@@ -6,8 +6,10 @@
  *                the DMA list fetched them, rows aligned to 16 bytes); dst: k x 176 uints (169 scores,
  *                padded to 16 bytes), score[dy * 13 + dx] = sum over the template of (T - W)^2, exact
  *                in integers. units: points.
- * A work-item takes one (point, position row) pair; the 8-pixel rows are compared as uchar8 vectors
- * (abs_diff, widen, multiply-add), as an SPU compares bytes in its 128-bit registers.
+ *   fn 1 SQDIFF_SCALAR  the same scores one byte at a time (no vectors, no shuffles): the baseline for
+ *                the paper's "over 10x with parallelism and SIMD". units: points.
+ * In fn 0 a work-item takes one (point, position row) pair; the 8-pixel rows are compared as uchar8
+ * vectors (abs_diff, widen, multiply-add), as an SPU compares bytes in its 128-bit registers.
  */
 #include "spe.h"
 
@@ -65,6 +67,26 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
                 }
             }
             for (int dx = 0; dx < POS; ++dx) out[p * OUT_STRIDE + dy * POS + dx] = acc[dx];
+        }
+    }
+    if (fn == 1) {
+        const int rw = arg & 255, ox = (arg >> 8) & 255;
+        const int rec = TPL * TPL + WIN * rw;
+        const int k = nbytes / rec;
+        __local uint *out = (__local uint *)dst;
+        for (int job = lid; job < k * POS; job += lsz) {
+            const int p = job / POS, dy = job % POS;
+            __local const uchar *tpl = src + p * rec;
+            __local const uchar *win = tpl + TPL * TPL;
+            for (int dx = 0; dx < POS; ++dx) {
+                uint acc = 0u;
+                for (int r = 0; r < TPL; ++r)
+                    for (int c = 0; c < TPL; ++c) {
+                        const int d = (int)tpl[r * TPL + c] - (int)win[(dy + r) * rw + ox + dx + c];
+                        acc += (uint)(d * d);
+                    }
+                out[p * OUT_STRIDE + dy * POS + dx] = acc;
+            }
         }
     }
     barrier(CLK_LOCAL_MEM_FENCE);

@@ -157,6 +157,9 @@ _add(FnSpec("match", 0, "sqdiff", "point", _match, sizes=(4, 16, 8),
             inputs="cellsim.apps.face.match:cost_input",
             description="8 x 8 template against 169 positions of its 20 x 20 window, sum of squared "
                         "differences (TM_SQDIFF), uchar16 rows shuffled from aligned quadwords"))
+_add(FnSpec("match", 1, "sqdiff scalar", "point", _match, sizes=(4, 16, 8),
+            inputs="cellsim.apps.face.match:cost_input",
+            description="the same scores a byte at a time, no vectors (the SIMD baseline)"))
 
 
 def _face(fn):             # the face kernels' harness layouts live with their real inputs

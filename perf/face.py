@@ -5,7 +5,8 @@ In one run, on frames of the built-in clip (640 x 480):
 1. tracking: 500 points, each an 8 x 8 template against the 169 positions of its 20 x 20 window, through
    cellsim's SPE matcher graph on PoCL (templates and windows DMA-gathered), against a Python loop of
    `cv2.matchTemplate(window, template, TM_SQDIFF)` doing the same 500 x 169 work (the baseline), and the
-   machine models' predicted milliseconds for the same graph;
+   machine models' predicted milliseconds for the same graph, and the paper's "over 10x from parallelism
+   and SIMD" checked in the model (the scalar kernel, fn 1, on one SPE against the SIMD one on eight);
 2. make-up: the SPE rasteriser graph (the round face, 6,300 triangles, glam make-up) on PoCL, against its
    numpy reference (the baseline), in frames per second, and the predicted frames per second.
 
@@ -77,6 +78,12 @@ def main() -> int:
           f"{t_run * 1e3:.2f} ms ({t_cv / t_run:.2f}x)")
     print(f"  predicted cell-be                  {ms_cell:8.3f} ms")
     print(f"  predicted opteron280x2             {ms_pc:8.3f} ms")
+    one = cell.with_overrides({"spe.count": 1})
+    ms_scalar1 = simulate(match_graph(one, gray, tpl, corners, fn=1)[0], one).makespan_ns / 1e6
+    ms_simd1 = simulate(match_graph(one, gray, tpl, corners)[0], one).makespan_ns / 1e6
+    print(f"  the paper's 'over 10x from parallelism and SIMD' in the model: scalar kernel on 1 SPE "
+          f"{ms_scalar1:.2f} ms, SIMD on 1 SPE {ms_simd1:.2f} ms ({ms_scalar1 / ms_simd1:.1f}x), SIMD on 8 SPEs "
+          f"{ms_cell:.3f} ms: {ms_scalar1 / ms_cell:.1f}x in all")
 
     tex = makeup_texture("glam")
     e = dict(zip(("jaw", "blink", "smile"), truth.expr[k]))

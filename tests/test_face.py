@@ -21,6 +21,7 @@ def test_sqdiff_scores_equal_cv2_match_template(cell, device, photo):
     off = rng.integers(0, POS, (n, 2))
     t = np.stack([g[y + oy: y + oy + 8, x + ox: x + ox + 8] for (x, y), (ox, oy) in zip(c, off)])
     got = match(cell, g, t, c, device=device)
+    assert np.array_equal(match(cell, g, t, c, device=device, fn=1), got)     # the scalar baseline agrees
     want = np.stack([cv2.matchTemplate(g[y:y + 20, x:x + 20], tt, cv2.TM_SQDIFF) for (x, y), tt in zip(c, t)])
     assert np.abs(want - np.rint(want)).max() < 1e-6
     assert np.array_equal(got, np.rint(want))

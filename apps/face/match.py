@@ -26,9 +26,11 @@ def _row_span(x: int) -> tuple[int, int, int]:
     return a, rw, x - a
 
 
-def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: np.ndarray, name: str = "match"):
+def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: np.ndarray, name: str = "match",
+                fn: int = 0):
     """The matching graph: ``templates`` [N, 8, 8] uint8, ``corners`` [N, 2] (x, y) of each search window's
-    top-left in ``frame`` (uint8, H x W, W a multiple of 16). Returns (graph, scores region)."""
+    top-left in ``frame`` (uint8, H x W, W a multiple of 16). ``fn`` 1 runs the scalar kernel (the SIMD
+    baseline). Returns (graph, scores region)."""
     H, W = frame.shape
     if W % 16:
         raise CellsimError(f"match: frame width {W} must be a multiple of 16 (DMA rows)")
@@ -85,8 +87,8 @@ def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: n
             p.wait(1 + k)
             _, rw, ox = _row_span(xs[pts[0]])
             rec = TPL * TPL + WIN * rw
-            p.compute(0, ins[k], outs[k], rec * len(pts), dst_size=4 * OUT * len(pts), units=len(pts),
-                      arg=rw | ox << 8, name="sqdiff")
+            p.compute(fn, ins[k], outs[k], rec * len(pts), dst_size=4 * OUT * len(pts), units=len(pts),
+                      arg=rw | ox << 8, name="sqdiff" if fn == 0 else "sqdiff scalar")
             for j, i in enumerate(pts):          # scores back to each point's slot
                 p.put(outs[k], scores, 4 * OUT, 3 + k, buf_off=4 * OUT * j, dst_off=4 * OUT * i)
         p.wait_all()
@@ -94,10 +96,10 @@ def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: n
     return g, scores
 
 
-def match(m: Machine, frame, templates, corners, device=None) -> np.ndarray:
+def match(m: Machine, frame, templates, corners, device=None, fn: int = 0) -> np.ndarray:
     """[N, 13, 13] float32 TM_SQDIFF scores, run on the SPEs (PoCL)."""
     from cellsim.runtime import run_functional
-    g, sc = match_graph(m, frame, templates, corners)
+    g, sc = match_graph(m, frame, templates, corners, fn=fn)
     out = run_functional(g, device).read(sc, np.uint32).reshape(len(templates), OUT)[:, :POS * POS]
     return out.reshape(-1, POS, POS).astype(np.float32)
 

@@ -180,11 +180,14 @@ def _inside(pts, cam: Camera) -> np.ndarray:
     return (pts[:, 0] >= lo) & (pts[:, 1] >= lo) & (pts[:, 0] < cam.width - lo) & (pts[:, 1] < cam.height - lo)
 
 
-def seed(st: State, gray: np.ndarray, cam: Camera, keep: np.ndarray | None = None, n: int = N_POINTS) -> int:
-    """Fill ``st`` up to ``n`` points with well-textured visible vertices; returns how many were added."""
+def seed(st: State, gray: np.ndarray, cam: Camera, keep: np.ndarray | None = None, n: int = N_POINTS,
+         vis: np.ndarray | None = None) -> int:
+    """Fill ``st`` up to ``n`` points with well-textured visible vertices; returns how many were added.
+    ``vis``: the vertices usable at the current pose, when the caller has them already."""
     V = st.model.shape(_expr(st.expr))
     P = project(to_camera(V, st.R, st.t), cam)
-    vis = visible(st.model, V, st.R, st.t, cam) & _inside(P, cam)
+    if vis is None:
+        vis = visible(st.model, V, st.R, st.t, cam) & _inside(P, cam)
     kept_idx = st.idx[keep] if keep is not None else np.zeros(0, int)
     kept_pos = st.pos[keep] if keep is not None else np.zeros((0, 2))
     cand = np.nonzero(vis)[0]
@@ -337,7 +340,7 @@ class Tracker:
         keep = ok & vis[st.idx] & fits
         result = (tracked, st.idx.copy(), st.ids.copy(), keep.copy())
         st.pos = new_pos
-        added = seed(st, gray, cam, keep=keep, n=self.n)
+        added = seed(st, gray, cam, keep=keep, n=self.n, vis=vis)
         self.prev = gray
         return FrameResult(*result, st.R.copy(), st.t.copy(), st.expr.copy(), added,
                            st.ids[-added:] if added else st.ids[:0], st.pos[-added:] if added else st.pos[:0],

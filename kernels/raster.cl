@@ -8,8 +8,9 @@
  *                  screen position (pixel centres at integer + 0.5), 1/z, texture coordinates
  *   setup          n x 32 bytes: inv area (float), clipped box x0, x1, y0, y1 (ints), valid, pad, pad
  *   visibility     TS^2 floats (nearest 1/z so far), then TS^2 ints (its triangle, -1 for none)
- * arg: the make-up texture's offset from the tile buffer (an MT x MT RGBA image resident in the local
- * store); params: int MT.
+ * arg: the make-up layers' offset from the tile buffer (resident in the local store); params: int
+ * layer count L, 3 pad, then per layer 8 floats: u0, v0, texels per unit u and v, width, height, byte
+ * offset from arg, pad.
  *
  *   fn 0 SETUP       per triangle: signed area, 1/area, the box of pixel centres it may cover clipped to
  *                    the tile, and whether it can cover any (every z > 0, |area| > 1e-6). units: triangles.
@@ -18,8 +19,9 @@
  *                    1/z and triangle updated by select where a lane is inside the box and the triangle
  *                    and nearer (largest 1/z; a tie keeps the earlier triangle). units: quads tested.
  *   fn 2 SHADE       per tile pixel with a triangle: perspective-correct barycentrics (screen weights times
- *                    1/z, renormalised), texture coordinates, bilinear RGBA sample (texel centres at
- *                    (i + 0.5) / MT, clamped), out = frame (1 - a) + rgb a, rounded. units: tile pixels.
+ *                    1/z, renormalised), texture coordinates, then for each layer whose box holds them a
+ *                    bilinear RGBA sample (texel centres at i + 0.5, clamped) and f = f (1 - a) + rgb a;
+ *                    rounded at the end. units: tile pixels.
  * The arithmetic is the numpy reference's (apps/face/render.py, apps/face/makeup.py), in the same order,
  * with contraction off, so both give the same pixels. Work-items own tile rows y = lid (mod lsz).
  */
@@ -92,10 +94,9 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
             }
         }
     } else if (fn == 2) {
-        const int mt = ((__global const int *)params)[0];
-        __local const uchar4 *tex = (__local const uchar4 *)(src + arg);
+        const int nl = ((__global const int *)params)[0];
+        __global const float *lt = (__global const float *)params + 4;
         __local uchar4 *px = (__local uchar4 *)tile;
-        const float fmt = (float)mt;
         for (int i = lid; i < ts * ts; i += lsz) {
             const int t = owner[i];
             if (t < 0) continue;
@@ -111,17 +112,25 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
             const float b0 = q0 * rz, b1 = q1 * rz, b2 = q2 * rz;
             const float u = r[3] * b0 + r[8] * b1 + r[13] * b2;
             const float v = r[4] * b0 + r[9] * b1 + r[14] * b2;
-            const float xf = clamp(u * fmt - 0.5f, 0.0f, fmt - 1.0f);
-            const float yf = clamp(v * fmt - 0.5f, 0.0f, fmt - 1.0f);
-            const int xi = min((int)xf, mt - 2), yi = min((int)yf, mt - 2);
-            const float ox = xf - (float)xi, oy = yf - (float)yi;
-            const float4 c00 = convert_float4(tex[yi * mt + xi]), c01 = convert_float4(tex[yi * mt + xi + 1]);
-            const float4 c10 = convert_float4(tex[(yi + 1) * mt + xi]);
-            const float4 c11 = convert_float4(tex[(yi + 1) * mt + xi + 1]);
-            const float4 c = (c00 * (1.0f - ox) + c01 * ox) * (1.0f - oy) + (c10 * (1.0f - ox) + c11 * ox) * oy;
-            const float a = c.w / 255.0f;
-            const float4 f = convert_float4(px[i]);
-            const float4 o = f * (1.0f - a) + c * a + 0.5f;
+            float4 f = convert_float4(px[i]);
+            for (int l = 0; l < nl; ++l) {           /* blush, eye shadow, lipstick, in turn */
+                __global const float *e = lt + 8 * l;
+                const float lx = (u - e[0]) * e[2], ly = (v - e[1]) * e[3];
+                const float wf = e[4], hf = e[5];
+                if (!(lx >= 0.0f && ly >= 0.0f && lx < wf && ly < hf)) continue;
+                const int w = (int)wf, h = (int)hf;
+                __local const uchar4 *tex = (__local const uchar4 *)(src + arg + (int)e[6]);
+                const float xf = clamp(lx - 0.5f, 0.0f, wf - 1.0f), yf = clamp(ly - 0.5f, 0.0f, hf - 1.0f);
+                const int xi = min((int)xf, w - 2), yi = min((int)yf, h - 2);
+                const float ox = xf - (float)xi, oy = yf - (float)yi;
+                const float4 c00 = convert_float4(tex[yi * w + xi]), c01 = convert_float4(tex[yi * w + xi + 1]);
+                const float4 c10 = convert_float4(tex[(yi + 1) * w + xi]);
+                const float4 c11 = convert_float4(tex[(yi + 1) * w + xi + 1]);
+                const float4 c = (c00 * (1.0f - ox) + c01 * ox) * (1.0f - oy) + (c10 * (1.0f - ox) + c11 * ox) * oy;
+                const float a = c.w / 255.0f;
+                f = f * (1.0f - a) + c * a;
+            }
+            const float4 o = f + 0.5f;
             px[i] = (uchar4)(convert_uchar_sat(o.x), convert_uchar_sat(o.y), convert_uchar_sat(o.z), px[i].w);
         }
     }

@@ -24,7 +24,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cellsim.apps.face.clip import builtin_clip  # noqa: E402
-from cellsim.apps.face.makeup import apply_makeup, makeup_graph, makeup_reference, makeup_texture, to_tiles  # noqa: E402
+from cellsim.apps.face.makeup import apply_makeup, makeup_graph, makeup_reference, makeup_layers, to_tiles  # noqa: E402
 from cellsim.apps.face.match import match, match_graph  # noqa: E402
 from cellsim.apps.face.model import load_model  # noqa: E402
 from cellsim.apps.face.render import to_camera  # noqa: E402
@@ -85,7 +85,7 @@ def main() -> int:
           f"{ms_scalar1:.2f} ms, SIMD on 1 SPE {ms_simd1:.2f} ms ({ms_scalar1 / ms_simd1:.1f}x), SIMD on 8 SPEs "
           f"{ms_cell:.3f} ms: {ms_scalar1 / ms_cell:.1f}x in all")
 
-    tex = makeup_texture("glam")
+    tex = makeup_layers("glam")
     e = dict(zip(("jaw", "blink", "smile"), truth.expr[k]))
     P = to_camera(m.shape(e), truth.R[k], truth.t[k])
     t_ref, ref = best(lambda: makeup_reference(frames[k], P, m, cam, tex))

@@ -85,9 +85,10 @@ def _posed(yaw=20.0, pitch=6.0, roll=8.0, expr=(0.3, 0.0, 0.5)):
 
 
 def test_makeup_rasteriser_on_the_spes_equals_the_numpy_reference(cell, device):
-    from cellsim.apps.face.makeup import apply_makeup, makeup_reference, makeup_texture, plan_tiles, records, drawn
+    from cellsim.apps.face.makeup import apply_makeup, makeup_layers, makeup_reference, plan_tiles, records, drawn
     m, cam, R, t, frame, P = _posed()
-    tex = makeup_texture("glam")
+    tex = makeup_layers("glam")
+    assert [L.region for L in tex.layers] == ["cheeks", "eyelids", "lips"] and tex.nbytes < 64 * 1024
     got, g = apply_makeup(cell, frame, P, m, cam, tex, device)
     want = makeup_reference(frame, P, m, cam, tex)
     assert np.array_equal(got, want)

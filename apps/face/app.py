@@ -24,7 +24,7 @@ from cellsim.machine import Machine, graph_machine, load_machine
 
 from . import hair as hairmod
 from .clip import CLIP_FRAMES, FPS, Anchors, builtin_clip
-from .makeup import STYLES as MAKEUP_STYLES, apply_makeup, makeup_texture
+from .makeup import STYLES as MAKEUP_STYLES, apply_makeup, makeup_layers
 from .match import POS
 from .model import chin_contour, load_model
 from .render import Camera, angles, project, rotation_error_deg, to_camera
@@ -84,7 +84,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         chin_pts = chin_contour(P0, mouth0, tm) if chin is None else _read_chin(chin)
         source = "built-in clip"
     dev = get_device()
-    tex = makeup_texture(makeup) if makeup else None
+    tex = makeup_layers(makeup) if makeup else None
     db = hairmod.database(hair, progress=progress) if hair else None
     pc = load_machine("opteron280x2")
     pc_graph = graph_machine(pc)

@@ -2,16 +2,18 @@
 
 Every input is a small real case, sized to Oclgrind's 32 KB of local memory: the neutral face model facing
 the camera at 0.6 m in a 640 x 480 frame (the built-in clip's first pose), its triangles binned into one
-16 x 16 tile on the cheek, the built-in clip's first frame as the pixels, the glam make-up texture cut to
-32 x 32, and rows of the bob hairstyle's frontal view.
+16 x 16 tile on the cheek, the built-in clip's first frame as the pixels, the glam make-up's three layers
+at an eighth of their resolution, and rows of the bob hairstyle's frontal view.
 
 * ``raster`` fn 0 (setup, unit: triangle): the tile's first n triangles (its neighbours' after them).
 * ``raster`` fn 1 (visibility, unit: aligned 4-pixel quad): a block of the tile's triangles in order while
   their groups fit in 64, then filler triangles straddling the tile's top edge (clipped to one row of 1
   to 4 groups) for the rest, so the block tests exactly 64 groups; the input is n / 64 copies of the
   block (linear in n by construction; the tile's triangles average about 3 groups each).
-* ``raster`` fn 2 (shade, unit: tile pixel): a fully covered tile of side sqrt(n), its visibility buffer
-  from the numpy reference (an uncovered pixel is skipped, so this is the upper bound per pixel).
+* ``raster`` fn 2 (shade, unit: tile pixel): a fully covered tile of side sqrt(n) on the cheek, its
+  visibility buffer from the numpy reference (an uncovered pixel is skipped, so this is the upper bound
+  per pixel; each pixel tests all three layers' boxes and samples the blush's: a pixel under two layers
+  costs more, one under none less).
 * ``hair`` fn 0 (blend, unit: pixel): n pixels of four views' rows.
 * ``hair`` fn 1 (composite, unit: pixel): one band row of n frame pixels, all of them over the hair.
 """
@@ -23,6 +25,7 @@ import numpy as np
 
 TILE = (288, 256)             # the cost tile's corner (x0, y0): the model's right cheek at 0.6 m
 TS = 16
+SHADE_TILE = (256, 256)       # covered by the face, inside the blush layer's box, outside the lids' and lips'
 
 
 @lru_cache(maxsize=1)
@@ -149,32 +152,32 @@ def visibility_input(n: int):
 
 # ------------------------------------------------------------------- raster fn 2: shade
 def _shade_case(n: int):
-    from .makeup import makeup_texture
+    from .makeup import makeup_layers
     from .render import rasterise
     ts = int(round(np.sqrt(n)))
     m, cam, P, R, frame = _scene()
-    x0, y0 = TILE
+    x0, y0 = SHADE_TILE           # every size's pixels do the same work: so the counts are linear
     tri, _ = rasterise(P, m.faces, cam, x0, y0, ts, ts)
     ids = np.unique(tri[tri >= 0])
     owner = np.searchsorted(ids, np.maximum(tri, 0)).astype(np.int32)
     owner[tri < 0] = -1
     ftile = np.concatenate([frame[y0:y0 + ts, x0:x0 + ts], np.full((ts, ts, 1), 255, np.uint8)], 2)
     data = _with_setup(_pack(x0, y0, ts, R[ids], ftile, owner), R[ids], x0, y0, ts)
-    tex = makeup_texture("glam", 32)
-    return data, tex, ts, len(ids)
+    mk = makeup_layers("glam", 0.125)          # the three layers, at an eighth of the resolution
+    return data, mk, ts, len(ids)
 
 
 def shade_layout(n: int):
-    data, tex, ts, k = _shade_case(n)
+    data, mk, ts, k = _shade_case(n)
     size = len(data)
     size += -size % 16
-    return size + tex.nbytes, 0, 0, size, size
+    return size + mk.nbytes, 0, 0, size, size
 
 
 def shade_input(n: int):
-    data, tex, _, _ = _shade_case(n)
+    data, mk, _, _ = _shade_case(n)
     pad = np.zeros(-len(data) % 16, np.uint8)
-    return np.concatenate([data, pad, tex.reshape(-1)]), np.array([32, 0, 0, 0], np.int32).tobytes()
+    return np.concatenate([data, pad, mk.blob]), mk.params.tobytes()
 
 
 # ------------------------------------------------------------------- hair

@@ -1,21 +1,21 @@
-"""Virtual make-up on the SPEs: the face mesh, posed by the tracker, rasterised with an RGBA make-up texture
+"""Virtual make-up on the SPEs: the face mesh, posed by the tracker, rasterised with RGBA make-up layers
 in screen tiles (``kernels/raster.cl``), and a numpy reference that gives the same pixels.
 
-* **Make-up texture** (``makeup_texture``): MT x MT RGBA over the models' texture coordinates, painted
-  from the models' regions (``model.REGIONS``: lips, upper eyelids, cheeks), each region's per-vertex
-  weight rasterised in texture space, blurred, times the style's colour and opacity. Styles:
-  ``natural``, ``glam``, ``bold`` (``STYLES``).
+* **Make-up layers** (``makeup_layers``): three RGBA textures, blush on the cheeks, eye shadow on the
+  upper lids and lipstick, each covering only its region's box in texture space (about 40 KB in all).
+  A layer's alpha is the style's opacity times its region's per-vertex weight (``model.REGIONS``),
+  rasterised in texture space and blurred. The shade pass blends them in that order. Styles: ``natural``,
+  ``glam``, ``bold`` (``STYLES``).
 * **Frame layout.** The frame is RGBA in main memory, tile-major (32 x 32 tiles of 4 KB, ``to_tiles``):
   a tile is one DMA transfer, and tasks that own different tiles own disjoint memory (the PPE converts
   the camera's rows in its frame-prep step).
 * **Tiles.** The PPE projects the mesh (``records``: per triangle its vertices' screen position, 1/z
   and texture coordinates, 64 bytes), culls back faces and the eyeballs (``drawn``), and bins the rest
   into the TS x TS screen tiles their boxes meet.
-  Each SPE takes frame tiles in turn. A task fetches the make-up texture once (64 KB at MT = 128), then
-  per tile gathers with one DMA list the tile's descriptor, its pixels and its triangles' records,
+  Each SPE takes frame tiles in turn. A task fetches the make-up layers once, then per tile gathers with one DMA list the tile's descriptor, its pixels and its triangles' records,
   double-buffered; runs setup, visibility and shade in place; and puts the pixels back.
   A tile is a whole 32 x 32 frame tile, or a 16 x 16 quarter of one with more than ``SPLIT`` (320)
-  triangles (around the eyes and nostrils), so two tile buffers always fit beside the texture.
+  triangles (around the eyes and nostrils), so two tile buffers always fit beside the layers.
 * **Cost.** The work is measured when the graph is built (triangles per tile, 4-pixel groups tested,
   tile pixels) and charged to the three compute steps.
 * **Declared PPE cost** (no kernel): the projection, 40 cycles a vertex (a 3 x 4 transform, a divide, the
@@ -23,6 +23,7 @@ in screen tiles (``kernels/raster.cl``), and a numpy reference that gives the sa
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 
 import cv2
@@ -35,7 +36,6 @@ from cellsim.machine import Machine
 from .model import FaceModel, load_model
 from .render import Camera, project, rasterise
 
-MT = 128
 REC = 64
 SETUP = 32
 STYLES = {
@@ -50,35 +50,75 @@ PROJECT_CYCLES_PER_VERTEX = 40
 BIN_CYCLES_PER_TRIANGLE = 60
 
 
+@dataclass(frozen=True)
+class Layer:
+    region: str
+    rgba: np.ndarray          # h x w x 4 uint8: the style's colour, alpha = opacity x the region's weight
+    x0: int                   # where the layer sits in texture space, in texels of 1 / res
+    y0: int
+    res: int                  # texels per unit of texture coordinate
+
+
+@dataclass(frozen=True)
+class Makeup:
+    """A style's layers packed as the SPE reads them: ``blob`` (each layer's texels, 16-byte aligned) and
+    ``params`` (the layer table the shade function reads: int count, then per layer u0, v0, texels per
+    unit u and v, width, height, byte offset in the blob, pad; floats)."""
+    style: str
+    layers: tuple
+    blob: np.ndarray
+    params: np.ndarray
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.blob.nbytes)
+
+
+LAYER_RES = {"cheeks": 96, "eyelids": 192, "lips": 192}    # blush is soft; lids and lips need detail
+ORDER = ("cheeks", "eyelids", "lips")                       # drawn bottom to top
+
+
 @lru_cache(maxsize=None)
-def makeup_texture(style: str = "glam", size: int = MT) -> np.ndarray:
-    """MT x MT x 4 uint8 RGBA make-up in texture space."""
+def makeup_layers(style: str = "glam", scale: float = 1.0) -> Makeup:
+    """The style's three RGBA layers (blush on the cheeks, eye shadow on the upper lids, lipstick), each
+    over its region's box in texture space. ``scale`` shrinks the resolution (the cost harness's small
+    local memory)."""
     if style not in STYLES:
         raise CellsimError(f"no make-up style {style!r}: one of {', '.join(STYLES)}")
     m = load_model("neutral")
-    cam = Camera(size, size, float(size))
-    # texture space as a camera image: (u - 0.5, v - 0.5, 1) projects to pixel (u, v) * size
-    P = np.stack([m.uv[:, 0] - 0.5, m.uv[:, 1] - 0.5, np.ones(len(m.uv))], axis=1)
-    tri, bary = rasterise(P, m.faces, cam)
-    hit = tri >= 0
-    out = np.zeros((size, size, 3), np.float32)
-    alpha = np.zeros((size, size), np.float32)
-    for region, (rgb, opacity) in STYLES[style].items():
-        w = np.zeros((size, size), np.float32)
-        # lips: only the strongly rolled vertices (the roll reaches a little past the lips' edge)
+    layers = []
+    for region in ORDER:
+        rgb, opacity = STYLES[style][region]
+        res = max(16, int(LAYER_RES[region] * scale))
+        cam = Camera(res, res, float(res))
+        # texture space as a camera image: (u - 0.5, v - 0.5, 1) projects to pixel (u, v) * res
+        P = np.stack([m.uv[:, 0] - 0.5, m.uv[:, 1] - 0.5, np.ones(len(m.uv))], axis=1)
+        tri, bary = rasterise(P, m.faces, cam)
+        hit = tri >= 0
         wv = m.regions[region]
+        # lips: only the strongly rolled vertices (the roll reaches a little past the lips' edge)
         wv = np.clip((wv - 0.4) / 0.4, 0, 1) if region == "lips" else wv
+        w = np.zeros((res, res), np.float32)
         w[hit] = (wv[m.faces[tri[hit]]] * bary[hit]).sum(1)
-        w = cv2.GaussianBlur(w, (0, 0), size / 128)
+        w = cv2.GaussianBlur(w, (0, 0), res / 128)
         a = opacity * np.clip(w, 0, 1)
-        out = out * (1 - a[..., None]) + np.array(rgb, np.float32) * a[..., None]
-        alpha = alpha + a * (1 - alpha)
-    rgba = np.zeros((size, size, 4), np.uint8)
-    col = np.where(alpha[..., None] > 0, out / np.maximum(alpha[..., None], 1e-6) *
-                   np.clip(alpha[..., None], 0, 1) / np.maximum(alpha[..., None], 1e-6), 0)
-    rgba[..., :3] = np.clip(col + 0.5, 0, 255).astype(np.uint8)
-    rgba[..., 3] = np.clip(alpha * 255 + 0.5, 0, 255).astype(np.uint8)
-    return rgba
+        ys, xs = np.nonzero(a >= 1.5 / 255)             # texels that round to a nonzero alpha
+        x0, x1 = max(0, xs.min() - 1), min(res, xs.max() + 2)
+        y0, y1 = max(0, ys.min() - 1), min(res, ys.max() + 2)
+        rgba = np.zeros((y1 - y0, x1 - x0, 4), np.uint8)
+        rgba[..., :3] = rgb
+        rgba[..., 3] = np.clip(a[y0:y1, x0:x1] * 255 + 0.5, 0, 255).astype(np.uint8)
+        layers.append(Layer(region, rgba, int(x0), int(y0), res))
+    parts, table, off = [], [], 0
+    for L in layers:
+        h, w = L.rgba.shape[:2]
+        raw = L.rgba.reshape(-1)
+        parts += [raw, np.zeros(-len(raw) % 16, np.uint8)]
+        table += [L.x0 / L.res, L.y0 / L.res, L.res, L.res, w, h, off, 0]
+        off += len(raw) + (-len(raw) % 16)
+    params = np.concatenate([np.array([len(layers), 0, 0, 0], np.int32).view(np.float32),
+                             np.array(table, np.float32)])
+    return Makeup(style, tuple(layers), np.concatenate(parts), params)
 
 
 def to_tiles(rgba: np.ndarray) -> np.ndarray:
@@ -175,7 +215,7 @@ def _tile_bytes(ts: int, n: int) -> int:
 def plan_tiles(R: np.ndarray, cam: Camera):
     """The tiles to draw: every frame tile (FT) with at most ``SPLIT`` triangles, the 16 x 16 quarters of
     the denser ones (the eyes and nostrils: their triangles would not fit two tile buffers beside the
-    texture). Returns [(x, y, ts, triangles, 4-pixel groups)] ordered by frame tile."""
+    layers). Returns [(x, y, ts, triangles, 4-pixel groups)] ordered by frame tile."""
     big, gbig = bin_tiles(R, cam, FT)
     small, gsmall = bin_tiles(R, cam, FT // 2)
     out = []
@@ -191,7 +231,7 @@ def plan_tiles(R: np.ndarray, cam: Camera):
 
 
 def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model: FaceModel, cam: Camera,
-                 tex: np.ndarray, name: str = "makeup"):
+                 mk: Makeup, name: str = "makeup"):
     """The make-up graph over the frame (``to_tiles`` layout of an H x W x 4 uint8 frame; None to time
     only). Returns (graph, frame region, tiles drawn)."""
     W, H = cam.width, cam.height
@@ -208,8 +248,8 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
     rec = g.region("records", R.view(np.uint8).reshape(-1))
     desc = np.array([(x, y, len(t), ts) for x, y, ts, t, _ in tiles] or [(0, 0, 0, FT)], np.int32)
     dr = g.region("tiles", desc.view(np.uint8).reshape(-1))
-    tr = g.region("makeup texture", np.ascontiguousarray(tex).reshape(-1))
-    params = np.array([tex.shape[0], 0, 0, 0], np.int32)
+    tr = g.region("makeup layers", mk.blob)
+    params = mk.params
     esz = m.mfc.list_element_bytes
     for s in range(m.spe.count):
         mine_parents = set(parents[s::m.spe.count])
@@ -217,8 +257,8 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
         if not mine:
             break
         p = g.plan(f"{name}{s}")
-        tb = p.ls.alloc("texture", tex.nbytes)
-        p.get_span(tb, tr, tex.nbytes, 0)
+        tb = p.ls.alloc("layers", mk.nbytes)
+        p.get_span(tb, tr, mk.nbytes, 0)
         size_max = max(_tile_bytes(tiles[i][2], len(tiles[i][3])) for i in mine)
         els_max = max(1 + len(tile_rows(W, tiles[i][0], tiles[i][1], tiles[i][2])) + len(tiles[i][3]) for i in mine)
         bufs = [p.ls.alloc(f"tile{k}", size_max) for k in range(2)]
@@ -256,19 +296,20 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
 
 
 def apply_makeup(m: Machine, frame_rgb: np.ndarray, P: np.ndarray, model: FaceModel, cam: Camera,
-                 tex: np.ndarray, device=None):
+                 mk: Makeup, device=None):
     """Run the make-up graph for real (PoCL): (RGB frame with make-up, graph)."""
     from cellsim.runtime import run_functional
     rgba = np.concatenate([frame_rgb, np.full(frame_rgb.shape[:2] + (1,), 255, np.uint8)], axis=2)
-    g, fr, _ = makeup_graph(m, to_tiles(rgba), P, model, cam, tex)
+    g, fr, _ = makeup_graph(m, to_tiles(rgba), P, model, cam, mk)
     out = from_tiles(run_functional(g, device).read(fr, np.uint8), cam.width, cam.height)
     return np.ascontiguousarray(out[..., :3]), g
 
 
 def makeup_reference(frame_rgb: np.ndarray, P: np.ndarray, model: FaceModel, cam: Camera,
-                     tex: np.ndarray) -> np.ndarray:
+                     mk: Makeup) -> np.ndarray:
     """The same make-up in numpy: the same triangles (``drawn``), rasterised (nearest triangle,
-    perspective-correct barycentrics), sampled, blended, in the kernel's float32 order."""
+    perspective-correct barycentrics), each layer sampled and blended in turn, in the kernel's float32
+    order."""
     f32 = np.float32
     F = model.faces[drawn(records(P, model, cam), model)]
     tri, bary = rasterise(P, F, cam)
@@ -278,19 +319,22 @@ def makeup_reference(frame_rgb: np.ndarray, P: np.ndarray, model: FaceModel, cam
     uv = model.uv.astype(f32)[F[tri[hit]]]
     u = uv[:, 0, 0] * b[:, 0] + uv[:, 1, 0] * b[:, 1] + uv[:, 2, 0] * b[:, 2]
     v = uv[:, 0, 1] * b[:, 0] + uv[:, 1, 1] * b[:, 1] + uv[:, 2, 1] * b[:, 2]
-    mt = tex.shape[0]
-    fm = f32(mt)
-    xf = np.clip(u * fm - f32(0.5), f32(0), fm - f32(1))
-    yf = np.clip(v * fm - f32(0.5), f32(0), fm - f32(1))
-    xi = np.minimum(xf.astype(np.int64), mt - 2)
-    yi = np.minimum(yf.astype(np.int64), mt - 2)
-    ox, oy = (xf - xi.astype(f32))[:, None], (yf - yi.astype(f32))[:, None]
-    T = tex.astype(f32)
     one = f32(1)
-    c = (T[yi, xi] * (one - ox) + T[yi, xi + 1] * ox) * (one - oy) + \
-        (T[yi + 1, xi] * (one - ox) + T[yi + 1, xi + 1] * ox) * oy
-    a = (c[:, 3] / f32(255))[:, None]
-    f = frame_rgb[hit].astype(f32)
-    o = f * (one - a) + c[:, :3] * a + f32(0.5)
-    out[hit] = np.clip(o, 0, 255).astype(np.uint8)
+    f = np.concatenate([frame_rgb[hit], np.full((int(hit.sum()), 1), 255, np.uint8)], 1).astype(f32)
+    table = mk.params[4:].reshape(-1, 8)
+    for L, row in zip(mk.layers, table):
+        u0, v0, su, sv, wf, hf = (f32(x) for x in row[:6])
+        w, h = int(wf), int(hf)
+        lx, ly = (u - u0) * su, (v - v0) * sv
+        inside = (lx >= 0) & (ly >= 0) & (lx < wf) & (ly < hf)
+        xf = np.clip(lx[inside] - f32(0.5), f32(0), wf - one)
+        yf = np.clip(ly[inside] - f32(0.5), f32(0), hf - one)
+        xi, yi = np.minimum(xf.astype(np.int64), w - 2), np.minimum(yf.astype(np.int64), h - 2)
+        ox, oy = (xf - xi.astype(f32))[:, None], (yf - yi.astype(f32))[:, None]
+        T = L.rgba.astype(f32)
+        c = (T[yi, xi] * (one - ox) + T[yi, xi + 1] * ox) * (one - oy) + \
+            (T[yi + 1, xi] * (one - ox) + T[yi + 1, xi + 1] * ox) * oy
+        a = (c[:, 3] / f32(255))[:, None]
+        f[inside] = f[inside] * (one - a) + c * a
+    out[hit] = np.clip(f[:, :3] + f32(0.5), 0, 255).astype(np.uint8)
     return out

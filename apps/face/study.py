@@ -66,7 +66,7 @@ class FaceStudy:
 
     def _phases(self, w, gm: Machine, params: dict, row: dict):
         from .hair import database
-        from .makeup import makeup_texture
+        from .makeup import makeup_layers
         from .model import load_model
         from .timing import frame_phases
         k = int(params["points"])
@@ -76,7 +76,7 @@ class FaceStudy:
         return frame_phases(gm, width=cam.width, height=cam.height, gray=row["gray"],
                             templates=row["templates"][:k], corners=row["corners"][:k], reseeded=row["reseeded"],
                             P=row["P"], model=load_model(w["model"]), cam=cam,
-                            tex=makeup_texture("glam") if int(params["makeup"]) else None,
+                            tex=makeup_layers("glam") if int(params["makeup"]) else None,
                             hair_db=database("bob", progress=False) if int(params["hair"]) else None,
                             views=row["views"], weights=row["weights"], hair_A=row["A"])
 

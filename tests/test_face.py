@@ -93,10 +93,14 @@ def test_makeup_rasteriser_on_the_spes_equals_the_numpy_reference(cell, device):
     want = makeup_reference(frame, P, m, cam, tex)
     assert np.array_equal(got, want)
     assert (want != frame).any(axis=2).sum() > 5000                  # lips, lids and cheeks were painted
-    rec = records(P, m, cam)
-    tiles = plan_tiles(rec[drawn(rec, m)], cam)
-    assert any(ts == 16 for _, _, ts, _, _ in tiles) and any(ts == 32 for _, _, ts, _, _ in tiles)
     assert len([t for t in g.tasks if t.is_spe]) == cell.spe.count
+    # a smaller local store draws the dense tiles as quarters, with the same pixels
+    small = cell.with_overrides({"spe.local_store_bytes": 131072})
+    got_small, _ = apply_makeup(small, frame, P, m, cam, tex, device)
+    assert np.array_equal(got_small, want)
+    rec = records(P, m, cam)
+    sizes = {ts for _, _, ts, _, _ in plan_tiles(rec[drawn(rec, m)], cam, 20_000)}
+    assert 32 in sizes and sizes & {16, 8}
 
 
 def test_hair_blend_and_composite_on_the_spes_equal_the_numpy_reference(cell, device):

@@ -14,8 +14,9 @@ in screen tiles (``kernels/raster.cl``), and a numpy reference that gives the sa
   into the TS x TS screen tiles their boxes meet.
   Each SPE takes frame tiles in turn. A task fetches the make-up layers once, then per tile gathers with one DMA list the tile's descriptor, its pixels and its triangles' records,
   double-buffered; runs setup, visibility and shade in place; and puts the pixels back.
-  A tile is a whole 32 x 32 frame tile, or a 16 x 16 quarter of one with more than ``SPLIT`` (320)
-  triangles (around the eyes and nostrils), so two tile buffers always fit beside the layers.
+  A tile is a whole 32 x 32 frame tile, or, where two such buffers would not fit beside the layers in the
+  local store (around the eyes and nostrils, or with a smaller local store), its 16 x 16 or 8 x 8
+  quarters.
 * **Cost.** The work is measured when the graph is built (triangles per tile, 4-pixel groups tested,
   tile pixels) and charged to the three compute steps.
 * **Declared PPE cost** (no kernel): the projection, 40 cycles a vertex (a 3 x 4 transform, a divide, the
@@ -45,7 +46,6 @@ STYLES = {
     "bold": {"lips": ((120, 0, 40), 0.85), "eyelids": ((30, 40, 90), 0.7), "cheeks": ((220, 80, 80), 0.35)},
 }
 FT = 32                       # the frame's tile side in main memory (tile-major RGBA)
-SPLIT = 320                   # a frame tile with more triangles is drawn as four 16 x 16 quarters
 PROJECT_CYCLES_PER_VERTEX = 40
 BIN_CYCLES_PER_TRIANGLE = 60
 
@@ -212,21 +212,32 @@ def _tile_bytes(ts: int, n: int) -> int:
     return 16 + 4 * ts * ts + (REC + SETUP) * n + 8 * ts * ts
 
 
-def plan_tiles(R: np.ndarray, cam: Camera):
-    """The tiles to draw: every frame tile (FT) with at most ``SPLIT`` triangles, the 16 x 16 quarters of
-    the denser ones (the eyes and nostrils: their triangles would not fit two tile buffers beside the
-    layers). Returns [(x, y, ts, triangles, 4-pixel groups)] ordered by frame tile."""
-    big, gbig = bin_tiles(R, cam, FT)
-    small, gsmall = bin_tiles(R, cam, FT // 2)
+def _buffer_bytes(ts: int, n: int) -> int:
+    """One tile buffer and its DMA list (descriptor, rows, triangles), with alignment slack."""
+    return _tile_bytes(ts, n) + 8 * (1 + ts + n) + 256
+
+
+def plan_tiles(R: np.ndarray, cam: Camera, max_bytes: int | None = None):
+    """The tiles to draw: every frame tile (FT = 32) whose buffer fits ``max_bytes``, else its 16 x 16
+    quarters, else their 8 x 8 quarters (dense meshes around the eyes and nostrils, or a small local
+    store). Returns [(x, y, ts, triangles, quads)] ordered by frame tile."""
+    levels = {ts: bin_tiles(R, cam, ts) for ts in (FT, FT // 2, FT // 4)}
     out = []
-    for (tx, ty) in sorted(big, key=lambda k: (k[1], k[0])):
-        if len(big[(tx, ty)]) <= SPLIT:
-            out.append((tx * FT, ty * FT, FT, big[(tx, ty)], gbig[(tx, ty)]))
-            continue
-        for qy in (2 * ty, 2 * ty + 1):
-            for qx in (2 * tx, 2 * tx + 1):
-                if (qx, qy) in small:
-                    out.append((qx * FT // 2, qy * FT // 2, FT // 2, small[(qx, qy)], gsmall[(qx, qy)]))
+
+    def place(tx, ty, ts):
+        tiles, groups = levels[ts]
+        if (tx, ty) not in tiles:
+            return
+        n = len(tiles[(tx, ty)])
+        if max_bytes is not None and _buffer_bytes(ts, n) > max_bytes and ts > FT // 4:
+            for qy in (2 * ty, 2 * ty + 1):
+                for qx in (2 * tx, 2 * tx + 1):
+                    place(qx, qy, ts // 2)
+            return
+        out.append((tx * ts, ty * ts, ts, tiles[(tx, ty)], groups[(tx, ty)]))
+
+    for (tx, ty) in sorted(levels[FT][0], key=lambda k: (k[1], k[0])):
+        place(tx, ty, FT)
     return out
 
 
@@ -239,7 +250,9 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
         raise CellsimError(f"makeup: frame {W}x{H} is not a whole number of {FT}-pixel tiles")
     R = records(P, model, cam)
     R = R[drawn(R, model)]
-    tiles = plan_tiles(R, cam)
+    # two tile buffers must fit beside the layers in what the task's local store leaves free
+    free = m.spe.local_store_bytes - m.spe.reserved_bytes - mk.nbytes - 256
+    tiles = plan_tiles(R, cam, free // 2)
     parents = sorted({(x // FT, y // FT) for x, y, *_ in tiles}, key=lambda q: (q[1], q[0]))
     g = TaskGraph(m, name)
     cyc = PROJECT_CYCLES_PER_VERTEX * len(P) + BIN_CYCLES_PER_TRIANGLE * len(model.faces)

@@ -111,7 +111,7 @@ def cmd_run_face(args) -> int:
     print(f"face ({rep['config']['source']}): {w['frames']} frames of {fw}x{fh}, model {q['model']}, {q['points']:.0f} points x "
           f"{w['positions_per_point']} positions, {w['triangles']} triangles, make-up {rep['config']['makeup']}, "
           f"hair {rep['config']['hair']} ({w['hair_images']} images)")
-    if "tracking_error_px" in q:
+    if q.get("tracking_error_px") is not None:
         print(f"  against ground truth: tracking error {q['tracking_error_px']:.2f} px median "
               f"({q['tracking_error_p90_px']:.2f} px p90), pose error {q['pose_error_deg']:.2f} deg median "
               f"({q['pose_error_max_deg']:.2f} max), model {q['model']} "
@@ -121,6 +121,10 @@ def cmd_run_face(args) -> int:
         print(f"  {name:13s} {s['ms_per_frame']:7.3f} ms/frame simulated ({s['fps']:.0f} fps; paper budget "
               f"33.3 ms): {ph}")
     print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame on {rep['host']['device']}")
+    if "stopped" in q:
+        print(f"cellsim: error: stopped at frame {q['stopped']['frame']}: {q['stopped']['error']} "
+              f"(the report and video hold the frames before it)", file=sys.stderr)
+        return 2
     return 0
 
 

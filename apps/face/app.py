@@ -99,49 +99,57 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
     traced: dict = {}                      # the middle frame's phases per machine, for --trace
     errs, pose_err, expr_err, points, reseeded, lost = [], [], [], [], [], []
     triangles = st.model.triangles
+    stopped = None
     for k in tqdm(range(len(clip)), desc="face", unit="frame", disable=not progress):
-        f = clip[k]
-        t1 = time.perf_counter()
-        if k == 0:
-            R, t, e = st.R, st.t, st.expr
-            res = None
-        else:
-            res = tracker.step(f)
-            R, t, e = res.R, res.t, res.expr
-        V = st.model.shape(dict(zip(EXPR, e)))
-        P = to_camera(V, R, t)
-        out = f
-        if tex is not None:
-            out, _ = apply_makeup(machine, out, P, st.model, cam, tex, dev)
-        rgba = np.concatenate([out, np.full(out.shape[:2] + (1,), 255, np.uint8)], axis=2)
-        views = w = A = None
-        if db is not None:
-            rgba, _, _, _ = hairmod.apply_hair(machine, rgba, db, R, t, cam, dev)
-            yaw, pitch, _ = angles(R)
-            views, w = hairmod.nearest_views(yaw, pitch)
-            A = hairmod.placement(R, t, cam)
-        host_ms.append((time.perf_counter() - t1) * 1e3)
-        if video_out:
-            out_frames.append(np.ascontiguousarray(rgba[..., :3]))
-        if res is not None:
-            points.append(len(res.idx))
-            reseeded.append(res.reseeded)
-            lost.append(int((~res.ok).sum()))
-            gray = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
-            for mach, gm in ((machine, machine), (pc, pc_graph)):
-                ph = frame_phases(gm, width=cam.width, height=cam.height, gray=gray, templates=res.templates,
-                                  corners=res.corners, reseeded=res.reseeded, P=P, model=st.model, cam=cam,
-                                  tex=tex, hair_db=db, views=views, weights=w, hair_A=A)
-                sims[mach.name].append(time_phases(ph, mach))
-                if k == len(clip) // 2:
-                    traced[mach.name] = (mach, ph)
-            if anchors is not None:
-                g, have = anchors.where(k, res.ids)
-                errs.append(np.linalg.norm(res.tracked[have] - g, axis=1))
-                anchors.add(k, res.seeded_ids, res.seeded_pos)
-        if truth is not None:
-            pose_err.append(rotation_error_deg(R, truth.R[k]))
-            expr_err.append(np.abs(np.asarray(e) - truth.expr[k]))
+        try:
+            f = clip[k]
+            t1 = time.perf_counter()
+            if k == 0:
+                R, t, e = st.R, st.t, st.expr
+                res = None
+            else:
+                res = tracker.step(f)
+                R, t, e = res.R, res.t, res.expr
+            V = st.model.shape(dict(zip(EXPR, e)))
+            P = to_camera(V, R, t)
+            out = f
+            if tex is not None:
+                out, _ = apply_makeup(machine, out, P, st.model, cam, tex, dev)
+            rgba = np.concatenate([out, np.full(out.shape[:2] + (1,), 255, np.uint8)], axis=2)
+            views = w = A = None
+            if db is not None:
+                rgba, _, _, _ = hairmod.apply_hair(machine, rgba, db, R, t, cam, dev)
+                yaw, pitch, _ = angles(R)
+                views, w = hairmod.nearest_views(yaw, pitch)
+                A = hairmod.placement(R, t, cam)
+            host_ms.append((time.perf_counter() - t1) * 1e3)
+            if video_out:
+                out_frames.append(np.ascontiguousarray(rgba[..., :3]))
+            if res is not None:
+                points.append(len(res.idx))
+                reseeded.append(res.reseeded)
+                lost.append(int((~res.ok).sum()))
+                gray = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
+                for mach, gm in ((machine, machine), (pc, pc_graph)):
+                    ph = frame_phases(gm, width=cam.width, height=cam.height, gray=gray, templates=res.templates,
+                                      corners=res.corners, reseeded=res.reseeded, P=P, model=st.model, cam=cam,
+                                      tex=tex, hair_db=db, views=views, weights=w, hair_A=A)
+                    sims[mach.name].append(time_phases(ph, mach))
+                    if k == len(clip) // 2:
+                        traced[mach.name] = (mach, ph)
+                if anchors is not None:
+                    g, have = anchors.where(k, res.ids)
+                    errs.append(np.linalg.norm(res.tracked[have] - g, axis=1))
+                    anchors.add(k, res.seeded_ids, res.seeded_pos)
+            if truth is not None:
+                pose_err.append(rotation_error_deg(R, truth.R[k]))
+                expr_err.append(np.abs(np.asarray(e) - truth.expr[k]))
+        except CellsimError as e:      # keep what is done: report and video up to here
+            if k == 0:
+                raise
+            stopped = {"frame": k, "error": str(e)}
+            break
+
     simulated = {}
     for mname, per in sims.items():
         if not per:
@@ -157,17 +165,21 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
             "bytes_moved": float(sum(p["bytes_moved"] for p in ph.values())),
             "bandwidth_gbps": float(sum(p["bytes_moved"] for p in ph.values()) / agg["ms_per_frame"] / 1e6),
         }
+    done = stopped["frame"] if stopped else len(clip)
     q: dict = {"points": float(np.mean(points)) if points else 0.0,
                "model": st.model.name, "selection_scores": tracker.selection,
                "reseeded_per_frame": float(np.mean(reseeded)) if reseeded else 0.0,
                "lost_per_frame": float(np.mean(lost)) if lost else 0.0}
+    if stopped:
+        q["stopped"] = stopped
     if truth is not None:
         allerr = np.concatenate(errs) if errs else np.zeros(0)
         ee = np.array(expr_err)
         q.update({
-            "tracking_error_px": float(np.median(allerr)), "tracking_error_p90_px": float(np.percentile(allerr, 90)),
+            "tracking_error_px": float(np.median(allerr)) if len(allerr) else None,
+            "tracking_error_p90_px": float(np.percentile(allerr, 90)) if len(allerr) else None,
             "pose_error_deg": float(np.median(pose_err)), "pose_error_max_deg": float(np.max(pose_err)),
-            "expression_error": {n: float(ee[:, i].mean()) for i, n in enumerate(EXPR)},
+            "expression_error": {n: float(ee[:, i].mean()) for i, n in enumerate(EXPR)} if len(ee) else {},
             "true_model": truth.model, "model_correct": st.model.name == truth.model,
             "locate_error_px": _locate_error(tracker, truth, cam),
         })
@@ -181,7 +193,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         "face",
         config={"machine": machine.effective(), "compared": [pc.name], "source": source, "makeup": makeup,
                 "hair": hair, "frame": [cam.width, cam.height], "focal_px": cam.focal, "budget_ms": BUDGET_MS},
-        workload={"frames": len(clip), "points": float(np.mean(points)) if points else 0.0,
+        workload={"frames": done, "points": float(np.mean(points)) if points else 0.0,
                   "positions_per_point": POS * POS, "template": [8, 8], "window": [20, 20],
                   "triangles": triangles, "models": 11,
                   "hair_images": len(hairmod.STYLES) * len(hairmod.YAWS) * len(hairmod.PITCHES),

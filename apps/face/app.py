@@ -113,12 +113,14 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
             V = st.model.shape(dict(zip(EXPR, e)))
             P = to_camera(V, R, t)
             out = f
+            built = {"track": res.graph} if res is not None else {}
             if tex is not None:
-                out, _ = apply_makeup(machine, out, P, st.model, cam, tex, dev)
+                out, built["makeup"] = apply_makeup(machine, out, P, st.model, cam, tex, dev)
             rgba = np.concatenate([out, np.full(out.shape[:2] + (1,), 255, np.uint8)], axis=2)
             views = w = A = None
             if db is not None:
-                rgba, _, _, _ = hairmod.apply_hair(machine, rgba, db, R, t, cam, dev)
+                rgba, built["hair blend"], built["hair composite"], _ = hairmod.apply_hair(machine, rgba, db, R, t,
+                                                                                           cam, dev)
                 yaw, pitch, _ = angles(R)
                 views, w = hairmod.nearest_views(yaw, pitch)
                 A = hairmod.placement(R, t, cam)
@@ -133,7 +135,8 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                 for mach, gm in ((machine, machine), (pc, pc_graph)):
                     ph = frame_phases(gm, width=cam.width, height=cam.height, gray=gray, templates=res.templates,
                                       corners=res.corners, reseeded=res.reseeded, P=P, model=st.model, cam=cam,
-                                      tex=tex, hair_db=db, views=views, weights=w, hair_A=A)
+                                      tex=tex, hair_db=db, views=views, weights=w, hair_A=A,
+                                      built=built if mach is machine else None)
                     sims[mach.name].append(time_phases(ph, mach))
                     if k == len(clip) // 2:
                         traced[mach.name] = (mach, ph)

@@ -39,25 +39,25 @@ def ppe_phase(m: Machine, name: str, cycles: float) -> TaskGraph:
 
 
 def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corners, reseeded: int,
-                 P, model, cam, tex, hair_db, views, weights, hair_A, frame_rgba=None):
-    """The phases of one frame on machine ``m`` (a cell machine, or ``graph_machine`` of a PC)."""
+                 P, model, cam, tex, hair_db, views, weights, hair_A, frame_rgba=None, built: dict | None = None):
+    """The phases of one frame on machine ``m`` (a cell machine, or ``graph_machine`` of a PC).
+    ``built``: graphs the functional run already built for ``m`` (``track``, ``makeup``, ``hair blend``,
+    ``hair composite``), used as they are instead of being built again."""
     from .hair import blend_graph, composite_graph, hair_box
     from .makeup import makeup_graph
     from .match import TPL, match_graph
+    built = built or {}
     phases = [("frame prep", ppe_phase(m, "frame prep", PREP_CYCLES_PER_PIXEL * width * height))]
-    g, _ = match_graph(m, gray, templates, corners)
-    phases.append(("track", g))
+    phases.append(("track", built.get("track") or match_graph(m, gray, templates, corners)[0]))
     n = len(templates)
     phases.append(("pose", ppe_phase(m, "pose", POSE_CYCLES_PER_POINT * n + RESEED_CYCLES_PER_POINT * reseeded
                                      + TEMPLATE_CYCLES_PER_ROW * TPL * n)))
     if tex is not None:
-        g, _, _ = makeup_graph(m, frame_rgba, P, model, cam, tex)
-        phases.append(("makeup", g))
+        phases.append(("makeup", built.get("makeup") or makeup_graph(m, frame_rgba, P, model, cam, tex)[0]))
     if hair_db is not None:
-        g, _ = blend_graph(m, hair_db, views, weights)
-        phases.append(("hair blend", g))
-        g, _ = composite_graph(m, frame_rgba, None, hair_A, cam, hair_box(hair_db, views))
-        phases.append(("hair composite", g))
+        phases.append(("hair blend", built.get("hair blend") or blend_graph(m, hair_db, views, weights)[0]))
+        phases.append(("hair composite", built.get("hair composite") or
+                       composite_graph(m, frame_rgba, None, hair_A, cam, hair_box(hair_db, views))[0]))
     return phases
 
 

@@ -271,6 +271,7 @@ class FrameResult:
     seeded_pos: np.ndarray
     corners: np.ndarray      # [N, 2] the search windows matched (for timing)
     templates: np.ndarray
+    graph: object = None     # the matching graph this frame ran (the same plan the models time)
 
 
 def fit(st: State, x: np.ndarray, idx: np.ndarray, cam: Camera, iters: int = 2):
@@ -344,4 +345,4 @@ class Tracker:
         self.prev = gray
         return FrameResult(*result, st.R.copy(), st.t.copy(), st.expr.copy(), added,
                            st.ids[-added:] if added else st.ids[:0], st.pos[-added:] if added else st.pos[:0],
-                           corners, tpl)
+                           corners, tpl, g)

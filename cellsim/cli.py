@@ -102,15 +102,16 @@ def cmd_run_face(args) -> int:
     m = load_machine(args.machine[0])
     none = lambda v: None if v in (None, "none") else v      # noqa: E731
     rep = run(m, video=args.video, makeup=none(args.makeup), hair=none(args.hair), video_out=args.video_out,
-              frames=args.frames, chin=args.chin, trace=args.trace, progress=sys.stderr.isatty())
+              frames=args.frames, chin=args.chin, trace=args.trace, camera_sim=args.camera_sim,
+              progress=sys.stderr.isatty())
     if args.report:
         write_report(args.report, rep)
         print(f"report: {args.report}", file=sys.stderr)
     q, w = rep["quality"], rep["workload"]
     fw, fh = rep["config"]["frame"]
     print(f"face ({rep['config']['source']}): {w['frames']} frames of {fw}x{fh}, model {q['model']}, {q['points']:.0f} points x "
-          f"{w['positions_per_point']} positions, {w['triangles']} triangles, make-up {rep['config']['makeup']}, "
-          f"hair {rep['config']['hair']} ({w['hair_images']} images)")
+          f"{w['positions_per_point']} positions, {w['triangles']} triangles, make-up {rep['config']['makeup'] or 'none'}, "
+          f"hair {rep['config']['hair'] or 'none'} ({w['hair_images']} images)")
     if q.get("tracking_error_px") is not None:
         print(f"  against ground truth: tracking error {q['tracking_error_px']:.2f} px median "
               f"({q['tracking_error_p90_px']:.2f} px p90), pose error {q['pose_error_deg']:.2f} deg median "
@@ -422,7 +423,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--background", metavar="IMAGE", help="with --input: a frame of the empty scene")
     g.add_argument("--scheduler", metavar="ADDRESS", help="build the pose tree's levels on this Dask scheduler")
     g = s.add_argument_group("gesture")
-    g.add_argument("--camera-sim", action="store_true", help="a simulated camera: the demo scene with sensor noise")
+    g.add_argument("--camera-sim", action="store_true", help="a simulated camera: the built-in clip with sensor "
+                   "noise (gesture, face)")
     g.add_argument("--video-out", metavar="OUT.mp4", help="write the annotated video")
     g.add_argument("--no-quality", action="store_true", help="skip the held-out and OpenCV checks")
     g = s.add_argument_group("face")

@@ -193,6 +193,15 @@ def test_a_user_video_runs_with_the_neutral_model(cell, tmp_path):
     assert "hair blend" not in rep["simulated"]["cell-be"]["phases"]
 
 
+def test_the_simulated_camera_adds_noise_and_the_tracker_holds(cell):
+    from cellsim.apps.face.app import run
+    rep = run(cell, frames=5, camera_sim=True, makeup=None, hair=None, progress=False)
+    q = rep["quality"]
+    assert "camera noise" in rep["config"]["source"] and rep["workload"]["hair_images"] == 0
+    assert q["model_correct"] and q["tracking_error_px"] < 2.0 and q["pose_error_deg"] < 1.0
+    assert set(rep["simulated"]["cell-be"]["phases"]) == {"frame prep", "track", "pose"}
+
+
 def test_bad_face_inputs_are_named(cell, tmp_path):
     from cellsim.apps.face.app import run
     with pytest.raises(CellsimError, match="no make-up style 'goth'"):

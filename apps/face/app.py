@@ -32,6 +32,8 @@ from .timing import aggregate, frame_phases
 from .track import EXPR, Tracker
 
 BUDGET_MS = 1000 / 30
+CAMERA_NOISE = 4.0          # grey levels, the gesture demo's simulated camera
+CAMERA_SEED = 3
 
 
 def _read_chin(path: str) -> np.ndarray:
@@ -59,7 +61,7 @@ def _user_clip(video: str, frames: int | None):
 
 def run(machine: Machine, *, video: str | None = None, makeup: str | None = "glam", hair: str | None = "bob",
         video_out: str | None = None, frames: int | None = None, chin: str | None = None,
-        trace: str | None = None, progress: bool = True) -> dict:
+        trace: str | None = None, camera_sim: bool = False, progress: bool = True) -> dict:
     from tqdm import tqdm
 
     from cellsim.report import make_report
@@ -78,11 +80,14 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         source = video
     else:
         clip, truth, cam = builtin_clip(n=frames or CLIP_FRAMES, progress=progress)
+        if camera_sim:                      # a camera's sensor noise over the rendered clip
+            rng = np.random.default_rng(CAMERA_SEED)
+            clip = np.clip(clip + rng.normal(0, CAMERA_NOISE, clip.shape), 0, 255).astype(np.uint8)
         tm = load_model(truth.model)
         P0 = project(to_camera(tm.vertices, truth.R[0], truth.t[0]), cam)
         mouth0 = project(to_camera(tm.landmarks["mouth"][None], truth.R[0], truth.t[0]), cam)[0]
         chin_pts = chin_contour(P0, mouth0, tm) if chin is None else _read_chin(chin)
-        source = "built-in clip"
+        source = "built-in clip" + (f" + camera noise sigma {CAMERA_NOISE}" if camera_sim else "")
     dev = get_device()
     tex = makeup_layers(makeup) if makeup else None
     db = hairmod.database(hair, progress=progress) if hair else None
@@ -199,8 +204,8 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         workload={"frames": done, "points": float(np.mean(points)) if points else 0.0,
                   "positions_per_point": POS * POS, "template": [8, 8], "window": [20, 20],
                   "triangles": triangles, "models": 11,
-                  "hair_images": len(hairmod.STYLES) * len(hairmod.YAWS) * len(hairmod.PITCHES),
-                  "hair_views_per_style": len(hairmod.YAWS) * len(hairmod.PITCHES),
+                  "hair_images": len(hairmod.STYLES) * len(hairmod.YAWS) * len(hairmod.PITCHES) if db is not None else 0,
+                  "hair_views_per_style": len(hairmod.YAWS) * len(hairmod.PITCHES) if db is not None else 0,
                   "hair_image": [hs, hs], "hair_views_blended": 4},
         host={"device": dev.description, "ms_per_frame": float(np.mean(host_ms)), "init_ms": init_ms},
         simulated=simulated, quality=q)

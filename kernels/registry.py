@@ -186,3 +186,13 @@ _add(FnSpec("hair", 0, "blend", "pixel", _face("blend"), sizes=(128, 512, 256),
 _add(FnSpec("hair", 1, "composite", "pixel", _face("composite"), sizes=(64, 256, 128),
             inputs="cellsim.apps.face.costs:composite_input",
             description="inverse-similarity bilinear sample of the blended hair, premultiplied alpha over"))
+
+
+def _pose(k):              # the header, then k points' records (real tracked points of the built-in clip)
+    from cellsim.apps.face.pose import cost_layout
+    return cost_layout(k)
+
+
+_add(FnSpec("pose", 0, "normals", "point", _pose, sizes=(16, 64, 32),
+            inputs="cellsim.apps.face.pose:cost_input",
+            description="per point: shape, project, 2 x 9 Jacobian, Huber weight, normal equations"))

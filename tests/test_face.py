@@ -240,15 +240,42 @@ def test_a_failure_mid_clip_keeps_the_frames_done(cell, tmp_path, monkeypatch):
     def step(self, rgb):
         calls["n"] += 1
         if calls["n"] == 3:
-            raise CellsimError("face: solvePnP failed")
+            raise CellsimError("face: the pose fit is singular with 3 points")
         return real(self, rgb)
     monkeypatch.setattr(Tracker, "step", step)
     out = tmp_path / "partial.mp4"
     rep = app.run(cell, frames=6, hair=None, video_out=str(out), progress=False)
-    assert rep["quality"]["stopped"] == {"frame": 3, "error": "face: solvePnP failed"}
+    assert rep["quality"]["stopped"] == {"frame": 3, "error": "face: the pose fit is singular with 3 points"}
     assert rep["workload"]["frames"] == 3 and rep["simulated"]["cell-be"]["ms_per_frame"] > 0
     cap = cv2.VideoCapture(str(out))
     n = 0
     while cap.read()[0]:
         n += 1
     assert n == 3
+
+
+def test_pose_normal_equations_on_the_spes_equal_numpy_and_converge(cell, device):
+    """One Gauss-Newton iteration's parts from the SPE tasks equal the numpy reference; iterating from the
+    previous frame's pose recovers this frame's within a fraction of a degree, outliers and all."""
+    from cellsim.apps.face import pose
+    from cellsim.apps.face.clip import builtin_clip
+    from cellsim.apps.face.model import load_model
+    from cellsim.apps.face.render import project, rotation_error_deg, to_camera
+    m = load_model("round")
+    _, tr, cam = builtin_clip(n=12, progress=False)
+    rng = np.random.default_rng(1)
+    idx = rng.choice(len(m.vertices), 500, replace=False)
+    V = m.shape(dict(zip(("jaw", "blink", "smile"), tr.expr[10])))
+    obs = project(to_camera(V[idx], tr.R[10], tr.t[10]), cam) + rng.normal(0, 1, (500, 2))
+    obs[:20] += 15                                                   # outliers: Huber weights them down
+    recs = pose.records(m, idx, obs)
+    run = pose.SpePose(cell, device)
+    h = pose.header(tr.R[9], tr.t[9], tr.expr[9], cam)
+    got = run(h, recs).sum(axis=0)
+    per = -(-500 // cell.spe.count)
+    want = sum(pose.normals_reference(h, recs[a:a + per]) for a in range(0, 500, per))
+    assert np.abs(got - want).max() <= 1e-5 * np.abs(want).max()
+    R, t, e = tr.R[9], tr.t[9], tr.expr[9]
+    for _ in range(4):
+        R, t, e, _ = pose.solve_step(run(pose.header(R, t, e, cam), recs), R, t, e)
+    assert rotation_error_deg(R, tr.R[10]) < 0.3 and np.linalg.norm(t - tr.t[10]) < 2e-3

@@ -139,7 +139,8 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                 gray = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
                 for mach, gm in ((machine, machine), (pc, pc_graph)):
                     ph = frame_phases(gm, width=cam.width, height=cam.height, gray=gray, templates=res.templates,
-                                      corners=res.corners, reseeded=res.reseeded, P=P, model=st.model, cam=cam,
+                                      corners=res.corners, reseeded=res.reseeded, pose_points=res.pose_points,
+                                      P=P, model=st.model, cam=cam,
                                       tex=tex, hair_db=db, views=views, weights=w, hair_A=A,
                                       built=built if mach is machine else None)
                     sims[mach.name].append(time_phases(ph, mach))

@@ -7,11 +7,9 @@ A frame's work, phase by phase (each phase a graph; phases run one after another
    pixels a few instructions), on the PPE (a K8 core on the PC).
 2. ``track``: the SPE matcher (``match.py``): every point's template and 20 x 20 window gathered by DMA
    list into a local store, 169 SSDs, the scores put back.
-3. ``pose``: a PPE step: sub-pixel peaks, ``solvePnP`` and the expression fit, re-seeding. Declared cost:
-   per tracked point 10,500 cycles (seven Levenberg-Marquardt solves of about ten iterations, each
-   projecting the point and accumulating its 2 x 6 Jacobian into the normal equations, about 150 cycles;
-   the expression step's three extra projections are within it), plus 400 cycles per re-seeded point
-   (its 8 x 8 structure tensor) and 20 per template row cut from the previous frame.
+3. ``pose``: Gauss-Newton for pose and expression (``pose.py``): per iteration, SPE tasks accumulate the
+   normal equations over their points (``kernels/pose.cl``, counted) and the PPE solves (declared); a
+   residual pass per round and the re-seeding on the PPE (declared, ``pose.py``).
 4. ``makeup``: the make-up rasteriser (``makeup.py``), including its PPE projection and binning.
 5. ``hair blend`` and ``hair composite`` (``hair.py``).
 
@@ -27,9 +25,6 @@ from cellsim.graph import Cost, TaskGraph
 from cellsim.machine import Machine
 
 PREP_CYCLES_PER_PIXEL = 2
-POSE_CYCLES_PER_POINT = 10_500
-RESEED_CYCLES_PER_POINT = 400
-TEMPLATE_CYCLES_PER_ROW = 20
 
 
 def ppe_phase(m: Machine, name: str, cycles: float) -> TaskGraph:
@@ -38,20 +33,20 @@ def ppe_phase(m: Machine, name: str, cycles: float) -> TaskGraph:
     return g
 
 
-def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corners, reseeded: int,
+def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corners, reseeded: int, pose_points,
                  P, model, cam, tex, hair_db, views, weights, hair_A, frame_rgba=None, built: dict | None = None):
     """The phases of one frame on machine ``m`` (a cell machine, or ``graph_machine`` of a PC).
     ``built``: graphs the functional run already built for ``m`` (``track``, ``makeup``, ``hair blend``,
     ``hair composite``), used as they are instead of being built again."""
     from .hair import blend_graph, composite_graph, hair_box
     from .makeup import makeup_graph
-    from .match import TPL, match_graph
+    from .match import match_graph
     built = built or {}
     phases = [("frame prep", ppe_phase(m, "frame prep", PREP_CYCLES_PER_PIXEL * width * height))]
     phases.append(("track", built.get("track") or match_graph(m, gray, templates, corners)[0]))
-    n = len(templates)
-    phases.append(("pose", ppe_phase(m, "pose", POSE_CYCLES_PER_POINT * n + RESEED_CYCLES_PER_POINT * reseeded
-                                     + TEMPLATE_CYCLES_PER_ROW * TPL * n)))
+    from .pose import timing_graph
+    from .track import ITERS
+    phases.append(("pose", timing_graph(m, list(pose_points), ITERS, reseeded, len(templates))))
     if tex is not None:
         phases.append(("makeup", built.get("makeup") or makeup_graph(m, frame_rgba, P, model, cam, tex)[0]))
     if hair_db is not None:

@@ -6,17 +6,17 @@
   columns (OpenCV's smile cascade uses tilted features, which the evaluator does not support). The nose
   is not detected: it comes from the fitted model.
 * **Select** the model (``model.select_model``) from the eyes, the mouth and chin-contour points given as
-  input, as in the paper; the initial pose from the eyes' similarity (frontal), refined by
-  ``cv2.solvePnP`` on the eyes, mouth and chin contour.
+  input, as in the paper; the initial pose from the frontal fit (``initial_pose``).
 * **Track**: every point is a model vertex. Each frame its 8 x 8 template (cut from the previous frame at
   the point) is matched over the 20 x 20 window around its previous position on the SPEs (``match.py``);
   the best of the 169 positions, refined to sub-pixel by a parabola through its neighbours, is the
   point's new position.
-* **Pose and expression**: ``cv2.solvePnP`` (iterative, from the previous pose) on the matched points
-  against the model shaped by the previous expression; points more than ``OUTLIER_PX`` from their
-  reprojection are dropped and the pose refitted. Then the expression (jaw, blink, smile) from the
-  residual motion: a linear least-squares step on the blend shapes' image Jacobian, clipped to 0..1;
-  pose and expression alternate twice.
+* **Pose and expression** together, by Gauss-Newton on the SPEs (``pose.py``, ``kernels/pose.cl``):
+  rotation, translation and the three expression weights (jaw, blink, smile) from the matched points
+  against the model, Huber-weighted, from the previous frame's values; two rounds of three iterations,
+  the points more than ``OUTLIER_PX`` (or 2.5 medians) from their reprojection dropped after each.
+  (``cv2.solvePnP`` for the pose with a separate expression step did as well: 1.08 px and 0.50 degrees
+  on the built-in clip against 1.07 px and 0.44 degrees; the SPE solve gives the phase a counted cost.)
 * **Re-seeding**: a point is lost when its best score is poor (mean squared difference over
   ``LOST_MSD``), its match lands on the window's edge, it is an outlier, its vertex turns away or is
   hidden, or its next window would leave the frame. Each frame the lost points are replaced by the best-textured visible vertices (Shi-Tomasi
@@ -45,6 +45,7 @@ N_POINTS = 500
 LOST_MSD = 600.0            # mean squared grey difference per template pixel
 OUTLIER_PX = 3.0
 MIN_GAP = 5.0
+ROUNDS, ITERS = 2, 3        # Gauss-Newton: rounds of iterations, outliers dropped after each round
 EXPR = ("jaw", "blink", "smile")
 HALF = (WIN - TPL) // 2     # 6: the window reaches this far either side of the template
 PULL = 0.1                  # kept points move this share of the way to their reprojection
@@ -105,19 +106,6 @@ class State:
 
 def _expr(e) -> dict:
     return dict(zip(EXPR, e))
-
-
-def _pnp(X, x, cam: Camera, R=None, t=None):
-    K = cam.K()
-    if R is None:
-        ok, rv, tv = cv2.solvePnP(X, x, K, None, flags=cv2.SOLVEPNP_ITERATIVE)
-    else:
-        rv0, _ = cv2.Rodrigues(R)
-        ok, rv, tv = cv2.solvePnP(X, x, K, None, rv0.copy(), t.reshape(3, 1).copy(), useExtrinsicGuess=True,
-                                  flags=cv2.SOLVEPNP_ITERATIVE)
-    if not ok:
-        raise CellsimError("face: solvePnP failed")
-    return cv2.Rodrigues(rv)[0], tv.ravel()
 
 
 def initial_pose(model: FaceModel, loc: Located, chin: np.ndarray | None, cam: Camera):
@@ -272,30 +260,34 @@ class FrameResult:
     corners: np.ndarray      # [N, 2] the search windows matched (for timing)
     templates: np.ndarray
     graph: object = None     # the matching graph this frame ran (the same plan the models time)
+    pose_points: list = None  # points in each Gauss-Newton round
 
 
-def fit(st: State, x: np.ndarray, idx: np.ndarray, cam: Camera, iters: int = 2):
-    """Pose, then expression from the residuals, alternating; returns the inlier mask."""
-    inl = np.ones(len(idx), bool)
+def fit(st: State, x: np.ndarray, idx: np.ndarray, cam: Camera, parts_fn, rounds: int = ROUNDS,
+        iters: int = ITERS):
+    """Pose and expression together by Gauss-Newton (``pose.py``): ``parts_fn(header, records)`` gives the
+    normal equations' parts (the SPE tasks, or the numpy reference). ``rounds`` of ``iters`` iterations;
+    after each round the points more than ``OUTLIER_PX`` (or 2.5 medians) from their reprojection are
+    dropped. Returns the inlier mask and each round's point count."""
+    from .pose import header, records, solve_step
     R, t, e = st.R, st.t, st.expr.copy()
-    for it in range(iters):
+    inl = np.ones(len(idx), bool)
+    counts = []
+    for _ in range(rounds):
+        if inl.sum() < 6:
+            break
+        recs = records(st.model, idx[inl], x[inl])
+        counts.append(len(recs))
+        for _ in range(iters):
+            try:
+                R, t, e, _ = solve_step(parts_fn(header(R, t, e, cam), recs), R, t, e)
+            except np.linalg.LinAlgError:
+                raise CellsimError(f"face: the pose fit is singular with {len(recs)} points") from None
         V = st.model.shape(_expr(e))
-        R, t = _pnp(V[idx[inl]], x[inl], cam, R, t)
         res = np.linalg.norm(project(to_camera(V[idx], R, t), cam) - x, axis=1)
         inl = res < max(OUTLIER_PX, 2.5 * np.median(res))
-        R, t = _pnp(V[idx[inl]], x[inl], cam, R, t)
-        # expression step: residual ~ J de
-        base = project(to_camera(V[idx[inl]], R, t), cam)
-        r = (x[inl] - base).ravel()
-        J = np.stack([(project(to_camera(V[idx[inl]] + 0.1 * st.model.blend[k][idx[inl]], R, t), cam) - base)
-                      .ravel() / 0.1 for k in EXPR], 1)
-        de = np.linalg.solve(J.T @ J + 1e-3 * np.eye(3) * np.trace(J.T @ J) / 3, J.T @ r)
-        e = np.clip(e + de, 0, 1)
-    V = st.model.shape(_expr(e))
-    R, t = _pnp(V[idx[inl]], x[inl], cam, R, t)
-    res = np.linalg.norm(project(to_camera(V[idx], R, t), cam) - x, axis=1)
     st.R, st.t, st.expr = R, t, e
-    return res < max(OUTLIER_PX, 2.5 * np.median(res))
+    return inl, counts
 
 
 class Tracker:
@@ -313,6 +305,8 @@ class Tracker:
             model, self.selection, chin = load_model("neutral"), {}, None
         R, t = initial_pose(model, self.loc, chin, cam)
         self.st = State(model, R, t)
+        from .pose import SpePose
+        self.pose = SpePose(m, device)
         seed(self.st, gray, cam, n=n_points)
         self.prev = gray
 
@@ -329,8 +323,9 @@ class Tracker:
         tracked = corners + d + off + (st.pos - tl)          # the template's centre moved with it
         ok = (best / (TPL * TPL) < LOST_MSD) & ~edge
         inl = np.zeros(len(ok), bool)
+        counts: list = []
         if ok.sum() >= 6:
-            inl[ok] = fit(st, tracked[ok], st.idx[ok], cam)
+            inl[ok], counts = fit(st, tracked[ok], st.idx[ok], cam, self.pose)
         ok &= inl
         V = st.model.shape(_expr(st.expr))
         P = project(to_camera(V, st.R, st.t), cam)
@@ -345,4 +340,4 @@ class Tracker:
         self.prev = gray
         return FrameResult(*result, st.R.copy(), st.t.copy(), st.expr.copy(), added,
                            st.ids[-added:] if added else st.ids[:0], st.pos[-added:] if added else st.pos[:0],
-                           corners, tpl, g)
+                           corners, tpl, g, counts)

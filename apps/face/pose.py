@@ -1,0 +1,228 @@
+"""Head pose and expression by Gauss-Newton on the SPEs (``kernels/pose.cl``).
+
+The unknowns are a rotation increment w (3), the translation t (3) and the expression weights e (3: jaw,
+blink, smile). A point i of the model, X_i = X0_i + sum_k e_k B_ki, is seen at y_i = R X_i + t and
+projected to p_i = (f y_x / y_z + cx, f y_y / y_z + cy); its residual is r_i = obs_i - p_i. Its Jacobian
+(2 x 9) is D_i [ -[R X_i]x  I  R B_0i  R B_1i  R B_2i ] with D_i = d p / d y. Each SPE task takes a share
+of the points and accumulates its part of the Huber-weighted normal equations (J^T W J, upper triangle, and
+J^T W r) and the weighted cost; the PPE adds the parts, solves the 9 x 9 system (Levenberg-Marquardt
+damping, a ridge on the expression weights), applies R <- exp([w]x) R, t <- t + dt, e <- clip(e + de, 0,
+1), and iterates.
+
+Records (64 bytes a point, 16 floats): X0 (3), B0 (3), B1 (3), B2 (3), obs (2), pad (2). The header (96
+bytes, 24 floats): R (9, row-major), t (3), e (3), f, cx, cy, Huber threshold, pad. A part (256 bytes,
+64 floats): A upper triangle (45), b (9), cost, weight sum, pad.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from cellsim.errors import CellsimError
+from cellsim.graph import Cost, TaskGraph
+from cellsim.machine import Machine
+
+from .render import Camera
+
+HEADER = 24
+REC = 16
+PART = 64
+USED = 56                    # of a part's floats: A (45), b (9), cost, weight sum
+NPAR = 9
+HUBER_PX = 2.0
+ITERATIONS = 6
+# Declared PPE costs (no kernel): per iteration, adding the parts (8 x 56) and a damped 9 x 9 solve
+# (Cholesky, about 250 multiply-adds, and the update with a Rodrigues rotation): 4,000 cycles; per round,
+# each point's residual to pick the inliers (a shaped, projected point and a compare): 40 cycles; per
+# re-seeded point, its 8 x 8 structure tensor: 400; per template row cut from the previous frame: 20.
+SOLVE_CYCLES = 4000
+RESIDUAL_CYCLES_PER_POINT = 40
+RESEED_CYCLES_PER_POINT = 400
+TEMPLATE_CYCLES_PER_ROW = 20
+IU = np.triu_indices(NPAR)
+
+
+def records(model, idx: np.ndarray, obs: np.ndarray) -> np.ndarray:
+    """[N, 16] float32 point records."""
+    R = np.zeros((len(idx), REC), np.float32)
+    R[:, 0:3] = model.vertices[idx]
+    for k, name in enumerate(("jaw", "blink", "smile")):
+        R[:, 3 + 3 * k:6 + 3 * k] = model.blend[name][idx]
+    R[:, 12:14] = obs
+    return R
+
+
+def header(Rm: np.ndarray, t: np.ndarray, e: np.ndarray, cam: Camera, huber: float = HUBER_PX) -> np.ndarray:
+    h = np.zeros(HEADER, np.float32)
+    h[0:9] = Rm.ravel()
+    h[9:12] = t
+    h[12:15] = e
+    h[15:19] = (cam.focal, cam.width / 2, cam.height / 2, huber)
+    return h
+
+
+def normals_reference(h: np.ndarray, recs: np.ndarray) -> np.ndarray:
+    """One part (its 56 used floats) for these records, in numpy (float64: the kernel agrees to float32
+    rounding)."""
+    R = h[0:9].astype(np.float64).reshape(3, 3)
+    t, e = h[9:12].astype(np.float64), h[12:15].astype(np.float64)
+    f, cx, cy, k = (float(v) for v in h[15:19])
+    X0 = recs[:, 0:3].astype(np.float64)
+    B = [recs[:, 3 + 3 * j:6 + 3 * j].astype(np.float64) for j in range(3)]
+    X = X0 + e[0] * B[0] + e[1] * B[1] + e[2] * B[2]
+    Y = X @ R.T
+    Z = Y + t
+    iz = 1 / Z[:, 2]
+    p = np.stack([f * Z[:, 0] * iz + cx, f * Z[:, 1] * iz + cy], 1)
+    r = recs[:, 12:14].astype(np.float64) - p
+    n = len(recs)
+    D = np.zeros((n, 2, 3))
+    D[:, 0, 0] = f * iz
+    D[:, 0, 2] = -f * Z[:, 0] * iz * iz
+    D[:, 1, 1] = f * iz
+    D[:, 1, 2] = -f * Z[:, 1] * iz * iz
+    G = np.zeros((n, 3, NPAR))
+    G[:, 0, 1], G[:, 0, 2] = Y[:, 2], -Y[:, 1]        # -[Y]x
+    G[:, 1, 0], G[:, 1, 2] = -Y[:, 2], Y[:, 0]
+    G[:, 2, 0], G[:, 2, 1] = Y[:, 1], -Y[:, 0]
+    G[:, :, 3:6] = np.eye(3)
+    for j in range(3):
+        G[:, :, 6 + j] = B[j] @ R.T
+    J = D @ G                                          # [n, 2, 9]
+    rn = np.linalg.norm(r, axis=1)
+    w = np.where(rn <= k, 1.0, k / np.maximum(rn, 1e-12))
+    A = np.einsum("n,nai,naj->ij", w, J, J)
+    b = np.einsum("n,nai,na->i", w, J, r)
+    out = np.zeros(USED)
+    out[:45] = A[IU]
+    out[45:54] = b
+    out[54] = (w * rn * rn).sum()
+    out[55] = w.sum()
+    return out
+
+
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    th = np.linalg.norm(w)
+    if th < 1e-12:
+        return np.eye(3)
+    k = w / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+
+
+def solve_step(parts: np.ndarray, Rm, t, e, lam: float = 1e-3):
+    """Sum the parts, solve the damped 9 x 9 system (Levenberg-Marquardt on the diagonal, a ridge on the
+    expression weights), apply the update: (R, t, e, cost before the step)."""
+    tot = parts.sum(axis=0)
+    A = np.zeros((NPAR, NPAR))
+    A[IU] = tot[:45]
+    A = A + A.T - np.diag(np.diag(A))
+    b = tot[45:54]
+    ridge = 1e-3 * np.trace(A[6:, 6:]) / 3
+    Ad = A + lam * np.diag(np.diag(A)) + np.diag(np.r_[np.zeros(6), np.full(3, ridge)]) + 1e-12 * np.eye(NPAR)
+    d = np.linalg.solve(Ad, b)
+    return _rodrigues(d[0:3]) @ Rm, t + d[3:6], np.clip(e + d[6:9], 0, 1), float(tot[54])
+
+
+def pose_graph(m: Machine, h: np.ndarray, recs: np.ndarray, name: str = "pose"):
+    """One iteration's SPE tasks (the parts) and the PPE's solve. Returns (graph, header region, parts)."""
+    n = len(recs)
+    if n < 6:
+        raise CellsimError(f"pose: {n} points; at least 6 are needed for 9 unknowns")
+    g = TaskGraph(m, name)
+    hr = g.region("pose header", h)
+    rr = g.region("pose points", np.ascontiguousarray(recs, np.float32).reshape(-1))
+    spes = m.spe.count
+    per = -(-n // spes)
+    shares = [(a, min(n, a + per)) for a in range(0, n, per)]
+    parts = g.region("pose parts", nbytes=4 * PART * len(shares))
+    wi = 16                                              # partial-sum slots (work-items), then reduced
+    for s, (lo, hi) in enumerate(shares):
+        p = g.plan(f"{name}{s}")
+        k = hi - lo
+        buf = p.ls.alloc("in", 4 * HEADER + 4 * REC * k)
+        out = p.ls.alloc("part", 4 * PART * wi)
+        p.get(buf, hr, 4 * HEADER, 1)
+        p.get_span(buf, rr, 4 * REC * k, 1, buf_off=4 * HEADER, src_off=4 * REC * lo)
+        p.wait(1)
+        p.compute(0, buf, out, 4 * HEADER + 4 * REC * k, dst_size=4 * PART * wi, units=k, arg=wi, name="normals")
+        p.put(out, parts, 4 * PART, 2, dst_off=4 * PART * s)
+        p.wait_all()
+        g.spe_task(f"{name}{s}", "pose", p, reads=[hr, rr], writes=[parts.slice(4 * PART * s, 4 * PART)])
+    g.ppe_step(f"{name} solve", None, reads=[parts], cost={"ppu": Cost(SOLVE_CYCLES, 0), "k8": Cost(SOLVE_CYCLES, 0)})
+    return g, hr, parts, len(shares)
+
+
+class SpePose:
+    """``parts_fn`` for ``track.fit``: each call runs one iteration's SPE tasks for real (PoCL); the graph
+    is built once per set of records and its header refilled for each iteration."""
+
+    def __init__(self, m: Machine, device=None):
+        self.m, self.device, self._key, self._g = m, device, None, None
+
+    def __call__(self, h: np.ndarray, recs: np.ndarray) -> np.ndarray:
+        from cellsim.runtime import run_functional
+        if self._key is not recs:
+            self._g = pose_graph(self.m, h, recs)
+            self._key = recs
+        g, hr, parts, ns = self._g
+        g.set_data(hr, h)
+        raw = run_functional(g, self.device).read(parts, np.float32).reshape(ns, PART)
+        return raw[:, :USED].astype(np.float64)            # the pad floats are never written
+
+
+def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templates: int, name: str = "pose"):
+    """The pose phase as the models time it: each round's ``iters`` iterations (SPE normals, then the
+    PPE's solve) and its residual pass, chained through the header, then the PPE's re-seeding."""
+    from .match import TPL
+    g = TaskGraph(m, name)
+    hr = g.region("pose header", nbytes=4 * HEADER)
+    spes = m.spe.count
+    wi = 16
+    for r, n in enumerate(counts):
+        rr = g.region(f"pose points {r}", nbytes=4 * REC * n)
+        per = -(-n // spes)
+        shares = [(a, min(n, a + per)) for a in range(0, n, per)]
+        for it in range(iters):
+            parts = g.region(f"pose parts {r}.{it}", nbytes=4 * PART * len(shares))
+            for s, (lo, hi) in enumerate(shares):
+                p = g.plan(f"{name}{r}.{it}.{s}")
+                k = hi - lo
+                buf = p.ls.alloc("in", 4 * HEADER + 4 * REC * k)
+                out = p.ls.alloc("part", 4 * PART * wi)
+                p.get(buf, hr, 4 * HEADER, 1)
+                p.get_span(buf, rr, 4 * REC * k, 1, buf_off=4 * HEADER, src_off=4 * REC * lo)
+                p.wait(1)
+                p.compute(0, buf, out, 4 * HEADER + 4 * REC * k, dst_size=4 * PART * wi, units=k, arg=wi,
+                          name="normals")
+                p.put(out, parts, 4 * PART, 2, dst_off=4 * PART * s)
+                p.wait_all()
+                g.spe_task(f"{name}{r}.{it}.{s}", "pose", p, reads=[hr, rr],
+                           writes=[parts.slice(4 * PART * s, 4 * PART)])
+            g.ppe_step(f"{name} solve {r}.{it}", None, reads=[parts], writes=[hr],
+                       cost={"ppu": Cost(SOLVE_CYCLES, 0), "k8": Cost(SOLVE_CYCLES, 0)})
+        cyc = RESIDUAL_CYCLES_PER_POINT * n
+        g.ppe_step(f"{name} residuals {r}", None, reads=[hr], writes=[hr],
+                   cost={"ppu": Cost(cyc, 0), "k8": Cost(cyc, 0)})
+    cyc = RESEED_CYCLES_PER_POINT * reseeded + TEMPLATE_CYCLES_PER_ROW * TPL * templates
+    g.ppe_step(f"{name} re-seed", None, reads=[hr], cost={"ppu": Cost(cyc, 0), "k8": Cost(cyc, 0)})
+    return g
+
+
+# ------------------------------------------------------------------------------- cost harness
+def cost_layout(k: int):
+    size = 4 * HEADER + 4 * REC * k
+    return size + 4 * PART, 0, size, size, 1
+
+
+def cost_input(k: int):
+    from .clip import builtin_clip
+    from .model import load_model
+    from .render import project, rotation, to_camera
+    m = load_model("round")
+    _, truth, cam = builtin_clip(n=12, progress=False)
+    rng = np.random.default_rng(4)
+    idx = rng.choice(len(m.vertices), k, replace=False)
+    obs = project(to_camera(m.vertices[idx], truth.R[10], truth.t[10]), cam) + rng.normal(0, 1.5, (k, 2))
+    h = header(rotation(*truth.angles[9]), truth.t[9], truth.expr[9], cam)
+    data = np.concatenate([h, records(m, idx, obs).ravel(), np.zeros(PART, np.float32)]).astype(np.float32)
+    return data.view(np.uint8), bytes(16)

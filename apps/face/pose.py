@@ -123,32 +123,44 @@ def solve_step(parts: np.ndarray, Rm, t, e, lam: float = 1e-3):
     return _rodrigues(d[0:3]) @ Rm, t + d[3:6], np.clip(e + d[6:9], 0, 1), float(tot[54])
 
 
+SLOTS = 16                   # partial-sum slots in a task's output (work-items), then reduced
+
+
+def _iteration(g: TaskGraph, name: str, hr, rr, n: int) -> tuple:
+    """One iteration's SPE tasks: the points split over the SPEs, each task's share of the normal
+    equations put to its slice of a parts region, then the PPE's solve (reads the parts, writes the
+    header). Returns (parts region, shares)."""
+    m = g.machine
+    per = -(-n // m.spe.count)
+    shares = [(a, min(n, a + per)) for a in range(0, n, per)]
+    parts = g.region(f"{name} parts", nbytes=4 * PART * len(shares))
+    for s, (lo, hi) in enumerate(shares):
+        p = g.plan(f"{name}.{s}")
+        k = hi - lo
+        buf = p.ls.alloc("in", 4 * HEADER + 4 * REC * k)
+        out = p.ls.alloc("part", 4 * PART * SLOTS)
+        p.get(buf, hr, 4 * HEADER, 1)
+        p.get_span(buf, rr, 4 * REC * k, 1, buf_off=4 * HEADER, src_off=4 * REC * lo)
+        p.wait(1)
+        p.compute(0, buf, out, 4 * HEADER + 4 * REC * k, dst_size=4 * PART * SLOTS, units=k, arg=SLOTS,
+                  name="normals")
+        p.put(out, parts, 4 * PART, 2, dst_off=4 * PART * s)
+        p.wait_all()
+        g.spe_task(f"{name}.{s}", "pose", p, reads=[hr, rr], writes=[parts.slice(4 * PART * s, 4 * PART)])
+    g.ppe_step(f"{name} solve", None, reads=[parts], writes=[hr],
+               cost={"ppu": Cost(SOLVE_CYCLES, 0), "k8": Cost(SOLVE_CYCLES, 0)})
+    return parts, shares
+
+
 def pose_graph(m: Machine, h: np.ndarray, recs: np.ndarray, name: str = "pose"):
-    """One iteration's SPE tasks (the parts) and the PPE's solve. Returns (graph, header region, parts)."""
+    """One iteration as a graph of its own, to run for real. Returns (graph, header, parts, shares)."""
     n = len(recs)
     if n < 6:
         raise CellsimError(f"pose: {n} points; at least 6 are needed for 9 unknowns")
     g = TaskGraph(m, name)
     hr = g.region("pose header", h)
     rr = g.region("pose points", np.ascontiguousarray(recs, np.float32).reshape(-1))
-    spes = m.spe.count
-    per = -(-n // spes)
-    shares = [(a, min(n, a + per)) for a in range(0, n, per)]
-    parts = g.region("pose parts", nbytes=4 * PART * len(shares))
-    wi = 16                                              # partial-sum slots (work-items), then reduced
-    for s, (lo, hi) in enumerate(shares):
-        p = g.plan(f"{name}{s}")
-        k = hi - lo
-        buf = p.ls.alloc("in", 4 * HEADER + 4 * REC * k)
-        out = p.ls.alloc("part", 4 * PART * wi)
-        p.get(buf, hr, 4 * HEADER, 1)
-        p.get_span(buf, rr, 4 * REC * k, 1, buf_off=4 * HEADER, src_off=4 * REC * lo)
-        p.wait(1)
-        p.compute(0, buf, out, 4 * HEADER + 4 * REC * k, dst_size=4 * PART * wi, units=k, arg=wi, name="normals")
-        p.put(out, parts, 4 * PART, 2, dst_off=4 * PART * s)
-        p.wait_all()
-        g.spe_task(f"{name}{s}", "pose", p, reads=[hr, rr], writes=[parts.slice(4 * PART * s, 4 * PART)])
-    g.ppe_step(f"{name} solve", None, reads=[parts], cost={"ppu": Cost(SOLVE_CYCLES, 0), "k8": Cost(SOLVE_CYCLES, 0)})
+    parts, shares = _iteration(g, name, hr, rr, n)
     return g, hr, parts, len(shares)
 
 
@@ -176,30 +188,10 @@ def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templ
     from .match import TPL
     g = TaskGraph(m, name)
     hr = g.region("pose header", nbytes=4 * HEADER)
-    spes = m.spe.count
-    wi = 16
     for r, n in enumerate(counts):
         rr = g.region(f"pose points {r}", nbytes=4 * REC * n)
-        per = -(-n // spes)
-        shares = [(a, min(n, a + per)) for a in range(0, n, per)]
         for it in range(iters):
-            parts = g.region(f"pose parts {r}.{it}", nbytes=4 * PART * len(shares))
-            for s, (lo, hi) in enumerate(shares):
-                p = g.plan(f"{name}{r}.{it}.{s}")
-                k = hi - lo
-                buf = p.ls.alloc("in", 4 * HEADER + 4 * REC * k)
-                out = p.ls.alloc("part", 4 * PART * wi)
-                p.get(buf, hr, 4 * HEADER, 1)
-                p.get_span(buf, rr, 4 * REC * k, 1, buf_off=4 * HEADER, src_off=4 * REC * lo)
-                p.wait(1)
-                p.compute(0, buf, out, 4 * HEADER + 4 * REC * k, dst_size=4 * PART * wi, units=k, arg=wi,
-                          name="normals")
-                p.put(out, parts, 4 * PART, 2, dst_off=4 * PART * s)
-                p.wait_all()
-                g.spe_task(f"{name}{r}.{it}.{s}", "pose", p, reads=[hr, rr],
-                           writes=[parts.slice(4 * PART * s, 4 * PART)])
-            g.ppe_step(f"{name} solve {r}.{it}", None, reads=[parts], writes=[hr],
-                       cost={"ppu": Cost(SOLVE_CYCLES, 0), "k8": Cost(SOLVE_CYCLES, 0)})
+            _iteration(g, f"{name}{r}.{it}", hr, rr, n)
         cyc = RESIDUAL_CYCLES_PER_POINT * n
         g.ppe_step(f"{name} residuals {r}", None, reads=[hr], writes=[hr],
                    cost={"ppu": Cost(cyc, 0), "k8": Cost(cyc, 0)})

@@ -2,8 +2,8 @@
 
 Camera space is OpenCV's (x right, y down, z forward); a face model (x to its left, y up, z toward the
 camera) is posed by ``R = C @ Rz(roll) @ Rx(pitch) @ Ry(yaw)`` with ``C = diag(1, -1, -1)`` (facing the
-camera at zero angles), then translated. So ``cv2.solvePnP`` on model points recovers ``R`` and ``t``
-directly.
+camera at zero angles), then translated; OpenCV's projection functions apply to ``R`` and ``t`` as they
+are.
 
 The rasteriser is vectorised over (triangle, pixel) pairs: every pixel centre (x + 0.5, y + 0.5) inside a
 triangle's clipped bounding box is tested with the edge functions the SPE kernel (``kernels/raster.cl``)

@@ -13,9 +13,9 @@ A frame's work, phase by phase (each phase a graph; phases run one after another
 4. ``makeup``: the make-up rasteriser (``makeup.py``), including its PPE projection and binning.
 5. ``hair blend`` and ``hair composite`` (``hair.py``).
 
-The matching, rasterising and hair work are the frame's real work, measured by the functional run (the
-points tracked, the triangles binned, the 4-pixel groups tested, the hair footprint), so the timed work is
-the work that produced the output video.
+The matching, pose, rasterising and hair work are the frame's real work, measured by the functional run
+(the points tracked, the points in each Gauss-Newton round, the triangles binned, the quads tested, the
+hair footprint), so the timed work is the work that produced the output video.
 """
 from __future__ import annotations
 

@@ -1,1 +1,2 @@
-"""Face tracking with virtual make-up and hair (the paper's section 3). Groundwork: point matching."""
+"""Face tracking with virtual make-up and hairstyle simulation (the paper's section 3): ``cellsim run face``.
+See docs/FACE.md."""

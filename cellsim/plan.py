@@ -315,6 +315,20 @@ class DmaPlan:
         self._inflight = [x for x in self._inflight if not (mask >> x[0]) & 1]
         self.steps.append(Step(Op.WAIT, tag=mask, name=f"wait {sorted(tags)}"))
 
+    def double_buffered(self, n: int, fetch, step, *, gets: int = 1, puts: int = 3) -> None:
+        """The usual two-buffer pipeline over ``n`` items: ``fetch(i)`` gets item i into buffer i % 2 on
+        tag ``gets + i % 2``; ``step(i)`` computes it and puts its results on tag ``puts + i % 2``. Item
+        i + 1's fetch is issued before item i is computed, once the put that last used its buffer is done,
+        so transfers overlap compute."""
+        fetch(0)
+        for i in range(n):
+            if i + 1 < n:
+                if i >= 1:
+                    self.wait(puts + (i + 1) % 2)     # the put that last used this buffer
+                fetch(i + 1)
+            self.wait(gets + i % 2)
+            step(i)
+
     def wait_all(self) -> None:
         tags = sorted({x[0] for x in self._inflight})
         if tags:

@@ -15,7 +15,6 @@ Host times are wall time, best of 3; the first run of each is a warm-up (kernel 
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import cv2
@@ -23,6 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from common import best_of  # noqa: E402
 from cellsim.apps.face.clip import builtin_clip  # noqa: E402
 from cellsim.apps.face.makeup import apply_makeup, makeup_graph, makeup_reference, makeup_layers, to_tiles  # noqa: E402
 from cellsim.apps.face.match import match, match_graph  # noqa: E402
@@ -32,16 +32,6 @@ from cellsim.apps.face.track import seed, State, windows, cut_templates  # noqa:
 from cellsim.machine import graph_machine, load_machine  # noqa: E402
 from cellsim.runtime import get_device, run_functional  # noqa: E402
 from cellsim.sim import simulate  # noqa: E402
-
-
-def best(fn, n=3):
-    fn()
-    t = []
-    for _ in range(n):
-        s = time.perf_counter()
-        out = fn()
-        t.append(time.perf_counter() - s)
-    return min(t), out
 
 
 def main() -> int:
@@ -63,11 +53,11 @@ def main() -> int:
     def opencv_loop():
         return np.stack([cv2.matchTemplate(gray[y:y + 20, x:x + 20], t, cv2.TM_SQDIFF)
                          for (x, y), t in zip(corners, tpl)])
-    t_cv, want = best(opencv_loop)
-    t_cs, got = best(lambda: match(cell, gray, tpl, corners, device=dev))
+    t_cv, want = best_of(opencv_loop, warm=True)
+    t_cs, got = best_of(lambda: match(cell, gray, tpl, corners, device=dev), warm=True)
     same = np.array_equal(got, np.rint(want))
-    t_build, (g, _) = best(lambda: match_graph(cell, gray, tpl, corners))
-    t_run, res = best(lambda: run_functional(g, dev))
+    t_build, (g, _) = best_of(lambda: match_graph(cell, gray, tpl, corners), warm=True)
+    t_run, res = best_of(lambda: run_functional(g, dev), warm=True)
     ms_cell = simulate(g, cell).makespan_ns / 1e6
     g_pc, _ = match_graph(graph_machine(pc), gray, tpl, corners)
     ms_pc = simulate(g_pc, pc).makespan_ns / 1e6
@@ -88,8 +78,8 @@ def main() -> int:
     tex = makeup_layers("glam")
     e = dict(zip(("jaw", "blink", "smile"), truth.expr[k]))
     P = to_camera(m.shape(e), truth.R[k], truth.t[k])
-    t_ref, ref = best(lambda: makeup_reference(frames[k], P, m, cam, tex))
-    t_spe, (out, _) = best(lambda: apply_makeup(cell, frames[k], P, m, cam, tex, dev))
+    t_ref, ref = best_of(lambda: makeup_reference(frames[k], P, m, cam, tex), warm=True)
+    t_spe, (out, _) = best_of(lambda: apply_makeup(cell, frames[k], P, m, cam, tex, dev), warm=True)
     rgba = to_tiles(np.concatenate([frames[k], np.full(frames[k].shape[:2] + (1,), 255, np.uint8)], 2))
     gm, _, tiles = makeup_graph(cell, rgba, P, m, cam, tex)
     mk_cell = simulate(gm, cell).makespan_ns / 1e6

@@ -13,28 +13,19 @@ Frames per second are host wall time, best of 3.
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import cv2
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from common import best_of  # noqa: E402
 from cellsim.apps.gesture.app import MIN_NEIGHBORS, SCALE_FACTOR, SCALES, detectors, scene  # noqa: E402
 from cellsim.apps.gesture.cascade import load_cascade  # noqa: E402
 from cellsim.apps.gesture.detect import detect  # noqa: E402
 from cellsim.machine import load_machine  # noqa: E402
 from cellsim.runtime import get_device  # noqa: E402
 from cellsim.sim import simulate  # noqa: E402
-
-
-def best(fn, n=3):
-    t = []
-    for _ in range(n):
-        s = time.perf_counter()
-        out = fn()
-        t.append(time.perf_counter() - s)
-    return min(t), out
 
 
 def main() -> int:
@@ -48,15 +39,15 @@ def main() -> int:
         gray = cv2.cvtColor(scene(w, h), cv2.COLOR_RGB2GRAY)
         maxs = int(round(24 * SCALE_FACTOR ** (SCALES - 1))) + 1
         detect(cell, [face] * 4, gray, scale_factor=SCALE_FACTOR, max_scales=SCALES, device=dev)   # build + warm
-        t_cs, d = best(lambda: detect(cell, [face] * 4, gray, scale_factor=SCALE_FACTOR, max_scales=SCALES,
+        t_cs, d = best_of(lambda: detect(cell, [face] * 4, gray, scale_factor=SCALE_FACTOR, max_scales=SCALES,
                                       min_neighbors=MIN_NEIGHBORS, device=dev))
-        t_cv, r = best(lambda: [cv.detectMultiScale(gray, scaleFactor=SCALE_FACTOR, minNeighbors=MIN_NEIGHBORS,
+        t_cv, r = best_of(lambda: [cv.detectMultiScale(gray, scaleFactor=SCALE_FACTOR, minNeighbors=MIN_NEIGHBORS,
                                                     maxSize=(maxs, maxs)) for _ in range(4)])
         same = sorted(d.boxes[face.name]) == sorted(tuple(int(v) for v in b) for b in r[0])
         print(f"{w}x{h}, OpenCV frontal-face cascade x 4, 12 scales ({d.windows // 4} windows each):")
         print(f"  cv2.CascadeClassifier (baseline)   {1 / t_cv:7.2f} fps   1.00x")
         print(f"  cellsim SPE graphs on PoCL         {1 / t_cs:7.2f} fps   {t_cv / t_cs:.2f}x   same detections: {same}")
-        t_m, dm = best(lambda: detect(cell, mine, gray, scale_factor=SCALE_FACTOR, max_scales=SCALES,
+        t_m, dm = best_of(lambda: detect(cell, mine, gray, scale_factor=SCALE_FACTOR, max_scales=SCALES,
                                       min_neighbors=MIN_NEIGHBORS, device=dev))
         ms_cell = simulate(dm.graph, cell).makespan_ns / 1e6
         print(f"{w}x{h}, cellsim's four detectors, 12 scales ({dm.windows} windows, "

@@ -81,7 +81,7 @@ def plot(sizes, evals, table, marks, path):
 
 def main() -> int:
     OUT.mkdir(exist_ok=True)
-    cell, pc = load_machine("cell-be"), load_machine("opteron280x2")
+    cell = load_machine("cell-be")
     marks: dict = {"cell-be": {}, "opteron280x2": {}}
     reports = {}
     for clip in DEFAULT_CLIPS:

@@ -25,22 +25,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from common import best_of  # noqa: E402
 from cellsim.examples import read_graph, stream_graph  # noqa: E402
 from cellsim.machine import load_machine  # noqa: E402
 from cellsim.runtime import get_device, run_functional  # noqa: E402
 from cellsim.sim import simulate  # noqa: E402
 
 TARGET_CMDS = 200_000
-
-
-def best_of(fn, n=3):
-    best = None
-    for _ in range(n):
-        t = time.perf_counter()
-        out = fn()
-        dt = time.perf_counter() - t
-        best = dt if best is None or dt < best else best
-    return best, out
 
 
 def heap_floor(n: int) -> float:

@@ -23,6 +23,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from .makeup import _tile_bytes
+
 TILE = (288, 256)             # the cost tile's corner (x0, y0): the model's right cheek at 0.6 m
 TS = 16
 SHADE_TILE = (256, 256)       # covered by the face, inside the blush layer's box, outside the lids' and lips'
@@ -59,10 +61,6 @@ def _pack(x0, y0, ts, recs: np.ndarray, frame_tile: np.ndarray | None = None, ow
         vis = np.concatenate([best.view(np.uint8).ravel(), owner.astype(np.int32).view(np.uint8).ravel()])
     return np.concatenate([head, tile, recs.astype(np.float32).view(np.uint8).ravel(),
                            np.zeros(32 * n, np.uint8), vis])
-
-
-def _tile_bytes(ts, n):
-    return 16 + 4 * ts * ts + 96 * n + 8 * ts * ts
 
 
 # ------------------------------------------------------------------- raster fn 0: setup

@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
+from functools import lru_cache
+
 import cv2
 import numpy as np
 
@@ -73,8 +75,10 @@ def _area_sample(V, F, n, rng):
     return (V[F[t]] * w[..., None]).sum(1)
 
 
+@lru_cache(maxsize=None)
 def strands(style: str, model: str = "neutral", seed: int = 3) -> np.ndarray:
-    """[S, K + 1, 3] strand polylines in the model frame; NaN after a strand's cut."""
+    """[S, K + 1, 3] strand polylines in the model frame; NaN after a strand's cut (grown once per style:
+    every view renders the same strands)."""
     st = STYLES[style]
     m = load_model(model)
     Vb = m.from_base(shaped_base(model))
@@ -271,15 +275,12 @@ def blend_graph(m: Machine, db: np.ndarray | None, views, w, name: str = "hair b
             for j, (pi, yi) in enumerate(views):
                 base = (pi * len(YAWS) + yi) * img
                 p.get(ins[i % 2], src, n * row, 1 + i % 2, buf_off=j * n * row, src_off=base + r * row)
-        fetch(0)
-        for i, (r, n) in enumerate(mine):
-            if i + 1 < len(mine):
-                if i >= 1:
-                    p.wait(3 + (i + 1) % 2)
-                fetch(i + 1)
-            p.wait(1 + i % 2)
+
+        def step(i):
+            r, n = mine[i]
             p.compute(0, ins[i % 2], outs[i % 2], K * n * row, dst_size=n * row, units=n * HS, arg=K, name="blend")
             p.put(outs[i % 2], out, n * row, 3 + i % 2, dst_off=r * row)
+        p.double_buffered(len(mine), fetch, step)
         p.wait_all()
         g.spe_task(f"hairblend{s}", "hair", p, reads=[src], writes=[out.slice(r * row, n * row) for r, n in mine],
                    params=params)
@@ -326,18 +327,14 @@ def composite_graph(m: Machine, frame_tiles: np.ndarray | None, hair: np.ndarray
             tx, ty = tiles[mine[i]]
             (o, nb), = tile_rows(W, tx * FT, ty * FT, FT)
             p.getl(bufs[i % 2], lists[i % 2], [(dr, 16 * mine[i], 16), (fr, o, nb)], 1 + i % 2)
-        fetch(0)
-        for i, b in enumerate(mine):
-            if i + 1 < len(mine):
-                if i >= 1:
-                    p.wait(3 + (i + 1) % 2)
-                fetch(i + 1)
-            p.wait(1 + i % 2)
-            tx, ty = tiles[b]
+
+        def step(i):
+            tx, ty = tiles[mine[i]]
             p.compute(1, bufs[i % 2], bufs[i % 2], 16 + tile_b, units=FT * FT,
                       arg=hb.offset - bufs[i % 2].offset, name="composite")
             (o, nb), = tile_rows(W, tx * FT, ty * FT, FT)
             p.put(bufs[i % 2], fr, nb, 3 + i % 2, buf_off=16, dst_off=o)
+        p.double_buffered(len(mine), fetch, step)
         p.wait_all()
         own = [frame_tile_slice(fr, W, tiles[b][0] * FT, tiles[b][1] * FT) for b in mine]
         g.spe_task(f"haircomp{s}", "hair", p, reads=[*own, hr, dr], writes=own, params=params)

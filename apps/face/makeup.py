@@ -284,15 +284,9 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
             els += [(rec, REC * int(t), REC) for t in tri]
             p.getl(bufs[j % 2], lists[j % 2], els, 1 + j % 2)
 
-        fetch(0)
-        for j, i in enumerate(mine):
-            if j + 1 < len(mine):
-                if j >= 1:
-                    p.wait(3 + (j + 1) % 2)
-                fetch(j + 1)
+        def step(j):
             b = bufs[j % 2]
-            p.wait(1 + j % 2)
-            x, y, ts, tri, groups = tiles[i]
+            x, y, ts, tri, groups = tiles[mine[j]]
             size = _tile_bytes(ts, len(tri))
             size += -size % 16
             p.compute(0, b, b, size, units=len(tri), name="setup")
@@ -302,6 +296,7 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
             for o, nb in tile_rows(W, x, y, ts):   # back (a list would scatter from the buffer's start)
                 p.put(b, fr, nb, 3 + j % 2, buf_off=off, dst_off=o)
                 off += nb
+        p.double_buffered(len(mine), fetch, step)
         p.wait_all()
         own = [frame_tile_slice(fr, W, qx * FT, qy * FT) for qx, qy in sorted(mine_parents)]
         g.spe_task(f"{name}{s}", "raster", p, reads=[*own, rec, dr, tr], writes=own, params=params)

@@ -70,27 +70,23 @@ def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: n
         lists = [p.ls.alloc(f"list{k}", esz * BATCH * (1 + WIN), align=8) for k in range(2)]
         outs = [p.ls.alloc(f"out{k}", 4 * OUT * BATCH) for k in range(2)]
 
-        def fetch(b, k):
+        def fetch(b):
             els = []
             for i in batches[b]:
                 a, rw, _ = _row_span(xs[i])
                 els.append((tp, i * TPL * TPL, TPL * TPL))
                 els += [(fr, (ys[i] + r) * W + a, rw) for r in range(WIN)]
-            p.getl(ins[k], lists[k], els, 1 + k)
-        fetch(0, 0)
-        for b, pts in enumerate(batches):
-            k = b % 2
-            if b + 1 < len(batches):
-                if b >= 1:
-                    p.wait(3 + (b + 1) % 2)
-                fetch(b + 1, (b + 1) % 2)
-            p.wait(1 + k)
+            p.getl(ins[b % 2], lists[b % 2], els, 1 + b % 2)
+
+        def step(b):
+            k, pts = b % 2, batches[b]
             _, rw, ox = _row_span(xs[pts[0]])
             rec = TPL * TPL + WIN * rw
             p.compute(fn, ins[k], outs[k], rec * len(pts), dst_size=4 * OUT * len(pts), units=len(pts),
                       arg=rw | ox << 8, name="sqdiff" if fn == 0 else "sqdiff scalar")
             for j, i in enumerate(pts):          # scores back to each point's slot
                 p.put(outs[k], scores, 4 * OUT, 3 + k, buf_off=4 * OUT * j, dst_off=4 * OUT * i)
+        p.double_buffered(len(batches), fetch, step)
         p.wait_all()
         g.spe_task(f"{name}{s}", "match", p, reads=[fr, tp], writes=[scores.slice(4 * OUT * lo, 4 * OUT * (hi - lo))])
     return g, scores

@@ -127,7 +127,9 @@ def _topology():
     return used, remap[T].astype(np.int32), np.array(is_eye)
 
 
+@lru_cache(maxsize=None)
 def _raw(name: str) -> np.ndarray:
+    """The whole base mesh with model ``name``'s targets (cached: callers must not write to it)."""
     V0, _ = _base()
     if name not in MODELS:
         raise CellsimError(f"no face model {name!r}: one of {', '.join(MODELS)}")
@@ -187,6 +189,7 @@ def shaped_base(name: str) -> np.ndarray:
     return _raw(name)
 
 
+@lru_cache(maxsize=1)
 def head_faces() -> np.ndarray:
     """Triangles (base-mesh indices) of the whole head above the neck, back and ears included."""
     V0, groups = _base()
@@ -198,6 +201,7 @@ def head_faces() -> np.ndarray:
     return np.array(tris, np.int64)
 
 
+@lru_cache(maxsize=1)
 def scalp_faces() -> np.ndarray:
     """Triangles (base-mesh indices) of MakeHuman's hair helper, a cap over the scalp."""
     _, groups = _base()

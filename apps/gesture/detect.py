@@ -213,14 +213,10 @@ def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results
         els = [(desc, (first + i) * DESC, DESC)] + \
               [(regions[t.scale], base + r * strides[t.scale], t.rw) for r in range(t.ch)]
         p.getl(ins[i % 2], lists[i % 2], els, 1 + i % 2)
-    fetch(0)
     touched = set()
-    for i, t in enumerate(tiles):
-        if i + 1 < len(tiles):
-            if i >= 1:
-                p.wait(3 + (i + 1) % 2)     # the put that last used this output buffer
-            fetch(i + 1)
-        p.wait(1 + i % 2)
+
+    def step(i):
+        t = tiles[i]
         k = i % 2
         npx = t.cw * t.ch
         wb = _work_bytes(t.cw, t.ch, steps_of[i])
@@ -233,6 +229,7 @@ def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results
         plan.steps[(d, first + i)] = (p, len(p.steps) - 1)
         p.put_span(outs[k], results, osz, 3 + k, dst_off=plan.out_off[(d, first + i)])
         touched.add(t.scale)
+    p.double_buffered(len(tiles), fetch, step)
     p.wait_all()
     lo = plan.out_off[(d, first)]
     last = tiles[-1]

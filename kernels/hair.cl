@@ -13,6 +13,7 @@
  */
 #pragma OPENCL FP_CONTRACT OFF
 #include "spe.h"
+#include "sample.h"
 
 void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int arg,
                  __global const uchar *params) {
@@ -38,12 +39,7 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
             const float hx = A[0] * fx + A[1] * fy + A[2] - 0.5f;
             const float hy = A[3] * fx + A[4] * fy + A[5] - 0.5f;
             if (!(hx >= 0.0f && hy >= 0.0f && hx <= lim && hy <= lim)) continue;
-            const int xi = min((int)hx, hs - 2), yi = min((int)hy, hs - 2);
-            const float ox = hx - (float)xi, oy = hy - (float)yi;
-            const float4 c00 = convert_float4(hair[yi * hs + xi]), c01 = convert_float4(hair[yi * hs + xi + 1]);
-            const float4 c10 = convert_float4(hair[(yi + 1) * hs + xi]);
-            const float4 c11 = convert_float4(hair[(yi + 1) * hs + xi + 1]);
-            const float4 c = (c00 * (1.0f - ox) + c01 * ox) * (1.0f - oy) + (c10 * (1.0f - ox) + c11 * ox) * oy;
+            const float4 c = bilinear_rgba(hair, hs, hs, hx, hy);
             const float a = c.w / 255.0f;
             const float4 f = convert_float4(px[i]);
             const float4 o = f * (1.0f - a) + c + 0.5f;

@@ -40,7 +40,7 @@ __constant uchar16 SHIFT16[16] = {
 void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int arg,
                  __global const uchar *params) {
     const int lid = get_local_id(0), lsz = get_local_size(0);
-    if (fn == 0) {
+    if (fn == 0 || fn == 1) {
         const int rw = arg & 255, ox = (arg >> 8) & 255;
         const int rec = TPL * TPL + WIN * rw;
         const int k = nbytes / rec;
@@ -51,42 +51,31 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
             __local const uchar *win = tpl + TPL * TPL;
             uint acc[POS];
             for (int dx = 0; dx < POS; ++dx) acc[dx] = 0u;
-            for (int r = 0; r < TPL; ++r) {
-                const uchar16 tq = ((__local const uchar16 *)tpl)[r >> 1];    /* two template rows */
-                const uchar8 tt = (r & 1) ? tq.hi : tq.lo;
-                __local const uchar16 *q = (__local const uchar16 *)(win + (dy + r) * rw);
-                const uchar16 q0 = q[0], q1 = q[1], q2 = q[rw > 32 ? 2 : 1];
-                for (int dx = 0; dx < POS; ++dx) {
-                    const int o = ox + dx;
-                    const uchar16 v = (o < 16) ? shuffle2(q0, q1, SHIFT16[o]) : shuffle2(q1, q2, SHIFT16[o - 16]);
-                    const ushort8 d = convert_ushort8(abs_diff(v.s01234567, tt));
-                    const uint8 s = convert_uint8(d * d);
-                    const uint4 h = s.lo + s.hi;
-                    const uint2 h2 = h.lo + h.hi;
-                    acc[dx] += h2.x + h2.y;
+            if (fn == 0) {
+                for (int r = 0; r < TPL; ++r) {
+                    const uchar16 tq = ((__local const uchar16 *)tpl)[r >> 1];    /* two template rows */
+                    const uchar8 tt = (r & 1) ? tq.hi : tq.lo;
+                    __local const uchar16 *q = (__local const uchar16 *)(win + (dy + r) * rw);
+                    const uchar16 q0 = q[0], q1 = q[1], q2 = q[rw > 32 ? 2 : 1];
+                    for (int dx = 0; dx < POS; ++dx) {
+                        const int o = ox + dx;
+                        const uchar16 v = (o < 16) ? shuffle2(q0, q1, SHIFT16[o]) : shuffle2(q1, q2, SHIFT16[o - 16]);
+                        const ushort8 d = convert_ushort8(abs_diff(v.s01234567, tt));
+                        const uint8 s = convert_uint8(d * d);
+                        const uint4 h = s.lo + s.hi;
+                        const uint2 h2 = h.lo + h.hi;
+                        acc[dx] += h2.x + h2.y;
+                    }
                 }
+            } else {                                    /* the scalar baseline: a byte at a time */
+                for (int dx = 0; dx < POS; ++dx)
+                    for (int r = 0; r < TPL; ++r)
+                        for (int c = 0; c < TPL; ++c) {
+                            const int d = (int)tpl[r * TPL + c] - (int)win[(dy + r) * rw + ox + dx + c];
+                            acc[dx] += (uint)(d * d);
+                        }
             }
             for (int dx = 0; dx < POS; ++dx) out[p * OUT_STRIDE + dy * POS + dx] = acc[dx];
-        }
-    }
-    if (fn == 1) {
-        const int rw = arg & 255, ox = (arg >> 8) & 255;
-        const int rec = TPL * TPL + WIN * rw;
-        const int k = nbytes / rec;
-        __local uint *out = (__local uint *)dst;
-        for (int job = lid; job < k * POS; job += lsz) {
-            const int p = job / POS, dy = job % POS;
-            __local const uchar *tpl = src + p * rec;
-            __local const uchar *win = tpl + TPL * TPL;
-            for (int dx = 0; dx < POS; ++dx) {
-                uint acc = 0u;
-                for (int r = 0; r < TPL; ++r)
-                    for (int c = 0; c < TPL; ++c) {
-                        const int d = (int)tpl[r * TPL + c] - (int)win[(dy + r) * rw + ox + dx + c];
-                        acc += (uint)(d * d);
-                    }
-                out[p * OUT_STRIDE + dy * POS + dx] = acc;
-            }
         }
     }
     barrier(CLK_LOCAL_MEM_FENCE);

@@ -27,6 +27,7 @@
  */
 #pragma OPENCL FP_CONTRACT OFF
 #include "spe.h"
+#include "sample.h"
 
 #define REC_FLOATS 16
 #define SETUP_INTS 8
@@ -118,15 +119,9 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
                 const float lx = (u - e[0]) * e[2], ly = (v - e[1]) * e[3];
                 const float wf = e[4], hf = e[5];
                 if (!(lx >= 0.0f && ly >= 0.0f && lx < wf && ly < hf)) continue;
-                const int w = (int)wf, h = (int)hf;
                 __local const uchar4 *tex = (__local const uchar4 *)(src + arg + (int)e[6]);
                 const float xf = clamp(lx - 0.5f, 0.0f, wf - 1.0f), yf = clamp(ly - 0.5f, 0.0f, hf - 1.0f);
-                const int xi = min((int)xf, w - 2), yi = min((int)yf, h - 2);
-                const float ox = xf - (float)xi, oy = yf - (float)yi;
-                const float4 c00 = convert_float4(tex[yi * w + xi]), c01 = convert_float4(tex[yi * w + xi + 1]);
-                const float4 c10 = convert_float4(tex[(yi + 1) * w + xi]);
-                const float4 c11 = convert_float4(tex[(yi + 1) * w + xi + 1]);
-                const float4 c = (c00 * (1.0f - ox) + c01 * ox) * (1.0f - oy) + (c10 * (1.0f - ox) + c11 * ox) * oy;
+                const float4 c = bilinear_rgba(tex, (int)wf, (int)hf, xf, yf);
                 const float a = c.w / 255.0f;
                 f = f * (1.0f - a) + c * a;
             }

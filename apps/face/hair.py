@@ -35,7 +35,7 @@ from cellsim.graph import TaskGraph
 from cellsim.machine import Machine
 
 from .model import head_faces, load_model, scalp_faces, shaped_base
-from .render import Camera, angles, project, rasterise, rotation
+from .render import Camera, angles, bilinear_rgba, project, rasterise, rotation
 
 HS = 128                      # database image side, pixels
 HPX = 300.0                   # pixels per metre in the database images
@@ -377,14 +377,8 @@ def composite_reference(frame_rgba: np.ndarray, hair: np.ndarray, A: np.ndarray,
     hy = a[1, 0] * fx + a[1, 1] * fy + a[1, 2] - f32(0.5)
     lim = f32(HS - 1)
     ok = (hx >= 0) & (hy >= 0) & (hx <= lim) & (hy <= lim)
-    hx, hy = hx[ok], hy[ok]
-    xi = np.minimum(hx.astype(np.int64), HS - 2)
-    yi = np.minimum(hy.astype(np.int64), HS - 2)
-    ox, oy = (hx - xi.astype(f32))[:, None], (hy - yi.astype(f32))[:, None]
-    T = hair.astype(f32)
+    c = bilinear_rgba(hair, hx[ok], hy[ok])
     one = f32(1)
-    c = (T[yi, xi] * (one - ox) + T[yi, xi + 1] * ox) * (one - oy) + \
-        (T[yi + 1, xi] * (one - ox) + T[yi + 1, xi + 1] * ox) * oy
     al = (c[:, 3] / f32(255))[:, None]
     sub = out[y0:y0 + bh, x0:x0 + bw]
     f = sub[ok][:, :3].astype(f32)

@@ -35,7 +35,7 @@ from cellsim.graph import Cost, TaskGraph
 from cellsim.machine import Machine
 
 from .model import FaceModel, load_model
-from .render import Camera, project, rasterise
+from .render import Camera, bilinear_rgba, project, rasterise
 
 REC = 64
 SETUP = 32
@@ -332,16 +332,11 @@ def makeup_reference(frame_rgb: np.ndarray, P: np.ndarray, model: FaceModel, cam
     table = mk.params[4:].reshape(-1, 8)
     for L, row in zip(mk.layers, table):
         u0, v0, su, sv, wf, hf = (f32(x) for x in row[:6])
-        w, h = int(wf), int(hf)
         lx, ly = (u - u0) * su, (v - v0) * sv
         inside = (lx >= 0) & (ly >= 0) & (lx < wf) & (ly < hf)
         xf = np.clip(lx[inside] - f32(0.5), f32(0), wf - one)
         yf = np.clip(ly[inside] - f32(0.5), f32(0), hf - one)
-        xi, yi = np.minimum(xf.astype(np.int64), w - 2), np.minimum(yf.astype(np.int64), h - 2)
-        ox, oy = (xf - xi.astype(f32))[:, None], (yf - yi.astype(f32))[:, None]
-        T = L.rgba.astype(f32)
-        c = (T[yi, xi] * (one - ox) + T[yi, xi + 1] * ox) * (one - oy) + \
-            (T[yi + 1, xi] * (one - ox) + T[yi + 1, xi + 1] * ox) * oy
+        c = bilinear_rgba(L.rgba, xf, yf)
         a = (c[:, 3] / f32(255))[:, None]
         f[inside] = f[inside] * (one - a) + c * a
     out[hit] = np.clip(f[:, :3] + f32(0.5), 0, 255).astype(np.uint8)

@@ -127,6 +127,18 @@ def sample_bilinear(tex: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray
             + (t[yi + 1, xi] * (1 - fx) + t[yi + 1, xi + 1] * fx) * fy)
 
 
+def bilinear_rgba(img: np.ndarray, xf: np.ndarray, yf: np.ndarray) -> np.ndarray:
+    """``kernels/sample.h`` in numpy: the RGBA image (H x W x 4) at texel coordinates already clamped or
+    tested to the image (texel centres at integers), float32 in the kernel's order: [N, 4]."""
+    f32, one = np.float32, np.float32(1)
+    h, w = img.shape[:2]
+    xi, yi = np.minimum(xf.astype(np.int64), w - 2), np.minimum(yf.astype(np.int64), h - 2)
+    ox, oy = (xf - xi.astype(f32))[:, None], (yf - yi.astype(f32))[:, None]
+    T = img.astype(f32)
+    return (T[yi, xi] * (one - ox) + T[yi, xi + 1] * ox) * (one - oy) + \
+        (T[yi + 1, xi] * (one - ox) + T[yi + 1, xi + 1] * ox) * oy
+
+
 def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     n = np.zeros_like(V)
     fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])

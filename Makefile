@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install tools demo test bench bench-sweep bench-gesture bench-face paper study calibrate clean
+.PHONY: install tools demo test bench bench-sweep bench-gesture bench-face bench-mocap mocap-tune mocap-features paper study calibrate clean
 
 # Oclgrind (instruction counts and out-of-bounds/race checks) comes from Debian; installed when root.
 OCLGRIND_PKGS := oclgrind liboclgrind-dev opencl-c-headers g++
@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 
 demo: install
 	$(BIN)/cellsim demo --out out
-	$(BIN)/cellsim run mocap --report out/mocap.report.json --video out/mocap.mp4 --trace out/mocap.trace.json
+	$(BIN)/cellsim run mocap --report out/mocap.report.json --video out/mocap.mp4 --trace out/mocap.trace.json --plot out/mocap-errors.png
 	$(BIN)/cellsim run gesture --report out/gesture.report.json --video-out out/gesture.mp4
 	$(BIN)/cellsim run face --report out/face.report.json --video-out out/face.mp4 --trace out/face.trace.json
 	$(BIN)/cellsim sweep mocap --set spes=1,2,4,8,16 --frames 8 --out out/study-spes
@@ -50,6 +50,15 @@ bench-gesture: install
 
 bench-face: install
 	$(BIN)/python perf/face.py
+
+bench-mocap: install
+	$(BIN)/python perf/mocap.py
+
+mocap-tune: install
+	$(BIN)/python perf/mocap_tune.py
+
+mocap-features: install
+	$(BIN)/python perf/mocap_features.py
 
 bench-sweep: install
 	$(BIN)/python perf/sweep.py

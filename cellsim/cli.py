@@ -51,17 +51,19 @@ def cmd_run_mocap(args) -> int:
     rep = run(m, bvh=args.bvh or "63_07", frames=args.frames, body=args.body, height=args.height,
               chest=args.chest, resolution=args.resolution, poses=args.poses, silhouette=args.silhouette,
               thresholds=args.thresholds or PAPER_THRESHOLDS, video=args.video, trace=args.trace,
-              progress=sys.stderr.isatty(), input_video=args.input, background=args.background,
-              scheduler=args.scheduler)
+              plot=args.plot, progress=sys.stderr.isatty(), input_video=args.input, background=args.background,
+              scheduler=args.scheduler, start=args.start)
     if args.report:
         write_report(args.report, rep)
         print(f"report: {args.report}", file=sys.stderr)
     q, w = rep["quality"], rep["workload"]
-    err = (f"MPJPE {q['mpjpe_mm']:.0f} mm (median {q['median_error_mm']:.0f}), front/back flips "
-           f"{q['front_back_flips']}" if q["mpjpe_mm"] is not None else "no ground truth (user video)")
+    err = (f"MPJPE {q['mpjpe_mm']:.0f} mm (median {q['median_error_mm']:.0f}; the dictionary's floor "
+           f"{q['dictionary_floor_mm']:.0f} mm), front/back flips {q['front_back_flips']}"
+           if q["mpjpe_mm"] is not None else "no ground truth (user video)")
     print(f"mocap {rep['config']['clip']} (held out) on body {rep['config']['body']}: {q['frames']} frames, {err}")
     print(f"  pose space {w['poses']} poses from {', '.join(w['dictionary_files'])}; tree {w['tree_nodes']}; "
-          f"{w['evaluations_per_frame']:.0f} evaluations per frame")
+          f"per frame: {w['priors_per_frame']:,.0f} prior pairs, likelihoods per level "
+          f"{[round(e) for e in w['evaluations_per_level']]}, {w['leaf_samples_per_frame']:.0f} leaf samples")
     for name, s in rep["simulated"].items():
         print(f"  {name:13s} {s['ms_per_frame']:8.3f} ms/frame simulated (paper {s['paper_ms_per_frame']:.0f} ms, "
               f"ratio {s['ms_per_frame'] / s['paper_ms_per_frame']:.3f}); slowest phase {s['bound_phase']} "
@@ -413,12 +415,16 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--body", help="body model id (e.g. M170-92)")
     g.add_argument("--height", type=float, help="person's height in cm (selects the closest body model)")
     g.add_argument("--chest", type=float, help="person's chest girth in cm")
-    g.add_argument("--resolution", default="320x240", help="video frame size")
+    g.add_argument("--resolution", default="320x240", help="video frame size: 320x240 or 640x480")
+    g.add_argument("--start", choices=["clip", "rest"], default="clip", help="mocap: the initial distribution's "
+                   "mean: the clip's first pose (default) or the upright frontal rest pose")
+    g.add_argument("--plot", metavar="FILE.png", help="mocap: plot the error per frame against the dictionary's floor")
     g.add_argument("--poses", type=int, default=57136, help="pose-space size (the paper's 57,136)")
     g.add_argument("--silhouette", type=int, default=48, help="template silhouette side in pixels")
     g.add_argument("--thresholds", type=float, nargs=3, metavar="T", help="tree level thresholds T1 T2 T3")
-    g.add_argument("--video", metavar="FILE", help="mocap: write input | silhouette | estimate side by side "
-                   "to this .mp4; gesture, face: the input video (default: the built-in clip)")
+    g.add_argument("--video", metavar="FILE", help="mocap: write the input with the estimated and true skeletons "
+                   "| the observed silhouette, as VP9 (.mp4 or .webm); gesture, face: the input video (default: the "
+                   "built-in clip)")
     g.add_argument("--input", metavar="VIDEO", help="track a user's video instead of the rendered clip")
     g.add_argument("--background", metavar="IMAGE", help="with --input: a frame of the empty scene")
     g.add_argument("--scheduler", metavar="ADDRESS", help="build the pose tree's levels on this Dask scheduler")

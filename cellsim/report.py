@@ -1,6 +1,7 @@
 """The one JSON report shape every command and application writes (``cellsim.report/1``)."""
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
@@ -48,20 +49,29 @@ def validate_report(rep: dict) -> None:
             raise ValueError(f"report: simulated[{name!r}] needs 'ms_per_frame' or 'ms_total'")
 
 
-def atomic_write(path: str | Path, text: str) -> None:
-    """Write via a temporary file and rename, so a failure never leaves a half-written file behind."""
+@contextlib.contextmanager
+def atomic_path(path: str | Path, suffix: str | None = None):
+    """A temporary path beside ``path`` (same extension unless ``suffix``, so writers that go by it
+    choose the same format) renamed onto ``path`` when the block succeeds, removed when it fails: a failed
+    write never destroys the file already there or leaves half a file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=suffix or path.suffix or ".tmp")
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        yield tmp
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def atomic_write(path: str | Path, text: str) -> None:
+    """Write via a temporary file and rename, so a failure never leaves a half-written file behind."""
+    with atomic_path(path, ".tmp") as tmp:
+        Path(tmp).write_text(text)
 
 
 def write_report(path: str | Path, rep: dict) -> None:

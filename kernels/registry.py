@@ -108,15 +108,16 @@ _add(FnSpec("silhouette", 1, "xorbits", "template", _xorbits, sizes=(4, 16, 8),
 
 
 
-def _prior(k):             # 64 particles, then log-weights, inverse variances, k candidates
-    M = 64
-    head = 192 * M + 4 * M + 192
+def _prior(n):             # 32 particles (positions, inverse variances, log-weights), then n / 32 candidates
+    M, k = 32, n // 32
+    head = 2 * 192 * M + 4 * M
     return head + 192 * k + 4 * k, 0, head + 192 * k, 192 * k, M
 
 
-_add(FnSpec("motion", 0, "prior", "candidate", _prior, sizes=(16, 64, 32),
+_add(FnSpec("motion", 0, "prior", "pair", _prior, sizes=(512, 2048, 1024),
             inputs="cellsim.apps.mocap.timing:prior_cost_input",
-            description="log prior of candidates under the random walk from 64 weighted particles"))
+            description="log prior of candidates under the random walk from weighted particles, each with its "
+                        "own sigmas; a unit is one candidate-particle pair (32 particles in the harness: Oclgrind's 32 KB local memory)"))
 
 
 def _bgsub(n):             # n pixels of RGB frame and background

@@ -88,16 +88,26 @@ def main() -> int:
         rep = run(cell, bvh=clip, progress=sys.stderr.isatty(), video=str(OUT / f"mocap-{clip}.mp4"))
         reports[clip] = rep
         w, q = rep["workload"], rep["quality"]
-        print(f"{clip}: {q['frames']} frames, MPJPE {q['mpjpe_mm']:.0f} mm (median {q['median_error_mm']:.0f}), "
-              f"front/back flips {q['front_back_flips']}, tree {w['tree_nodes']}, "
-              f"{w['evaluations_per_frame']:.0f} evaluations/frame")
+        print(f"{clip}: {q['frames']} frames, MPJPE {q['mpjpe_mm']:.0f} mm (median {q['median_error_mm']:.0f}); "
+              f"the dictionary's floor {q['dictionary_floor_mm']:.0f} mm (x{q['error_over_floor']:.2f}); "
+              f"front/back flips {q['front_back_flips']}/{q['frames']}; tree {w['tree_nodes']}")
+        print(f"  per frame: {w['priors_per_frame']:,.0f} prior pairs ({w['particles_per_frame']:.0f} particles), "
+              f"likelihoods per level {[round(e) for e in w['evaluations_per_level']]}, nodes kept per level "
+              f"{[round(e) for e in w['nodes_kept_per_level']]}, {w['leaf_samples_per_frame']:.0f} leaf samples")
         for name, paper in (("cell-be", 86.0), ("opteron280x2", 128.0)):
             s = rep["simulated"][name]
             marks[name][clip] = (w["evaluations_per_frame"], s["ms_per_frame"])
             print(f"  {name:13s} predicted {s['ms_per_frame']:8.3f} ms/frame   paper {paper:5.0f} ms   "
                   f"ratio {s['ms_per_frame'] / paper:.4f}   slowest phase {s['bound_phase']} ({s['bound_by']})")
+            print("      " + ", ".join(f"{n} {v['ms']:.2f} ms ({v['bound_by']})" for n, v in s["phases"].items()))
         print(f"  host (this machine) {rep['host']['ms_per_frame']:.1f} ms/frame; the paper's 15 fps is 66.7 ms "
               f"(ratio {rep['host']['ms_per_frame'] / 66.7:.2f})")
+    from cellsim.apps.mocap.app import plot_errors
+    plot_errors(str(OUT / "mocap-errors.png"), [
+        (f"{c} ({'golf swing' if c == '63_07' else 'turn'}) on {r['config']['body']}",
+         np.array(r["quality"]["per_frame_error_mm"], float), np.array(r["quality"]["per_frame_floor_mm"], float),
+         [k in r["quality"]["flipped_frames"] for k in range(r["quality"]["frames"])]) for c, r in reports.items()])
+    print(f"errors per frame: {OUT / 'mocap-errors.png'}")
     sizes, evals, table = sweep(DEFAULT_CLIPS[0])
     plot(sizes, evals, table, marks, OUT / "mocap-sweep.png")
     print(f"sweep: {OUT / 'mocap-sweep.png'}")

@@ -137,15 +137,18 @@ def test_bgsub_and_prior_kernels_equal_numpy(cell, device):
     got = run_functional(g, device).read(mask).reshape(240, 320) > 0
     want = np.abs(fr.astype(int) - bg.astype(int)).sum(axis=2) > 40
     assert np.array_equal(got, want)
-    # the prior: log-sum-exp of the random walk from weighted particles
-    data, _ = prior_cost_input(8)
-    M = 64
+    # the prior: log-sum-exp of the random walk from weighted particles, each with its own sigmas
+    from cellsim.apps.mocap.filter import log_prior
+    M = 32
+    data, _ = prior_cost_input(8 * M)
     X = data[:192 * M].view(np.float32).reshape(M, 48)
-    lw = data[192 * M:196 * M].view(np.float32)
-    inv = data[196 * M:196 * M + 192].view(np.float32)
-    C = data[196 * M + 192:].view(np.float32).reshape(8, 48)
-    a = lw[None] + (((C[:, None] - X[None]) ** 2) * inv).sum(axis=2)
+    inv = data[192 * M:384 * M].view(np.float32).reshape(M, 48)
+    lw = data[384 * M:388 * M].view(np.float32)
+    C = data[388 * M:].view(np.float32).reshape(8, 48)
+    a = lw[None] + (((C[:, None].astype(np.float64) - X[None]) ** 2) * inv[None]).sum(axis=2)   # direct, per pair
     ref = a.max(axis=1) + np.log(np.exp(a - a.max(axis=1, keepdims=True)).sum(axis=1))
+    np.testing.assert_allclose(log_prior(C, X.astype(np.float64), inv.astype(np.float64), lw.astype(np.float64)),
+                               ref, rtol=1e-9, atol=1e-6)   # the filter's matrix form equals the direct sum
     from cellsim.graph import TaskGraph
     g = TaskGraph(cell, "prior")
     src, dst = g.region("in", data), g.region("out", nbytes=32)
@@ -153,7 +156,7 @@ def test_bgsub_and_prior_kernels_equal_numpy(cell, device):
     buf, out = p.ls.alloc("in", len(data)), p.ls.alloc("out", 32)
     p.get_span(buf, src, len(data), 0)
     p.wait(0)
-    p.compute(0, buf, out, 192 * 8, dst_size=32, arg=M, units=8)
+    p.compute(0, buf, out, 192 * 8, dst_size=32, arg=M, units=8 * M)
     p.put(out, dst, 32, 1)
     p.wait(1)
     g.spe_task("t", "motion", p, reads=[src], writes=[dst])
@@ -197,16 +200,19 @@ def test_run_mocap_report_video_and_trace(tmp_path, capsys):
     assert main(["run", "mocap", "--bvh", "69_17", "--poses", "1500", "--frames", "6", "--thresholds", "0.25",
                  "0.15", "0.08", "--report", str(rep), "--video", str(vid), "--trace", str(tr)]) == 0
     r = json.loads(rep.read_text())
-    assert r["app"] == "mocap" and r["quality"]["frames"] == 6 and r["quality"]["mpjpe_mm"] > 0
+    q = r["quality"]
+    assert r["app"] == "mocap" and q["frames"] == 6 and len(q["per_frame_floor_mm"]) == 6
+    assert 0 < q["dictionary_floor_mm"] <= q["mpjpe_mm"] and q["front_back_flips"] == 0
     assert r["workload"]["silhouette"] == [48, 48] and len(r["workload"]["tree_nodes"]) == 3
     assert r["workload"]["poses"] == 1500 and r["workload"]["held_out"] == "69_17.bvh"
     for name in ("cell-be", "opteron280x2"):
         s = r["simulated"][name]
-        assert s["ms_per_frame"] > 0 and s["bound_by"] and {"level1 prior", "level1 likelihood"} <= set(s["phases"])
+        assert s["ms_per_frame"] > 0 and s["bound_by"] and {"prior", "level1 likelihood"} <= set(s["phases"])
     assert r["host"]["ms_per_frame"] > 0
     import cv2
     cap = cv2.VideoCapture(str(vid))
     assert cap.isOpened() and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 6
+    assert int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little") == b"VP90"   # plays in a browser
     assert json.loads(tr.read_text())["traceEvents"]
 
 

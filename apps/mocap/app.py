@@ -36,40 +36,170 @@ def flipped(est: np.ndarray, true: np.ndarray) -> bool:
     return float(a @ b) < 0
 
 
-def side_by_side(frame, mask, template_mask, S) -> np.ndarray:
-    h, w = frame.shape[:2]
-    sil = cv2.resize((mask.astype(np.uint8) * 255), (h, h), interpolation=cv2.INTER_NEAREST)
-    est = cv2.resize(template_mask, (h, h), interpolation=cv2.INTER_NEAREST)
-    panel = np.concatenate([np.repeat(sil[..., None], 3, 2),
-                            np.stack([est // 3, est, est // 3], axis=2)], axis=1)
-    out = np.concatenate([frame, panel], axis=1)
-    for text, x in (("input", 4), ("silhouette (observed)", w + 4), ("estimated pose", w + h + 4)):
-        cv2.putText(out, text, (x, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 0), 1)
+BONES = [("Hips", "LeftUpLeg"), ("LeftUpLeg", "LeftLeg"), ("LeftLeg", "LeftFoot"), ("Hips", "RightUpLeg"),
+         ("RightUpLeg", "RightLeg"), ("RightLeg", "RightFoot"), ("Hips", "Spine1"), ("Spine1", "Neck1"),
+         ("Neck1", "Head"), ("Neck1", "LeftArm"), ("LeftArm", "LeftForeArm"), ("LeftForeArm", "LeftHand"),
+         ("Neck1", "RightArm"), ("RightArm", "RightForeArm"), ("RightForeArm", "RightHand")]
+
+
+def dictionary_floor(vectors: np.ndarray, true_vectors: np.ndarray) -> np.ndarray:
+    """Each frame's MPJPE (mm) of the pose sample nearest the truth: what no tracker on this pose space can
+    beat."""
+    out = np.full(len(true_vectors), np.nan)
+    for k, t in enumerate(true_vectors):
+        if np.isfinite(t).all():
+            out[k] = np.linalg.norm(vectors - t[None], axis=2).mean(axis=1).min() * 1000
     return out
+
+
+def estimate_pixels(run, k: int) -> np.ndarray:
+    """The frame's estimated joints in frame pixels: the estimate's root placed where its template says
+    relative to the observed silhouette's centroid, the joints projected at the camera's working distance."""
+    fr = run.results[k]
+    cam, S = run.clip.camera, run.dictionary.S
+    cx, cy = run.centroids[k]
+    root = np.array([cx, cy]) + (run.dictionary.root_px[fr.best] - S / 2) / run.scale
+    v = run.space.vectors[fr.best].astype(np.float64)
+    z = cam.distance - v[:, 2]
+    return np.stack([root[0] + cam.focal * v[:, 0] / z, root[1] - cam.focal * v[:, 1] / z], axis=1)
+
+
+def _skeleton(img, pts, colour, width):
+    for a, b in BONES:
+        pa, pb = pts[MAIN_JOINTS.index(a)], pts[MAIN_JOINTS.index(b)]
+        if np.isfinite(pa).all() and np.isfinite(pb).all():
+            cv2.line(img, tuple(int(round(c)) for c in pa), tuple(int(round(c)) for c in pb), colour, width,
+                     cv2.LINE_AA)
+
+
+def annotated_frame(run, k: int, floor_mm: float) -> np.ndarray:
+    """The input (shown at least 480 rows tall) with the estimated (green; its left limbs dotted cyan) and
+    true (red) skeletons | the observed silhouette with the estimate's template outlined; frame number,
+    error and the dictionary's floor."""
+    from .video import project
+    frame = run.clip.frames[k]
+    u = max(1, 480 // frame.shape[0])
+    frame = cv2.resize(frame, None, fx=u, fy=u, interpolation=cv2.INTER_LINEAR) if u > 1 else frame.copy()
+    h, w = frame.shape[:2]
+    true = run.clip.true_vectors[k]
+    if np.isfinite(true).all():
+        _skeleton(frame, u * project(run.clip.camera, true + run.clip.true_root[k]), (230, 40, 40), 2)
+    est = u * estimate_pixels(run, k)
+    _skeleton(frame, est, (40, 220, 40), 3)
+    for j in ("LeftForeArm", "LeftHand", "LeftLeg", "LeftFoot"):
+        p = est[MAIN_JOINTS.index(j)]
+        cv2.circle(frame, (int(p[0]), int(p[1])), 4, (0, 220, 220), -1, cv2.LINE_AA)
+    S = run.dictionary.S
+    fr = run.results[k]
+    sil = cv2.resize(run.masks[k], (h, h), interpolation=cv2.INTER_NEAREST)
+    panel = np.repeat((sil // 2)[..., None], 3, axis=2)
+    tm = np.unpackbits(run.dictionary.packed[fr.best, 0].view(np.uint8))[: S * S].reshape(S, S)
+    edge = cv2.morphologyEx(cv2.resize(tm * 255, (h, h), interpolation=cv2.INTER_NEAREST), cv2.MORPH_GRADIENT,
+                            np.ones((3, 3), np.uint8))
+    panel[edge > 0] = (40, 220, 40)
+    out = np.concatenate([frame, panel], axis=1)
+    err = run.errors_mm[k]
+    txt = [f"frame {k + 1}/{len(run.results)}"]
+    if np.isfinite(err):
+        flip = flipped(run.space.vectors[fr.best], true)
+        txt.append(f"error {err:.0f} mm (floor {floor_mm:.0f} mm)" + ("  FLIPPED" if flip else ""))
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    for i, t in enumerate(txt):
+        cv2.putText(out, t, (8, 24 * (i + 1)), font, 0.7, (255, 255, 0), 2, cv2.LINE_AA)
+    cv2.putText(out, "estimate (green, left limbs dotted), truth (red)", (8, h - 10), font, 0.5, (255, 255, 0), 1,
+                cv2.LINE_AA)
+    cv2.putText(out, "observed silhouette", (w + 8, 24), font, 0.6, (255, 255, 0), 1, cv2.LINE_AA)
+    cv2.putText(out, "estimate's template outlined", (w + 8, 46), font, 0.5, (40, 220, 40), 1, cv2.LINE_AA)
+    return out
+
+
+def plot_errors(path: str, runs: list) -> None:
+    """Per-frame error and the dictionary's floor, one panel per clip: ``runs`` is ``[(label, errors_mm,
+    floor_mm, flips)]``."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(len(runs), 1, figsize=(8, 2.6 * len(runs)), squeeze=False)
+    for ax, (label, err, floor, flips) in zip(axes[:, 0], runs):
+        t = np.arange(1, len(err) + 1)
+        ax.plot(t, err, label=f"tracker (MPJPE {np.nanmean(err):.0f} mm)", color="tab:green")
+        ax.plot(t, floor, label=f"dictionary floor ({np.nanmean(floor):.0f} mm)", color="tab:gray", ls="--")
+        fl = np.nonzero(flips)[0]
+        if len(fl):
+            ax.scatter(t[fl], err[fl], color="tab:red", s=12, zorder=3, label=f"front/back flipped ({len(fl)})")
+        ax.axhline(100, color="tab:red", lw=0.6, ls=":")
+        ax.set_title(label, fontsize=10)
+        ax.set_ylabel("error (mm)")
+        ax.set_ylim(0, max(150, float(np.nanmax(err)) * 1.1))
+        ax.legend(fontsize=8, loc="upper left")
+    axes[-1, 0].set_xlabel("frame (15 fps)")
+    fig.tight_layout()
+    from cellsim.report import atomic_path
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def _resolution(resolution: str) -> tuple[int, int]:
+    from .video import check_resolution
+    try:
+        w, h = (int(v) for v in resolution.lower().split("x"))
+    except ValueError:
+        raise CellsimError(f"--resolution {resolution!r}: expected WIDTHxHEIGHT, e.g. 320x240") from None
+    check_resolution(w, h)
+    return w, h
+
+
+def summarise_timings(per: list, paper_ms: float) -> dict:
+    """One machine's per-frame phase timings (``time_frames``) as the report's entry."""
+    names = list(dict.fromkeys(n for p in per for n in p["phases"]))
+    phases = {n: {"ms": float(np.mean([p["phases"][n]["ms"] for p in per if n in p["phases"]])),
+                  "bound_by": Counter(p["phases"][n]["bound_by"] for p in per if n in p["phases"]).most_common(1)[0][0]}
+              for n in names}
+    ms = float(np.mean([p["ms"] for p in per]))
+    top = max(phases, key=lambda n: phases[n]["ms"])
+    bytes_moved = float(np.mean([sum(v["bytes_moved"] for v in p["phases"].values()) for p in per]))
+    return {"ms_per_frame": ms, "bound_by": phases[top]["bound_by"], "bound_phase": top, "phases": phases,
+            "bytes_moved": bytes_moved, "bandwidth_gbps": bytes_moved / (ms * 1e6) if ms else 0.0,
+            "utilisation": {n: float(np.mean([p["phases"][n]["compute"] for p in per if n in p["phases"]]))
+                            for n in names},
+            "paper_ms_per_frame": paper_ms}
+
+
+def quality(r, floor: np.ndarray) -> dict:
+    """Errors against ground truth, front/back flips and the dictionary's floor."""
+    flips = [flipped(r.space.vectors[fr.best], r.clip.true_vectors[k]) for k, fr in enumerate(r.results)]
+    n = len(r.results)
+    mp, fl = _num(np.mean(r.errors_mm)), _num(np.mean(floor))
+    return {"mpjpe_mm": mp, "median_error_mm": _num(np.median(r.errors_mm)), "frames": n,
+            "per_frame_error_mm": [_num(round(float(e), 1)) for e in r.errors_mm],
+            "dictionary_floor_mm": fl, "per_frame_floor_mm": [_num(round(float(e), 1)) for e in floor],
+            "error_over_floor": (mp / fl) if mp is not None and fl else None,
+            "front_back_flips": int(sum(flips)) if mp is not None else None,
+            "flipped_frames": [k for k, f in enumerate(flips) if f] if mp is not None else [],
+            "frames_over_200mm": np.nonzero(r.errors_mm > 200)[0].tolist(),
+            "occluded_joints_per_frame": float(np.mean([len(fr.occluded) for fr in r.results]))}
 
 
 def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body: str | None = None,
         height: float | None = None, chest: float | None = None, resolution: str = "320x240",
         poses: int = PAPER_POSES, silhouette: int = 48, thresholds=PAPER_THRESHOLDS,
-        video: str | None = None, trace: str | None = None, progress: bool = True,
-        input_video: str | None = None, background: str | None = None, scheduler: str | None = None) -> dict:
+        video: str | None = None, trace: str | None = None, plot: str | None = None, progress: bool = True,
+        input_video: str | None = None, background: str | None = None, scheduler: str | None = None,
+        start: str = "clip", params=None) -> dict:
     from cellsim.report import make_report
     if machine.kind != "cell":
         raise CellsimError(f"mocap builds its task graphs for a cell machine; {machine.name!r} is {machine.kind}")
-    try:
-        w, h = (int(v) for v in resolution.lower().split("x"))
-    except ValueError:
-        raise CellsimError(f"--resolution {resolution!r}: expected WIDTHxHEIGHT, e.g. 320x240") from None
-    if (w, h) != (320, 240):
-        raise CellsimError("--resolution: the scene camera is calibrated for 320x240 frames (twice the "
-                           "template scale); other sizes are not supported yet")
+    w, h = _resolution(resolution)
     if body is None:
         body = closest_size(height, chest) if height and chest else "M170-92"
     elif body not in {s[0] for s in SIZES}:
         raise CellsimError(f"--body {body!r}: models are {[s[0] for s in SIZES]}")
     clip_path = bvh_path(bvh)
     cfg = Config(clip=str(clip_path), body=body, poses=poses, silhouette=silhouette, thresholds=tuple(thresholds),
-                 frames=frames)
+                 frames=frames, resolution=(w, h), start=start)
+    if params is not None:
+        cfg.params = params
     user = None
     if input_video:
         from .video import read_video
@@ -95,58 +225,41 @@ def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body
         if client is not None:
             client.close()
     pc = load_machine("opteron280x2")
-    timings = {m.name: time_frames(m, r.results, silhouette, len(r.space)) for m in (machine, pc)}
-    sim = {}
-    for mname in (machine.name, pc.name):
-        per = timings[mname]
-        names = list(per[0]["phases"])
-        phases = {n: {"ms": float(np.mean([p["phases"][n]["ms"] for p in per if n in p["phases"]])),
-                      "bound_by": Counter(p["phases"][n]["bound_by"] for p in per if n in p["phases"]).most_common(1)[0][0]}
-                  for n in names}
-        ms = float(np.mean([p["ms"] for p in per]))
-        top = max(phases, key=lambda n: phases[n]["ms"])
-        bytes_moved = float(np.mean([sum(v["bytes_moved"] for v in p["phases"].values()) for p in per]))
-        sim[mname] = {"ms_per_frame": ms, "bound_by": phases[top]["bound_by"], "bound_phase": top,
-                      "phases": phases, "bytes_moved": bytes_moved,
-                      "bandwidth_gbps": bytes_moved / (ms * 1e6) if ms else 0.0,
-                      "utilisation": {n: float(np.mean([p["phases"][n]["compute"] for p in per if n in p["phases"]]))
-                                      for n in names},
-                      "paper_ms_per_frame": 86.0 if mname == "cell-be" else 128.0}
-    flips = [flipped(r.space.vectors[fr.best], r.clip.true_vectors[k]) for k, fr in enumerate(r.results)]
-    bad = np.nonzero(r.errors_mm > 200)[0]
-    evals = [sum(fr.evaluations) for fr in r.results]
+    sim = {m.name: summarise_timings(time_frames(m, r.results, silhouette, len(r.space), w, h),
+                                     86.0 if m.name == "cell-be" else 128.0) for m in (machine, pc)}
+    floor = dictionary_floor(r.space.vectors, r.clip.true_vectors)
+    evals = np.array([fr.evaluations for fr in r.results], float)
     n_frames = len(r.results)
     rep = make_report(
         "mocap",
         config={"machine": machine.effective(), "compared": [pc.name], "clip": clip_path.stem, "body": body,
-                "thresholds": list(cfg.thresholds), "filter": vars(cfg.params), "fps": FPS},
+                "thresholds": list(cfg.thresholds), "filter": vars(cfg.params), "fps": FPS, "start": start,
+                "facing_deg": r.clip.facing_deg, "camera": vars(r.clip.camera)},
         workload={"poses": len(r.space), "tree_nodes": r.tree.counts, "silhouette": [silhouette, silhouette],
-                  "evaluations_per_frame": float(np.mean(evals)),
-                  "evaluations_per_level": np.mean([fr.evaluations for fr in r.results], axis=0).tolist(),
+                  "evaluations_per_frame": float(evals.sum(axis=1).mean()),
+                  "evaluations_per_level": evals.mean(axis=0).tolist(),
+                  "nodes_kept_per_level": np.mean([fr.posterior_nodes for fr in r.results], axis=0).tolist(),
+                  "leaf_samples_per_frame": float(np.mean([fr.leaf_samples for fr in r.results])),
+                  "priors_per_frame": float(np.mean([fr.prior_pairs[0] for fr in r.results])),
+                  "particles_per_frame": float(np.mean([fr.particles for fr in r.results])),
                   "frame": [w, h], "frames": n_frames, "held_out": clip_path.name,
                   "dictionary_files": [Path(f).name for f in r.space.files]},
-        host={"device": "numpy + PoCL (render, dictionary, input video)",
+        host={"device": "numpy + PoCL (render, dictionary, input video, background subtraction)",
               "ms_per_frame": r.seconds["tracking"] * 1e3 / max(1, n_frames),
               "build_seconds": {k: round(v, 2) for k, v in r.seconds.items()}},
-        simulated=sim,
-        quality={"mpjpe_mm": _num(r.errors_mm.mean()), "median_error_mm": _num(np.median(r.errors_mm)),
-                 "frames": n_frames, "per_frame_error_mm": [_num(round(float(e), 1)) for e in r.errors_mm],
-                 "front_back_flips": int(sum(flips)), "frames_over_200mm": bad.tolist(),
-                 "occluded_joints_per_frame": float(np.mean([len(fr.occluded) for fr in r.results]))})
+        simulated=sim, quality=quality(r, floor))
+    if plot and rep["quality"]["mpjpe_mm"] is not None:
+        plot_errors(plot, [(f"{clip_path.stem} on {body}", r.errors_mm, floor,
+                            [k in rep["quality"]["flipped_frames"] for k in range(n_frames)])])
     if video:
-        frames_out = []
-        for k, fr in enumerate(r.results):
-            tm = np.unpackbits(r.dictionary.packed[fr.best, 0].view(np.uint8))[: silhouette ** 2]
-            frames_out.append(side_by_side(r.clip.frames[k], r.masks[k] > 0,
-                                           (tm.reshape(silhouette, silhouette) * 255).astype(np.uint8), silhouette))
         from .video import write_video
-        write_video(video, frames_out, FPS)
+        write_video(video, [annotated_frame(r, k, floor[k]) for k in range(n_frames)], FPS)
     if trace:
         from cellsim.sim import simulate
         from cellsim.trace import write_trace
         mid = r.results[len(r.results) // 2]
-        phases = dict(frame_phases(machine, mid, mid.candidates, silhouette, len(r.space)))
-        g = phases.get("level1 likelihood", phases["bgsub"])     # the bandwidth-hungry phase
+        phases = dict(frame_phases(machine, mid, silhouette, len(r.space), w, h))
+        g = phases["prior"]                 # the longest SPE phase
         write_trace(trace, [simulate(g, machine, trace=True), simulate(g, pc, trace=True)])
     rep["host"]["seconds_total"] = time.perf_counter() - t0
     return rep

@@ -1,6 +1,7 @@
 """The silhouette dictionary: every pose of the pose space rendered by the SPE render kernel (run for real
-on PoCL), turned into centre-weighted, thickness-normalised templates and packed into bit planes. Cached
-on disk, keyed by everything it depends on."""
+on PoCL) at ``SUPERSAMPLE`` times the template scale, turned into centred, anti-aliased, centre-weighted,
+thickness-normalised templates (``silhouette.template_features``) and packed into bit planes. Cached on
+disk, keyed by everything it depends on."""
 from __future__ import annotations
 
 import hashlib
@@ -16,10 +17,10 @@ from .body import BodyModel
 from .bvh import read_bvh
 from .poses import PoseSpace
 from .render import Camera, pack_mesh, render_graph
-from .silhouette import pack, template_features, weighted_area
+from .silhouette import SUPERSAMPLE, pack, template_features, weighted_area
 from .skin import Rig, yaw
 
-VERSION = "1"
+VERSION = "2"   # 2: supersampled, sub-pixel centred templates; the root's place in each crop
 
 
 def camera_for(S: int) -> Camera:
@@ -27,12 +28,19 @@ def camera_for(S: int) -> Camera:
     return Camera(S, S, focal=S * 4.5 / 2.2)
 
 
+def fine_camera(S: int, k: int = SUPERSAMPLE) -> Camera:
+    """The template camera at ``k`` times its resolution (what templates are rendered with)."""
+    c = camera_for(S)
+    return Camera(k * S, k * S, focal=k * c.focal, distance=c.distance)
+
+
 @dataclass
 class Dictionary:
     S: int
     packed: np.ndarray      # [N, 5, words] uint64
     area: np.ndarray        # [N] weighted areas (the distance's denominator parts)
-    part_area: np.ndarray   # [N, 15] pixels per part label (A_j)
+    part_area: np.ndarray   # [N, 15] pixels per part label (A_j), at the template scale
+    root_px: np.ndarray     # [N, 2] (x, y) of the root's projection in the centred crop, template pixels
 
     def template_bytes(self, i: np.ndarray) -> np.ndarray:
         """Templates as the SPE kernel reads them: mask bytes (0/255) then weight bytes, ``[k, 2 * S^2]``."""
@@ -78,26 +86,29 @@ def build_dictionary(machine: Machine, body: BodyModel, space: PoseSpace, S: int
     path = cache_dir() / "dictionaries" / f"{body.id}-S{S}-{key}.npz"
     if path.exists():
         z = np.load(path)
-        return Dictionary(S, z["packed"], z["area"], z["part_area"])
-    cam = camera_for(S)
+        return Dictionary(S, z["packed"], z["area"], z["part_area"], z["root_px"])
+    cam = fine_camera(S)
+    k = SUPERSAMPLE
     N = len(space)
     words = S * S // 64
     packed = np.zeros((N, 5, words), np.uint64)
     part_area = np.zeros((N, 15), np.int32)
+    root_px = np.zeros((N, 2), np.float32)
     from tqdm import tqdm
     bar = tqdm(total=N, desc=f"dictionary {body.id} {S}x{S}", unit="pose", disable=not progress)
     for a in range(0, N, batch):
         idx = np.arange(a, min(N, a + batch))
         labels = render_labels(machine, body, space, idx, cam)
-        for k, i in enumerate(idx):
-            m, w = template_features(labels[k], S)
-            packed[i] = pack(m, w)
-            part_area[i] = np.bincount(labels[k].ravel(), minlength=15)[:15]
+        for j, i in enumerate(idx):
+            f = template_features(labels[j], S)
+            packed[i] = pack(f.mask, f.weight)
+            part_area[i] = np.rint(np.bincount(labels[j].ravel(), minlength=15)[:15] / (k * k))
+            root_px[i] = [(k * S / 2 + f.shift[0]) / k, (k * S / 2 + f.shift[1]) / k]
         bar.update(len(idx))
     bar.close()
     area = weighted_area(packed)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, packed=packed, area=area, part_area=part_area)
+    np.savez(tmp, packed=packed, area=area, part_area=part_area, root_px=root_px)
     tmp.replace(path)
-    return Dictionary(S, packed, area, part_area)
+    return Dictionary(S, packed, area, part_area, root_px)

@@ -1,21 +1,33 @@
-"""Tree-based filtering (Stenger et al. 2003, as the paper uses it) with the occlusion-aware random walk.
+"""Tree-based filtering (Stenger et al., ICCV 2003, as the paper's section 4.3 uses it) with the
+occlusion-aware random walk of section 4.2.
 
-Per frame, given the observation's packed silhouette and the previous frame's posterior particles:
+The posterior is a distribution over the pose samples of the pose space R, carried from frame to frame as
+weighted samples (the particles). Per frame, given the observation's packed silhouette:
 
-* **Motion model.** p(x_t | x_{t-1}) = N(x_{t-1}, Sigma), Sigma = diag(sigma_j^2) over the 16 joints'
-  positions (pose vectors); sigma_j is the joint's RMS displacement between consecutive tracked frames in
-  the motion library; a joint on part j with visible area A_j < T_A in the previous estimate's rendering is
-  occluded and uses m * sigma_j, m = 5. The prior of a candidate x is sum_m w_m N(x; x_m, Sigma) over the
-  previous particles (x_m, w_m): propagating the previous posterior to the new frame's node priors.
-* **Likelihood.** L = exp(-lambda d) with d the normalised centre-weighted XOR distance, lambda = 30.
-* **Tree.** All level-1 nodes are evaluated (prior x likelihood, normalised); the children of every node
-  whose posterior exceeds ``node_threshold`` are evaluated at the next level; at the bottom level, every
-  pose sample inside a leaf whose posterior exceeds it gets posterior L(leaf) x prior(sample); the best
-  sample is the frame's pose, and the top ``particles`` samples are the next frame's particles.
-* **Start.** A normal distribution (sigma_0 = 0.25 m per joint) around an upright frontal pose.
+* **Prior of every sample.** ``pi(s) = sum_m w_m N(x_s; x_m, Sigma_m)`` over the particles ``(x_m, w_m)``,
+  ``Sigma_m = diag(sigma_mj^2)`` over the 16 joints' positions (pose vectors): ``sigma_j`` is joint j's RMS
+  displacement between frames 1/15 s apart in the motion library, and ``m * sigma_j`` (m = 5) where the
+  joint's part is occluded *in that particle's pose*: its visible area ``A_j`` in the particle's template
+  is below ``T_A``. One evaluation per sample and particle (``kernels/motion.cl``).
+* **Region priors.** A node's prior is the prior mass of its region: the sum of ``pi`` over its members
+  (``region_log_prior``), not the prior at its representative.
+* **Levels.** All level-1 nodes are evaluated: posterior = likelihood of the representative x region prior,
+  normalised. A node is refined (its children evaluated at the next level) when its log posterior is
+  within ``lam * T_l`` of the level's best: a member of a node lies up to ``T_l`` (silhouette distance) from
+  its representative, so its own likelihood can be up to ``exp(lam T_l)`` better than the node's, and only a
+  node further behind than that cannot hold the best sample. The same rule selects the leaves.
+* **Leaf samples.** Every sample of a selected leaf gets posterior ``L(leaf) x pi(s)`` (section 4.3: samples in
+  one leaf share its likelihood, and the motion model decides between them); the best is the frame's pose.
+* **Carried posterior.** The leaf samples' posterior, normalised; the next frame's particles are the
+  fewest samples holding ``carry_mass`` of it, at most ``max_particles`` (docs/MOCAP.md measures the cut
+  against carrying more).
+* **Likelihood.** ``L = exp(-lam d)`` with ``d`` the normalised centre-weighted XOR distance.
+* **Start.** The known initial distribution (section 4.3): a normal distribution (``sigma0`` per joint)
+  around a given pose.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,27 +42,33 @@ from .tree import Tree
 JOINT_PART = {j: BONE_PART[j] for j in MAIN_JOINTS}
 JOINT_PART.update({"LeftForeArm": 3, "RightForeArm": 4, "LeftHand": 5, "RightHand": 6, "LeftLeg": 9,
                    "RightLeg": 10, "LeftFoot": 11, "RightFoot": 12, "LeftArm": 2, "RightArm": 2})
+PARTS = np.array([JOINT_PART[j] for j in MAIN_JOINTS])
 
 
 @dataclass
 class FilterParams:
     lam: float = 30.0
-    occlusion_area: int = 4          # T_A, pixels at the template scale
+    occlusion_area: float = 4.0      # T_A, template pixels
     occlusion_factor: float = 5.0    # m
-    node_threshold: float = 1e-3
-    particles: int = 64
-    sigma0: float = 0.25
+    carry_mass: float = 0.999
+    max_particles: int = 64
+    sigma0: float = 0.1              # the initial distribution's spread per joint, metres
+    sigma_scale: float = 1.0         # multiplies each joint's library RMS displacement
     sigma_floor: float = 0.01
 
 
 @dataclass
 class FrameResult:
     best: int
-    evaluations: list                 # distance evaluations per level (+ leaf samples last)
-    prior_pairs: list                 # candidate x particle Gaussian evaluations per level
+    evaluations: list                 # likelihood (distance) evaluations per level
+    prior_pairs: list                 # sample x particle Gaussian evaluations (one entry: all samples)
     posterior_nodes: list             # nodes kept per level
-    occluded: list = field(default_factory=list)
-    candidates: list = field(default_factory=list)   # sample indices evaluated, per level (+ leaf samples)
+    occluded: list = field(default_factory=list)   # joints occluded in the best estimate
+    candidates: list = field(default_factory=list)  # representatives evaluated, per level
+    region_members: list = field(default_factory=list)  # samples summed into the evaluated nodes' region priors
+    leaf_samples: int = 0             # samples scored in the selected leaves
+    particles: int = 0                # particles the prior was propagated from
+    best_log_posterior: float = 0.0
 
 
 def joint_sigmas(body, files: list, step_frames: int) -> np.ndarray:
@@ -73,30 +91,90 @@ def joint_sigmas(body, files: list, step_frames: int) -> np.ndarray:
     return np.sqrt(sq / max(1, n))
 
 
+def log_prior(samples: np.ndarray, px: np.ndarray, inv: np.ndarray, lw: np.ndarray) -> np.ndarray:
+    """``log sum_m exp(lw_m + sum_d inv_md (c_d - x_md)^2)`` for candidate vectors ``samples [K, 48]``,
+    particles ``px [M, 48]``, ``inv [M, 48]`` (= -1 / (2 sigma^2)) and log-weights ``lw [M]`` (which hold
+    each Gaussian's normalisation): what ``kernels/motion.cl`` computes, by three matrix products."""
+    c = samples.astype(np.float64)
+    a = (c * c) @ inv.T - 2 * c @ (inv * px).T + ((px * px) * inv).sum(axis=1)[None] + lw[None]
+    mx = a.max(axis=1, keepdims=True)
+    return (mx + np.log(np.exp(a - mx).sum(axis=1, keepdims=True)))[:, 0]
+
+
+PRIOR_CUT = 60.0   # nats below the best sample: priors further down are kept at their largest term
+
+
+def log_prior_fast(sq: np.ndarray, flat: np.ndarray, px: np.ndarray, inv: np.ndarray, lw: np.ndarray) -> np.ndarray:
+    """``log_prior`` for the whole pose space (``flat [N, 48]`` float32 and its per-joint squared norms
+    ``sq [N, 16]``) with per-joint variances, in float32: the sum is taken in full only for samples within
+    ``PRIOR_CUT`` nats of the best; below that a sample's prior is its largest term (at most log M nats
+    lower than the sum), which changes no posterior by more than exp(-PRIOR_CUT + log M)."""
+    invj = inv[:, ::3].astype(np.float32)                                      # [M, 16]
+    const = (((px * px) * inv).sum(axis=1) + lw).astype(np.float32)
+    a = sq @ invj.T
+    a -= 2 * (flat @ (inv * px).astype(np.float32).T)
+    a += const[None]
+    mx = a.max(axis=1)
+    near = np.nonzero(mx >= mx.max() - PRIOR_CUT)[0]
+    an = a[near] - mx[near, None]
+    out = mx.astype(np.float64)
+    out[near] += np.log(np.exp(np.maximum(an, -80.0)).sum(axis=1))
+    return out
+
+
+def _segment_logsumexp(values: np.ndarray, order: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """log sum exp of ``values`` over segments: ``values[order]`` cut at ``starts``."""
+    v = values[order]
+    mx = np.maximum.reduceat(v, starts)
+    seg = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, len(v))))
+    return mx + np.log(np.add.reduceat(np.exp(v - mx[seg]), starts))
+
+
 class TreeFilter:
     def __init__(self, tree: Tree, space: PoseSpace, D: Dictionary, sigmas: np.ndarray,
                  params: FilterParams | None = None, init_vector: np.ndarray | None = None):
         self.tree, self.space, self.D = tree, space, D
         self.p = params or FilterParams()
-        self.sigmas = np.maximum(sigmas, self.p.sigma_floor).astype(np.float64)
+        self.sigmas = np.maximum(sigmas * self.p.sigma_scale, self.p.sigma_floor).astype(np.float64)
         self.children = [tree.children(l) for l in range(1, len(tree.rep))]
         self.init = init_vector
-        self.particles = None   # (pose vectors [M, 16, 3], log weights [M])
-        self.occluded = np.zeros(len(MAIN_JOINTS), bool)
+        self.flat = space.vectors.reshape(len(space), -1).astype(np.float32)
+        self.sq = (space.vectors.astype(np.float32) ** 2).sum(axis=2)            # [N, 16]
+        # level 1's members laid out node by node, for its region priors (all its nodes are evaluated)
+        self.sizes = [np.array([len(m) for m in members]) for members in tree.members]
+        self.level1 = np.concatenate(tree.members[0])
+        self.particles = None   # (sample indices [M], log weights [M])
+        self.seconds = dict.fromkeys(("prior", "levels", "leaves"), 0.0)   # host time per part, all frames
 
-    def _logprior(self, cand: np.ndarray) -> np.ndarray:
-        x = self.space.vectors[cand].astype(np.float64)              # [K, 16, 3]
+    # -- the motion model
+    def occluded(self, samples: np.ndarray) -> np.ndarray:
+        """[M, 16] occlusion flags of the joints in each sample's own template (A_j < T_A)."""
+        return self.D.part_area[samples][:, PARTS] < self.p.occlusion_area
+
+    def particle_arrays(self):
+        """(positions [M, 48], -1/(2 sigma^2) [M, 48], log-weights with the normalisation [M]) of the
+        current particles: the head of the prior kernel's input."""
         if self.particles is None:
-            d2 = ((x - self.init[None]) ** 2).sum(axis=2) / self.p.sigma0 ** 2
-            return -0.5 * d2.sum(axis=1)
-        px, lw = self.particles
-        s = self.sigmas * np.where(self.occluded, self.p.occlusion_factor, 1.0)
-        cs = (x / s[None, :, None]).reshape(len(x), -1)                         # scaled, [K, 48]
-        xs = (px / s[None, :, None]).reshape(len(px), -1)                       # [M, 48]
-        d2 = (cs ** 2).sum(1)[:, None] + (xs ** 2).sum(1)[None] - 2 * cs @ xs.T   # [K, M], by one product
-        a = lw[None] - 0.5 * d2
-        mx = a.max(axis=1, keepdims=True)
-        return (mx + np.log(np.exp(a - mx).sum(axis=1, keepdims=True)))[:, 0]
+            x = self.init.reshape(1, -1).astype(np.float64)
+            s = np.full((1, len(MAIN_JOINTS)), self.p.sigma0)
+            lw = np.zeros(1)
+        else:
+            idx, lw = self.particles
+            x = self.flat[idx].astype(np.float64)
+            s = self.sigmas[None] * np.where(self.occluded(idx), self.p.occlusion_factor, 1.0)
+        lw = lw - 3 * np.log(s).sum(axis=1)
+        inv = np.repeat(-0.5 / s ** 2, 3, axis=1)
+        return x, inv, lw
+
+    def region_log_prior(self, level: int, lp: np.ndarray, nodes: np.ndarray | None = None) -> np.ndarray:
+        """log of the prior mass of ``nodes`` (all when None) of ``level`` (0-based): the sum of their
+        members' priors ``exp(lp)``."""
+        members = self.tree.members[level]
+        if nodes is None:
+            order, sizes = (self.level1, self.sizes[0]) if level == 0 else (np.concatenate(members), self.sizes[level])
+        else:
+            order, sizes = np.concatenate([members[k] for k in nodes]), self.sizes[level][nodes]
+        return _segment_logsumexp(lp, order, np.concatenate([[0], np.cumsum(sizes)[:-1]]))
 
     def _loglik(self, obs, obs_area, samples: np.ndarray) -> np.ndarray:
         P, A = self.D.packed[samples], self.D.area[samples]
@@ -105,37 +183,43 @@ class TreeFilter:
 
     def step(self, obs_packed: np.ndarray, obs_area: int) -> FrameResult:
         t, p = self.tree, self.p
-        evals, pairs, kept = [], [], []
-        M = 1 if self.particles is None else len(self.particles[0])
+        t0 = time.perf_counter()
+        px, inv, lw = self.particle_arrays()
+        lp = log_prior_fast(self.sq, self.flat, px, inv, lw)        # every sample's prior
+        t1 = time.perf_counter()
+        evals, kept, cands, summed = [], [], [], []
         nodes = np.arange(len(t.rep[0]))
-        cands = []
         for level in range(len(t.rep)):
             reps = t.rep[level][nodes]
             cands.append(reps)
-            lp = self._loglik(obs_packed, obs_area, reps) + self._logprior(reps)
+            ll = self._loglik(obs_packed, obs_area, reps)
+            post = ll + self.region_log_prior(level, lp, None if level == 0 else nodes)
             evals.append(len(reps))
-            pairs.append(len(reps) * M)
-            post = np.exp(lp - lp.max())
-            post /= post.sum()
-            keep = nodes[post > p.node_threshold]
-            if len(keep) == 0:
-                keep = nodes[[int(np.argmax(post))]]
+            summed.append(int(self.sizes[level][nodes].sum()))
+            keep_i = np.nonzero(post >= post.max() - p.lam * t.thresholds[level])[0]
+            keep, keep_ll = nodes[keep_i], ll[keep_i]
             kept.append(len(keep))
             if level + 1 < len(t.rep):
                 nodes = np.concatenate([self.children[level][k] for k in keep])
+        t2 = time.perf_counter()
         # leaf samples: likelihood of their leaf, prior of their own pose
-        leaf_ll = self._loglik(obs_packed, obs_area, t.rep[-1][keep])
-        samples = np.concatenate([t.members[-1][k] for k in keep])
-        owner = np.concatenate([np.full(len(t.members[-1][k]), i) for i, k in enumerate(keep)])
-        lp = leaf_ll[owner] + self._logprior(samples)
-        cands.append(samples)
-        evals.append(len(samples))
-        pairs.append(len(samples) * M)
-        order = np.argsort(-lp)[: p.particles]
+        members = [t.members[-1][k] for k in keep]
+        samples = np.concatenate(members)
+        owner_ll = np.repeat(keep_ll, [len(m) for m in members])
+        post = owner_ll + lp[samples]
+        post -= post.max()
+        post -= np.log(np.exp(post).sum())
+        order = np.argsort(-post, kind="stable")
+        cum = np.cumsum(np.exp(post[order]))
+        n = min(p.max_particles, int(np.searchsorted(cum, p.carry_mass)) + 1, len(order))
         best = int(samples[order[0]])
-        w = lp[order] - lp[order].max()
-        w -= np.log(np.exp(w).sum())
-        self.particles = (self.space.vectors[samples[order]].astype(np.float64), w)
-        area = self.D.part_area[best]
-        self.occluded = np.array([area[JOINT_PART[j]] < p.occlusion_area for j in MAIN_JOINTS])
-        return FrameResult(best, evals, pairs, kept, [MAIN_JOINTS[i] for i in np.nonzero(self.occluded)[0]], cands)
+        w = post[order[:n]]
+        w = w - np.log(np.exp(w).sum())
+        self.particles = (samples[order[:n]], w)
+        occ = self.occluded(np.array([best]))[0]
+        t3 = time.perf_counter()
+        for name, dt in (("prior", t1 - t0), ("levels", t2 - t1), ("leaves", t3 - t2)):
+            self.seconds[name] += dt
+        return FrameResult(best, evals, [len(self.flat) * len(px)], kept,
+                           [MAIN_JOINTS[i] for i in np.nonzero(occ)[0]], cands, summed, len(samples), len(px),
+                           float(owner_ll[order[0]] + lp[samples[order[0]]]))

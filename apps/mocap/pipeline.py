@@ -17,7 +17,7 @@ from .poses import PAPER_POSES, build_space, pose_vectors
 from .silhouette import observed_features, pack, weighted_area
 from .skin import Rig
 from .tree import build_tree
-from .video import subtract_background, synthesize, to_template_scale
+from .video import scene_camera, subtract_background, synthesize, template_scale
 
 DEFAULT_CLIPS = ("63_07", "69_17")     # a golf swing and a turn, held out, as in the paper's experiment
 FPS = 15.0                              # the paper's sequence rate
@@ -31,7 +31,10 @@ class Config:
     silhouette: int = 48
     thresholds: tuple = (0.165, 0.058, 0.013)   # = app.PAPER_THRESHOLDS
     frames: int | None = None
+    resolution: tuple = (320, 240)
     params: FilterParams = field(default_factory=FilterParams)
+    start: str = "clip"     # the initial distribution's mean: "clip" (its first true pose) or "rest" (upright, frontal)
+    held_out: str | None = None   # the clip the pose space leaves out (default: the tracked clip)
 
 
 @dataclass
@@ -45,6 +48,8 @@ class Run:
     masks: list
     errors_mm: np.ndarray
     seconds: dict
+    centroids: list = field(default_factory=list)   # each frame's observed silhouette centroid, frame pixels
+    scale: float = 1.0                              # template pixels per frame pixel
 
 
 def track(machine: Machine, cfg: Config, progress: bool = True, user_video=None, client=None) -> Run:
@@ -53,7 +58,7 @@ def track(machine: Machine, cfg: Config, progress: bool = True, user_video=None,
     secs = {}
     t = time.perf_counter()
     body = load_body(cfg.body)
-    space = build_space(body, [cfg.clip], n=cfg.poses)
+    space = build_space(body, [cfg.held_out or cfg.clip], n=cfg.poses)
     secs["pose_space"] = time.perf_counter() - t
     t = time.perf_counter()
     D = build_dictionary(machine, body, space, cfg.silhouette, progress=progress)
@@ -63,29 +68,47 @@ def track(machine: Machine, cfg: Config, progress: bool = True, user_video=None,
     secs["tree"] = time.perf_counter() - t
     motion = read_bvh(bvh_path(cfg.clip))
     t = time.perf_counter()
+    W, H = cfg.resolution
     if user_video is None:
-        clip = synthesize(machine, body, motion, fps=FPS, frames=cfg.frames, S=cfg.silhouette)
+        clip = synthesize(machine, body, motion, fps=FPS, frames=cfg.frames, width=W, height=H)
     else:
         from .video import Clip
         frames, bg = user_video
         frames = frames[: cfg.frames] if cfg.frames else frames
-        clip = Clip(frames, bg, np.full((len(frames), 16, 3), np.nan, np.float32), np.arange(len(frames)),
-                    np.zeros(frames.shape[:3], np.uint8))
+        T = len(frames)
+        clip = Clip(frames, bg, np.full((T, 16, 3), np.nan, np.float32), np.arange(T),
+                    np.zeros(frames.shape[:3], np.uint8), scene_camera(W, H, float(body.heads[0][1])),
+                    np.full((T, 3), np.nan, np.float32))
     secs["input_video"] = time.perf_counter() - t
     step = max(1, int(round(motion.fps / FPS)))
     sig = joint_sigmas(body, space.files, step)
-    R0 = np.tile(np.eye(3), (1, len(motion.joints), 1, 1))      # the rest (T) pose, facing the camera
-    init = pose_vectors(Rig(body, motion), R0, np.zeros(1))[0]
+    if cfg.start == "clip" and user_video is None:
+        init = clip.true_vectors[0]              # the known initial distribution: centred on the clip's start
+    else:
+        R0 = np.tile(np.eye(3), (1, len(motion.joints), 1, 1))  # the rest pose: upright, facing the camera
+        init = pose_vectors(Rig(body, motion), R0, np.zeros(1))[0]
     flt = TreeFilter(tree, space, D, sig, cfg.params, init)
-    results, masks, errs = [], [], []
+    scale = template_scale(clip.camera, cfg.silhouette)
+    results, masks, errs, cents = [], [], [], []
     t = time.perf_counter()
+    stage = dict.fromkeys(("bgsub", "features", "filter"), 0.0)
     for k in range(len(clip.frames)):
-        mask = to_template_scale(subtract_background(clip.frames[k], clip.background, machine=machine))
-        m, w = observed_features(mask, cfg.silhouette)
-        obs = pack(m, w)
+        t1 = time.perf_counter()
+        mask = subtract_background(clip.frames[k], clip.background, machine=machine)
+        t2 = time.perf_counter()
+        f = observed_features(mask, cfg.silhouette, scale)
+        obs = pack(f.mask, f.weight)
+        t3 = time.perf_counter()
         r = flt.step(obs, int(weighted_area(obs[None])[0]))
+        t4 = time.perf_counter()
+        stage["bgsub"] += t2 - t1
+        stage["features"] += t3 - t2
+        stage["filter"] += t4 - t3
         results.append(r)
-        masks.append(m)
+        masks.append(f.mask)
+        cents.append(f.centroid)
         errs.append(np.linalg.norm(space.vectors[r.best] - clip.true_vectors[k], axis=1).mean() * 1000)
     secs["tracking"] = time.perf_counter() - t
-    return Run(cfg, space, D, tree, clip, results, masks, np.array(errs), secs)
+    secs.update({f"tracking.{k}": v for k, v in stage.items()})
+    secs.update({f"tracking.filter.{k}": v for k, v in flt.seconds.items()})
+    return Run(cfg, space, D, tree, clip, results, masks, np.array(errs), secs, cents, scale)

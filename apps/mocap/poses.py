@@ -64,7 +64,14 @@ def build_space(body: BodyModel, exclude: list[str], n: int = PAPER_POSES, yaws:
     clip = np.array([picks[i // yaws][0] for i in order])
     frame = np.array([picks[i // yaws][1] for i in order])
     yw = np.array([(i % yaws) * 2 * np.pi / yaws for i in order])
-    vec = np.empty((len(order), len(MAIN_JOINTS), 3), np.float32)
+    return make_space(body, files, clip, frame, yw, motions)
+
+
+def make_space(body: BodyModel, files: list, clip: np.ndarray, frame: np.ndarray, yw: np.ndarray,
+               motions: list | None = None) -> PoseSpace:
+    """A pose space of the given (clip index into ``files``, frame, yaw) samples, with their pose vectors."""
+    motions = motions or [read_bvh(f) for f in files]
+    vec = np.empty((len(clip), len(MAIN_JOINTS), 3), np.float32)
     for c, m in enumerate(motions):
         sel = np.nonzero(clip == c)[0]
         if len(sel) == 0:
@@ -74,7 +81,7 @@ def build_space(body: BodyModel, exclude: list[str], n: int = PAPER_POSES, yaws:
         for a in range(0, len(sel), 4096):
             s = sel[a:a + 4096]
             vec[s] = pose_vectors(rig, R[a:a + 4096], yw[s])
-    return PoseSpace([str(f) for f in files], clip, frame, yw, vec)
+    return PoseSpace([str(f) for f in files], np.asarray(clip), np.asarray(frame), np.asarray(yw, float), vec)
 
 
 def motion_of(space: PoseSpace, c: int) -> Motion:

@@ -1,17 +1,27 @@
 """Silhouettes and their distance.
 
-**Normalisation.** A silhouette is cropped to ``S x S`` pixels centred on its centroid (integer shift), so
-the distance compares shapes, not positions; the camera's scale is fixed.
+**Normalisation.** Silhouettes are compared as ``S x S`` crops centred on their centroid, so the distance
+compares shapes, not positions; the camera's scale is fixed (the person stands at the camera's working
+distance). Both sides are resampled the same way, so equal shapes give equal crops (docs/MOCAP.md has the
+measurements that chose this):
+
+* a template is rendered at ``SUPERSAMPLE`` (k = 4) times the template scale, ``kS x kS`` pixels with the
+  root at the centre; an observed mask is resized to k times the template scale (area averaging when it
+  shrinks, then > 1/2);
+* the fine mask is shifted by its **sub-pixel centroid** (a bilinear warp of the coverage) so the centroid
+  lands on the crop's centre, then block-averaged k x k to the ``S x S`` coverage; a pixel is foreground
+  where its coverage is at least 1/2 (anti-aliased, not point-sampled).
 
 **Weights.** Each foreground pixel ``p`` of a silhouette gets ``w(p) = c(p) * min(4, tau_ref / tau(p))``:
 
 * ``c(p) = 0.5 + exp(-r^2 / (2 (S/4)^2))``, ``r`` the distance from the crop centre: pixels near the centre
   of the silhouette count more (the paper's centre weighting);
-* ``tau(p)`` the thickness of the body part at ``p``: for a rendered template, twice the largest distance
-  to the part's boundary within the part containing ``p`` (its part label says which); for an observed
-  silhouette, which has no labels, twice the largest distance-to-boundary within 2 pixels of ``p``
-  (a grey dilation of the distance transform), which is the same quantity for limbs; ``tau_ref`` = 6
-  pixels at S = 64 (scaled with S). Thin parts (arms) therefore count as much as thick ones (the torso).
+* ``tau(p)`` the thickness of the body part at ``p`` (template pixels, the coverage-weighted mean over the
+  fine pixels of ``p``): for a rendered template, twice the largest distance to the part's boundary within
+  the part containing the fine pixel (its part label says which); for an observed silhouette, which has no
+  labels, twice the largest distance-to-boundary within 2 template pixels (a grey dilation of the distance
+  transform), which is the same quantity for limbs; ``tau_ref`` = 6 pixels at S = 64 (scaled with S). Thin
+  parts (arms) therefore count as much as thick ones (the torso).
 
 Weights are quantised to 16 levels (``round(2.5 w)``, 0..15, one byte per pixel for the SPE kernel, four
 bit planes for the host's tree construction: both give the same integers).
@@ -25,6 +35,8 @@ the numerator; the two sums of the denominator are per-silhouette constants comp
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
@@ -32,24 +44,16 @@ QUANT = 2.5
 LEVELS = 15
 MAX_RATIO = 4.0
 PLANES = 4
+SUPERSAMPLE = 4
 
 
-def crop(mask: np.ndarray, S: int, labels: np.ndarray | None = None):
-    """Shift a binary mask (and its labels) so its centroid is at the centre of an ``S x S`` crop."""
-    ys, xs = np.nonzero(mask)
-    out_m = np.zeros((S, S), bool)
-    out_l = np.zeros((S, S), np.uint8) if labels is not None else None
-    if len(ys) == 0:
-        return out_m, out_l
-    cy, cx = int(round(ys.mean())), int(round(xs.mean()))
-    dy, dx = S // 2 - cy, S // 2 - cx
-    y0, y1 = max(0, -dy), min(mask.shape[0], S - dy)
-    x0, x1 = max(0, -dx), min(mask.shape[1], S - dx)
-    if y1 > y0 and x1 > x0:
-        out_m[y0 + dy:y1 + dy, x0 + dx:x1 + dx] = mask[y0:y1, x0:x1]
-        if labels is not None:
-            out_l[y0 + dy:y1 + dy, x0 + dx:x1 + dx] = labels[y0:y1, x0:x1]
-    return out_m, out_l
+@dataclass
+class Aligned:
+    """One silhouette's features: mask bytes (0/255) and weight bytes, ``S x S``, and ``shift``, the
+    (x, y) offset in fine pixels that moved its centroid onto the crop centre."""
+    mask: np.ndarray
+    weight: np.ndarray
+    shift: tuple
 
 
 def centre_weights(S: int) -> np.ndarray:
@@ -62,26 +66,55 @@ def _quantise(w: np.ndarray) -> np.ndarray:
     return np.clip(np.round(w * QUANT), 0, LEVELS).astype(np.uint8)
 
 
-def template_features(labels: np.ndarray, S: int):
-    """(mask bytes 0/255, weight bytes) of a rendered, part-labelled silhouette."""
-    m, lab = crop(labels > 0, S, labels)
-    tau = np.ones((S, S))
-    for part in np.unique(lab[lab > 0]):
-        pm = (lab == part).astype(np.uint8)
-        dt = cv2.distanceTransform(np.pad(pm, 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
-        tau[lab == part] = max(1.0, 2 * float(dt.max()))
+def align(fine: np.ndarray, tau_fine: np.ndarray, S: int, k: int = SUPERSAMPLE) -> Aligned:
+    """A fine binary mask (k times the template scale, any size) and its part thickness (fine pixels) to
+    the centred, anti-aliased ``S x S`` features."""
+    ys, xs = np.nonzero(fine)
+    if len(ys) == 0:
+        z = np.zeros((S, S), np.uint8)
+        return Aligned(z, z.copy(), (0.0, 0.0))
+    dx, dy = k * S / 2 - (xs.mean() + 0.5), k * S / 2 - (ys.mean() + 0.5)
+    M = np.float32([[1, 0, dx], [0, 1, dy]])
+    cov = cv2.warpAffine(fine.astype(np.float32), M, (k * S, k * S), flags=cv2.INTER_LINEAR)
+    tw = cv2.warpAffine(np.where(fine, tau_fine, 0).astype(np.float32), M, (k * S, k * S), flags=cv2.INTER_LINEAR)
+    csum = cov.reshape(S, k, S, k).sum(axis=(1, 3))
+    m = csum >= k * k / 2
+    tau = np.maximum(1.0, tw.reshape(S, k, S, k).sum(axis=(1, 3)) / np.maximum(1e-6, csum) / k)
     w = centre_weights(S) * np.minimum(MAX_RATIO, (6.0 * S / 64) / tau)
-    return (m * 255).astype(np.uint8), _quantise(w) * m
+    return Aligned((m * 255).astype(np.uint8), _quantise(w) * m, (float(dx), float(dy)))
 
 
-def observed_features(mask: np.ndarray, S: int):
-    """(mask bytes 0/255, weight bytes) of an observed binary silhouette."""
-    m, _ = crop(mask.astype(bool), S)
-    dt = cv2.distanceTransform(np.pad(m.astype(np.uint8), 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
-    local = cv2.dilate(dt, np.ones((5, 5), np.uint8))
-    tau = np.maximum(1.0, 2 * local)
-    w = centre_weights(S) * np.minimum(MAX_RATIO, (6.0 * S / 64) / tau)
-    return (m * 255).astype(np.uint8), _quantise(w) * m
+def template_features(labels: np.ndarray, S: int) -> Aligned:
+    """Features of a part-labelled rendering at ``SUPERSAMPLE`` times the template scale (``kS x kS``).
+    A part's thickness is twice (1 + the largest distance from its pixels to its boundary ring): one
+    distance transform to the pixels whose 4-neighbours are not all of their own part."""
+    lab = np.pad(labels, 1)
+    c = lab[1:-1, 1:-1]
+    inner = (c > 0) & (lab[:-2, 1:-1] == c) & (lab[2:, 1:-1] == c) & (lab[1:-1, :-2] == c) & (lab[1:-1, 2:] == c)
+    dt = cv2.distanceTransform(inner.astype(np.uint8), cv2.DIST_L2, 3)
+    top = np.zeros(256, np.float32)
+    np.maximum.at(top, labels.ravel(), dt.ravel())
+    return align(labels > 0, np.maximum(1.0, 2 * (top[labels] + 1)), S)
+
+
+def observed_fine(mask: np.ndarray, scale: float, k: int = SUPERSAMPLE) -> np.ndarray:
+    """An observed binary mask resampled to ``k`` times the template scale (``scale``: template pixels per
+    frame pixel)."""
+    f = k * scale
+    interp = cv2.INTER_AREA if f < 1 else cv2.INTER_LINEAR
+    return cv2.resize(mask.astype(np.float32), None, fx=f, fy=f, interpolation=interp) >= 0.5
+
+
+def observed_features(mask: np.ndarray, S: int, scale: float) -> Aligned:
+    """Features of an observed binary silhouette (frame pixels; ``scale`` template pixels per frame pixel)."""
+    fine = observed_fine(mask, scale)
+    dt = cv2.distanceTransform(np.pad(fine.astype(np.uint8), 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+    r = 4 * SUPERSAMPLE + 1                        # within 2 template pixels
+    local = cv2.dilate(dt, np.ones((r, r), np.uint8))
+    a = align(fine, np.maximum(1.0, 2 * local), S)
+    f = SUPERSAMPLE * scale
+    a.centroid = ((SUPERSAMPLE * S / 2 - a.shift[0]) / f, (SUPERSAMPLE * S / 2 - a.shift[1]) / f)
+    return a
 
 
 def numerators_reference(obs, templates) -> np.ndarray:
@@ -102,28 +135,33 @@ def distances(num: np.ndarray, den_obs: int, den_templates: np.ndarray) -> np.nd
     return num / np.maximum(1, den_obs + den_templates)
 
 
+def _cost_templates(frames: list, S: int) -> list:
+    """Features of golf-swing frames rendered by the numpy reference at the dictionary's fine scale (real
+    silhouettes for the cost harness)."""
+    from .assets import bvh_path
+    from .body import load_body
+    from .bvh import read_bvh
+    from .dictionary import fine_camera
+    from .render import render_reference
+    from .skin import Rig
+    body = load_body("M170-92")
+    motion = read_bvh(bvh_path("63_07"))
+    rig = Rig(body, motion)
+    R, _ = motion.world(frames)
+    Q, p = rig.bone_transforms(R)
+    V = rig.pose_vertices(Q, p)
+    cam = fine_camera(S)
+    return [template_features(render_reference(cam.to_camera(V[i], p[i, 0]), body.faces, body.face_part, cam), S)
+            for i in range(len(frames))]
+
+
 def cost_input(n: int):
     """Real silhouettes for the cost harness: a rendered golf-swing frame as the observation and other
     frames as templates, ``n`` pixels in all (``kernels.registry.XORDIST_SHAPES``)."""
     from cellsim.kernels.registry import XORDIST_SHAPES
     k, S = XORDIST_SHAPES[n]
-    from .render import COST_CAMERA, render_reference
-    from .assets import bvh_path
-    from .body import load_body
-    from .bvh import read_bvh
-    from .skin import Rig
-    body = load_body("M170-92")
-    motion = read_bvh(bvh_path("63_07"))
-    rig = Rig(body, motion)
-    frames = [200] + [60 + 40 * i for i in range(k)]
-    R, _ = motion.world(frames)
-    Q, p = rig.bone_transforms(R)
-    V = rig.pose_vertices(Q, p)
-    feats = []
-    for i in range(len(frames)):
-        lab = render_reference(COST_CAMERA.to_camera(V[i], p[i, 0]), body.faces, body.face_part, COST_CAMERA)
-        feats.append(np.concatenate([f.ravel() for f in template_features(lab, S)]))
-    return np.concatenate(feats), bytes(16)
+    feats = _cost_templates([200] + [60 + 40 * i for i in range(k)], S)
+    return np.concatenate([np.concatenate([f.mask.ravel(), f.weight.ravel()]) for f in feats]), bytes(16)
 
 
 # ---------------------------------------------------------------------------- bit planes (host side)
@@ -164,23 +202,6 @@ def planes_bytes(packed: np.ndarray) -> np.ndarray:
 def cost_input_bits(k: int):
     """Real bit-plane silhouettes for the cost harness: observation + k templates at 48 x 48."""
     from cellsim.kernels.registry import XORBITS_SHAPES
-    from .render import render_reference
-    from .dictionary import camera_for
-    from .assets import bvh_path
-    from .body import load_body
-    from .bvh import read_bvh
-    from .skin import Rig
     n, S = XORBITS_SHAPES[k]
-    body = load_body("M170-92")
-    motion = read_bvh(bvh_path("63_07"))
-    rig = Rig(body, motion)
-    frames = [200] + list(np.linspace(20, 370, n).astype(int))
-    R, _ = motion.world(frames)
-    Q, p = rig.bone_transforms(R)
-    V = rig.pose_vertices(Q, p)
-    cam = camera_for(S)
-    out = []
-    for i in range(len(frames)):
-        lab = render_reference(cam.to_camera(V[i], p[i, 0]), body.faces, body.face_part, cam)
-        out.append(planes_bytes(pack(*template_features(lab, S))))
-    return np.concatenate(out), bytes(16)
+    feats = _cost_templates([200] + list(np.linspace(20, 370, n).astype(int)), S)
+    return np.concatenate([planes_bytes(pack(f.mask, f.weight)) for f in feats]), bytes(16)

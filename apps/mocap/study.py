@@ -9,12 +9,12 @@ Workload keys (and what a point does with them):
 
 - ``silhouette``: template side S. The templates gathered per candidate are 5 S^2/8 bytes (bit planes),
   and the dictionary in main memory 57,136 times that; the candidates stay the recorded ones.
-- ``poses``: entries in the dictionary. Changes its footprint (it must fit main memory) and the spread of
-  the gathered addresses; the evaluations per frame stay the recorded ones, because how the tree's breadth
-  grows with pose density is only known by rebuilding it. Combine with ``evaluations`` to model a
-  denser tree.
-- ``evaluations``: a multiple of every level's recorded candidates (more, or fewer, distance and prior
-  evaluations per frame).
+- ``poses``: entries in the dictionary. Changes its footprint (it must fit main memory), the spread of
+  the gathered addresses and the priors (every sample's, each frame); the likelihood evaluations per frame
+  stay the recorded ones, because how the tree's breadth grows with pose density is only known by
+  rebuilding it. Combine with ``evaluations`` to model a denser tree.
+- ``evaluations``: a multiple of every level's recorded candidates, region members and leaf samples (more,
+  or fewer, distance evaluations per frame).
 - ``resolution``: the camera frame ``WIDTHxHEIGHT`` that background subtraction and the features step
   process (the tracking itself was recorded at 320 x 240).
 """
@@ -30,14 +30,16 @@ from cellsim.machine import Machine
 from .poses import PAPER_POSES
 from .timing import time_frames
 
-PHASES = ("bgsub", "features", *(f"{lv} {part}" for lv in ("level1", "level2", "level3", "leaves")
-                                  for part in ("prior", "likelihood")))
+PHASES = ("bgsub", "features", "prior", "level1 likelihood", "level2 likelihood", "level3 likelihood",
+          "leaves select")
 
 
 @dataclass
 class RecordedFrame:
-    candidates: list            # per level, the sample indices evaluated (int32 arrays)
-    prior_pairs: list           # per level, candidate x particle Gaussian evaluations
+    candidates: list            # per level, the representatives evaluated (int32 arrays)
+    region_members: list        # per level, the samples summed into the evaluated nodes' region priors
+    leaf_samples: int           # samples scored in the selected leaves
+    particles: int              # particles the priors were propagated from
 
 
 @dataclass
@@ -104,7 +106,8 @@ class MocapStudy:
                         silhouette=r.config.silhouette, thresholds=tuple(r.config.thresholds),
                         tree_nodes=list(r.tree.counts),
                         frames=[RecordedFrame([np.asarray(c, np.int32) for c in r.results[k].candidates],
-                                              list(r.results[k].prior_pairs)) for k in pick],
+                                              list(r.results[k].region_members), r.results[k].leaf_samples,
+                                              r.results[k].particles) for k in pick],
                         tracked_frames=n, mpjpe_mm=float(np.nanmean(r.errors_mm)))
 
     def describe(self, w: Workload) -> dict:
@@ -129,8 +132,8 @@ class MocapStudy:
             return w.frames, n
         out = []
         for f in w.frames:
-            cands, pairs = [], []
-            for c, pp in zip(f.candidates, f.prior_pairs):
+            cands = []
+            for c in f.candidates:
                 c = (c.astype(np.int64) * n // w.poses) if n != w.poses else c.astype(np.int64)
                 k = int(round(len(c) * e))
                 if len(c) and k:
@@ -139,8 +142,8 @@ class MocapStudy:
                 else:
                     c = c[:0]
                 cands.append(c.astype(np.int32))
-                pairs.append(int(round(pp * e)))
-            out.append(RecordedFrame(cands, pairs))
+            out.append(RecordedFrame(cands, [min(n, int(round(m * e * n / w.poses))) for m in f.region_members],
+                                     int(round(f.leaf_samples * e)), f.particles))
         return out, n
 
     def evaluate(self, w: Workload, m: Machine, params: dict) -> list[dict]:
@@ -153,16 +156,15 @@ class MocapStudy:
 
     def roofline_graphs(self, w: Workload, m: Machine) -> list:
         """One graph per SPE kernel of the recorded middle frame at the base configuration, for a roofline:
-        background subtraction, and level 1's priors and likelihoods on their own."""
+        background subtraction, the priors and level 1's likelihoods on their own."""
         from cellsim.machine import graph_machine
-        from .timing import PARTICLES, bgsub_graph, level_graph
+        from .timing import bgsub_graph, level_graph, prior_graph
         gm = graph_machine(m)
         f = w.frames[len(w.frames) // 2]
         c = np.asarray(f.candidates[0])
         return [("bgsub", bgsub_graph(gm)[0]),
-                ("level1 priors", level_graph(gm, "level1", c, w.silhouette, w.poses, PARTICLES, parts=("prior",))),
-                ("level1 likelihoods", level_graph(gm, "level1", c, w.silhouette, w.poses, PARTICLES,
-                                                   parts=("likelihood",)))]
+                ("priors", prior_graph(gm, w.poses, max(1, f.particles))[0]),
+                ("level1 likelihoods", level_graph(gm, "level1", c, w.silhouette, w.poses, 0, select=False))]
 
 
 def make_app(name: str = "mocap") -> MocapStudy:

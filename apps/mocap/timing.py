@@ -2,27 +2,28 @@
 
 A frame's work, phase by phase (each phase a graph; phases run one after another):
 
-1. ``bgsub``: SPE tasks stream the 320 x 240 RGB frame and the background through their local stores in
-   row bands (16 rows, or fewer when a smaller local store cannot hold two bands) and put the foreground
-   mask (``kernels/bgsub.cl``).
-2. ``features``: a PPE step: open and close the mask (3 x 3), halve it, crop at its centroid, distance
-   transform, weights, bit planes. Declared cost (no kernel): per full-resolution pixel 20 (four 3 x 3
-   min/max passes done separably, 4.5 each, and the halving, 2), per template pixel 40 (two chamfer
-   passes of 8, a 5 x 5 grey dilation done separably 10, centre weight and thickness ratio 6, 5 bit planes
-   8, crop and centroid 8) cycles, charged on the PPE (and on a K8 core on the PC).
-3. for every tree level and for the leaf samples (``leaves``), two phases: ``prior`` SPE tasks (``kernels/motion.cl``) over the
-   candidates' pose vectors against the previous frame's particles, gathered by DMA list, and
-   ``likelihood`` SPE tasks (``kernels/silhouette.cl`` fn 1) gathering the candidates' bit-plane templates
-   by DMA list, double-buffered, against the observation; a PPE step normalises and selects
-   (declared 30 cycles per candidate: exp, sum, compare). The priors are a phase of their own, before the
-   likelihoods: a prior costs about seven times a likelihood but moves an eighth of the bytes, so the two
-   are bound by different resources, and one phase would report only the longer part's bound. (Both in
-   one graph, the PPE's in-order dispatch puts the priors first anyway: longest first keeps the SPEs
-   balanced, and interleaving them left some SPEs with a prior and four likelihoods.)
-   Batches (64 priors, 16 templates) shrink to what two work buffers in the local store can hold.
+1. ``bgsub``: SPE tasks stream the RGB frame and the background through their local stores in row bands
+   (16 rows, or fewer when a smaller local store cannot hold two bands) and put the foreground mask
+   (``kernels/bgsub.cl``).
+2. ``features``: a PPE step: open and close the mask (3 x 3), resample it to the fine scale (SUPERSAMPLE
+   times the template scale), distance transform, dilation, sub-pixel centring, block averaging, weights,
+   bit planes. Declared cost (no kernel): per frame pixel 20 cycles (four 3 x 3 min/max passes done
+   separably, 4.5 each, and the resampling, 2), per fine pixel 40 (two chamfer passes of 8, a grey dilation
+   done separably 10, the bilinear warp 6, block average and weights 8, bit planes 8), charged on the PPE
+   (and on a K8 core on the PC).
+3. ``prior``: the motion model's prior of *every* pose sample (the region priors need all of them), SPE
+   tasks streaming the pose vectors against the previous frame's particles (``kernels/motion.cl``), each
+   particle with its own occlusion-scaled sigmas.
+4. for every tree level, ``levelN likelihood``: SPE tasks (``kernels/silhouette.cl`` fn 1) gathering the
+   evaluated representatives' bit-plane templates by DMA list, double-buffered, against the observation;
+   then a PPE step sums the region priors of the evaluated nodes (one log-add per member sample) and
+   normalises and thresholds their posteriors (declared 30 cycles per item: exp, add, compare).
+5. ``leaves select``: a PPE step scores every sample of the selected leaves (its leaf's likelihood plus its
+   own prior), picks the best and keeps the carried posterior (declared 30 cycles per sample).
 
-The candidates and particles per phase are those the filter actually used on that frame (recorded by
-``TreeFilter``), so the timed work is the tracked work.
+Batches (64 priors, 16 templates) shrink to what two work buffers in the local store can hold. The
+representatives, region members, leaf samples and particles per phase are those the filter actually used
+on that frame (recorded by ``TreeFilter``), so the timed work is the tracked work.
 """
 from __future__ import annotations
 
@@ -32,11 +33,17 @@ from cellsim.graph import Cost, TaskGraph
 from cellsim.machine import Machine, graph_machine
 
 FEATURE_CYCLES_PER_FRAME_PIXEL = 20
-FEATURE_CYCLES_PER_TEMPLATE_PIXEL = 40
+FEATURE_CYCLES_PER_FINE_PIXEL = 40
 SELECT_CYCLES_PER_CANDIDATE = 30
 TEMPLATE_BATCH = 16
 PRIOR_BATCH = 64
-PARTICLES = 64
+HARNESS_PARTICLES = 32  # the prior's cost harness (kernels/registry.py; Oclgrind gives it 32 KB of local memory)
+VECTOR_BYTES = 192      # a pose vector: 16 joints x 3 floats, padded to 12 float4
+
+
+def prior_head_bytes(particles: int) -> int:
+    """The prior kernel's head: positions and inverse variances of each particle, then the log-weights."""
+    return 2 * VECTOR_BYTES * particles + 4 * (-(-particles // 4) * 4)
 
 
 def _split(n: int, parts: int) -> list[tuple[int, int]]:
@@ -83,59 +90,86 @@ def _band_rows(m: Machine, width: int, height: int) -> int:
     return rows
 
 
+def fine_pixels(S: int, width: int, height: int) -> int:
+    """Pixels of the observation at the fine scale (the frame resampled to SUPERSAMPLE x template scale)."""
+    from .silhouette import SUPERSAMPLE
+    from .video import scene_camera, template_scale
+    f = SUPERSAMPLE * template_scale(scene_camera(width, height, 0.0), S)
+    return int(round(width * f) * round(height * f))
+
+
 def features_graph(m: Machine, S: int, width: int = 320, height: int = 240):
     g = TaskGraph(m, "features")
-    cycles = FEATURE_CYCLES_PER_FRAME_PIXEL * width * height + FEATURE_CYCLES_PER_TEMPLATE_PIXEL * S * S
+    cycles = FEATURE_CYCLES_PER_FRAME_PIXEL * width * height + FEATURE_CYCLES_PER_FINE_PIXEL * fine_pixels(S, width, height)
     g.ppe_step("observation features", None, cost={"ppu": Cost(cycles, 0), "k8": Cost(cycles, 0)})
     return g
 
 
-def level_graph(m: Machine, name: str, candidates: np.ndarray, S: int, n_samples: int, particles: int,
-                templates=None, obs=None, parts=("prior", "likelihood", "select")):
-    """Priors and likelihoods of ``candidates`` (sample indices) on the SPEs, then the PPE's selection
-    (``parts`` keeps only some of the three, e.g. one kernel's tasks for a roofline)."""
+def prior_graph(m: Machine, n_samples: int, particles: int, vectors=None, head=None):
+    """The prior of all ``n_samples`` pose vectors against ``particles`` particles: the samples split evenly
+    over the SPEs, each task streaming its share behind the particles' head."""
+    g = TaskGraph(m, "prior")
+    vec = g.region("pose_vectors", vectors, nbytes=n_samples * VECTOR_BYTES)
+    part = g.region("particles", head, nbytes=prior_head_bytes(particles))
+    splits = _split(n_samples, m.spe.count)
+    slot = -(-4 * max(b - a for a, b in splits) // 16) * 16
+    out = g.region("priors", nbytes=slot * len(splits))
+    for s, (a, b) in enumerate(splits):
+        _gather_task(g, f"prior{s}", "motion", 0, part, vec, VECTOR_BYTES, (a, b), PRIOR_BATCH, particles,
+                     out, s * slot, "prior", units_per_item=particles)
+    return g, out, slot
+
+
+def level_graph(m: Machine, name: str, candidates: np.ndarray, S: int, n_samples: int, region_members: int,
+                templates=None, obs=None, select: bool = True):
+    """Likelihoods of ``candidates`` (sample indices) on the SPEs, then the PPE's region priors over
+    ``region_members`` samples and the nodes' posteriors (``select``)."""
     g = TaskGraph(m, name)
     plane = S * S // 8
     tsize = 5 * plane
     dic = g.region("templates", templates, nbytes=n_samples * tsize)
-    vec = g.region("pose_vectors", nbytes=n_samples * 192)
-    head_size = 192 * particles + 4 * (-(-particles // 4) * 4) + 192   # particles, log-weights, 1/(2 sigma^2)
-    part = g.region("particles", nbytes=head_size)
+    priors = g.region("priors", nbytes=4 * n_samples)
     ob = g.region("observation", obs, nbytes=tsize)
     K = len(candidates)
-    spes = m.spe.count
-    splits = _split(K, spes)
+    splits = _split(K, m.spe.count)
     slot = -(-4 * max(b - a for a, b in splits) // 16) * 16   # each task's results in its own aligned slot
     nums = g.region("numerators", nbytes=slot * len(splits))
-    priors = g.region("priors", nbytes=slot * len(splits))
-    for s, (a, b) in enumerate(splits if "prior" in parts else []):   # the long tasks first (see above)
-        _gather_task(g, f"{name}.prior{s}", "motion", 0, part, vec, 192, candidates[a:b], PRIOR_BATCH,
-                     particles, priors, s * slot, "prior")
-    for s, (a, b) in enumerate(splits if "likelihood" in parts else []):
+    for s, (a, b) in enumerate(splits):
         _gather_task(g, f"{name}.lik{s}", "silhouette", 1, ob, dic, tsize, candidates[a:b], TEMPLATE_BATCH,
                      plane, nums, s * slot, "xorbits")
-    if "select" not in parts:
-        return g
-    g.ppe_step(f"{name}.select", None, reads=[nums, priors], writes=[part],
-               cost={"ppu": Cost(SELECT_CYCLES_PER_CANDIDATE * K, 0), "k8": Cost(SELECT_CYCLES_PER_CANDIDATE * K, 0)})
+    if select:
+        cycles = SELECT_CYCLES_PER_CANDIDATE * (K + region_members)
+        g.ppe_step(f"{name}.select", None, reads=[nums, priors], writes=[],
+                   cost={"ppu": Cost(cycles, 0), "k8": Cost(cycles, 0)})
+    return g
+
+
+def leaves_graph(m: Machine, leaf_samples: int, n_samples: int):
+    g = TaskGraph(m, "leaves")
+    priors = g.region("priors", nbytes=4 * n_samples)
+    cycles = SELECT_CYCLES_PER_CANDIDATE * leaf_samples
+    g.ppe_step("leaves.select", None, reads=[priors], writes=[],
+               cost={"ppu": Cost(cycles, 0), "k8": Cost(cycles, 0)})
     return g
 
 
 def _gather_task(g: TaskGraph, name: str, kernel: str, fn: int, head, items, item_size: int, index,
-                 batch: int, arg: int, results, slot_off: int, what: str) -> None:
+                 batch: int, arg: int, results, slot_off: int, what: str, units_per_item: int = 1) -> None:
     """One SPE task: ``head`` (a region every compute needs first in its source) into two work buffers,
-    then the ``item_size``-byte items ``index`` of ``items`` gathered by DMA list behind it, ``batch`` at a
-    time and double-buffered, one uint/float result per item into an aligned slot of ``results``."""
+    then ``item_size``-byte items of ``items`` behind it, ``batch`` at a time and double-buffered, one
+    uint/float result per item into an aligned slot of ``results``. ``index`` is either the items' indices
+    (gathered by DMA list) or a ``(start, stop)`` range (streamed by plain gets)."""
     p = g.plan(name)
-    n = len(index)
+    stream = isinstance(index, tuple)
+    n = index[1] - index[0] if stream else len(index)
     m = g.machine
     esz = m.mfc.list_element_bytes
     outsz = -(-4 * n // 16) * 16
     # the batch shrinks to what fits: two work buffers and two lists next to the results (+ alignment slack)
     room = m.ls_data_bytes - outsz - 2 * head.size - 6 * m.mfc.best_alignment
-    nb = max(1, min(batch, n, room // (2 * (item_size + esz))))
+    nb = max(1, min(batch, n, room // (2 * (item_size + (0 if stream else esz)))))
     work = [p.ls.alloc(f"work{i}", head.size + item_size * nb) for i in range(2)]
-    lists = [p.ls.alloc(f"list{i}", esz * nb, align=8) for i in range(2)]
+    lists = [] if stream else [p.ls.alloc(f"list{i}", esz * nb, align=8) for i in range(2)]
     out = p.ls.alloc("results", outsz)
     for w in work:
         p.get_span(w, head, head.size, 0)
@@ -144,31 +178,50 @@ def _gather_task(g: TaskGraph, name: str, kernel: str, fn: int, head, items, ite
 
     def fetch(i):
         c0, c1 = chunks[i], min(n, chunks[i] + nb)
-        p.getl(work[i % 2].view(head.size), lists[i % 2],
-               [(items, int(index[j]) * item_size, item_size) for j in range(c0, c1)], 1 + i % 2)
+        if stream:
+            p.get_span(work[i % 2], items, item_size * (c1 - c0), 1 + i % 2, buf_off=head.size,
+                       src_off=(index[0] + c0) * item_size)
+        else:
+            p.getl(work[i % 2].view(head.size), lists[i % 2],
+                   [(items, int(index[j]) * item_size, item_size) for j in range(c0, c1)], 1 + i % 2)
     fetch(0)
     for i, c0 in enumerate(chunks):
         if i + 1 < len(chunks):
             fetch(i + 1)
         p.wait(1 + i % 2)
         c1 = min(n, c0 + nb)
-        p.compute(fn, work[i % 2], out, item_size * (c1 - c0), units=c1 - c0, arg=arg, dst_off=4 * c0,
-                  dst_size=4 * (c1 - c0), name=what)
+        p.compute(fn, work[i % 2], out, item_size * (c1 - c0), units=(c1 - c0) * units_per_item, arg=arg,
+                  dst_off=4 * c0, dst_size=4 * (c1 - c0), name=what)
     p.put_span(out, results, outsz, 3, dst_off=slot_off)
     p.wait_all()
-    g.spe_task(name, kernel, p, reads=[head, items], writes=[results.slice(slot_off, outsz)])
+    reads = [head, items.slice(index[0] * item_size, n * item_size) if stream else items]
+    g.spe_task(name, kernel, p, reads=reads, writes=[results.slice(slot_off, outsz)])
 
 
 # ---------------------------------------------------------------------------- cost harness inputs
-def prior_cost_input(k: int):
+def prior_cost_input(n: int):
+    """``n / HARNESS_PARTICLES`` candidates near that many weighted particles, each with its own sigmas."""
+    M = HARNESS_PARTICLES
+    k = n // M
     rng = np.random.default_rng(3)
-    M = PARTICLES
     X = rng.normal(0, 0.3, (M, 48)).astype(np.float32)
-    lw = np.log(np.full(M, 1.0 / M, np.float32))
-    inv = np.full(48, -1 / (2 * 0.05 ** 2), np.float32)
+    sig = rng.uniform(0.03, 0.25, (M, 48)).astype(np.float32)
+    inv = (-1 / (2 * sig ** 2)).astype(np.float32)
+    lw = (np.log(np.full(M, 1.0 / M)) - np.log(sig).sum(axis=1) / 3).astype(np.float32)
     C = (X[rng.integers(0, M, k)] + rng.normal(0, 0.05, (k, 48))).astype(np.float32)
-    data = np.concatenate([X.ravel().view(np.uint8), lw.view(np.uint8), inv.view(np.uint8), C.ravel().view(np.uint8)])
-    return data, bytes(16)
+    return prior_head(X, inv, lw, C), bytes(16)
+
+
+def prior_head(X, inv, lw, C=None) -> np.ndarray:
+    """The prior kernel's input bytes: positions, inverse variances and log-weights of the particles (as
+    ``kernels/motion.cl`` reads them), then candidate vectors ``C`` if given."""
+    M = len(X)
+    lwp = np.zeros(-(-M // 4) * 4, np.float32)
+    lwp[:M] = lw
+    parts = [np.asarray(X, np.float32).ravel(), np.asarray(inv, np.float32).ravel(), lwp]
+    if C is not None:
+        parts.append(np.asarray(C, np.float32).ravel())
+    return np.concatenate([a.view(np.uint8) for a in parts])
 
 
 def bgsub_cost_input(n: int):
@@ -180,25 +233,24 @@ def bgsub_cost_input(n: int):
     return np.concatenate([np.clip(fr, 0, 255).astype(np.uint8), bg]), bytes(16)
 
 
-def frame_phases(m: Machine, result, candidates_per_level: list, S: int, n_samples: int,
-                 width: int = 320, height: int = 240) -> list[tuple[str, TaskGraph]]:
-    """The phase graphs of one tracked frame (``result``: the filter's FrameResult; candidates per level:
-    the sample indices it evaluated)."""
-    phases = [("bgsub", bgsub_graph(m, width, height)[0]), ("features", features_graph(m, S, width, height))]
-    M = PARTICLES if result.prior_pairs and result.prior_pairs[0] > len(candidates_per_level[0]) else 1
-    for lvl, cand in enumerate(candidates_per_level):
-        name = f"level{lvl + 1}" if lvl + 1 < len(candidates_per_level) else "leaves"
+def frame_phases(m: Machine, result, S: int, n_samples: int, width: int = 320,
+                 height: int = 240) -> list[tuple[str, TaskGraph]]:
+    """The phase graphs of one tracked frame (``result``: the filter's FrameResult or a recorded frame with
+    its ``candidates``, ``region_members``, ``leaf_samples`` and ``particles``)."""
+    phases = [("bgsub", bgsub_graph(m, width, height)[0]), ("features", features_graph(m, S, width, height)),
+              ("prior", prior_graph(m, n_samples, max(1, result.particles))[0])]
+    for lvl, cand in enumerate(result.candidates):
         if len(cand):
-            for part, parts in (("prior", ("prior",)), ("likelihood", ("likelihood", "select"))):
-                phases.append((f"{name} {part}", level_graph(m, name, np.asarray(cand), S, n_samples, max(1, M),
-                                                             parts=parts)))
+            phases.append((f"level{lvl + 1} likelihood",
+                           level_graph(m, f"level{lvl + 1}", np.asarray(cand), S, n_samples,
+                                       result.region_members[lvl])))
+    phases.append(("leaves select", leaves_graph(m, result.leaf_samples, n_samples)))
     return phases
 
 
 def time_frames(machine: Machine, frames, S: int, n_samples: int, width: int = 320, height: int = 240) -> list:
-    """Each recorded frame's phases (objects with ``candidates`` and ``prior_pairs``) simulated on
-    ``machine``, its graphs built for it (``graph_machine``): ``analysis.time_phases`` per frame."""
+    """Each recorded frame's phases simulated on ``machine``, its graphs built for it (``graph_machine``):
+    ``analysis.time_phases`` per frame."""
     from cellsim.sim.analysis import time_phases
     gm = graph_machine(machine)
-    return [time_phases(frame_phases(gm, fr, fr.candidates, S, n_samples, width, height), machine)
-            for fr in frames]
+    return [time_phases(frame_phases(gm, fr, S, n_samples, width, height), machine) for fr in frames]

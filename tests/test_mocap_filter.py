@@ -104,7 +104,7 @@ def test_the_fast_prior_equals_the_kernel_form_where_it_matters(seq):
     _, f = _track(seq, 0)
     px, inv, lw = f.particle_arrays()
     want = log_prior(space.vectors.reshape(len(space), -1), px, inv, lw)
-    got = log_prior_fast(f.sq, f.flat, px, inv, lw)
+    got = log_prior_fast(f.table, px, inv, lw)
     near = want > want.max() - 50
     assert near.sum() >= 1
     np.testing.assert_allclose(got[near], want[near], atol=2e-3)

@@ -47,13 +47,13 @@ PARTS = np.array([JOINT_PART[j] for j in MAIN_JOINTS])
 
 @dataclass
 class FilterParams:
-    lam: float = 30.0
+    lam: float = 100.0               # chosen on validation clips (perf/mocap_tune.py, docs/MOCAP.md)
     occlusion_area: float = 4.0      # T_A, template pixels
     occlusion_factor: float = 5.0    # m
     carry_mass: float = 0.999
     max_particles: int = 64
     sigma0: float = 0.1              # the initial distribution's spread per joint, metres
-    sigma_scale: float = 1.0         # multiplies each joint's library RMS displacement
+    sigma_scale: float = 3.0         # multiplies each joint's library RMS displacement (chosen with lam)
     sigma_floor: float = 0.01
 
 
@@ -104,30 +104,38 @@ def log_prior(samples: np.ndarray, px: np.ndarray, inv: np.ndarray, lw: np.ndarr
 PRIOR_CUT = 60.0   # nats below the best sample: priors further down are kept at their largest term
 
 
-def log_prior_fast(sq: np.ndarray, flat: np.ndarray, px: np.ndarray, inv: np.ndarray, lw: np.ndarray) -> np.ndarray:
-    """``log_prior`` for the whole pose space (``flat [N, 48]`` float32 and its per-joint squared norms
-    ``sq [N, 16]``) with per-joint variances, in float32: the sum is taken in full only for samples within
-    ``PRIOR_CUT`` nats of the best; below that a sample's prior is its largest term (at most log M nats
-    lower than the sum), which changes no posterior by more than exp(-PRIOR_CUT + log M)."""
-    invj = inv[:, ::3].astype(np.float32)                                      # [M, 16]
+def pose_table(vectors: np.ndarray) -> np.ndarray:
+    """``[64, N]`` float32: each sample's 16 per-joint squared norms, then its 48 coordinates, one column a
+    sample (what ``log_prior_fast`` multiplies)."""
+    v = vectors.astype(np.float32)
+    return np.ascontiguousarray(np.concatenate([(v ** 2).sum(axis=2), v.reshape(len(v), -1)], axis=1).T)
+
+
+def log_prior_fast(table: np.ndarray, px: np.ndarray, inv: np.ndarray, lw: np.ndarray) -> np.ndarray:
+    """``log_prior`` for the whole pose space (``table = pose_table(vectors)``) with per-joint variances,
+    by one float32 matrix product: the sum is taken in full only for samples within ``PRIOR_CUT`` nats of
+    the best; below that a sample's prior is its largest term (at most log M nats lower than the sum),
+    which changes no posterior by more than exp(-PRIOR_CUT + log M)."""
+    W = np.concatenate([inv[:, ::3], -2 * inv * px], axis=1).astype(np.float32)      # [M, 64]
     const = (((px * px) * inv).sum(axis=1) + lw).astype(np.float32)
-    a = sq @ invj.T
-    a -= 2 * (flat @ (inv * px).astype(np.float32).T)
-    a += const[None]
-    mx = a.max(axis=1)
+    a = W @ table
+    a += const[:, None]
+    mx = a.max(axis=0)
     near = np.nonzero(mx >= mx.max() - PRIOR_CUT)[0]
-    an = a[near] - mx[near, None]
     out = mx.astype(np.float64)
-    out[near] += np.log(np.exp(np.maximum(an, -80.0)).sum(axis=1))
+    out[near] += np.log(np.exp(np.maximum(a[:, near] - mx[near], -80.0)).sum(axis=0))
     return out
 
 
-def _segment_logsumexp(values: np.ndarray, order: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """log sum exp of ``values`` over segments: ``values[order]`` cut at ``starts``."""
+def _segment_logsumexp(values: np.ndarray, order: np.ndarray, starts: np.ndarray,
+                       seg: np.ndarray | None = None) -> np.ndarray:
+    """log sum exp of ``values`` over segments: ``values[order]`` cut at ``starts`` (``seg``: each element's
+    segment, if known)."""
     v = values[order]
     mx = np.maximum.reduceat(v, starts)
-    seg = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, len(v))))
-    return mx + np.log(np.add.reduceat(np.exp(v - mx[seg]), starts))
+    if seg is None:
+        seg = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, len(v))))
+    return mx + np.log(np.add.reduceat(np.exp(np.maximum(v - mx[seg], -80.0)), starts))
 
 
 class TreeFilter:
@@ -138,11 +146,14 @@ class TreeFilter:
         self.sigmas = np.maximum(sigmas * self.p.sigma_scale, self.p.sigma_floor).astype(np.float64)
         self.children = [tree.children(l) for l in range(1, len(tree.rep))]
         self.init = init_vector
-        self.flat = space.vectors.reshape(len(space), -1).astype(np.float32)
-        self.sq = (space.vectors.astype(np.float32) ** 2).sum(axis=2)            # [N, 16]
+        self.flat = space.vectors.reshape(len(space), -1)
+        self.table = pose_table(space.vectors)
+        self.P1, self.A1 = D.packed[tree.rep[0]], D.area[tree.rep[0]]         # level 1: every frame, all nodes
         # level 1's members laid out node by node, for its region priors (all its nodes are evaluated)
         self.sizes = [np.array([len(m) for m in members]) for members in tree.members]
         self.level1 = np.concatenate(tree.members[0])
+        self.level1_starts = np.concatenate([[0], np.cumsum(self.sizes[0])[:-1]])
+        self.level1_seg = np.repeat(np.arange(len(self.sizes[0])), self.sizes[0])
         self.particles = None   # (sample indices [M], log weights [M])
         self.seconds = dict.fromkeys(("prior", "levels", "leaves"), 0.0)   # host time per part, all frames
 
@@ -170,14 +181,17 @@ class TreeFilter:
         """log of the prior mass of ``nodes`` (all when None) of ``level`` (0-based): the sum of their
         members' priors ``exp(lp)``."""
         members = self.tree.members[level]
+        if nodes is None and level == 0:
+            return _segment_logsumexp(lp, self.level1, self.level1_starts, self.level1_seg)
         if nodes is None:
-            order, sizes = (self.level1, self.sizes[0]) if level == 0 else (np.concatenate(members), self.sizes[level])
+            order, sizes = np.concatenate(members), self.sizes[level]
         else:
             order, sizes = np.concatenate([members[k] for k in nodes]), self.sizes[level][nodes]
         return _segment_logsumexp(lp, order, np.concatenate([[0], np.cumsum(sizes)[:-1]]))
 
-    def _loglik(self, obs, obs_area, samples: np.ndarray) -> np.ndarray:
-        P, A = self.D.packed[samples], self.D.area[samples]
+    def _loglik(self, obs, obs_area, samples: np.ndarray | None) -> np.ndarray:
+        """-lam d of ``samples`` (None: the level-1 representatives)."""
+        P, A = (self.P1, self.A1) if samples is None else (self.D.packed[samples], self.D.area[samples])
         d = numerators_packed(P, obs[None]) / np.maximum(1, A + obs_area)
         return -self.p.lam * d
 
@@ -185,14 +199,14 @@ class TreeFilter:
         t, p = self.tree, self.p
         t0 = time.perf_counter()
         px, inv, lw = self.particle_arrays()
-        lp = log_prior_fast(self.sq, self.flat, px, inv, lw)        # every sample's prior
+        lp = log_prior_fast(self.table, px, inv, lw)                # every sample's prior
         t1 = time.perf_counter()
         evals, kept, cands, summed = [], [], [], []
         nodes = np.arange(len(t.rep[0]))
         for level in range(len(t.rep)):
             reps = t.rep[level][nodes]
             cands.append(reps)
-            ll = self._loglik(obs_packed, obs_area, reps)
+            ll = self._loglik(obs_packed, obs_area, None if level == 0 else reps)
             post = ll + self.region_log_prior(level, lp, None if level == 0 else nodes)
             evals.append(len(reps))
             summed.append(int(self.sizes[level][nodes].sum()))

@@ -423,7 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--silhouette", type=int, default=48, help="template silhouette side in pixels")
     g.add_argument("--thresholds", type=float, nargs=3, metavar="T", help="tree level thresholds T1 T2 T3")
     g.add_argument("--video", metavar="FILE", help="mocap: write the input with the estimated and true skeletons "
-                   "| the observed silhouette, as VP9 (.mp4 or .webm); gesture, face: the input video (default: the "
+                   "| the observed silhouette, as H.264 (.mp4) or VP9 (.webm); gesture, face: the input video (default: the "
                    "built-in clip)")
     g.add_argument("--input", metavar="VIDEO", help="track a user's video instead of the rendered clip")
     g.add_argument("--background", metavar="IMAGE", help="with --input: a frame of the empty scene")

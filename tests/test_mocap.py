@@ -212,8 +212,26 @@ def test_run_mocap_report_video_and_trace(tmp_path, capsys):
     import cv2
     cap = cv2.VideoCapture(str(vid))
     assert cap.isOpened() and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 6
-    assert int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little") == b"VP90"   # plays in a browser
+    assert int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").lower() in (b"h264", b"avc1")   # browsers play it
     assert json.loads(tr.read_text())["traceEvents"]
+
+
+def test_vga_frames_track_like_qvga_and_other_sizes_are_refused(tmp_path, capsys):
+    """640 x 480 frames of the same scene give the same features' scale (the person is twice as many
+    pixels tall), so the tracker follows as at 320 x 240; a size the scene is not rendered at is refused."""
+    args = ["run", "mocap", "--bvh", "69_17", "--poses", "1500", "--frames", "4", "--thresholds", "0.25",
+            "0.15", "0.08"]
+    out = {}
+    for res in ("320x240", "640x480"):
+        assert main(args + ["--resolution", res, "--report", str(tmp_path / f"{res}.json")]) == 0
+        out[res] = json.loads((tmp_path / f"{res}.json").read_text())
+    assert out["640x480"]["workload"]["frame"] == [640, 480]
+    for r in out.values():
+        assert r["quality"]["mpjpe_mm"] < 2 * r["quality"]["dictionary_floor_mm"] + 10
+    bg = out["640x480"]["simulated"]["cell-be"]["phases"]["bgsub"]["ms"]
+    assert bg > 3 * out["320x240"]["simulated"]["cell-be"]["phases"]["bgsub"]["ms"]   # four times the pixels
+    assert main(args + ["--resolution", "500x400"]) == 2
+    assert "320x240 or 640x480" in capsys.readouterr().err
 
 
 def test_a_user_video_is_tracked_and_a_corrupt_one_refused(tmp_path, capsys):

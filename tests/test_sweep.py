@@ -93,7 +93,9 @@ def test_a_mocap_sweep_serial_equals_dask_and_resumes(tmp_path, workload):
     ms = [by[(n, "", "")]["ms_per_frame"] for n in (1, 2, 4, 8, 16)]
     assert all(a > b for a, b in zip(ms, ms[1:])), ms           # more SPEs, less time ...
     assert ms[0] / ms[-1] < 16                                   # ... but less than proportionally
-    assert by[(1, "", "")]["bound_by"] == "compute" and by[(1, "", "")]["util:spe_compute"] > 0.5
+    one = by[(1, "", "")]        # on one SPE its phases are compute-bound (the PPE's features, fixed, lead here)
+    assert one["bound:prior"] == "compute" and one["bound:level1 likelihood"] == "compute"
+    assert float(one["ms:prior"]) > 4 * float(by[(16, "", "")]["ms:prior"])
 
     dask = _seeded(tmp_path, "dask", workload)
     c = run_sweep(Sweep("mocap", dask, list(DESIGN)), workers=2, progress=False)

@@ -233,24 +233,46 @@ def bgsub_cost_input(n: int):
     return np.concatenate([np.clip(fr, 0, 255).astype(np.uint8), bg]), bytes(16)
 
 
+def _phase_builders(m: Machine, result, S: int, n_samples: int, width: int, height: int):
+    """``(name, key, build)`` for each phase of a frame: ``build()`` makes its graph; phases with equal
+    ``key`` (not None) are the same graph, so their timing is shared between frames."""
+    M = max(1, result.particles)
+    out = [("bgsub", ("bgsub", width, height), lambda: bgsub_graph(m, width, height)[0]),
+           ("features", ("features", S, width, height), lambda: features_graph(m, S, width, height)),
+           ("prior", ("prior", n_samples, M), lambda: prior_graph(m, n_samples, M)[0])]
+    for lvl, cand in enumerate(result.candidates):
+        if len(cand):
+            name = f"level{lvl + 1}"
+            out.append((f"{name} likelihood", None,
+                        lambda name=name, cand=cand, lvl=lvl: level_graph(m, name, np.asarray(cand), S, n_samples,
+                                                                          result.region_members[lvl])))
+    out.append(("leaves select", ("leaves", result.leaf_samples, n_samples),
+                lambda: leaves_graph(m, result.leaf_samples, n_samples)))
+    return out
+
+
 def frame_phases(m: Machine, result, S: int, n_samples: int, width: int = 320,
                  height: int = 240) -> list[tuple[str, TaskGraph]]:
     """The phase graphs of one tracked frame (``result``: the filter's FrameResult or a recorded frame with
     its ``candidates``, ``region_members``, ``leaf_samples`` and ``particles``)."""
-    phases = [("bgsub", bgsub_graph(m, width, height)[0]), ("features", features_graph(m, S, width, height)),
-              ("prior", prior_graph(m, n_samples, max(1, result.particles))[0])]
-    for lvl, cand in enumerate(result.candidates):
-        if len(cand):
-            phases.append((f"level{lvl + 1} likelihood",
-                           level_graph(m, f"level{lvl + 1}", np.asarray(cand), S, n_samples,
-                                       result.region_members[lvl])))
-    phases.append(("leaves select", leaves_graph(m, result.leaf_samples, n_samples)))
-    return phases
+    return [(name, build()) for name, _, build in _phase_builders(m, result, S, n_samples, width, height)]
 
 
 def time_frames(machine: Machine, frames, S: int, n_samples: int, width: int = 320, height: int = 240) -> list:
-    """Each recorded frame's phases simulated on ``machine``, its graphs built for it (``graph_machine``):
-    ``analysis.time_phases`` per frame."""
+    """Each recorded frame's phases simulated on ``machine``, its graphs built for it (``graph_machine``),
+    as ``analysis.time_phases`` gives them; a phase equal to one already timed (background subtraction,
+    features, the priors from as many particles) is not built and simulated again."""
     from cellsim.sim.analysis import time_phases
     gm = graph_machine(machine)
-    return [time_phases(frame_phases(gm, fr, S, n_samples, width, height), machine) for fr in frames]
+    done: dict = {}
+    out = []
+    for fr in frames:
+        phases = {}
+        for name, key, build in _phase_builders(gm, fr, S, n_samples, width, height):
+            if key is None or key not in done:
+                t = time_phases([(name, build())], machine)["phases"][name]
+                if key is not None:
+                    done[key] = t
+            phases[name] = t if key is None else done[key]
+        out.append({"ms": sum(p["ms"] for p in phases.values()), "phases": phases})
+    return out

@@ -148,20 +148,29 @@ def subtract_background(frame: np.ndarray, background: np.ndarray, threshold: in
 
 
 def write_video(path: str, frames: list[np.ndarray], fps: float) -> None:
-    """VP9 with OpenCV's FFmpeg (in an MP4, or a WebM for ``.webm``), which browsers play (mp4v they do
-    not; OpenCV's wheel has no H.264 encoder); frames RGB. Written beside ``path`` and renamed onto it,
-    so a failure leaves an existing file as it was."""
+    """H.264 in an MP4 (VP9 in a WebM for ``.webm``), which browsers play, through the FFmpeg binary that
+    the ``imageio-ffmpeg`` wheel ships (OpenCV's wheel has no H.264 encoder, and its VP9 takes half a
+    second a frame); frames RGB. Written beside ``path`` and renamed onto it, so a failure leaves an
+    existing file as it was."""
+    import imageio_ffmpeg
     from cellsim.errors import CellsimError
     from cellsim.report import atomic_path
     h, w = frames[0].shape[:2]
-    fourcc = "VP90" if str(path).lower().endswith(".webm") else "vp09"
+    if str(path).lower().endswith(".webm"):
+        codec, extra = "libvpx-vp9", ["-deadline", "realtime", "-cpu-used", "8", "-b:v", "0", "-crf", "32"]
+    else:
+        codec, extra = "libx264", ["-preset", "veryfast", "-crf", "20", "-movflags", "+faststart"]
     with atomic_path(path) as tmp:
-        vw = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*fourcc), fps, (w, h))
-        if not vw.isOpened():
-            raise CellsimError(f"{path}: OpenCV cannot open a VP9 video writer here")
-        for f in frames:
-            vw.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
-        vw.release()
+        try:
+            writer = imageio_ffmpeg.write_frames(tmp, (w, h), fps=fps, codec=codec, pix_fmt_out="yuv420p",
+                                                 quality=None, macro_block_size=2, output_params=extra,
+                                                 ffmpeg_log_level="error")
+            writer.send(None)
+            for f in frames:
+                writer.send(np.ascontiguousarray(f, dtype=np.uint8))
+            writer.close()
+        except (OSError, RuntimeError) as e:
+            raise CellsimError(f"{path}: the video could not be written: {e}") from None
 
 
 def read_video(path: str, max_frames: int | None = None) -> np.ndarray:

@@ -416,8 +416,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--height", type=float, help="person's height in cm (selects the closest body model)")
     g.add_argument("--chest", type=float, help="person's chest girth in cm")
     g.add_argument("--resolution", default="320x240", help="video frame size: 320x240 or 640x480")
-    g.add_argument("--start", choices=["clip", "rest"], default="clip", help="mocap: the initial distribution's "
-                   "mean: the clip's first pose (default) or the upright frontal rest pose")
+    g.add_argument("--start", choices=["clip", "flipped", "rest"], default="clip", help="mocap: the initial "
+                   "distribution's mean: the clip's first pose (default), that pose turned 180 degrees (a flipped "
+                   "start, to see the filter recover) or the upright frontal rest pose")
     g.add_argument("--plot", metavar="FILE.png", help="mocap: plot the error per frame against the dictionary's floor")
     g.add_argument("--poses", type=int, default=57136, help="pose-space size (the paper's 57,136)")
     g.add_argument("--silhouette", type=int, default=48, help="template silhouette side in pixels")

@@ -68,6 +68,16 @@ class MainMemory:
             self._init[name] = data
         return r
 
+    def write(self, name: str, data: np.ndarray) -> None:
+        """Replace region ``name``'s initial data (the same size), so a graph built once runs again on new
+        input: the plans, and so every DMA command, stay as they were checked."""
+        r = self.regions.get(name)
+        d = np.ascontiguousarray(data).view(np.uint8).reshape(-1)
+        if r is None or d.size != r.size:
+            raise GraphError(f"main memory: cannot write {d.size} B to region {name!r}"
+                             + ("" if r is None else f" of {r.size} B"))
+        self._init[name] = d
+
     def initial_image(self) -> np.ndarray:
         """The arena as it is before any task runs: zeros plus each region's initial data."""
         img = aligned_empty(max(self.top, 16))

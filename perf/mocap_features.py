@@ -8,8 +8,9 @@ For the held-out clips in the paper's scene (320 x 240, the observation through 
    cropped at the integer centroid) and for this round's (rendered at 4x, sub-pixel centred, block
    averaged), both at 48 x 48. Lower is better for both: neither is a property of the pose.
 2. **Per tree level** (this round's features, the paper-scale tree): the distance from the observation to
-   the representative of the node holding the dictionary sample nearest the truth, against the nearest
-   representative of any other node at that level, and how often the true node is the nearer.
+   the representative of the node holding the dictionary sample nearest the truth (the true node),
+   against the nearest representative of a *wrong* node (one whose representative is more than 100 mm
+   MPJPE from the truth) and of any other node; how often the true node beats every wrong node.
 """
 from __future__ import annotations
 
@@ -127,13 +128,16 @@ def main() -> int:
             for lvl, reps in enumerate(tree.rep):
                 dist = sil.distance_packed(D.packed[reps], o[None], D.area[reps])
                 tn = node_of[lvl][near]
-                wrong = np.delete(dist, tn)
-                stats[lvl].append((dist[tn], wrong.min()))
+                err = np.linalg.norm(space.vectors[reps] - c.true_vectors[k][None], axis=2).mean(axis=1) * 1000
+                wrong = dist[err > 100]
+                stats[lvl].append((dist[tn], wrong.min() if len(wrong) else np.inf, np.delete(dist, tn).min()))
         for lvl, st in enumerate(stats):
             st = np.array(st)
-            print(f"  level {lvl + 1} ({len(tree.rep[lvl]):,} nodes): true node's representative median "
-                  f"{np.median(st[:, 0]):.3f}, nearest other node median {np.median(st[:, 1]):.3f}; the true "
-                  f"node is the nearer in {np.mean(st[:, 0] < st[:, 1]) * 100:.0f}% of frames")
+            print(f"  level {lvl + 1} ({len(tree.rep[lvl]):,} nodes): true node median {np.median(st[:, 0]):.3f}, "
+                  f"nearest wrong node (> 100 mm) {np.median(st[:, 1]):.3f}, nearest other node "
+                  f"{np.median(st[:, 2]):.3f}; the true node beats every wrong node in "
+                  f"{np.mean(st[:, 0] < st[:, 1]) * 100:.0f}% of frames, every other node in "
+                  f"{np.mean(st[:, 0] < st[:, 2]) * 100:.0f}%")
     return 0
 
 

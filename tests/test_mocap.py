@@ -137,6 +137,12 @@ def test_bgsub_and_prior_kernels_equal_numpy(cell, device):
     got = run_functional(g, device).read(mask).reshape(240, 320) > 0
     want = np.abs(fr.astype(int) - bg.astype(int)).sum(axis=2) > 40
     assert np.array_equal(got, want)
+    # the pipeline's path: one graph per background, each frame written into it
+    from cellsim.apps.mocap.video import subtract_background
+    for k in range(3):
+        f = bg.copy()
+        f[40 + 30 * k:120 + 30 * k, 60 * k:60 * k + 50] = (200, 40, 40)
+        assert np.array_equal(subtract_background(f, bg, machine=cell), subtract_background(f, bg))
     # the prior: log-sum-exp of the random walk from weighted particles, each with its own sigmas
     from cellsim.apps.mocap.filter import log_prior
     M = 32

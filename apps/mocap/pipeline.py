@@ -33,7 +33,8 @@ class Config:
     frames: int | None = None
     resolution: tuple = (320, 240)
     params: FilterParams = field(default_factory=FilterParams)
-    start: str = "clip"     # the initial distribution's mean: "clip" (its first true pose) or "rest" (upright, frontal)
+    start: str = "clip"     # the initial distribution's mean: "clip" (its first true pose), "flipped" (that pose
+                            # turned 180 degrees: the front/back ambiguity, to test recovery) or "rest" (upright, frontal)
     held_out: str | None = None   # the clip the pose space leaves out (default: the tracked clip)
 
 
@@ -82,8 +83,14 @@ def track(machine: Machine, cfg: Config, progress: bool = True, user_video=None,
     secs["input_video"] = time.perf_counter() - t
     step = max(1, int(round(motion.fps / FPS)))
     sig = joint_sigmas(body, space.files, step)
-    if cfg.start == "clip" and user_video is None:
+    if cfg.start not in ("clip", "flipped", "rest"):
+        from cellsim.errors import CellsimError
+        raise CellsimError(f"start {cfg.start!r}: expected clip, flipped or rest")
+    if cfg.start in ("clip", "flipped") and user_video is None:
         init = clip.true_vectors[0]              # the known initial distribution: centred on the clip's start
+        if cfg.start == "flipped":
+            from .skin import yaw
+            init = (init @ yaw(np.pi).T).astype(np.float32)
     else:
         R0 = np.tile(np.eye(3), (1, len(motion.joints), 1, 1))  # the rest pose: upright, facing the camera
         init = pose_vectors(Rig(body, motion), R0, np.zeros(1))[0]

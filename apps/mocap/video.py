@@ -127,16 +127,31 @@ def project(cam: Camera, points: np.ndarray) -> np.ndarray:
                      cam.height / 2 - cam.focal * c[..., 1] / c[..., 2]], axis=-1)
 
 
+_BGSUB: dict = {}
+
+
+def _bgsub_for(machine, background: np.ndarray):
+    """The bgsub graph for ``machine`` and this background, built once (frames are written into it)."""
+    from .timing import bgsub_graph
+    key = (id(machine), machine.name, machine.spe.count, machine.ls_data_bytes, background.shape,
+           hash(background.tobytes()))
+    if key not in _BGSUB:
+        h, w = background.shape[:2]
+        _BGSUB.clear()
+        _BGSUB[key] = bgsub_graph(machine, w, h, frame=np.zeros_like(background),
+                                  background=np.ascontiguousarray(background))
+    return _BGSUB[key]
+
+
 def subtract_background(frame: np.ndarray, background: np.ndarray, threshold: int = 40,
                         machine=None, device=None) -> np.ndarray:
     """Foreground mask: summed absolute colour difference above ``threshold`` (on the SPEs, the bgsub
     kernel run on PoCL, when ``machine`` is given; numpy otherwise), then opened and closed (host)."""
     if machine is not None:
         from cellsim.runtime import run_functional
-        from .timing import bgsub_graph
         h, w = frame.shape[:2]
-        g, region = bgsub_graph(machine, w, h, frame=np.ascontiguousarray(frame),
-                                background=np.ascontiguousarray(background))
+        g, region = _bgsub_for(machine, background)
+        g.memory.write("frame", frame)
         mask = (run_functional(g, device).read(region).reshape(h, w) > 0).astype(np.uint8)
     else:
         diff = np.abs(frame.astype(np.int16) - background.astype(np.int16)).sum(axis=2)

@@ -37,12 +37,13 @@ def main(argv=None) -> int:
     s = r2.seconds
     per = {k.split(".", 1)[1]: v * 1e3 / n for k, v in s.items() if k.startswith("tracking.")}
     total = s["tracking"] * 1e3 / n
-    print(f"host: {dev.name.strip()} ({dev.platform.version.strip()}), {n} frames of {clip} at 320 x 240, "
+    print(f"host: {dev.description}, {n} frames of {clip} at 320 x 240, "
           f"{len(r2.space):,} poses")
     print(f"tracking: {total:.1f} ms/frame = {1000 / total:.1f} fps; {total / BUDGET_MS:.2f}x the paper's "
           f"15 fps budget ({BUDGET_MS:.1f} ms)")
-    for k in ("bgsub", "features", "filter", "filter.prior", "filter.levels", "filter.leaves"):
-        print(f"  {k:14s} {per.get(k, 0.0):6.1f} ms/frame")
+    for k in ("bgsub", "features", "filter", "filter.prior and level 1 likelihoods", "filter.levels",
+              "filter.leaves"):
+        print(f"  {k:38s} {per.get(k, 0.0):6.1f} ms/frame")
     # baseline: exhaustive search over every template, same observations
     scale = r2.scale
     obs = []
@@ -56,8 +57,7 @@ def main(argv=None) -> int:
         int(np.argmin(d))
     ex = (time.perf_counter() - t) * 1e3 / len(obs)
     print(f"baseline, exhaustive search over {len(r2.space):,} templates: {ex:.1f} ms/frame "
-          f"(the tree filter's likelihoods take {per.get('filter.levels', 0.0) / ex:.2f}x that; the whole "
-          f"filter {per.get('filter', 0.0) / ex:.2f}x)")
+          f"(the whole tree filter, priors included, takes {per.get('filter', 0.0) / ex:.2f}x that)")
     return 0
 
 

@@ -96,16 +96,18 @@ def test_region_priors_are_the_sums_of_their_members(seq):
         np.testing.assert_allclose(f.region_log_prior(level, lp, some), want[some], rtol=1e-9, atol=1e-9)
 
 
-def test_the_fast_prior_equals_the_kernel_form_where_it_matters(seq):
-    """The filter's float32, cut-off prior of every sample equals the direct sum for every sample within
-    50 nats of the best (the rest cannot change a posterior)."""
+def test_the_fast_prior_equals_the_kernel_form(seq):
+    """The filter's float32 prior of every sample equals the direct float64 sum (what the kernel computes)
+    wherever it can matter: within 100 nats of the best sample."""
     from cellsim.apps.mocap.filter import log_prior_fast
     space, D, tree, sig = seq
-    _, f = _track(seq, 0)
+    f = TreeFilter(tree, space, D, sig, None, space.vectors[0])
+    idx = np.concatenate([np.arange(0, 2 * SEQ, 5), [100, 300, 700]])   # both orientations, other samples
+    f.particles = (idx, np.log(np.full(len(idx), 1 / len(idx))))
     px, inv, lw = f.particle_arrays()
+    assert len({tuple(r) for r in inv}) > 1          # the particles' own occlusions give different sigmas
     want = log_prior(space.vectors.reshape(len(space), -1), px, inv, lw)
     got = log_prior_fast(f.table, px, inv, lw)
-    near = want > want.max() - 50
-    assert near.sum() >= 1
-    np.testing.assert_allclose(got[near], want[near], atol=2e-3)
-    assert (got[~near] <= want[~near] + 1e-3).all()
+    near = want > want.max() - 100
+    assert near.sum() > 10
+    np.testing.assert_allclose(got[near], want[near], atol=5e-3)

@@ -101,9 +101,6 @@ def log_prior(samples: np.ndarray, px: np.ndarray, inv: np.ndarray, lw: np.ndarr
     return (mx + np.log(np.exp(a - mx).sum(axis=1, keepdims=True)))[:, 0]
 
 
-PRIOR_CUT = 60.0   # nats below the best sample: priors further down are kept at their largest term
-
-
 def pose_table(vectors: np.ndarray) -> np.ndarray:
     """``[64, N]`` float32: each sample's 16 per-joint squared norms, then its 48 coordinates, one column a
     sample (what ``log_prior_fast`` multiplies)."""
@@ -112,19 +109,18 @@ def pose_table(vectors: np.ndarray) -> np.ndarray:
 
 
 def log_prior_fast(table: np.ndarray, px: np.ndarray, inv: np.ndarray, lw: np.ndarray) -> np.ndarray:
-    """``log_prior`` for the whole pose space (``table = pose_table(vectors)``) with per-joint variances,
-    by one float32 matrix product: the sum is taken in full only for samples within ``PRIOR_CUT`` nats of
-    the best; below that a sample's prior is its largest term (at most log M nats lower than the sum),
-    which changes no posterior by more than exp(-PRIOR_CUT + log M)."""
+    """``log_prior`` for the whole pose space (``table = pose_table(vectors)``) with per-joint variances, by
+    one float32 matrix product and an in-place log-sum-exp over the particles (terms more than 80 nats
+    below a sample's largest are dropped: they change its sum by less than exp(-80) of it)."""
     W = np.concatenate([inv[:, ::3], -2 * inv * px], axis=1).astype(np.float32)      # [M, 64]
     const = (((px * px) * inv).sum(axis=1) + lw).astype(np.float32)
     a = W @ table
     a += const[:, None]
     mx = a.max(axis=0)
-    near = np.nonzero(mx >= mx.max() - PRIOR_CUT)[0]
-    out = mx.astype(np.float64)
-    out[near] += np.log(np.exp(np.maximum(a[:, near] - mx[near], -80.0)).sum(axis=0))
-    return out
+    a -= mx
+    np.maximum(a, -80.0, out=a)
+    np.exp(a, out=a)
+    return mx.astype(np.float64) + np.log(a.sum(axis=0, dtype=np.float64))
 
 
 def _segment_logsumexp(values: np.ndarray, order: np.ndarray, starts: np.ndarray,
@@ -155,7 +151,8 @@ class TreeFilter:
         self.level1_starts = np.concatenate([[0], np.cumsum(self.sizes[0])[:-1]])
         self.level1_seg = np.repeat(np.arange(len(self.sizes[0])), self.sizes[0])
         self.particles = None   # (sample indices [M], log weights [M])
-        self.seconds = dict.fromkeys(("prior", "levels", "leaves"), 0.0)   # host time per part, all frames
+        self.seconds = dict.fromkeys(("prior and level 1 likelihoods", "levels", "leaves"), 0.0)   # host time per part, all frames
+        self._pool = None
 
     # -- the motion model
     def occluded(self, samples: np.ndarray) -> np.ndarray:
@@ -198,15 +195,22 @@ class TreeFilter:
     def step(self, obs_packed: np.ndarray, obs_area: int) -> FrameResult:
         t, p = self.tree, self.p
         t0 = time.perf_counter()
+        # level 1's likelihoods do not depend on the prior: on a second thread, beside the prior (both
+        # numpy loops release the GIL; this host has two cores, like the PPE's two threads)
+        if self._pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="level1")
+        level1 = self._pool.submit(self._loglik, obs_packed, obs_area, None)
         px, inv, lw = self.particle_arrays()
         lp = log_prior_fast(self.table, px, inv, lw)                # every sample's prior
+        ll1 = level1.result()
         t1 = time.perf_counter()
         evals, kept, cands, summed = [], [], [], []
         nodes = np.arange(len(t.rep[0]))
         for level in range(len(t.rep)):
             reps = t.rep[level][nodes]
             cands.append(reps)
-            ll = self._loglik(obs_packed, obs_area, None if level == 0 else reps)
+            ll = ll1 if level == 0 else self._loglik(obs_packed, obs_area, reps)
             post = ll + self.region_log_prior(level, lp, None if level == 0 else nodes)
             evals.append(len(reps))
             summed.append(int(self.sizes[level][nodes].sum()))
@@ -232,7 +236,7 @@ class TreeFilter:
         self.particles = (samples[order[:n]], w)
         occ = self.occluded(np.array([best]))[0]
         t3 = time.perf_counter()
-        for name, dt in (("prior", t1 - t0), ("levels", t2 - t1), ("leaves", t3 - t2)):
+        for name, dt in (("prior and level 1 likelihoods", t1 - t0), ("levels", t2 - t1), ("leaves", t3 - t2)):
             self.seconds[name] += dt
         return FrameResult(best, evals, [len(self.flat) * len(px)], kept,
                            [MAIN_JOINTS[i] for i in np.nonzero(occ)[0]], cands, summed, len(samples), len(px),

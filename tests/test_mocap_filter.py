@@ -111,3 +111,37 @@ def test_the_fast_prior_equals_the_kernel_form(seq):
     near = want > want.max() - 100
     assert near.sum() > 10
     np.testing.assert_allclose(got[near], want[near], atol=5e-3)
+
+
+def test_the_timed_graphs_compute_the_filters_numbers(seq, cell, device):
+    """The prior and likelihood phases that the machine models time, run for real on PoCL, give the
+    filter's own priors and silhouette numerators: the timed work is the tracked work."""
+    from cellsim.apps.mocap.silhouette import numerators_packed, planes_bytes
+    from cellsim.apps.mocap.timing import _split, level_graph, prior_graph, prior_head
+    from cellsim.runtime import run_functional
+    space, D, tree, sig = seq
+    N = len(space)
+    f = TreeFilter(tree, space, D, sig, None, space.vectors[0])
+    idx = np.arange(0, 2 * SEQ, 7)
+    f.particles = (idx, np.log(np.full(len(idx), 1 / len(idx))))
+    px, inv, lw = f.particle_arrays()
+
+    def per_task(res, n, slot):
+        return np.concatenate([res[s * slot // 4: s * slot // 4 + (b - a)]
+                               for s, (a, b) in enumerate(_split(n, cell.spe.count))])
+    vec = np.ascontiguousarray(space.vectors.reshape(N, 48), np.float32)
+    g, out, slot = prior_graph(cell, N, len(px), vectors=vec, head=prior_head(px, inv, lw))
+    got = per_task(run_functional(g, device).read(out, np.float32), N, slot)
+    want = log_prior(vec, px, inv, lw)
+    near = want > want.max() - 100
+    np.testing.assert_allclose(got[near], want[near], atol=0.05)       # float32 on the device
+
+    obs = D.packed[5]
+    cands = tree.rep[0]
+    g = level_graph(cell, "level1", cands, 48, N, N, templates=planes_bytes(D.packed), obs=planes_bytes(obs),
+                    select=False)
+    nums = g.memory.regions["numerators"]
+    res = run_functional(g, device).read(nums, np.uint32)
+    K = len(cands)
+    slot = -(-4 * max(b - a for a, b in _split(K, cell.spe.count)) // 16) * 16
+    assert np.array_equal(per_task(res, K, slot), numerators_packed(D.packed[cands], obs[None]))

@@ -157,20 +157,25 @@ def _gather_task(g: TaskGraph, name: str, kernel: str, fn: int, head, items, ite
                  batch: int, arg: int, results, slot_off: int, what: str, units_per_item: int = 1) -> None:
     """One SPE task: ``head`` (a region every compute needs first in its source) into two work buffers,
     then ``item_size``-byte items of ``items`` behind it, ``batch`` at a time and double-buffered, one
-    uint/float result per item into an aligned slot of ``results``. ``index`` is either the items' indices
-    (gathered by DMA list) or a ``(start, stop)`` range (streamed by plain gets)."""
+    uint/float result per item, put batch by batch (two result buffers) into an aligned slot of
+    ``results``. ``index`` is either the items' indices (gathered by DMA list) or a ``(start, stop)`` range
+    (streamed by plain gets)."""
     p = g.plan(name)
     stream = isinstance(index, tuple)
     n = index[1] - index[0] if stream else len(index)
     m = g.machine
     esz = m.mfc.list_element_bytes
-    outsz = -(-4 * n // 16) * 16
-    # the batch shrinks to what fits: two work buffers and two lists next to the results (+ alignment slack)
-    room = m.ls_data_bytes - outsz - 2 * head.size - 6 * m.mfc.best_alignment
-    nb = max(1, min(batch, n, room // (2 * (item_size + (0 if stream else esz)))))
+    # the batch shrinks to what fits: two work buffers, two lists and two result buffers (+ alignment
+    # slack); a multiple of 4 items, so each batch's results start on a quadword of the slot
+    per_item = 2 * (item_size + 4 + (0 if stream else esz))
+    room = m.ls_data_bytes - 2 * head.size - 8 * m.mfc.best_alignment
+    nb = max(1, min(batch, n, room // per_item))
+    if n > 4:
+        nb = max(4, nb // 4 * 4)
+    osz = -(-4 * nb // 16) * 16
     work = [p.ls.alloc(f"work{i}", head.size + item_size * nb) for i in range(2)]
     lists = [] if stream else [p.ls.alloc(f"list{i}", esz * nb, align=8) for i in range(2)]
-    out = p.ls.alloc("results", outsz)
+    outs = [p.ls.alloc(f"results{i}", osz) for i in range(2)]
     for w in work:
         p.get_span(w, head, head.size, 0)
     p.wait(0)
@@ -190,12 +195,14 @@ def _gather_task(g: TaskGraph, name: str, kernel: str, fn: int, head, items, ite
             fetch(i + 1)
         p.wait(1 + i % 2)
         c1 = min(n, c0 + nb)
-        p.compute(fn, work[i % 2], out, item_size * (c1 - c0), units=(c1 - c0) * units_per_item, arg=arg,
-                  dst_off=4 * c0, dst_size=4 * (c1 - c0), name=what)
-    p.put_span(out, results, outsz, 3, dst_off=slot_off)
+        if i >= 2:
+            p.wait(3 + i % 2)                       # that result buffer's last put has left
+        p.compute(fn, work[i % 2], outs[i % 2], item_size * (c1 - c0), units=(c1 - c0) * units_per_item,
+                  arg=arg, dst_size=4 * (c1 - c0), name=what)
+        p.put(outs[i % 2], results, -(-4 * (c1 - c0) // 16) * 16, 3 + i % 2, dst_off=slot_off + 4 * c0)
     p.wait_all()
     reads = [head, items.slice(index[0] * item_size, n * item_size) if stream else items]
-    g.spe_task(name, kernel, p, reads=reads, writes=[results.slice(slot_off, outsz)])
+    g.spe_task(name, kernel, p, reads=reads, writes=[results.slice(slot_off, -(-4 * n // 16) * 16)])
 
 
 # ---------------------------------------------------------------------------- cost harness inputs

@@ -195,9 +195,14 @@ def test_tree_is_deterministic_cached_and_resumable(small, tmp_path, monkeypatch
 
 
 def test_the_pipeline_tracks_a_held_out_turn(small):
-    """At small scale the turn is followed (error well below a body's size) and the clip never leaks in."""
+    """At small scale the turn is followed near the dictionary's floor, never flipped, and the clip never
+    leaks into the pose space."""
+    from cellsim.apps.mocap.app import dictionary_floor, flipped
     assert all("69_17" not in f for f in small.space.files)
-    assert small.errors_mm.mean() < 200
+    floor = dictionary_floor(small.space.vectors, small.clip.true_vectors)
+    assert small.errors_mm.mean() < 2 * floor.mean() + 20, (small.errors_mm, floor)
+    assert not any(flipped(small.space.vectors[r.best], small.clip.true_vectors[k])
+                   for k, r in enumerate(small.results))
     assert all(r.evaluations[0] == small.tree.counts[0] for r in small.results)
 
 

@@ -75,7 +75,7 @@ def _seeded(tmp_path, name, workload):
 
 DESIGN = [{"spes": n} for n in (1, 2, 4, 8, 16)] + [
     {"spes": 65},                                     # the machine schema allows 1..64 SPEs
-    {"spes": 1, "local_store": 65536, "spe.reserved_bytes": 40960},   # 24 KB of data: two prior heads do not fit
+    {"spes": 1, "local_store": 16384, "spe.reserved_bytes": 14336},   # 2 KB of data: not even one bgsub row pair
     {"spes": 8, "silhouette": 40},                    # 5 x 40 x 40 / 8 = 1,000-byte templates break DMA rules
 ]
 
@@ -86,9 +86,9 @@ def test_a_mocap_sweep_serial_equals_dask_and_resumes(tmp_path, workload):
     assert (c["ok"], c["invalid"], c["failed"]) == (5, 3, 0)
     rows = _rows(serial)
     by = {(r["spes"], r["local_store"], r["silhouette"]): r for r in rows.values()}
-    assert all(r["spe.reserved_bytes"] in ("", 40960) for r in rows.values())
+    assert all(r["spe.reserved_bytes"] in ("", 14336) for r in rows.values())
     assert "MachineFileError" in by[(65, "", "")]["error"] and "1..64" in by[(65, "", "")]["error"]
-    assert "LocalStoreOverflow" in by[(1, 65536, "")]["error"]
+    assert "LocalStoreOverflow" in by[(1, 16384, "")]["error"]
     assert "Dma" in by[(8, "", 40)]["error"]
     ms = [by[(n, "", "")]["ms_per_frame"] for n in (1, 2, 4, 8, 16)]
     assert all(a > b for a, b in zip(ms, ms[1:])), ms           # more SPEs, less time ...

@@ -4,7 +4,8 @@ Tracks the held-out clip (default 63_07, the golf swing) at paper scale (57,136 
 paper-scale tree; dictionary and tree from the cache, built first if missing) and prints the host's
 milliseconds per frame against the paper's 15 fps budget (66.7 ms), split into background subtraction
 (the bgsub SPE graph on PoCL), features and the filter (priors, tree levels, leaves). The clip is tracked
-twice and the second, warm run is timed (PoCL builds its kernels in the first). Baseline, measured in the same run on the same observations: an
+once untimed (PoCL builds its kernels, caches load) and again, timed. This machine is noisy: compare the
+ratio to the baseline printed in the same run. Baseline, measured in the same run on the same observations: an
 exhaustive search, the silhouette distance to all 57,136 templates per frame (what the tree avoids).
 """
 from __future__ import annotations
@@ -30,10 +31,9 @@ def main(argv=None) -> int:
     from cellsim.runtime import get_device
     dev = get_device()
     cell = load_machine("cell-be")
-    r = track(cell, Config(clip=clip), progress=sys.stderr.isatty())
-    n = len(r.results)
-    # the same loop's stages, frame 1 (kernel build) excluded: re-track the frames once more, warm
-    r2 = track(cell, Config(clip=clip), progress=False)
+    track(cell, Config(clip=clip), progress=sys.stderr.isatty())   # builds caches and PoCL's kernels
+    r2 = track(cell, Config(clip=clip), progress=False)                       # timed, warm
+    n = len(r2.results)
     s = r2.seconds
     per = {k.split(".", 1)[1]: v * 1e3 / n for k, v in s.items() if k.startswith("tracking.")}
     total = s["tracking"] * 1e3 / n

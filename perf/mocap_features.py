@@ -114,12 +114,7 @@ def main() -> int:
         space = build_space(body, [clip])
         D = build_dictionary(cell, body, space, S, progress=False)
         tree = build_tree(space, D, THRESHOLDS, progress=False)
-        node_of = []
-        for members in tree.members:
-            a = np.empty(len(space), np.int64)
-            for j, m in enumerate(members):
-                a[m] = j
-            node_of.append(a)
+        node_of = [tree.node_of(lvl, len(space)) for lvl in range(len(tree.members))]
         stats = [[] for _ in tree.rep]
         for k in range(len(V)):
             f = sil.observed_features(subtract_background(c.frames[k], c.background), S, scale)

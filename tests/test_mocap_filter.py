@@ -43,20 +43,13 @@ def _track(seq, init: int, params=None):
     return [f.step(D.packed[t], int(D.area[t])) for t in range(SEQ)], f
 
 
-def _leaf_of(tree, n):
-    a = np.empty(n, np.int64)
-    for k, m in enumerate(tree.members[-1]):
-        a[m] = k
-    return a
-
-
 def test_a_sequence_from_the_dictionary_is_tracked_exactly(seq):
     """Observations that are the dictionary's own templates of a 15 fps turn give back those samples: each
     frame's estimate is the true sample, or (by the paper's design, samples of one leaf share its
     likelihood) a sample of the same leaf within 10 mm of it, at least 90% of them the true sample."""
     space, D, tree, _ = seq
     results, _ = _track(seq, 0)
-    leaf = _leaf_of(tree, len(space))
+    leaf = tree.node_of(len(tree.members) - 1, len(space))
     best = np.array([r.best for r in results])
     t = np.arange(SEQ)
     err = np.linalg.norm(space.vectors[best] - space.vectors[t], axis=2).mean(axis=1) * 1000

@@ -240,7 +240,7 @@ def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body
                   "evaluations_per_level": evals.mean(axis=0).tolist(),
                   "nodes_kept_per_level": np.mean([fr.posterior_nodes for fr in r.results], axis=0).tolist(),
                   "leaf_samples_per_frame": float(np.mean([fr.leaf_samples for fr in r.results])),
-                  "priors_per_frame": float(np.mean([fr.prior_pairs[0] for fr in r.results])),
+                  "priors_per_frame": float(np.mean([fr.prior_pairs for fr in r.results])),
                   "particles_per_frame": float(np.mean([fr.particles for fr in r.results])),
                   "frame": [w, h], "frames": n_frames, "held_out": clip_path.name,
                   "dictionary_files": [Path(f).name for f in r.space.files]},

@@ -61,14 +61,13 @@ class FilterParams:
 class FrameResult:
     best: int
     evaluations: list                 # likelihood (distance) evaluations per level
-    prior_pairs: list                 # sample x particle Gaussian evaluations (one entry: all samples)
+    prior_pairs: int                  # sample x particle Gaussian evaluations (every sample's prior)
     posterior_nodes: list             # nodes kept per level
     occluded: list = field(default_factory=list)   # joints occluded in the best estimate
     candidates: list = field(default_factory=list)  # representatives evaluated, per level
     region_members: list = field(default_factory=list)  # samples summed into the evaluated nodes' region priors
     leaf_samples: int = 0             # samples scored in the selected leaves
     particles: int = 0                # particles the prior was propagated from
-    best_log_posterior: float = 0.0
 
 
 def joint_sigmas(body, files: list, step_frames: int) -> np.ndarray:
@@ -238,6 +237,5 @@ class TreeFilter:
         t3 = time.perf_counter()
         for name, dt in (("prior and level 1 likelihoods", t1 - t0), ("levels", t2 - t1), ("leaves", t3 - t2)):
             self.seconds[name] += dt
-        return FrameResult(best, evals, [len(self.flat) * len(px)], kept,
-                           [MAIN_JOINTS[i] for i in np.nonzero(occ)[0]], cands, summed, len(samples), len(px),
-                           float(owner_ll[order[0]] + lp[samples[order[0]]]))
+        return FrameResult(best, evals, len(self.flat) * len(px), kept,
+                           [MAIN_JOINTS[i] for i in np.nonzero(occ)[0]], cands, summed, len(samples), len(px))

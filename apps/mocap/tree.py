@@ -44,6 +44,13 @@ class Tree:
     def counts(self) -> list[int]:
         return [len(r) for r in self.rep]
 
+    def node_of(self, level: int, n_samples: int) -> np.ndarray:
+        """For each of the ``n_samples`` samples, its node at ``level`` (0-based, as ``members``)."""
+        out = np.empty(n_samples, np.int64)
+        for k, m in enumerate(self.members[level]):
+            out[m] = k
+        return out
+
     def children(self, level: int) -> list[np.ndarray]:
         """For each node of ``level``, the indices of its children at ``level + 1``."""
         kids = [[] for _ in self.rep[level - 1]]

@@ -6,6 +6,7 @@ real by :mod:`cellsim.runtime` and timed by :mod:`cellsim.sim`.
 """
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
@@ -13,86 +14,39 @@ import numpy as np
 
 from .errors import GraphError
 from .machine import Machine
+from .memory import MainMemory, Region, aligned_empty  # noqa: F401  (part of the graph API)
 from .plan import DmaPlan, LocalStore, Op
 
 
-@dataclass(frozen=True)
-class Region:
-    """A named, aligned range of main memory (an effective-address range).
+class _Accesses:
+    """The live accesses (region, task) to one buffer, sorted by address, so that finding those that
+    overlap a region costs a bisection plus the few nearby, not a pass over every earlier task."""
 
-    ``slice()`` gives a sub-range that keeps the root's name, so tasks touching disjoint slices of one
-    buffer do not depend on each other, while overlapping ones do.
-    """
-    name: str
-    ea: int
-    size: int
-    root: str = ""
+    __slots__ = ("eas", "items", "longest")
 
-    def slice(self, off: int, size: int) -> "Region":
-        if off < 0 or size <= 0 or off + size > self.size:
-            raise GraphError(f"region {self.name!r}: slice {off}+{size} outside its {self.size} B")
-        return Region(f"{self.key}[{off}:{off + size}]", self.ea + off, size, self.key)
+    def __init__(self):
+        self.eas: list[int] = []
+        self.items: list[tuple[Region, int]] = []
+        self.longest = 0
 
-    @property
-    def key(self) -> str:
-        return self.root or self.name
+    def add(self, r: Region, idx: int) -> None:
+        k = bisect.bisect_right(self.eas, r.ea)
+        self.eas.insert(k, r.ea)
+        self.items.insert(k, (r, idx))
+        self.longest = max(self.longest, r.size)
 
-    def overlaps(self, other: "Region") -> bool:
-        return self.ea < other.ea + other.size and other.ea < self.ea + self.size
+    def overlapping(self, r: Region):
+        lo = bisect.bisect_left(self.eas, r.ea - self.longest + 1)
+        hi = bisect.bisect_left(self.eas, r.ea + r.size)
+        return [i for q, i in self.items[lo:hi] if q.overlaps(r)]
 
-
-class MainMemory:
-    """The effective-address space: one page-aligned byte arena that regions are carved from."""
-
-    def __init__(self, nbytes: int, align: int = 128):
-        self.capacity = nbytes
-        self.align = align
-        self.top = 0
-        self.regions: dict[str, Region] = {}
-        self._init: dict[str, np.ndarray] = {}
-
-    def alloc(self, name: str, nbytes: int, init: np.ndarray | None = None) -> Region:
-        if name in self.regions:
-            raise GraphError(f"main memory: region {name!r} allocated twice")
-        base = -(-self.top // self.align) * self.align
-        if base + nbytes > self.capacity:
-            raise GraphError(f"main memory: region {name!r} ({nbytes} B) does not fit: {base} B used of "
-                             f"{self.capacity} B")
-        r = Region(name, base, int(nbytes))
-        self.regions[name] = r
-        self.top = base + nbytes
-        if init is not None:
-            data = np.ascontiguousarray(init).view(np.uint8).reshape(-1)
-            if data.size != nbytes:
-                raise GraphError(f"region {name!r}: initial data has {data.size} B, region has {nbytes} B")
-            self._init[name] = data
-        return r
-
-    def write(self, name: str, data: np.ndarray) -> None:
-        """Replace region ``name``'s initial data (the same size), so a graph built once runs again on new
-        input: the plans, and so every DMA command, stay as they were checked."""
-        r = self.regions.get(name)
-        d = np.ascontiguousarray(data).view(np.uint8).reshape(-1)
-        if r is None or d.size != r.size:
-            raise GraphError(f"main memory: cannot write {d.size} B to region {name!r}"
-                             + ("" if r is None else f" of {r.size} B"))
-        self._init[name] = d
-
-    def initial_image(self) -> np.ndarray:
-        """The arena as it is before any task runs: zeros plus each region's initial data."""
-        img = aligned_empty(max(self.top, 16))
-        img[:] = 0
-        for name, data in self._init.items():
-            r = self.regions[name]
-            img[r.ea:r.ea + r.size] = data
-        return img
-
-
-def aligned_empty(nbytes: int, align: int = 4096) -> np.ndarray:
-    """A uint8 array whose data pointer is ``align``-byte aligned (PoCL needs this for host pointers)."""
-    raw = np.empty(nbytes + align, np.uint8)
-    off = (-raw.ctypes.data) % align
-    return raw[off:off + nbytes]
+    def drop_covered(self, r: Region) -> None:
+        lo = bisect.bisect_left(self.eas, r.ea)
+        hi = bisect.bisect_left(self.eas, r.ea + r.size)
+        keep = [(q, i) for q, i in self.items[lo:hi] if q.ea + q.size > r.ea + r.size]
+        if len(keep) != hi - lo:
+            self.items[lo:hi] = keep
+            self.eas[lo:hi] = [q.ea for q, _ in keep]
 
 
 @dataclass(frozen=True)
@@ -168,8 +122,8 @@ class TaskGraph:
         self.memory = MainMemory(machine.memory.bytes if machine.kind == "cell" else 1 << 31)
         self.tasks: list[Task] = []
         self._by_name: dict[str, Task] = {}
-        self._writers: dict[str, list[tuple[Region, int]]] = {}
-        self._readers: dict[str, list[tuple[Region, int]]] = {}
+        self._writers: dict[str, _Accesses] = {}
+        self._readers: dict[str, _Accesses] = {}
 
     # -------------------------------------------------------------- building
     def region(self, name: str, data: np.ndarray | None = None, nbytes: int | None = None) -> Region:
@@ -232,18 +186,20 @@ class TaskGraph:
                 raise GraphError(f"task {task.name!r}: after={a!r} names no earlier task")
             deps.add(self._by_name[a].index)
         for r in task.reads:      # read after write
-            deps.update(i for w, i in self._writers.get(r.key, ()) if w.overlaps(r))
+            if r.key in self._writers:
+                deps.update(self._writers[r.key].overlapping(r))
         for r in task.writes:     # write after write, write after read
-            deps.update(i for w, i in self._writers.get(r.key, ()) if w.overlaps(r))
-            deps.update(i for q, i in self._readers.get(r.key, ()) if q.overlaps(r))
+            for table in (self._writers, self._readers):
+                if r.key in table:
+                    deps.update(table[r.key].overlapping(r))
         for r in task.reads:
-            self._readers.setdefault(r.key, []).append((r, idx))
+            self._readers.setdefault(r.key, _Accesses()).add(r, idx)
         for r in task.writes:
             # a later write fully covering an earlier access supersedes it (keeps the lists short)
             for table in (self._writers, self._readers):
-                table[r.key] = [(q, i) for q, i in table.get(r.key, ())
-                                if not (r.ea <= q.ea and q.ea + q.size <= r.ea + r.size)]
-            self._writers[r.key].append((r, idx))
+                if r.key in table:
+                    table[r.key].drop_covered(r)
+            self._writers.setdefault(r.key, _Accesses()).add(r, idx)
         deps.discard(idx)
         task.index = idx
         task.deps = tuple(sorted(deps))

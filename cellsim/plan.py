@@ -29,9 +29,9 @@ from typing import TYPE_CHECKING, Iterable, Sequence
 
 from .errors import (DmaAlignmentError, DmaListError, DmaRangeError, DmaSizeError, DmaTagError,
                      LocalStoreOverflow, PlanError)
+from .memory import Region
 
 if TYPE_CHECKING:
-    from .graph import Region
     from .machine import Machine
 
 

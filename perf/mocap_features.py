@@ -26,7 +26,8 @@ from cellsim.apps.mocap import silhouette as sil  # noqa: E402
 from cellsim.apps.mocap.assets import bvh_path  # noqa: E402
 from cellsim.apps.mocap.body import load_body  # noqa: E402
 from cellsim.apps.mocap.bvh import read_bvh  # noqa: E402
-from cellsim.apps.mocap.dictionary import build_dictionary, camera_for, fine_camera  # noqa: E402
+from cellsim.apps.mocap.dictionary import build_dictionary  # noqa: E402
+from cellsim.apps.mocap.render import camera_for, fine_camera  # noqa: E402
 from cellsim.apps.mocap.poses import build_space  # noqa: E402
 from cellsim.apps.mocap.render import Camera, pack_mesh, render_graph  # noqa: E402
 from cellsim.apps.mocap.skin import Rig, yaw  # noqa: E402

@@ -23,7 +23,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from cellsim.cost.counter import cache_dir
+from cellsim.paths import cache_dir
 from cellsim.errors import CellsimError
 
 from .model import FaceModel, load_model

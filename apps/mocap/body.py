@@ -20,7 +20,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from cellsim.cost.counter import cache_dir
+from cellsim.paths import cache_dir
 from cellsim.errors import CellsimError
 
 from .assets import makehuman_dir

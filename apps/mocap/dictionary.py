@@ -10,28 +10,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cellsim.cost.counter import cache_dir
+from cellsim.paths import cache_dir
 from cellsim.machine import Machine
 
 from .body import BodyModel
 from .bvh import read_bvh
 from .poses import PoseSpace
-from .render import Camera, pack_mesh, render_graph
+from .render import Camera, camera_for, fine_camera, pack_mesh, render_graph
 from .silhouette import SUPERSAMPLE, pack, template_features, weighted_area
 from .skin import Rig, yaw
 
 VERSION = "2"   # 2: supersampled, sub-pixel centred templates; the root's place in each crop
-
-
-def camera_for(S: int) -> Camera:
-    """The template camera: a 2.2 m tall window (a body with raised arms) spans the S-pixel crop at 4.5 m."""
-    return Camera(S, S, focal=S * 4.5 / 2.2)
-
-
-def fine_camera(S: int, k: int = SUPERSAMPLE) -> Camera:
-    """The template camera at ``k`` times its resolution (what templates are rendered with)."""
-    c = camera_for(S)
-    return Camera(k * S, k * S, focal=k * c.focal, distance=c.distance)
 
 
 @dataclass

@@ -14,6 +14,8 @@ import numpy as np
 from cellsim.graph import TaskGraph
 from cellsim.machine import Machine
 
+SUPERSAMPLE = 4   # templates are rendered at this multiple of their side, then area-averaged
+
 
 @dataclass(frozen=True)
 class Camera:
@@ -27,6 +29,17 @@ class Camera:
         """World points (body facing +z, toward the camera) to camera space (z = depth, > 0)."""
         c = world - root
         return np.stack([c[..., 0], c[..., 1] - self.look_y, self.distance - c[..., 2]], axis=-1)
+
+
+def camera_for(S: int) -> Camera:
+    """The template camera: a 2.2 m tall window (a body with raised arms) spans the S-pixel crop at 4.5 m."""
+    return Camera(S, S, focal=S * 4.5 / 2.2)
+
+
+def fine_camera(S: int, k: int = SUPERSAMPLE) -> Camera:
+    """The template camera at ``k`` times its resolution (what templates are rendered with)."""
+    c = camera_for(S)
+    return Camera(k * S, k * S, focal=k * c.focal, distance=c.distance)
 
 
 def pack_mesh(cam_vertices: np.ndarray, faces: np.ndarray, parts: np.ndarray) -> np.ndarray:

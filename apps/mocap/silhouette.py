@@ -40,11 +40,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .render import SUPERSAMPLE  # noqa: F401  (re-exported: the silhouette code's scale)
+
 QUANT = 2.5
 LEVELS = 15
 MAX_RATIO = 4.0
 PLANES = 4
-SUPERSAMPLE = 4
 
 
 @dataclass
@@ -141,8 +142,7 @@ def _cost_templates(frames: list, S: int) -> list:
     from .assets import bvh_path
     from .body import load_body
     from .bvh import read_bvh
-    from .dictionary import fine_camera
-    from .render import render_reference
+    from .render import fine_camera, render_reference
     from .skin import Rig
     body = load_body("M170-92")
     motion = read_bvh(bvh_path("63_07"))

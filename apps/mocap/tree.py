@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cellsim.cost.counter import cache_dir
+from cellsim.paths import cache_dir
 
 from .dictionary import Dictionary
 from .poses import PoseSpace

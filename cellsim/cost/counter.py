@@ -22,6 +22,7 @@ from collections import Counter
 from pathlib import Path
 
 from ..errors import CellsimError
+from ..paths import cache_dir
 
 ICD_LIB = Path("/usr/lib/oclgrind/liboclgrind-rt-icd.so")
 OCLGRIND_LIB = "liboclgrind-21.10.so"
@@ -50,12 +51,6 @@ def missing() -> list[str]:
     if not Path("/usr/include/CL/cl.h").exists():
         out.append("OpenCL C headers (/usr/include/CL/cl.h)")
     return out
-
-
-def cache_dir() -> Path:
-    d = Path(os.environ.get("CELLSIM_CACHE", Path.home() / ".cache" / "cellsim"))
-    d.mkdir(parents=True, exist_ok=True)
-    return d
 
 
 def plugin_path() -> Path:

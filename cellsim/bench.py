@@ -154,7 +154,7 @@ def latency_point(m: Machine, source: str, size: int) -> dict:
         PeerBuffer(1, g.local_store("peer").alloc("block", max(4096, size)))
     _stream_task(g, "lat", 0, size=size, depth=1, commands=1, far=far, put=False)
     res = simulate(g, m, trace=True)
-    (_w, _slot, _name, _issue, dur, _size), = res.trace["dma"]
+    (_w, _slot, _name, _issue, dur, _size, _op), = res.trace["dma"]
     return {"pattern": "latency", "source": source, "spes": 1, "size": size, "depth": 1, "ns": dur,
             "gbps": size / dur, "floor_ns": size / _port_gbps(m), "bound": "SPE0 in port (wire time)",
             "commands": 1}

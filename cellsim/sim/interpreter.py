@@ -165,13 +165,20 @@ class PlanMachine:
         n = len(graph.tasks)
         self.remaining = [len(t.deps) for t in graph.tasks]
         self.dependents = graph.dependents()
-        self.ready: list[int] = []
+        # Ready tasks by what they wait for, so an event costs O(log n) per task it can start and nothing
+        # per task that must keep waiting: PPE steps on the Cell (always startable), tasks any free worker
+        # may take, and tasks pinned to one worker. Free workers in a heap (lowest index first, stale
+        # entries dropped when seen).
+        self.rq_host: list[int] = []
+        self.rq_any: list[int] = []
+        self.rq_pin: dict[int, list[int]] = {}
+        self.free: list[int] = [w.idx for w in self.workers]
         self.records: list[dict | None] = [None] * n
         self.compiled = [self._compile(t) if t.is_spe else None for t in graph.tasks]
         self.done = 0
         for t in graph.tasks:
             if not t.deps:
-                heapq.heappush(self.ready, t.index)
+                self._make_ready(t.index)
         self.engine.at(0.0, self._schedule)
         end = self.engine.run()
         if self.done != n:
@@ -260,63 +267,96 @@ class PlanMachine:
             self.ev_ppe.append((i, name, start, dur))
         return start + dur
 
+    def _make_ready(self, i: int) -> None:
+        t = self.graph.tasks[i]
+        if not t.is_spe and not self.host_on_worker:
+            heapq.heappush(self.rq_host, i)
+        elif t.spe is not None:
+            heapq.heappush(self.rq_pin.setdefault(t.spe % len(self.workers), []), i)
+        else:
+            heapq.heappush(self.rq_any, i)
+
+    def _first_free(self) -> int | None:
+        free, workers = self.free, self.workers
+        while free and workers[free[0]].task is not None:
+            heapq.heappop(free)
+        return free[0] if free else None
+
     def _schedule(self, _=None) -> None:
+        """Start every ready task that can start now, in task order (lowest index first): a PPE step on the
+        earliest-free PPE thread, an SPE task (or on the PC any task) on its pinned worker or the
+        lowest-numbered free one. The sources' heads are merged in a small heap of candidates, so the
+        tasks that must keep waiting cost nothing."""
         now = self.engine.now
-        tasks = self.graph.tasks
-        keep = []
-        while self.ready:
-            i = heapq.heappop(self.ready)
-            t = tasks[i]
-            if not t.is_spe:
-                if self.host_on_worker:        # the PC: a PPE step runs on one of the cores
-                    w = self._free_worker(t)
-                    if w is None:
-                        keep.append(i)
-                        continue
-                    w.task = t
-                    end = self.host_step(t, now, w.idx)
-                    w.stats.tasks += 1
-                    w.stats.busy_ns += end - now
-                    w.stats.compute_ns += end - now
-                    self.records[i] = {"task": t.name, "unit": f"{self.worker_label}{w.idx}", "start": now,
-                                       "end": end}
-                    if self.trace_on:
-                        self.ev_compute.append((w.idx, t.name, t.name, now, end - now, 0))
-                    self.engine.at(end, self._host_done, (w, i))
+        tasks, workers = self.graph.tasks, self.workers
+        cands: list[tuple[int, int]] = []            # (task index, source: -2 PPE, -1 any worker, w pinned)
+        if self.rq_host:
+            cands.append((self.rq_host[0], -2))
+        if self.rq_any and self._first_free() is not None:
+            cands.append((self.rq_any[0], -1))
+        for w, q in self.rq_pin.items():
+            if q and workers[w].task is None:
+                cands.append((q[0], w))
+        heapq.heapify(cands)
+        while cands:
+            i, src = heapq.heappop(cands)
+            if src == -2:
+                heapq.heappop(self.rq_host)
+                self._start_host(tasks[i], i, now)
+                if self.rq_host:
+                    heapq.heappush(cands, (self.rq_host[0], -2))
+                continue
+            if src == -1:
+                k = self._first_free()
+                if k is None:
                     continue
-                k = min(range(len(self.ppe_free)), key=self.ppe_free.__getitem__)
-                start = max(now, self.ppe_free[k])
-                end = self.host_step(t, start, k)
-                self.ppe_free[k] = end
-                self.ppe_busy += end - start
+                q = self.rq_any
+            else:
+                k, q = src, self.rq_pin[src]
+                if workers[k].task is not None:
+                    continue
+            heapq.heappop(q)
+            w = workers[k]
+            t = tasks[i]
+            if t.is_spe:
+                start = self._ppe_thread(now, self.dispatch_ns(), f"dispatch {t.name}")
+                w.task = t
+                self.engine.at(start, self._start, (w, i))
+            else:                                    # the PC: a PPE step runs on one of the cores
+                w.task = t
+                end = self.host_step(t, now, w.idx)
+                w.stats.tasks += 1
+                w.stats.busy_ns += end - now
+                w.stats.compute_ns += end - now
+                self.records[i] = {"task": t.name, "unit": f"{self.worker_label}{w.idx}", "start": now, "end": end}
                 if self.trace_on:
-                    self.ev_ppe.append((k, t.name, start, end - start))
-                self.records[i] = {"task": t.name, "unit": "PPE", "start": start, "end": end}
-                self.engine.at(end, self._finish, i)
-                continue
-            w = self._free_worker(t)
-            if w is None:
-                keep.append(i)
-                continue
-            start = self._ppe_thread(now, self.dispatch_ns(), f"dispatch {t.name}")
-            w.task = t
-            self.engine.at(start, self._start, (w, i))
-        for i in keep:
-            heapq.heappush(self.ready, i)
+                    self.ev_compute.append((w.idx, t.name, t.name, now, end - now, 0))
+                self.engine.at(end, self._host_done, (w, i))
+            if src == -1:
+                if q and self._first_free() is not None:
+                    heapq.heappush(cands, (q[0], -1))
+            # a pinned worker just taken has nothing more to start now
+
+    def _start_host(self, t: Task, i: int, now: float) -> None:
+        """A PPE step on the earliest-free PPE thread."""
+        k = min(range(len(self.ppe_free)), key=self.ppe_free.__getitem__)
+        start = max(now, self.ppe_free[k])
+        end = self.host_step(t, start, k)
+        self.ppe_free[k] = end
+        self.ppe_busy += end - start
+        if self.trace_on:
+            self.ev_ppe.append((k, t.name, start, end - start))
+        self.records[i] = {"task": t.name, "unit": "PPE", "start": start, "end": end}
+        self.engine.at(end, self._finish, i)
+
+    def _release(self, w: _Worker) -> None:
+        w.task = None
+        heapq.heappush(self.free, w.idx)
 
     def _host_done(self, arg) -> None:
         w, i = arg
-        w.task = None
+        self._release(w)
         self._finish(i)
-
-    def _free_worker(self, t: Task):
-        if t.spe is not None:
-            w = self.workers[t.spe % len(self.workers)]
-            return w if w.task is None else None
-        for w in self.workers:
-            if w.task is None:
-                return w
-        return None
 
     def _start(self, arg) -> None:
         w, i = arg
@@ -335,7 +375,7 @@ class PlanMachine:
         for d in self.dependents[i]:
             self.remaining[d] -= 1
             if self.remaining[d] == 0:
-                heapq.heappush(self.ready, d)
+                self._make_ready(d)
         self._schedule()
 
     def _task_end(self, w: _Worker) -> None:
@@ -344,7 +384,7 @@ class PlanMachine:
         w.stats.busy_ns += now - w.tstart
         self.records[t.index] = {"task": t.name, "unit": f"{self.worker_label}{w.idx}", "start": w.tstart,
                                  "end": now, "ls_bytes": w.ls_used}
-        w.task = None
+        self._release(w)
         end = self._ppe_thread(now, self.complete_ns(), f"complete {t.name}")
         self.engine.at(end, self._finish, t.index)
         # a freed worker may take a waiting task right away
@@ -455,7 +495,7 @@ class PlanMachine:
         else:
             k = len(slots)
             slots.append(done)
-        self.ev_dma.append((w.idx, k, op[6], issue, done - issue, op[4]))
+        self.ev_dma.append((w.idx, k, op[6], issue, done - issue, op[4], op[2]))
 
     def _trace_data(self) -> dict:
         return {"compute": self.ev_compute, "dma": self.ev_dma, "ppe": self.ev_ppe,

@@ -19,9 +19,10 @@ $(STAMP): pyproject.toml
 
 demo: install
 	$(BIN)/cellsim demo --out out
-	$(BIN)/cellsim run mocap --report out/mocap.report.json --video out/mocap.mp4 --trace out/mocap.trace.json --plot out/mocap-errors.png
+	$(BIN)/cellsim run mocap --report out/mocap.report.json --video-out out/mocap.mp4 --trace out/mocap.trace.json --plot out/mocap-errors.png
 	$(BIN)/cellsim run gesture --report out/gesture.report.json --video-out out/gesture.mp4
 	$(BIN)/cellsim run face --report out/face.report.json --video-out out/face.mp4 --trace out/face.trace.json
+	rm -rf out/study-spes   # a study resumes only with the code that began it: the demo's starts afresh
 	$(BIN)/cellsim sweep mocap --set spes=1,2,4,8,16 --frames 8 --out out/study-spes
 	$(BIN)/cellsim study report out/study-spes
 

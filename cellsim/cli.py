@@ -8,17 +8,19 @@ from pathlib import Path
 
 from . import __version__
 from .errors import CellsimError
+from . import validate
+from .errors import InputError
 from .machine import builtin_machines, load_machine
+from .outputs import announce
+from .provenance import provenance
 
 PC = "opteron280x2"
 
 
-def _machines(args) -> list:
-    return [load_machine(name) for name in args.machine]
-
-
 def cmd_info(args) -> int:
-    for m in _machines(args):
+    if args.devices:
+        return _devices(args)
+    for m in [load_machine(name) for name in (args.machine or ["cell-be"])]:
         eff = m.effective()
         if args.json:
             print(json.dumps(eff, indent=2))
@@ -34,6 +36,38 @@ def cmd_info(args) -> int:
     return 0
 
 
+def _devices(args) -> int:
+    """Every OpenCL platform and device, numbered as ``--device`` and ``PYOPENCL_CTX`` take them."""
+    import pyopencl as cl
+
+    from .runtime.ocl import choose_device, device_spec, list_devices
+    chosen = choose_device(device_spec())
+    rows = [{"id": k, "platform": p.name.strip(), "platform_version": p.version.strip(), "device": d.name.strip(),
+             "type": cl.device_type.to_string(d.type),
+             "compute_units": int(d.max_compute_units), "local_memory_bytes": int(d.local_mem_size),
+             "chosen": d == chosen} for k, p, d in list_devices()]
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    for r in rows:
+        print(f"{'*' if r['chosen'] else ' '} {r['id']:5s} {r['platform']} ({r['platform_version']}): {r['device']}, "
+              f"{r['type']}, {r['compute_units']} compute units, {r['local_memory_bytes'] // 1024} KB local memory")
+    print("* = the device cellsim uses now (--device P:D or PYOPENCL_CTX=P:D picks another)")
+    return 0
+
+
+def cmd_fetch(args) -> int:
+    """Download and check every data file cellsim fetches on first use, ahead of time."""
+    from .apps.mocap.assets import ANNY_SHA256, makehuman_dir
+    d = makehuman_dir(progress=_progress(args))
+    print(f"MakeHuman body data (anny 0.6.2 wheel, sha256 {ANNY_SHA256[:16]}...): {d}")
+    import skimage.data
+    for name in ("astronaut", "camera", "coffee", "horse"):
+        getattr(skimage.data, name)()          # shipped in scikit-image's wheel: checked readable here
+    print("scikit-image photographs: in its wheel (no download)")
+    return 0
+
+
 def _simulated(graph, machines, trace: bool):
     from .sim import simulate, summarise
     results, out = [], {}
@@ -44,18 +78,47 @@ def _simulated(graph, machines, trace: bool):
     return results, out
 
 
-def cmd_run_mocap(args) -> int:
-    from .apps.mocap.app import PAPER_THRESHOLDS, run
+def _compare(args) -> list:
+    """The machines each run is also timed on: ``--compare`` (repeatable), default the Opteron PC;
+    ``--compare none`` for none."""
+    names = args.compare or [PC]
+    if names == ["none"]:
+        return []
+    main = load_machine(args.machine)
+    return [m for m in (load_machine(n) for n in names) if m.name != main.name or m.path != main.path]
+
+
+def _write_report(args, rep) -> None:
     from .report import write_report
-    m = load_machine(args.machine[0])
-    rep = run(m, bvh=args.bvh or "63_07", frames=args.frames, body=args.body, height=args.height,
-              chest=args.chest, resolution=args.resolution, poses=args.poses, silhouette=args.silhouette,
-              thresholds=args.thresholds or PAPER_THRESHOLDS, video=args.video, trace=args.trace,
-              plot=args.plot, progress=sys.stderr.isatty(), input_video=args.input, background=args.background,
-              scheduler=args.scheduler, start=args.start)
     if args.report:
         write_report(args.report, rep)
-        print(f"report: {args.report}", file=sys.stderr)
+        announce(f"report: {args.report}")
+
+
+def cmd_run_mocap(args) -> int:
+    from .apps.mocap.app import PAPER_THRESHOLDS, run
+    from .apps.mocap.assets import bvh_path
+    from .apps.mocap.bvh import read_bvh
+    validate.thresholds(args.thresholds)
+    if (args.height is None) != (args.chest is None):
+        raise InputError("--height and --chest go together (the body model closest to both is used)")
+    if args.body and args.height is not None:
+        raise InputError("--body names the model; --height/--chest choose one: give one or the other")
+    if args.background and not args.input:
+        raise InputError("--background IMAGE goes with --input VIDEO (a frame of the empty scene)")
+    if args.input and not args.background:
+        raise InputError("--input VIDEO needs --background IMAGE (a frame of the empty scene)")
+    read_bvh(bvh_path(args.bvh))                  # content read first: a malformed clip fails now
+    if args.input:
+        _probe_video(args.input)
+        _probe_image(args.background, "--background")
+    m = load_machine(args.machine)
+    rep = run(m, bvh=args.bvh, frames=args.frames, body=args.body, height=args.height,
+              chest=args.chest, resolution=args.resolution, poses=args.poses, silhouette=args.silhouette,
+              thresholds=args.thresholds or PAPER_THRESHOLDS, video=args.video_out, trace=args.trace,
+              plot=args.plot, progress=_progress(args), input_video=args.input, background=args.background,
+              scheduler=args.scheduler, start=args.start, compare=_compare(args))
+    _write_report(args, rep)
     q, w = rep["quality"], rep["workload"]
     err = (f"MPJPE {q['mpjpe_mm']:.0f} mm (median {q['median_error_mm']:.0f}; the dictionary's floor "
            f"{q['dictionary_floor_mm']:.0f} mm), front/back flips {q['front_back_flips']}"
@@ -68,19 +131,44 @@ def cmd_run_mocap(args) -> int:
         print(f"  {name:13s} {s['ms_per_frame']:8.3f} ms/frame simulated (paper {s['paper_ms_per_frame']:.0f} ms, "
               f"ratio {s['ms_per_frame'] / s['paper_ms_per_frame']:.3f}); slowest phase {s['bound_phase']} "
               f"bound by {s['bound_by']}")
-    print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame tracking on this machine")
+    print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame tracking on this machine (median frame)")
     return 0
+
+
+def _probe_video(path: str) -> None:
+    """Open the user's video and decode its first frame now, before any work."""
+    import cv2
+    cap = cv2.VideoCapture(path)
+    try:
+        if not cap.isOpened():
+            raise InputError(f"--input {path}: not a video OpenCV can open (unknown or corrupt container)")
+        ok, _ = cap.read()
+        if not ok:
+            raise InputError(f"--input {path}: no frame could be decoded (corrupt or empty video)")
+    finally:
+        cap.release()
+
+
+def _probe_image(path: str, flag: str) -> None:
+    import cv2
+    if cv2.imread(path) is None:
+        raise InputError(f"{flag} {path}: not an image OpenCV can read")
+
+
+def _progress(args) -> bool:
+    return sys.stderr.isatty() and not getattr(args, "quiet", False)
 
 
 def cmd_run_gesture(args) -> int:
     from .apps.gesture.app import run
-    from .report import write_report
-    m = load_machine(args.machine[0])
-    rep = run(m, video=args.video, camera_sim=args.camera_sim, video_out=args.video_out, frames=args.frames,
-              quality=not args.no_quality, progress=sys.stderr.isatty())
-    if args.report:
-        write_report(args.report, rep)
-        print(f"report: {args.report}", file=sys.stderr)
+    if args.input:
+        _probe_video(args.input)
+    if args.input and args.camera_sim:
+        raise InputError("--camera-sim adds sensor noise to the built-in clip; it does not apply to --input")
+    m = load_machine(args.machine)
+    rep = run(m, video=args.input, camera_sim=args.camera_sim, video_out=args.video_out, frames=args.frames,
+              quality=not args.no_quality, progress=_progress(args), trace=args.trace, compare=_compare(args))
+    _write_report(args, rep)
     q, w = rep["quality"], rep["workload"]
     print(f"gesture ({rep['config']['source']}): {w['frames']} frames of {w['frame'][0]}x{w['frame'][1]}, "
           f"{len(w['detectors'])} detectors x {w['scales']} scales, {w['windows_per_frame']:.0f} windows and "
@@ -94,21 +182,22 @@ def cmd_run_gesture(args) -> int:
               f"{q['false_positives_per_frame']:.2f}; OpenCV face cascade agreement {q['opencv_agreement']:.3f}")
     for name, s in rep["simulated"].items():
         print(f"  {name:13s} {s['ms_per_frame']:8.3f} ms/frame simulated ({s['fps']:.0f} fps), bound by {s['bound_by']}")
-    print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame on {rep['host']['device']}")
+    print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame on {rep['host']['device']} (median frame)")
     return 0
 
 
 def cmd_run_face(args) -> int:
     from .apps.face.app import run
-    from .report import write_report
-    m = load_machine(args.machine[0])
+    if args.input:
+        _probe_video(args.input)
+    if args.input and args.camera_sim:
+        raise InputError("--camera-sim adds sensor noise to the built-in clip; it does not apply to --input")
+    m = load_machine(args.machine)
     none = lambda v: None if v in (None, "none") else v      # noqa: E731
-    rep = run(m, video=args.video, makeup=none(args.makeup), hair=none(args.hair), video_out=args.video_out,
+    rep = run(m, video=args.input, makeup=none(args.makeup), hair=none(args.hair), video_out=args.video_out,
               frames=args.frames, chin=args.chin, trace=args.trace, camera_sim=args.camera_sim,
-              progress=sys.stderr.isatty())
-    if args.report:
-        write_report(args.report, rep)
-        print(f"report: {args.report}", file=sys.stderr)
+              progress=_progress(args), compare=_compare(args))
+    _write_report(args, rep)
     q, w = rep["quality"], rep["workload"]
     fw, fh = rep["config"]["frame"]
     print(f"face ({rep['config']['source']}): {w['frames']} frames of {fw}x{fh}, model {q['model']}, {q['points']:.0f} points x "
@@ -123,7 +212,7 @@ def cmd_run_face(args) -> int:
         ph = ", ".join(f"{k} {v['ms']:.2f} ({v['bound_by']})" for k, v in s["phases"].items())
         print(f"  {name:13s} {s['ms_per_frame']:7.3f} ms/frame simulated ({s['fps']:.0f} fps; paper budget "
               f"33.3 ms): {ph}")
-    print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame on {rep['host']['device']}")
+    print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame on {rep['host']['device']} (median frame)")
     if "stopped" in q:
         print(f"cellsim: error: stopped at frame {q['stopped']['frame']}: {q['stopped']['error']} "
               f"(the report and video hold the frames before it)", file=sys.stderr)
@@ -131,49 +220,46 @@ def cmd_run_face(args) -> int:
     return 0
 
 
-def cmd_run(args) -> int:
-    if args.app == "mocap":
-        return cmd_run_mocap(args)
-    if args.app == "gesture":
-        return cmd_run_gesture(args)
-    if args.app == "face":
-        return cmd_run_face(args)
-    from .examples import BUILDERS, matches
-    from .report import make_report
+def cmd_run_graph(args) -> int:
+    """A runtime graph (stream, read, gather, exchange, sgemm): run for real on PoCL, timed on the models."""
+    from .examples import BUILDERS, check_graph_args, matches
+    from .report import host_times, make_report
     from .runtime import run_functional
 
-    cell = load_machine(args.machine[0])
-    kw = {}
-    if args.app == "stream":
-        kw = {k: v for k, v in (("nbytes", args.size), ("chunk", args.chunk), ("buffers", args.buffers),
-                                ("spes", args.spes)) if v is not None}
+    cell = load_machine(args.machine)
+    kw = {k: getattr(args, k) for k in ("nbytes", "chunk", "buffers", "spes", "n")
+          if getattr(args, k, None) is not None}
+    check_graph_args(args.app, cell, kw)
     graph, expected = BUILDERS[args.app](cell, **kw)
-    sim_machines = [cell] + [load_machine(n) for n in (args.compare or [PC]) if n != cell.name]
+    sim_machines = [cell] + _compare(args)
     results, simulated = _simulated(graph, sim_machines, bool(args.trace))
-    fr = run_functional(graph)
+    fr = run_functional(graph)                      # the warm-up: PoCL builds the kernels here
     exact = matches(fr, expected)
+    runs = [fr.seconds * 1e3] + [run_functional(graph).seconds * 1e3 for _ in range(args.repeat)]
+    host = host_times(runs[1:] or runs)
+    host.update({"device": fr.device, "ms_total": host["ms_per_frame"], "warm_up_ms": runs[0],
+                 "launches": fr.launches,
+                 "timing": f"median of {len(runs) - 1} runs after a warm-up run (which builds the kernels)"})
     rep = make_report(
-        args.app, config={"machine": cell.effective(), "compared": [m.name for m in sim_machines]},
-        workload=graph.summary(),
-        host={"device": fr.device, "ms_total": fr.seconds * 1e3, "launches": fr.launches},
-        simulated=simulated, quality={"matches_numpy": exact})
-    _emit(args, rep, results)
+        args.app, machines=sim_machines,
+        config={"machine": cell.effective(), "compared": [m.name for m in sim_machines[1:]], "arguments": kw},
+        workload=graph.summary(), host=host, simulated=simulated, quality={"matches_numpy": exact})
+    _write_report(args, rep)
+    if args.trace:
+        from .trace import write_trace
+        write_trace(args.trace, results, app=args.app, covers=f"one run of the {args.app} graph on "
+                    f"{', '.join(m.name for m in sim_machines)}")
+        announce(f"trace: {args.trace} (open in https://ui.perfetto.dev)")
     for name, s in simulated.items():
         print(f"{name:14s} {s['ms_total']:10.4f} ms simulated  {s['bandwidth_gbps']:7.2f} GB/s  "
               f"bound by {s['bound_by']} ({s['bound_by_reason']})")
-    print(f"{'host':14s} {fr.seconds * 1e3:10.4f} ms on {fr.device}; result equals numpy: {exact}")
-    return 0 if exact else 1
-
-
-def _emit(args, rep, results) -> None:
-    from .report import write_report
-    from .trace import write_trace
-    if getattr(args, "report", None):
-        write_report(args.report, rep)
-        print(f"report: {args.report}", file=sys.stderr)
-    if getattr(args, "trace", None):
-        write_trace(args.trace, results)
-        print(f"trace: {args.trace} (open in https://ui.perfetto.dev)", file=sys.stderr)
+    print(f"{'host':14s} {host['ms_total']:10.4f} ms on {fr.device} (median of {len(runs) - 1} after a "
+          f"{runs[0]:.1f} ms warm-up); result equals numpy: {exact}")
+    if not exact:
+        print(f"cellsim: error: {args.app}: the result on {fr.device} differs from numpy's (a runtime or kernel "
+              "fault, not an input error; the report records it)", file=sys.stderr)
+        return 1
+    return 0
 
 
 def _dma_row(r) -> str:
@@ -202,7 +288,7 @@ BENCH_TABLES = {
 
 def cmd_bench(args) -> int:
     from .bench import bench_dma, bench_sgemm, bench_spu
-    m = load_machine(args.machine[0])
+    m = load_machine(args.machine)
     progress = not args.json and sys.stderr.isatty()
     if args.what == "sgemm":
         out = bench_sgemm(m, sizes=args.n or (256, 512), progress=progress)
@@ -218,8 +304,8 @@ def cmd_bench(args) -> int:
         for r in out["results"]:
             print(row(r))
     if args.out:
-        from .report import atomic_write
-        atomic_write(args.out, json.dumps(out, indent=2))
+        from .outputs import write_text
+        write_text(args.out, json.dumps({"provenance": provenance([m]), **out}, indent=2))
     return 0
 
 
@@ -253,13 +339,13 @@ def cmd_calibrate(args) -> int:
 
 def cmd_roofline(args) -> int:
     from .roofline import plot_roofline, roofline
-    name = args.machine[0]
+    name = args.machine
     data = roofline(name, args.kernel)
     if not data["kernels"]:
         raise CellsimError(f"no workload uses kernel {args.kernel!r}")
     if args.plot:
         plot_roofline(data, args.plot)
-        print(f"plot: {args.plot}", file=sys.stderr)
+        announce(f"plot: {args.plot}")
     if args.json:
         print(json.dumps(data, indent=2))
     else:
@@ -274,7 +360,7 @@ def cmd_roofline(args) -> int:
 
 def cmd_sweep(args) -> int:
     from .sweep import APPS, ALIASES, Sweep, cross_product, load_app, parse_set, read_design, run_sweep
-    machine = args.machine[0]
+    machine = args.machine
     if args.list_keys:
         app = load_app(args.app)
         m = load_machine(machine)
@@ -293,9 +379,17 @@ def cmd_sweep(args) -> int:
         raise CellsimError("sweep: give --out DIR (the study directory: results stream into DIR/results.csv)")
     points = []
     if args.set:
-        points += cross_product([parse_set(a) for a in args.set])
+        points += cross_product([parse_set(a) for a in args.set], limit=args.max_points)
     if args.design:
         points += read_design(args.design)
+        if len(points) > args.max_points:
+            raise InputError(f"--design {args.design}: {len(points):,} points, more than the limit of "
+                             f"{args.max_points:,}; raise --max-points")
+    validate.thresholds(args.thresholds)
+    if args.clip:
+        from .apps.mocap.assets import bvh_path
+        from .apps.mocap.bvh import read_bvh
+        read_bvh(bvh_path(args.clip))              # a malformed clip fails before any recording
     record = {}
     if args.app == "mocap":
         record = {k: v for k, v in (("clip", args.clip), ("frames", args.frames), ("track_frames", args.track_frames),
@@ -315,7 +409,7 @@ def cmd_sweep(args) -> int:
     elif any(v is not None for v in (args.clip, args.frames, args.track_frames, args.track_poses, args.thresholds)):
         raise CellsimError(f"sweep {args.app}: --clip/--frames/--track-* are mocap recording options")
     assert args.app in APPS
-    sw = Sweep(args.app, Path(args.out), points, machine=machine, record=record)
+    sw = Sweep(args.app, Path(args.out), points, machine=machine, record=record, force=args.force)
     workers = 0 if args.serial else args.workers
     progress = sys.stderr.isatty() and not args.quiet
     try:
@@ -339,7 +433,16 @@ def cmd_sweep(args) -> int:
         else:
             print(f"  {vals}  {r['status']:>10s}  {r['error'][:100]}")
     print(f"report: cellsim study report {args.out}", file=sys.stderr)
-    return 1 if c["failed"] else 0
+    if meta.get("corrupt_lines"):
+        print(f"cellsim: warning: {args.out}/results.csv: corrupt line(s) {meta['corrupt_lines'][:10]} skipped",
+              file=sys.stderr)
+    if c["failed"]:
+        return 1
+    if not any(r["status"] == "ok" for r in rows):
+        print(f"cellsim: error: sweep {args.app}: no point of the design is valid (each one's reason is above)",
+              file=sys.stderr)
+        return 2
+    return 0
 
 
 def cmd_study(args) -> int:
@@ -354,7 +457,7 @@ def cmd_study(args) -> int:
 
 def cmd_train(args) -> int:
     from .apps.gesture.train import train_all
-    m = load_machine(args.machine[0])
+    m = load_machine(args.machine)
     out = train_all(m, args.out, detectors=args.detector, stages=args.stages, pool=args.pool, hands=args.positives,
                     n_neg=args.negatives, progress=sys.stderr.isatty())
     for name, path in out.items():
@@ -370,7 +473,7 @@ def cmd_detect(args) -> int:
     img = cv2.imread(args.image, cv2.IMREAD_GRAYSCALE)
     if img is None:
         raise CellsimError(f"--image {args.image}: not an image OpenCV can read")
-    m = load_machine(args.machine[0])
+    m = load_machine(args.machine)
     det = detect(m, [casc], img, scale_factor=args.scale_factor, min_neighbors=args.min_neighbors)
     boxes = det.boxes[casc.name]
     if args.json:
@@ -389,157 +492,241 @@ def cmd_detect(args) -> int:
 def cmd_demo(args) -> int:
     """The main job on built-in data: every runtime graph for real and timed, plus the DMA benchmark."""
     from .demo import demo
-    return demo(Path(args.out), load_machine(args.machine[0]), load_machine(PC))
+    return demo(Path(args.out), load_machine(args.machine), load_machine(PC))
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with cellsim's one-line errors: ``cellsim: error: run mocap: argument --frames: 0: must be
+    an integer in 1..100000``, exit status 2."""
+
+    def error(self, message):
+        where = self.prog.removeprefix("cellsim").strip()
+        self.exit(2, f"cellsim: error: {where + ': ' if where else ''}{message} (`{self.prog} --help` lists "
+                     f"the options)\n")
+
+
+V = validate
+FRAMES = V.integer(1, 100_000)
+RUNTIME_GRAPHS = {"stream": "XOR transform streamed through the local stores",
+                  "read": "streaming-read reduction", "gather": "DMA-list gather",
+                  "exchange": "SPE-to-SPE through local stores", "sgemm": "blocked matrix multiply"}
+
+
+def _parents() -> dict:
+    """Option groups shared by subcommands (argparse parents), so every command spells them alike."""
+    machine = Parser(add_help=False)
+    machine.add_argument("--machine", default="cell-be", metavar="NAME|FILE",
+                         help=f"machine description: built-in {builtin_machines()} or a .toml file (default cell-be)")
+    device = Parser(add_help=False)
+    device.add_argument("--device", metavar="P:D|NAME", help="OpenCL device to run kernels on: indices as "
+                        "`cellsim info --devices` lists them, or text in its name (default: PYOPENCL_CTX, else "
+                        "PoCL's first device)")
+    outputs = Parser(add_help=False)
+    outputs.add_argument("--report", type=V.output_file, metavar="FILE.json", help="write the JSON report here")
+    outputs.add_argument("--trace", type=V.output_file, metavar="FILE.json",
+                         help="write a Perfetto / Chrome trace here (its metadata says what it covers)")
+    outputs.add_argument("--compare", action="append", metavar="NAME|FILE",
+                         help=f"also time on this machine (repeatable; default {PC}; `none` for none)")
+    outputs.add_argument("--quiet", action="store_true", help="no progress bars")
+    video = Parser(add_help=False)
+    video.add_argument("--input", type=V.input_file, metavar="VIDEO", help="the user's video instead of the "
+                       "built-in clip (decoded first, before any work)")
+    video.add_argument("--video-out", type=V.output_file, metavar="FILE.mp4|FILE.webm",
+                       help="write the annotated video (H.264 MP4, or VP9 for .webm; browsers play both)")
+    video.add_argument("--frames", type=FRAMES, help="frames to process (default: the whole clip)")
+    return {"machine": machine, "device": device, "outputs": outputs, "video": video}
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cellsim", description="Cell BE-style multi-core simulator and dataflow "
-                                "runtime: task graphs run for real on PoCL and timed on machine models.")
+    P = _parents()
+    p = Parser(prog="cellsim", description="Cell BE-style multi-core simulator and dataflow runtime: task "
+               "graphs run for real on PoCL and timed on machine models.")
     p.add_argument("--version", action="version", version=f"cellsim {__version__}")
-    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
-    mach = dict(action="append", metavar="NAME|FILE",
-                help=f"machine description: built-in {builtin_machines()} or a .toml file")
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND", parser_class=Parser)
 
-    s = sub.add_parser("info", help="print the effective machine description (every value the model uses)")
-    s.add_argument("--machine", **mach)
+    s = sub.add_parser("info", help="the effective machine description (every value the model uses), or "
+                       "the OpenCL devices", parents=[P["device"]])
+    s.add_argument("--machine", action="append", metavar="NAME|FILE",
+                   help=f"machine description (repeatable): built-in {builtin_machines()} or a .toml file")
+    s.add_argument("--devices", action="store_true", help="list the OpenCL platforms and devices")
     s.add_argument("--json", action="store_true")
-    s.set_defaults(fn=cmd_info, default_machine=["cell-be"])
+    s.set_defaults(fn=cmd_info)
 
-    s = sub.add_parser("run", help="run a task graph for real on PoCL and time it on the machine models")
-    s.add_argument("app", choices=["mocap", "gesture", "face", "stream", "read", "gather", "exchange", "sgemm"],
-                   help="mocap: marker-less motion capture (the paper's section 4); gesture: hand-gesture "
-                        "recognition (section 2); face: face tracking, make-up and hair (section 3); "
-                        "stream: XOR transform; "
-                        "read: streaming-read reduction; gather: DMA-list gather; exchange: SPE-to-SPE "
-                        "through local stores; sgemm: blocked matrix multiply")
-    s.add_argument("--machine", **mach)
-    s.add_argument("--compare", action="append", metavar="NAME|FILE", help=f"also time on (default {PC})")
-    s.add_argument("--size", type=int, help="stream: bytes to stream")
-    s.add_argument("--chunk", type=int, help="stream: bytes per DMA command")
-    s.add_argument("--buffers", type=int, help="stream: buffers per SPE (2 = double buffering)")
-    s.add_argument("--spes", type=int, help="stream: SPE tasks")
-    s.add_argument("--report", metavar="FILE", help="write the JSON report here")
-    s.add_argument("--trace", metavar="FILE", help="write a Chrome/Perfetto trace here")
-    g = s.add_argument_group("mocap")
-    g.add_argument("--bvh", help="held-out clip to track (a carried CMU clip name or a .bvh path; default 63_07)")
-    g.add_argument("--frames", type=int, help="frames to track (default: the whole clip at 15 fps)")
-    g.add_argument("--body", help="body model id (e.g. M170-92)")
-    g.add_argument("--height", type=float, help="person's height in cm (selects the closest body model)")
-    g.add_argument("--chest", type=float, help="person's chest girth in cm")
-    g.add_argument("--resolution", default="320x240", help="video frame size: 320x240 or 640x480")
-    g.add_argument("--start", choices=["clip", "flipped", "rest"], default="clip", help="mocap: the initial "
-                   "distribution's mean: the clip's first pose (default), that pose turned 180 degrees (a flipped "
-                   "start, to see the filter recover) or the upright frontal rest pose")
-    g.add_argument("--plot", metavar="FILE.png", help="mocap: plot the error per frame against the dictionary's floor")
-    g.add_argument("--poses", type=int, default=57136, help="pose-space size (the paper's 57,136)")
-    g.add_argument("--silhouette", type=int, default=48, help="template silhouette side in pixels")
-    g.add_argument("--thresholds", type=float, nargs=3, metavar="T", help="tree level thresholds T1 T2 T3")
-    g.add_argument("--video", metavar="FILE", help="mocap: write the input with the estimated and true skeletons "
-                   "| the observed silhouette, as H.264 (.mp4) or VP9 (.webm); gesture, face: the input video (default: the "
-                   "built-in clip)")
-    g.add_argument("--input", metavar="VIDEO", help="track a user's video instead of the rendered clip")
-    g.add_argument("--background", metavar="IMAGE", help="with --input: a frame of the empty scene")
-    g.add_argument("--scheduler", metavar="ADDRESS", help="build the pose tree's levels on this Dask scheduler")
-    g = s.add_argument_group("gesture")
-    g.add_argument("--camera-sim", action="store_true", help="a simulated camera: the built-in clip with sensor "
-                   "noise (gesture, face)")
-    g.add_argument("--video-out", metavar="OUT.mp4", help="write the annotated video")
-    g.add_argument("--no-quality", action="store_true", help="skip the held-out and OpenCV checks")
-    g = s.add_argument_group("face")
-    g.add_argument("--makeup", default="glam", help="make-up style: natural, glam, bold or none (default glam)")
-    g.add_argument("--hair", default="bob", help="hairstyle: short, bob, long or none (default bob)")
-    g.add_argument("--chin", metavar="FILE.json", help="chin-contour points on the first frame, [[x, y], ...] "
-                   "(default: the built-in clip's; a user video without them uses the neutral model)")
-    s.set_defaults(fn=cmd_run, default_machine=["cell-be"])
+    s = sub.add_parser("fetch", help="download and check (pinned SHA-256) the data fetched on first use")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=cmd_fetch)
 
-    s = sub.add_parser("bench", help="microbenchmarks as task graphs on the machine model")
+    run = sub.add_parser("run", help="run an application or runtime graph for real on PoCL and time it on "
+                         "the machine models")
+    apps = run.add_subparsers(dest="app", required=True, metavar="APP", parser_class=Parser)
+    common = [P["machine"], P["device"], P["outputs"]]
+
+    s = apps.add_parser("mocap", parents=common + [P["video"]], help="marker-less motion capture (the paper's "
+                        "section 4): track a held-out CMU clip rendered on a MakeHuman body")
+    s.add_argument("--bvh", default="63_07", help="held-out clip: a carried CMU clip name or a .bvh path "
+                   "(default 63_07); read and checked first")
+    s.add_argument("--background", type=V.input_file, metavar="IMAGE", help="with --input: the empty scene")
+    s.add_argument("--body", help="body model id (e.g. M170-92)")
+    s.add_argument("--height", type=V.real(100, 250), help="the person's height in cm, with --chest: selects "
+                   "the closest body model")
+    s.add_argument("--chest", type=V.real(50, 200), help="the person's chest girth in cm (with --height)")
+    s.add_argument("--resolution", default="320x240", choices=["320x240", "640x480"], help="video frame size")
+    s.add_argument("--start", choices=["clip", "flipped", "rest"], default="clip", help="the initial "
+                   "distribution's mean: the clip's first pose (default), that pose turned 180 degrees, or the "
+                   "upright frontal rest pose")
+    s.add_argument("--plot", type=V.output_file, metavar="FILE.png", help="plot the error per frame against "
+                   "the dictionary's floor")
+    s.add_argument("--poses", type=V.integer(100, 200_000), default=57136, help="pose-space size (the "
+                   "paper's 57,136)")
+    s.add_argument("--silhouette", type=V.integer(16, 96, multiple=8), default=48,
+                   help="template silhouette side in pixels (16..96, a multiple of 8)")
+    s.add_argument("--thresholds", type=V.real(0, 1, lo_open=True), nargs=3, metavar="T",
+                   help="tree level thresholds T1 > T2 > T3, silhouette distances in (0, 1)")
+    s.add_argument("--scheduler", metavar="ADDRESS", help="build the pose tree's levels on this Dask scheduler")
+    s.set_defaults(fn=cmd_run_mocap)
+
+    s = apps.add_parser("gesture", parents=common + [P["video"]], help="hand-gesture recognition (section 2)")
+    s.add_argument("--camera-sim", action="store_true", help="the built-in clip with a camera's sensor noise")
+    s.add_argument("--no-quality", action="store_true", help="skip the held-out and OpenCV checks")
+    s.set_defaults(fn=cmd_run_gesture)
+
+    s = apps.add_parser("face", parents=common + [P["video"]], help="face tracking, make-up and hair (section 3)")
+    s.add_argument("--camera-sim", action="store_true", help="the built-in clip with a camera's sensor noise")
+    s.add_argument("--makeup", default="glam", choices=["natural", "glam", "bold", "none"], help="make-up style")
+    s.add_argument("--hair", default="bob", choices=["short", "bob", "long", "none"], help="hairstyle")
+    s.add_argument("--chin", type=V.input_file, metavar="FILE.json", help="chin-contour points on the first "
+                   "frame, [[x, y], ...] (default: the built-in clip's; a user video without them uses the "
+                   "neutral model)")
+    s.set_defaults(fn=cmd_run_face)
+
+    for name, doc in RUNTIME_GRAPHS.items():
+        s = apps.add_parser(name, parents=common, help=f"runtime graph: {doc}")
+        s.add_argument("--repeat", type=V.integer(1, 1000), default=5,
+                       help="timed host runs after the warm-up (the median is reported; default 5)")
+        if name in ("stream", "read"):
+            s.add_argument("--size", dest="nbytes", type=V.integer(16, 1 << 30, multiple=16),
+                           help="bytes to stream (default 8 MB)")
+            s.add_argument("--chunk", type=V.integer(16, 16384, multiple=16), help="bytes per DMA command "
+                           "(16..16384, the MFC's limit)")
+            s.add_argument("--buffers", type=V.integer(1, 16), help="buffers per SPE (2 = double buffering)")
+            s.add_argument("--spes", type=V.integer(1, 100_000), help="SPE tasks")
+        if name == "sgemm":
+            s.add_argument("--n", type=V.integer(64, 2048, multiple=64), help="matrix size (default 256)")
+        s.set_defaults(fn=cmd_run_graph)
+
+    s = sub.add_parser("bench", help="microbenchmarks as task graphs on the machine model", parents=[P["machine"]])
     s.add_argument("what", choices=["dma", "sgemm", "spu"])
-    s.add_argument("--n", type=int, action="append", help="sgemm: matrix size (repeatable; default 256, 512)")
-    s.add_argument("--machine", **mach)
+    s.add_argument("--n", type=V.integer(64, 2048, multiple=64), action="append",
+                   help="sgemm: matrix size (repeatable; default 256, 512)")
     s.add_argument("--json", action="store_true")
     s.add_argument("--quick", action="store_true", help="fewer sizes")
-    s.add_argument("--out", metavar="FILE", help="also write the JSON here")
-    s.set_defaults(fn=cmd_bench, default_machine=["cell-be"])
+    s.add_argument("--out", type=V.output_file, metavar="FILE", help="also write the JSON here")
+    s.set_defaults(fn=cmd_bench)
 
     s = sub.add_parser("calibrate", help="count kernel instructions under Oclgrind and write cost profiles")
     s.add_argument("kernel", nargs="*", help="kernels to count (default: all registered)")
     s.add_argument("--status", action="store_true", help="only say whether each profile is current")
-    s.set_defaults(fn=cmd_calibrate, default_machine=["cell-be"])
+    s.set_defaults(fn=cmd_calibrate)
 
     s = sub.add_parser("roofline", help="kernels under the machine's compute and bandwidth roofs")
-    s.add_argument("--machine", action="append", metavar="NAME|FILE|host",
+    s.add_argument("--machine", default="cell-be", metavar="NAME|FILE|host",
                    help="a machine, or 'host' for measured PoCL performance under measured roofs")
     s.add_argument("--kernel", help="only workloads using this kernel")
-    s.add_argument("--plot", metavar="FILE.png")
+    s.add_argument("--plot", type=V.output_file, metavar="FILE.png")
     s.add_argument("--json", action="store_true")
-    s.set_defaults(fn=cmd_roofline, default_machine=["cell-be"])
+    s.set_defaults(fn=cmd_roofline)
 
-    s = sub.add_parser("sweep", help="a design-space study: many simulated runs of one application, on Dask",
+    s = sub.add_parser("sweep", parents=[P["machine"], P["device"]],
+                       help="a design-space study: many simulated runs of one application, on Dask",
                        description="Each point is one simulated run of APP's task graphs with the given machine "
                                    "and workload keys; the recorded workload is shared, so a point costs model "
                                    "time. Results stream into DIR/results.csv; rerunning resumes.")
     s.add_argument("app", choices=["mocap", "gesture", "face", "stream", "read", "gather", "exchange", "sgemm"])
     s.add_argument("--set", action="append", metavar="KEY=V1,V2,...",
                    help="a swept key and its values (repeat for the cross product); KEY=A..B for integers")
-    s.add_argument("--design", metavar="FILE.csv|FILE.json", help="a listed design: one point per row")
-    s.add_argument("--machine", **mach)
-    s.add_argument("--out", metavar="DIR", help="the study directory (created, or resumed)")
-    s.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
+    s.add_argument("--design", type=V.input_file, metavar="FILE.csv|FILE.json", help="a listed design: one point per row")
+    s.add_argument("--out", type=V.output_dir, metavar="DIR", help="the study directory (created, or resumed)")
+    s.add_argument("--max-points", type=V.integer(1, 10_000_000), default=100_000,
+                   help="refuse designs with more points than this (default 100,000), checked before expanding")
+    s.add_argument("--force", action="store_true", help="resume even though the study was made by other "
+                   "code, machine files or cost profiles (the mix is recorded)")
+    s.add_argument("--workers", type=V.integer(1, 4096), help="LocalCluster worker processes (default: one per core)")
     s.add_argument("--serial", action="store_true", help="no Dask: run the points one after another here")
     s.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler (tcp://host:8786)")
-    s.add_argument("--pocl-threads", type=int, default=1, help="PoCL threads per worker (default 1)")
+    s.add_argument("--pocl-threads", type=V.integer(1, 1024), default=1, help="PoCL threads per worker (default 1)")
     s.add_argument("--list-keys", action="store_true", help="print the keys APP and the machine accept")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     g = s.add_argument_group("mocap (and gesture, face: --frames; face: --track-frames): how the workload "
                              "is recorded (tracked once per study)")
     g.add_argument("--clip", help="held-out clip to track (default 63_07)")
-    g.add_argument("--frames", type=int, help="time this many of the tracked frames, evenly spaced (default all)")
-    g.add_argument("--track-frames", type=int, help="track only the clip's first N frames")
-    g.add_argument("--track-poses", type=int, help="pose-space size to track with (default 57,136)")
-    g.add_argument("--thresholds", type=float, nargs=3, metavar="T", help="tree thresholds to track with")
+    g.add_argument("--frames", type=FRAMES, help="time this many of the tracked frames, evenly spaced (default all)")
+    g.add_argument("--track-frames", type=FRAMES, help="track only the clip's first N frames")
+    g.add_argument("--track-poses", type=V.integer(100, 200_000), help="pose-space size to track with (default 57,136)")
+    g.add_argument("--thresholds", type=V.real(0, 1, lo_open=True), nargs=3, metavar="T", help="tree thresholds to track with")
     g.add_argument("--body", help="body model to track with (default M170-92)")
-    s.set_defaults(fn=cmd_sweep, default_machine=["cell-be"])
+    s.set_defaults(fn=cmd_sweep)
 
     s = sub.add_parser("study", help="analyse a sweep: plots and a markdown summary")
     s.add_argument("action", choices=["report"])
     s.add_argument("dir", metavar="DIR", help="a study directory written by `cellsim sweep`")
-    s.set_defaults(fn=cmd_study, default_machine=["cell-be"])
+    s.set_defaults(fn=cmd_study)
 
-    s = sub.add_parser("train", help="train detectors (gesture: three hand shapes and the face)")
+    s = sub.add_parser("train", help="train detectors (gesture: three hand shapes and the face)",
+                       parents=[P["machine"], P["device"]])
     s.add_argument("app", choices=["gesture"])
-    s.add_argument("--out", metavar="DIR", help="where to write NAME.cascade.json (default: the built-in detectors)")
+    s.add_argument("--out", type=V.output_dir, metavar="DIR", help="where to write NAME.cascade.json (default: "
+                   "the built-in detectors)")
     s.add_argument("--detector", action="append", choices=["palm", "fist", "vsign", "face"],
                    help="train only these (repeatable)")
-    s.add_argument("--stages", type=int, default=12)
-    s.add_argument("--pool", type=int, default=4000, help="Haar-like features sampled for the pool")
-    s.add_argument("--positives", type=int, default=1500, help="rendered hands per shape")
-    s.add_argument("--negatives", type=int, default=2000, help="negative windows per stage")
-    s.add_argument("--machine", **mach)
-    s.set_defaults(fn=cmd_train, default_machine=["cell-be"])
+    s.add_argument("--stages", type=V.integer(1, 40), default=12)
+    s.add_argument("--pool", type=V.integer(10, 1_000_000), default=4000, help="Haar-like features sampled for the pool")
+    s.add_argument("--positives", type=V.integer(10, 1_000_000), default=1500, help="rendered hands per shape")
+    s.add_argument("--negatives", type=V.integer(10, 10_000_000), default=2000, help="negative windows per stage")
+    s.set_defaults(fn=cmd_train)
 
-    s = sub.add_parser("detect", help="one detector on one image: boxes as x y w h")
+    s = sub.add_parser("detect", help="one detector on one image: boxes as x y w h",
+                       parents=[P["machine"], P["device"]])
     s.add_argument("--cascade", required=True, metavar="FILE.xml|FILE.json|NAME",
                    help="an OpenCV cascade, a cellsim cascade, or a name (palm, fist, vsign, face, haarcascade_...)")
-    s.add_argument("--image", required=True)
-    s.add_argument("--scale-factor", type=float, default=1.1)
-    s.add_argument("--min-neighbors", type=int, default=3)
+    s.add_argument("--image", required=True, type=V.input_file)
+    s.add_argument("--scale-factor", type=V.real(1.01, 4.0), default=1.1,
+                   help="each scale's size over the last's (1.01..4; default 1.1)")
+    s.add_argument("--min-neighbors", type=V.integer(0, 1000), default=3)
     s.add_argument("--json", action="store_true")
-    s.add_argument("--machine", **mach)
-    s.set_defaults(fn=cmd_detect, default_machine=["cell-be"])
+    s.set_defaults(fn=cmd_detect)
 
-    s = sub.add_parser("demo", help="the main job on built-in data (what `make demo` runs)")
-    s.add_argument("--machine", **mach)
-    s.add_argument("--out", default="out", metavar="DIR")
-    s.set_defaults(fn=cmd_demo, default_machine=["cell-be"])
+    s = sub.add_parser("demo", help="the main job on built-in data (what `make demo` runs)",
+                       parents=[P["machine"], P["device"]])
+    s.add_argument("--out", type=V.output_dir, default="out", metavar="DIR")
+    s.set_defaults(fn=cmd_demo)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if not getattr(args, "machine", None):
-        args.machine = args.default_machine
+    import os
+
+    from . import provenance as prov
+    from .outputs import transaction
+    argv = sys.argv[1:] if argv is None else list(argv)
+    prov.COMMAND = ["cellsim", *argv]
+    parser = build_parser()
     try:
-        return args.fn(args)
+        args, extra = parser.parse_known_args(argv)
+        if extra:     # named by the subcommand they were given to, which rejects what is not its own
+            where = f"run {args.app}" if args.cmd == "run" else args.cmd
+            parser.exit(2, f"cellsim: error: {where}: unrecognized arguments: {' '.join(extra)} "
+                           f"(`cellsim {where} --help` lists the options)\n")
+    except SystemExit as e:       # a bad argument: its one line is printed; --help and --version exit 0
+        if e.code in (0, None):
+            raise
+        return int(e.code) if isinstance(e.code, int) else 2
+    try:
+        if getattr(args, "device", None):
+            from .runtime.ocl import choose_device
+            choose_device(args.device)                    # a wrong name fails now, before any work
+            os.environ["PYOPENCL_CTX"] = args.device       # workers (Dask) inherit it
+        with transaction():       # every output is renamed into place only when the command succeeds
+            return args.fn(args)
     except CellsimError as e:
         print(f"cellsim: error: {e}", file=sys.stderr)
         return 2

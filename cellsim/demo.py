@@ -9,7 +9,7 @@ from pathlib import Path
 from .bench import bench_dma
 from .examples import BUILDERS, matches
 from .machine import Machine
-from .report import atomic_write, make_report, write_report
+from .report import atomic_write, host_times, make_report, write_report
 from .runtime import run_functional
 from .sim import simulate, summarise
 from .trace import write_trace
@@ -23,19 +23,21 @@ def demo(out: Path, cell: Machine, pc: Machine) -> int:
         graph, expected = build(cell)
         results = [simulate(graph, m, trace=True) for m in (cell, pc)]
         sims = {r.machine.name: summarise(r) for r in results}
-        fr = run_functional(graph)
+        fr = run_functional(graph)                  # the warm-up: PoCL builds the kernels
         exact = matches(fr, expected)
         ok &= exact
-        rep = make_report(app, config={"machine": cell.effective(), "compared": [pc.name]},
-                          workload=graph.summary(),
-                          host={"device": fr.device, "ms_total": fr.seconds * 1e3, "launches": fr.launches},
-                          simulated=sims, quality={"matches_numpy": exact})
+        host = host_times([run_functional(graph).seconds * 1e3 for _ in range(3)])
+        host.update({"device": fr.device, "ms_total": host["ms_per_frame"], "warm_up_ms": fr.seconds * 1e3,
+                     "launches": fr.launches, "timing": "median of 3 runs after a warm-up run"})
+        rep = make_report(app, config={"machine": cell.effective(), "compared": [pc.name]}, machines=[cell, pc],
+                          workload=graph.summary(), host=host, simulated=sims, quality={"matches_numpy": exact})
         write_report(out / f"{app}.report.json", rep)
-        write_trace(out / f"{app}.trace.json", results)
-        summary[app] = {"matches_numpy": exact, "host_ms": round(fr.seconds * 1e3, 3),
+        write_trace(out / f"{app}.trace.json", results, app=app,
+                    covers=f"one run of the {app} graph on {cell.name} and {pc.name}")
+        summary[app] = {"matches_numpy": exact, "host_ms": round(host["ms_per_frame"], 3),
                         **{n: {"ms": round(s["ms_total"], 4), "bound_by": s["bound_by"]} for n, s in sims.items()}}
         line = "  ".join(f"{n} {s['ms_total']:.4f} ms ({s['bound_by']})" for n, s in sims.items())
-        print(f"{app:9s} equals numpy: {exact!s:5s}  host {fr.seconds * 1e3:8.2f} ms  simulated: {line}")
+        print(f"{app:9s} equals numpy: {exact!s:5s}  host {host['ms_per_frame']:8.2f} ms  simulated: {line}")
     t = time.perf_counter()
     dma = bench_dma(cell, progress=True)
     atomic_write(out / "bench-dma.json", json.dumps(dma, indent=2))

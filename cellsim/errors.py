@@ -44,3 +44,13 @@ class GraphError(CellsimError):
 
 class KernelError(CellsimError):
     """An OpenCL kernel failed to build or to run; the message names the kernel file."""
+
+
+class OutputError(CellsimError):
+    """An output file cannot be written (not a regular file, a read-only folder, a full disk); nothing
+    already there is changed."""
+
+
+class InputError(CellsimError):
+    """A command-line value or an input file is out of range or unreadable: the message names the flag or
+    the file, the value and the limit."""

@@ -203,6 +203,28 @@ def sgemm_graph(machine: Machine, *, n: int = 256, kb: int = 64, buffers: int = 
 BUILDERS["sgemm"] = sgemm_graph
 
 
+def check_graph_args(app: str, machine: Machine, kw: dict) -> None:
+    """Refuse, naming the flag, graph arguments the builders cannot honour (before anything is built): a
+    stream smaller than one quadword per SPE task would leave tasks with nothing to move."""
+    from .errors import InputError
+    flags = {"nbytes": "--size", "chunk": "--chunk", "buffers": "--buffers", "spes": "--spes", "n": "--n"}
+    allowed = {"stream": {"nbytes", "chunk", "buffers", "spes"}, "read": {"nbytes", "chunk", "buffers", "spes"},
+               "sgemm": {"n"}, "gather": set(), "exchange": set()}[app]
+    for k in kw:
+        if k not in allowed:
+            raise InputError(f"{flags[k]}: not an option of `run {app}`")
+    nbytes = kw.get("nbytes", 8 << 20)
+    spes = kw.get("spes", machine.spe.count)
+    if nbytes % 16:
+        raise InputError(f"--size {nbytes}: must be a multiple of 16 bytes (the MFC moves quadwords)")
+    if nbytes < 16 * spes:
+        raise InputError(f"--size {nbytes}: must be at least 16 bytes per SPE task ({spes} tasks: "
+                         f"{16 * spes} bytes)")
+    if nbytes > machine.memory.bytes // 2:
+        raise InputError(f"--size {nbytes}: input and output must fit {machine.name}'s "
+                         f"{machine.memory.bytes} bytes of memory (at most {machine.memory.bytes // 2})")
+
+
 def matches(result, expected: dict) -> bool:
     """Does a functional run equal the numpy reference? Integer results exactly; float results to the
     rounding a different summation order gives (rtol 1e-4)."""

@@ -9,6 +9,9 @@ complete description the models use, defaults included (``cellsim info`` prints 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
+import math
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -150,6 +153,7 @@ class Machine:
     sections: Mapping[str, Any]
     sources: Mapping[str, str]
     path: str
+    file_sha256: str = ""     # SHA-256 of the TOML file's bytes (load_machine), for provenance
 
     def __getattr__(self, item):
         if item.startswith("__"):      # pickle and copy probe dunders before __dict__ is filled
@@ -236,10 +240,18 @@ class Machine:
                 raise MachineFileError(f"{self.path}: override {dotted!r}: no such key in machine {self.name!r}")
             raw[sec][key] = value
             raw["sources"][dotted] = f"override of ({raw['sources'][dotted]})"
-        if "spe.count" in overrides and "eib.ring_stops" not in overrides and self.kind == "cell":
-            raw["eib"]["ring_stops"] = ring_layout(int(overrides["spe.count"]))
+        count = overrides.get("spe.count")
+        if (count is not None and "eib.ring_stops" not in overrides and self.kind == "cell"
+                and isinstance(count, (int, float)) and not isinstance(count, bool)
+                and float(count).is_integer() and 1 <= count <= 64):   # else the validation below says why
+            raw["eib"]["ring_stops"] = ring_layout(int(count))
             raw["sources"]["eib.ring_stops"] = "derived: ring_layout() extends the Kistler et al. 2006 order"
         return _build(raw, f"{self.path} + overrides {dict(overrides)}")
+
+    def digest(self) -> str:
+        """SHA-256 of the description itself (every section, key and source, canonical JSON): equal for
+        equal machines however the file is laid out, and different for every override."""
+        return hashlib.sha256(json.dumps(self.to_raw(), sort_keys=True, default=list).encode()).hexdigest()
 
     def to_raw(self) -> dict:
         raw: dict[str, Any] = {"name": self.name, "kind": self.kind, "description": self.description,
@@ -247,6 +259,12 @@ class Machine:
         for sec, obj in self.sections.items():
             raw[sec] = dataclasses.asdict(obj)
         return raw
+
+
+# Plausible magnitudes by unit, whatever the key: they catch a typo'd exponent (1e-300 Hz, 1e30 B/s) that
+# would otherwise run and write NaN or Infinity into every report. Generous: 10x past any real machine.
+_MAGNITUDES = (("_hz", 1e6, 1e11, "a clock (Hz)"), ("bytes_per_s", 1e6, 1e14, "a bandwidth (B/s)"),
+               ("bytes_per_s_per_direction", 1e6, 1e14, "a bandwidth (B/s)"), ("_ns", 0.0, 1e9, "a time (ns)"))
 
 
 def _check_value(where: str, key: str, value, f: dataclasses.Field):
@@ -268,6 +286,11 @@ def _check_value(where: str, key: str, value, f: dataclasses.Field):
         value = int(value)
     else:
         value = float(value)
+    if not math.isfinite(value):
+        raise MachineFileError(f"{where}: key {key!r} = {value!r}: must be a finite number")
+    for suffix, lo, hi, what in _MAGNITUDES:
+        if key.endswith(suffix) and value != 0 and not (lo <= value <= hi):
+            raise MachineFileError(f"{where}: key {key!r} = {value!r}: {what} must be in {lo:g}..{hi:g}")
     if rule["positive"] and value <= 0:
         raise MachineFileError(f"{where}: key {key!r} = {value!r}: must be positive")
     if not rule["positive"] and value < 0:
@@ -321,6 +344,9 @@ def _build(raw: dict, where: str) -> Machine:
     m = Machine(name=str(raw["name"]), kind=kind, description=str(raw.get("description", "")),
                 sections=sections, sources=dict(sources), path=where)
     _check_consistency(m, where)
+    bad = {k: v for k, v in m.effective()["derived"].items() if isinstance(v, float) and not math.isfinite(v)}
+    if bad:
+        raise MachineFileError(f"{where}: the values give non-finite derived figures {bad}")
     return m
 
 
@@ -371,6 +397,8 @@ def graph_machine(m: Machine) -> Machine:
 def load_machine(name_or_path: str | Path) -> Machine:
     """Load ``cell-be`` / ``opteron280x2`` (built in) or a TOML file path."""
     p = Path(name_or_path)
+    if p.is_dir():
+        raise MachineFileError(f"{p}: is a directory (a machine description is a .toml file)")
     if not p.suffix:
         builtin = MACHINE_DIR / f"{name_or_path}.toml"
         if not builtin.exists():
@@ -379,11 +407,20 @@ def load_machine(name_or_path: str | Path) -> Machine:
         p = builtin
     if not p.exists():
         raise MachineFileError(f"{p}: machine file not found")
+    if not p.is_file():
+        raise MachineFileError(f"{p}: not a file (a machine description is a .toml file)")
     try:
-        raw = tomllib.loads(p.read_text())
+        data = p.read_bytes()
+        raw = tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise MachineFileError(f"{p}: not a text TOML file (byte {e.start} is not UTF-8)") from None
     except tomllib.TOMLDecodeError as e:
         raise MachineFileError(f"{p}: not valid TOML: {e}") from None
-    return _build(raw, str(p))
+    except OSError as e:
+        raise MachineFileError(f"{p}: cannot be read: {e.strerror}") from None
+    m = _build(raw, str(p))
+    object.__setattr__(m, "file_sha256", hashlib.sha256(data).hexdigest())
+    return m
 
 
 def builtin_machines() -> list[str]:

@@ -1,24 +1,27 @@
 """The one JSON report shape every command and application writes (``cellsim.report/1``)."""
 from __future__ import annotations
 
-import contextlib
+import functools
 import json
-import os
 import platform
-import tempfile
 from pathlib import Path
 from typing import Any
 
+from .errors import CellsimError
+from .outputs import staged, write_text
+
 SCHEMA = "cellsim.report/1"
-REQUIRED = ("schema", "app", "config", "workload", "host", "simulated", "quality")
-SIMULATED_REQUIRED = ("utilisation", "bytes_moved", "bandwidth_gbps", "bound_by")
+REQUIRED = ("schema", "app", "provenance", "config", "workload", "host", "simulated", "quality")
 
 
 def make_report(app: str, *, config: dict, workload: dict, host: dict, simulated: dict,
-                quality: dict | None = None, extra: dict | None = None) -> dict:
+                quality: dict | None = None, extra: dict | None = None, machines=()) -> dict:
+    """The report: ``machines`` are those the run used (recorded with their SHA-256 in ``provenance``)."""
+    from .provenance import provenance
     rep: dict[str, Any] = {
         "schema": SCHEMA,
         "app": app,
+        "provenance": provenance(machines),
         "config": config,
         "workload": workload,
         "host": {"platform": platform.platform(), "python": platform.python_version(), **host},
@@ -31,52 +34,72 @@ def make_report(app: str, *, config: dict, workload: dict, host: dict, simulated
     return rep
 
 
+SCHEMA_FILE = Path(__file__).with_name("report.schema.json")
+
+
+@functools.lru_cache(maxsize=1)
+def _validator():
+    import jsonschema
+    schema = json.loads(SCHEMA_FILE.read_text())
+    return jsonschema.Draft202012Validator(schema)
+
+
 def validate_report(rep: dict) -> None:
-    """Raise ValueError naming the first key that breaks the schema."""
-    for k in REQUIRED:
-        if k not in rep:
-            raise ValueError(f"report: missing key {k!r}")
-    if rep["schema"] != SCHEMA:
-        raise ValueError(f"report: schema {rep['schema']!r}, expected {SCHEMA!r}")
-    host = rep["host"]
-    if "device" not in host or not ({"ms_per_frame", "ms_total"} & set(host)):
-        raise ValueError("report: host needs 'device' and 'ms_per_frame' or 'ms_total'")
-    for name, sim in rep["simulated"].items():
-        for k in SIMULATED_REQUIRED:
-            if k not in sim:
-                raise ValueError(f"report: simulated[{name!r}] missing {k!r}")
-        if not ({"ms_per_frame", "ms_total"} & set(sim)):
-            raise ValueError(f"report: simulated[{name!r}] needs 'ms_per_frame' or 'ms_total'")
+    """Raise ValueError naming the first place where ``rep`` breaks the published JSON Schema
+    (``cellsim/report.schema.json``)."""
+    errors = sorted(_validator().iter_errors(rep), key=lambda e: list(e.absolute_path))
+    if errors:
+        e = errors[0]
+        where = "/".join(str(x) for x in e.absolute_path) or "(top)"
+        msg = e.message
+        if e.validator == "required":
+            msg = "missing key " + msg.split(" is a required property")[0]
+        raise ValueError(f"report: at {where}: {msg}")
 
 
-@contextlib.contextmanager
-def atomic_path(path: str | Path, suffix: str | None = None):
-    """A temporary path beside ``path`` (same extension unless ``suffix``, so writers that go by it
-    choose the same format) renamed onto ``path`` when the block succeeds, removed when it fails: a failed
-    write never destroys the file already there or leaves half a file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=suffix or path.suffix or ".tmp")
-    os.close(fd)
-    try:
-        yield tmp
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+# Every writer stages its file (cellsim.outputs): the old names stay for the callers that use them.
+atomic_path = staged
+atomic_write = write_text
 
 
-def atomic_write(path: str | Path, text: str) -> None:
-    """Write via a temporary file and rename, so a failure never leaves a half-written file behind."""
-    with atomic_path(path, ".tmp") as tmp:
-        Path(tmp).write_text(text)
+def host_times(per_frame_ms) -> dict:
+    """A run's host time per frame as every report gives it: the median frame (so the first frame's
+    one-time kernel compilation and set-up are not counted), with the mean, the first frame and the count."""
+    import numpy as np
+    ms = np.asarray(list(per_frame_ms), float)
+    if not len(ms):
+        return {"ms_per_frame": 0.0, "frames_timed": 0}
+    return {"ms_per_frame": float(np.median(ms)), "ms_per_frame_mean": float(ms.mean()),
+            "first_frame_ms": float(ms[0]), "frames_timed": int(len(ms)),
+            "timing": "median over frames; the first includes PoCL's kernel builds"}
 
 
 def write_report(path: str | Path, rep: dict) -> None:
+    """Validate and write ``rep``; a NaN or infinity anywhere is refused (JSON has none), naming where."""
     validate_report(rep)
-    atomic_write(path, json.dumps(rep, indent=2, default=_jsonable) + "\n")
+    try:
+        text = json.dumps(rep, indent=2, default=_jsonable, allow_nan=False)
+    except ValueError:
+        raise CellsimError(f"{path}: the report holds a non-finite number at {_nonfinite(rep)}; not written "
+                           "(a machine value or input out of its range?)") from None
+    atomic_write(path, text + "\n")
+
+
+def _nonfinite(o, where="") -> str:
+    import math
+    if isinstance(o, float) and not math.isfinite(o):
+        return where or "(top)"
+    if isinstance(o, dict):
+        for k, v in o.items():
+            w = _nonfinite(v, f"{where}/{k}")
+            if w:
+                return w
+    if isinstance(o, (list, tuple)):
+        for i, v in enumerate(o):
+            w = _nonfinite(v, f"{where}/{i}")
+            if w:
+                return w
+    return ""
 
 
 def _jsonable(o):

@@ -18,6 +18,7 @@ from .cost.issue import classify
 from .cost.profile import histogram
 from .examples import BUILDERS
 from .machine import Machine, load_machine
+from .outputs import save_figure
 from .plan import Op
 from .sim import simulate
 
@@ -191,7 +192,7 @@ def plot_roofline(data: dict, path: str) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 

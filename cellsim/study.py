@@ -16,10 +16,12 @@ Written into ``DIR/report/``:
 from __future__ import annotations
 
 import math
+import sys
 from collections import defaultdict
 from pathlib import Path
 
 from .errors import CellsimError
+from .outputs import save_figure, write_text
 from .sweep import BOUNDS, read_results
 
 FLAT = 0.5     # |elasticity| below this: a step buys less than half of a proportional gain
@@ -154,7 +156,7 @@ def report(out: str | Path, progress: bool = True) -> dict:
         ax.legend(fontsize=7)
         fig.tight_layout()
         path = rep / f"time_vs_{_safe(key)}.png"
-        fig.savefig(path, dpi=110)
+        save_figure(fig, path, dpi=110)
         plt.close(fig)
         files.append(path)
 
@@ -166,7 +168,7 @@ def report(out: str | Path, progress: bool = True) -> dict:
     if roof:
         files.append(roof)
     md = _summary(meta, rows, ok, bad, keys, phases, findings, files, rep, roof_points)
-    (rep / "summary.md").write_text(md)
+    write_text(rep / "summary.md", md)
     files.append(rep / "summary.md")
     return {"files": [str(f) for f in files], "points": len(rows), "ok": len(ok), "invalid": len(bad),
             "findings": [_finding_text(k, gk, g, sc, phases) for k, gk, g, sc in findings], "summary": md}
@@ -204,7 +206,7 @@ def _stacked(plt, ok, keys, parts, what, path, paper, scale_by_total=False) -> l
     ax.set_title(f"frame time {what}")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return [path]
 
@@ -219,8 +221,13 @@ def _roofline(out: Path, meta: dict, rep: Path):
     wl_path = out / "workload.pkl"
     if not hasattr(app, "roofline_graphs") or not wl_path.exists():
         return None, []
-    with open(wl_path, "rb") as f:
-        wl = pickle.load(f)
+    try:
+        with open(wl_path, "rb") as f:
+            wl = pickle.load(f)
+    except Exception as e:          # truncated or foreign: the rest of the report does not need it
+        print(f"cellsim: warning: {wl_path}: unreadable ({type(e).__name__}); the report has no roofline",
+              file=sys.stderr)
+        return None, []
     mf = meta.get("machine_file") or ""
     m = load_machine(mf if Path(mf).exists() else meta["machine"])
     roofs = machine_roofs(m)

@@ -27,9 +27,11 @@ import importlib
 import io
 import itertools
 import json
+import math
 import os
 import pickle
 import re
+import sys
 import time
 import traceback
 from collections import Counter
@@ -38,6 +40,7 @@ from typing import Any, Iterable
 
 from .errors import CellsimError, MachineFileError
 from .machine import Machine, load_machine
+from .provenance import identity, provenance
 
 STUDY_SCHEMA = "cellsim.study/1"
 APPS = {"mocap": "cellsim.apps.mocap.study", "gesture": "cellsim.apps.gesture.study",
@@ -107,7 +110,7 @@ def parse_set(arg: str) -> tuple[str, list]:
         a, b = int(rng.group(1)), int(rng.group(2))
         if b < a:
             raise CellsimError(f"--set {arg!r}: range {a}..{b} is empty")
-        return key, list(range(a, b + 1))
+        return key, range(a, b + 1)     # lazy: a design is sized before it is expanded
     try:
         vals = [parse_value(v) for v in rest.split(",")]
     except CellsimError as e:
@@ -115,10 +118,19 @@ def parse_set(arg: str) -> tuple[str, list]:
     return key, vals
 
 
-def cross_product(sets: list[tuple[str, list]]) -> list[dict]:
+MAX_POINTS = 100_000
+
+
+def cross_product(sets: list[tuple[str, list]], limit: int = MAX_POINTS) -> list[dict]:
+    """Every combination of the swept values, refused by size before any is made (``limit``: the most
+    points a design may have; ``--max-points`` raises it)."""
     keys = [k for k, _ in sets]
     if len(set(keys)) != len(keys):
         raise CellsimError(f"--set: a key is given twice: {keys}")
+    size = math.prod(len(v) for _, v in sets)
+    if size > limit:
+        raise CellsimError(f"--set: the design has {size:,} points ({' x '.join(f'{len(v):,} {k}' for k, v in sets)}), "
+                           f"more than the limit of {limit:,}; give fewer values or raise --max-points")
     return [dict(zip(keys, combo)) for combo in itertools.product(*(v for _, v in sets))]
 
 
@@ -283,6 +295,7 @@ class Results:
     def __init__(self, path: Path, columns: list[str]):
         self.path, self.columns = Path(path), columns
         self.rows: dict[str, dict] = {}
+        self.bad_lines: list[int] = []
         if self.path.exists() and self.path.stat().st_size:
             self._load()
         else:
@@ -295,16 +308,17 @@ class Results:
             cut = raw.rfind(b"\n") + 1
             with open(self.path, "r+b") as f:
                 f.truncate(cut)
-            raw = raw[:cut]
-        reader = csv.reader(io.StringIO(raw.decode()))
-        head = next(reader, None)
+        head, rows, bad = read_rows(self.path)
         if head != self.columns:
             raise CellsimError(f"{self.path}: its columns {head} are not this study's {self.columns}; "
                                "give a new --out directory")
-        for r in reader:
-            if len(r) == len(head):
-                row = dict(zip(head, r))
-                self.rows[row["point"]] = row
+        for row in rows:
+            self.rows[row["point"]] = row
+        self.bad_lines = bad
+        if bad:
+            print(f"cellsim: warning: {self.path}: {len(bad)} corrupt line(s) skipped (line "
+                  f"{', '.join(map(str, bad[:10]))}{' ...' if len(bad) > 10 else ''}); every other row is kept "
+                  f"and their points are not rerun", file=sys.stderr)
 
     def done(self) -> set[str]:
         """Points that need no rerun: finished, or invalid (which a rerun would find invalid again)."""
@@ -326,23 +340,65 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def read_rows(path: Path) -> tuple[list[str] | None, list[dict], list[int]]:
+    """(header, rows, numbers of corrupt lines) of a results CSV, read one line at a time: a corrupt line
+    (a stray quote, a wrong number of cells, bytes that are not UTF-8) is reported and skipped and never
+    swallows the lines after it, as one CSV record spanning lines would."""
+    head, rows, bad = None, [], []
+    with open(path, "rb") as f:
+        for n, line in enumerate(f, start=1):
+            try:
+                text = line.decode("utf-8")
+                cells = next(csv.reader([text]), [])
+            except (UnicodeDecodeError, csv.Error):
+                bad.append(n)
+                continue
+            if not line.endswith(b"\n"):
+                continue                   # a partial last line of a sweep still running
+            if head is None:
+                head = cells
+                continue
+            if not cells:
+                continue
+            if len(cells) != len(head):
+                bad.append(n)
+                continue
+            row = dict(zip(head, cells))
+            if "point" in row and not re.fullmatch(r"[0-9a-f]{8,64}", row["point"] or ""):
+                bad.append(n)
+                continue
+            rows.append(row)
+    return head, rows, bad
+
+
 def read_results(out: str | Path) -> tuple[dict, list[dict]]:
-    """(study.json, rows with numbers parsed) of a study directory."""
+    """(study.json, rows with numbers parsed) of a study directory; corrupt lines are skipped (and counted
+    in the meta's ``corrupt_lines``)."""
     out = Path(out)
-    meta_path = out / "study.json"
-    if not meta_path.exists():
-        raise CellsimError(f"{out}: not a study directory (no study.json); run `cellsim sweep ... --out {out}`")
-    meta = json.loads(meta_path.read_text())
+    meta = read_meta(out)
     res = out / "results.csv"
     if not res.exists():
         return meta, []
-    rows = []
-    with open(res, newline="") as f:
-        for r in csv.DictReader(f):
-            if None in r or any(v is None for v in r.values()):
-                continue   # a partial last line of a sweep still running
-            rows.append({k: _parse_cell(v) for k, v in r.items()})
-    return meta, rows
+    _, rows, bad = read_rows(res)
+    meta["corrupt_lines"] = bad
+    return meta, [{k: _parse_cell(v) for k, v in r.items()} for r in rows]
+
+
+def read_meta(out: Path) -> dict:
+    """A study's ``study.json``, or a clear error if the folder is not a study or the file is damaged."""
+    meta_path = Path(out) / "study.json"
+    if not Path(out).is_dir():
+        raise CellsimError(f"{out}: not a directory (a study directory is written by `cellsim sweep --out DIR`)")
+    if not meta_path.exists():
+        raise CellsimError(f"{out}: not a study directory (no study.json); run `cellsim sweep ... --out {out}`")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CellsimError(f"{meta_path}: damaged ({e}); results.csv is untouched: move it aside and rerun "
+                           "the sweep into a new --out") from None
+    if not isinstance(meta, dict) or "points" not in meta or "app" not in meta:
+        raise CellsimError(f"{meta_path}: not a cellsim study description (no 'app' or 'points')")
+    return meta
 
 
 def _parse_cell(v: str):
@@ -363,6 +419,8 @@ class Sweep:
     points: list[dict]
     machine: str = "cell-be"
     record: dict = dataclasses.field(default_factory=dict)
+    force: bool = False          # resume though the identity (code, machine files, profiles) differs
+    forced: str | None = None    # what differed, when forced
 
     def keys(self) -> list[str]:
         seen: list[str] = []
@@ -399,9 +457,21 @@ def prepare(sw: Sweep, progress: bool = True):
                                    f"({', '.join(app.workload_keys) or 'none'}) and not a machine key of "
                                    f"{base.name!r} (`cellsim info --machine {base.name}` lists them; aliases: "
                                    f"{', '.join(sorted(ALIASES.get(base.kind, {})))})")
-    sw.out.mkdir(parents=True, exist_ok=True)
+    try:
+        sw.out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CellsimError(f"--out {sw.out}: cannot create the study directory: {e.strerror}") from None
+    if not os.access(sw.out, os.W_OK | os.X_OK):
+        raise CellsimError(f"--out {sw.out}: not writable")
     meta_path = sw.out / "study.json"
-    old = json.loads(meta_path.read_text()) if meta_path.exists() else None
+    old = read_meta(sw.out) if meta_path.exists() else None
+    ident = identity(machines.values())
+    if old and old.get("identity") != ident:
+        diff = _identity_diff(old.get("identity"), ident)
+        if not sw.force:
+            raise CellsimError(f"{sw.out}: its results were made by {diff}; mixing them would compare different "
+                               "code or inputs. Give a new --out directory, or --force to resume anyway (recorded)")
+        sw.forced = diff
     if old and (old.get("app") != sw.app or old.get("record") != sw.record or old.get("machine") != base.name):
         raise CellsimError(f"{sw.out}: holds a study of {old.get('app')!r} on {old.get('machine')!r} recorded with "
                            f"{old.get('record')}; this sweep is {sw.app!r} on {base.name!r} with {sw.record}. "
@@ -413,18 +483,45 @@ def prepare(sw: Sweep, progress: bool = True):
         sw.points = earlier + [p for p in sw.points if point_id(p) not in known]
     wl_path = sw.out / "workload.pkl"
     if wl_path.exists():
-        with open(wl_path, "rb") as f:
-            workload = pickle.load(f)
+        try:
+            with open(wl_path, "rb") as f:
+                workload = pickle.load(f)
+        except Exception as e:      # truncated or foreign: unpickling raises many kinds
+            raise CellsimError(f"{wl_path}: the recorded workload cannot be read ({type(e).__name__}: "
+                               f"{str(e)[:120]}); delete it to record the workload again (results.csv is kept)") from None
     else:
         workload = app.record(base, sw.record, progress=progress)
         tmp = wl_path.with_suffix(".pkl.tmp")
         with open(tmp, "wb") as f:
             pickle.dump(workload, f, protocol=pickle.HIGHEST_PROTOCOL)
         os.replace(tmp, wl_path)
-    atomic_write(meta_path, json.dumps(_study_meta(sw, app, base, app.describe(workload)), indent=1,
-                                       default=str) + "\n")
+    meta = _study_meta(sw, app, base, app.describe(workload))
+    meta["identity"] = ident
+    meta["provenance"] = provenance(machines.values())
+    meta["resumed_with_force"] = (old or {}).get("resumed_with_force", []) + ([sw.forced] if sw.forced else [])
+    atomic_write(meta_path, json.dumps(meta, indent=1, default=str) + "\n", now=True)   # the study's state
     results = Results(sw.out / "results.csv", result_columns(app, sw.keys()))
     return app, machines, workload, results
+
+
+def _identity_diff(old: dict | None, new: dict) -> str:
+    """Which parts of two studies' identities differ, in words."""
+    if not old:
+        return "a cellsim without provenance (an older version)"
+    out = []
+    for k in ("cellsim_version", "git_revision"):
+        if old.get(k) != new.get(k):
+            out.append(f"{k} {old.get(k)} (now {new.get(k)})")
+    om = {m["name"]: m for m in old.get("machines", [])}
+    for m in new["machines"]:
+        if m["name"] in om and om[m["name"]] != m:
+            out.append(f"another {m['name']} description (file sha256 {str(om[m['name']].get('file_sha256'))[:12]}, "
+                       f"now {str(m.get('file_sha256'))[:12]})")
+    op, np_ = old.get("cost_profiles", {}), new.get("cost_profiles", {})
+    changed = sorted(k for k in set(op) | set(np_) if op.get(k) != np_.get(k))
+    if changed:
+        out.append(f"other cost profiles ({', '.join(changed)})")
+    return "; ".join(out) or "a different setup"
 
 
 def _has_key(m: Machine, key: str) -> bool:
@@ -488,25 +585,34 @@ def connect(scheduler: str):
 
 
 def _run_dask(sw, todo, workload, machines, finish, workers, remote, pocl_threads) -> None:
+    import contextlib
+
     from dask.distributed import Client, LocalCluster, as_completed
-    cluster = None
-    if remote is not None:
-        client = remote
-    else:
-        n = workers or min(len(todo), os.cpu_count() or 1)
-        # one thread per worker process, and PoCL capped to match, so workers do not oversubscribe the cores
-        env = {"POCL_MAX_PTHREAD_COUNT": str(pocl_threads), "POCL_CPU_MAX_CU_COUNT": str(pocl_threads),
-               "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               env=env)
-        client = Client(cluster)
+    cluster = client = None
     try:
+        if remote is not None:
+            client = remote
+        else:
+            n = workers or min(len(todo), os.cpu_count() or 1)
+            # one thread per worker process, and PoCL capped to match, so workers do not oversubscribe the cores
+            env = {"POCL_MAX_PTHREAD_COUNT": str(pocl_threads), "POCL_CPU_MAX_CU_COUNT": str(pocl_threads),
+                   "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                   env=env)
+            client = Client(cluster)
+        if client.dashboard_link:
+            print(f"dask dashboard: {client.dashboard_link}", file=sys.stderr)
         wl = client.scatter(workload, broadcast=True)      # sent to each worker once, not with every point
         ms = client.scatter(machines, broadcast=True)
         futs = {client.submit(evaluate_point, sw.app, wl, ms, sw.machine, p, pure=False): p for p in todo}
         for fut in as_completed(futs):
             finish(fut.result(), futs[fut])
     finally:
+        # a cluster interrupted while it starts raises from close() (distributed asserts on its status):
+        # the interrupt is what the user must see, and the finished points are already on disk
         if cluster is not None:
-            client.close()
-            cluster.close()
+            with contextlib.suppress(Exception):
+                if client is not None:
+                    client.close()
+            with contextlib.suppress(Exception):
+                cluster.close()

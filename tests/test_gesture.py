@@ -129,8 +129,11 @@ def test_run_gesture_report_video_and_commands(tmp_path, capsys):
     assert r["host"]["ms_per_frame"] > 0
     cap = cv2.VideoCapture(str(vid))
     assert cap.isOpened() and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 40
-    assert main(["run", "gesture", "--video", str(tmp_path / "missing.mp4"), "--no-quality"]) == 2
-    assert "not a video" in capsys.readouterr().err
+    assert main(["run", "gesture", "--input", str(tmp_path / "missing.mp4"), "--no-quality"]) == 2
+    assert "missing.mp4: no such file" in capsys.readouterr().err
+    (tmp_path / "junk.mp4").write_bytes(b"\x00junk" * 100)
+    assert main(["run", "gesture", "--input", str(tmp_path / "junk.mp4"), "--no-quality"]) == 2
+    assert "not a video OpenCV can open" in capsys.readouterr().err
 
 
 def test_cli_detect_prints_boxes(tmp_path, capsys, astronaut):

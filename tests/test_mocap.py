@@ -78,7 +78,7 @@ def test_body_models_fit_their_size(body):
 
 
 def test_render_kernel_equals_numpy(cell, device, body):
-    from cellsim.apps.mocap.dictionary import camera_for
+    from cellsim.apps.mocap.render import camera_for
     from cellsim.apps.mocap.render import pack_mesh, render_graph, render_reference
     from cellsim.apps.mocap.skin import Rig
     from cellsim.runtime import run_functional
@@ -209,7 +209,7 @@ def test_the_pipeline_tracks_a_held_out_turn(small):
 def test_run_mocap_report_video_and_trace(tmp_path, capsys):
     rep, vid, tr = tmp_path / "r.json", tmp_path / "v.mp4", tmp_path / "t.json"
     assert main(["run", "mocap", "--bvh", "69_17", "--poses", "1500", "--frames", "6", "--thresholds", "0.25",
-                 "0.15", "0.08", "--report", str(rep), "--video", str(vid), "--trace", str(tr)]) == 0
+                 "0.15", "0.08", "--report", str(rep), "--video-out", str(vid), "--trace", str(tr)]) == 0
     r = json.loads(rep.read_text())
     q = r["quality"]
     assert r["app"] == "mocap" and q["frames"] == 6 and len(q["per_frame_floor_mm"]) == 6
@@ -242,7 +242,7 @@ def test_vga_frames_track_like_qvga_and_other_sizes_are_refused(tmp_path, capsys
     bg = out["640x480"]["simulated"]["cell-be"]["phases"]["bgsub"]["ms"]
     assert bg > 3 * out["320x240"]["simulated"]["cell-be"]["phases"]["bgsub"]["ms"]   # four times the pixels
     assert main(args + ["--resolution", "500x400"]) == 2
-    assert "320x240 or 640x480" in capsys.readouterr().err
+    assert "invalid choice: '500x400'" in capsys.readouterr().err
 
 
 def test_a_user_video_is_tracked_and_a_corrupt_one_refused(tmp_path, capsys):

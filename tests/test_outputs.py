@@ -23,12 +23,29 @@ def test_run_writes_report_and_trace(tmp_path, capsys):
     assert names == {"cell-be", "opteron280x2"}
     threads = {e["args"]["name"] for e in ev if e.get("name") == "thread_name" and e["pid"] == 1}
     assert {"PPE thread 0", "SPE0", "SPE7", "SPE0 MFC slot 0"} <= threads
+    # the PC's tracks in PC terms: cores, their transfers, the OS scheduler; no SPE, MFC or local store
+    pc = {e["args"]["name"] for e in ev if e.get("name") == "thread_name" and e["pid"] == 2}
+    assert {"OS scheduler 0", "core0", "core3", "core0 transfers 0"} <= pc
+    pc_names = pc | {e["name"] for e in ev if e["ph"] == "C" and e["pid"] == 2}
+    assert not any(w in n for n in pc_names for w in ("SPE", "MFC", "local store", "PPE"))
+    assert min(e["tid"] for e in ev if "tid" in e) >= 1           # tids start at 1
+    # what the trace covers, and where it came from
+    meta = t["metadata"]
+    assert meta["app"] == "stream" and "stream graph" in meta["covers"]
+    assert meta["cellsim_version"] and meta["command_line"].startswith("cellsim run stream")
+    assert len(meta["machines"][0]["file_sha256"]) == 64
+    # flow arrows from each get to the compute it feeds: one start and one end per arrow, the end on an SPE
+    starts = [e for e in ev if e["ph"] == "s" and e["pid"] == 1]
+    ends = {e["id"]: e for e in ev if e["ph"] == "f" and e["pid"] == 1}
+    assert starts and {e["id"] for e in starts} == set(ends)
+    assert all(100 <= ends[e["id"]]["tid"] < 1000 and ends[e["id"]]["ts"] >= e["ts"] for e in starts)
     phases = {e["ph"] for e in ev}
     assert {"X", "C", "M"} <= phases
     cats = {e.get("cat") for e in ev if e["ph"] == "X"}
     assert {"task", "compute", "dma"} <= cats
-    counters = {e["name"] for e in ev if e["ph"] == "C"}
-    assert "SPE0 local store bytes" in counters and "XDR GB/s" in counters
+    counters = {(e["name"], k) for e in ev if e["ph"] == "C" for k in e["args"]}
+    assert ("SPE0 local store", "bytes") in counters and ("XDR bandwidth", "GB/s") in counters
+    assert not any(n.endswith(k) for n, k in counters)           # Perfetto shows "name key": no doubled unit
     for e in ev:
         if e["ph"] == "X":
             assert e["dur"] >= 0 and e["ts"] >= 0
@@ -49,8 +66,14 @@ def test_plan_error_is_one_line_and_keeps_earlier_output(tmp_path, capsys):
     assert main(["run", "stream", "--chunk", "20000", "--report", str(rep)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0
-    assert "20000 B exceeds the MFC limit of 16384 B" in err and "task 'xor0'" in err
+    assert "argument --chunk: 20000: must be an integer in 16..16,384" in err
     assert json.loads(rep.read_text()) == {"kept": True}
+    # the same rule from the plan itself (the API has no argument parser in front of it)
+    from cellsim.errors import DmaSizeError
+    from cellsim.examples import stream_graph
+    from cellsim.machine import load_machine
+    with pytest.raises(DmaSizeError, match="task 'xor0'.*20000 B exceeds the MFC limit of 16384 B"):
+        stream_graph(load_machine("cell-be"), chunk=20000)
 
 
 def test_local_store_overflow_from_the_cli(capsys):
@@ -74,7 +97,8 @@ def test_atomic_write_leaves_the_old_file_on_failure(tmp_path):
 
 def test_report_validation_names_the_key():
     with pytest.raises(ValueError, match="missing key 'simulated'"):
-        validate_report({"schema": SCHEMA, "app": "a", "config": {}, "workload": {}, "host": {}, "quality": {}})
+        validate_report({"schema": SCHEMA, "app": "a", "provenance": {}, "config": {}, "workload": {}, "host": {},
+                         "quality": {}})
 
 
 def test_bench_dma_json_shape(capsys):

@@ -19,7 +19,8 @@ def test_values_ranges_units_and_relative():
     assert parse_value("16") == 16 and parse_value("256KB") == 262144 and parse_value("1.6G") == 1.6e9
     assert parse_value("12.8e9") == 12.8e9 and parse_value("640x480") == "640x480"
     assert parse_value("x0.5") == Relative(0.5) and parse_value("2K") == 2000
-    assert parse_set("spe.count=1..4") == ("spe.count", [1, 2, 3, 4])
+    k, v = parse_set("spe.count=1..4")
+    assert k == "spe.count" and list(v) == [1, 2, 3, 4]
     assert parse_set("local_store=128KB,512KB") == ("local_store", [131072, 524288])
     assert len(cross_product([parse_set("a=1,2"), parse_set("b=x,y,z")])) == 6
     for bad in ("spe.count", "=1,2", "spe.count=4..1", "k=1,,2"):

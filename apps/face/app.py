@@ -21,6 +21,8 @@ import numpy as np
 
 from cellsim.errors import CellsimError
 from cellsim.machine import Machine, graph_machine, load_machine
+from cellsim.report import host_times
+from cellsim.sim.analysis import weighted_utilisation
 
 from . import hair as hairmod
 from .clip import CLIP_FRAMES, FPS, Anchors, builtin_clip
@@ -61,7 +63,10 @@ def _user_clip(video: str, frames: int | None):
 
 def run(machine: Machine, *, video: str | None = None, makeup: str | None = "glam", hair: str | None = "bob",
         video_out: str | None = None, frames: int | None = None, chin: str | None = None,
-        trace: str | None = None, camera_sim: bool = False, progress: bool = True) -> dict:
+        trace: str | None = None, camera_sim: bool = False, progress: bool = True,
+        compare: list | None = None) -> dict:
+    """Track, make up and restyle ``video`` (default: the built-in clip), timing every frame on ``machine``
+    and on each of ``compare`` (default: the Opteron PC)."""
     from tqdm import tqdm
 
     from cellsim.report import make_report
@@ -91,8 +96,8 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
     dev = get_device()
     tex = makeup_layers(makeup) if makeup else None
     db = hairmod.database(hair, progress=progress) if hair else None
-    pc = load_machine("opteron280x2")
-    pc_graph = graph_machine(pc)
+    compare = [load_machine("opteron280x2")] if compare is None else list(compare)
+    timed = [(machine, machine)] + [(c, graph_machine(c)) for c in compare]   # (timed on, graphs built for)
     t0 = time.perf_counter()
     tracker = Tracker(machine, clip[0], cam, chin_pts, device=dev)
     init_ms = (time.perf_counter() - t0) * 1e3
@@ -100,7 +105,9 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
     if truth is not None:
         anchors = Anchors(truth, cam)
         anchors.add(0, st.ids, st.pos)
-    out_frames, host_ms, sims = [], [], {machine.name: [], pc.name: []}
+    host_ms, sims = [], {m.name: [] for m, _ in timed}
+    from cellsim.outputs import VideoWriter
+    vw = VideoWriter(video_out, FPS) if video_out else None   # frames stream to the encoder
     traced: dict = {}                      # the middle frame's phases per machine, for --trace
     errs, pose_err, expr_err, points, reseeded, lost = [], [], [], [], [], []
     triangles = st.model.triangles
@@ -130,14 +137,14 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                 views, w = hairmod.nearest_views(yaw, pitch)
                 A = hairmod.placement(R, t, cam)
             host_ms.append((time.perf_counter() - t1) * 1e3)
-            if video_out:
-                out_frames.append(np.ascontiguousarray(rgba[..., :3]))
+            if vw is not None:
+                vw.write(rgba[..., :3])
             if res is not None:
                 points.append(len(res.idx))
                 reseeded.append(res.reseeded)
                 lost.append(int((~res.ok).sum()))
                 gray = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
-                for mach, gm in ((machine, machine), (pc, pc_graph)):
+                for mach, gm in timed:
                     ph = frame_phases(gm, width=cam.width, height=cam.height, gray=gray, templates=res.templates,
                                       corners=res.corners, reseeded=res.reseeded, pose_points=res.pose_points,
                                       P=P, model=st.model, cam=cam,
@@ -155,6 +162,8 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                 expr_err.append(np.abs(np.asarray(e) - truth.expr[k]))
         except CellsimError as e:      # keep what is done: report and video up to here
             if k == 0:
+                if vw is not None:
+                    vw.abort()
                 raise
             stopped = {"frame": k, "error": str(e)}
             break
@@ -170,7 +179,8 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
             "ms_per_frame": agg["ms_per_frame"], "fps": 1e3 / agg["ms_per_frame"],
             "meets_30fps": agg["ms_per_frame"] <= BUDGET_MS,
             "bound_by": ph[bound]["bound_by"], "longest_phase": bound, "phases": ph,
-            "utilisation": {"workers_compute": float(np.mean([p["compute"] for p in ph.values()]))},
+            "utilisation": weighted_utilisation([(v["ms"], v["utilisation"]) for f in per
+                                                 for v in f["phases"].values()]),
             "bytes_moved": float(sum(p["bytes_moved"] for p in ph.values())),
             "bandwidth_gbps": float(sum(p["bytes_moved"] for p in ph.values()) / agg["ms_per_frame"] / 1e6),
         }
@@ -192,15 +202,18 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
             "true_model": truth.model, "model_correct": st.model.name == truth.model,
             "locate_error_px": _locate_error(tracker, truth, cam),
         })
-    if video_out:
-        from cellsim.apps.mocap.video import write_video
-        write_video(video_out, out_frames, FPS)
+    if vw is not None:
+        vw.close()
     if trace and traced:
-        write_frame_trace(trace, list(traced.values()))
+        from cellsim.trace import write_phases_trace
+        write_phases_trace(trace, list(traced.values()), app="face", covers=(
+            f"frame {len(clip) // 2} of {len(clip)} (the middle one): every phase of the frame, one after "
+            f"another, on {', '.join(traced)}"), extra={"frame": len(clip) // 2})
     hs = hairmod.HS
     return make_report(
         "face",
-        config={"machine": machine.effective(), "compared": [pc.name], "source": source, "makeup": makeup,
+        machines=[machine, *compare],
+        config={"machine": machine.effective(), "compared": [c.name for c in compare], "source": source, "makeup": makeup,
                 "hair": hair, "frame": [cam.width, cam.height], "focal_px": cam.focal, "budget_ms": BUDGET_MS},
         workload={"frames": done, "points": float(np.mean(points)) if points else 0.0,
                   "positions_per_point": POS * POS, "template": [8, 8], "window": [20, 20],
@@ -208,35 +221,8 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                   "hair_images": len(hairmod.STYLES) * len(hairmod.YAWS) * len(hairmod.PITCHES) if db is not None else 0,
                   "hair_views_per_style": len(hairmod.YAWS) * len(hairmod.PITCHES) if db is not None else 0,
                   "hair_image": [hs, hs], "hair_views_blended": 4},
-        host={"device": dev.description, "ms_per_frame": float(np.mean(host_ms)), "init_ms": init_ms},
+        host={"device": dev.description, **host_times(host_ms), "init_ms": init_ms},
         simulated=simulated, quality=q)
-
-
-def write_frame_trace(path: str, runs: list) -> None:
-    """One frame's phases, one after another, per machine (a process each), as a Perfetto trace: every
-    phase simulated with tracing, its events shifted to where the phase starts, plus a ``phases`` track."""
-    from cellsim.report import atomic_write
-    from cellsim.sim import simulate
-    from cellsim.trace import dump_trace, trace_events
-    events: list[dict] = []
-    for pid, (m, phases) in enumerate(runs, start=1):
-        t0, seen = 0.0, set()
-        events.append({"ph": "M", "pid": pid, "tid": 99, "name": "thread_name", "args": {"name": "phases"}})
-        for name, g in phases:
-            res = simulate(g, m, trace=True)
-            for e in trace_events(res, pid):
-                if e["ph"] == "M":
-                    key = (e.get("tid"), e["name"], json.dumps(e.get("args"), sort_keys=True))
-                    if key in seen:
-                        continue
-                    seen.add(key)
-                elif "ts" in e:
-                    e = {**e, "ts": e["ts"] + t0}
-                events.append(e)
-            dur = res.makespan_ns / 1e3
-            events.append({"ph": "X", "pid": pid, "tid": 99, "name": name, "ts": t0, "dur": dur})
-            t0 += dur
-    atomic_write(path, dump_trace(events))
 
 
 def _locate_error(tracker: Tracker, truth, cam: Camera) -> dict:

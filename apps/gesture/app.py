@@ -16,6 +16,8 @@ import numpy as np
 
 from cellsim.errors import CellsimError
 from cellsim.machine import Machine, graph_machine, load_machine
+from cellsim.report import host_times
+from cellsim.sim.analysis import weighted_utilisation
 
 from .cascade import load_cascade
 from .data import DETECTORS, WIN, photo
@@ -186,7 +188,11 @@ def opencv_agreement(m: Machine, device=None) -> dict:
 
 
 def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False, video_out: str | None = None,
-        frames: int | None = None, quality: bool = True, progress: bool = True) -> dict:
+        frames: int | None = None, quality: bool = True, progress: bool = True, trace: str | None = None,
+        compare: list | None = None) -> dict:
+    """Recognise the gestures in ``video`` (default: the built-in demo clip), timing every frame's detection
+    graph on ``machine`` and on each of ``compare`` (default: the Opteron PC); ``trace``: the middle frame's
+    graph on every machine."""
     from tqdm import tqdm
 
     from cellsim.report import make_report
@@ -205,11 +211,14 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
         clip, truth = demo_clip(noise=4.0 if camera_sim else 0.0, seed=9 if camera_sim else 5)
         clip, truth = (clip[:frames], truth[:frames]) if frames else (clip, truth)
         source = "camera-sim" if camera_sim else "built-in demo clip"
-    pc = load_machine("opteron280x2")
-    pc_graph = graph_machine(pc)
+    compare = [load_machine("opteron280x2")] if compare is None else list(compare)
+    timed = [(c, graph_machine(c)) for c in compare]      # (timed on, graphs built for)
     scan = dict(scale_factor=SCALE_FACTOR, min_size=None, max_size=None, max_scales=SCALES)
     dec = Decider()
-    out_frames, log, sims, host_ms = [], [], {machine.name: [], pc.name: []}, []
+    log, sims, host_ms = [], {m.name: [] for m in (machine, *compare)}, []
+    traced = []
+    from cellsim.outputs import VideoWriter
+    vw = VideoWriter(video_out, FPS) if video_out else None   # frames stream to the encoder
     windows = evals = 0
     banner, banner_left = None, 0
     from cellsim.runtime import get_device
@@ -227,10 +236,15 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
             banner, banner_left = cmd, int(FPS * 1.5)
             log.append({"frame": k, "gesture": gesture, "command": cmd})
         sims[machine.name].append(summarise(simulate(det.graph, machine)))
-        g_pc = timed_graph(pc_graph, cascs, (gray.shape[1], gray.shape[0]), det.units, **scan)
-        sims[pc.name].append(summarise(simulate(g_pc, pc)))
-        if video_out:
-            out_frames.append(annotate(f, det.boxes, gesture, banner if banner_left > 0 else None))
+        graphs = [(machine, det.graph)]
+        for c, gm in timed:
+            g_c = timed_graph(gm, cascs, (gray.shape[1], gray.shape[0]), det.units, **scan)
+            sims[c.name].append(summarise(simulate(g_c, c)))
+            graphs.append((c, g_c))
+        if trace and k == len(clip) // 2:
+            traced = graphs
+        if vw is not None:
+            vw.write(annotate(f, det.boxes, gesture, banner if banner_left > 0 else None))
         banner_left -= 1
     n = len(clip)
     simulated = {}
@@ -239,7 +253,7 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
         bound = Counter(s["bound_by"] for s in ss).most_common(1)[0][0]
         simulated[mname] = {"ms_per_frame": ms, "fps": 1e3 / ms if ms else 0.0, "bound_by": bound,
                             "bound_by_reason": ss[len(ss) // 2]["bound_by_reason"],
-                            "utilisation": ss[len(ss) // 2]["utilisation"],
+                            "utilisation": weighted_utilisation([(s["ms_total"], s["utilisation"]) for s in ss]),
                             "bytes_moved": float(np.mean([s["bytes_moved"] for s in ss])),
                             "bandwidth_gbps": float(np.mean([s["bandwidth_gbps"] for s in ss]))}
     q = {"commands": log}
@@ -257,18 +271,23 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
     if quality:
         q.update(held_out_quality(machine, cascs, device=dev))
         q["opencv_agreement"] = opencv_agreement(machine, device=dev)["agreement"]
-    if video_out:
-        from cellsim.apps.mocap.video import write_video
-        write_video(video_out, out_frames, FPS)
+    if vw is not None:
+        vw.close()
+    if traced:
+        from cellsim.trace import write_trace
+        write_trace(trace, [simulate(g, m, trace=True) for m, g in traced], app="gesture", extra={"frame": len(clip) // 2},
+                    covers=f"frame {len(clip) // 2} of {len(clip)} (the middle one): its detection graph (every "
+                           f"detector at every scale) on {', '.join(m.name for m, _ in traced)}")
     h, w = clip[0].shape[:2]
     return make_report(
         "gesture",
-        config={"machine": machine.effective(), "compared": [pc.name], "source": source,
+        machines=[machine, *compare],
+        config={"machine": machine.effective(), "compared": [c.name for c in compare], "source": source,
                 "scale_factor": SCALE_FACTOR, "min_neighbors": MIN_NEIGHBORS, "smooth": SMOOTH, "hold": HOLD},
         workload={"frame": [w, h], "frames": n, "detectors": [c.name for c in cascs], "scales": SCALES,
                   "window": [WIN, WIN], "windows_per_frame": windows / n,
                   "feature_evaluations_per_frame": evals / n,
                   "weak_classifiers": {c.name: c.n_weak for c in cascs}},
-        host={"device": dev.description, "ms_per_frame": float(np.mean(host_ms))},
+        host={"device": dev.description, **host_times(host_ms)},
         simulated=simulated, quality=q)
 

@@ -70,7 +70,8 @@ class Cascade:
 
     def save(self, path: str | Path) -> None:
         from cellsim.report import atomic_write
-        atomic_write(path, json.dumps(self.to_json(), indent=None, separators=(",", ":")) + "\n")
+        atomic_write(path, json.dumps(self.to_json(), indent=None, separators=(",", ":")) + "\n",
+                     now=True)      # each trained detector kept at once, whatever happens to the next
 
     # ------------------------------------------------------------------ the SPE's packed form
     def pack(self) -> np.ndarray:

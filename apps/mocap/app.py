@@ -11,6 +11,8 @@ import numpy as np
 
 from cellsim.errors import CellsimError
 from cellsim.machine import Machine, load_machine
+from cellsim.report import host_times
+from cellsim.sim.analysis import weighted_utilisation
 
 from .assets import bvh_path
 from .body import SIZES, closest_size
@@ -154,15 +156,16 @@ def summarise_timings(per: list, paper_ms: float) -> dict:
     """One machine's per-frame phase timings (``time_frames``) as the report's entry."""
     names = list(dict.fromkeys(n for p in per for n in p["phases"]))
     phases = {n: {"ms": float(np.mean([p["phases"][n]["ms"] for p in per if n in p["phases"]])),
-                  "bound_by": Counter(p["phases"][n]["bound_by"] for p in per if n in p["phases"]).most_common(1)[0][0]}
+                  "bound_by": Counter(p["phases"][n]["bound_by"] for p in per if n in p["phases"]).most_common(1)[0][0],
+                  "compute": float(np.mean([p["phases"][n]["compute"] for p in per if n in p["phases"]]))}
               for n in names}
     ms = float(np.mean([p["ms"] for p in per]))
     top = max(phases, key=lambda n: phases[n]["ms"])
     bytes_moved = float(np.mean([sum(v["bytes_moved"] for v in p["phases"].values()) for p in per]))
     return {"ms_per_frame": ms, "bound_by": phases[top]["bound_by"], "bound_phase": top, "phases": phases,
             "bytes_moved": bytes_moved, "bandwidth_gbps": bytes_moved / (ms * 1e6) if ms else 0.0,
-            "utilisation": {n: float(np.mean([p["phases"][n]["compute"] for p in per if n in p["phases"]]))
-                            for n in names},
+            "utilisation": weighted_utilisation([(v["ms"], v["utilisation"]) for p in per
+                                                 for v in p["phases"].values()]),
             "paper_ms_per_frame": paper_ms}
 
 
@@ -186,7 +189,9 @@ def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body
         poses: int = PAPER_POSES, silhouette: int = 48, thresholds=PAPER_THRESHOLDS,
         video: str | None = None, trace: str | None = None, plot: str | None = None, progress: bool = True,
         input_video: str | None = None, background: str | None = None, scheduler: str | None = None,
-        start: str = "clip", params=None) -> dict:
+        start: str = "clip", params=None, compare: list | None = None) -> dict:
+    """Track ``bvh``'s rendered clip (or the user's ``input_video``) and time every frame on ``machine`` and
+    on each of ``compare`` (default: the Opteron PC). Inputs are read and checked before any building."""
     from cellsim.report import make_report
     if machine.kind != "cell":
         raise CellsimError(f"mocap builds its task graphs for a cell machine; {machine.name!r} is {machine.kind}")
@@ -196,6 +201,8 @@ def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body
     elif body not in {s[0] for s in SIZES}:
         raise CellsimError(f"--body {body!r}: models are {[s[0] for s in SIZES]}")
     clip_path = bvh_path(bvh)
+    from .bvh import read_bvh
+    read_bvh(clip_path)          # a malformed clip fails now, not after minutes of building
     cfg = Config(clip=str(clip_path), body=body, poses=poses, silhouette=silhouette, thresholds=tuple(thresholds),
                  frames=frames, resolution=(w, h), start=start)
     if params is not None:
@@ -224,15 +231,16 @@ def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body
     finally:
         if client is not None:
             client.close()
-    pc = load_machine("opteron280x2")
+    compare = [load_machine("opteron280x2")] if compare is None else list(compare)
     sim = {m.name: summarise_timings(time_frames(m, r.results, silhouette, len(r.space), w, h),
-                                     86.0 if m.name == "cell-be" else 128.0) for m in (machine, pc)}
+                                     86.0 if m.kind == "cell" else 128.0) for m in (machine, *compare)}
     floor = dictionary_floor(r.space.vectors, r.clip.true_vectors)
     evals = np.array([fr.evaluations for fr in r.results], float)
     n_frames = len(r.results)
     rep = make_report(
         "mocap",
-        config={"machine": machine.effective(), "compared": [pc.name], "clip": clip_path.stem, "body": body,
+        machines=[machine, *compare],
+        config={"machine": machine.effective(), "compared": [c.name for c in compare], "clip": clip_path.stem, "body": body,
                 "thresholds": list(cfg.thresholds), "filter": vars(cfg.params), "fps": FPS, "start": start,
                 "facing_deg": r.clip.facing_deg, "camera": vars(r.clip.camera)},
         workload={"poses": len(r.space), "tree_nodes": r.tree.counts, "silhouette": [silhouette, silhouette],
@@ -245,21 +253,25 @@ def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body
                   "frame": [w, h], "frames": n_frames, "held_out": clip_path.name,
                   "dictionary_files": [Path(f).name for f in r.space.files]},
         host={"device": "numpy + PoCL (render, dictionary, input video, background subtraction)",
-              "ms_per_frame": r.seconds["tracking"] * 1e3 / max(1, n_frames),
-              "build_seconds": {k: round(v, 2) for k, v in r.seconds.items()}},
+              **host_times([1e3 * t for t in r.seconds.get("tracking_per_frame", [])]
+                         or [r.seconds["tracking"] * 1e3 / max(1, n_frames)]),
+              "build_seconds": {k: round(v, 2) for k, v in r.seconds.items() if not isinstance(v, list)}},
         simulated=sim, quality=quality(r, floor))
     if plot and rep["quality"]["mpjpe_mm"] is not None:
         plot_errors(plot, [(f"{clip_path.stem} on {body}", r.errors_mm, floor,
                             [k in rep["quality"]["flipped_frames"] for k in range(n_frames)])])
     if video:
         from .video import write_video
-        write_video(video, [annotated_frame(r, k, floor[k]) for k in range(n_frames)], FPS)
+        write_video(video, (annotated_frame(r, k, floor[k]) for k in range(n_frames)), FPS)
     if trace:
-        from cellsim.sim import simulate
-        from cellsim.trace import write_trace
-        mid = r.results[len(r.results) // 2]
-        phases = dict(frame_phases(machine, mid, silhouette, len(r.space), w, h))
-        g = phases["prior"]                 # the longest SPE phase
-        write_trace(trace, [simulate(g, machine, trace=True), simulate(g, pc, trace=True)])
+        from cellsim.machine import graph_machine
+        from cellsim.trace import write_phases_trace
+        k = len(r.results) // 2
+        mid = r.results[k]
+        runs = [(m, frame_phases(graph_machine(m), mid, silhouette, len(r.space), w, h)) for m in (machine, *compare)]
+        write_phases_trace(trace, runs, app="mocap", extra={"frame": k}, covers=(
+            f"frame {k} of {n_frames} (the middle one): every phase of the frame (background subtraction, "
+            f"features, priors, each tree level, the leaves), one after another, on "
+            f"{', '.join(m.name for m, _ in runs)}"))
     rep["host"]["seconds_total"] = time.perf_counter() - t0
     return rep

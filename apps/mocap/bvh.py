@@ -223,9 +223,9 @@ def parse_bvh(text: str, name: str = "<bvh>") -> Motion:
 
     nframes = header(0, "Frames:")
     ftime = header(1, "Frame Time:")
-    if nframes != int(nframes) or nframes < 1:
+    if not np.isfinite(nframes) or nframes != int(nframes) or nframes < 1:
         raise BvhError(f"{name}:{motion_line + 1}: Frames: {nframes:g} must be a positive integer")
-    if ftime <= 0:
+    if not np.isfinite(ftime) or ftime <= 0:
         raise BvhError(f"{name}:{motion_line + 2}: Frame Time: {ftime:g} must be positive")
     rows = [(motion_line + 3 + k, ln) for k, ln in enumerate(body[2:]) if ln.strip()]
     if len(rows) != int(nframes):

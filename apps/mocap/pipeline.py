@@ -99,6 +99,7 @@ def track(machine: Machine, cfg: Config, progress: bool = True, user_video=None,
     results, masks, errs, cents = [], [], [], []
     t = time.perf_counter()
     stage = dict.fromkeys(("bgsub", "features", "filter"), 0.0)
+    per_frame = []
     for k in range(len(clip.frames)):
         t1 = time.perf_counter()
         mask = subtract_background(clip.frames[k], clip.background, machine=machine)
@@ -111,11 +112,13 @@ def track(machine: Machine, cfg: Config, progress: bool = True, user_video=None,
         stage["bgsub"] += t2 - t1
         stage["features"] += t3 - t2
         stage["filter"] += t4 - t3
+        per_frame.append(t4 - t1)
         results.append(r)
         masks.append(f.mask)
         cents.append(f.centroid)
         errs.append(np.linalg.norm(space.vectors[r.best] - clip.true_vectors[k], axis=1).mean() * 1000)
     secs["tracking"] = time.perf_counter() - t
+    secs["tracking_per_frame"] = per_frame
     secs.update({f"tracking.{k}": v for k, v in stage.items()})
     secs.update({f"tracking.filter.{k}": v for k, v in flt.seconds.items()})
     return Run(cfg, space, D, tree, clip, results, masks, np.array(errs), secs, cents, scale)

@@ -21,8 +21,7 @@ import numpy as np
 
 from .body import BodyModel
 from .bvh import Motion
-from .dictionary import camera_for
-from .render import Camera, pack_mesh, render_graph
+from .render import Camera, camera_for, pack_mesh, render_graph
 from .skin import CMU_UNIT_M, Rig, yaw
 
 # clothing/skin colours (RGB) per part label
@@ -132,7 +131,7 @@ _BGSUB: dict = {}
 
 def _bgsub_for(machine, background: np.ndarray):
     """The bgsub graph for ``machine`` and this background, built once (frames are written into it)."""
-    from .timing import bgsub_graph
+    from .bgsub import bgsub_graph
     key = (id(machine), machine.name, machine.spe.count, machine.ls_data_bytes, background.shape,
            hash(background.tobytes()))
     if key not in _BGSUB:
@@ -162,30 +161,13 @@ def subtract_background(frame: np.ndarray, background: np.ndarray, threshold: in
     return mask.astype(bool)
 
 
-def write_video(path: str, frames: list[np.ndarray], fps: float) -> None:
-    """H.264 in an MP4 (VP9 in a WebM for ``.webm``), which browsers play, through the FFmpeg binary that
-    the ``imageio-ffmpeg`` wheel ships (OpenCV's wheel has no H.264 encoder, and its VP9 takes half a
-    second a frame); frames RGB. Written beside ``path`` and renamed onto it, so a failure leaves an
-    existing file as it was."""
-    import imageio_ffmpeg
-    from cellsim.errors import CellsimError
-    from cellsim.report import atomic_path
-    h, w = frames[0].shape[:2]
-    if str(path).lower().endswith(".webm"):
-        codec, extra = "libvpx-vp9", ["-deadline", "realtime", "-cpu-used", "8", "-b:v", "0", "-crf", "32"]
-    else:
-        codec, extra = "libx264", ["-preset", "veryfast", "-crf", "20", "-movflags", "+faststart"]
-    with atomic_path(path) as tmp:
-        try:
-            writer = imageio_ffmpeg.write_frames(tmp, (w, h), fps=fps, codec=codec, pix_fmt_out="yuv420p",
-                                                 quality=None, macro_block_size=2, output_params=extra,
-                                                 ffmpeg_log_level="error")
-            writer.send(None)
-            for f in frames:
-                writer.send(np.ascontiguousarray(f, dtype=np.uint8))
-            writer.close()
-        except (OSError, RuntimeError) as e:
-            raise CellsimError(f"{path}: the video could not be written: {e}") from None
+def write_video(path: str, frames, fps: float) -> None:
+    """``frames`` (any iterable of RGB arrays: a generator streams them) as a browser-playable video
+    (:class:`cellsim.outputs.VideoWriter`: H.264 MP4, VP9 for ``.webm``), staged like every output."""
+    from cellsim.outputs import VideoWriter
+    with VideoWriter(path, fps) as v:
+        for f in frames:
+            v.write(f)
 
 
 def read_video(path: str, max_frames: int | None = None) -> np.ndarray:

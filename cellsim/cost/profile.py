@@ -8,6 +8,7 @@ import json
 from collections import Counter
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 
 from ..errors import CellsimError
 from ..runtime.ocl import KERNEL_DIR, kernel_source_hash
@@ -76,12 +77,26 @@ def calibrate_kernel(kernel: str, *, progress=None) -> dict:
     return prof
 
 
+USED: dict[str, dict] = {}    # kernel -> hashes of each profile this process loaded (reports' provenance)
+
+
+def file_sha256(p: Path) -> str:
+    import hashlib
+    return hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+def all_profiles() -> dict[str, str]:
+    """kernel -> SHA-256 of every cost profile on disk (a study's identity: a recount changes it)."""
+    return {q.stem: file_sha256(q) for q in sorted(PROFILE_DIR.glob("*.json"))}
+
+
 @lru_cache(maxsize=None)
 def load_profile(kernel: str) -> dict:
     p = PROFILE_DIR / f"{kernel}.json"
     if not p.exists():
         raise MissingProfile(f"kernel {kernel!r} has no cost profile ({p}): run `cellsim calibrate {kernel}`")
     prof = json.loads(p.read_text())
+    USED[kernel] = {"source_hash": prof.get("source_hash"), "profile_sha256": file_sha256(p)}
     now = kernel_source_hash(kernel)
     if prof["source_hash"] != now:
         raise StaleProfile(f"cost profile of kernel {kernel!r} was counted from source {prof['source_hash']}, "

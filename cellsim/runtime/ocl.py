@@ -29,25 +29,69 @@ def kernel_source_hash(name: str) -> str:
     return h.hexdigest()[:16]
 
 
-class OclDevice:
-    """A PoCL CPU device with its context, an in-order queue and caches of built programs and kernels."""
+def device_spec() -> str | None:
+    """The device the user asked for: ``--device`` (which the CLI puts in ``PYOPENCL_CTX``) or
+    ``PYOPENCL_CTX`` itself, pyopencl's own convention."""
+    return os.environ.get("PYOPENCL_CTX") or None
 
-    def __init__(self, platform: str | None = None):
+
+def list_devices() -> list[tuple[str, object, object]]:
+    """Every OpenCL device: ``("P:D", platform, device)`` in pyopencl's numbering (``PYOPENCL_CTX``'s)."""
+    import pyopencl as cl
+    out = []
+    for i, plat in enumerate(cl.get_platforms()):
+        try:
+            devs = plat.get_devices()
+        except cl.Error:
+            devs = []
+        out.extend((f"{i}:{j}", plat, d) for j, d in enumerate(devs))
+    return out
+
+
+def choose_device(spec: str | None):
+    """The device ``spec`` names: ``P`` or ``P:D`` (indices, as ``PYOPENCL_CTX`` takes them), or text found
+    in a platform or device name (``pocl``, ``cpu``). Without a spec: the first device of PoCL's platform
+    (``CELLSIM_OPENCL_PLATFORM`` picks another platform by name; the instruction counter uses it)."""
+    devices = list_devices()
+    known = ", ".join(f"{k} {p.name.strip()} / {d.name.strip()}" for k, p, d in devices) or "none"
+    if spec is None:
+        want = os.environ.get("CELLSIM_OPENCL_PLATFORM") or "Portable Computing Language"
+        hit = [d for _, p, d in devices if want.lower() in p.name.lower()]
+        if not hit:
+            raise KernelError(f"no OpenCL platform matching {want!r}; devices: {known}")
+        return hit[0]
+    spec = spec.strip()
+    parts = spec.split(":")
+    if all(x.isdigit() for x in parts if x) and 1 <= len(parts) <= 2 and parts[0]:
+        key = parts[0] + ":" + (parts[1] if len(parts) == 2 and parts[1] else "0")
+        hit = [d for k, _, d in devices if k == key]
+    else:
+        hit = [d for _, p, d in devices if spec.lower() in p.name.lower() or spec.lower() in d.name.lower()]
+    if not hit:
+        raise KernelError(f"--device / PYOPENCL_CTX {spec!r}: no such OpenCL device; devices: {known} "
+                          f"(`cellsim info --devices` lists them)")
+    return hit[0]
+
+
+class OclDevice:
+    """An OpenCL device (PoCL's CPU device unless ``--device`` or ``PYOPENCL_CTX`` names another) with its
+    context, an in-order queue and caches of built programs and kernels."""
+
+    def __init__(self, spec: str | None = None):
         import pyopencl as cl
         self.cl = cl
-        platforms = cl.get_platforms()
-        want = platform or os.environ.get("CELLSIM_OPENCL_PLATFORM") or "Portable Computing Language"
-        chosen = [p for p in platforms if want.lower() in p.name.lower()]
-        if not chosen:
-            raise KernelError(f"no OpenCL platform matching {want!r}; found {[p.name for p in platforms]}")
-        plat = chosen[0]
-        devices = plat.get_devices()
-        if not devices:
-            raise KernelError(f"OpenCL platform {plat.name!r} has no devices")
-        self.device = devices[0]
+        self.device = choose_device(spec if spec is not None else device_spec())
         self.ctx = cl.Context([self.device])
         self.queue = cl.CommandQueue(self.ctx)
         self._kernels: dict[tuple[str, str], object] = {}
+
+    @property
+    def identity(self) -> dict:
+        """What a report records about the device: platform and its version (PoCL's), device, driver."""
+        d = self.device
+        return {"platform": d.platform.name.strip(), "platform_version": d.platform.version.strip(),
+                "device": d.name.strip(), "driver_version": d.driver_version.strip(),
+                "compute_units": int(d.max_compute_units)}
 
     @property
     def description(self) -> str:

@@ -53,6 +53,7 @@ def summarise(res) -> dict:
     seconds = span / 1e9
     return {
         "ms_total": span / 1e6,
+        "ms_per_frame": span / 1e6,       # the reports' one name for a frame's (here: one run's) time
         "utilisation": {
             "workers_compute": round(compute, 4), "workers_dma_wait": round(waiting, 4),
             "workers_issue": round(issuing, 4), "workers_idle": round(idle, 4),
@@ -77,7 +78,20 @@ def time_phases(phases, machine) -> dict:
         s = summarise(simulate(g, machine))
         ph[name] = {"ms": s["ms_total"], "bound_by": s["bound_by"], "reason": s["bound_by_reason"],
                     "bytes_moved": s["bytes_moved"], "compute": s["utilisation"]["workers_compute"],
-                    "ppe": s["utilisation"]["ppe"],
+                    "ppe": s["utilisation"]["ppe"], "utilisation": s["utilisation"],
                     "links": {c: v["utilisation"] for c, v in s["busiest_link"].items()}}
         total += s["ms_total"]
     return {"ms": total, "phases": ph}
+
+
+def weighted_utilisation(parts) -> dict:
+    """One utilisation (the shape :func:`summarise` gives) for runs made of parts, ``[(ms, utilisation)]``
+    (a frame's phases, or many frames): each fraction weighted by its part's time, so it reads as the share
+    of the whole run's time, as for one graph."""
+    parts = [(ms, u) for ms, u in parts if u]
+    total = sum(ms for ms, _ in parts) or 1.0
+    keys = ("workers_compute", "workers_dma_wait", "workers_issue", "workers_idle", "ppe")
+    out = {k: round(sum(ms * u[k] for ms, u in parts) / total, 4) for k in keys}
+    links = sorted({n for _, u in parts for n in u["links"]})
+    out["links"] = {n: round(sum(ms * u["links"].get(n, 0.0) for ms, u in parts) / total, 4) for n in links}
+    return out

@@ -89,10 +89,16 @@ def _compare(args) -> list:
 
 
 def _write_report(args, rep) -> None:
+    """The report, and the news of every output the application staged (said once they are in place)."""
     from .report import write_report
     if args.report:
         write_report(args.report, rep)
         announce(f"report: {args.report}")
+    for flag, what in (("video_out", "video"), ("plot", "plot")):
+        if getattr(args, flag, None):
+            announce(f"{what}: {getattr(args, flag)}")
+    if args.trace and rep["app"] in ("mocap", "gesture", "face"):
+        announce(f"trace: {args.trace} (open in https://ui.perfetto.dev)")
 
 
 def cmd_run_mocap(args) -> int:

@@ -193,7 +193,9 @@ def cmd_run_gesture(args) -> int:
 
 
 def cmd_run_face(args) -> int:
-    from .apps.face.app import run
+    from .apps.face.app import read_chin, run
+    if args.chin:
+        read_chin(args.chin)                      # content read first
     if args.input:
         _probe_video(args.input)
     if args.input and args.camera_sim:

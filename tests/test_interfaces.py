@@ -158,11 +158,13 @@ def test_read_only_places_are_refused_up_front(tmp_path, no_work, capsys):
 
 def test_bad_input_files_are_read_first(tmp_path, monkeypatch, capsys):
     """A malformed BVH or a corrupt video fails before any dictionary, tree or tracking is built."""
+    import cellsim.apps.face.app as face
     import cellsim.apps.mocap.pipeline as pipeline
 
     def never(*a, **k):
         raise AssertionError("work started on a bad input")
     monkeypatch.setattr(pipeline, "track", never)
+    monkeypatch.setattr(face, "run", never)
     bad = tmp_path / "bad.bvh"
     for text, says in (("HIERARCHY\nROOT Hips\n{\n", "bad.bvh"),
                        ((ROOT / "apps/mocap/data/69_17.bvh").read_text().replace("Frames:", "Frames: inf #", 1),
@@ -171,6 +173,10 @@ def test_bad_input_files_are_read_first(tmp_path, monkeypatch, capsys):
                         "Frame")):
         bad.write_text(text)
         assert says in _one_line_or_reached(["run", "mocap", "--bvh", str(bad)], capsys)
+    chin = tmp_path / "chin.json"
+    for text in ("[[1, 2], [3", "[[1, 2], [3, 4]]", "[[1, 2], [3, 4], [NaN, 1]]"):
+        chin.write_text(text)
+        assert "chin points must be" in _one_line_or_reached(["run", "face", "--chin", str(chin)], capsys)
     vid, bg = tmp_path / "v.mp4", tmp_path / "bg.png"
     vid.write_bytes(os.urandom(4096))
     import cv2

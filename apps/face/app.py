@@ -38,13 +38,16 @@ CAMERA_NOISE = 4.0          # grey levels, the gesture demo's simulated camera
 CAMERA_SEED = 3
 
 
-def _read_chin(path: str) -> np.ndarray:
+def read_chin(path: str) -> np.ndarray:
+    """The user's chin-contour points, checked (the CLI reads them before any work)."""
     try:
         pts = np.asarray(json.loads(Path(path).read_text()), float)
     except (OSError, ValueError) as e:
         raise CellsimError(f"{path}: chin points must be a JSON list of [x, y] pairs: {e}") from None
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3:
         raise CellsimError(f"{path}: chin points must be at least three [x, y] pairs, got shape {pts.shape}")
+    if not np.isfinite(pts).all():
+        raise CellsimError(f"{path}: chin points must be finite numbers")
     return pts
 
 
@@ -81,7 +84,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
     truth = anchors = None
     if video:
         clip, cam = _user_clip(video, frames)
-        chin_pts = _read_chin(chin) if chin else None
+        chin_pts = read_chin(chin) if chin else None
         source = video
     else:
         clip, truth, cam = builtin_clip(n=frames or CLIP_FRAMES, progress=progress)
@@ -91,7 +94,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         tm = load_model(truth.model)
         P0 = project(to_camera(tm.vertices, truth.R[0], truth.t[0]), cam)
         mouth0 = project(to_camera(tm.landmarks["mouth"][None], truth.R[0], truth.t[0]), cam)[0]
-        chin_pts = chin_contour(P0, mouth0, tm) if chin is None else _read_chin(chin)
+        chin_pts = chin_contour(P0, mouth0, tm) if chin is None else read_chin(chin)
         source = "built-in clip" + (f" + camera noise sigma {CAMERA_NOISE}" if camera_sim else "")
     dev = get_device()
     tex = makeup_layers(makeup) if makeup else None

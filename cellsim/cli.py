@@ -78,13 +78,12 @@ def _simulated(graph, machines, trace: bool):
     return results, out
 
 
-def _compare(args) -> list:
-    """The machines each run is also timed on: ``--compare`` (repeatable), default the Opteron PC;
-    ``--compare none`` for none."""
+def _compare(args, main) -> list:
+    """The machines each run is also timed on besides ``main``: ``--compare`` (repeatable), default the
+    Opteron PC; ``--compare none`` for none."""
     names = args.compare or [PC]
     if names == ["none"]:
         return []
-    main = load_machine(args.machine)
     return [m for m in (load_machine(n) for n in names) if m.name != main.name or m.path != main.path]
 
 
@@ -123,7 +122,7 @@ def cmd_run_mocap(args) -> int:
               chest=args.chest, resolution=args.resolution, poses=args.poses, silhouette=args.silhouette,
               thresholds=args.thresholds or PAPER_THRESHOLDS, video=args.video_out, trace=args.trace,
               plot=args.plot, progress=_progress(args), input_video=args.input, background=args.background,
-              scheduler=args.scheduler, start=args.start, compare=_compare(args))
+              scheduler=args.scheduler, start=args.start, compare=_compare(args, m))
     _write_report(args, rep)
     q, w = rep["quality"], rep["workload"]
     err = (f"MPJPE {q['mpjpe_mm']:.0f} mm (median {q['median_error_mm']:.0f}; the dictionary's floor "
@@ -173,7 +172,7 @@ def cmd_run_gesture(args) -> int:
         raise InputError("--camera-sim adds sensor noise to the built-in clip; it does not apply to --input")
     m = load_machine(args.machine)
     rep = run(m, video=args.input, camera_sim=args.camera_sim, video_out=args.video_out, frames=args.frames,
-              quality=not args.no_quality, progress=_progress(args), trace=args.trace, compare=_compare(args))
+              quality=not args.no_quality, progress=_progress(args), trace=args.trace, compare=_compare(args, m))
     _write_report(args, rep)
     q, w = rep["quality"], rep["workload"]
     print(f"gesture ({rep['config']['source']}): {w['frames']} frames of {w['frame'][0]}x{w['frame'][1]}, "
@@ -204,7 +203,7 @@ def cmd_run_face(args) -> int:
     none = lambda v: None if v in (None, "none") else v      # noqa: E731
     rep = run(m, video=args.input, makeup=none(args.makeup), hair=none(args.hair), video_out=args.video_out,
               frames=args.frames, chin=args.chin, trace=args.trace, camera_sim=args.camera_sim,
-              progress=_progress(args), compare=_compare(args))
+              progress=_progress(args), compare=_compare(args, m))
     _write_report(args, rep)
     q, w = rep["quality"], rep["workload"]
     fw, fh = rep["config"]["frame"]
@@ -237,9 +236,9 @@ def cmd_run_graph(args) -> int:
     cell = load_machine(args.machine)
     kw = {k: getattr(args, k) for k in ("nbytes", "chunk", "buffers", "spes", "n")
           if getattr(args, k, None) is not None}
-    check_graph_args(args.app, cell, kw)
+    check_graph_args(cell, kw)
     graph, expected = BUILDERS[args.app](cell, **kw)
-    sim_machines = [cell] + _compare(args)
+    sim_machines = [cell] + _compare(args, cell)
     results, simulated = _simulated(graph, sim_machines, bool(args.trace))
     fr = run_functional(graph)                      # the warm-up: PoCL builds the kernels here
     exact = matches(fr, expected)
@@ -441,9 +440,6 @@ def cmd_sweep(args) -> int:
         else:
             print(f"  {vals}  {r['status']:>10s}  {r['error'][:100]}")
     print(f"report: cellsim study report {args.out}", file=sys.stderr)
-    if meta.get("corrupt_lines"):
-        print(f"cellsim: warning: {args.out}/results.csv: corrupt line(s) {meta['corrupt_lines'][:10]} skipped",
-              file=sys.stderr)
     if c["failed"]:
         return 1
     if not any(r["status"] == "ok" for r in rows):

@@ -203,16 +203,10 @@ def sgemm_graph(machine: Machine, *, n: int = 256, kb: int = 64, buffers: int = 
 BUILDERS["sgemm"] = sgemm_graph
 
 
-def check_graph_args(app: str, machine: Machine, kw: dict) -> None:
+def check_graph_args(machine: Machine, kw: dict) -> None:
     """Refuse, naming the flag, graph arguments the builders cannot honour (before anything is built): a
     stream smaller than one quadword per SPE task would leave tasks with nothing to move."""
     from .errors import InputError
-    flags = {"nbytes": "--size", "chunk": "--chunk", "buffers": "--buffers", "spes": "--spes", "n": "--n"}
-    allowed = {"stream": {"nbytes", "chunk", "buffers", "spes"}, "read": {"nbytes", "chunk", "buffers", "spes"},
-               "sgemm": {"n"}, "gather": set(), "exchange": set()}[app]
-    for k in kw:
-        if k not in allowed:
-            raise InputError(f"{flags[k]}: not an option of `run {app}`")
     nbytes = kw.get("nbytes", 8 << 20)
     spes = kw.get("spes", machine.spe.count)
     if nbytes % 16:

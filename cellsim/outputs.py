@@ -22,6 +22,7 @@ import contextvars
 import errno
 import os
 import stat
+import sys
 import tempfile
 from pathlib import Path
 
@@ -133,7 +134,6 @@ def save_figure(fig, path: str | Path, dpi: int = 110) -> None:
 def announce(message: str) -> None:
     """Tell the user a file was written (``report: r.json``): at once, or inside a transaction when it
     commits, so a failed command never claims an output it did not leave."""
-    import sys
     pending = _PENDING.get()
     if pending is None:
         print(message, file=sys.stderr)
@@ -167,7 +167,6 @@ def transaction():
             for t, _, _ in commit[i + 1:]:
                 _unlink(t)
             raise
-    import sys
     for message in pending["announce"]:
         print(message, file=sys.stderr)
 

@@ -136,9 +136,8 @@ def plot_errors(path: str, runs: list) -> None:
         ax.legend(fontsize=8, loc="upper left")
     axes[-1, 0].set_xlabel("frame (15 fps)")
     fig.tight_layout()
-    from cellsim.report import atomic_path
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+    from cellsim.outputs import save_figure
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 

@@ -6,10 +6,8 @@ import json
 import sys
 from pathlib import Path
 
-from . import __version__
-from .errors import CellsimError
-from . import validate
-from .errors import InputError
+from . import __version__, validate
+from .errors import CellsimError, InputError
 from .machine import builtin_machines, load_machine
 from .outputs import announce
 from .provenance import provenance

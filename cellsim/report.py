@@ -11,7 +11,6 @@ from .errors import CellsimError
 from .outputs import staged, write_text
 
 SCHEMA = "cellsim.report/1"
-REQUIRED = ("schema", "app", "provenance", "config", "workload", "host", "simulated", "quality")
 
 
 def make_report(app: str, *, config: dict, workload: dict, host: dict, simulated: dict,

@@ -295,7 +295,6 @@ class Results:
     def __init__(self, path: Path, columns: list[str]):
         self.path, self.columns = Path(path), columns
         self.rows: dict[str, dict] = {}
-        self.bad_lines: list[int] = []
         if self.path.exists() and self.path.stat().st_size:
             self._load()
         else:
@@ -314,7 +313,6 @@ class Results:
                                "give a new --out directory")
         for row in rows:
             self.rows[row["point"]] = row
-        self.bad_lines = bad
         if bad:
             print(f"cellsim: warning: {self.path}: {len(bad)} corrupt line(s) skipped (line "
                   f"{', '.join(map(str, bad[:10]))}{' ...' if len(bad) > 10 else ''}); every other row is kept "

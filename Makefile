@@ -11,7 +11,7 @@ OCLGRIND_PKGS := oclgrind liboclgrind-dev opencl-c-headers g++
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml setup.py cellsim/sim/_core.pyx
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'

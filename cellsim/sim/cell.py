@@ -29,7 +29,6 @@ from __future__ import annotations
 import heapq
 from ..machine import Machine
 from .interpreter import PlanMachine
-from .resources import Lanes, Link
 
 __all__ = ["CellModel"]
 
@@ -41,8 +40,10 @@ class CellModel(PlanMachine):
     host_processor = "ppu"
     worker_label = "SPE"
 
-    def __init__(self, machine: Machine, *, trace: bool = False):
-        super().__init__(machine, trace=trace)
+    core_class = "CellCore"
+
+    def __init__(self, machine: Machine, *, trace: bool = False, engine: str | None = None):
+        super().__init__(machine, trace=trace, engine=engine)
         m = machine
         core_ns = 1e9 / m.clock.core_hz
         bus_ns = self.bus_ns = 1e9 / m.clock.bus_hz
@@ -66,15 +67,15 @@ class CellModel(PlanMachine):
         seg = m.eib.ring_bytes_per_bus_cycle / bus_ns
         self.packet = m.eib.packet_bytes
         rec = trace
-        self.cmdbus = Link("EIB.command", "eib", self.packet / (m.eib.command_bus_cycles_per_request * bus_ns), rec)
-        self.mic_out = Link("MIC.out", "port", port, rec)
-        self.mic_in = Link("MIC.in", "port", port, rec)
-        self.spe_in = [Link(f"SPE{i}.in", "port", port, rec) for i in range(m.spe.count)]
-        self.spe_out = [Link(f"SPE{i}.out", "port", port, rec) for i in range(m.spe.count)]
-        self.spe_in.append(Link("PPE.in", "port", port, rec))      # the PPE's ring stop (its L2's misses)
-        self.spe_out.append(Link("PPE.out", "port", port, rec))
+        self.cmdbus = self.Link("EIB.command", "eib", self.packet / (m.eib.command_bus_cycles_per_request * bus_ns), rec)
+        self.mic_out = self.Link("MIC.out", "port", port, rec)
+        self.mic_in = self.Link("MIC.in", "port", port, rec)
+        self.spe_in = [self.Link(f"SPE{i}.in", "port", port, rec) for i in range(m.spe.count)]
+        self.spe_out = [self.Link(f"SPE{i}.out", "port", port, rec) for i in range(m.spe.count)]
+        self.spe_in.append(self.Link("PPE.in", "port", port, rec))      # the PPE's ring stop (its L2's misses)
+        self.spe_out.append(self.Link("PPE.out", "port", port, rec))
         # the PPU's one pipeline, shared by its threads: each PPE step holds it for its issue cycles
-        self.pipeline = Link("PPE.pipeline", "core", 1.0, rec)
+        self.pipeline = self.Link("PPE.pipeline", "core", 1.0, rec)
         ppe = m.ppe
         self.l1, self.l2, self.line = ppe.l1d_bytes, ppe.l2_bytes, ppe.line_bytes
         self.miss_group = ppe.outstanding_loads * ppe.line_bytes
@@ -83,14 +84,14 @@ class CellModel(PlanMachine):
         self.nstops = len(stops)
         self.stop = {name: k for k, name in enumerate(stops)}
         self.rings = m.eib.rings
-        self.segs = [[Link(f"ring{r}.seg{k}", "eib", seg, rec) for k in range(self.nstops)]
+        self.segs = [[self.Link(f"ring{r}.seg{k}", "eib", seg, rec) for k in range(self.nstops)]
                      for r in range(self.rings)]
         start_ns = m.eib.ring_start_interval_bus_cycles * bus_ns
-        self.lanes = [Lanes(f"ring{r}", m.eib.ring_max_concurrent, start_ns, rec) for r in range(self.rings)]
+        self.lanes = [self.Lanes(f"ring{r}", m.eib.ring_max_concurrent, start_ns, rec) for r in range(self.rings)]
         # MIC and XDR
         mem = m.memory
         self.nch = mem.channels
-        self.xdr = [Link(f"XDR{c}", "memory", mem.bandwidth_bytes_per_s / mem.channels / 1e9, rec)
+        self.xdr = [self.Link(f"XDR{c}", "memory", mem.bandwidth_bytes_per_s / mem.channels / 1e9, rec)
                     for c in range(mem.channels)]
         self.xdr_dir = [1] * mem.channels          # idle channels face the read direction
         self.banks = mem.banks

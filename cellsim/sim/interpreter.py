@@ -10,15 +10,36 @@ Time is in nanoseconds. Bandwidths are bytes per nanosecond (= GB/s).
 from __future__ import annotations
 
 import heapq
+import os
 from dataclasses import dataclass, field
 
 from ..graph import Task, TaskGraph
 from ..machine import Machine
 from ..plan import Op
+from . import resources
 from .engine import Engine
-from .resources import Lanes, Link
 
-__all__ = ["PlanMachine", "SimResult", "WorkerStats"]
+try:  # the compiled engine (``_core.pyx``, built at install); the reference engine below needs nothing
+    from . import _core
+except ImportError:  # pragma: no cover -- a source tree whose extension was not built
+    _core = None
+
+__all__ = ["ENGINES", "PlanMachine", "SimResult", "WorkerStats", "default_engine"]
+
+ENGINES = ("compiled", "python")
+
+
+def default_engine() -> str:
+    """The engine a model uses unless told: ``$CELLSIM_ENGINE`` if set, else the compiled one when it was
+    built, else the reference (pure Python) one. Both give bit-identical results (tests/test_engine.py)."""
+    want = os.environ.get("CELLSIM_ENGINE", "").strip().lower()
+    if want:
+        if want not in ENGINES:
+            raise ValueError(f"CELLSIM_ENGINE={want!r}: must be one of {', '.join(ENGINES)}")
+        if want == "compiled" and _core is None:
+            raise ImportError("CELLSIM_ENGINE=compiled, but cellsim.sim._core was not built (pip install -e .)")
+        return want
+    return "compiled" if _core is not None else "python"
 
 # compiled step kinds
 _DMA, _LIST, _WAIT, _COMPUTE, _NOP = range(5)
@@ -66,22 +87,31 @@ class SimResult:
 
 
 class _Worker:
-    __slots__ = ("idx", "task", "ops", "pc", "queue", "tagdone", "stats", "t", "tstart", "slots", "ls_used",
-                 "costs", "spill_ns_per_byte")
+    """A worker's plan position, MFC queue, tag groups and counters (the compiled engine's ``_core.Worker``
+    has the same fields)."""
+    __slots__ = ("idx", "task", "ops", "plan", "pc", "queue", "tagdone", "t", "tstart", "slots", "ls_used",
+                 "costs", "spill_ns_per_byte", "compute_ns", "dma_wait_ns", "queue_stall_ns", "issue_ns",
+                 "busy_ns", "tasks", "commands")
 
     def __init__(self, idx: int):
         self.idx = idx
         self.task: Task | None = None
         self.ops: list = []
+        self.plan = None
         self.pc = 0
         self.queue: list[float] = []
         self.tagdone = [0.0] * 64
-        self.stats = WorkerStats()
         self.t = 0.0
         self.tstart = 0.0
         self.slots: list[float] = []
         self.ls_used = 0
         self.spill_ns_per_byte = 0.0
+        self.compute_ns = self.dma_wait_ns = self.queue_stall_ns = self.issue_ns = self.busy_ns = 0.0
+        self.tasks = self.commands = 0
+
+
+def _stats(w) -> WorkerStats:
+    return WorkerStats(w.compute_ns, w.dma_wait_ns, w.queue_stall_ns, w.issue_ns, w.busy_ns, w.tasks, w.commands)
 
 
 class PlanMachine:
@@ -93,11 +123,22 @@ class PlanMachine:
     worker_label = "SPE"
     host_on_worker = False   # PPE steps run on a worker (the PC's cores), not on PPE threads
 
-    def __init__(self, machine: Machine, *, trace: bool = False):
+    core_class = "Core"       # the compiled engine's class for this model's transfers (``_core``)
+
+    def __init__(self, machine: Machine, *, trace: bool = False, engine: str | None = None):
         self.m = machine
         self.trace_on = trace
-        self.engine = Engine()
-        self.workers = [_Worker(i) for i in range(machine.units)]
+        self.engine_name = engine or default_engine()
+        if self.engine_name not in ENGINES:
+            raise ValueError(f"engine {engine!r}: must be one of {', '.join(ENGINES)}")
+        if self.engine_name == "compiled" and _core is None:
+            raise ImportError("the compiled engine (cellsim.sim._core) was not built: pip install -e .")
+        fast = self.engine_name == "compiled"
+        lib = _core if fast else resources
+        self.Link, self.Lanes = lib.Link, lib.Lanes      # the subclasses build their resources from these
+        self.engine = _core.Engine() if fast else Engine()
+        self.workers = [(_core.Worker if fast else _Worker)(i) for i in range(machine.units)]
+        self.core = None
         self.links: list[Link] = []
         self.lanes: list[Lanes] = []
         self.commands = 0
@@ -159,6 +200,29 @@ class PlanMachine:
         task.plan._compiled = ((2, len(task.plan.steps)), out)
         return out
 
+    @classmethod
+    def _compile_c(cls, task: Task):
+        """The compiled engine's form of the plan (``_core.CPlan``: C structs), cached on the plan beside
+        the tuples it is made from."""
+        ops = cls._compile(task)
+        cached = getattr(task.plan, "_cplan", None)
+        if cached is not None and cached[0] is ops:
+            return cached[1]
+        cp = _core.CPlan(ops)
+        task.plan._cplan = (ops, cp)
+        return cp
+
+    @classmethod
+    def _compute_fns(cls, task: Task) -> set:
+        """The kernel functions the plan's compute steps call (cached with the compiled plan)."""
+        ops = cls._compile(task)
+        cached = getattr(task.plan, "_fns", None)
+        if cached is not None and cached[0] is ops:
+            return cached[1]
+        fns = {op[3] for op in ops if op[0] == _COMPUTE}
+        task.plan._fns = (ops, fns)
+        return fns
+
     # ------------------------------------------------------------ scheduling
     def run(self, graph: TaskGraph) -> SimResult:
         self.graph = graph
@@ -179,12 +243,19 @@ class PlanMachine:
         for t in graph.tasks:
             if not t.deps:
                 self._make_ready(t.index)
+        if self.engine_name == "compiled":
+            self.core = getattr(_core, self.core_class)(self, self.engine, self.workers)
+            self.transfer = self.core.transfer                # the PPE's and the host steps' traffic too
+            self.transfer_list = self.core.transfer_list
+            self.plans = [self._compile_c(t) if t.is_spe else None for t in graph.tasks]
         self.engine.at(0.0, self._schedule)
         end = self.engine.run()
+        if self.core is not None:
+            self.commands, self.bytes_moved = self.core.commands, self.core.bytes_moved
         if self.done != n:
             stuck = [graph.tasks[i].name for i in range(n) if self.records[i] is None][:5]
             raise RuntimeError(f"simulation of {graph.name!r} ended with {n - self.done} tasks unfinished: {stuck}")
-        return SimResult(self.m, end, self.records, [w.stats for w in self.workers], self.links, self.lanes,
+        return SimResult(self.m, end, self.records, [_stats(w) for w in self.workers], self.links, self.lanes,
                          self.ppe_busy, self.commands, self.bytes_moved, self.engine.events,
                          self._trace_data() if self.trace_on else {}, len(self.ppe_free))
 
@@ -251,7 +322,7 @@ class PlanMachine:
         if costs is None:
             from ..cost.profile import profiled_cost
             declared = task.cost.get(self.processor)
-            fns = {s.fn for s in task.plan.steps if s.op == Op.COMPUTE}
+            fns = self._compute_fns(task)
             costs = {fn: {"cost": declared if declared is not None else profiled_cost(task.kernel, fn, self.processor)}
                      for fn in fns}
             self._cost_cache[task.index] = costs
@@ -325,9 +396,9 @@ class PlanMachine:
             else:                                    # the PC: a PPE step runs on one of the cores
                 w.task = t
                 end = self.host_step(t, now, w.idx)
-                w.stats.tasks += 1
-                w.stats.busy_ns += end - now
-                w.stats.compute_ns += end - now
+                w.tasks += 1
+                w.busy_ns += end - now
+                w.compute_ns += end - now
                 self.records[i] = {"task": t.name, "unit": f"{self.worker_label}{w.idx}", "start": now, "end": end}
                 if self.trace_on:
                     self.ev_compute.append((w.idx, t.name, t.name, now, end - now, 0))
@@ -367,8 +438,12 @@ class PlanMachine:
         w.ls_used = task.plan.ls.used
         w.spill_ns_per_byte = self.buffer_ns_per_byte(w.ls_used)
         w.costs = self._task_costs(task)
-        w.stats.tasks += 1
-        self._step(w)
+        w.tasks += 1
+        if self.core is not None:
+            w.plan = self.plans[i]
+            self.core.step(w)
+        else:
+            self._step(w)
 
     def _finish(self, i: int) -> None:
         self.done += 1
@@ -381,7 +456,7 @@ class PlanMachine:
     def _task_end(self, w: _Worker) -> None:
         t = w.task
         now = self.engine.now
-        w.stats.busy_ns += now - w.tstart
+        w.busy_ns += now - w.tstart
         self.records[t.index] = {"task": t.name, "unit": f"{self.worker_label}{w.idx}", "start": w.tstart,
                                  "end": now, "ls_bytes": w.ls_used}
         self._release(w)
@@ -392,13 +467,13 @@ class PlanMachine:
 
     # ------------------------------------------------------------ plan interpreter
     def _step(self, w: _Worker) -> None:
-        """Run ``w``'s plan from its pc until it blocks. Between blocking points the worker runs ahead of
+        """The reference engine's inner loop (``_core.Core.step`` is its compiled twin). Run ``w``'s plan from its pc until it blocks. Between blocking points the worker runs ahead of
         the event heap only while no other event is due first, so every command is issued in global time
         order (first come, first served at every link)."""
         eng = self.engine
         now = eng.now
         t = now if now > w.t else w.t
-        ops, st, pc, n = w.ops, w.stats, w.pc, len(w.ops)
+        ops, st, pc, n = w.ops, w, w.pc, len(w.ops)
         heap = eng._heap
         q, tagdone = w.queue, w.tagdone
         depth, issue_ns, wait_ns = self.queue_depth, self.issue_ns, self.wait_ns

@@ -14,14 +14,17 @@ from .smp import SmpModel
 __all__ = ["CellModel", "PlanMachine", "SimResult", "SmpModel", "WorkerStats", "make_model", "simulate"]
 
 
-def make_model(machine: Machine, *, trace: bool = False) -> PlanMachine:
+def make_model(machine: Machine, *, trace: bool = False, engine: str | None = None) -> PlanMachine:
+    """The timed model of ``machine``; ``engine`` "compiled" (the default when built) or "python" (the
+    reference engine, bit-identical and slower: ``interpreter.default_engine``)."""
     if machine.kind == "cell":
-        return CellModel(machine, trace=trace)
+        return CellModel(machine, trace=trace, engine=engine)
     if machine.kind == "smp":
-        return SmpModel(machine, trace=trace)
+        return SmpModel(machine, trace=trace, engine=engine)
     raise ValueError(f"machine {machine.name!r}: no timed model for kind {machine.kind!r}")
 
 
-def simulate(graph: TaskGraph, machine: Machine | None = None, *, trace: bool = False) -> SimResult:
+def simulate(graph: TaskGraph, machine: Machine | None = None, *, trace: bool = False,
+             engine: str | None = None) -> SimResult:
     """Time ``graph`` on ``machine`` (default: the machine the graph's plans were built for)."""
-    return make_model(machine or graph.machine, trace=trace).run(graph)
+    return make_model(machine or graph.machine, trace=trace, engine=engine).run(graph)

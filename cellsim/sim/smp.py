@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from ..machine import Machine
 from .interpreter import PlanMachine
-from .resources import Link
 
 __all__ = ["SmpModel"]
 
@@ -26,13 +25,15 @@ class SmpModel(PlanMachine):
     worker_label = "core"
     host_on_worker = True
 
-    def __init__(self, machine: Machine, *, trace: bool = False):
-        super().__init__(machine, trace=trace)
+    core_class = "SmpCore"
+
+    def __init__(self, machine: Machine, *, trace: bool = False, engine: str | None = None):
+        super().__init__(machine, trace=trace, engine=engine)
         m = machine
         bw = m.memory.bandwidth_bytes_per_s_per_socket / 1e9
-        self.mc = [Link(f"socket{s}.mem", "memory", bw, trace) for s in range(m.cores.sockets)]
+        self.mc = [self.Link(f"socket{s}.mem", "memory", bw, trace) for s in range(m.cores.sockets)]
         port = m.cores.load_store_bytes_per_cycle * m.clock.core_hz / 1e9
-        self.port = [Link(f"core{c}.ls", "port", port, trace) for c in range(m.units)]
+        self.port = [self.Link(f"core{c}.ls", "port", port, trace) for c in range(m.units)]
         c = m.cache
         self.line = c.line_bytes
         self.l1, self.l2 = c.l1d_bytes, c.l2_bytes
@@ -44,9 +45,9 @@ class SmpModel(PlanMachine):
         self.remote = m.memory.remote_latency_ns
         # Little's law: a core's misses in flight over the latency they see (half remote when interleaved)
         avg = self.lat + (self.remote / 2 if self.interleave else 0.0)
-        self.mab = [Link(f"core{c_}.misses", "port", self.miss_group / avg, trace) for c_ in range(m.units)]
+        self.mab = [self.Link(f"core{c_}.misses", "port", self.miss_group / avg, trace) for c_ in range(m.units)]
         ht = m.hypertransport.bytes_per_s_per_direction / 1e9
-        self.ht = {(a, b): Link(f"HT{a}->{b}", "link", ht, trace)
+        self.ht = {(a, b): self.Link(f"HT{a}->{b}", "link", ht, trace)
                    for a in range(m.cores.sockets) for b in range(m.cores.sockets) if a != b}
         self.links = [*self.mc, *self.ht.values(), *self.port, *self.mab]
         self.cps = m.cores.cores_per_socket

@@ -363,6 +363,9 @@ def cmd_roofline(args) -> int:
     return 0
 
 
+SHOW_ROWS = 50      # rows of a sweep's table printed
+
+
 def cmd_sweep(args) -> int:
     from .sweep import APPS, ALIASES, Sweep, cross_product, load_app, parse_set, read_design, run_sweep
     machine = args.machine
@@ -430,7 +433,10 @@ def cmd_sweep(args) -> int:
     meta, rows = read_results(args.out)
     keys = meta["keys"]
     print("  " + "  ".join(f"{k:>12s}" for k in keys) + f"  {'ms/frame':>10s}  bound by")
-    for r in sorted(rows, key=lambda r: r["index"]):
+    rows = sorted(rows, key=lambda r: r["index"])
+    if len(rows) > SHOW_ROWS:     # a 10,000-point table is for the file and the study report, not the terminal
+        print(f"  (the first {SHOW_ROWS} of {len(rows)} points; all are in {args.out}/results.csv)")
+    for r in rows[:SHOW_ROWS]:
         vals = "  ".join(f"{str(r[k]):>12s}" for k in keys)
         if r["status"] == "ok":
             print(f"  {vals}  {r['ms_per_frame']:10.4f}  {r['bound_by']} ({r['bound_share']:.0%}; slowest phase "

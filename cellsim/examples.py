@@ -36,7 +36,7 @@ def stream_graph(machine: Machine, *, nbytes: int = 8 << 20, chunk: int = 16384,
         p = g.plan(f"xor{i}")
         stream_plan(p, src, dst, chunk, fn=FN_XOR, buffers=buffers, src_off=lo, dst_off=lo, nbytes=n)
         g.spe_task(f"xor{i}", "stream", p, reads=[src.slice(lo, n)], writes=[dst.slice(lo, n)], params=key)
-    return g, {dst: x ^ np.resize(key, nbytes)}
+    return g, {dst: x ^ np.tile(key, -(-nbytes // 16))[:nbytes]}
 
 
 def gather_graph(machine: Machine, *, rows: int = 4096, row_bytes: int = 128, per_task: int = 256,

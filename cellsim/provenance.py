@@ -57,6 +57,8 @@ def provenance(machines=(), device=None) -> dict:
     out.update({"command_line": shlex.join(COMMAND if COMMAND is not None else sys.argv),
                 "utc_time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                 "python": platform.python_version(), "platform": platform.platform()})
+    from .sim.interpreter import default_engine
+    out["sim_engine"] = default_engine()      # compiled or the reference; their results are identical
     if device is None:
         from .runtime import ocl
         device = ocl._DEVICE

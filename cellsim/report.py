@@ -73,6 +73,15 @@ def host_times(per_frame_ms) -> dict:
             "timing": "median over frames; the first includes PoCL's kernel builds"}
 
 
+def model_times(per_machine_ms: dict) -> dict:
+    """What timing a frame on each machine model cost the host (building its graphs and simulating them),
+    the median frame's milliseconds per machine, and which engine simulated (``sim.interpreter``)."""
+    import numpy as np
+    from .sim.interpreter import default_engine
+    return {"model_ms_per_frame": {k: float(np.median(v)) for k, v in per_machine_ms.items() if len(v)},
+            "model_engine": default_engine()}
+
+
 def write_report(path: str | Path, rep: dict) -> None:
     """Validate and write ``rep``; a NaN or infinity anywhere is refused (JSON has none), naming where."""
     validate_report(rep)

@@ -233,6 +233,16 @@ def evaluate_point(app_name: str, workload, machines: dict, base: str, params: d
     return row
 
 
+def evaluate_points(app_name: str, workload, machines: dict, base: str, points: list[dict]) -> list[dict]:
+    """``evaluate_point`` for each of a batch of points (one Dask task)."""
+    return [evaluate_point(app_name, workload, machines, base, p) for p in points]
+
+
+def batch_size(points: int, workers: int) -> int:
+    """Points per Dask task: at least 16 tasks per worker (the load stays balanced), at most 64 points."""
+    return max(1, min(64, points // (16 * max(1, workers))))
+
+
 def aggregate(frames: list[dict], phases: Iterable[str]) -> dict:
     """Mean per-frame figures of a point from its frames' phase timings (``analysis.time_phases`` shape:
     ``{"ms", "phases": {name: {"ms", "bound_by", "compute", "ppe", "links", "bytes_moved"}}}``).
@@ -295,6 +305,7 @@ class Results:
     def __init__(self, path: Path, columns: list[str]):
         self.path, self.columns = Path(path), columns
         self.rows: dict[str, dict] = {}
+        self._synced = 0.0
         if self.path.exists() and self.path.stat().st_size:
             self._load()
         else:
@@ -322,11 +333,18 @@ class Results:
         """Points that need no rerun: finished, or invalid (which a rerun would find invalid again)."""
         return {p for p, r in self.rows.items() if r["status"] in ("ok", "invalid")}
 
+    SYNC_S = 1.0      # fsync at most this often: a killed sweep loses nothing (each row is flushed to the
+    #                   OS as it comes); a power cut loses at most this much, and 10,000 fast points do not
+    #                   wait on 10,000 disk syncs
+
     def append(self, row: dict) -> None:
         with open(self.path, "a", newline="") as f:
             csv.writer(f).writerow([_fmt(row.get(c, "")) for c in self.columns])
             f.flush()
-            os.fsync(f.fileno())
+            now = time.monotonic()
+            if now - self._synced >= self.SYNC_S:
+                os.fsync(f.fileno())
+                self._synced = now
         self.rows[row["point"]] = {c: _fmt(row.get(c, "")) for c in self.columns}
 
 
@@ -602,9 +620,15 @@ def _run_dask(sw, todo, workload, machines, finish, workers, remote, pocl_thread
             print(f"dask dashboard: {client.dashboard_link}", file=sys.stderr)
         wl = client.scatter(workload, broadcast=True)      # sent to each worker once, not with every point
         ms = client.scatter(machines, broadcast=True)
-        futs = {client.submit(evaluate_point, sw.app, wl, ms, sw.machine, p, pure=False): p for p in todo}
+        # points go in batches, so a 10,000-point sweep of cheap points is not 10,000 scheduler round trips;
+        # a sweep of few, long points (an app's) keeps one point a task, spread over every worker
+        nworkers = len(client.scheduler_info().get("workers", {})) or 1
+        size = batch_size(len(todo), nworkers)
+        batches = [todo[i:i + size] for i in range(0, len(todo), size)]
+        futs = {client.submit(evaluate_points, sw.app, wl, ms, sw.machine, b, pure=False): b for b in batches}
         for fut in as_completed(futs):
-            finish(fut.result(), futs[fut])
+            for row, params in zip(fut.result(), futs[fut]):
+                finish(row, params)
     finally:
         # a cluster interrupted while it starts raises from close() (distributed asserts on its status):
         # the interrupt is what the user must see, and the finished points are already on disk

@@ -21,7 +21,7 @@ import numpy as np
 
 from cellsim.errors import CellsimError
 from cellsim.machine import Machine, graph_machine, load_machine
-from cellsim.report import host_times
+from cellsim.report import host_times, model_times
 from cellsim.sim.analysis import weighted_utilisation
 
 from . import hair as hairmod
@@ -109,6 +109,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         anchors = Anchors(truth, cam)
         anchors.add(0, st.ids, st.pos)
     host_ms, sims = [], {m.name: [] for m, _ in timed}
+    model_ms = {m.name: [] for m, _ in timed}
     from cellsim.outputs import VideoWriter
     vw = VideoWriter(video_out, FPS) if video_out else None   # frames stream to the encoder
     traced: dict = {}                      # the middle frame's phases per machine, for --trace
@@ -148,12 +149,14 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                 lost.append(int((~res.ok).sum()))
                 gray = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
                 for mach, gm in timed:
+                    t_m = time.perf_counter()
                     ph = frame_phases(gm, width=cam.width, height=cam.height, gray=gray, templates=res.templates,
                                       corners=res.corners, reseeded=res.reseeded, pose_points=res.pose_points,
                                       P=P, model=st.model, cam=cam,
                                       tex=tex, hair_db=db, views=views, weights=w, hair_A=A,
                                       built=built if mach is machine else None)
                     sims[mach.name].append(time_phases(ph, mach))
+                    model_ms[mach.name].append((time.perf_counter() - t_m) * 1e3)
                     if k == len(clip) // 2:
                         traced[mach.name] = (mach, ph)
                 if anchors is not None:
@@ -224,7 +227,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                   "hair_images": len(hairmod.STYLES) * len(hairmod.YAWS) * len(hairmod.PITCHES) if db is not None else 0,
                   "hair_views_per_style": len(hairmod.YAWS) * len(hairmod.PITCHES) if db is not None else 0,
                   "hair_image": [hs, hs], "hair_views_blended": 4},
-        host={"device": dev.description, **host_times(host_ms), "init_ms": init_ms},
+        host={"device": dev.description, **host_times(host_ms), "init_ms": init_ms, **model_times(model_ms)},
         simulated=simulated, quality=q)
 
 

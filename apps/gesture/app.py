@@ -16,7 +16,7 @@ import numpy as np
 
 from cellsim.errors import CellsimError
 from cellsim.machine import Machine, graph_machine, load_machine
-from cellsim.report import host_times
+from cellsim.report import host_times, model_times
 from cellsim.sim.analysis import weighted_utilisation
 
 from .cascade import load_cascade
@@ -216,6 +216,7 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
     scan = dict(scale_factor=SCALE_FACTOR, min_size=None, max_size=None, max_scales=SCALES)
     dec = Decider()
     log, sims, host_ms = [], {m.name: [] for m in (machine, *compare)}, []
+    model_ms = {m.name: [] for m in (machine, *compare)}
     traced = []
     from cellsim.outputs import VideoWriter
     vw = VideoWriter(video_out, FPS) if video_out else None   # frames stream to the encoder
@@ -235,11 +236,15 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
         if cmd:
             banner, banner_left = cmd, int(FPS * 1.5)
             log.append({"frame": k, "gesture": gesture, "command": cmd})
+        t1 = time.perf_counter()
         sims[machine.name].append(summarise(simulate(det.graph, machine)))
+        model_ms[machine.name].append((time.perf_counter() - t1) * 1e3)
         graphs = [(machine, det.graph)]
         for c, gm in timed:
+            t1 = time.perf_counter()
             g_c = timed_graph(gm, cascs, (gray.shape[1], gray.shape[0]), det.units, **scan)
             sims[c.name].append(summarise(simulate(g_c, c)))
+            model_ms[c.name].append((time.perf_counter() - t1) * 1e3)
             graphs.append((c, g_c))
         if trace and k == len(clip) // 2:
             traced = graphs
@@ -288,6 +293,6 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
                   "window": [WIN, WIN], "windows_per_frame": windows / n,
                   "feature_evaluations_per_frame": evals / n,
                   "weak_classifiers": {c.name: c.n_weak for c in cascs}},
-        host={"device": dev.description, **host_times(host_ms)},
+        host={"device": dev.description, **host_times(host_ms), **model_times(model_ms)},
         simulated=simulated, quality=q)
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from cellsim.errors import CellsimError
 from cellsim.machine import Machine, load_machine
-from cellsim.report import host_times
+from cellsim.report import host_times, model_times
 from cellsim.sim.analysis import weighted_utilisation
 
 from .assets import bvh_path
@@ -231,8 +231,12 @@ def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body
         if client is not None:
             client.close()
     compare = [load_machine("opteron280x2")] if compare is None else list(compare)
-    sim = {m.name: summarise_timings(time_frames(m, r.results, silhouette, len(r.space), w, h),
-                                     86.0 if m.kind == "cell" else 128.0) for m in (machine, *compare)}
+    sim, model_ms = {}, {}
+    for m in (machine, *compare):
+        t_m = time.perf_counter()
+        per = time_frames(m, r.results, silhouette, len(r.space), w, h)
+        model_ms[m.name] = [(time.perf_counter() - t_m) * 1e3 / max(1, len(r.results))]
+        sim[m.name] = summarise_timings(per, 86.0 if m.kind == "cell" else 128.0)
     floor = dictionary_floor(r.space.vectors, r.clip.true_vectors)
     evals = np.array([fr.evaluations for fr in r.results], float)
     n_frames = len(r.results)
@@ -254,7 +258,8 @@ def run(machine: Machine, *, bvh: str = "63_07", frames: int | None = None, body
         host={"device": "numpy + PoCL (render, dictionary, input video, background subtraction)",
               **host_times([1e3 * t for t in r.seconds.get("tracking_per_frame", [])]
                          or [r.seconds["tracking"] * 1e3 / max(1, n_frames)]),
-              "build_seconds": {k: round(v, 2) for k, v in r.seconds.items() if not isinstance(v, list)}},
+              "build_seconds": {k: round(v, 2) for k, v in r.seconds.items() if not isinstance(v, list)},
+              **model_times(model_ms)},
         simulated=sim, quality=quality(r, floor))
     if plot and rep["quality"]["mpjpe_mm"] is not None:
         plot_errors(plot, [(f"{clip_path.stem} on {body}", r.errors_mm, floor,

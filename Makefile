@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install tools demo test bench bench-sweep bench-gesture bench-face bench-mocap mocap-tune mocap-features paper study calibrate clean estimates bench-cache
+.PHONY: install tools demo test bench bench-sweep bench-gesture bench-face bench-mocap bench-simspeed mocap-tune mocap-features paper study calibrate clean estimates bench-cache
 
 # Oclgrind (instruction counts and out-of-bounds/race checks) comes from Debian; installed when root.
 OCLGRIND_PKGS := oclgrind liboclgrind-dev opencl-c-headers g++
@@ -45,6 +45,9 @@ calibrate: install tools
 
 bench: install
 	$(BIN)/python perf/run.py
+
+bench-simspeed: install
+	$(BIN)/python perf/simspeed.py
 
 bench-gesture: install
 	$(BIN)/python perf/gesture.py

@@ -4,3 +4,16 @@ Descriptions (``machine``, ``graph``, ``plan``) are apart from execution (``runt
 timing (``sim``); ``report`` and ``trace`` are the outputs every command shares.
 """
 __version__ = "0.1.0"
+
+_API = ("Cost", "DmaPlan", "FnSpec", "HostCall", "Machine", "PeerBuffer", "Sweep", "TaskGraph", "calibrate_kernel",
+        "get_device", "graph_machine", "load_machine", "load_plugin", "load_profile", "make_model", "matches",
+        "read_results", "register_graph", "register_kernel", "run_functional", "run_sweep", "simulate",
+        "summarise")
+__all__ = ["__version__", *_API]
+
+
+def __getattr__(name):     # the public API (cellsim.api), imported on first use so `import cellsim` stays light
+    if name in _API:
+        from . import api
+        return getattr(api, name)
+    raise AttributeError(f"module 'cellsim' has no attribute {name!r}")

@@ -315,7 +315,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    from .cost.profile import PROFILE_DIR, calibrate_kernel, load_profile
+    from .cost.profile import calibrate_kernel, load_profile, profile_path
     from .kernels.registry import FUNCTIONS
     kernels = args.kernel or sorted({k for k, _ in FUNCTIONS})
     if args.status:
@@ -338,7 +338,8 @@ def cmd_calibrate(args) -> int:
                       f"predicts {spec.sizes[2]} within {err:.2%}")
         calibrate_kernel(k, progress=done)
     bar.close()
-    print(f"profiles written to {PROFILE_DIR}")
+    for d in sorted({str(profile_path(k).parent) for k in kernels}):
+        print(f"profiles written to {d}")
     return 0
 
 
@@ -368,6 +369,7 @@ SHOW_ROWS = 50      # rows of a sweep's table printed
 
 def cmd_sweep(args) -> int:
     from .sweep import APPS, ALIASES, Sweep, cross_product, load_app, parse_set, read_design, run_sweep
+    from .user import GRAPHS
     machine = args.machine
     if args.list_keys:
         app = load_app(args.app)
@@ -416,7 +418,7 @@ def cmd_sweep(args) -> int:
         record = {k: v for k, v in (("frames", args.frames), ("track_frames", args.track_frames)) if v is not None}
     elif any(v is not None for v in (args.clip, args.frames, args.track_frames, args.track_poses, args.thresholds)):
         raise CellsimError(f"sweep {args.app}: --clip/--frames/--track-* are mocap recording options")
-    assert args.app in APPS
+    assert args.app in APPS or args.app in GRAPHS
     sw = Sweep(args.app, Path(args.out), points, machine=machine, record=record, force=args.force)
     workers = 0 if args.serial else args.workers
     progress = sys.stderr.isatty() and not args.quiet
@@ -550,6 +552,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="cellsim", description="Cell BE-style multi-core simulator and dataflow runtime: task "
                "graphs run for real on PoCL and timed on machine models.")
     p.add_argument("--version", action="version", version=f"cellsim {__version__}")
+    p.add_argument("--plugin", action="append", default=[], metavar="FILE",
+                   help="a Python file registering your own kernels and graphs (cellsim.user; repeatable, "
+                        "before the command; also $CELLSIM_PLUGINS): examples/stencil/stencil.py")
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND", parser_class=Parser)
 
     s = sub.add_parser("info", help="the effective machine description (every value the model uses), or "
@@ -649,7 +654,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Each point is one simulated run of APP's task graphs with the given machine "
                                    "and workload keys; the recorded workload is shared, so a point costs model "
                                    "time. Results stream into DIR/results.csv; rerunning resumes.")
-    s.add_argument("app", choices=["mocap", "gesture", "face", "stream", "read", "gather", "exchange", "sgemm"])
+    from .user import GRAPHS
+    s.add_argument("app", choices=["mocap", "gesture", "face", "stream", "read", "gather", "exchange", "sgemm",
+                                   *GRAPHS])
     s.add_argument("--set", action="append", metavar="KEY=V1,V2,...",
                    help="a swept key and its values (repeat for the cross product); KEY=A..B for integers")
     s.add_argument("--design", type=V.input_file, metavar="FILE.csv|FILE.json", help="a listed design: one point per row")
@@ -710,6 +717,23 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _plugin_args(argv: list[str]) -> list[str]:
+    """The ``--plugin FILE`` values given before the command (argparse parses them again, for --help)."""
+    out, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--plugin" and i + 1 < len(argv):
+            out.append(argv[i + 1])
+            i += 2
+            continue
+        if a.startswith("--plugin="):
+            out.append(a.split("=", 1)[1])
+        elif not a.startswith("-"):
+            break                     # the command: what follows is its own
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     import os
 
@@ -717,6 +741,12 @@ def main(argv: list[str] | None = None) -> int:
     from .outputs import transaction
     argv = sys.argv[1:] if argv is None else list(argv)
     prov.COMMAND = ["cellsim", *argv]
+    try:      # plugins first: the commands' choices (sweep's graphs, calibrate's kernels) include theirs
+        from .user import load_plugins
+        load_plugins(_plugin_args(argv))
+    except CellsimError as e:
+        print(f"cellsim: error: {e}", file=sys.stderr)
+        return 2
     parser = build_parser()
     try:
         args, extra = parser.parse_known_args(argv)

@@ -72,12 +72,15 @@ class GraphStudy:
     paper_ms: dict = {}
 
     def __init__(self, name: str):
+        from .user import GRAPHS
         self.name = name
-        self.builder = BUILDERS[name]
+        self.builder = BUILDERS.get(name) or GRAPHS[name]
         sig = inspect.signature(self.builder)
         self.workload_keys = {k: (p.default, f"{name} builder argument")
                               for k, p in sig.parameters.items()
-                              if p.kind == p.KEYWORD_ONLY and k != "seed"}
+                              if p.kind == p.KEYWORD_ONLY and k not in ("seed", "spes")}
+        # ``spes`` is the machine's SPE count (the alias of spe.count), not the builders' task count: a
+        # builder left to its default splits the work over every SPE of the point's machine
 
     def record(self, machine: Machine, opts: dict, progress: bool = True):
         if opts:

@@ -44,9 +44,13 @@ def identity(machines=(), profiles: dict | None = None) -> dict:
     """What must match for results to be comparable: the version, the revision, the machines (their files'
     and descriptions' SHA-256) and the cost profiles' SHA-256 (all of them unless ``profiles``)."""
     from .cost.profile import all_profiles
-    return {"cellsim_version": __version__, "git_revision": git_revision(),
-            "machines": [machine_entry(m) for m in machines],
-            "cost_profiles": profiles if profiles is not None else all_profiles()}
+    from .user import plugins
+    out = {"cellsim_version": __version__, "git_revision": git_revision(),
+           "machines": [machine_entry(m) for m in machines],
+           "cost_profiles": profiles if profiles is not None else all_profiles()}
+    if plugins():                    # a user's kernels and graphs: their files' SHA-256
+        out["plugins"] = plugins()
+    return out
 
 
 def provenance(machines=(), device=None) -> dict:

@@ -217,6 +217,13 @@ def _roofline(out: Path, meta: dict, rep: Path):
     from .roofline import graph_point, machine_roofs, plot_roofline
     from .sim import simulate
     from .sweep import load_app
+    from .user import load_plugins
+    plugins = (meta.get("identity") or {}).get("plugins") or {}
+    try:        # a study of a user's graph needs the plugin that registered it (its path is in the identity)
+        load_plugins(list(plugins))
+    except CellsimError as e:
+        raise CellsimError(f"{out}: the study's plugin cannot be loaded ({e}); run `cellsim --plugin FILE study "
+                           "report` with it") from None
     app = load_app(meta["app"])
     wl_path = out / "workload.pkl"
     if not hasattr(app, "roofline_graphs") or not wl_path.exists():

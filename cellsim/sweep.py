@@ -175,8 +175,13 @@ def point_id(params: dict) -> str:
 
 # ------------------------------------------------------------------------------------------ one point
 def load_app(name: str):
+    from .user import GRAPHS
+    if name in GRAPHS:                      # a user's graph (cellsim.user.register_graph)
+        from .graph_study import make_app
+        return make_app(name)
     if name not in APPS:
-        raise CellsimError(f"sweep: no application {name!r}; sweepable: {sorted(APPS)}")
+        raise CellsimError(f"sweep: no application {name!r}; sweepable: {sorted([*APPS, *GRAPHS])} "
+                           "(your own graphs: cellsim --plugin FILE sweep NAME)")
     return importlib.import_module(APPS[name]).make_app(name)
 
 
@@ -430,6 +435,8 @@ def _parse_cell(v: str):
 # ------------------------------------------------------------------------------------------ the sweep
 @dataclasses.dataclass
 class Sweep:
+    """A design to sweep: ``app`` (an app, a runtime graph or a registered graph), the study directory
+    ``out``, its ``points`` (dicts of machine and workload keys), the base ``machine`` and recording options."""
     app: str
     out: Path
     points: list[dict]
@@ -618,6 +625,9 @@ def _run_dask(sw, todo, workload, machines, finish, workers, remote, pocl_thread
             client = Client(cluster)
         if client.dashboard_link:
             print(f"dask dashboard: {client.dashboard_link}", file=sys.stderr)
+        from .user import load_plugins, plugins
+        if plugins():                       # the user's kernels and graphs, registered on every worker
+            client.run(load_plugins, list(plugins()))
         wl = client.scatter(workload, broadcast=True)      # sent to each worker once, not with every point
         ms = client.scatter(machines, broadcast=True)
         # points go in batches, so a 10,000-point sweep of cheap points is not 10,000 scheduler round trips;

@@ -13,6 +13,9 @@ from typing import Callable
 
 @dataclass(frozen=True)
 class FnSpec:
+    """One compute function of an SPE kernel and how to count it (``cellsim calibrate``): what a ``unit``
+    is, ``layout(n)`` -> (local-store bytes, src offset, dst offset, nbytes, arg) of a call on n units,
+    the three unit counts (two to fit, one to check), and the ``params`` bytes the call reads."""
     kernel: str
     fn: int
     name: str

@@ -3,8 +3,9 @@
 Each figure is printed with its ratio to a baseline measured in the same run:
 
 1. simulator throughput: simulated MFC commands per second of host time, for a streaming graph on 8 SPEs
-   and for the DMA benchmark suite; baseline: a bare heapq event loop doing one push and one pop per
-   command (the floor any Python event simulator pays), and the issue's target of 200,000 commands/s;
+   and for the DMA benchmark suite, with the compiled engine (the default) and the reference engine (pure
+   Python, bit-identical: the baseline); also a bare heapq event loop doing one push and one pop per
+   command (the floor any pure-Python event simulator pays), and the target of 1,000,000 commands/s;
 2. functional streaming through local stores on PoCL: a streaming read (8 SPE work-groups get 32 KB chunks, two 16 KB commands each,
    double-buffered into their local stores and XOR-reduce them) in bytes read per second, and a streaming
    transform (XOR in, put out) in bytes read per second; baseline: this machine's streaming-read bandwidth
@@ -31,7 +32,7 @@ from cellsim.machine import load_machine  # noqa: E402
 from cellsim.runtime import get_device, run_functional  # noqa: E402
 from cellsim.sim import simulate  # noqa: E402
 
-TARGET_CMDS = 200_000
+TARGET_CMDS = 1_000_000
 
 
 def heap_floor(n: int) -> float:
@@ -44,7 +45,8 @@ def heap_floor(n: int) -> float:
     return n / dt
 
 
-def sim_throughput(cell) -> dict:
+def sim_throughput(cell, engine: str) -> dict:
+    os.environ["CELLSIM_ENGINE"] = engine
     g, _ = stream_graph(cell, nbytes=64 << 20, chunk=4096)
     simulate(g, cell)  # plans compiled once (cached on the plans), as in a sweep
     dt, res = best_of(lambda: simulate(g, cell))
@@ -53,8 +55,8 @@ def sim_throughput(cell) -> dict:
     out = bench_dma(cell)
     bench_dt = time.perf_counter() - t
     bench_cmds = sum(r.get("commands", 0) for r in out["results"])
-    return {"stream_commands": res.commands, "stream_cmds_per_s": res.commands / dt,
-            "bench_commands": bench_cmds, "bench_cmds_per_s": bench_cmds / bench_dt,
+    return {"engine": engine, "stream_commands": res.commands, "stream_cmds_per_s": res.commands / dt,
+            "makespan_ns": res.makespan_ns, "bench_commands": bench_cmds, "bench_cmds_per_s": bench_cmds / bench_dt,
             "heap_floor_cmds_per_s": heap_floor(res.commands)}
 
 
@@ -102,13 +104,19 @@ def main() -> int:
     cell = load_machine("cell-be")
     dev = get_device()
     print(f"host: {os.cpu_count()} CPUs, OpenCL device {dev.description}")
-    s = sim_throughput(cell)
-    print(f"simulator, streaming graph: {s['stream_commands']} commands, {s['stream_cmds_per_s']:,.0f} commands/s "
-          f"= {s['stream_cmds_per_s'] / TARGET_CMDS:.2f}x the 200,000 target, "
-          f"{s['stream_cmds_per_s'] / s['heap_floor_cmds_per_s']:.2f}x a bare heapq loop "
-          f"({s['heap_floor_cmds_per_s']:,.0f}/s)")
-    print(f"simulator, bench dma suite: {s['bench_commands']} commands (graph building included), "
-          f"{s['bench_cmds_per_s']:,.0f} commands/s = {s['bench_cmds_per_s'] / TARGET_CMDS:.2f}x target")
+    ref = sim_throughput(cell, "python")
+    s = sim_throughput(cell, "compiled")
+    os.environ.pop("CELLSIM_ENGINE")
+    assert s["makespan_ns"] == ref["makespan_ns"], "the engines must agree"
+    for r in (ref, s):
+        print(f"simulator ({r['engine']} engine), streaming graph: {r['stream_commands']} commands, "
+              f"{r['stream_cmds_per_s']:,.0f} commands/s = {r['stream_cmds_per_s'] / TARGET_CMDS:.2f}x the "
+              f"1,000,000 target, {r['stream_cmds_per_s'] / r['heap_floor_cmds_per_s']:.2f}x a bare heapq loop "
+              f"({r['heap_floor_cmds_per_s']:,.0f}/s)")
+        print(f"simulator ({r['engine']} engine), bench dma suite: {r['bench_commands']} commands (graph building "
+              f"included), {r['bench_cmds_per_s']:,.0f} commands/s = {r['bench_cmds_per_s'] / TARGET_CMDS:.2f}x target")
+    print(f"compiled engine against the reference: streaming {s['stream_cmds_per_s'] / ref['stream_cmds_per_s']:.1f}x, "
+          f"DMA suite {s['bench_cmds_per_s'] / ref['bench_cmds_per_s']:.1f}x")
     nbytes = args.mbytes << 20
     roof = read_roof(dev, nbytes)
     f = functional_stream(cell, dev, nbytes, read_graph, chunk=32768)
@@ -123,7 +131,7 @@ def main() -> int:
     print(f"end to end incl. building the arena, upload and download: read {f['end_to_end_gbps']:.2f} GB/s, "
           f"transform {x['end_to_end_gbps']:.2f} GB/s")
     if args.json:
-        Path(args.json).write_text(json.dumps({"sim": s, "roof": roof, "functional_read": f,
+        Path(args.json).write_text(json.dumps({"sim": s, "sim_reference": ref, "roof": roof, "functional_read": f,
                                                "functional_transform": x}, indent=2))
     return 0
 

@@ -145,8 +145,10 @@ def parse_counts(text: str) -> list[tuple[str, Counter]]:
 
 def harness_job(spec, sizes) -> dict:
     """The worker job that runs ``spec``'s cost harness at each unit count in ``sizes``."""
+    from ..runtime.ocl import USER_KERNELS
     return {"type": "harness", "kernel": spec.kernel, "fn": spec.fn, "params": spec.params.hex(),
-            "runs": [list(spec.layout(n)) for n in sizes], "units": list(sizes), "inputs": spec.inputs}
+            "runs": [list(spec.layout(n)) for n in sizes], "units": list(sizes), "inputs": spec.inputs,
+            "user_kernels": {k: str(v) for k, v in USER_KERNELS.items()}}
 
 
 def count_function(spec, sizes) -> dict[int, Counter]:

@@ -71,8 +71,9 @@ def calibrate_kernel(kernel: str, *, progress=None) -> dict:
             "per_call": _rows(per_call), "per_unit": _rows(per_unit)}
         if progress:
             progress(spec, err)
-    PROFILE_DIR.mkdir(exist_ok=True)
-    (PROFILE_DIR / f"{kernel}.json").write_text(json.dumps(prof, indent=1) + "\n")
+    out = profile_path(kernel)
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(prof, indent=1) + "\n")
     load_profile.cache_clear()
     return prof
 
@@ -85,16 +86,32 @@ def file_sha256(p: Path) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest()
 
 
+def profile_path(kernel: str) -> Path:
+    """Where ``kernel``'s profile lives: ``kernels/profiles/``, or for a user's kernel a ``profiles/`` folder
+    beside its source (so it travels with the user's code)."""
+    from ..runtime.ocl import USER_KERNELS
+    if kernel in USER_KERNELS:
+        return USER_KERNELS[kernel].parent / "profiles" / f"{kernel}.json"
+    return PROFILE_DIR / f"{kernel}.json"
+
+
 def all_profiles() -> dict[str, str]:
     """kernel -> SHA-256 of every cost profile on disk (a study's identity: a recount changes it)."""
-    return {q.stem: file_sha256(q) for q in sorted(PROFILE_DIR.glob("*.json"))}
+    from ..runtime.ocl import USER_KERNELS
+    paths = sorted(PROFILE_DIR.glob("*.json")) + [profile_path(k) for k in sorted(USER_KERNELS)]
+    return {q.stem: file_sha256(q) for q in paths if q.exists()}
 
 
 @lru_cache(maxsize=None)
 def load_profile(kernel: str) -> dict:
-    p = PROFILE_DIR / f"{kernel}.json"
+    """``kernel``'s cost profile (per-call and per-unit instruction histograms per function), refused by
+    name when missing or counted from another version of the kernel's source."""
+    p = profile_path(kernel)
     if not p.exists():
-        raise MissingProfile(f"kernel {kernel!r} has no cost profile ({p}): run `cellsim calibrate {kernel}`")
+        from ..runtime.ocl import USER_KERNELS
+        how = (f"cellsim --plugin YOUR_PLUGIN.py calibrate {kernel}" if kernel in USER_KERNELS
+               else f"cellsim calibrate {kernel}")
+        raise MissingProfile(f"kernel {kernel!r} has no cost profile ({p}): run `{how}`")
     prof = json.loads(p.read_text())
     USED[kernel] = {"source_hash": prof.get("source_hash"), "profile_sha256": file_sha256(p)}
     now = kernel_source_hash(kernel)

@@ -13,7 +13,9 @@ import numpy as np
 
 
 def harness(job: dict) -> dict:
-    from ..runtime.ocl import get_device
+    from ..runtime.ocl import get_device, register_source
+    for name, path in (job.get("user_kernels") or {}).items():   # a user's own kernels, by their files
+        register_source(name, path)
     dev = get_device()
     cl = dev.cl
     k = dev.kernel(job["kernel"], f"{job['kernel']}_cost")

@@ -77,6 +77,9 @@ class _Memory:
 
 def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
                    work_items: int = WORK_ITEMS) -> FunctionalResult:
+    """Run ``graph`` for real on the OpenCL device (PoCL by default): every SPE task's plan executes as one
+    work-group (its DMA into a __local local store, its compute calls the kernel's ``spe_compute``), PPE
+    steps run in order; ``.read(region)`` gives the results to check against numpy."""
     dev = device or get_device()
     cl = dev.cl
     m = graph.machine

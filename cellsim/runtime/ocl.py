@@ -13,19 +13,42 @@ if not KERNEL_DIR.exists():  # installed non-editable: kernels live inside the p
     KERNEL_DIR = Path(__file__).resolve().parents[1] / "kernels"
 
 
+USER_KERNELS: dict[str, Path] = {}    # a user's own kernels (cellsim.user.register_kernel): name -> .cl file
+
+
+def register_source(name: str, path: str | Path) -> Path:
+    """Make ``path`` (an SPE program written against ``spe.h``) the source of kernel ``name``."""
+    p = Path(path).resolve()
+    if not p.is_file():
+        raise KernelError(f"kernel {name!r}: no file {p}")
+    if (KERNEL_DIR / f"{name}.cl").exists():
+        raise KernelError(f"kernel {name!r}: the name is taken by cellsim's own kernels/{name}.cl; pick another")
+    USER_KERNELS[name] = p
+    return p
+
+
 def kernel_path(name: str) -> Path:
+    if name in USER_KERNELS:
+        return USER_KERNELS[name]
     p = KERNEL_DIR / f"{name}.cl"
     if not p.exists():
-        known = sorted(q.stem for q in KERNEL_DIR.glob("*.cl"))
+        known = sorted([q.stem for q in KERNEL_DIR.glob("*.cl")] + list(USER_KERNELS))
         raise KernelError(f"kernel {name!r}: no file {p}; kernels are {known}")
     return p
+
+
+def include_dirs(name: str) -> list[Path]:
+    """Where a kernel's #includes are found: cellsim's kernels (spe.h) and, for a user's kernel, its folder."""
+    p = kernel_path(name)
+    return [KERNEL_DIR] + ([p.parent] if p.parent != KERNEL_DIR else [])
 
 
 def kernel_source_hash(name: str) -> str:
     """Hash of a kernel file plus the headers it may include (what a cost profile is keyed by)."""
     h = hashlib.sha256(kernel_path(name).read_bytes())
-    for hdr in sorted(KERNEL_DIR.glob("*.h")):
-        h.update(hdr.read_bytes())
+    for d in include_dirs(name):
+        for hdr in sorted(d.glob("*.h")):
+            h.update(hdr.read_bytes())
     return h.hexdigest()[:16]
 
 
@@ -115,7 +138,8 @@ class OclDevice:
     def _program(self, name: str, _src_hash: str):
         src = kernel_path(name).read_text()
         try:
-            return self.cl.Program(self.ctx, src).build(options=["-I", str(KERNEL_DIR), "-cl-std=CL1.2"])
+            inc = [x for d in include_dirs(name) for x in ("-I", str(d))]
+            return self.cl.Program(self.ctx, src).build(options=[*inc, "-cl-std=CL1.2"])
         except self.cl.RuntimeError as e:
             raise KernelError(f"kernel {name!r} ({kernel_path(name)}) failed to build: {e}") from None
 

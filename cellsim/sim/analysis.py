@@ -16,6 +16,8 @@ _LINK_CLASS = {"memory": "memory_bandwidth", "eib": "eib", "port": "spe_port", "
 
 
 def summarise(res) -> dict:
+    """A simulated run's figures: milliseconds, utilisation of workers, PPE and every link, bytes moved,
+    bandwidth, and ``bound_by`` (what limits the run, by the rules in this module's docstring)."""
     span = res.makespan_ns or 1.0
     n = len(res.workers)
     compute = sum(w.compute_ns for w in res.workers) / (n * span)

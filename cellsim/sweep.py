@@ -176,6 +176,8 @@ def point_id(params: dict) -> str:
 # ------------------------------------------------------------------------------------------ one point
 def load_app(name: str):
     from .user import GRAPHS
+    if name in GRAPHS and name in APPS:
+        raise CellsimError(f"register_graph({name!r}): the name is taken by cellsim's own {name!r}; pick another")
     if name in GRAPHS:                      # a user's graph (cellsim.user.register_graph)
         from .graph_study import make_app
         return make_app(name)

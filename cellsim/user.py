@@ -43,10 +43,7 @@ def register_graph(name: str, builder: Callable) -> None:
     """Make ``builder`` (``builder(machine, *, key=default, ...) -> (graph, expected)``, like
     ``cellsim.examples``'s) sweepable as ``cellsim sweep name``: its keyword-only arguments are the workload
     keys, every machine key works as for cellsim's own graphs."""
-    from .sweep import APPS
-    if name in APPS:
-        raise CellsimError(f"register_graph({name!r}): the name is taken by cellsim's own {name!r}")
-    GRAPHS[name] = builder
+    GRAPHS[name] = builder      # (a name cellsim's own studies use is refused when the sweep loads it)
 
 
 def load_plugin(path: str | Path) -> None:

@@ -71,8 +71,8 @@ def stencil_graph(machine: Machine, *, n: int = 64, seed: int = 0):
             break
         name = f"stencil{i}"
         # The compute step is given the whole ring but reads three of its slots while the fourth fills:
-        # the plan's hazard check sees one buffer, so it is off here; the PoCL run against numpy (and
-        # Oclgrind's race check in tests/test_example_stencil.py) is what shows the slot is never read early.
+        # the plan's hazard check sees one buffer, so it is off here; the exact PoCL run against numpy
+        # (tests/test_example_stencil.py) is what shows the slot is never read early.
         p = g.plan(name, check_hazards=False)
         ring = p.ls.alloc("ring", 4 * plane)
         outs = [p.ls.alloc(f"out{k}", plane) for k in range(2)]

@@ -12,7 +12,6 @@ from .sim import make_model, simulate, summarise
 from .sweep import Sweep, read_results, run_sweep
 from .user import FnSpec, load_plugin, register_graph, register_kernel
 
-__all__ = ["Cost", "DmaPlan", "FnSpec", "HostCall", "Machine", "PeerBuffer", "Sweep", "TaskGraph",
-           "calibrate_kernel", "get_device", "graph_machine", "load_machine", "load_plugin", "load_profile",
-           "make_model", "matches", "read_results", "register_graph", "register_kernel", "run_functional",
-           "run_sweep", "simulate", "summarise"]
+from . import _API
+
+__all__ = list(_API)     # the one list of the public names is cellsim._API

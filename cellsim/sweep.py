@@ -340,9 +340,9 @@ class Results:
         """Points that need no rerun: finished, or invalid (which a rerun would find invalid again)."""
         return {p for p, r in self.rows.items() if r["status"] in ("ok", "invalid")}
 
-    SYNC_S = 1.0      # fsync at most this often: a killed sweep loses nothing (each row is flushed to the
-    #                   OS as it comes); a power cut loses at most this much, and 10,000 fast points do not
-    #                   wait on 10,000 disk syncs
+    # fsync at most this often: a killed sweep loses nothing (each row is flushed to the OS as it comes),
+    # a power cut at most this much, and 10,000 fast points do not wait on 10,000 disk syncs
+    SYNC_S = 1.0
 
     def append(self, row: dict) -> None:
         with open(self.path, "a", newline="") as f:

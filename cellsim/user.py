@@ -16,10 +16,9 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from .errors import CellsimError
+from .kernels.registry import FnSpec   # re-exported: a compute function's counting recipe
 
 __all__ = ["FnSpec", "load_plugin", "load_plugins", "plugins", "register_graph", "register_kernel"]
-
-from .kernels.registry import FnSpec  # noqa: E402  (re-exported: a compute function's counting recipe)
 
 GRAPHS: dict[str, Callable] = {}      # name -> builder(machine, **keys) -> (graph, expected)
 _LOADED: dict[str, str] = {}          # plugin path -> SHA-256 of its bytes

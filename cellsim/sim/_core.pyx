@@ -582,10 +582,6 @@ cdef class Core:
             return
         self.model._task_end(w)
 
-    def start(self, Worker w):
-        """A task's first step: a new plan, an empty queue kept (its entries are all in the past)."""
-        self.step(w)
-
 
 # ---------------------------------------------------------------- the Cell (cell.py)
 cdef class Route:

@@ -201,27 +201,15 @@ class PlanMachine:
         return out
 
     @classmethod
-    def _compile_c(cls, task: Task):
-        """The compiled engine's form of the plan (``_core.CPlan``: C structs), cached on the plan beside
-        the tuples it is made from."""
+    def _derived(cls, task: Task, name: str, make):
+        """``make(compiled tuples)``, cached on the plan beside the tuples it is made from (so it is made
+        again exactly when they are): the compiled engine's ``CPlan``, the compute steps' functions."""
         ops = cls._compile(task)
-        cached = getattr(task.plan, "_cplan", None)
-        if cached is not None and cached[0] is ops:
-            return cached[1]
-        cp = _core.CPlan(ops)
-        task.plan._cplan = (ops, cp)
-        return cp
-
-    @classmethod
-    def _compute_fns(cls, task: Task) -> set:
-        """The kernel functions the plan's compute steps call (cached with the compiled plan)."""
-        ops = cls._compile(task)
-        cached = getattr(task.plan, "_fns", None)
-        if cached is not None and cached[0] is ops:
-            return cached[1]
-        fns = {op[3] for op in ops if op[0] == _COMPUTE}
-        task.plan._fns = (ops, fns)
-        return fns
+        cached = task.plan.__dict__.get(name)
+        if cached is None or cached[0] is not ops:
+            cached = (ops, make(ops))
+            setattr(task.plan, name, cached)
+        return cached[1]
 
     # ------------------------------------------------------------ scheduling
     def run(self, graph: TaskGraph) -> SimResult:
@@ -245,9 +233,10 @@ class PlanMachine:
                 self._make_ready(t.index)
         if self.engine_name == "compiled":
             self.core = getattr(_core, self.core_class)(self, self.engine, self.workers)
-            self.transfer = self.core.transfer                # the PPE's and the host steps' traffic too
-            self.transfer_list = self.core.transfer_list
-            self.plans = [self._compile_c(t) if t.is_spe else None for t in graph.tasks]
+            if hasattr(self.core, "transfer"):      # a compiled machine: the PPE's and host steps' traffic too
+                self.transfer = self.core.transfer
+                self.transfer_list = self.core.transfer_list
+            self.plans = [self._derived(t, "_cplan", _core.CPlan) if t.is_spe else None for t in graph.tasks]
         self.engine.at(0.0, self._schedule)
         end = self.engine.run()
         if self.core is not None:
@@ -322,7 +311,7 @@ class PlanMachine:
         if costs is None:
             from ..cost.profile import profiled_cost
             declared = task.cost.get(self.processor)
-            fns = self._compute_fns(task)
+            fns = self._derived(task, "_fns", lambda ops: {op[3] for op in ops if op[0] == _COMPUTE})
             costs = {fn: {"cost": declared if declared is not None else profiled_cost(task.kernel, fn, self.processor)}
                      for fn in fns}
             self._cost_cache[task.index] = costs
@@ -467,9 +456,10 @@ class PlanMachine:
 
     # ------------------------------------------------------------ plan interpreter
     def _step(self, w: _Worker) -> None:
-        """The reference engine's inner loop (``_core.Core.step`` is its compiled twin). Run ``w``'s plan from its pc until it blocks. Between blocking points the worker runs ahead of
-        the event heap only while no other event is due first, so every command is issued in global time
-        order (first come, first served at every link)."""
+        """The reference engine's inner loop (``_core.Core.step`` is its compiled twin). Run ``w``'s plan
+        from its pc until it blocks. Between blocking points the worker runs ahead of the event heap only
+        while no other event is due first, so every command is issued in global time order (first come,
+        first served at every link)."""
         eng = self.engine
         now = eng.now
         t = now if now > w.t else w.t

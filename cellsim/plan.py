@@ -21,11 +21,10 @@ from) a buffer whose get has not been waited on, and overwriting a buffer whose 
 """
 from __future__ import annotations
 
-import dataclasses
 
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import TYPE_CHECKING, Iterable, Sequence
+from typing import TYPE_CHECKING, Iterable, NamedTuple, Sequence
 
 from .errors import (DmaAlignmentError, DmaListError, DmaRangeError, DmaSizeError, DmaTagError,
                      LocalStoreOverflow, PlanError)
@@ -107,12 +106,14 @@ class PlanStats:
     misaligned128: int = 0
 
 
-@dataclass(frozen=True)
-class Step:
+class Step(NamedTuple):
     """One plan step. For DMA: ``ea`` is a main-memory address, or a peer's local-store offset when
     ``peer >= 0``; ``elements`` holds a list's (ea, size) pairs. For WAIT ``tag`` is a mask. For COMPUTE
     ``fn`` selects the kernel function, ``ls``/``ea`` are its input/output buffer offsets, ``size`` bytes of
-    input, ``units`` the amount of work the cost model is charged for, ``arg`` a free integer."""
+    input, ``units`` the amount of work the cost model is charged for, ``arg`` a free integer.
+
+    Immutable, and a named tuple rather than a frozen dataclass: a plan makes one per command, and a frozen
+    dataclass's field-by-field ``object.__setattr__`` made it a quarter of a graph's building time."""
     op: Op
     tag: int = 0
     ls: int = 0
@@ -125,6 +126,9 @@ class Step:
     units: float = 0.0
     arg: int = 0
     name: str = ""
+
+
+_OP_NAMES = {op: op.name.lower() for op in Op}
 
 
 def check_transfer(where: str, size: int, ls: int, ea: int, machine: "Machine") -> None:
@@ -160,6 +164,7 @@ class DmaPlan:
                             f"{machine.name!r} is a {machine.kind} machine. Build the graph for cell-be and "
                             f"simulate it on {machine.name!r}")
         self.machine, self.task = machine, task
+        self._mfc, self._memory = machine.mfc, machine.memory    # the sections, looked up once
         self.check_hazards = check_hazards
         self.ls = ls or LocalStore(machine, task)
         self.steps: list[Step] = []
@@ -173,7 +178,7 @@ class DmaPlan:
         return f"task {self.task!r}: {what} (step {len(self.steps)})"
 
     def _tag(self, tag: int, what: str) -> None:
-        n = self.machine.mfc.tag_groups
+        n = self._mfc.tag_groups
         if not (0 <= tag < n):
             raise DmaTagError(f"{self._where(what)}: tag {tag} outside 0..{n - 1}")
 
@@ -188,9 +193,9 @@ class DmaPlan:
             raise DmaRangeError(f"{self._where(what)}: bytes {off}..{off + size} outside main-memory region "
                                 f"{region.name!r} of {region.size} B")
         ea = region.ea + off
-        if ea + size > self.machine.memory.bytes:
+        if ea + size > self._memory.bytes:
             raise DmaRangeError(f"{self._where(what)}: ea {ea:#x}+{size} beyond main memory "
-                                f"({self.machine.memory.bytes} B)")
+                                f"({self._memory.bytes} B)")
         return ea
 
     def _hazard(self, lo: int, hi: int, op: Op, what: str) -> None:
@@ -204,7 +209,7 @@ class DmaPlan:
                                     f"in {name} (tag {tag}); wait on tag {tag} first")
 
     def _count(self, size: int, ls: int, ea: int, out: bool) -> None:
-        a = self.machine.mfc.best_alignment
+        a = self._mfc.best_alignment
         if ls % a or ea % a or size % a:
             self.stats.misaligned128 += 1
         if out:
@@ -226,19 +231,19 @@ class DmaPlan:
     def get_span(self, buf: Buffer, src: "Region | PeerBuffer", size: int, tag: int, *,
                  buf_off: int = 0, src_off: int = 0) -> None:
         """A get of any size, issued as consecutive MFC-sized commands on one tag."""
-        mx = self.machine.mfc.max_transfer_bytes
+        mx = self._mfc.max_transfer_bytes
         for off in range(0, size, mx):
             self.get(buf, src, min(mx, size - off), tag, buf_off=buf_off + off, src_off=src_off + off)
 
     def put_span(self, buf: Buffer, dst: "Region | PeerBuffer", size: int, tag: int, *,
                  buf_off: int = 0, dst_off: int = 0) -> None:
         """A put of any size, issued as consecutive MFC-sized commands on one tag."""
-        mx = self.machine.mfc.max_transfer_bytes
+        mx = self._mfc.max_transfer_bytes
         for off in range(0, size, mx):
             self.put(buf, dst, min(mx, size - off), tag, buf_off=buf_off + off, dst_off=dst_off + off)
 
     def _dma(self, op: Op, buf: Buffer, far, size: int, tag: int, buf_off: int, far_off: int) -> None:
-        name = f"{op.name.lower()} {buf.name!r}"
+        name = f"{_OP_NAMES[op]} {buf.name!r}"
         self._tag(tag, name)
         ls = self._in_buffer(buf, buf_off, size, name)
         if isinstance(far, PeerBuffer):
@@ -248,7 +253,10 @@ class DmaPlan:
         else:
             ea = self._in_region(far, far_off, size, name)
             peer = -1
-        check_transfer(self._where(f"{name} <-> {getattr(far, 'name', far)!r}"), size, ls, ea, self.machine)
+        # the common case (whole aligned quadwords within the MFC's limit) inline; anything else through
+        # the full rules, which accept small transfers or name the rule broken (the message built only then)
+        if not (16 <= size <= self._mfc.max_transfer_bytes and not (size | ls | ea) & 15):
+            check_transfer(self._where(f"{name} <-> {getattr(far, 'name', far)!r}"), size, ls, ea, self.machine)
         self._hazard(ls, ls + size, op, name)
         self._count(size, ls, ea, op == Op.PUT)
         self.stats.commands += 1
@@ -265,7 +273,7 @@ class DmaPlan:
 
     def _list(self, op: Op, buf: Buffer, list_buf: Buffer, elements, tag: int) -> None:
         name = f"{op.name.lower()} {buf.name!r}"
-        mfc = self.machine.mfc
+        mfc = self._mfc
         self._tag(tag, name)
         n = len(elements)
         if not 1 <= n <= mfc.list_max_elements:
@@ -277,7 +285,7 @@ class DmaPlan:
             raise DmaListError(f"{self._where(name)}: {n} elements need {n * mfc.list_element_bytes} B of list "
                                f"buffer {list_buf.name!r}, which has {list_buf.size} B")
         pairs, off = [], 0
-        mx, memb, align = mfc.max_transfer_bytes, self.machine.memory.bytes, mfc.best_alignment
+        mx, memb, align = mfc.max_transfer_bytes, self._memory.bytes, mfc.best_alignment
         bsize, boff = buf.size, buf.offset
         misaligned = 0
         for i, (region, roff, size) in enumerate(elements):
@@ -354,7 +362,7 @@ class DmaPlan:
         s = self.steps[index]
         if s.op != Op.COMPUTE:
             raise PlanError(f"task {self.task!r}: step {index} is {s.op.name}, not a compute step")
-        self.steps[index] = dataclasses.replace(s, units=float(units))
+        self.steps[index] = s._replace(units=float(units))
         if hasattr(self, "_compiled"):
             del self._compiled
 

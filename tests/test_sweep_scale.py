@@ -62,3 +62,25 @@ def test_a_large_sweep_on_a_local_cluster(tmp_path):
     for r in read_results(tmp_path / "serial")[1]:
         assert {k: v for k, v in r.items() if k not in ("wall_s", "index")} == \
                {k: v for k, v in rows[r["point"]].items() if k not in ("wall_s", "index")}
+
+
+def test_mocap_levels_shared_between_frames_time_as_rebuilt(monkeypatch):
+    """A tree level that evaluates the same candidates in two frames is built and simulated once; the
+    frames' timings equal those of rebuilding every level for every frame."""
+    import numpy as np
+    from cellsim.apps.mocap import timing
+    from cellsim.apps.mocap.study import RecordedFrame
+    rng = np.random.default_rng(0)
+    top = rng.choice(4000, 300, replace=False).astype(np.int32)
+    frames = [RecordedFrame([top, rng.choice(4000, 40, replace=False).astype(np.int32)],
+                            [500 if k < 2 else 900, 60 + k], 30, 8 + k) for k in range(3)]   # frame 2: more members
+    m = load_machine("cell-be")
+    calls = []
+    real = timing.level_graph
+    monkeypatch.setattr(timing, "level_graph", lambda *a, **k: calls.append(a[1]) or real(*a, **k))
+    shared = timing.time_frames(m, frames, 48, 4000)
+    assert calls.count("level1") == 2 and calls.count("level2") == 3
+    real_builders = timing._phase_builders
+    monkeypatch.setattr(timing, "_phase_builders", lambda *a: [(n, None if "likelihood" in n else key, b)
+                                                              for n, key, b in real_builders(*a)])
+    assert timing.time_frames(m, frames, 48, 4000) == shared

@@ -25,6 +25,8 @@ on that frame (recorded by ``TreeFilter``), so the timed work is the tracked wor
 """
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
 from cellsim.graph import HostCall, TaskGraph
@@ -223,8 +225,13 @@ def _phase_builders(m: Machine, result, S: int, n_samples: int, width: int, heig
     for lvl, cand in enumerate(result.candidates):
         if len(cand):
             name = f"level{lvl + 1}"
-            out.append((f"{name} likelihood", None,
-                        lambda name=name, cand=cand, lvl=lvl: level_graph(m, name, np.asarray(cand), S, n_samples,
+            cand = np.asarray(cand)
+            # keyed by its candidates' bytes: a level that evaluates the same samples (level 1's every
+            # representative, each frame) is the same graph, timed once
+            key = (name, hashlib.sha1(cand.astype(np.int64).tobytes()).hexdigest(), len(cand),
+                   result.region_members[lvl], S, n_samples)
+            out.append((f"{name} likelihood", key,
+                        lambda name=name, cand=cand, lvl=lvl: level_graph(m, name, cand, S, n_samples,
                                                                           result.region_members[lvl])))
     out.append(("leaves select", ("leaves", result.leaf_samples, n_samples),
                 lambda: leaves_graph(m, result.leaf_samples, n_samples)))

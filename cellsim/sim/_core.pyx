@@ -397,6 +397,7 @@ cdef struct COp:
     int peer
     int el0          # LIST: first element in ``els``
     int nel
+    int slot         # COMPUTE: its (function, units) pair's index: the duration is looked up once a task
 
 
 cdef class CPlan:
@@ -405,13 +406,16 @@ cdef class CPlan:
     cdef vector[int] tags
     cdef vector[i64] els       # (ea, size) pairs of the DMA lists
     cdef public list py              # the tuples, for names, compute functions and the trace
+    cdef public list slot_keys       # the distinct (function, units) pairs of the compute steps
 
     def __init__(self, list compiled):
         cdef COp c
+        cdef dict slots = {}
         self.py = compiled
+        self.slot_keys = []
         for t in compiled:
             c.kind = t[0]
-            c.tag = c.ntags = c.op = c.peer = c.el0 = c.nel = 0
+            c.tag = c.ntags = c.op = c.peer = c.el0 = c.nel = c.slot = 0
             c.ea = c.size = 0
             if c.kind == K_DMA or c.kind == K_LIST:
                 c.tag, c.op, c.size, c.peer = t[1], t[2], t[4], t[5]
@@ -428,6 +432,13 @@ cdef class CPlan:
                 for tag in t[1]:
                     self.tags.push_back(tag)
                     c.ntags += 1
+            elif c.kind == K_COMPUTE:
+                key = (t[3], t[1])
+                if key not in slots:
+                    slots[key] = len(self.slot_keys)
+                    self.slot_keys.append(key)
+                c.slot = slots[key]
+                c.size = t[4]
             self.ops.push_back(c)
 
 
@@ -447,6 +458,7 @@ cdef class Worker:
     cdef public double spill_ns_per_byte
     cdef public double compute_ns, dma_wait_ns, queue_stall_ns, issue_ns, busy_ns
     cdef public long long tasks, commands
+    cdef vector[double] sdur         # this task's compute durations by slot (< 0: not looked up yet)
 
     def __init__(self, int idx):
         self.idx = idx
@@ -551,17 +563,20 @@ cdef class Core:
                     w.dma_wait_ns += tmax - t
                     t = tmax
             elif c.kind == K_COMPUTE:
-                pyop = <tuple>PyList_GET_ITEM(plan.py, pc)
-                memo = <dict>(<dict>w.costs)[pyop[3]]
-                units = pyop[1]
-                d = memo.get(units)
-                if d is None:
-                    d = memo[units] = memo["cost"].cycles(units) * self.cycle_ns
-                dur = d
-                if w.spill_ns_per_byte and dur < pyop[4] * w.spill_ns_per_byte:
-                    dur = pyop[4] * w.spill_ns_per_byte
+                dur = w.sdur[c.slot]
+                if dur < 0:                    # first use in this task: the model's memo (fn -> units -> ns)
+                    pyop = <tuple>PyList_GET_ITEM(plan.py, pc)
+                    memo = <dict>(<dict>w.costs)[pyop[3]]
+                    units = pyop[1]
+                    d = memo.get(units)
+                    if d is None:
+                        d = memo[units] = memo["cost"].cycles(units) * self.cycle_ns
+                    dur = w.sdur[c.slot] = d
+                if w.spill_ns_per_byte and dur < c.size * w.spill_ns_per_byte:
+                    dur = c.size * w.spill_ns_per_byte
                 w.compute_ns += dur
                 if trace:
+                    pyop = <tuple>PyList_GET_ITEM(plan.py, pc)
                     self.model.ev_compute.append((w.idx, w.task.name, pyop[2], t, dur, w.ls_used))
                 pc += 1
                 t += dur
@@ -581,6 +596,11 @@ cdef class Core:
             eng.push(t, w.idx)
             return
         self.model._task_end(w)
+
+    cpdef void start(self, Worker w):
+        """A task's first step: its compute durations not looked up yet, then run."""
+        w.sdur.assign(len(w.plan.slot_keys), -1.0)
+        self.step(w)
 
 
 # ---------------------------------------------------------------- the Cell (cell.py)

@@ -430,7 +430,7 @@ class PlanMachine:
         w.tasks += 1
         if self.core is not None:
             w.plan = self.plans[i]
-            self.core.step(w)
+            self.core.start(w)
         else:
             self._step(w)
 

@@ -5,10 +5,8 @@ timing (``sim``); ``report`` and ``trace`` are the outputs every command shares.
 """
 __version__ = "0.1.0"
 
-_API = ("Cost", "DmaPlan", "FnSpec", "HostCall", "Machine", "PeerBuffer", "Sweep", "TaskGraph", "calibrate_kernel",
-        "get_device", "graph_machine", "load_machine", "load_plugin", "load_profile", "make_model", "matches",
-        "read_results", "register_graph", "register_kernel", "run_functional", "run_sweep", "simulate",
-        "summarise")
+from ._names import API as _API
+
 __all__ = ["__version__", *_API]
 
 

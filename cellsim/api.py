@@ -12,6 +12,6 @@ from .sim import make_model, simulate, summarise
 from .sweep import Sweep, read_results, run_sweep
 from .user import FnSpec, load_plugin, register_graph, register_kernel
 
-from . import _API
+from ._names import API
 
-__all__ = list(_API)     # the one list of the public names is cellsim._API
+__all__ = list(API)

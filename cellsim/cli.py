@@ -654,9 +654,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Each point is one simulated run of APP's task graphs with the given machine "
                                    "and workload keys; the recorded workload is shared, so a point costs model "
                                    "time. Results stream into DIR/results.csv; rerunning resumes.")
+    from .sweep import APPS
     from .user import GRAPHS
-    s.add_argument("app", choices=["mocap", "gesture", "face", "stream", "read", "gather", "exchange", "sgemm",
-                                   *GRAPHS])
+    s.add_argument("app", choices=[*APPS, *GRAPHS])
     s.add_argument("--set", action="append", metavar="KEY=V1,V2,...",
                    help="a swept key and its values (repeat for the cross product); KEY=A..B for integers")
     s.add_argument("--design", type=V.input_file, metavar="FILE.csv|FILE.json", help="a listed design: one point per row")

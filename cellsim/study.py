@@ -253,11 +253,10 @@ def _finding_text(key, gkey, g, sc, phases) -> str:
     s = (f"**{key}** {first[key]} to {last[key]}{' (' + where + ')' if where else ''}: "
          f"{first['ms_per_frame']:.3g} to {last['ms_per_frame']:.3g} ms per frame, {gain:.2f}x for a "
          f"{ratio:.3g}x change. ")
-    steps = sc["steps"]
-    shown = steps if len(steps) <= 12 else steps[:6] + steps[-6:]     # a 100-value key: its ends
-    es = ", ".join(f"{st['from']}->{st['to']}: {st['elasticity']:+.2f}" for st in shown)
-    if len(shown) < len(steps):
-        es = es.replace(f", {shown[6]['from']}->", f", ... ({len(steps) - 12} more steps), {shown[6]['from']}->", 1)
+    parts = [f"{st['from']}->{st['to']}: {st['elasticity']:+.2f}" for st in sc["steps"]]
+    if len(parts) > 12:                                  # a 100-value key: its ends
+        parts = [*parts[:6], f"... ({len(parts) - 12} more steps)", *parts[-6:]]
+    es = ", ".join(parts)
     s += f"Elasticity per step: {es}. "
     k = sc["knee"]
     if k is not None:

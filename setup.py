@@ -3,5 +3,5 @@ from Cython.Build import cythonize
 from setuptools import Extension, setup
 
 setup(ext_modules=cythonize([Extension("cellsim.sim._core", ["cellsim/sim/_core.pyx"], language="c++",
-                                       extra_compile_args=["-O2"])],
+                                       extra_compile_args=["-O3", "-ffp-contract=off"])],
                             compiler_directives={"language_level": 3}))

@@ -1,6 +1,7 @@
 """The compiled engine (cellsim/sim/_core.pyx) against the reference engine (pure Python): bit-identical
 makespans, task records, counters and traces on every runtime graph, an app graph with PPE steps, the DMA
 benchmark suite and random plans, on both machines and on changed ones."""
+import math
 import os
 import subprocess
 import sys
@@ -144,3 +145,14 @@ def test_results_do_not_depend_on_the_hash_seed():
     outs = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                            env={**os.environ, "PYTHONHASHSEED": seed}).stdout for seed in ("1", "2")}
     assert len(outs) == 1
+
+
+@pytest.mark.skipif(_core is None, reason="compiled engine not built")
+@settings(max_examples=3000, deadline=None)
+@given(st.floats(0.0, 1e13, allow_nan=False), st.floats(1e-3, 1e7, allow_nan=False), st.integers(0, 10**6))
+def test_refresh_remainder_is_pythons(a, b, k):
+    """The compiled engine's refresh phase takes ``t % refresh_interval`` with a fused multiply-add instead of
+    fmod; it must be Python's remainder bit for bit, also at exact multiples and just beside them."""
+    for x in (a, k * b, math.nextafter(k * b, 0.0), math.nextafter(k * b, math.inf)):
+        got, want = _core.posmod(x, b), x % b
+        assert got == want and math.copysign(1.0, got) == math.copysign(1.0, want), (x, b)

@@ -13,9 +13,11 @@ plain structs instead of tuples, and plans flattened once per task into arrays o
 Where a Python float operation has no exact C twin (``%`` and ``//`` on floats) it is written out the way
 CPython computes it (``_pymod``, ``_pyfloordiv``).
 """
-from libc.math cimport fmod, floor, copysign, INFINITY
+from libc.math cimport fmod, fma, floor, copysign, INFINITY
+cimport cython
 from libcpp.vector cimport vector
 from cpython.list cimport PyList_GET_ITEM
+from cpython.ref cimport PyObject
 
 ctypedef long long i64
 
@@ -39,6 +41,22 @@ cdef inline double _pymod(double a, double b) noexcept:
     else:
         mod = copysign(0.0, b)
     return mod
+
+
+cdef inline double _posmod(double a, double b) noexcept:
+    """``a % b`` for a >= 0 and b > 0, bit-identical to ``fmod`` (and so to Python's ``%``) but without fmod's
+    bit-by-bit long division: the remainder a - q*b with the right integer q is exactly representable, so a
+    fused multiply-add, which rounds only once, gives it exactly; q from the rounded quotient is off by at most
+    one below 2**52 and is corrected (tests/test_engine.py holds it to Python's ``%``)."""
+    cdef double q = floor(a / b)
+    if q >= 4503599627370496.0:         # 2**52: q might be off by more than one; fmod's long division
+        return fmod(a, b)
+    cdef double r = fma(-q, b, a)
+    if r < 0:
+        r = fma(-(q - 1.0), b, a)
+    elif r >= b:
+        r = fma(-(q + 1.0), b, a)
+    return r
 
 
 cdef inline double _pyfloordiv(double a, double b) noexcept:
@@ -158,53 +176,76 @@ cdef class Calendar:
         return list(self._ends)
 
     cpdef double earliest(self, double s, double dur) noexcept:
-        if self.free <= s:
-            return s
-        cdef Py_ssize_t i = _bisect_right(self._ends, s), n = <Py_ssize_t>self._ends.size()
-        while i < n:
-            if self._starts[i] >= s + dur:
-                return s
-            if self._ends[i] > s:
-                s = self._ends[i]
-            i += 1
-        return s
+        return _cal_earliest(self, s, dur)
 
     cpdef void book(self, double s, double dur, double now) noexcept:
-        if dur <= 0:
-            return
-        cdef double e = s + dur
-        cdef Py_ssize_t i, n
-        if s >= self.free:
-            if self._ends.size() and s == self._ends.back():
-                self._ends[self._ends.size() - 1] = e
-            else:
-                self._starts.push_back(s)
-                self._ends.push_back(e)
-            self.free = e
-        else:
-            i = _bisect_right(self._starts, s)
-            n = <Py_ssize_t>self._starts.size()
-            if i and self._ends[i - 1] == s:
-                self._ends[i - 1] = e
-                if i < n and self._starts[i] == e:
-                    self._ends[i - 1] = self._ends[i]
-                    self._starts.erase(self._starts.begin() + i)
-                    self._ends.erase(self._ends.begin() + i)
-            elif i < n and self._starts[i] == e:
-                self._starts[i] = s
-            else:
-                self._starts.insert(self._starts.begin() + i, s)
-                self._ends.insert(self._ends.begin() + i, e)
-        if self._ends.size() > 32 and self._ends[0] <= now:
-            self.prune(now)
+        _cal_book(self, s, dur, now)
 
     cpdef void prune(self, double now) noexcept:
-        cdef Py_ssize_t k = _bisect_right(self._ends, now)
-        if k:
-            self._starts.erase(self._starts.begin(), self._starts.begin() + k)
-            self._ends.erase(self._ends.begin(), self._ends.begin() + k)
+        _cal_prune(self, now)
 
 
+# The calendar's operations as plain functions: the engine calls them directly (no virtual call, and the
+# common cases, a calendar idle from s on and a booking at its end, inline); the methods above are the same
+# code for Python callers.
+cdef inline double _cal_earliest(Calendar c, double s, double dur) noexcept:
+    if c.free <= s:
+        return s
+    return _cal_earliest_gap(c, s, dur)
+
+
+cdef double _cal_earliest_gap(Calendar c, double s, double dur) noexcept:
+    cdef Py_ssize_t i = _bisect_right(c._ends, s), n = <Py_ssize_t>c._ends.size()
+    while i < n:
+        if c._starts[i] >= s + dur:
+            return s
+        if c._ends[i] > s:
+            s = c._ends[i]
+        i += 1
+    return s
+
+
+cdef inline void _cal_book(Calendar c, double s, double dur, double now) noexcept:
+    if dur <= 0:
+        return
+    cdef double e = s + dur
+    if s >= c.free:
+        if c._ends.size() and s == c._ends.back():
+            c._ends[c._ends.size() - 1] = e
+        else:
+            c._starts.push_back(s)
+            c._ends.push_back(e)
+        c.free = e
+    else:
+        _cal_insert(c, s, e)
+    if c._ends.size() > 32 and c._ends[0] <= now:
+        _cal_prune(c, now)
+
+
+cdef void _cal_insert(Calendar c, double s, double e) noexcept:
+    """Book [s, e) before the calendar's end, merging with the neighbours it touches."""
+    cdef Py_ssize_t i = _bisect_right(c._starts, s), n = <Py_ssize_t>c._starts.size()
+    if i and c._ends[i - 1] == s:
+        c._ends[i - 1] = e
+        if i < n and c._starts[i] == e:
+            c._ends[i - 1] = c._ends[i]
+            c._starts.erase(c._starts.begin() + i)
+            c._ends.erase(c._ends.begin() + i)
+    elif i < n and c._starts[i] == e:
+        c._starts[i] = s
+    else:
+        c._starts.insert(c._starts.begin() + i, s)
+        c._ends.insert(c._ends.begin() + i, e)
+
+
+cdef void _cal_prune(Calendar c, double now) noexcept:
+    cdef Py_ssize_t k = _bisect_right(c._ends, now)
+    if k:
+        c._starts.erase(c._starts.begin(), c._starts.begin() + k)
+        c._ends.erase(c._ends.begin(), c._ends.begin() + k)
+
+
+@cython.final
 cdef class Link(Calendar):
     """resources.Link: one transfer at a time for bytes / bandwidth."""
     cdef public str name
@@ -227,11 +268,11 @@ cdef class Link(Calendar):
     def busy(self):
         return self.bytes / self.bw
 
-    cdef inline double chold(self, double start, long long nbytes, double now, double dur):
+    cdef inline double chold(self, double start, long long nbytes, double now, double dur) except? -1:
         """hold() from C: integer bytes; ``dur`` < 0 means the bytes at the link's bandwidth."""
         if dur < 0:
             dur = nbytes / self.bw
-        self.book(start, dur, now)
+        _cal_book(self, start, dur, now)
         self._ibytes += nbytes
         if self.intervals is not None:
             self.intervals.append((start, start + dur, nbytes))
@@ -254,12 +295,14 @@ cdef class Link(Calendar):
         return d
 
 
+@cython.final
 cdef class Lanes:
     """resources.Lanes: a ring's transfer slots (at most n at once) and its packet start budget."""
     cdef public str name
     cdef public int n
     cdef vector[double] _ends
     cdef vector[double] _begins
+    cdef vector[double] _live          # earliest()'s scratch
     cdef public Calendar starts
     cdef public double interval
     cdef public long long packets
@@ -274,9 +317,9 @@ cdef class Lanes:
 
     cpdef double earliest(self, double s, double dur, long long packets) noexcept:
         cdef Py_ssize_t i, k, m, nends
-        cdef vector[double] live
+        cdef vector[double]* live = &self._live
         while True:
-            s = self.starts.earliest(s, packets * self.interval)
+            s = _cal_earliest(self.starts, s, packets * self.interval)
             i = _bisect_right(self._ends, s)
             nends = <Py_ssize_t>self._ends.size()
             if nends - i < self.n:
@@ -288,9 +331,9 @@ cdef class Lanes:
             m = <Py_ssize_t>live.size()
             if m < self.n:
                 return s
-            s = live[m - self.n]
+            s = live[0][m - self.n]
 
-    cpdef void hold(self, double start, double end, long long packets, double now):
+    cpdef int hold(self, double start, double end, long long packets, double now) except -1:
         cdef Py_ssize_t k, i
         if self._ends.size() > 16 and self._ends[0] <= now:
             k = _bisect_right(self._ends, now)
@@ -301,10 +344,11 @@ cdef class Lanes:
         self._begins.insert(self._begins.begin() + i, start)
         if end > self.busy_until:
             self.busy_until = end
-        self.starts.book(start, packets * self.interval, now)
+        _cal_book(self.starts, start, packets * self.interval, now)
         self.packets += packets
         if self.intervals is not None:
             self.intervals.append((start, end, <Py_ssize_t>self._ends.size()))
+        return 0
 
 
 # ---------------------------------------------------------------- the event engine (engine.py)
@@ -400,6 +444,7 @@ cdef struct COp:
     int slot         # COMPUTE: its (function, units) pair's index: the duration is looked up once a task
 
 
+@cython.final
 cdef class CPlan:
     """A task's compiled plan (interpreter._compile's tuples) flattened into C structs."""
     cdef vector[COp] ops
@@ -442,6 +487,7 @@ cdef class CPlan:
             self.ops.push_back(c)
 
 
+@cython.final
 cdef class Worker:
     """interpreter._Worker: a worker's plan position, MFC queue, tag groups and counters."""
     cdef public int idx
@@ -486,13 +532,13 @@ cdef class Core:
         self.issue_ns, self.wait_ns, self.cycle_ns = model.issue_ns, model.wait_ns, model.cycle_ns
         self.trace = model.trace_on
 
-    cdef double transfer_c(self, double t, int w, int op, long long ea, long long size, int peer, double proc_ns):
+    cdef double transfer_c(self, double t, int w, int op, long long ea, long long size, int peer, double proc_ns) except? -1:
         return self.model.transfer(t, w, op, ea, size, peer)
 
-    cdef double transfer_list_c(self, double t, int w, int op, CPlan plan, COp* c, object pyop):
+    cdef double transfer_list_c(self, double t, int w, int op, CPlan plan, COp* c, object pyop) except? -1:
         return self.model.transfer_list(t, w, op, pyop[3])
 
-    cpdef void step(self, Worker w):
+    cpdef int step(self, Worker w) except -1:
         """Run ``w``'s plan from its pc until it blocks (PlanMachine._step)."""
         cdef Engine eng = self.engine
         cdef double now = eng.now
@@ -590,30 +636,41 @@ cdef class Core:
         if blocked:
             w.t = block
             eng.push(block, w.idx)
-            return
+            return 0
         w.t = t
         if t > now:
             eng.push(t, w.idx)
-            return
+            return 0
         self.model._task_end(w)
+        return 0
 
-    cpdef void start(self, Worker w):
+    cpdef int start(self, Worker w) except -1:
         """A task's first step: its compute durations not looked up yet, then run."""
         w.sdur.assign(len(w.plan.slot_keys), -1.0)
-        self.step(w)
+        return self.step(w)
 
 
 # ---------------------------------------------------------------- the Cell (cell.py)
+@cython.final
 cdef class Route:
+    """A ring candidate of a transfer kind: its lanes, hops, and links (ports, then ring segments), the
+    links also as borrowed pointers (``path`` keeps them alive) so the inner loop does no list iteration,
+    type test or reference counting."""
     cdef Lanes lanes
     cdef int hops
     cdef list path
+    cdef vector[PyObject*] links
     cdef double inv_bw
 
     def __init__(self, Lanes lanes, int hops, tuple path, double inv_bw):
         self.lanes, self.hops, self.path, self.inv_bw = lanes, hops, list(path), inv_bw
+        for link in self.path:
+            if not isinstance(link, Link):
+                raise TypeError(f"a route's path holds {type(link).__name__}, not Link")
+            self.links.push_back(<PyObject*>link)
 
 
+@cython.final
 cdef class CellCore(Core):
     """cell.CellModel.transfer and its phases."""
     cdef long long packet, ppe_unit, nch, banks, interleave, mic_depth, span
@@ -656,7 +713,7 @@ cdef class CellCore(Core):
         if self.refi <= 0:
             raise ValueError("memory.refresh_interval_ns must be positive")
 
-    cdef inline double command(self, double t, int w, double proc_ns, long long packets, double now):
+    cdef inline double command(self, double t, int w, double proc_ns, long long packets, double now) except? -1:
         cdef double p = self.mfc_free[w]
         if t > p:
             p = t
@@ -664,12 +721,12 @@ cdef class CellCore(Core):
         self.mfc_free[w] = p
         cdef Link cb = self.cmdbus
         cdef double dur = (packets * self.packet) / cb.bw
-        cdef double c = cb.earliest(p, dur)
+        cdef double c = _cal_earliest(cb, p, dur)
         cb.chold(c, packets * self.packet, now, -1.0)
         return c + self.packet / cb.bw + self.cmd_latency_ns
 
     cdef double data(self, double s, double end_after, int w, int op, int peer, long long wire, long long packets,
-                     double now):
+                     double now) except? -1:
         cdef Py_ssize_t key = ((<Py_ssize_t>w * self.nroute) + peer + 1) * 3 + op
         cands = self.routes[key]
         if cands is None:
@@ -677,24 +734,34 @@ cdef class CellCore(Core):
         cdef Route r, best = None
         cdef Link link
         cdef Lanes lanes
+        cdef PyObject* lp
+        cdef Py_ssize_t i, nc = len(<list>cands), k, nl
         cdef double dur, x, x0, best_x = 0.0, best_dur = 0.0
-        for r in cands:
+        for i in range(nc):
+            r = <Route>PyList_GET_ITEM(<list>cands, i)
             dur = wire * r.inv_bw
             x = s if s + dur >= end_after else end_after - dur
+            # x only moves forward below, so a ring that cannot start before the best one so far cannot win
+            # (a win must be strictly earlier): skipping it gives the reference engine's choice exactly
+            if best is not None and x >= best_x:
+                continue
             lanes = r.lanes
+            nl = <Py_ssize_t>r.links.size()
             while True:
                 x0 = x
-                for link in r.path:
-                    if link.free > x:
-                        x = link.earliest(x, wire / link.bw)
+                for k in range(nl):
+                    lp = r.links[k]
+                    if (<Link>lp).free > x:
+                        x = _cal_earliest(<Link>lp, x, wire / (<Link>lp).bw)
                 if lanes.busy_until > x or lanes.starts.free > x:
                     x = lanes.earliest(x, dur, packets)
                 if x == x0:
                     break
             if best is None or x < best_x:
                 best, best_x, best_dur = r, x, dur
-        for link in best.path:
-            link.chold(best_x, wire, now, -1.0)
+        nl = <Py_ssize_t>best.links.size()
+        for k in range(nl):
+            (<Link>best.links[k]).chold(best_x, wire, now, -1.0)
         best.lanes.hold(best_x, best_x + best_dur, packets, now)
         return best_x + best_dur + best.hops * self.hop_ns
 
@@ -787,28 +854,31 @@ cdef class CellCore(Core):
             self.xdr_dir[ch] = direction
         cdef double base = dur
         cdef double s = (a + self.dram_ns) if read else a
-        cdef double refi = self.refi, rfc = self.rfc, off, d
+        cdef double refi = self.refi, rfc = self.rfc, off, d, q
         cdef bint moved
         while True:
             if link.free > s:
-                s = link.earliest(s, dur)
-            off = _pymod(s, refi)
+                s = _cal_earliest(link, s, dur)
+            off = _posmod(s, refi)
             moved = off < rfc
             if moved:
                 s += rfc - off
                 off = rfc
-            d = base + <double>(<long long>_pyfloordiv(off + base, refi)) * rfc
+            q = off + base
+            # the refreshes inside the transfer: Python's (off + base) // refi, which is 0 (exactly, as CPython
+            # computes it) whenever the transfer ends before the next refresh, the common case
+            d = base if q < refi else base + <double>(<long long>_pyfloordiv(q, refi)) * rfc
             if not moved and d == dur:
                 break
             dur = d
-            if link.free <= s or link.earliest(s, dur) == s:
+            if link.free <= s or _cal_earliest(link, s, dur) == s:
                 break
         link.chold(s, nbytes, now, dur)
         out_s[0] = s
         out_e[0] = s + dur
         return 0
 
-    cdef double transfer_c(self, double t, int w, int op, long long ea, long long size, int peer, double proc_ns):
+    cdef double transfer_c(self, double t, int w, int op, long long ea, long long size, int peer, double proc_ns) except? -1:
         cdef double now = self.engine.now
         cdef long long packet = self.packet
         cdef long long packets = _udiv(_umod(ea, packet, self.sh_packet) + size + packet - 1, packet, self.sh_packet)
@@ -829,7 +899,7 @@ cdef class CellCore(Core):
         _hpush(self.mic_q, d1)
         return self.data(s, d1 - self.write_ahead_ns, w, op, peer, wire, packets, now)
 
-    cdef double transfer_list_c(self, double t, int w, int op, CPlan plan, COp* c, object pyop):
+    cdef double transfer_list_c(self, double t, int w, int op, CPlan plan, COp* c, object pyop) except? -1:
         cdef double done = t, d
         cdef double proc = self.cmd_ns
         cdef int k
@@ -855,6 +925,7 @@ cdef class CellCore(Core):
 
 
 # ---------------------------------------------------------------- the PC (smp.py)
+@cython.final
 cdef class SmpCore(Core):
     """smp.SmpModel.transfer."""
     cdef long long line, cps, nmc
@@ -872,11 +943,11 @@ cdef class SmpCore(Core):
         self.nmc = len(self.mc)
         self.ht = [[m.ht.get((a, b)) for b in range(self.nmc)] for a in range(self.nmc)]
 
-    cdef inline double _book(self, Link link, double t, long long nbytes):
+    cdef inline double _book(self, Link link, double t, long long nbytes) except? -1:
         cdef double s = t if t > link.free else link.free
         return s + link.chold(s, nbytes, t, -1.0)
 
-    cdef double transfer_c(self, double t, int w, int op, long long ea, long long size, int peer, double proc_ns):
+    cdef double transfer_c(self, double t, int w, int op, long long ea, long long size, int peer, double proc_ns) except? -1:
         cdef long long line = self.line
         cdef long long lines = _ipyfloordiv(_ipymod(ea, line) + size + line - 1, line) * line
         cdef Link port = <Link>self.port[w]
@@ -915,7 +986,7 @@ cdef class SmpCore(Core):
             return s + dur
         return s + dur + self.lat + (self.remote if remote else 0.0)
 
-    cdef double transfer_list_c(self, double t, int w, int op, CPlan plan, COp* c, object pyop):
+    cdef double transfer_list_c(self, double t, int w, int op, CPlan plan, COp* c, object pyop) except? -1:
         cdef double done = t, d
         cdef int k
         for k in range(c.el0, c.el0 + c.nel):
@@ -934,3 +1005,8 @@ cdef class SmpCore(Core):
             if d > done:
                 done = d
         return done
+
+
+def posmod(double a, double b):
+    """The engine's ``a % b`` for a >= 0, b > 0 (``_posmod``), for the tests that hold it to Python's."""
+    return _posmod(a, b)

@@ -475,6 +475,29 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_eval(args) -> int:
+    from .apps.gesture.cascade import load_cascade
+    from .apps.gesture.data import DETECTORS
+    from .apps.gesture.evaluate import evaluate, plot_roc, table
+    from .outputs import transaction, write_text
+    from .runtime import get_device
+    d = Path(args.detectors) if args.detectors else None
+    cascs = [load_cascade(d / f"{n}.cascade.json" if d else n) for n in DETECTORS]
+    from .apps.gesture.evaluate import SIZES
+    sizes = args.size or list(SIZES)
+    res = evaluate(load_machine(args.machine), cascs, sizes=sizes, per_class=args.per_class, seed=args.seed,
+                   device=get_device(), progress=sys.stderr.isatty())
+    res["detectors"] = str(d) if d else "built-in (apps/gesture/detectors)"
+    print(table(res))
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        with transaction():
+            write_text(out / "eval.json", json.dumps(res, indent=1))
+            plot_roc(res, out / "roc.png")
+    return 0
+
+
 def cmd_detect(args) -> int:
     import cv2
     from .apps.gesture.cascade import load_cascade
@@ -698,6 +721,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--positives", type=V.integer(10, 1_000_000), default=1500, help="rendered hands per shape")
     s.add_argument("--negatives", type=V.integer(10, 10_000_000), default=2000, help="negative windows per stage")
     s.set_defaults(fn=cmd_train)
+
+    s = sub.add_parser("eval", help="held-out evaluation of detectors (gesture: rates with 95%% intervals, false "
+                       "positives per frame, ROC, confusion between the hand shapes)", parents=[P["machine"]])
+    s.add_argument("app", choices=["gesture"])
+    s.add_argument("--detectors", type=V.detector_dir, metavar="DIR",
+                   help="a folder of NAME.cascade.json (`cellsim train gesture --out DIR`; default: the built-in)")
+    s.add_argument("--per-class", type=V.integer(1, 100_000), default=100,
+                   help="held-out frames per class (each hand shape, the face, and empty frames)")
+    s.add_argument("--size", action="append", type=V.frame_size,
+                   metavar="WxH", help="frame size (repeatable; default 320x240 and 640x480)")
+    s.add_argument("--seed", type=V.integer(0, 2**31), default=11)
+    s.add_argument("--out", type=V.output_dir, metavar="DIR", help="write eval.json and roc.png here")
+    s.set_defaults(fn=cmd_eval)
 
     s = sub.add_parser("detect", help="one detector on one image: boxes as x y w h",
                        parents=[P["machine"], P["device"]])

@@ -61,6 +61,31 @@ def input_file(text: str) -> str:
     return text
 
 
+def detector_dir(text: str) -> str:
+    """A folder of trained detectors: it exists and holds every ``NAME.cascade.json`` of gesture's four."""
+    from .apps.gesture.data import DETECTORS
+    p = Path(text)
+    if not p.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: no such directory")
+    missing = [f"{n}.cascade.json" for n in DETECTORS if not (p / f"{n}.cascade.json").is_file()]
+    if missing:
+        raise argparse.ArgumentTypeError(f"{text}: has no {', '.join(missing)} (`cellsim train gesture --out DIR` "
+                                         f"writes them)")
+    return text
+
+
+def frame_size(text: str) -> tuple[int, int]:
+    """``WxH``, each side 48..4096 pixels (a frame the 24-pixel detectors can scan)."""
+    parts = text.lower().split("x")
+    try:
+        w, h = (int(v, 10) for v in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: not WIDTHxHEIGHT, e.g. 320x240") from None
+    if not (48 <= w <= 4096 and 48 <= h <= 4096):
+        raise argparse.ArgumentTypeError(f"{text}: each side must be in 48..4096 pixels")
+    return w, h
+
+
 def output_file(text: str) -> str:
     """A file cellsim may write: a regular file or none yet, in a folder it can create or write."""
     from .errors import CellsimError

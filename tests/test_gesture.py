@@ -147,3 +147,21 @@ def test_cli_detect_prints_boxes(tmp_path, capsys, astronaut):
     want = [list(map(int, b)) for b in cv.detectMultiScale(astronaut, scaleFactor=1.1, minNeighbors=3)]
     assert sorted(out["detections"]) == sorted(want) and out["simulated_ms"]["cell-be"] > 0
     assert main(["detect", "--cascade", "palm", "--image", str(tmp_path / "none.png")]) == 2
+
+
+def test_a_cascade_changed_in_place_gets_a_fresh_graph(cell, device, face, astronaut):
+    """Training appends stages to the cascade it mines with; a detection graph cached for the cascade as it
+    was must not be reused (it holds the old packed cascade, so its windows would never pass the new count,
+    and mining would find nothing)."""
+    import copy
+    import math
+    c = copy.deepcopy(face)
+    c.stages = c.stages[:3]
+    first = detect(cell, [c], astronaut, scale_factor=1.25, min_neighbors=0, device=device)
+    assert len(first.raw[c.name]) > 20
+    c.stages.append(copy.deepcopy(face.stages[3]))
+    again = detect(cell, [c], astronaut, scale_factor=1.25, min_neighbors=0, device=device)
+    fresh = detect(cell, [copy.deepcopy(c)], astronaut, scale_factor=1.25, min_neighbors=0, device=device)
+    assert sorted(again.raw[c.name]) == sorted(fresh.raw[c.name]) and len(again.raw[c.name]) > 0
+    c.stages[-1].threshold = math.inf
+    assert detect(cell, [c], astronaut, scale_factor=1.25, min_neighbors=0, device=device).raw[c.name] == []

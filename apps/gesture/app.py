@@ -20,14 +20,11 @@ from cellsim.report import host_times, model_times
 from cellsim.sim.analysis import weighted_utilisation
 
 from .cascade import load_cascade
+from .config import HANDS, MIN_NEIGHBORS, SCALE_FACTOR, SCALES  # noqa: F401 (the app's settings, read here too)
 from .data import DETECTORS, WIN, photo
-from .detect import detect, iou, timed_graph
+from .detect import detect, timed_graph
 
 COMMANDS = {"palm": "select", "vsign": "play", "fist": "stop"}
-HANDS = ("palm", "fist", "vsign")
-SCALES = 12
-SCALE_FACTOR = 1.18            # 12 scales: windows of 24 to 24 x 1.18^11 = 147 pixels
-MIN_NEIGHBORS = 3
 SMOOTH, HOLD = 5, 4
 COLOURS = {"palm": (0, 255, 0), "fist": (255, 64, 64), "vsign": (64, 160, 255), "face": (255, 255, 0)}
 FPS = 15.0
@@ -120,50 +117,17 @@ def annotate(frame, boxes, gesture, banner) -> np.ndarray:
 
 
 def held_out_quality(m: Machine, cascs, per_shape: int = 25, seed: int = 11, device=None) -> dict:
-    """Detection rate and false positives per frame of the four detectors on held-out frames: held-out
-    hand renders and LFW faces pasted into held-out photographs at random places and sizes, and empty
-    held-out frames."""
-    from .data import TEST_PHOTOS
-    from .data import faces as face_windows
-    from .data import hand_over
-    rng = np.random.default_rng(seed)
-    W, H = 320, 240
-    frames, truth = [], []
-    test_faces = face_windows("test", per_face=1)
-    for name in (*HANDS, "face", None):
-        for i in range(per_shape):
-            f = scene(W, H, TEST_PHOTOS[int(rng.integers(len(TEST_PHOTOS)))])
-            f = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
-            t = None
-            if name is not None:
-                s = int(rng.integers(36, 110))
-                x, y = int(rng.integers(0, W - s)), int(rng.integers(0, H - s))
-                if name == "face":
-                    o = test_faces[int(rng.integers(len(test_faces)))]
-                    f[y:y + s, x:x + s] = cv2.resize(o, (s, s), interpolation=cv2.INTER_CUBIC)
-                else:
-                    f[y:y + s, x:x + s] = hand_over(np.ascontiguousarray(f[y:y + s, x:x + s]), name, rng)
-                t = (name, (x, y, s, s))
-            frames.append(f)
-            truth.append(t)
-    hit = {n: 0 for n in DETECTORS}
-    tot = {n: 0 for n in DETECTORS}
-    fp = 0
-    for f, t in zip(frames, truth):
-        det = detect(m, cascs, f, scale_factor=SCALE_FACTOR, min_neighbors=MIN_NEIGHBORS, max_scales=SCALES,
-                     device=device)
-        for c in cascs:
-            for b in det.boxes[c.name]:
-                if t is not None and c.name == t[0] and iou(b, t[1]) >= 0.4:
-                    continue
-                fp += 1
-        if t is not None:
-            tot[t[0]] += 1
-            hit[t[0]] += any(iou(b, t[1]) >= 0.4 for b in det.boxes[t[0]])
-    return {"detection_rate": {n: hit[n] / tot[n] for n in DETECTORS if tot[n]},
-            "detection_rate_mean": float(np.mean([hit[n] / tot[n] for n in DETECTORS if tot[n]])),
-            "false_positives_per_frame": fp / len(frames), "held_out_frames": len(frames),
-            "match": "IoU >= 0.4 with the pasted object's square"}
+    """The report's held-out figures: ``evaluate.evaluate`` at 320 x 240 with ``per_shape`` frames a class
+    (``cellsim eval gesture`` runs the larger sets, at both frame sizes, with the ROC)."""
+    from .evaluate import evaluate
+    r = evaluate(m, cascs, sizes=[(320, 240)], per_class=per_shape, seed=seed, device=device, progress=False)
+    s = r["sizes"]["320x240"]
+    rates = {n: d["rate"] for n, d in s["detection_rate"].items() if d["rate"] is not None}
+    return {"detection_rate": rates, "detection_rate_ci95": {n: d["ci95"] for n, d in s["detection_rate"].items()},
+            "detection_rate_mean": float(np.mean(list(rates.values()))),
+            "false_positives_per_frame": s["false_positives_per_frame"],
+            "false_positives_per_frame_ci95": s["false_positives_per_frame_ci95"],
+            "confusion": s["confusion"], "held_out_frames": s["frames"], "match": r["match"]}
 
 
 def opencv_agreement(m: Machine, device=None) -> dict:

@@ -1,7 +1,8 @@
 """Training and test windows for the detectors, all real or rendered from real models.
 
-- Backgrounds and negatives: scikit-image's photographs, split once into a training set and a held-out
-  test set (``astronaut`` and ``camera`` show people, so they are never negatives).
+- Backgrounds and negatives: every photograph the installed wheels ship (scikit-image's data, scikit-learn's
+  sample images, matplotlib's sample data), split once into a training set and a held-out test set
+  (``astronaut``, ``camera`` and matplotlib's ``grace_hopper`` show people, so they are never negatives).
 - Faces: scikit-image's ``lfw_subset`` (100 faces of Labeled Faces in the Wild, 25 x 25): the first 80
   train (each mirrored and jittered), the last 20 are held out.
 - Hands: MakeHuman's hand posed and rendered (``hand.py``) with a random skin albedo, light, roll and
@@ -16,34 +17,47 @@ import cv2
 import numpy as np
 
 WIN = 24
+# A name is scikit-image's ``data.NAME``, or ``sklearn:FILE`` (``sklearn.datasets.load_sample_image``), or
+# ``mpl:FILE`` (matplotlib's sample data).
 TRAIN_PHOTOS = ("coffee", "chelsea", "rocket", "coins", "moon", "page", "text", "brick", "grass", "gravel",
-                "immunohistochemistry", "hubble_deep_field", "clock", "cell")
-TEST_PHOTOS = ("retina", "colorwheel", "stereo_motorcycle")
+                "immunohistochemistry", "hubble_deep_field", "clock", "cell", "horse", "logo", "microaneurysms",
+                "shepp_logan_phantom", "sklearn:china.jpg", "mpl:Minduka_Present_Blue_Pack.png", "mpl:logo2.png")
+TEST_PHOTOS = ("retina", "colorwheel", "stereo_motorcycle", "sklearn:flower.jpg")
 DETECTORS = ("palm", "fist", "vsign", "face")
+
+
+def _load(name: str) -> np.ndarray:
+    """A photograph as shipped (uint8 or float, grey, RGB or RGBA), by the names above."""
+    if name.startswith("sklearn:"):
+        from sklearn.datasets import load_sample_image
+        img = load_sample_image(name.split(":", 1)[1])
+    elif name.startswith("mpl:"):
+        import imageio.v3 as iio
+        from matplotlib import cbook
+        img = iio.imread(cbook.get_sample_data(name.split(":", 1)[1], asfileobj=False))
+    else:
+        from skimage import data
+        img = getattr(data, name)()
+    img = np.asarray(img[0] if isinstance(img, tuple) else img)
+    if img.dtype != np.uint8:
+        img = (255 * (img.astype(np.float64) / max(1e-9, float(img.max())))).astype(np.uint8)
+    return img
 
 
 @lru_cache(maxsize=None)
 def photo(name: str) -> np.ndarray:
-    """A scikit-image photograph as a grey uint8 image."""
-    from skimage import data
-    img = getattr(data, name)()
-    if isinstance(img, tuple):
-        img = img[0]
-    img = np.asarray(img)
+    """A photograph as a grey uint8 image."""
+    img = _load(name)
     if img.ndim == 3:
-        img = cv2.cvtColor(img[..., :3].astype(np.uint8), cv2.COLOR_RGB2GRAY)
-    if img.dtype != np.uint8:
-        img = (255 * (img.astype(np.float64) / max(1e-9, img.max()))).astype(np.uint8)
+        img = cv2.cvtColor(np.ascontiguousarray(img[..., :3]), cv2.COLOR_RGB2GRAY)
     return img
 
 
 @lru_cache(maxsize=None)
 def photo_rgb(name: str) -> np.ndarray:
-    """A scikit-image photograph as an RGB uint8 image (grey ones repeated in three channels)."""
-    from skimage import data
-    img = getattr(data, name)()
-    img = np.asarray(img[0] if isinstance(img, tuple) else img)[..., :3].astype(np.uint8)
-    return img if img.ndim == 3 else np.repeat(img[..., None], 3, 2)
+    """A photograph as an RGB uint8 image (grey ones repeated in three channels)."""
+    img = _load(name)[..., :3]
+    return np.ascontiguousarray(img) if img.ndim == 3 else np.repeat(img[..., None], 3, 2)
 
 
 def photos(split: str) -> list[np.ndarray]:

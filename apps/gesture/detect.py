@@ -261,10 +261,18 @@ def charge(plan: Plan, units: dict) -> None:
 _GRAPHS: dict = {}
 
 
+def _shape(c: Cascade) -> tuple:
+    """What a cascade changed in place changes (training appends a stage to the cascade it mines with):
+    its feature count and its stages' thresholds and sizes. Packing it to compare would cost up to 0.1 s a
+    frame (OpenCV's face cascade); this is O(stages)."""
+    return (len(c.features), tuple((s.threshold, len(s.weak)) for s in c.stages))
+
+
 def cached_graph(m: Machine, cascades: list[Cascade], wh, **scan):
     """The detection graph for this machine, detectors, frame size and scan, built once and reused: a
-    frame only refills its scaled images and recharges the cascade steps."""
-    key = (id(m), tuple(id(c) for c in cascades), tuple(wh), tuple(sorted(scan.items())))
+    frame only refills its scaled images and recharges the cascade steps. A cascade changed since its graph
+    was built (a stage added) gets a new graph: the packed cascade is in the graph's arena."""
+    key = (id(m), tuple((id(c), _shape(c)) for c in cascades), tuple(wh), tuple(sorted(scan.items())))
     hit = _GRAPHS.get(key)
     if hit is None or hit[0] is not m or any(a is not b for a, b in zip(hit[1], cascades)):
         if len(_GRAPHS) > 16:
@@ -367,7 +375,22 @@ def group_rectangles(rects, min_neighbors: int, eps: float = 0.2, with_counts: b
     also each kept rectangle's member count (OpenCV's weights)."""
     if min_neighbors <= 0 or not rects:
         return (list(rects), [1] * len(rects)) if with_counts else list(rects)
+    out, counts = select_groups(*rect_classes(rects, eps), min_neighbors, eps)
+    return (out, counts) if with_counts else out
+
+
+def rect_classes(rects, eps: float = 0.2) -> tuple[list, list]:
+    """groupRectangles' first half: the classes of similar rectangles (the transitive closure of
+    ``_similar``, numbered in order of their first member) as (averaged rectangles, member counts). It
+    does not depend on minNeighbors, so an ROC over minNeighbors computes it once a frame."""
     n = len(rects)
+    if not n:
+        return [], []
+    r = np.asarray(rects, np.int64)
+    x, y, w, h = r[:, 0], r[:, 1], r[:, 2], r[:, 3]
+    delta = eps * (np.minimum(w[:, None], w[None, :]) + np.minimum(h[:, None], h[None, :])) * 0.5
+    sim = ((np.abs(x[:, None] - x[None, :]) <= delta) & (np.abs(y[:, None] - y[None, :]) <= delta) &
+           (np.abs((x + w)[:, None] - (x + w)[None, :]) <= delta) & (np.abs((y + h)[:, None] - (y + h)[None, :]) <= delta))
     parent = list(range(n))
 
     def root(i):
@@ -375,22 +398,25 @@ def group_rectangles(rects, min_neighbors: int, eps: float = 0.2, with_counts: b
             parent[i] = parent[parent[i]]
             i = parent[i]
         return i
-    for i in range(n):
-        for j in range(i + 1, n):
-            if _similar(rects[i], rects[j], eps):
-                ri, rj = root(i), root(j)
-                if ri != rj:
-                    parent[rj] = ri
+    for i, j in zip(*np.nonzero(np.triu(sim, 1))):
+        ri, rj = root(int(i)), root(int(j))
+        if ri != rj:
+            parent[max(ri, rj)] = min(ri, rj)
     labels = {}
-    cls = [labels.setdefault(root(i), len(labels)) for i in range(n)]
+    cls = np.array([labels.setdefault(root(i), len(labels)) for i in range(n)])
     k = len(labels)
     sums = np.zeros((k, 4))
-    cnt = np.zeros(k, int)
-    for i, c in enumerate(cls):
-        sums[c] += rects[i]
-        cnt[c] += 1
+    np.add.at(sums, cls, r)
+    cnt = np.bincount(cls, minlength=k)
     avg = [tuple(int(np.rint(v / cnt[c])) for v in sums[c]) for c in range(k)]
+    return avg, [int(c) for c in cnt]
+
+
+def select_groups(avg: list, cnt: list, min_neighbors: int, eps: float = 0.2) -> tuple[list, list]:
+    """groupRectangles' second half: the classes with more than ``min_neighbors`` members that are not
+    inside a bigger, better-supported class; (rectangles, counts)."""
     out, counts = [], []
+    k = len(avg)
     for i in range(k):
         r1, n1 = avg[i], cnt[i]
         if n1 <= min_neighbors:
@@ -409,7 +435,7 @@ def group_rectangles(rects, min_neighbors: int, eps: float = 0.2, with_counts: b
         if not inside:
             out.append(r1)
             counts.append(int(n1))
-    return (out, counts) if with_counts else out
+    return out, counts
 
 
 def iou(a, b) -> float:

@@ -17,6 +17,8 @@
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from .cascade import Cascade, Stage, Weak, integrals
@@ -163,14 +165,41 @@ class Trainer:
 
 def train_cascade(name: str, pos: np.ndarray, negatives_fn, *, stages: int = 10, pool: int = 4000,
                   max_weak: int = 40, min_tpr: float = 0.995, max_fpr: float = 0.4, n_neg: int = 2000,
-                  progress=None, seed: int = 0) -> Cascade:
-    """``negatives_fn(cascade, n)``: up to ``n`` training-photograph windows the cascade so far accepts."""
+                  progress=None, seed: int = 0, checkpoint=None, rng: np.random.Generator | None = None) -> Cascade:
+    """``negatives_fn(cascade, n)``: up to ``n`` training-photograph windows the cascade so far accepts.
+
+    ``checkpoint``: a file written after every stage (the cascade so far, and ``rng``'s state, the generator
+    ``negatives_fn`` mines with); when it exists and was written for the same training, training goes on
+    from its next stage and gives the cascade an uninterrupted run would have given."""
+    import hashlib
+    import json
+    from pathlib import Path
     feats = subsample_pool(feature_pool(), pool, seed)
     tr = Trainer(feats, pos)
     casc = Cascade(name, (WIN, WIN), [], [], {})
     used: dict[int, int] = {}
     stage_log = []
-    for s in range(stages):
+    key = {"name": name, "pool": pool, "max_weak": max_weak, "min_tpr": min_tpr, "max_fpr": max_fpr, "n_neg": n_neg,
+           "seed": seed, "positives": hashlib.sha1(np.ascontiguousarray(pos).tobytes()).hexdigest()}
+    first = 0
+    if checkpoint is not None and Path(checkpoint).is_file():
+        try:
+            ck = json.loads(Path(checkpoint).read_text())
+        except (OSError, ValueError):
+            ck = None
+        if ck and ck.get("key") == key and ck.get("stage", 0) <= stages:
+            c = ck["cascade"]
+            casc.features = [[tuple(r) for r in f] for f in c["features"]]
+            casc.stages = [Stage(st["threshold"], [Weak(w["features"], w["thresholds"], w["table"]) for w in st["weak"]])
+                           for st in c["stages"]]
+            used = {int(k): v for k, v in ck["used"].items()}
+            stage_log = ck["stage_log"]
+            first = ck["stage"]
+            if rng is not None:
+                rng.bit_generator.state = ck["rng"]
+            if progress:
+                progress(f"{name}: stage {first + 1}, resumed after {first} stages from {checkpoint}")
+    for s in range(first, stages):
         neg = negatives_fn(casc, n_neg)
         if len(neg) < 50:
             break
@@ -200,6 +229,12 @@ def train_cascade(name: str, pos: np.ndarray, negatives_fn, *, stages: int = 10,
         casc.stages.append(Stage(float(thr), remapped))
         stage_log.append({"weak": len(weak), "negatives": len(neg), "fpr": fpr,
                           "tpr": float((score[:npos] >= thr).mean())})
+        if checkpoint is not None:
+            from cellsim.outputs import write_text
+            write_text(checkpoint, json.dumps({"key": key, "stage": s + 1, "cascade": casc.to_json(),
+                                               "used": {str(k): v for k, v in used.items()}, "stage_log": stage_log,
+                                               "rng": rng.bit_generator.state if rng is not None else None}),
+                       now=True)
     casc.meta = {"trained_by": "cellsim train gesture", "method": "real AdaBoost, joint Haar-like features "
                  "(sequential forward selection, F <= 3), cascade", "positives": int(len(pos)),
                  "feature_pool": len(feats), "stages": stage_log, "seed": seed}
@@ -215,28 +250,46 @@ def stage_accept(casc: Cascade, windows: np.ndarray) -> np.ndarray:
     return casc.stages_passed(ii, sq, xs, np.zeros_like(xs)) == len(casc.stages)
 
 
+@lru_cache(maxsize=1)
+def negative_variants() -> tuple:
+    """The images negatives are mined from: each training photograph as it is, mirrored, turned a quarter,
+    shrunk to 3/4 and to 1/2 (other scales of the same texture), and darkened and brightened by a gamma of
+    1.6 and 0.6 (other exposures): 7 variants each."""
+    import cv2
+    from .data import photos
+    lut = {g: np.clip(255.0 * (np.arange(256) / 255.0) ** g, 0, 255).astype(np.uint8) for g in (1.6, 0.6)}
+    out = []
+    for img in photos("train"):
+        h, w = img.shape
+        out += [img, np.ascontiguousarray(img[:, ::-1]), np.ascontiguousarray(np.rot90(img))]
+        for f in (3, 2):
+            if min(h, w) * f // 4 >= 2 * WIN:
+                out.append(cv2.resize(img, (w * f // 4, h * f // 4), interpolation=cv2.INTER_AREA))
+        out += [lut[1.6][img], lut[0.6][img]]
+    return tuple(out)
+
+
 def mine_negatives(machine, casc: Cascade, n: int, rng: np.random.Generator, device=None) -> np.ndarray:
     """Up to ``n`` windows of the training photographs that ``casc`` accepts (random crops when it has no
     stage yet), found by running ``casc`` on the runtime's detector (PoCL) and cut from the same scaled
     images the detector scanned."""
     import cv2
-    from .data import negatives, photos
+    from .data import negatives
     if not casc.stages:
         return negatives(n, "train", int(rng.integers(1 << 30)))
     from .detect import detect
     out = []
-    imgs = photos("train")
-    variants = []
-    for img in imgs:       # each photograph mirrored, turned and shrunk: more windows to mine
-        small = cv2.resize(img, (img.shape[1] * 3 // 4, img.shape[0] * 3 // 4), interpolation=cv2.INTER_AREA)
-        variants += [img, img[:, ::-1].copy(), np.ascontiguousarray(np.rot90(img)), small]
+    variants = negative_variants()
+    per = max(8, 4 * n // len(variants))     # at most this many from one variant, so that many contribute
     for k in rng.permutation(len(variants)):
+        if len(out) >= 2 * n:                # enough to draw n from; later stages scan every variant
+            break
         variant = variants[k]
         det = detect(machine, [casc], variant, scale_factor=1.25, min_neighbors=0, device=device)
         hits = det.hits[casc.name]
         if not hits:
             continue
-        pick = rng.permutation(len(hits))[: max(1, n // len(variants) + 1)]
+        pick = rng.permutation(len(hits))[:per]
         cache = {}
         for i in pick:
             si, x, y = hits[i]
@@ -255,18 +308,42 @@ DETECTOR_DIR = __import__("pathlib").Path(__file__).parent / "detectors"
 
 def train_all(machine, out_dir=None, *, detectors=None, stages: int = 12, pool: int = 4000, hands: int = 1500,
               n_neg: int = 2000, max_weak: int = 40, progress: bool = True, seed: int = 0, device=None) -> dict:
-    """Train the detectors (three hand shapes and the face) and write ``NAME.cascade.json`` files."""
+    """Train the detectors (three hand shapes and the face) and write ``NAME.cascade.json`` files.
+
+    Resumable: ``.train-gesture.json`` in the output folder names the training and the detectors it has
+    finished, and ``.NAME.checkpoint.json`` holds the one in progress after each stage. A run interrupted
+    (Ctrl-C, a killed job) and started again with the same arguments skips the finished detectors and goes on
+    from the last finished stage, giving the files an uninterrupted run gives; both are removed at the end."""
+    import json
     from pathlib import Path
 
     from tqdm import tqdm
+
+    from cellsim.outputs import write_text
 
     from .data import DETECTORS, positives
     out = Path(out_dir) if out_dir else DETECTOR_DIR
     out.mkdir(parents=True, exist_ok=True)
     names = list(detectors or DETECTORS)
+    run_key = {"detectors": names, "stages": stages, "pool": pool, "hands": hands, "n_neg": n_neg,
+               "max_weak": max_weak, "seed": seed, "machine": machine.name}
+    run_file = out / ".train-gesture.json"
+    done_names: list = []
+    try:
+        prev = json.loads(run_file.read_text())
+        if prev.get("key") == run_key:
+            done_names = [n for n in prev.get("done", []) if (out / f"{n}.cascade.json").is_file()]
+    except (OSError, ValueError):
+        pass
+    write_text(run_file, json.dumps({"key": run_key, "done": done_names}), now=True)
     bar = tqdm(total=len(names) * stages, desc="train gesture", unit="stage", disable=not progress)
     written = {}
     for name in names:
+        path = out / f"{name}.cascade.json"
+        if name in done_names:
+            bar.update(stages)
+            written[name] = str(path)
+            continue
         rng = np.random.default_rng(seed)
         pos = positives(name, hands, "train", seed=seed + 2)
         done = [0]
@@ -277,11 +354,16 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int = 12, pool: 
             if k > _done[0] + 1:
                 _bar.update(k - 1 - _done[0])
                 _done[0] = k - 1
-        casc = train_cascade(name, pos, lambda c, n: mine_negatives(machine, c, n, rng, device), stages=stages,
-                             pool=pool, n_neg=n_neg, max_weak=max_weak, progress=note, seed=seed)
+        ck = out / f".{name}.checkpoint.json"
+        casc = train_cascade(name, pos, lambda c, n, _rng=rng: mine_negatives(machine, c, n, _rng, device),
+                             stages=stages, pool=pool, n_neg=n_neg, max_weak=max_weak, progress=note, seed=seed,
+                             checkpoint=ck, rng=rng)
         bar.update(stages - done[0])
-        path = out / f"{name}.cascade.json"
         casc.save(path)
+        done_names.append(name)
+        write_text(run_file, json.dumps({"key": run_key, "done": done_names}), now=True)
+        ck.unlink(missing_ok=True)
         written[name] = str(path)
     bar.close()
+    run_file.unlink(missing_ok=True)
     return written

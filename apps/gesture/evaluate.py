@@ -1,0 +1,218 @@
+"""Held-out evaluation of the gesture detectors (``cellsim eval gesture``).
+
+Frames are held-out photographs (``data.TEST_PHOTOS``: never a training negative or background), cropped at
+a random place and scale to the frame size, with one held-out object pasted at a random place and size: a
+hand shape rendered with the held-out seed (``data.hand_over``) or one of the 20 held-out LFW faces; and as
+many empty frames. Each frame is detected once, through the runtime's task graph on PoCL, with every window
+that passes a detector's whole cascade kept (minNeighbors 0). The grouping is then applied at each
+minNeighbors of the ROC (``detect.rect_classes`` once a frame, ``detect.select_groups`` per point):
+
+- **detection rate** of a detector: the share of frames holding its object in which one of its boxes
+  matches the object (IoU >= 0.4 with the pasted square), with a 95% Wilson interval;
+- **false positives**: every box that matches no object of its own class (a palm box on a fist is one),
+  per frame, per detector and in all;
+- **ROC**: detection rate against that detector's false positives per frame, one point per minNeighbors;
+- **confusion** between the hand shapes, at the app's operating point: in a frame holding a hand, the hand
+  box with the most grouped windows among those matching the hand decides (the app's rule,
+  ``app.Decider``); "none" when no hand box matches it.
+
+Object sizes are drawn from 36 to 140 pixels at every frame size: the scan covers windows of 24 to 147
+pixels (12 scales of 1.18), so a 640 x 480 frame shows the same hands further from the camera.
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from .config import HANDS, MIN_NEIGHBORS, SCALE_FACTOR, SCALES
+from .data import TEST_PHOTOS, hand_over, photo
+from .detect import detect, iou, rect_classes, select_groups
+
+MATCH_IOU = 0.4
+NEIGHBOURS = tuple(range(0, 13))     # the ROC's operating points (minNeighbors)
+SIZES = ((320, 240), (640, 480))
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The 95% Wilson score interval of a proportion k/n (it stays inside [0, 1] and is honest at k = n)."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def poisson_ci(k: int, n: int) -> tuple[float, float]:
+    """The exact (Garwood) 95% interval of a rate per frame from k events in n frames."""
+    from scipy.stats import chi2
+    if n <= 0:
+        return (0.0, math.inf)
+    lo = chi2.ppf(0.025, 2 * k) / 2 if k else 0.0
+    return (float(lo) / n, float(chi2.ppf(0.975, 2 * k + 2)) / 2 / n)
+
+
+def held_out_frames(size=(320, 240), per_class: int = 100, seed: int = 11):
+    """(grey frame, truth) pairs: ``per_class`` frames for each hand shape, the face and empty frames;
+    truth is (class, (x, y, s, s)) or None."""
+    from .data import faces as face_windows
+    W, H = size
+    rng = np.random.default_rng([seed, W, H])
+    test_faces = face_windows("test", per_face=1)
+    smax = min(140, H - 4)
+    for name in (*HANDS, "face", None):
+        for _ in range(per_class):
+            img = photo(TEST_PHOTOS[int(rng.integers(len(TEST_PHOTOS)))])
+            k = rng.uniform(0.5, 1.0) * min(img.shape[0] / H, img.shape[1] / W)   # a crop of the frame's shape
+            cw, ch = max(W // 4, int(W * k)), max(H // 4, int(H * k))
+            cx, cy = int(rng.integers(0, img.shape[1] - cw + 1)), int(rng.integers(0, img.shape[0] - ch + 1))
+            f = cv2.resize(img[cy:cy + ch, cx:cx + cw], (W, H), interpolation=cv2.INTER_AREA)
+            t = None
+            if name is not None:
+                s = int(rng.integers(36, smax + 1))
+                x, y = int(rng.integers(0, W - s + 1)), int(rng.integers(0, H - s + 1))
+                if name == "face":
+                    o = test_faces[int(rng.integers(len(test_faces)))]
+                    f[y:y + s, x:x + s] = cv2.resize(o, (s, s), interpolation=cv2.INTER_CUBIC)
+                else:
+                    f[y:y + s, x:x + s] = hand_over(np.ascontiguousarray(f[y:y + s, x:x + s]), name, rng)
+                t = (name, (x, y, s, s))
+            yield f, t
+
+
+def _frame_scores(cascs, det, truth, neighbours):
+    """Per detector and minNeighbors: (hit or not, false positives); and the frame's hand decision at the
+    app's operating point."""
+    out = {}
+    decision = None
+    for c in cascs:
+        avg, cnt = rect_classes(det.raw[c.name])
+        row = []
+        for m in neighbours:
+            boxes, counts = (list(det.raw[c.name]), [1] * len(det.raw[c.name])) if m <= 0 else \
+                select_groups(avg, cnt, m)
+            match = [truth is not None and iou(b, truth[1]) >= MATCH_IOU for b in boxes]
+            own = truth is not None and truth[0] == c.name
+            hit = own and any(match)
+            fp = sum(1 for mt in match if not (mt and own))
+            row.append((hit, fp))
+            if m == MIN_NEIGHBORS and c.name in HANDS and truth is not None and truth[0] in HANDS:
+                for b, sc, mt in zip(boxes, counts, match):
+                    if mt and (decision is None or sc > decision[1]):
+                        decision = (c.name, sc)
+        out[c.name] = row
+    return out, (decision[0] if decision else "none")
+
+
+def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 11, neighbours=NEIGHBOURS,
+             device=None, progress: bool = True) -> dict:
+    """The held-out figures of ``cascs`` at each frame size (module docstring)."""
+    from tqdm import tqdm
+    neighbours = tuple(neighbours)
+    if MIN_NEIGHBORS not in neighbours:
+        neighbours = tuple(sorted({*neighbours, MIN_NEIGHBORS}))
+    names = [c.name for c in cascs]
+    result = {"per_class": per_class, "seed": seed, "match": f"IoU >= {MATCH_IOU} with the pasted object's square",
+              "min_neighbors": MIN_NEIGHBORS, "scale_factor": SCALE_FACTOR, "scales": SCALES,
+              "held_out_photos": list(TEST_PHOTOS), "sizes": {}}
+    for W, H in sizes:
+        n_frames = per_class * (len(HANDS) + 2)
+        hits = {n: np.zeros(len(neighbours), int) for n in names}
+        fps = {n: np.zeros(len(neighbours), int) for n in names}
+        present = {n: 0 for n in names}
+        confusion = {a: {b: 0 for b in (*HANDS, "none")} for a in HANDS}
+        for f, t in tqdm(held_out_frames((W, H), per_class, seed), total=n_frames, desc=f"eval {W}x{H}",
+                         unit="frame", disable=not progress):
+            det = detect(machine, cascs, f, scale_factor=SCALE_FACTOR, min_neighbors=0, max_scales=SCALES,
+                         device=device)
+            scores, decided = _frame_scores(cascs, det, t, neighbours)
+            for n in names:
+                hits[n] += [h for h, _ in scores[n]]
+                fps[n] += [fp for _, fp in scores[n]]
+            if t is not None:
+                if t[0] in present:
+                    present[t[0]] += 1
+                if t[0] in HANDS:
+                    confusion[t[0]][decided] += 1
+        op = neighbours.index(MIN_NEIGHBORS)
+        rates = {}
+        for n in names:
+            k, m = int(hits[n][op]), present[n]
+            rates[n] = {"rate": k / m if m else None, "ci95": list(wilson(k, m)), "hits": k, "frames": m}
+        fp_total = int(sum(fps[n][op] for n in names))
+        roc = {n: [{"min_neighbors": int(mn), "detection_rate": (int(hits[n][i]) / present[n]) if present[n] else None,
+                    "false_positives_per_frame": int(fps[n][i]) / n_frames}
+                   for i, mn in enumerate(neighbours)] for n in names}
+        best = {}
+        for n in names:      # each detector's best rate at <= 0.1 false positives per frame (its own)
+            ok = [p for p in roc[n] if p["false_positives_per_frame"] <= 0.1 and p["detection_rate"] is not None]
+            b = max(ok, key=lambda p: (p["detection_rate"], -p["false_positives_per_frame"])) if ok else None
+            best[n] = b
+        result["sizes"][f"{W}x{H}"] = {
+            "frames": n_frames, "detection_rate": rates,
+            "false_positives_per_frame": fp_total / n_frames,
+            "false_positives_per_frame_ci95": list(poisson_ci(fp_total, n_frames)),
+            "false_positives_per_frame_by_detector": {n: int(fps[n][op]) / n_frames for n in names},
+            "roc": roc, "best_at_0.1_fppf": best, "confusion": confusion,
+            "meets_target": all(rates[n]["rate"] is not None and rates[n]["rate"] >= 0.9 for n in names)
+            and fp_total / n_frames <= 0.1}
+    return result
+
+
+def plot_roc(result: dict, path) -> None:
+    """One panel per detector: detection rate against its false positives per frame, a curve per frame
+    size, the app's operating point marked, and the target (0.9 at <= 0.1)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    sizes = result["sizes"]
+    names = list(next(iter(sizes.values()))["roc"])
+    fig, axes = plt.subplots(1, len(names), figsize=(3.2 * len(names), 3.2), sharey=True)
+    for ax, n in zip(np.atleast_1d(axes), names):
+        for size, r in sizes.items():
+            pts = r["roc"][n]
+            x = [p["false_positives_per_frame"] for p in pts]
+            y = [p["detection_rate"] or 0.0 for p in pts]
+            line, = ax.plot(x, y, marker=".", label=size)
+            i = [p["min_neighbors"] for p in pts].index(result["min_neighbors"])
+            ax.plot(x[i], y[i], "o", mfc="none", color=line.get_color(), ms=9)
+        ax.axhline(0.9, color="grey", lw=0.8, ls="--")
+        ax.axvline(0.1, color="grey", lw=0.8, ls="--")
+        ax.set_xscale("symlog", linthresh=0.01)
+        ax.set_xlim(left=0)
+        ax.set_ylim(0, 1.02)
+        ax.set_title(n)
+        ax.set_xlabel("false positives per frame")
+    np.atleast_1d(axes)[0].set_ylabel("held-out detection rate")
+    np.atleast_1d(axes)[0].legend(loc="lower right", fontsize=8)
+    fig.suptitle(f"held-out ROC over minNeighbors 0..{max(NEIGHBOURS)} (circle: the app's {result['min_neighbors']}; "
+                 f"{result['per_class']} frames a class)", fontsize=9)
+    fig.tight_layout()
+    from cellsim.outputs import save_figure
+    save_figure(fig, path)
+    plt.close(fig)
+
+
+def table(result: dict) -> str:
+    """The figures as the text a terminal shows."""
+    lines = []
+    for size, r in result["sizes"].items():
+        lines.append(f"{size}: {r['frames']} held-out frames ({result['per_class']} a class, and as many empty), "
+                     f"minNeighbors {result['min_neighbors']}")
+        for n, d in r["detection_rate"].items():
+            b = r["best_at_0.1_fppf"][n]
+            best = (f"best at <= 0.1 own FP/frame: {b['detection_rate']:.2f} (minNeighbors {b['min_neighbors']})"
+                    if b else "never at <= 0.1 FP/frame")
+            lines.append(f"  {n:6s} detection {d['rate']:.2f}  [{d['ci95'][0]:.2f}, {d['ci95'][1]:.2f}]  "
+                         f"own FP/frame {r['false_positives_per_frame_by_detector'][n]:.3f}  {best}")
+        lo, hi = r["false_positives_per_frame_ci95"]
+        lines.append(f"  false positives per frame, all detectors: {r['false_positives_per_frame']:.3f} "
+                     f"[{lo:.3f}, {hi:.3f}]   target (every rate >= 0.9, FP <= 0.1): "
+                     f"{'met' if r['meets_target'] else 'missed'}")
+        lines.append("  confusion (rows: the hand shown; columns: the decision): " +
+                     "  ".join(f"{a}: " + ", ".join(f"{b} {c}" for b, c in row.items())
+                               for a, row in r["confusion"].items()))
+    return "\n".join(lines)

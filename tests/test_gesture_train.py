@@ -1,0 +1,52 @@
+"""`cellsim train gesture` resumes after an interruption and gives the detectors an uninterrupted run gives."""
+import json
+
+import pytest
+
+from cellsim.apps.gesture import train as T
+
+SMALL = dict(detectors=["palm"], stages=3, pool=300, hands=60, n_neg=150, max_weak=6, progress=False)
+
+
+def test_an_interrupted_training_resumes_to_the_same_detector(cell, device, tmp_path, monkeypatch):
+    whole = tmp_path / "whole"
+    T.train_all(cell, whole, device=device, **SMALL)
+    assert not (whole / ".train-gesture.json").exists() and not (whole / ".palm.checkpoint.json").exists()
+    want = json.loads((whole / "palm.cascade.json").read_text())
+    assert len(want["stages"]) == 3
+
+    cut = tmp_path / "cut"
+    real, calls = T.mine_negatives, []
+
+    def interrupted(*a, **k):        # Ctrl-C while mining the third stage's negatives
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+    monkeypatch.setattr(T, "mine_negatives", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        T.train_all(cell, cut, device=device, **SMALL)
+    ck = json.loads((cut / ".palm.checkpoint.json").read_text())
+    assert ck["stage"] == 2 and not (cut / "palm.cascade.json").exists()
+    monkeypatch.setattr(T, "mine_negatives", real)
+
+    T.train_all(cell, cut, device=device, **SMALL)
+    got = json.loads((cut / "palm.cascade.json").read_text())
+    assert got == want                               # stage for stage, weight for weight
+    assert not (cut / ".palm.checkpoint.json").exists()
+
+    # a finished detector is not trained again when the same run is started after a later interruption
+    (cut / ".train-gesture.json").write_text(json.dumps({"key": {**{k: v for k, v in SMALL.items() if k != "progress"},
+                                                                  "seed": 0, "machine": cell.name},
+                                                          "done": ["palm"]}))
+    monkeypatch.setattr(T, "mine_negatives", lambda *a, **k: pytest.fail("retrained a finished detector"))
+    T.train_all(cell, cut, device=device, **SMALL)
+
+
+def test_a_checkpoint_of_another_training_is_not_resumed(cell, device, tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / ".palm.checkpoint.json").write_text(json.dumps({"key": {"name": "palm", "pool": 1}, "stage": 2}))
+    T.train_all(cell, out, device=device, **{**SMALL, "stages": 1})
+    c = json.loads((out / "palm.cascade.json").read_text())
+    assert len(c["stages"]) == 1 and c["meta"]["feature_pool"] == 300

@@ -481,12 +481,24 @@ def cmd_eval(args) -> int:
     from .apps.gesture.evaluate import evaluate, plot_roc, table
     from .outputs import transaction, write_text
     from .runtime import get_device
+    from .apps.gesture.evaluate import SIZES, choose_operating_points
+    from .apps.gesture.train import DETECTOR_DIR
     d = Path(args.detectors) if args.detectors else None
-    cascs = [load_cascade(d / f"{n}.cascade.json" if d else n) for n in DETECTORS]
-    from .apps.gesture.evaluate import SIZES
+    files = [(d or DETECTOR_DIR) / f"{n}.cascade.json" for n in DETECTORS]
+    cascs = [load_cascade(f) for f in files]
     sizes = args.size or list(SIZES)
-    res = evaluate(load_machine(args.machine), cascs, sizes=sizes, per_class=args.per_class, seed=args.seed,
-                   device=get_device(), progress=sys.stderr.isatty())
+    m, dev = load_machine(args.machine), get_device()
+    if args.choose:
+        chosen = choose_operating_points(m, cascs, sizes=sizes, device=dev, progress=sys.stderr.isatty())
+        for c, f in zip(cascs, files):
+            c.meta.update(chosen[c.name])
+            c.save(f)
+            v = chosen[c.name]
+            print(f"{c.name}: minNeighbors {v['min_neighbors']} (validation detection "
+                  f"{v['validation_detection_rate'] if v['validation_detection_rate'] is None else round(v['validation_detection_rate'], 3)}, "
+                  f"own FP/frame {v['validation_fp_per_frame']}) -> {f}")
+    res = evaluate(m, cascs, sizes=sizes, per_class=args.per_class, seed=args.seed, device=dev,
+                   progress=sys.stderr.isatty())
     res["detectors"] = str(d) if d else "built-in (apps/gesture/detectors)"
     print(table(res))
     if args.out:
@@ -732,6 +744,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--size", action="append", type=V.frame_size,
                    metavar="WxH", help="frame size (repeatable; default 320x240 and 640x480)")
     s.add_argument("--seed", type=V.integer(0, 2**31), default=11)
+    s.add_argument("--choose", action="store_true", help="first choose each detector's minNeighbors on validation "
+                   "frames (seed 101) and write it into its file, then evaluate on the held-out frames")
     s.add_argument("--out", type=V.output_dir, metavar="DIR", help="write eval.json and roc.png here")
     s.set_defaults(fn=cmd_eval)
 

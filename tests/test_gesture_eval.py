@@ -120,3 +120,38 @@ def test_cli_eval_writes_json_and_roc_and_refuses_bad_input(tmp_path, capsys):
     assert "has no palm.cascade.json" in capsys.readouterr().err
     assert main(["eval", "gesture", "--size", "320by240"]) == 2
     assert "not WIDTHxHEIGHT" in capsys.readouterr().err
+
+
+def test_operating_points_are_the_best_rate_within_the_budget(monkeypatch):
+    """The choice reads the validation ROC: the highest mean rate whose own false positives stay within the
+    budget at every size; ties to the stricter point; a detector never within budget gets the strictest."""
+    class C:
+        def __init__(self, name):
+            self.name, self.meta = name, {}
+
+    def roc(rates, fps):
+        return [{"min_neighbors": m, "detection_rate": r, "false_positives_per_frame": f}
+                for m, r, f in zip(E.NEIGHBOURS, rates, fps)]
+    k = len(E.NEIGHBOURS)
+    falling = [1.0 - 0.05 * i for i in range(k)]
+    a = roc(falling, [0.2, 0.05, 0.02, 0.01] + [0.0] * (k - 4))           # within 0.025 from minNeighbors 2
+    b = roc(falling, [0.2, 0.05, 0.03, 0.02] + [0.0] * (k - 4))           # ... from 3 at the second size
+    flat = roc([0.5] * k, [0.0] * k)                                        # all equal: the strictest
+    never = roc(falling, [1.0] * k)
+    fake = {"sizes": {"320x240": {"roc": {"palm": a, "fist": flat, "vsign": never}},
+                      "640x480": {"roc": {"palm": b, "fist": flat, "vsign": never}}}}
+    monkeypatch.setattr(E, "evaluate", lambda *a, **k: fake)
+    got = E.choose_operating_points(None, [C("palm"), C("fist"), C("vsign")])
+    assert got["palm"]["min_neighbors"] == 3 and got["fist"]["min_neighbors"] == max(E.NEIGHBOURS)
+    assert got["vsign"]["min_neighbors"] == max(E.NEIGHBOURS) and got["vsign"]["validation_detection_rate"] is None
+
+
+def test_detect_takes_a_min_neighbors_per_detector(cell, device):
+    from cellsim.apps.gesture.data import photo
+    img = cv2.resize(photo("astronaut"), (320, 320))
+    cascs = [load_cascade("palm"), load_cascade("face")]
+    loose = E.detect(cell, cascs, img, scale_factor=1.18, min_neighbors=0, max_scales=12, device=device)
+    mixed = E.detect(cell, cascs, img, scale_factor=1.18, min_neighbors={"palm": 0, "face": 50}, max_scales=12,
+                     device=device)
+    assert len(loose.boxes["face"]) > 3 and mixed.boxes["face"] == []
+    assert mixed.boxes["palm"] == loose.boxes["palm"]

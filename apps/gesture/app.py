@@ -20,7 +20,7 @@ from cellsim.report import host_times, model_times
 from cellsim.sim.analysis import weighted_utilisation
 
 from .cascade import load_cascade
-from .config import HANDS, MIN_NEIGHBORS, SCALE_FACTOR, SCALES  # noqa: F401 (the app's settings, read here too)
+from .config import HANDS, MIN_NEIGHBORS, SCALE_FACTOR, SCALES, operating_points  # noqa: F401 (read here too)
 from .data import DETECTORS, WIN, photo
 from .detect import detect, timed_graph
 
@@ -164,6 +164,7 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
     if machine.kind != "cell":
         raise CellsimError(f"gesture builds its task graphs for a cell machine; {machine.name!r} is {machine.kind}")
     cascs = detectors()
+    ops = operating_points(cascs)
     truth = None
     if video:
         from cellsim.apps.mocap.video import read_video
@@ -191,7 +192,7 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
     for k, f in enumerate(tqdm(clip, desc="gesture", unit="frame", disable=not progress)):
         gray = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
         t0 = time.perf_counter()
-        det = detect(machine, cascs, gray, scale_factor=SCALE_FACTOR, min_neighbors=MIN_NEIGHBORS,
+        det = detect(machine, cascs, gray, scale_factor=SCALE_FACTOR, min_neighbors=ops,
                      max_scales=SCALES, device=dev)
         gesture, cmd = dec.step(det.boxes, det.scores)
         host_ms.append((time.perf_counter() - t0) * 1e3)
@@ -252,7 +253,7 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
         "gesture",
         machines=[machine, *compare],
         config={"machine": machine.effective(), "compared": [c.name for c in compare], "source": source,
-                "scale_factor": SCALE_FACTOR, "min_neighbors": MIN_NEIGHBORS, "smooth": SMOOTH, "hold": HOLD},
+                "scale_factor": SCALE_FACTOR, "min_neighbors": ops, "smooth": SMOOTH, "hold": HOLD},
         workload={"frame": [w, h], "frames": n, "detectors": [c.name for c in cascs], "scales": SCALES,
                   "window": [WIN, WIN], "windows_per_frame": windows / n,
                   "feature_evaluations_per_frame": evals / n,

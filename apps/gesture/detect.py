@@ -329,7 +329,8 @@ class Detections:
 
 def detect(m: Machine, cascades: list[Cascade], gray: np.ndarray, *, scale_factor=1.1, min_neighbors=3,
            min_size=None, max_size=None, max_scales=None, device=None) -> Detections:
-    """Run the detectors for real (PoCL) and return the grouped detections and the timed graph."""
+    """Run the detectors for real (PoCL) and return the grouped detections and the timed graph.
+    ``min_neighbors``: one for all detectors, or a dict by detector name."""
     from cellsim.runtime import run_functional
     if gray.ndim != 2 or gray.dtype != np.uint8:
         raise CellsimError(f"detect: expected a 2-D uint8 grey image, got {gray.dtype} {gray.shape}")
@@ -357,7 +358,8 @@ def detect(m: Machine, cascades: list[Cascade], gray: np.ndarray, *, scale_facto
                 pos.append((tile.scale, int(x), int(y)))
         raw[c.name] = found
         hits[c.name] = pos
-        boxes[c.name], scores[c.name] = group_rectangles(found, min_neighbors, with_counts=True)
+        mn = min_neighbors.get(c.name, 3) if isinstance(min_neighbors, dict) else min_neighbors
+        boxes[c.name], scores[c.name] = group_rectangles(found, mn, with_counts=True)
     charge(plan, units)
     return Detections(boxes, raw, hits, windows, evals, g, plan, units, scores)
 

@@ -26,7 +26,7 @@ import math
 import cv2
 import numpy as np
 
-from .config import HANDS, MIN_NEIGHBORS, SCALE_FACTOR, SCALES
+from .config import FP_BUDGET, HANDS, MIN_NEIGHBORS, SCALE_FACTOR, SCALES, VALIDATION_SEED, operating_points
 from .data import TEST_PHOTOS, hand_over, photo
 from .detect import detect, iou, rect_classes, select_groups
 
@@ -83,9 +83,10 @@ def held_out_frames(size=(320, 240), per_class: int = 100, seed: int = 11):
             yield f, t
 
 
-def _frame_scores(cascs, det, truth, neighbours):
-    """Per detector and minNeighbors: (hit or not, false positives); and the frame's hand decision at the
-    app's operating point."""
+def _frame_scores(cascs, det, truth, neighbours, ops=None):
+    """Per detector and minNeighbors: (hit or not, false positives); and the frame's hand decision at each
+    detector's operating point (``ops``, default ``MIN_NEIGHBORS``)."""
+    ops = ops or {}
     out = {}
     decision = None
     for c in cascs:
@@ -99,7 +100,7 @@ def _frame_scores(cascs, det, truth, neighbours):
             hit = own and any(match)
             fp = sum(1 for mt in match if not (mt and own))
             row.append((hit, fp))
-            if m == MIN_NEIGHBORS and c.name in HANDS and truth is not None and truth[0] in HANDS:
+            if m == ops.get(c.name, MIN_NEIGHBORS) and c.name in HANDS and truth is not None and truth[0] in HANDS:
                 for b, sc, mt in zip(boxes, counts, match):
                     if mt and (decision is None or sc > decision[1]):
                         decision = (c.name, sc)
@@ -111,12 +112,11 @@ def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 1
              device=None, progress: bool = True) -> dict:
     """The held-out figures of ``cascs`` at each frame size (module docstring)."""
     from tqdm import tqdm
-    neighbours = tuple(neighbours)
-    if MIN_NEIGHBORS not in neighbours:
-        neighbours = tuple(sorted({*neighbours, MIN_NEIGHBORS}))
+    ops = operating_points(cascs)
+    neighbours = tuple(sorted({*neighbours, *ops.values()}))
     names = [c.name for c in cascs]
     result = {"per_class": per_class, "seed": seed, "match": f"IoU >= {MATCH_IOU} with the pasted object's square",
-              "min_neighbors": MIN_NEIGHBORS, "scale_factor": SCALE_FACTOR, "scales": SCALES,
+              "min_neighbors": ops, "scale_factor": SCALE_FACTOR, "scales": SCALES,
               "held_out_photos": list(TEST_PHOTOS), "sizes": {}}
     for W, H in sizes:
         n_frames = per_class * (len(HANDS) + 2)
@@ -128,7 +128,7 @@ def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 1
                          unit="frame", disable=not progress):
             det = detect(machine, cascs, f, scale_factor=SCALE_FACTOR, min_neighbors=0, max_scales=SCALES,
                          device=device)
-            scores, decided = _frame_scores(cascs, det, t, neighbours)
+            scores, decided = _frame_scores(cascs, det, t, neighbours, ops)
             for n in names:
                 hits[n] += [h for h, _ in scores[n]]
                 fps[n] += [fp for _, fp in scores[n]]
@@ -137,12 +137,12 @@ def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 1
                     present[t[0]] += 1
                 if t[0] in HANDS:
                     confusion[t[0]][decided] += 1
-        op = neighbours.index(MIN_NEIGHBORS)
+        op = {n: neighbours.index(ops[n]) for n in names}
         rates = {}
         for n in names:
-            k, m = int(hits[n][op]), present[n]
+            k, m = int(hits[n][op[n]]), present[n]
             rates[n] = {"rate": k / m if m else None, "ci95": list(wilson(k, m)), "hits": k, "frames": m}
-        fp_total = int(sum(fps[n][op] for n in names))
+        fp_total = int(sum(fps[n][op[n]] for n in names))
         roc = {n: [{"min_neighbors": int(mn), "detection_rate": (int(hits[n][i]) / present[n]) if present[n] else None,
                     "false_positives_per_frame": int(fps[n][i]) / n_frames}
                    for i, mn in enumerate(neighbours)] for n in names}
@@ -155,7 +155,7 @@ def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 1
             "frames": n_frames, "detection_rate": rates,
             "false_positives_per_frame": fp_total / n_frames,
             "false_positives_per_frame_ci95": list(poisson_ci(fp_total, n_frames)),
-            "false_positives_per_frame_by_detector": {n: int(fps[n][op]) / n_frames for n in names},
+            "false_positives_per_frame_by_detector": {n: int(fps[n][op[n]]) / n_frames for n in names},
             "roc": roc, "best_at_0.1_fppf": best, "confusion": confusion,
             "meets_target": all(rates[n]["rate"] is not None and rates[n]["rate"] >= 0.9 for n in names)
             and fp_total / n_frames <= 0.1}
@@ -177,18 +177,18 @@ def plot_roc(result: dict, path) -> None:
             x = [p["false_positives_per_frame"] for p in pts]
             y = [p["detection_rate"] or 0.0 for p in pts]
             line, = ax.plot(x, y, marker=".", label=size)
-            i = [p["min_neighbors"] for p in pts].index(result["min_neighbors"])
+            i = [p["min_neighbors"] for p in pts].index(result["min_neighbors"][n])
             ax.plot(x[i], y[i], "o", mfc="none", color=line.get_color(), ms=9)
         ax.axhline(0.9, color="grey", lw=0.8, ls="--")
         ax.axvline(0.1, color="grey", lw=0.8, ls="--")
         ax.set_xscale("symlog", linthresh=0.01)
         ax.set_xlim(left=0)
         ax.set_ylim(0, 1.02)
-        ax.set_title(n)
+        ax.set_title(f"{n} (minNeighbors {result['min_neighbors'][n]})")
         ax.set_xlabel("false positives per frame")
     np.atleast_1d(axes)[0].set_ylabel("held-out detection rate")
     np.atleast_1d(axes)[0].legend(loc="lower right", fontsize=8)
-    fig.suptitle(f"held-out ROC over minNeighbors 0..{max(NEIGHBOURS)} (circle: the app's {result['min_neighbors']}; "
+    fig.suptitle(f"held-out ROC over minNeighbors 0..{max(NEIGHBOURS)} (circle: each detector's operating point; "
                  f"{result['per_class']} frames a class)", fontsize=9)
     fig.tight_layout()
     from cellsim.outputs import save_figure
@@ -200,8 +200,9 @@ def table(result: dict) -> str:
     """The figures as the text a terminal shows."""
     lines = []
     for size, r in result["sizes"].items():
+        ops = ", ".join(f"{n} {v}" for n, v in result["min_neighbors"].items())
         lines.append(f"{size}: {r['frames']} held-out frames ({result['per_class']} a class, and as many empty), "
-                     f"minNeighbors {result['min_neighbors']}")
+                     f"minNeighbors {ops}")
         for n, d in r["detection_rate"].items():
             b = r["best_at_0.1_fppf"][n]
             best = (f"best at <= 0.1 own FP/frame: {b['detection_rate']:.2f} (minNeighbors {b['min_neighbors']})"
@@ -216,3 +217,29 @@ def table(result: dict) -> str:
                      "  ".join(f"{a}: " + ", ".join(f"{b} {c}" for b, c in row.items())
                                for a, row in r["confusion"].items()))
     return "\n".join(lines)
+
+
+def choose_operating_points(machine, cascs, *, sizes=SIZES, per_class: int = 60, seed: int = VALIDATION_SEED,
+                            budget: float = FP_BUDGET, device=None, progress: bool = True) -> dict:
+    """Each detector's minNeighbors, chosen on validation frames (another seed than the evaluation's, so the
+    reported figures are not the ones the choice was made on): the highest detection rate, over the frame
+    sizes together, whose own false positives per frame stay within ``budget`` at every size (four detectors
+    at 0.025 keep the frame within 0.1); ties go to the larger minNeighbors. Returns {name: (minNeighbors,
+    the validation figures)}."""
+    r = evaluate(machine, cascs, sizes=sizes, per_class=per_class, seed=seed, device=device, progress=progress)
+    out = {}
+    for c in cascs:
+        best = None
+        for i, mn in enumerate(NEIGHBOURS):
+            pts = [s["roc"][c.name][[p["min_neighbors"] for p in s["roc"][c.name]].index(mn)] for s in r["sizes"].values()]
+            if any(p["false_positives_per_frame"] > budget for p in pts):
+                continue
+            rate = float(np.mean([p["detection_rate"] or 0.0 for p in pts]))
+            if best is None or rate >= best[1]:
+                best = (mn, rate, [p["false_positives_per_frame"] for p in pts])
+        if best is None:                    # nothing within budget: the strictest point
+            mn = max(NEIGHBOURS)
+            best = (mn, None, None)
+        out[c.name] = {"min_neighbors": best[0], "validation_detection_rate": best[1],
+                       "validation_fp_per_frame": best[2], "validation_seed": seed, "validation_per_class": per_class}
+    return out

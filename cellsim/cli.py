@@ -181,8 +181,14 @@ def cmd_run_gesture(args) -> int:
     if "commands_correct" in q:
         print(f"  commands as scripted ({', '.join(q['commands_expected'])}): {q['commands_correct']}")
     if "detection_rate" in q:
-        print(f"  held out: detection rate {q['detection_rate']}, false positives per frame "
-              f"{q['false_positives_per_frame']:.2f}; OpenCV face cascade agreement {q['opencv_agreement']:.3f}")
+        ci = q.get("detection_rate_ci95", {})
+        rates = ", ".join(f"{n} {r:.2f}" + (f" [{ci[n][0]:.2f}, {ci[n][1]:.2f}]" if n in ci else "")
+                          for n, r in q["detection_rate"].items())
+        lo, hi = q.get("false_positives_per_frame_ci95", (None, None))
+        fp = f"{q['false_positives_per_frame']:.2f}" + (f" [{lo:.2f}, {hi:.2f}]" if lo is not None else "")
+        print(f"  held out ({q['held_out_frames']} frames; `cellsim eval gesture` for 100 a class at two sizes): "
+              f"detection {rates}; false positives per frame {fp}; OpenCV face cascade agreement "
+              f"{q['opencv_agreement']:.3f}")
     for name, s in rep["simulated"].items():
         print(f"  {name:13s} {s['ms_per_frame']:8.3f} ms/frame simulated ({s['fps']:.0f} fps), bound by {s['bound_by']}")
     print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame on {rep['host']['device']} (median frame)")

@@ -240,6 +240,13 @@ def load_cascade(spec: str | Path) -> Cascade:
                        f"OpenCV cascade such as haarcascade_frontalface_default")
 
 
+def cascade_from_dict(d: dict) -> Cascade:
+    """The cascade ``Cascade.to_json()`` wrote (KeyError or TypeError when a field is missing or wrong)."""
+    return Cascade(d["name"], tuple(d["window"]), [[tuple(r) for r in f] for f in d["features"]],
+                   [Stage(s["threshold"], [Weak(w["features"], w["thresholds"], w["table"]) for w in s["weak"]])
+                    for s in d["stages"]], d.get("meta", {}))
+
+
 def _from_json(p: Path) -> Cascade:
     try:
         d = json.loads(p.read_text())
@@ -248,8 +255,6 @@ def _from_json(p: Path) -> Cascade:
     if d.get("format") != FORMAT:
         raise CellsimError(f"{p}: format {d.get('format')!r}, expected {FORMAT!r}")
     try:
-        return Cascade(d["name"], tuple(d["window"]), [[tuple(r) for r in f] for f in d["features"]],
-                       [Stage(s["threshold"], [Weak(w["features"], w["thresholds"], w["table"]) for w in s["weak"]])
-                        for s in d["stages"]], d.get("meta", {}))
+        return cascade_from_dict(d)
     except (KeyError, TypeError) as e:
         raise CellsimError(f"{p}: malformed cascade: missing or wrong {e}") from None

@@ -365,12 +365,6 @@ def detect(m: Machine, cascades: list[Cascade], gray: np.ndarray, *, scale_facto
 
 
 # ---------------------------------------------------------------------- OpenCV's grouping
-def _similar(a, b, eps):
-    delta = eps * (min(a[2], b[2]) + min(a[3], b[3])) * 0.5
-    return (abs(a[0] - b[0]) <= delta and abs(a[1] - b[1]) <= delta and
-            abs(a[0] + a[2] - b[0] - b[2]) <= delta and abs(a[1] + a[3] - b[1] - b[3]) <= delta)
-
-
 def group_rectangles(rects, min_neighbors: int, eps: float = 0.2, with_counts: bool = False):
     """cv::groupRectangles: classes of similar rectangles (transitive), averaged; classes with more than
     ``min_neighbors`` members kept, except those inside a bigger, better-supported one. ``with_counts``:
@@ -382,8 +376,8 @@ def group_rectangles(rects, min_neighbors: int, eps: float = 0.2, with_counts: b
 
 
 def rect_classes(rects, eps: float = 0.2) -> tuple[list, list]:
-    """groupRectangles' first half: the classes of similar rectangles (the transitive closure of
-    ``_similar``, numbered in order of their first member) as (averaged rectangles, member counts). It
+    """groupRectangles' first half: the classes of similar rectangles (OpenCV's SimilarRects: every edge
+    within eps times the mean of the smaller sides; the transitive closure), numbered in order of their first member) as (averaged rectangles, member counts). It
     does not depend on minNeighbors, so an ROC over minNeighbors computes it once a frame."""
     n = len(rects)
     if not n:

@@ -21,7 +21,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .cascade import Cascade, Stage, Weak, integrals
+from .cascade import Cascade, Stage, Weak, cascade_from_dict, integrals
 
 WIN = 24
 N_CAND = 15
@@ -188,10 +188,8 @@ def train_cascade(name: str, pos: np.ndarray, negatives_fn, *, stages: int = 10,
         except (OSError, ValueError):
             ck = None
         if ck and ck.get("key") == key and ck.get("stage", 0) <= stages:
-            c = ck["cascade"]
-            casc.features = [[tuple(r) for r in f] for f in c["features"]]
-            casc.stages = [Stage(st["threshold"], [Weak(w["features"], w["thresholds"], w["table"]) for w in st["weak"]])
-                           for st in c["stages"]]
+            c = cascade_from_dict(ck["cascade"])
+            casc.features, casc.stages = c.features, c.stages
             used = {int(k): v for k, v in ck["used"].items()}
             stage_log = ck["stage_log"]
             first = ck["stage"]

@@ -170,7 +170,8 @@ def cmd_run_gesture(args) -> int:
         raise InputError("--camera-sim adds sensor noise to the built-in clip; it does not apply to --input")
     m = load_machine(args.machine)
     rep = run(m, video=args.input, camera_sim=args.camera_sim, video_out=args.video_out, frames=args.frames,
-              quality=not args.no_quality, progress=_progress(args), trace=args.trace, compare=_compare(args, m))
+              quality=not args.no_quality, progress=_progress(args), trace=args.trace, compare=_compare(args, m),
+              kernel_variant=args.kernel_variant)
     _write_report(args, rep)
     q, w = rep["quality"], rep["workload"]
     print(f"gesture ({rep['config']['source']}): {w['frames']} frames of {w['frame'][0]}x{w['frame'][1]}, "
@@ -191,7 +192,8 @@ def cmd_run_gesture(args) -> int:
               f"{q['opencv_agreement']:.3f}")
     for name, s in rep["simulated"].items():
         print(f"  {name:13s} {s['ms_per_frame']:8.3f} ms/frame simulated ({s['fps']:.0f} fps), bound by {s['bound_by']}")
-    print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame on {rep['host']['device']} (median frame)")
+    print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame on {rep['host']['device']} (median frame; "
+          f"{rep['host']['kernel_variant']} build of kernels/haar.cl)")
     return 0
 
 
@@ -642,6 +644,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = apps.add_parser("gesture", parents=common + [P["video"]], help="hand-gesture recognition (section 2)")
     s.add_argument("--camera-sim", action="store_true", help="the built-in clip with a camera's sensor noise")
     s.add_argument("--no-quality", action="store_true", help="skip the held-out and OpenCV checks")
+    s.add_argument("--kernel-variant", choices=["host", "spu"], default="host",
+                   help="the build of kernels/haar.cl the host runs: host (8 windows a vector, faster here) or "
+                        "spu (the program the machines time); both give the same detections (default: host)")
     s.set_defaults(fn=cmd_run_gesture)
 
     s = apps.add_parser("face", parents=common + [P["video"]], help="face tracking, make-up and hair (section 3)")

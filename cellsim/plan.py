@@ -366,6 +366,17 @@ class DmaPlan:
         if hasattr(self, "_compiled"):
             del self._compiled
 
+    def set_units_many(self, indices, units) -> None:
+        """``set_units`` for many compute steps at once (a detection frame recharges thousands)."""
+        steps, k = self.steps, Step._fields.index("units")
+        for i, u in zip(indices, units):
+            s = steps[i]
+            if s.op != Op.COMPUTE:
+                raise PlanError(f"task {self.task!r}: step {i} is {s.op.name}, not a compute step")
+            steps[i] = tuple.__new__(Step, (*s[:k], float(u), *s[k + 1:]))
+        if hasattr(self, "_compiled"):
+            del self._compiled
+
     def export(self, buf: Buffer) -> None:
         self._hazard(buf.offset, buf.offset + buf.size, Op.EXPORT, f"export {buf.name!r}")
         self.uses_image = True

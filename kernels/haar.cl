@@ -21,8 +21,26 @@
  *                  feature evaluations of window groups (a group evaluates a stage while any of its
  *                  lanes is alive; the host counts them from the stages each window passed).
  * Work-items split rows (fn 0's row pass), columns (its column pass) and window groups (fn 1).
+ *
+ * The host variant (built with CELLSIM_HOST, cellsim/runtime/ocl.py VARIANTS) computes the same bytes by
+ * another route that a CPU runs faster: fn 0 in one pass (each row's running sums plus the row above: a
+ * work-group is one host thread, so the SPU's split into a row pass and a column pass only adds the
+ * column walk), and fn 1 with eight windows per vector, unaligned loads (an SPU has neither AVX's
+ * width nor unaligned loads), an unused third rectangle skipped and a stump's two leaves chosen by a mask.
+ * A window's result does not depend on which windows share its vector: a lane stops changing when it
+ * fails a stage. The machine models count the SPU program; tests/test_gesture.py holds the variants'
+ * results equal.
  */
 #include "spe.h"
+
+/* the packed cascade's header (apps/gesture/cascade.py Cascade.pack): stages, window, section offsets */
+#define CASCADE_HEADER(C)                                                                                 \
+    const int nst = C[1], W = C[2], H = C[3];                                                             \
+    __local const int *feat = C + C[5];                                                                   \
+    __local const int *stg = C + C[6];                                                                    \
+    __local const int *weak = C + C[7];                                                                   \
+    __local const float *tab = (__local const float *)(C + C[8]);                                         \
+    const long area = (long)((W - 2) * (H - 2));
 
 inline int haar_stride(int cw, int step) {
     return step == 1 ? ((cw + 4 + 3) & ~3) : 2 * ((((cw + 2) >> 1) + 3 + 3) & ~3);
@@ -42,6 +60,132 @@ inline uint4 load4(__local const uint *base, int idx) {
     return shuffle2(q[0], q[1], SHIFT4[idx & 3]);
 }
 
+#ifdef CELLSIM_HOST
+inline uint8 load8(__local const uint *base, int idx) {      /* merged by the compiler into one load */
+    __local const uint *p = base + idx;
+    return (uint8)(p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7]);
+}
+
+inline void integral_host(__local const uchar *px, __local uint *I, __local uint *Q, int ox, int cw, int ch,
+                          int rw, int step, int stride, int hrow) {
+    for (int c = 0; c <= cw; ++c) { I[haar_col(c, step, hrow)] = 0u; Q[haar_col(c, step, hrow)] = 0u; }
+    for (int r = 0; r < ch; ++r) {
+        __local const uchar *row = px + r * rw + ox;
+        __local uint *ir = I + (r + 1) * stride, *qr = Q + (r + 1) * stride;
+        __local const uint *ip = I + r * stride, *qp = Q + r * stride;
+        uint s = 0u, q = 0u;
+        ir[0] = 0u; qr[0] = 0u;
+        for (int c = 0; c < cw; ++c) {
+            const uint v = row[c];
+            s += v; q += v * v;
+            const int k = step == 1 ? c + 1 : ((c + 1) & 1) * hrow + ((c + 1) >> 1);
+            ir[k] = ip[k] + s; qr[k] = qp[k] + q;
+        }
+    }
+}
+
+/* the variance normalisation of four windows, as fn 1 computes it (long8 is not a CPU vector) */
+inline float4 norm_host(uint4 s4, uint4 q4, long area) {
+    const long4 sl = convert_long4(s4), ql = convert_long4(q4);
+    const long4 nf = area * ql - sl * sl;
+    return select((float4)(1.0f), (float4)(1.0f) / sqrt(convert_float4(nf)), convert_int4(nf > 0));
+}
+
+inline uint4 load4u(__local const uint *base, int idx) {     /* merged by the compiler into one load */
+    __local const uint *p = base + idx;
+    return (uint4)(p[0], p[1], p[2], p[3]);
+}
+
+inline float4 leaves4(__local const float *tab, int t0, int4 c) {
+    return (float4)(tab[t0 + c.x], tab[t0 + c.y], tab[t0 + c.z], tab[t0 + c.w]);
+}
+
+inline float8 leaves8(__local const float *tab, int t0, int8 c) {
+    return (float8)(leaves4(tab, t0, c.lo), leaves4(tab, t0, c.hi));
+}
+
+/* One stage's sum for N windows from column gx of window row row0 (the SPU's fn 1 loop body, N wide):
+ * an unused third rectangle (0 x 0, weight 0) is skipped, as it adds +0; a rectangle's sum is below 2^31,
+ * so converted as signed it is the same float; a stump's two leaves are chosen by a mask. */
+#define STAGE_SUM(N, LOAD)                                                                                 \
+inline float##N stage_sum##N(__local const uint *I, __local const int *feat, __local const int *wp,        \
+                             int nweak, __local const float *tab, int row0, int gx, int stride, int step,  \
+                             int hrow, float##N inv) {                                                     \
+    float##N sum = (float##N)(0.0f);                                                                       \
+    for (int k = 0; k < nweak; ++k) {                                                                      \
+        const int F = wp[0] & 15, t0 = wp[0] >> 4;                                                         \
+        int##N code = (int##N)(0);                                                                         \
+        for (int f = 0; f < F; ++f) {                                                                      \
+            __local const int *fr = feat + 6 * wp[1 + 2 * f];                                              \
+            float##N v = (float##N)(0.0f);                                                                 \
+            const int nr = fr[5] == 0 ? 2 : 3;                                                             \
+            for (int r = 0; r < nr; ++r) {                                                                 \
+                const uint g = (uint)fr[2 * r];                                                            \
+                const int x = g & 255u, y = (g >> 8) & 255u, w = (g >> 16) & 255u, h = g >> 24;            \
+                const int ra = row0 + y * stride, rc = ra + h * stride;                                    \
+                const int ca = haar_col(x, step, hrow) + gx, cb = haar_col(x + w, step, hrow) + gx;        \
+                const uint##N rs = LOAD(I, rc + cb) - LOAD(I, ra + cb) - LOAD(I, rc + ca) + LOAD(I, ra + ca); \
+                v += as_float(fr[2 * r + 1]) * convert_float##N(as_int##N(rs));                            \
+            }                                                                                              \
+            code |= (v * inv >= (float##N)(as_float(wp[2 + 2 * f]))) & (1 << f);                           \
+        }                                                                                                  \
+        sum += F == 1 ? select((float##N)(tab[t0]), (float##N)(tab[t0 + 1]), code != 0)                    \
+                      : leaves##N(tab, t0, code);                                                          \
+        wp += 1 + 2 * F;                                                                                   \
+    }                                                                                                      \
+    return sum;                                                                                            \
+}
+STAGE_SUM(4, load4u)
+STAGE_SUM(8, load8)
+
+/* fn 1 on the host: eight windows a vector while both halves have a live window, then the live half
+ * four wide. Reads past a tile's last window column stay inside the work buffer: a row has 4 uints of
+ * padding (step 1; the half rows of step 2 likewise), the next row or the plane's 8 trailing uints take
+ * the rest, and such lanes are dead from the start. */
+inline void cascade_host(__local const uint *I, __local const uint *Q, __local const int *C, __local uchar *dst,
+                         int tw, int th, int step, int stride, int hrow, int lid, int lsz) {
+    CASCADE_HEADER(C)
+    const int groups = (tw + 7) >> 3;
+    const int8 lane = (int8)(0, 1, 2, 3, 4, 5, 6, 7);
+    for (int gi = lid; gi < groups * th; gi += lsz) {
+        const int gx = (gi % groups) * 8, wy = gi / groups;
+        const int8 live0 = (lane + gx) < tw;
+        const int row0 = wy * step * stride;
+        const int c1 = haar_col(1, step, hrow) + gx, cW = haar_col(W - 1, step, hrow) + gx;
+        const int r1 = row0 + stride, rH = row0 + (H - 1) * stride;
+        const uint8 s8 = load8(I, rH + cW) - load8(I, r1 + cW) - load8(I, rH + c1) + load8(I, r1 + c1);
+        const uint8 q8 = load8(Q, rH + cW) - load8(Q, r1 + cW) - load8(Q, rH + c1) + load8(Q, r1 + c1);
+        const float8 inv = (float8)(norm_host(s8.lo, q8.lo, area), norm_host(s8.hi, q8.hi, area));
+        int8 alive = live0, passed = (int8)(0);
+        int si = 0;
+        while (si < nst && any(alive.lo) && any(alive.hi)) {
+            __local const int *sr = stg + 4 * si;
+            const float8 sum = stage_sum8(I, feat, weak + sr[0], sr[1], tab, row0, gx, stride, step, hrow, inv);
+            alive &= sum >= (float8)(as_float(sr[2]));
+            ++si;
+            passed = select(passed, (int8)(si), alive);
+        }
+        if (si < nst && any(alive)) {
+            const int hi = !any(alive.lo);
+            int4 a4 = hi ? alive.hi : alive.lo, p4 = hi ? passed.hi : passed.lo;
+            const float4 inv4 = hi ? inv.hi : inv.lo;
+            for (; si < nst; ++si) {
+                __local const int *sr = stg + 4 * si;
+                const float4 sum = stage_sum4(I, feat, weak + sr[0], sr[1], tab, row0, gx + 4 * hi, stride, step,
+                                              hrow, inv4);
+                a4 &= sum >= (float4)(as_float(sr[2]));
+                p4 = select(p4, (int4)(si + 1), a4);
+                if (!any(a4)) break;
+            }
+            if (hi) passed.hi = p4; else passed.lo = p4;
+        }
+        const int o = wy * tw + gx;
+        const int n = min(8, tw - gx);
+        for (int l = 0; l < n; ++l) dst[o + l] = (uchar)passed[l];
+    }
+}
+#endif
+
 void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int arg,
                  __global const uchar *params) {
     const int lid = get_local_id(0), lsz = get_local_size(0);
@@ -55,6 +199,9 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
         __local uint *I = (__local uint *)(dst + 32);
         __local uint *Q = I + plane;
         __local const uchar *px = src + 32;
+#ifdef CELLSIM_HOST
+        if (lid == 0) integral_host(px, I, Q, ox, cw, ch, rw, step, stride, hrow);
+#else
         for (int c = lid; c <= cw; c += lsz) { I[haar_col(c, step, hrow)] = 0u; Q[haar_col(c, step, hrow)] = 0u; }
         for (int r = lid; r < ch; r += lsz) {           /* row pass: running sums along each row */
             __local const uchar *row = px + r * rw + ox;
@@ -77,17 +224,17 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
                 Q[r * stride + k] += Q[(r - 1) * stride + k];
             }
         }
+#endif
     } else if (fn == 1) {
         const int tw = d[4], th = d[5];
+#ifdef CELLSIM_HOST
+        cascade_host((__local const uint *)(src + 32), (__local const uint *)(src + 32) + plane,
+                     (__local const int *)(src + arg), dst, tw, th, step, stride, hrow, lid, lsz);
+#else
         __local const uint *I = (__local const uint *)(src + 32);
         __local const uint *Q = I + plane;
         __local const int *C = (__local const int *)(src + arg);
-        const int nst = C[1], W = C[2], H = C[3];
-        __local const int *feat = C + C[5];
-        __local const int *stg = C + C[6];
-        __local const int *weak = C + C[7];
-        __local const float *tab = (__local const float *)(C + C[8]);
-        const long area = (long)((W - 2) * (H - 2));
+        CASCADE_HEADER(C)
         const int groups = (tw + 3) >> 2;
         const int4 lane = (int4)(0, 1, 2, 3);
         int rowoff[33], coloff[33];              /* a rectangle's corners by table, not by multiply */
@@ -141,6 +288,7 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
             if (live0.z) dst[o + 2] = (uchar)passed.z;
             if (live0.w) dst[o + 3] = (uchar)passed.w;
         }
+#endif
     }
     barrier(CLK_LOCAL_MEM_FENCE);
 }

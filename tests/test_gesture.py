@@ -165,3 +165,58 @@ def test_a_cascade_changed_in_place_gets_a_fresh_graph(cell, device, face, astro
     assert sorted(again.raw[c.name]) == sorted(fresh.raw[c.name]) and len(again.raw[c.name]) > 0
     c.stages[-1].threshold = math.inf
     assert detect(cell, [c], astronaut, scale_factor=1.25, min_neighbors=0, device=device).raw[c.name] == []
+
+
+@pytest.mark.parametrize("size", [(333, 251), (320, 240), (640, 480)])
+def test_the_host_build_passes_the_same_stages_as_the_spu_program(cell, device, face, size):
+    """The host build of kernels/haar.cl (eight windows a vector, then four; one-pass integrals) gives every
+    window the stages the SPU program gives it: OpenCV's face cascade (three-rectangle features, 25 stages)
+    and the shipped Joint Haar detectors (several features a weak classifier), step 2 and step 1 scales,
+    tiles whose width is not a multiple of 8."""
+    from cellsim.apps.gesture.app import SCALE_FACTOR, SCALES, detectors, scene
+    from cellsim.apps.gesture.detect import _windows, cached_graph, fill
+    from cellsim.runtime import run_functional
+    gray = cv2.cvtColor(scene(*size), cv2.COLOR_RGB2GRAY)
+    cascs = [face, *detectors()]
+    g, plan, res = cached_graph(cell, cascs, size, scale_factor=SCALE_FACTOR, min_size=None, max_size=None,
+                                max_scales=SCALES)
+    fill(g, plan, gray)
+    spu = run_functional(g, device, variant="spu")
+    host = run_functional(g, device, variant="host")
+    assert (spu.variant, host.variant) == ("spu", "host")
+    # the windows' bytes (a tile's result is padded to 16 bytes; the padding is whatever the local store held)
+    at = [_windows(plan, d).at for d in range(len(cascs))]
+    a, b = spu.read(res), host.read(res)
+    for d, c in enumerate(cascs):
+        assert np.array_equal(a[at[d]], b[at[d]]), c.name
+        assert a[at[d]].max() >= 0.75 * len(c.stages), c.name              # deep windows were exercised
+    assert a[at[0]].max() == len(face.stages)                              # faces pass all 25 stages
+    assert {t.tw % 8 for d in plan.tiles for t in plan.tiles[d]} - {0}    # ragged tiles were exercised
+
+
+def test_detect_counts_the_work_tile_by_tile(cell, device):
+    """detect()'s vectorised bookkeeping equals the per-tile formulas: the kernel's four-lane group work
+    charged to each tile, the windows' feature evaluations, and the windows that passed every stage."""
+    from cellsim.apps.gesture.app import SCALE_FACTOR, SCALES, detectors, scene
+    from cellsim.apps.gesture.detect import cached_graph, feature_evals, group_evals
+    from cellsim.runtime import run_functional
+    gray = cv2.cvtColor(scene(320, 240), cv2.COLOR_RGB2GRAY)
+    cascs = detectors()
+    det = detect(cell, cascs, gray, scale_factor=SCALE_FACTOR, max_scales=SCALES, min_neighbors=0, device=device)
+    _, _, res = cached_graph(cell, cascs, (320, 240), scale_factor=SCALE_FACTOR, min_size=None, max_size=None,
+                             max_scales=SCALES)
+    out = run_functional(det.graph, device).read(res)      # the same graph and frame, the SPU build
+    evals = 0
+    for d, c in enumerate(cascs):
+        raw = []
+        for t, tl in enumerate(det.plan.tiles[d]):
+            o = det.plan.out_off[(d, t)]
+            passed = out[o:o + tl.tw * tl.th]
+            assert det.units[(d, t)] == group_evals(c, passed, tl.tw)
+            evals += feature_evals(c, passed)
+            sc = det.plan.scales[tl.scale]
+            for k in np.nonzero(passed == len(c.stages))[0]:
+                x, y = tl.x0 + (k % tl.tw) * sc.step, tl.y0 + (k // tl.tw) * sc.step
+                raw.append((int(round(x * sc.factor)), int(round(y * sc.factor)), *sc.window))
+        assert det.raw[c.name] == raw and det.boxes[c.name] == raw
+    assert det.feature_evaluations == evals and det.variant == "host"

@@ -151,12 +151,20 @@ def opencv_agreement(m: Machine, device=None) -> dict:
     return {"agreement": matched / total if total else 1.0, "per_image": per}
 
 
+KERNEL_VARIANTS = {
+    "host": "kernels/haar.cl built with CELLSIM_HOST: eight windows a vector and unaligned loads, the same "
+            "stages passed per window as the SPU program (tests/test_gesture.py); the machines time the SPU "
+            "program's counted instructions",
+    "spu": "kernels/haar.cl as the SPU runs it, the program the machines time"}
+
+
 def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False, video_out: str | None = None,
         frames: int | None = None, quality: bool = True, progress: bool = True, trace: str | None = None,
-        compare: list | None = None) -> dict:
+        compare: list | None = None, kernel_variant: str = "host") -> dict:
     """Recognise the gestures in ``video`` (default: the built-in demo clip), timing every frame's detection
     graph on ``machine`` and on each of ``compare`` (default: the Opteron PC); ``trace``: the middle frame's
-    graph on every machine."""
+    graph on every machine. ``kernel_variant``: the build of ``kernels/haar.cl`` the host runs ("host", the
+    same results faster here, or "spu", the program the machines count)."""
     from tqdm import tqdm
 
     from cellsim.report import make_report
@@ -193,7 +201,7 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
         gray = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
         t0 = time.perf_counter()
         det = detect(machine, cascs, gray, scale_factor=SCALE_FACTOR, min_neighbors=ops,
-                     max_scales=SCALES, device=dev)
+                     max_scales=SCALES, device=dev, variant=kernel_variant)
         gesture, cmd = dec.step(det.boxes, det.scores)
         host_ms.append((time.perf_counter() - t0) * 1e3)
         windows += det.windows
@@ -258,6 +266,8 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
                   "window": [WIN, WIN], "windows_per_frame": windows / n,
                   "feature_evaluations_per_frame": evals / n,
                   "weak_classifiers": {c.name: c.n_weak for c in cascs}},
-        host={"device": dev.description, **host_times(host_ms), **model_times(model_ms)},
+        host={"device": dev.description, **host_times(host_ms), **model_times(model_ms),
+              "kernel_variant": kernel_variant,
+              "kernel_variant_is": KERNEL_VARIANTS[kernel_variant]},
         simulated=simulated, quality=q)
 

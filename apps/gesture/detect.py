@@ -115,6 +115,8 @@ class Plan:
     levels: list = field(default_factory=list)       # the scaled images' regions
     strides: list = field(default_factory=list)
     steps: dict = field(default_factory=dict)        # (detector, tile index) -> (plan, step index) of fn 1
+    windows: list = field(default_factory=list)      # per detector: its _Windows, made at the first detect()
+    charges: list = field(default_factory=list)      # (plan, its fn 1 step indices, their keys), made once
 
 
 def _tiles(sc: Scale, si: int, win, T: int) -> list[Tile]:
@@ -254,8 +256,15 @@ def fill(g: TaskGraph, plan: Plan, gray: np.ndarray) -> None:
 
 def charge(plan: Plan, units: dict) -> None:
     """Set each tile's cascade step to the feature evaluations measured for it."""
-    for key, (p, idx) in plan.steps.items():
-        p.set_units(idx, max(1, units[key]))
+    if not plan.charges:
+        by_plan: dict = {}
+        for key, (p, idx) in plan.steps.items():
+            _, idxs, keys = by_plan.setdefault(id(p), (p, [], []))
+            idxs.append(idx)
+            keys.append(key)
+        plan.charges = list(by_plan.values())
+    for p, idxs, keys in plan.charges:
+        p.set_units_many(idxs, [max(1, units[k]) for k in keys])
 
 
 _GRAPHS: dict = {}
@@ -325,12 +334,57 @@ class Detections:
     plan: Plan
     units: dict            # (detector, tile) -> group feature evaluations, to time the same work elsewhere
     scores: dict           # detector name -> windows grouped into each box (OpenCV's neighbours)
+    variant: str = "spu"   # the build of kernels/haar.cl that ran (cellsim/runtime/ocl.py VARIANTS)
+
+
+@dataclass
+class _Windows:
+    """One detector's windows in a plan, in the order of its tiles' results: where each window's byte is in
+    the results, its tile, its position in the scaled and in the original image, and its four-lane group."""
+    at: np.ndarray          # byte offsets into the results region
+    scale: np.ndarray
+    sx: np.ndarray          # scaled-image position
+    sy: np.ndarray
+    box: np.ndarray         # (n, 4) the window in original pixels (OpenCV's rounding)
+    lanes: np.ndarray       # (4, groups) indices into the windows, n for a lane past a tile's last column
+    tile_groups: np.ndarray  # each tile's first group (the groups are in tile order)
+    cum: np.ndarray         # feature evaluations of a window that evaluated k stages, k = 0..stages
+
+
+def _windows(plan: Plan, d: int) -> _Windows:
+    at, scale, sx, sy, box, lanes, gtile = [], [], [], [], [], [], []
+    n = ng = 0
+    for t, tl in enumerate(plan.tiles[d]):
+        sc = plan.scales[tl.scale]
+        k = np.arange(tl.tw * tl.th)
+        x = tl.x0 + (k % tl.tw) * sc.step
+        y = tl.y0 + (k // tl.tw) * sc.step
+        at.append(plan.out_off[(d, t)] + k)
+        scale.append(np.full(k.size, tl.scale))
+        sx.append(x)
+        sy.append(y)
+        box.append(np.stack([np.rint(x * sc.factor), np.rint(y * sc.factor),
+                             np.full(k.size, sc.window[0]), np.full(k.size, sc.window[1])], 1).astype(np.int64))
+        gw = -(-tl.tw // 4) * 4
+        col = np.arange(gw)
+        idx = np.where(col[None, :] < tl.tw, n + np.arange(tl.th)[:, None] * tl.tw + col[None, :], -1)
+        lanes.append(idx.reshape(-1, 4))
+        gtile.append(ng)
+        ng += idx.size // 4
+        n += k.size
+    lanes_a = np.ascontiguousarray(np.concatenate(lanes).T)
+    lanes_a[lanes_a < 0] = n
+    return _Windows(np.concatenate(at), np.concatenate(scale), np.concatenate(sx),
+                    np.concatenate(sy), np.concatenate(box), lanes_a, np.array(gtile, np.intp),
+                    _cum_features(plan.cascades[d]))
 
 
 def detect(m: Machine, cascades: list[Cascade], gray: np.ndarray, *, scale_factor=1.1, min_neighbors=3,
-           min_size=None, max_size=None, max_scales=None, device=None) -> Detections:
+           min_size=None, max_size=None, max_scales=None, device=None, variant: str = "host") -> Detections:
     """Run the detectors for real (PoCL) and return the grouped detections and the timed graph.
-    ``min_neighbors``: one for all detectors, or a dict by detector name."""
+    ``min_neighbors``: one for all detectors, or a dict by detector name. ``variant``: the build of
+    ``kernels/haar.cl`` to run, ``"host"`` (one unaligned load where the SPU program shuffles two aligned
+    ones: faster here, the same results) or ``"spu"``, the program the machine models count."""
     from cellsim.runtime import run_functional
     if gray.ndim != 2 or gray.dtype != np.uint8:
         raise CellsimError(f"detect: expected a 2-D uint8 grey image, got {gray.dtype} {gray.shape}")
@@ -338,30 +392,31 @@ def detect(m: Machine, cascades: list[Cascade], gray: np.ndarray, *, scale_facto
     scan = dict(scale_factor=scale_factor, min_size=min_size, max_size=max_size, max_scales=max_scales)
     g, plan, res = cached_graph(m, cascades, wh, **scan)
     fill(g, plan, gray)
-    out = run_functional(g, device).read(res)
+    out = run_functional(g, device, variant=variant).read(res)
+    if not plan.windows:
+        plan.windows = [_windows(plan, d) for d in range(len(cascades))]
     boxes, raw, units, hits, scores = {}, {}, {}, {}, {}
     windows = evals = 0
     for d, c in enumerate(cascades):
+        w = plan.windows[d]
         n = len(c.stages)
-        found, pos = [], []
-        for t, tile in enumerate(plan.tiles[d]):
-            o = plan.out_off[(d, t)]
-            passed = out[o:o + tile.tw * tile.th]
-            units[(d, t)] = group_evals(c, passed, tile.tw)
-            evals += feature_evals(c, passed)
-            windows += tile.tw * tile.th
-            sc = plan.scales[tile.scale]
-            for k in np.nonzero(passed == n)[0]:
-                x = tile.x0 + (k % tile.tw) * sc.step
-                y = tile.y0 + (k // tile.tw) * sc.step
-                found.append((int(round(x * sc.factor)), int(round(y * sc.factor)), sc.window[0], sc.window[1]))
-                pos.append((tile.scale, int(x), int(y)))
+        passed = out[w.at]
+        # a window evaluates the stages it passed and the one that rejected it
+        evals += int(np.bincount(passed, minlength=n + 1) @ w.cum[np.minimum(np.arange(n + 1) + 1, n)])
+        windows += passed.size
+        # the kernel's work unit: a group of four lanes evaluates each stage while any lane is alive
+        ext = np.append(passed.astype(np.int16), np.int16(-1))
+        best = np.maximum(np.maximum(ext[w.lanes[0]], ext[w.lanes[1]]), np.maximum(ext[w.lanes[2]], ext[w.lanes[3]]))
+        per_tile = np.add.reduceat(w.cum[np.minimum(best + 1, n)], w.tile_groups)
+        units.update(zip(((d, t) for t in range(len(per_tile))), per_tile.tolist()))
+        k = np.nonzero(passed == n)[0]
+        found = [tuple(b) for b in w.box[k].tolist()]
         raw[c.name] = found
-        hits[c.name] = pos
+        hits[c.name] = list(zip(w.scale[k].tolist(), w.sx[k].tolist(), w.sy[k].tolist()))
         mn = min_neighbors.get(c.name, 3) if isinstance(min_neighbors, dict) else min_neighbors
         boxes[c.name], scores[c.name] = group_rectangles(found, mn, with_counts=True)
     charge(plan, units)
-    return Detections(boxes, raw, hits, windows, evals, g, plan, units, scores)
+    return Detections(boxes, raw, hits, windows, evals, g, plan, units, scores, variant)
 
 
 # ---------------------------------------------------------------------- OpenCV's grouping

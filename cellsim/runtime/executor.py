@@ -50,6 +50,7 @@ class FunctionalResult:
     seconds: float
     launches: int
     launch_seconds: list[float] = field(default_factory=list)
+    variant: str = "spu"           # which build of the SPE kernels ran (runtime/ocl.py VARIANTS)
 
     def read(self, region: Region, dtype=np.uint8, shape=None) -> np.ndarray:
         a = self.image[region.ea:region.ea + region.size].view(dtype)
@@ -76,7 +77,7 @@ class _Memory:
 
 
 def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
-                   work_items: int = WORK_ITEMS) -> FunctionalResult:
+                   work_items: int = WORK_ITEMS, variant: str = "spu") -> FunctionalResult:
     """Run ``graph`` for real on the OpenCL device (PoCL by default): every SPE task's plan executes as one
     work-group (its DMA into a __local local store, its compute calls the kernel's ``spe_compute``), PPE
     steps run in order; ``.read(region)`` gives the results to check against numpy."""
@@ -86,7 +87,7 @@ def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
     spes = m.spe.count if m.kind == "cell" else m.units
     ls_bytes = m.spe.local_store_bytes if m.kind == "cell" else 262144
     for k in {t.kernel for t in graph.tasks if t.is_spe}:
-        dev.kernel(k)  # build before the clock starts
+        dev.kernel(k, variant=variant)  # build before the clock starts
 
     mf = cl.mem_flags
     image = graph.memory.initial_image()
@@ -122,7 +123,7 @@ def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
             free = [s for s in range(spes) if s not in used]
             assign = [t.spe if t.spe is not None else free.pop(0) for t in batch]
             ts = time.perf_counter()
-            _launch(dev, batch, assign, mem, lsimg, ls_bytes, work_items)
+            _launch(dev, batch, assign, mem, lsimg, ls_bytes, work_items, variant)
             launch_s.append(time.perf_counter() - ts)
             launches += 1
         for t in batch:
@@ -136,30 +137,33 @@ def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
         raise GraphError(f"graph {graph.name!r}: {len(graph.tasks) - done} tasks never became ready (a cycle?)")
     cl.enqueue_copy(dev.queue, image, mem)
     dev.queue.finish()
-    return FunctionalResult(graph, image, dev.description, time.perf_counter() - t0, launches, launch_s)
+    return FunctionalResult(graph, image, dev.description, time.perf_counter() - t0, launches, launch_s, variant)
 
 
 def _launch(dev: OclDevice, batch: list[Task], assign: list[int], mem, lsimg, ls_bytes: int,
-            work_items: int) -> None:
+            work_items: int, variant: str = "spu") -> None:
     cl = dev.cl
     recs, groups, lists, params = [], [], [], bytearray()
-    start = 0
+    start = nlist = 0
     for t, spe in zip(batch, assign):
         enc = getattr(t, "_encoded", None)
-        if enc is None or enc[2] != len(lists):
-            enc = (*encode_plan(t, len(lists)), len(lists))
+        if enc is None or enc[2] != nlist:
+            rec, lst = encode_plan(t, nlist)
+            # the list elements as an array once, not per launch (a detection graph has ~100k of them)
+            enc = (rec, np.array(lst, np.int32).reshape(-1, 2), nlist)
             t._encoded = enc  # type: ignore[attr-defined]
         rec, lst, _ = enc
         p = b"" if t.params is None else np.ascontiguousarray(t.params).tobytes()
         groups.append((start, len(rec), spe, len(params)))
         params += p + bytes(-len(p) % 16)
         recs.append(rec)
-        lists.extend(lst)
+        lists.append(lst)
+        nlist += len(lst)
         start += len(rec)
     mf = cl.mem_flags
     ops = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.concatenate(recs))
     grp = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.array(groups, np.int32))
-    lst_arr = np.array(lists or [(0, 0)], np.int32)
+    lst_arr = np.concatenate(lists) if nlist else np.zeros((1, 2), np.int32)
     lst = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=lst_arr)
     prm = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.frombuffer(bytes(params) or bytes(16), np.uint8))
     ls_used = max(t.plan.ls.used - t.plan.ls.reserved for t in batch)
@@ -168,7 +172,7 @@ def _launch(dev: OclDevice, batch: list[Task], assign: list[int], mem, lsimg, ls
         big = max(batch, key=lambda t: t.plan.ls.used)
         raise KernelError(f"task {big.name!r} needs {ls_used} B of local store data, more than this OpenCL "
                           f"device's {dev.local_mem_bytes} B of local memory ({dev.description})")
-    k = dev.kernel(batch[0].kernel)
+    k = dev.kernel(batch[0].kernel, variant=variant)
     try:
         k(dev.queue, (work_items * len(batch),), (work_items,), ops, grp, lst, mem, lsimg,
           cl.LocalMemory(ls_used), prm, np.int32(ls_bytes))

@@ -13,6 +13,12 @@ if not KERNEL_DIR.exists():  # installed non-editable: kernels live inside the p
     KERNEL_DIR = Path(__file__).resolve().parents[1] / "kernels"
 
 
+# A kernel's variants: "spu" is the SPU program, the one the machine models count (cellsim calibrate builds
+# it); "host" is the same kernel built with CELLSIM_HOST defined, where a kernel may choose a form that is
+# faster on the host's CPU for a step whose SPU form stands for an SPU instruction sequence (an unaligned
+# quadword load as two loads and a shuffle). A kernel's tests hold both variants to identical results.
+VARIANTS = {"spu": (), "host": ("-DCELLSIM_HOST=1",)}
+
 USER_KERNELS: dict[str, Path] = {}    # a user's own kernels (cellsim.user.register_kernel): name -> .cl file
 
 
@@ -125,23 +131,26 @@ class OclDevice:
     def local_mem_bytes(self) -> int:
         return int(self.device.local_mem_size)
 
-    def kernel(self, name: str, entry: str | None = None):
-        key = (name, entry or name)
+    def kernel(self, name: str, entry: str | None = None, variant: str = "spu"):
+        key = (name, entry or name, variant)
         k = self._kernels.get(key)
         if k is None:
-            prg = self._program(name, kernel_source_hash(name))
+            if variant not in VARIANTS:
+                raise KernelError(f"kernel {name!r}: no variant {variant!r}; variants are {sorted(VARIANTS)}")
+            prg = self._program(name, kernel_source_hash(name), variant)
             k = self.cl.Kernel(prg, entry or name)
             self._kernels[key] = k
         return k
 
     @lru_cache(maxsize=None)
-    def _program(self, name: str, _src_hash: str):
+    def _program(self, name: str, _src_hash: str, variant: str = "spu"):
         src = kernel_path(name).read_text()
         try:
             inc = [x for d in include_dirs(name) for x in ("-I", str(d))]
-            return self.cl.Program(self.ctx, src).build(options=[*inc, "-cl-std=CL1.2"])
+            return self.cl.Program(self.ctx, src).build(options=[*inc, *VARIANTS[variant], "-cl-std=CL1.2"])
         except self.cl.RuntimeError as e:
-            raise KernelError(f"kernel {name!r} ({kernel_path(name)}) failed to build: {e}") from None
+            raise KernelError(f"kernel {name!r} ({kernel_path(name)}, {variant} variant) failed to build: {e}") \
+                from None
 
 
 _DEVICE: OclDevice | None = None

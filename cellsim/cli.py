@@ -168,8 +168,11 @@ def cmd_run_gesture(args) -> int:
         _probe_video(args.input)
     if args.input and args.camera_sim:
         raise InputError("--camera-sim adds sensor noise to the built-in clip; it does not apply to --input")
+    if args.input and args.held_out_clip:
+        raise InputError("--held-out-clip is a built-in clip; it does not apply to --input")
     m = load_machine(args.machine)
-    rep = run(m, video=args.input, camera_sim=args.camera_sim, video_out=args.video_out, frames=args.frames,
+    rep = run(m, video=args.input, camera_sim=args.camera_sim, held_out=args.held_out_clip,
+              video_out=args.video_out, frames=args.frames,
               quality=not args.no_quality, progress=_progress(args), trace=args.trace, compare=_compare(args, m),
               kernel_variant=args.kernel_variant)
     _write_report(args, rep)
@@ -477,7 +480,7 @@ def cmd_train(args) -> int:
     from .apps.gesture.train import train_all
     m = load_machine(args.machine)
     out = train_all(m, args.out, detectors=args.detector, stages=args.stages, pool=args.pool, hands=args.positives,
-                    n_neg=args.negatives, progress=sys.stderr.isatty())
+                    n_neg=args.negatives, progress=sys.stderr.isatty(), varied=not args.plain_hands)
     for name, path in out.items():
         print(f"{name}: {path}")
     return 0
@@ -497,7 +500,8 @@ def cmd_eval(args) -> int:
     sizes = args.size or list(SIZES)
     m, dev = load_machine(args.machine), get_device()
     if args.choose:
-        chosen = choose_operating_points(m, cascs, sizes=sizes, device=dev, progress=sys.stderr.isatty())
+        chosen = choose_operating_points(m, cascs, sizes=sizes, device=dev, progress=sys.stderr.isatty(),
+                                         varied=not args.plain_hands)
         for c, f in zip(cascs, files):
             c.meta.update(chosen[c.name])
             c.save(f)
@@ -506,7 +510,7 @@ def cmd_eval(args) -> int:
                   f"{v['validation_detection_rate'] if v['validation_detection_rate'] is None else round(v['validation_detection_rate'], 3)}, "
                   f"own FP/frame {v['validation_fp_per_frame']}) -> {f}")
     res = evaluate(m, cascs, sizes=sizes, per_class=args.per_class, seed=args.seed, device=dev,
-                   progress=sys.stderr.isatty())
+                   progress=sys.stderr.isatty(), varied=not args.plain_hands)
     res["detectors"] = str(d) if d else "built-in (apps/gesture/detectors)"
     print(table(res))
     if args.out:
@@ -643,6 +647,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = apps.add_parser("gesture", parents=common + [P["video"]], help="hand-gesture recognition (section 2)")
     s.add_argument("--camera-sim", action="store_true", help="the built-in clip with a camera's sensor noise")
+    s.add_argument("--held-out-clip", action="store_true",
+                   help="the second built-in clip: another held-out photograph, face and MakeHuman bodies, the "
+                        "shapes in another order (stop, select, play)")
     s.add_argument("--no-quality", action="store_true", help="skip the held-out and OpenCV checks")
     s.add_argument("--kernel-variant", choices=["host", "spu"], default="host",
                    help="the build of kernels/haar.cl the host runs: host (8 windows a vector, faster here) or "
@@ -743,6 +750,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--pool", type=V.integer(10, 1_000_000), default=4000, help="Haar-like features sampled for the pool")
     s.add_argument("--positives", type=V.integer(10, 1_000_000), default=1500, help="rendered hands per shape")
     s.add_argument("--negatives", type=V.integer(10, 10_000_000), default=2000, help="negative windows per stage")
+    s.add_argument("--plain-hands", action="store_true",
+                   help="the first detectors' hand renders (base mesh, no forearm, narrow lighting) instead of "
+                        "the varied ones (seven MakeHuman bodies, forearm, lighting, clutter)")
     s.set_defaults(fn=cmd_train)
 
     s = sub.add_parser("eval", help="held-out evaluation of detectors (gesture: rates with 95%% intervals, false "
@@ -758,6 +768,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--choose", action="store_true", help="first choose each detector's minNeighbors on validation "
                    "frames (seed 101) and write it into its file, then evaluate on the held-out frames")
     s.add_argument("--out", type=V.output_dir, metavar="DIR", help="write eval.json and roc.png here")
+    s.add_argument("--plain-hands", action="store_true",
+                   help="the held-out hands as the first evaluation drew them (the base mesh's hand, narrow "
+                        "lighting) instead of the varied ones (held-out MakeHuman bodies, forearm, lighting)")
     s.set_defaults(fn=cmd_eval)
 
     s = sub.add_parser("detect", help="one detector on one image: boxes as x y w h",

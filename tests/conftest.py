@@ -58,3 +58,24 @@ def oclgrind():
             pytest.fail(msg)
         pytest.skip(msg)
     return True
+
+
+STOP_ERROR = "face: the pose fit is singular with 3 points"
+
+
+@pytest.fixture
+def face_stops_at_frame_3(monkeypatch):
+    """The face tracker fails on the clip's third tracked frame (as a singular pose fit would); returns the
+    error's text."""
+    from cellsim.apps.face.track import Tracker
+    from cellsim.errors import CellsimError
+    real = Tracker.step
+    calls = {"n": 0}
+
+    def step(self, rgb):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise CellsimError(STOP_ERROR)
+        return real(self, rgb)
+    monkeypatch.setattr(Tracker, "step", step)
+    return STOP_ERROR

@@ -229,23 +229,13 @@ def test_face_is_sweepable(tmp_path):
     assert rows[2]["ms:track"] < rows[1]["ms:track"]                  # fewer points, less matching
 
 
-def test_a_failure_mid_clip_keeps_the_frames_done(cell, tmp_path, monkeypatch):
+def test_a_failure_mid_clip_keeps_the_frames_done(cell, tmp_path, face_stops_at_frame_3):
     """A frame that cannot be tracked stops the run with its error, and the report and the video keep
     every frame before it."""
     from cellsim.apps.face import app
-    from cellsim.apps.face.track import Tracker
-    real = Tracker.step
-    calls = {"n": 0}
-
-    def step(self, rgb):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise CellsimError("face: the pose fit is singular with 3 points")
-        return real(self, rgb)
-    monkeypatch.setattr(Tracker, "step", step)
     out = tmp_path / "partial.mp4"
     rep = app.run(cell, frames=6, hair=None, video_out=str(out), progress=False)
-    assert rep["quality"]["stopped"] == {"frame": 3, "error": "face: the pose fit is singular with 3 points"}
+    assert rep["quality"]["stopped"] == {"frame": 3, "error": face_stops_at_frame_3}
     assert rep["workload"]["frames"] == 3 and rep["simulated"]["cell-be"]["ms_per_frame"] > 0
     cap = cv2.VideoCapture(str(out))
     n = 0

@@ -40,15 +40,19 @@ def scene(w: int, h: int, name: str = "stereo_motorcycle") -> np.ndarray:
     return cv2.resize(photo_rgb(name), (w, h), interpolation=cv2.INTER_AREA)
 
 
-def demo_clip(w: int = 320, h: int = 240, seed: int = 5, noise: float = 0.0):
+DEMO_SCRIPT = ((None, 12), ("palm", 24), (None, 10), ("vsign", 24), (None, 10), ("fist", 24), (None, 8))
+HELD_OUT_SCRIPT = ((None, 10), ("fist", 24), (None, 10), ("palm", 24), (None, 10), ("vsign", 24), (None, 8))
+
+
+def demo_clip(w: int = 320, h: int = 240, seed: int = 5, noise: float = 0.0, *, background="stereo_motorcycle",
+              face_index: int = 3, script=DEMO_SCRIPT, varied: bool = False):
     """The built-in clip: hand shapes (held-out renders) over a held-out photograph, with a held-out
     LFW face in the corner; returns RGB frames and the true (label, box) per frame."""
     from .data import faces as face_windows
     from .data import hand_over
     rng = np.random.default_rng(seed)
-    bg = scene(w, h)
-    script = [(None, 12), ("palm", 24), (None, 10), ("vsign", 24), (None, 10), ("fist", 24), (None, 8)]
-    face = face_windows("test", per_face=1)[3]
+    bg = scene(w, h, background)
+    face = face_windows("test", per_face=1)[face_index]
     fs = 56
     face_img = cv2.resize(face, (fs, fs), interpolation=cv2.INTER_CUBIC)
     frames, truth = [], []
@@ -63,7 +67,7 @@ def demo_clip(w: int = 320, h: int = 240, seed: int = 5, noise: float = 0.0):
                 x = int(60 + 40 * np.sin(k / 6.0))
                 y = int(70 + 10 * np.cos(k / 5.0))
                 patch = cv2.cvtColor(np.ascontiguousarray(f[y:y + s, x:x + s]), cv2.COLOR_RGB2GRAY)
-                hand = hand_over(patch, label, np.random.default_rng(hand_seed))   # one hand, moving
+                hand = hand_over(patch, label, np.random.default_rng(hand_seed), varied)   # one hand, moving
                 f[y:y + s, x:x + s] = hand[..., None]
                 t.append((label, (x, y, s, s)))
             if noise:
@@ -71,6 +75,15 @@ def demo_clip(w: int = 320, h: int = 240, seed: int = 5, noise: float = 0.0):
             frames.append(f)
             truth.append(t)
     return frames, truth
+
+
+def held_out_clip(w: int = 320, h: int = 240):
+    """A second clip that shares nothing chosen with the demo clip: another held-out photograph
+    (scikit-learn's flower), another held-out face, the hands of the held-out MakeHuman bodies with the
+    varied renders (forearm, lighting, clutter), other seeds, and the shapes in another order (fist, palm,
+    V sign: stop, select, play)."""
+    return demo_clip(w, h, seed=23, background="sklearn:flower.jpg", face_index=11, script=HELD_OUT_SCRIPT,
+                     varied=True)
 
 
 class Decider:
@@ -158,7 +171,8 @@ KERNEL_VARIANTS = {
     "spu": "kernels/haar.cl as the SPU runs it, the program the machines time"}
 
 
-def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False, video_out: str | None = None,
+def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False, held_out: bool = False,
+        video_out: str | None = None,
         frames: int | None = None, quality: bool = True, progress: bool = True, trace: str | None = None,
         compare: list | None = None, kernel_variant: str = "host") -> dict:
     """Recognise the gestures in ``video`` (default: the built-in demo clip), timing every frame's detection
@@ -181,9 +195,16 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
             raise CellsimError(f"{video}: no frames could be decoded")
         source = video
     else:
-        clip, truth = demo_clip(noise=4.0 if camera_sim else 0.0, seed=9 if camera_sim else 5)
+        if held_out:
+            clip, truth = held_out_clip()
+            if camera_sim:
+                rng = np.random.default_rng(9)
+                clip = [np.clip(f + rng.normal(0, 4.0, f.shape), 0, 255).astype(np.uint8) for f in clip]
+        else:
+            clip, truth = demo_clip(noise=4.0 if camera_sim else 0.0, seed=9 if camera_sim else 5)
         clip, truth = (clip[:frames], truth[:frames]) if frames else (clip, truth)
-        source = "camera-sim" if camera_sim else "built-in demo clip"
+        source = {(False, False): "built-in demo clip", (False, True): "camera-sim",
+                  (True, False): "held-out clip", (True, True): "held-out clip, camera-sim"}[(held_out, camera_sim)]
     compare = [load_machine("opteron280x2")] if compare is None else list(compare)
     timed = [(c, graph_machine(c)) for c in compare]      # (timed on, graphs built for)
     scan = dict(scale_factor=SCALE_FACTOR, min_size=None, max_size=None, max_scales=SCALES)

@@ -94,7 +94,9 @@ def _jitter(rng, img: np.ndarray, size: int = WIN, rot: float = JITTER["rot"], s
     return np.clip(out, 0, 255).astype(np.uint8)
 
 
-def faces(split: str, per_face: int = 10, seed: int = 1) -> np.ndarray:
+def faces(split: str, per_face: int = 10, seed: int = 1, varied: bool = False) -> np.ndarray:
+    """LFW faces, each mirrored and jittered (``_jitter``) ``per_face`` times; ``varied``: the training
+    faces also under other light (``_light``); the held-out faces are never varied."""
     from skimage import data
     lfw = data.lfw_subset()[:100]
     sel = lfw[:80] if split == "train" else lfw[80:]
@@ -103,45 +105,97 @@ def faces(split: str, per_face: int = 10, seed: int = 1) -> np.ndarray:
     for f in sel:
         img = (255 * f).astype(np.uint8) if f.dtype != np.uint8 else f
         for k in range(per_face):
-            out.append(_jitter(rng, img[:, ::-1] if k % 2 else img))
+            w = _jitter(rng, img[:, ::-1] if k % 2 else img)
+            out.append(_light(rng, w) if varied and split == "train" else w)
     return np.stack(out)
 
 
-def hands(shape: str, n: int, split: str = "train", seed: int = 2, size: int = WIN) -> np.ndarray:
+def _light(rng, win: np.ndarray) -> np.ndarray:
+    """A training face under other light: a brightness ramp across it (a light from the side, up to
+    +-35%), a gamma of 0.7..1.4, a blur of up to 0.8 pixels (an upscaled or defocused face) and sensor
+    noise of up to 4 grey levels."""
+    h, w = win.shape
+    g = rng.uniform(-0.35, 0.35, 2)
+    yy, xx = np.mgrid[0:h, 0:w] / max(h, w) - 0.5
+    out = win.astype(np.float32) * (1.0 + 2 * g[0] * xx + 2 * g[1] * yy)
+    out = 255.0 * (np.clip(out, 0, 255) / 255.0) ** rng.uniform(0.7, 1.4)
+    sigma = rng.uniform(0, 0.8)
+    if sigma > 0.3:
+        out = cv2.GaussianBlur(out, (0, 0), sigma)
+    out = out + rng.normal(0, rng.uniform(0, 4), out.shape)
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+# MakeHuman bodies (gender, weight; young, average height and muscle) whose hands are rendered: the
+# training hands come from seven, the held-out hands from three others.
+TRAIN_BODIES = ((0.0, 0.3), (0.0, 0.7), (1.0, 0.3), (1.0, 0.7), (0.5, 0.5), (0.25, 0.9), (0.75, 0.1))
+TEST_BODIES = ((0.1, 0.5), (0.9, 0.55), (0.6, 0.85))
+
+
+def _render_hand(rng, shape: str, R: int, background: np.ndarray, split: str, varied: bool) -> np.ndarray:
+    """One random render of ``shape`` over ``background`` (R x R). Plain: the base mesh's hand alone, a
+    light within 31 degrees of the view, albedo 90..235, fingers jittered 6 degrees. Varied (the issue's
+    positive variety): a hand of one of the split's MakeHuman bodies with its forearm in view, fingers
+    jittered 9 degrees, a light anywhere in the front half (within 55 degrees of the view), albedo 55..240
+    (dark to light skin as grey), a brightness ramp across the hand of up to +-35% (a second, off-axis
+    light), roll +-8 degrees, and in a third of the renders a patch of another photograph behind the hand
+    (clutter)."""
     from .hand import load_hand, pose, render
-    h = load_hand()
+    if not varied:
+        h = load_hand()
+        P = pose(h, shape, rng, jitter=6.0)
+        light = np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), 1.0])
+        img, _ = render(h, P, R, albedo=float(rng.uniform(90, 235)), light=light,
+                        ambient=float(rng.uniform(0.15, 0.5)), roll_deg=float(rng.uniform(-5, 5)),
+                        background=background)
+        return img
+    bodies = TRAIN_BODIES if split == "train" else TEST_BODIES
+    h = load_hand(bodies[int(rng.integers(len(bodies)))], forearm=True)
+    P = pose(h, shape, rng, jitter=9.0)
+    bg = background.copy()
+    if rng.uniform() < 1 / 3:
+        c = random_crop(rng, photos(split), R // 2)
+        y, x = int(rng.integers(0, R - R // 2 + 1)), int(rng.integers(0, R - R // 2 + 1))
+        bg[y:y + R // 2, x:x + R // 2] = c
+    light = np.array([rng.uniform(-1.4, 1.4), rng.uniform(-1.4, 1.4), 1.0])
+    img, mask = render(h, P, R, albedo=float(rng.uniform(55, 240)), light=light,
+                       ambient=float(rng.uniform(0.1, 0.55)), roll_deg=float(rng.uniform(-8, 8)), background=bg)
+    g = rng.uniform(-0.35, 0.35, 2)
+    yy, xx = np.mgrid[0:R, 0:R] / R - 0.5
+    ramp = 1.0 + g[0] * xx * 2 + g[1] * yy * 2
+    on = mask > 0
+    out = img.astype(np.float32)
+    out[on] = np.clip(out[on] * ramp[on], 0, 255)
+    return out.astype(np.uint8)
+
+
+def hands(shape: str, n: int, split: str = "train", seed: int = 2, size: int = WIN, varied: bool = False) -> np.ndarray:
+    """``n`` windows of ``shape``: renders over crops of the split's photographs (``_render_hand``), each
+    jittered as the scan grid misses a window, with sensor noise."""
     rng = np.random.default_rng(seed + 7919 * ("palm", "fist", "vsign").index(shape) + (0 if split == "train" else 10**6))
     bgs = photos(split)
     out = []
     R = 2 * size
     for _ in range(n):
-        P = pose(h, shape, rng, jitter=6.0)
-        light = np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), 1.0])
         bg = random_crop(rng, bgs, R)
-        img, _ = render(h, P, R, albedo=float(rng.uniform(90, 235)), light=light,
-                        ambient=float(rng.uniform(0.15, 0.5)), roll_deg=float(rng.uniform(-5, 5)), background=bg)
-        img = _jitter(rng, img, size)
+        img = _jitter(rng, _render_hand(rng, shape, R, bg, split, varied), size)
         noise = rng.normal(0, 3, img.shape)
         out.append(np.clip(img + noise, 0, 255).astype(np.uint8))
     return np.stack(out)
 
 
-def hand_over(patch: np.ndarray, shape: str, rng: np.random.Generator) -> np.ndarray:
-    """A held-out-style render of ``shape`` painted straight onto a grey ``patch`` (a square of a frame),
-    the hand filling it as a training window's hand fills 24 x 24."""
-    from .hand import load_hand, pose, render
-    h = load_hand()
+def hand_over(patch: np.ndarray, shape: str, rng: np.random.Generator, varied: bool = False) -> np.ndarray:
+    """A held-out render of ``shape`` painted straight onto a grey ``patch`` (a square of a frame), the
+    hand filling it as a training window's hand fills 24 x 24 (``varied``: with the held-out bodies and the
+    training's variety, ``_render_hand``)."""
     s = patch.shape[0]
     R = max(2 * s, 48)
     bg = cv2.resize(patch, (R, R), interpolation=cv2.INTER_CUBIC)
-    P = pose(h, shape, rng, jitter=6.0)
-    light = np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), 1.0])
-    img, _ = render(h, P, R, albedo=float(rng.uniform(90, 235)), light=light, ambient=float(rng.uniform(0.15, 0.5)),
-                    roll_deg=float(rng.uniform(-5, 5)), background=bg)
+    img = _render_hand(rng, shape, R, bg, "test", varied)
     return cv2.resize(img, (s, s), interpolation=cv2.INTER_AREA)
 
 
-def positives(detector: str, n: int, split: str = "train", seed: int = 2) -> np.ndarray:
+def positives(detector: str, n: int, split: str = "train", seed: int = 2, varied: bool = False) -> np.ndarray:
     if detector == "face":
-        return faces(split, per_face=max(1, n // (80 if split == "train" else 20)))
-    return hands(detector, n, split, seed)
+        return faces(split, per_face=max(1, n // (80 if split == "train" else 20)), varied=varied)
+    return hands(detector, n, split, seed, varied=varied)

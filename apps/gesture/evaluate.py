@@ -55,9 +55,10 @@ def poisson_ci(k: int, n: int) -> tuple[float, float]:
     return (float(lo) / n, float(chi2.ppf(0.975, 2 * k + 2)) / 2 / n)
 
 
-def held_out_frames(size=(320, 240), per_class: int = 100, seed: int = 11):
+def held_out_frames(size=(320, 240), per_class: int = 100, seed: int = 11, varied: bool = True):
     """(grey frame, truth) pairs: ``per_class`` frames for each hand shape, the face and empty frames;
-    truth is (class, (x, y, s, s)) or None."""
+    truth is (class, (x, y, s, s)) or None. ``varied``: the hands of the held-out MakeHuman bodies with the
+    training's variety (forearm, lighting, clutter: ``data._render_hand``); else the plain renders."""
     from .data import faces as face_windows
     W, H = size
     rng = np.random.default_rng([seed, W, H])
@@ -78,7 +79,7 @@ def held_out_frames(size=(320, 240), per_class: int = 100, seed: int = 11):
                     o = test_faces[int(rng.integers(len(test_faces)))]
                     f[y:y + s, x:x + s] = cv2.resize(o, (s, s), interpolation=cv2.INTER_CUBIC)
                 else:
-                    f[y:y + s, x:x + s] = hand_over(np.ascontiguousarray(f[y:y + s, x:x + s]), name, rng)
+                    f[y:y + s, x:x + s] = hand_over(np.ascontiguousarray(f[y:y + s, x:x + s]), name, rng, varied)
                 t = (name, (x, y, s, s))
             yield f, t
 
@@ -109,22 +110,25 @@ def _frame_scores(cascs, det, truth, neighbours, ops=None):
 
 
 def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 11, neighbours=NEIGHBOURS,
-             device=None, progress: bool = True) -> dict:
-    """The held-out figures of ``cascs`` at each frame size (module docstring)."""
+             device=None, progress: bool = True, varied: bool = True) -> dict:
+    """The held-out figures of ``cascs`` at each frame size (module docstring); ``varied``: which held-out
+    hands (``held_out_frames``)."""
     from tqdm import tqdm
     ops = operating_points(cascs)
     neighbours = tuple(sorted({*neighbours, *ops.values()}))
     names = [c.name for c in cascs]
     result = {"per_class": per_class, "seed": seed, "match": f"IoU >= {MATCH_IOU} with the pasted object's square",
               "min_neighbors": ops, "scale_factor": SCALE_FACTOR, "scales": SCALES,
-              "held_out_photos": list(TEST_PHOTOS), "sizes": {}}
+              "held_out_photos": list(TEST_PHOTOS), "sizes": {},
+              "hands": "varied: the held-out MakeHuman bodies, forearm, lighting, clutter" if varied else
+              "plain: the base mesh's hand, narrow lighting"}
     for W, H in sizes:
         n_frames = per_class * (len(HANDS) + 2)
         hits = {n: np.zeros(len(neighbours), int) for n in names}
         fps = {n: np.zeros(len(neighbours), int) for n in names}
         present = {n: 0 for n in names}
         confusion = {a: {b: 0 for b in (*HANDS, "none")} for a in HANDS}
-        for f, t in tqdm(held_out_frames((W, H), per_class, seed), total=n_frames, desc=f"eval {W}x{H}",
+        for f, t in tqdm(held_out_frames((W, H), per_class, seed, varied), total=n_frames, desc=f"eval {W}x{H}",
                          unit="frame", disable=not progress):
             det = detect(machine, cascs, f, scale_factor=SCALE_FACTOR, min_neighbors=0, max_scales=SCALES,
                          device=device)
@@ -201,8 +205,8 @@ def table(result: dict) -> str:
     lines = []
     for size, r in result["sizes"].items():
         ops = ", ".join(f"{n} {v}" for n, v in result["min_neighbors"].items())
-        lines.append(f"{size}: {r['frames']} held-out frames ({result['per_class']} a class, and as many empty), "
-                     f"minNeighbors {ops}")
+        lines.append(f"{size}: {r['frames']} held-out frames ({result['per_class']} a class, and as many empty; "
+                     f"{result.get('hands', 'plain').split(':')[0]} hands), minNeighbors {ops}")
         for n, d in r["detection_rate"].items():
             b = r["best_at_0.1_fppf"][n]
             best = (f"best at <= 0.1 own FP/frame: {b['detection_rate']:.2f} (minNeighbors {b['min_neighbors']})"
@@ -220,13 +224,14 @@ def table(result: dict) -> str:
 
 
 def choose_operating_points(machine, cascs, *, sizes=SIZES, per_class: int = 60, seed: int = VALIDATION_SEED,
-                            budget: float = FP_BUDGET, device=None, progress: bool = True) -> dict:
+                            budget: float = FP_BUDGET, device=None, progress: bool = True, varied: bool = True) -> dict:
     """Each detector's minNeighbors, chosen on validation frames (another seed than the evaluation's, so the
     reported figures are not the ones the choice was made on): the highest detection rate, over the frame
     sizes together, whose own false positives per frame stay within ``budget`` at every size (four detectors
     at 0.025 keep the frame within 0.1); ties go to the larger minNeighbors. Returns {name: (minNeighbors,
     the validation figures)}."""
-    r = evaluate(machine, cascs, sizes=sizes, per_class=per_class, seed=seed, device=device, progress=progress)
+    r = evaluate(machine, cascs, sizes=sizes, per_class=per_class, seed=seed, device=device, progress=progress,
+                 varied=varied)
     out = {}
     for c in cascs:
         best = None

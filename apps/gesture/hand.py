@@ -44,21 +44,33 @@ class Hand:
     u: np.ndarray           # wrist -> fingertips
     a: np.ndarray           # lateral: little finger -> index finger
     n: np.ndarray           # palm normal (out of the palm)
+    core: np.ndarray        # [N] the hand's own vertices (not the forearm's): what a render frames
+
+
+HAND_BONES = ["wrist.R"] + [f"metacarpal{i}.R" for i in range(1, 5)] + \
+             [f"finger{f}-{j}.R" for f in range(1, 6) for j in range(1, 4)]
+ARM_BONES = ["lowerarm01.R", "lowerarm02.R"]
 
 
 @lru_cache(maxsize=None)
-def load_hand() -> Hand:
+def load_hand(body: tuple | None = None, forearm: bool = False) -> Hand:
+    """The right hand of MakeHuman's base mesh, or of the body ``(gender, weight)`` (0..1 each: MakeHuman's
+    macro targets, as the motion capture's bodies; young, average height and muscle), with the forearm
+    when ``forearm`` (it stays as it is; a render frames the hand alone, so the forearm leaves the frame)."""
     V, groups = _base()
+    if body is not None:
+        from cellsim.apps.mocap.body import shape as body_shape
+        V = body_shape(float(body[0]), float(body[1]), 0.5, 0.0)
     root = makehuman_dir() / "rigs/standard"
     rig = json.loads((root / "rig.default.json").read_text())
     wts = json.loads((root / "weights.default.json").read_text())["weights"]
-    bones = ["wrist.R"] + [f"metacarpal{i}.R" for i in range(1, 5)] + \
-            [f"finger{f}-{j}.R" for f in range(1, 6) for j in range(1, 4)]
+    bones = HAND_BONES + (ARM_BONES if forearm else [])
     Wfull = np.zeros((len(V), len(bones)))
     for k, b in enumerate(bones):
         for vi, w in wts.get(b, []):
             Wfull[vi, k] = w
     total = Wfull.sum(1)
+    own = Wfull[:, :len(HAND_BONES)].sum(1) >= 0.5
     keep = total >= 0.5
     quads = groups["body"]
     tri = [(f[0], f[k], f[k + 1]) for f in quads for k in range(1, len(f) - 1)]
@@ -66,8 +78,8 @@ def load_hand() -> Hand:
     used = np.unique(tri)
     remap = -np.ones(len(V), np.int64)
     remap[used] = np.arange(len(used))
-    heads = {b: _point(V, groups, rig[b]["head"]) for b in bones}
-    tails = {b: _point(V, groups, rig[b]["tail"]) for b in bones}
+    heads = {b: _point(V, groups, rig[b]["head"]) for b in HAND_BONES}
+    tails = {b: _point(V, groups, rig[b]["tail"]) for b in HAND_BONES}
     W = Wfull[used] / total[used, None]
     u = tails["finger3-3.R"] - heads["wrist.R"]
     u /= np.linalg.norm(u)
@@ -75,7 +87,7 @@ def load_hand() -> Hand:
     a -= (a @ u) * u
     a /= np.linalg.norm(a)
     n = np.cross(u, a)   # out of the palm: fingers curled about -a move this way (checked by rendering)
-    return Hand(V[used], remap[tri], W, bones, heads, u, a, n / np.linalg.norm(n))
+    return Hand(V[used], remap[tri], W, bones, heads, u, a, n / np.linalg.norm(n), own[used])
 
 
 def _rot(axis: np.ndarray, deg: float) -> np.ndarray:
@@ -119,15 +131,17 @@ def pose(hand: Hand, shape: str, rng: np.random.Generator | None = None, jitter:
 def render(hand: Hand, P: np.ndarray, size: int, *, albedo: float, light: np.ndarray, ambient: float,
            roll_deg: float = 0.0, background: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(grey image, mask) of posed vertices ``P`` seen from the palm side, the hand's bounding square
-    filling ``size`` x ``size`` with a 6% margin; ``roll_deg`` turns it in the image plane."""
-    c = P.mean(0)
+    filling ``size`` x ``size`` with a 6% margin; ``roll_deg`` turns it in the image plane. A forearm, if
+    the hand has one, is drawn too but not framed: it leaves the image below the wrist."""
+    c = P[hand.core].mean(0)
     rot = _rot(hand.n, roll_deg)
     ax, up = rot @ hand.a, rot @ hand.u
     x = (P - c) @ ax
     y = -(P - c) @ up
     z = (P - c) @ hand.n
-    half = max(np.ptp(x), np.ptp(y)) / 2 / 0.88
-    cx, cy = (x.max() + x.min()) / 2, (y.max() + y.min()) / 2
+    xc, yc = x[hand.core], y[hand.core]
+    half = max(np.ptp(xc), np.ptp(yc)) / 2 / 0.88
+    cx, cy = (xc.max() + xc.min()) / 2, (yc.max() + yc.min()) / 2
     px = ((x - cx) / half * 0.5 + 0.5) * size
     py = ((y - cy) / half * 0.5 + 0.5) * size
     tri = P[hand.F]

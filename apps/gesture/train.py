@@ -267,14 +267,22 @@ def negative_variants() -> tuple:
     return tuple(out)
 
 
-def mine_negatives(machine, casc: Cascade, n: int, rng: np.random.Generator, device=None) -> np.ndarray:
+def mine_negatives(machine, casc: Cascade, n: int, rng: np.random.Generator, device=None,
+                   others: np.ndarray | None = None, others_share: float = 0.25) -> np.ndarray:
     """Up to ``n`` windows of the training photographs that ``casc`` accepts (random crops when it has no
     stage yet), found by running ``casc`` on the runtime's detector (PoCL) and cut from the same scaled
-    images the detector scanned."""
+    images the detector scanned. ``others``: windows of the other classes (a palm detector's fists and V
+    signs): those ``casc`` still accepts make up to ``others_share`` of the negatives, so a detector learns
+    to reject the other hand shapes as well as the background (a fist seen as a palm is a wrong command)."""
     import cv2
     from .data import negatives
     if not casc.stages:
         return negatives(n, "train", int(rng.integers(1 << 30)))
+    hard = np.zeros((0, WIN, WIN), np.uint8)
+    if others is not None and len(others):
+        acc = others[stage_accept(casc, others)]
+        hard = acc[rng.permutation(len(acc))[:int(n * others_share)]]
+        n -= len(hard)
     from .detect import detect
     out = []
     variants = negative_variants()
@@ -296,17 +304,21 @@ def mine_negatives(machine, casc: Cascade, n: int, rng: np.random.Generator, dev
                 cache[si] = variant if si == 0 else cv2.resize(variant, sc.size, interpolation=cv2.INTER_LINEAR_EXACT)
             out.append(cache[si][y:y + WIN, x:x + WIN])
     if not out:
-        return np.zeros((0, WIN, WIN), np.uint8)
+        return hard
     out = np.stack(out)
-    return out[rng.permutation(len(out))[:n]]
+    return np.concatenate([hard, out[rng.permutation(len(out))[:n]]])
 
 
 DETECTOR_DIR = __import__("pathlib").Path(__file__).parent / "detectors"
 
 
 def train_all(machine, out_dir=None, *, detectors=None, stages: int = 12, pool: int = 4000, hands: int = 1500,
-              n_neg: int = 2000, max_weak: int = 40, progress: bool = True, seed: int = 0, device=None) -> dict:
+              n_neg: int = 2000, max_weak: int = 40, progress: bool = True, seed: int = 0, device=None,
+              varied: bool = True, cross: bool = True) -> dict:
     """Train the detectors (three hand shapes and the face) and write ``NAME.cascade.json`` files.
+    ``varied``: the hands with the positive variety of ``data._render_hand`` (bodies, forearm, lighting,
+    clutter); otherwise the plain renders the first detectors were trained on. ``cross``: each hand detector
+    also mines the other two shapes' renders as negatives (``mine_negatives``).
 
     Resumable: ``.train-gesture.json`` in the output folder names the training and the detectors it has
     finished, and ``.NAME.checkpoint.json`` holds the one in progress after each stage. A run interrupted
@@ -324,13 +336,16 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int = 12, pool: 
     out.mkdir(parents=True, exist_ok=True)
     names = list(detectors or DETECTORS)
     run_key = {"detectors": names, "stages": stages, "pool": pool, "hands": hands, "n_neg": n_neg,
-               "max_weak": max_weak, "seed": seed, "machine": machine.name}
+               "max_weak": max_weak, "seed": seed, "machine": machine.name, "varied": varied, "cross": cross}
     run_file = out / ".train-gesture.json"
     done_names: list = []
     try:
         prev = json.loads(run_file.read_text())
         if prev.get("key") == run_key:
             done_names = [n for n in prev.get("done", []) if (out / f"{n}.cascade.json").is_file()]
+        else:       # another training's checkpoints (other positives, negatives or options) are not resumed
+            for n in names:
+                (out / f".{n}.checkpoint.json").unlink(missing_ok=True)
     except (OSError, ValueError):
         pass
     write_text(run_file, json.dumps({"key": run_key, "done": done_names}), now=True)
@@ -343,7 +358,12 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int = 12, pool: 
             written[name] = str(path)
             continue
         rng = np.random.default_rng(seed)
-        pos = positives(name, hands, "train", seed=seed + 2)
+        pos = positives(name, hands, "train", seed=seed + 2, varied=varied)
+        # a hand detector's hard negatives: the other two shapes, rendered as its positives are (other seeds)
+        others = None
+        if cross and name in ("palm", "fist", "vsign"):
+            others = np.concatenate([positives(o, hands // 2, "train", seed=seed + 3, varied=varied)
+                                     for o in ("palm", "fist", "vsign") if o != name])
         done = [0]
 
         def note(msg, _bar=bar, _done=done):
@@ -353,7 +373,8 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int = 12, pool: 
                 _bar.update(k - 1 - _done[0])
                 _done[0] = k - 1
         ck = out / f".{name}.checkpoint.json"
-        casc = train_cascade(name, pos, lambda c, n, _rng=rng: mine_negatives(machine, c, n, _rng, device),
+        casc = train_cascade(name, pos, lambda c, n, _rng=rng, _o=others: mine_negatives(machine, c, n, _rng, device,
+                                                                                        others=_o),
                              stages=stages, pool=pool, n_neg=n_neg, max_weak=max_weak, progress=note, seed=seed,
                              checkpoint=ck, rng=rng)
         bar.update(stages - done[0])

@@ -97,33 +97,41 @@ def test_render_kernel_equals_numpy(cell, device, body):
         assert np.array_equal(got[k], want) and (want > 0).sum() > 100
 
 
-def test_silhouette_kernels_equal_numpy(cell, device, small):
-    """Both SPE distance kernels give exactly the host's integers on real silhouettes."""
-    from cellsim.apps.mocap.silhouette import numerators_packed, numerators_reference, planes_bytes
+def _silhouette_run(cell, device, data: np.ndarray, fn: int, nbytes: int, arg: int, k: int) -> np.ndarray:
+    """One SPE task: ``data`` into the local store, silhouette function ``fn``, K numerators back."""
     from cellsim.graph import TaskGraph
     from cellsim.runtime import run_functional
+    g = TaskGraph(cell, f"silhouette{fn}")
+    src, dst = g.region("in", data), g.region("out", nbytes=-(-4 * k // 16) * 16)
+    p = g.plan("t")
+    buf, out = p.ls.alloc("in", len(data)), p.ls.alloc("out", dst.size)
+    p.get_span(buf, src, len(data), 0)
+    p.wait(0)
+    p.compute(fn, buf, out, nbytes, dst_size=4 * k, arg=arg, units=k)
+    p.put(out, dst, dst.size, 1)
+    p.wait(1)
+    g.spe_task("t", "silhouette", p, reads=[src], writes=[dst])
+    return run_functional(g, device).read(dst, np.uint32)[:k]
+
+
+def test_silhouette_kernels_equal_numpy(cell, device, small):
+    """Both SPE distance kernels, each on PoCL, give exactly the host's integers on real silhouettes:
+    fn 1 from the bit planes main memory holds, fn 0 from the byte masks and weights."""
+    from cellsim.apps.mocap.silhouette import numerators_packed, numerators_reference, planes_bytes
     D = small.dictionary
     idx = np.arange(0, 60, 4)
     obs = D.packed[100]
     want = numerators_packed(D.packed[idx], obs[None])
-    # fn 1: bit planes
-    data = np.concatenate([planes_bytes(obs)] + [planes_bytes(D.packed[i]) for i in idx])
-    g = TaskGraph(cell, "xorbits")
-    src, dst = g.region("in", data), g.region("out", nbytes=16 * 4)
-    p = g.plan("t")
-    buf, out = p.ls.alloc("in", len(data)), p.ls.alloc("out", 64)
-    p.get_span(buf, src, len(data), 0)
-    p.wait(0)
+    assert want.min() < want.max()                   # the templates are not all alike
     plane = 48 * 48 // 8
-    p.compute(1, buf, out, 5 * plane * len(idx), dst_size=4 * len(idx), arg=plane, units=len(idx))
-    p.put(out, dst, 64, 1)
-    p.wait(1)
-    g.spe_task("t", "silhouette", p, reads=[src], writes=[dst])
-    assert np.array_equal(run_functional(g, device).read(dst, np.uint32)[:len(idx)], want)
-    # fn 0: bytes, against the byte reference
-    T = D.template_bytes(idx).reshape(len(idx), 2, -1)
-    o = D.template_bytes(np.array([100]))[0].reshape(2, -1)
-    assert np.array_equal(numerators_reference(o, T), want)
+    bits = np.concatenate([planes_bytes(obs)] + [planes_bytes(D.packed[i]) for i in idx])
+    assert np.array_equal(_silhouette_run(cell, device, bits, 1, 5 * plane * len(idx), plane, len(idx)), want)
+    T = D.template_bytes(idx)
+    o = D.template_bytes(np.array([100]))
+    arg = T.shape[1] // 2                            # mask then weights, a byte a pixel each
+    got0 = _silhouette_run(cell, device, np.concatenate([o.ravel(), T.ravel()]), 0, T.size, arg, len(idx))
+    assert np.array_equal(got0, want)
+    assert np.array_equal(numerators_reference(o[0].reshape(2, -1), T.reshape(len(idx), 2, -1)), want)
 
 
 def test_bgsub_and_prior_kernels_equal_numpy(cell, device):

@@ -34,6 +34,8 @@ tools:
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(OCLGRIND_PKGS) >/dev/null; \
 	  else \
 	    echo "note: Oclgrind tests will be skipped; to run them: apt-get install $(OCLGRIND_PKGS)"; \
+	    echo "      (CI runs as root, so make installs them there, and .ci/run sets CELLSIM_REQUIRE_OCLGRIND=1:"; \
+	    echo "      in CI a missing Oclgrind fails those tests instead of skipping them)"; \
 	  fi; \
 	fi
 

@@ -330,14 +330,20 @@ def cmd_calibrate(args) -> int:
     from .kernels.registry import FUNCTIONS
     kernels = args.kernel or sorted({k for k, _ in FUNCTIONS})
     if args.status:
+        from .cost.profile import counting_key
         bad = 0
         for k in kernels:
             try:
                 prof = load_profile(k)
-                print(f"{k:10s} ok      {prof['source_hash']}  {len(prof['functions'])} functions")
+                key = counting_key(k)
+                if prof.get("counting_key") != key:
+                    raise CellsimError(f"cost profile of kernel {k!r} was counted on other inputs or with another "
+                                       f"counter (counting key {prof.get('counting_key')}, now {key}: the registry's "
+                                       f"layouts, the cost inputs or the plugin changed): run `cellsim calibrate {k}`")
+                print(f"{k:10s} ok      {prof['source_hash']}  {len(prof['functions'])} functions, counting key {key}")
             except CellsimError as e:
                 bad += 1
-                print(f"{k:10s} {type(e).__name__}: {e}")
+                print(f"{k:10s} {type(e).__name__ if type(e) is not CellsimError else 'StaleInputs'}: {e}")
         return 1 if bad else 0
     from tqdm import tqdm
     bar = tqdm(total=sum(1 for k, _ in FUNCTIONS if k in kernels), desc="calibrate", unit="fn",

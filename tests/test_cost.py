@@ -25,6 +25,33 @@ def test_every_registered_kernel_has_a_current_profile():
                 assert f["name"] == spec.name and f["check_error"] <= spec.tolerance
 
 
+def test_every_profile_was_counted_on_todays_inputs():
+    """A profile's counting key (the registry's layouts, the exact bytes each function is counted on,
+    the plugin) is today's: a changed cost input or layout means a recount."""
+    for kernel in sorted({k for k, _ in FUNCTIONS}):
+        assert prof.load_profile(kernel)["counting_key"] == prof.counting_key(kernel), kernel
+
+
+def test_every_function_recounts_to_its_committed_profile(oclgrind):
+    """Every registered function of every kernel, counted again under Oclgrind as `cellsim calibrate`
+    counts it, gives exactly the committed per-call and per-unit histograms (a changed Oclgrind, plugin
+    or input that moves a count fails here)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from cellsim.cost.counter import count_function
+
+    def recount(item):
+        (kernel, fn), spec = item
+        per_call, per_unit, _ = prof.fit(count_function(spec, spec.sizes), spec.sizes)
+        return kernel, fn, prof._rows(per_call), prof._rows(per_unit)
+    with ThreadPoolExecutor(max_workers=2) as pool:      # each count is Oclgrind subprocesses
+        got = list(pool.map(recount, sorted(FUNCTIONS.items())))
+    assert len(got) == len(FUNCTIONS) >= 25
+    for kernel, fn, per_call, per_unit in got:
+        f = prof.load_profile(kernel)["functions"][str(fn)]
+        assert (per_call, per_unit) == (f["per_call"], f["per_unit"]), f"{kernel} fn {fn}"
+
+
 def test_a_stale_profile_is_refused_by_name(monkeypatch, cell):
     """A profile whose kernel source changed is reported by name, never used."""
     prof.load_profile.cache_clear()

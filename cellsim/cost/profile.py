@@ -10,6 +10,8 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import CellsimError
 from ..runtime.ocl import KERNEL_DIR, kernel_source_hash
 from .issue import IssueModel, combine, model_for
@@ -61,7 +63,7 @@ def calibrate_kernel(kernel: str, *, progress=None) -> dict:
     if not specs:
         raise CellsimError(f"kernel {kernel!r} has no registered compute functions (kernels/registry.py)")
     prof = {"kernel": kernel, "source_hash": kernel_source_hash(kernel), "counted_with": COUNTED_WITH,
-            "functions": {}}
+            "counting_key": counting_key(kernel), "functions": {}}
     for spec in specs:
         counts = count_function(spec, spec.sizes)
         per_call, per_unit, err = fit(counts, spec.sizes)
@@ -76,6 +78,29 @@ def calibrate_kernel(kernel: str, *, progress=None) -> dict:
     out.write_text(json.dumps(prof, indent=1) + "\n")
     load_profile.cache_clear()
     return prof
+
+
+def counting_key(kernel: str) -> str:
+    """What a profile's counts depend on besides the kernel's source (``source_hash``): for every
+    registered function its name, unit, sizes and tolerance, each counted run's layout and the exact
+    local-store and parameter bytes it is counted on (``worker.harness_inputs``: the registry's layouts,
+    the apps' cost inputs), the counting plugin's source and the counter named in ``COUNTED_WITH``. A
+    profile whose key differs was counted on other inputs: ``cellsim calibrate --status`` says so, and the
+    suite's recount (tests/test_cost.py) fails. Built on the host, so it needs no Oclgrind."""
+    import hashlib
+    from .counter import PLUGIN_SRC, harness_job
+    from .worker import harness_inputs
+    from ..kernels.registry import functions_of
+    h = hashlib.sha256(COUNTED_WITH.encode())
+    h.update(PLUGIN_SRC.read_bytes())
+    for spec in functions_of(kernel):
+        job = harness_job(spec, spec.sizes)
+        h.update(json.dumps([spec.fn, spec.name, spec.unit, list(spec.sizes), spec.tolerance, job["runs"],
+                             job["units"], job["params"], job["inputs"]]).encode())
+        for data, params in harness_inputs(job):
+            h.update(np.ascontiguousarray(data).tobytes())
+            h.update(params)
+    return h.hexdigest()[:16]
 
 
 USED: dict[str, dict] = {}    # kernel -> hashes of each profile this process loaded (reports' provenance)

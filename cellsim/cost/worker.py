@@ -12,6 +12,28 @@ import sys
 import numpy as np
 
 
+def harness_inputs(job: dict):
+    """Each run's (local-store bytes, parameter bytes) of a harness job, in order: the function's real
+    input (``inputs``) or finite random floats (one generator over the runs). What is counted, so a
+    profile's counting key hashes exactly these (``profile.counting_key``)."""
+    params = bytes.fromhex(job["params"]) or bytes(16)
+    rng = np.random.default_rng(7)
+    factory = None
+    if job.get("inputs"):
+        import importlib
+        mod, fn = job["inputs"].split(":")
+        factory = getattr(importlib.import_module(mod), fn)
+    for run_index, (ls_bytes, *_rest) in enumerate(job["runs"]):
+        ls_bytes = -(-ls_bytes // 16) * 16
+        if factory is not None:   # real input: the function's own data and parameters
+            content, p = factory(job["units"][run_index])
+            data = np.zeros(ls_bytes, np.uint8)
+            data[:len(content)] = content
+            yield data, bytes(p)
+        else:
+            yield rng.standard_normal(ls_bytes // 4).astype(np.float32).view(np.uint8), params  # finite floats
+
+
 def harness(job: dict) -> dict:
     from ..runtime.ocl import get_device, register_source
     for name, path in (job.get("user_kernels") or {}).items():   # a user's own kernels, by their files
@@ -20,23 +42,9 @@ def harness(job: dict) -> dict:
     cl = dev.cl
     k = dev.kernel(job["kernel"], f"{job['kernel']}_cost")
     mf = cl.mem_flags
-    params = bytes.fromhex(job["params"]) or bytes(16)
-    prm = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.frombuffer(params, np.uint8))
-    rng = np.random.default_rng(7)
-    factory = None
-    if job.get("inputs"):
-        import importlib
-        mod, fn = job["inputs"].split(":")
-        factory = getattr(importlib.import_module(mod), fn)
-    for run_index, (ls_bytes, src_off, dst_off, nbytes, arg) in enumerate(job["runs"]):
+    for (ls_bytes, src_off, dst_off, nbytes, arg), (data, p) in zip(job["runs"], harness_inputs(job)):
         ls_bytes = -(-ls_bytes // 16) * 16
-        if factory is not None:   # real input: the function's own data and parameters
-            content, p = factory(job["units"][run_index])
-            data = np.zeros(ls_bytes, np.uint8)
-            data[:len(content)] = content
-            prm = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.frombuffer(p, np.uint8))
-        else:
-            data = rng.standard_normal(ls_bytes // 4).astype(np.float32).view(np.uint8)  # finite floats
+        prm = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.frombuffer(p, np.uint8))
         inp = cl.Buffer(dev.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=data)
         out = cl.Buffer(dev.ctx, mf.READ_WRITE, ls_bytes)
         for run in (0, 1):

@@ -269,3 +269,98 @@ def test_pose_normal_equations_on_the_spes_equal_numpy_and_converge(cell, device
     for _ in range(4):
         R, t, e, _ = pose.solve_step(run(pose.header(R, t, e, cam), recs), R, t, e)
     assert rotation_error_deg(R, tr.R[10]) < 0.3 and np.linalg.norm(t - tr.t[10]) < 2e-3
+
+
+def _independent_makeup(frame, P, model, cam, mk):
+    """Make-up drawn by code that shares nothing with the SPE path or its numpy twin: triangles chosen by
+    their 3-D normals, a per-triangle rasteriser in float64 (pixel centres, perspective-correct texture
+    coordinates, nearest surface by interpolated 1/z), each layer sampled by cv2.remap."""
+    import cv2
+    f, W, H = cam.focal, cam.width, cam.height
+    S = np.stack([f * P[:, 0] / P[:, 2] + W / 2, f * P[:, 1] / P[:, 2] + H / 2], 1)
+    F = model.faces
+    n = np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]])
+    facing = np.einsum("ij,ij->i", n, P[F].mean(1)) < 0         # towards the camera at the origin
+    tris = np.nonzero(facing & ~model.eye_faces & (P[F, 2] > 0).all(1))[0]
+    depth = np.full((H, W), -np.inf)
+    U, V = np.zeros((H, W)), np.zeros((H, W))
+    iz = 1.0 / P[:, 2]
+    for t in tris:
+        a, b, c = S[F[t]]
+        x0, x1 = int(max(0, np.floor(min(a[0], b[0], c[0])))), int(min(W - 1, np.ceil(max(a[0], b[0], c[0]))))
+        y0, y1 = int(max(0, np.floor(min(a[1], b[1], c[1])))), int(min(H - 1, np.ceil(max(a[1], b[1], c[1]))))
+        if x1 < x0 or y1 < y0:
+            continue
+        yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1] + 0.5
+        d = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+        if abs(d) < 1e-9:
+            continue
+        l1 = ((xx - a[0]) * (c[1] - a[1]) - (yy - a[1]) * (c[0] - a[0])) / d
+        l2 = ((b[0] - a[0]) * (yy - a[1]) - (b[1] - a[1]) * (xx - a[0])) / d
+        l0 = 1 - l1 - l2
+        ins = (l0 >= 0) & (l1 >= 0) & (l2 >= 0)
+        w = np.stack([l0, l1, l2], -1) * iz[F[t]]
+        z = w.sum(-1)
+        sub = depth[y0:y1 + 1, x0:x1 + 1]
+        win = ins & (z > sub)
+        uv = model.uv[F[t]]
+        sub[win] = z[win]
+        U[y0:y1 + 1, x0:x1 + 1][win] = (w @ uv[:, 0])[win] / z[win]
+        V[y0:y1 + 1, x0:x1 + 1][win] = (w @ uv[:, 1])[win] / z[win]
+    hit = np.isfinite(depth)
+    out = frame.astype(np.float64)
+    for L in mk.layers:
+        h, w = L.rgba.shape[:2]
+        lx, ly = U * L.res - L.x0, V * L.res - L.y0
+        ins = hit & (lx >= 0) & (ly >= 0) & (lx < w) & (ly < h)
+        mx = np.clip(lx - 0.5, 0, w - 1).astype(np.float32)
+        my = np.clip(ly - 0.5, 0, h - 1).astype(np.float32)
+        c = cv2.remap(L.rgba.astype(np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        a = (c[..., 3:] / 255.0) * ins[..., None]
+        out = out * (1 - a) + c[..., :3] * a
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("expr", [(0.0, 0.0, 0.0), (0.9, 0.0, 0.6)])
+def test_makeup_against_a_reference_that_shares_no_code(cell, device, expr):
+    """The SPE make-up and an independent drawing agree: the same pixels painted, the same colours within
+    the rounding of two float orders, with the mouth closed and open."""
+    from cellsim.apps.face.makeup import apply_makeup, makeup_layers
+    m, cam, R, t, frame, P = _posed(expr=expr)
+    tex = makeup_layers("glam")
+    got, _ = apply_makeup(cell, frame, P, m, cam, tex, device)
+    ref = _independent_makeup(frame, P, m, cam, tex)
+    painted_got, painted_ref = (got != frame).any(2), (ref != frame).any(2)
+    assert painted_ref.sum() > 5000
+    assert (painted_got != painted_ref).sum() <= 0.01 * painted_ref.sum()
+    diff = np.abs(got.astype(int) - ref.astype(int)).max(2)
+    assert (diff > 2).sum() <= 0.01 * painted_ref.sum(), np.bincount(diff.ravel())[:8]
+
+
+def test_hair_against_a_reference_that_shares_no_code(cell, device):
+    """The SPE hair blend and composite against OpenCV: the views averaged in float64, the blended image
+    warped onto the frame by cv2.warpAffine (the placement's inverse map, OpenCV's pixel-centre
+    convention) and laid over it premultiplied."""
+    import cv2
+    from cellsim.apps.face import hair
+    m, cam, R, t, frame, _ = _posed()
+    yaw, pitch, _ = hair.angles(R)
+    views, w = hair.nearest_views(yaw, pitch)
+    db = np.zeros((len(hair.PITCHES), len(hair.YAWS), hair.HS, hair.HS, 4), np.uint8)
+    for pi, yi in views:
+        db[pi, yi] = hair.render_view("long", hair.YAWS[yi], hair.PITCHES[pi])
+    rgba = np.concatenate([frame, np.full(frame.shape[:2] + (1,), 255, np.uint8)], axis=2)
+    got, _, _, blended = hair.apply_hair(cell, rgba, db, R, t, cam, device)
+    mix = sum(db[pi, yi].astype(np.float64) * wj for (pi, yi), wj in zip(views, w))
+    assert np.abs(blended.astype(int) - np.rint(mix)).max() <= 1
+    A = hair.placement(R, t, cam).astype(np.float64)            # frame pixel centre -> hair texel centre
+    M = np.hstack([A[:, :2], (A[:, :2] @ [0.5, 0.5] + A[:, 2] - 0.5)[:, None]])
+    warped = cv2.warpAffine(blended.astype(np.float32), M, (cam.width, cam.height),
+                            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT)
+    a = warped[..., 3:] / 255.0
+    ref = np.clip(np.rint(frame * (1 - a) + warped[..., :3]), 0, 255).astype(np.uint8)
+    covered = a[..., 0] > 0
+    assert covered.sum() > 5000
+    diff = np.abs(got[..., :3].astype(int) - ref.astype(int)).max(2)
+    assert (diff > 2).sum() <= 0.01 * covered.sum(), np.bincount(diff.ravel())[:8]
+    assert ((got[..., :3] != frame).any(2) & ~covered).sum() <= 0.01 * covered.sum()   # nothing drawn elsewhere

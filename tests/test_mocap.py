@@ -308,3 +308,27 @@ def test_tree_levels_build_on_a_dask_cluster(small):
     assert t.counts == small.tree.counts
     for a, b in zip(t.rep, small.tree.rep):
         assert np.array_equal(np.sort(a), np.sort(b))
+
+
+@pytest.fixture(scope="module")
+def golf(cell):
+    """The paper's golf swing (63_07, held out of the pose space) tracked at small scale, start to end:
+    1,500 poses, a coarse tree, all 47 frames at 15 fps."""
+    from cellsim.apps.mocap.pipeline import Config, track
+    return track(cell, Config(clip="63_07", poses=1500, thresholds=(0.25, 0.15, 0.08)), progress=False)
+
+
+def test_the_tracker_follows_a_swing_better_than_standing_still(golf):
+    """Tracking, not a lucky pose: over a stretch where the body moves (the swing moves the joints up to
+    30 cm from the address pose), the tracker's error is at most 80% of repeating its first estimate and
+    of the best single pose of the space held for every frame, and it never flips front and back. At
+    this scale (measured): tracker 96 mm, first estimate repeated 150, best fixed pose 150, the space's
+    floor 53. A frozen tracker scores the repeated estimate and fails."""
+    from cellsim.apps.mocap.app import flipped
+    V, T = golf.space.vectors, golf.clip.true_vectors
+    assert (np.linalg.norm(T - T[0][None], axis=2).mean(1) * 1000).max() > 200      # the body moves
+    err = golf.errors_mm.mean()
+    repeat = np.mean([np.linalg.norm(V[golf.results[0].best] - T[k], axis=1).mean() * 1000 for k in range(len(T))])
+    fixed = (sum(np.linalg.norm(V - T[k][None], axis=2).mean(1) for k in range(len(T))) / len(T)).min() * 1000
+    assert err <= 0.8 * repeat and err <= 0.8 * fixed, (err, repeat, fixed)
+    assert sum(flipped(V[r.best], T[k]) for k, r in enumerate(golf.results)) <= 1

@@ -190,9 +190,13 @@ def cmd_run_gesture(args) -> int:
                           for n, r in q["detection_rate"].items())
         lo, hi = q.get("false_positives_per_frame_ci95", (None, None))
         fp = f"{q['false_positives_per_frame']:.2f}" + (f" [{lo:.2f}, {hi:.2f}]" if lo is not None else "")
-        print(f"  held out ({q['held_out_frames']} frames; `cellsim eval gesture` for 100 a class at two sizes): "
-              f"detection {rates}; false positives per frame {fp}; OpenCV face cascade agreement "
-              f"{q['opencv_agreement']:.3f}")
+        print(f"  held out ({q['held_out_frames']} frames, varied hands: other MakeHuman bodies, forearm, "
+              f"lighting; `cellsim eval gesture` for 100 a class at two sizes): detection {rates}; false "
+              f"positives per frame {fp}; OpenCV face cascade agreement {q['opencv_agreement']:.3f}")
+        if "plain_hands" in q:
+            pr = ", ".join(f"{n} {r:.2f}" for n, r in q["plain_hands"]["detection_rate"].items())
+            print(f"  held out, plain hands (the renders the shipped detectors were trained on): detection {pr}; "
+                  f"false positives per frame {q['plain_hands']['false_positives_per_frame']:.2f}")
     for name, s in rep["simulated"].items():
         print(f"  {name:13s} {s['ms_per_frame']:8.3f} ms/frame simulated ({s['fps']:.0f} fps), bound by {s['bound_by']}")
     print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame on {rep['host']['device']} (median frame; "

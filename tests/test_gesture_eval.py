@@ -92,7 +92,7 @@ def test_eval_end_to_end_and_a_zeroed_detector_scores_zero(cell, device, tmp_pat
     """The shipped detectors find most of a few held-out objects; the same palm detector with a last stage
     that rejects everything finds none (so the figures come from the detections, not from the truth)."""
     cascs = [load_cascade(n) for n in ("palm", "fist", "vsign", "face")]
-    res = E.evaluate(cell, cascs, sizes=[(320, 240)], per_class=6, device=device, progress=False)
+    res = E.evaluate(cell, cascs, sizes=[(320, 240)], per_class=6, device=device, progress=False, varied=False)
     r = res["sizes"]["320x240"]
     assert r["frames"] == 30 and sum(d["hits"] for d in r["detection_rate"].values()) >= 12
     assert sum(sum(row.values()) for row in r["confusion"].values()) == 18
@@ -102,7 +102,8 @@ def test_eval_end_to_end_and_a_zeroed_detector_scores_zero(cell, device, tmp_pat
         assert all(a >= b for a, b in zip(rates, rates[1:])) and all(a >= b for a, b in zip(fps, fps[1:]))
     broken = load_cascade("palm")
     broken.stages[-1].threshold = math.inf
-    res0 = E.evaluate(cell, [broken, *cascs[1:]], sizes=[(320, 240)], per_class=6, device=device, progress=False)
+    res0 = E.evaluate(cell, [broken, *cascs[1:]], sizes=[(320, 240)], per_class=6, device=device, progress=False,
+                      varied=False)
     assert res0["sizes"]["320x240"]["detection_rate"]["palm"]["hits"] == 0
     assert res0["sizes"]["320x240"]["confusion"]["palm"]["palm"] == 0
     E.plot_roc(res, tmp_path / "roc.png")
@@ -122,9 +123,10 @@ def test_cli_eval_writes_json_and_roc_and_refuses_bad_input(tmp_path, capsys):
     assert "not WIDTHxHEIGHT" in capsys.readouterr().err
 
 
-def test_operating_points_are_the_best_rate_within_the_budget(monkeypatch):
-    """The choice reads the validation ROC: the highest mean rate whose own false positives stay within the
-    budget at every size; ties to the stricter point; a detector never within budget gets the strictest."""
+def test_operating_points_maximise_the_weakest_detector_within_the_frame_budget(monkeypatch):
+    """The choice reads the validation ROCs: of every combination, the one whose false positives (all
+    detectors together) stay within 0.1 a frame at every size and whose weakest rate is highest; then the
+    higher mean rate, fewer false positives, stricter points. No combination within budget: the strictest."""
     class C:
         def __init__(self, name):
             self.name, self.meta = name, {}
@@ -134,16 +136,22 @@ def test_operating_points_are_the_best_rate_within_the_budget(monkeypatch):
                 for m, r, f in zip(E.NEIGHBOURS, rates, fps)]
     k = len(E.NEIGHBOURS)
     falling = [1.0 - 0.05 * i for i in range(k)]
-    a = roc(falling, [0.2, 0.05, 0.02, 0.01] + [0.0] * (k - 4))           # within 0.025 from minNeighbors 2
-    b = roc(falling, [0.2, 0.05, 0.03, 0.02] + [0.0] * (k - 4))           # ... from 3 at the second size
-    flat = roc([0.5] * k, [0.0] * k)                                        # all equal: the strictest
-    never = roc(falling, [1.0] * k)
-    fake = {"sizes": {"320x240": {"roc": {"palm": a, "fist": flat, "vsign": never}},
-                      "640x480": {"roc": {"palm": b, "fist": flat, "vsign": never}}}}
-    monkeypatch.setattr(E, "evaluate", lambda *a, **k: fake)
+    palm_a = roc(falling, [0.2, 0.05, 0.02, 0.01] + [0.0] * (k - 4))
+    palm_b = roc(falling, [0.2, 0.05, 0.03, 0.02] + [0.0] * (k - 4))     # the second size is stricter
+    fist = roc(falling, [0.3, 0.06] + [0.0] * (k - 2))
+    flat = roc([0.97] * k, [0.0] * k)                                      # all equal: the strictest
+    fake = {"sizes": {"320x240": {"roc": {"palm": palm_a, "fist": fist, "vsign": flat}},
+                      "640x480": {"roc": {"palm": palm_b, "fist": fist, "vsign": flat}}}}
+    monkeypatch.setattr(E, "evaluate", lambda *a, **kw: fake)
     got = E.choose_operating_points(None, [C("palm"), C("fist"), C("vsign")])
-    assert got["palm"]["min_neighbors"] == 3 and got["fist"]["min_neighbors"] == max(E.NEIGHBOURS)
-    assert got["vsign"]["min_neighbors"] == max(E.NEIGHBOURS) and got["vsign"]["validation_detection_rate"] is None
+    # palm 1 + fist 1 is 0.11 a frame: over. palm 1 + fist 2 (0.95, 0.90; 0.05 a frame) and palm 2 +
+    # fist 1 (0.90, 0.95; 0.09) tie on the weakest and the mean; fewer false positives decide.
+    assert {n: v["min_neighbors"] for n, v in got.items()} == {"palm": 1, "fist": 2, "vsign": max(E.NEIGHBOURS)}
+    assert got["palm"]["validation_fp_per_frame"] == [0.05, 0.05] and got["fist"]["validation_detection_rate"] == 0.9
+    never = roc(falling, [1.0] * k)
+    fake["sizes"]["320x240"]["roc"]["vsign"] = fake["sizes"]["640x480"]["roc"]["vsign"] = never
+    got = E.choose_operating_points(None, [C("palm"), C("fist"), C("vsign")])
+    assert {v["min_neighbors"] for v in got.values()} == {max(E.NEIGHBOURS)}
 
 
 def test_detect_takes_a_min_neighbors_per_detector(cell, device):

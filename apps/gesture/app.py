@@ -136,11 +136,18 @@ def held_out_quality(m: Machine, cascs, per_shape: int = 25, seed: int = 11, dev
     r = evaluate(m, cascs, sizes=[(320, 240)], per_class=per_shape, seed=seed, device=device, progress=False)
     s = r["sizes"]["320x240"]
     rates = {n: d["rate"] for n, d in s["detection_rate"].items() if d["rate"] is not None}
+    plain = evaluate(m, cascs, sizes=[(320, 240)], per_class=per_shape, seed=seed, device=device, progress=False,
+                     varied=False)["sizes"]["320x240"]
     return {"detection_rate": rates, "detection_rate_ci95": {n: d["ci95"] for n, d in s["detection_rate"].items()},
             "detection_rate_mean": float(np.mean(list(rates.values()))),
             "false_positives_per_frame": s["false_positives_per_frame"],
             "false_positives_per_frame_ci95": s["false_positives_per_frame_ci95"],
-            "confusion": s["confusion"], "held_out_frames": s["frames"], "match": r["match"]}
+            "confusion": s["confusion"], "held_out_frames": s["frames"], "match": r["match"],
+            "held_out_hands": r["hands"],
+            "plain_hands": {"detection_rate": {n: d["rate"] for n, d in plain["detection_rate"].items()},
+                            "false_positives_per_frame": plain["false_positives_per_frame"],
+                            "hands": "plain: the base mesh's hand, narrow lighting (what the shipped detectors "
+                                     "were trained on)"}}
 
 
 def opencv_agreement(m: Machine, device=None) -> dict:

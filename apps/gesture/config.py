@@ -4,7 +4,7 @@ SCALES = 12
 SCALE_FACTOR = 1.18            # 12 scales: windows of 24 to 24 x 1.18^11 = 147 pixels
 MIN_NEIGHBORS = 3
 VALIDATION_SEED = 101           # the frames operating points are chosen on (the evaluation's are seed 11)
-FP_BUDGET = 0.025              # false positives per frame a detector may add at its chosen point (4 x: 0.1)
+FRAME_FP_BUDGET = 0.1          # false positives per frame, all detectors together, at the chosen points
 
 
 def operating_points(cascades) -> dict:

@@ -26,7 +26,7 @@ import math
 import cv2
 import numpy as np
 
-from .config import FP_BUDGET, HANDS, MIN_NEIGHBORS, SCALE_FACTOR, SCALES, VALIDATION_SEED, operating_points
+from .config import FRAME_FP_BUDGET, HANDS, MIN_NEIGHBORS, SCALE_FACTOR, SCALES, VALIDATION_SEED, operating_points
 from .data import TEST_PHOTOS, hand_over, photo
 from .detect import detect, iou, rect_classes, select_groups
 
@@ -224,27 +224,40 @@ def table(result: dict) -> str:
 
 
 def choose_operating_points(machine, cascs, *, sizes=SIZES, per_class: int = 60, seed: int = VALIDATION_SEED,
-                            budget: float = FP_BUDGET, device=None, progress: bool = True, varied: bool = True) -> dict:
-    """Each detector's minNeighbors, chosen on validation frames (another seed than the evaluation's, so the
-    reported figures are not the ones the choice was made on): the highest detection rate, over the frame
-    sizes together, whose own false positives per frame stay within ``budget`` at every size (four detectors
-    at 0.025 keep the frame within 0.1); ties go to the larger minNeighbors. Returns {name: (minNeighbors,
-    the validation figures)}."""
+                            budget: float = FRAME_FP_BUDGET, device=None, progress: bool = True,
+                            varied: bool = True) -> dict:
+    """Each detector's minNeighbors, chosen together on validation frames (another seed than the
+    evaluation's, so the reported figures are not the ones the choice was made on): of every combination
+    of minNeighbors (0..12 each), the one whose false positives per frame, all detectors together, stay
+    within ``budget`` at every frame size and whose weakest detector's detection rate (over the sizes
+    together) is highest: the target asks every detector for 0.9. Ties go to the higher mean rate, then to
+    fewer false positives, then to the stricter points. Returns {name: (minNeighbors, the validation
+    figures)}."""
+    import itertools
     r = evaluate(machine, cascs, sizes=sizes, per_class=per_class, seed=seed, device=device, progress=progress,
                  varied=varied)
+    names = [c.name for c in cascs]
+    # per detector and minNeighbors: mean rate over the sizes, and its false positives at each size
+    rate = np.array([[np.mean([(s["roc"][n][i]["detection_rate"] or 0.0) for s in r["sizes"].values()])
+                      for i in range(len(NEIGHBOURS))] for n in names])
+    fp = np.array([[[s["roc"][n][i]["false_positives_per_frame"] for s in r["sizes"].values()]
+                    for i in range(len(NEIGHBOURS))] for n in names])      # [detector, point, size]
+    best = None
+    for combo in itertools.product(range(len(NEIGHBOURS)), repeat=len(names)):
+        total = sum(fp[d, i] for d, i in enumerate(combo))
+        if (total > budget + 1e-12).any():
+            continue
+        rates = [rate[d, i] for d, i in enumerate(combo)]
+        key = (min(rates), float(np.mean(rates)), -float(total.max()), sum(combo))
+        if best is None or key > best[0]:
+            best = (key, combo)
+    if best is None:                        # nothing within budget: the strictest point for every detector
+        combo = (len(NEIGHBOURS) - 1,) * len(names)
+    else:
+        combo = best[1]
     out = {}
-    for c in cascs:
-        best = None
-        for i, mn in enumerate(NEIGHBOURS):
-            pts = [s["roc"][c.name][[p["min_neighbors"] for p in s["roc"][c.name]].index(mn)] for s in r["sizes"].values()]
-            if any(p["false_positives_per_frame"] > budget for p in pts):
-                continue
-            rate = float(np.mean([p["detection_rate"] or 0.0 for p in pts]))
-            if best is None or rate >= best[1]:
-                best = (mn, rate, [p["false_positives_per_frame"] for p in pts])
-        if best is None:                    # nothing within budget: the strictest point
-            mn = max(NEIGHBOURS)
-            best = (mn, None, None)
-        out[c.name] = {"min_neighbors": best[0], "validation_detection_rate": best[1],
-                       "validation_fp_per_frame": best[2], "validation_seed": seed, "validation_per_class": per_class}
+    for d, (n, i) in enumerate(zip(names, combo)):
+        out[n] = {"min_neighbors": int(NEIGHBOURS[i]), "validation_detection_rate": float(rate[d, i]),
+                  "validation_fp_per_frame": [float(v) for v in fp[d, i]], "validation_seed": seed,
+                  "validation_per_class": per_class, "frame_fp_budget": budget}
     return out

@@ -248,22 +248,37 @@ def stage_accept(casc: Cascade, windows: np.ndarray) -> np.ndarray:
     return casc.stages_passed(ii, sq, xs, np.zeros_like(xs)) == len(casc.stages)
 
 
-@lru_cache(maxsize=1)
-def negative_variants() -> tuple:
+@lru_cache(maxsize=2)
+def negative_variants(more: bool = True) -> tuple:
     """The images negatives are mined from: each training photograph as it is, mirrored, turned a quarter,
     shrunk to 3/4 and to 1/2 (other scales of the same texture), and darkened and brightened by a gamma of
-    1.6 and 0.6 (other exposures): 7 variants each."""
+    1.6 and 0.6 (other exposures): 7 variants each. ``more`` adds 6 that change the texture statistics a
+    detector could learn a background by: each colour channel alone (a colour photograph's red, green and
+    blue differ), the negative, a blur of 1.5 pixels and a turn of 45 degrees (the largest upright
+    rectangle inside it)."""
     import cv2
-    from .data import photos
+    from .data import TRAIN_PHOTOS, photo_rgb, photos
     lut = {g: np.clip(255.0 * (np.arange(256) / 255.0) ** g, 0, 255).astype(np.uint8) for g in (1.6, 0.6)}
     out = []
-    for img in photos("train"):
+    for name, img in zip(TRAIN_PHOTOS, photos("train")):
         h, w = img.shape
         out += [img, np.ascontiguousarray(img[:, ::-1]), np.ascontiguousarray(np.rot90(img))]
         for f in (3, 2):
             if min(h, w) * f // 4 >= 2 * WIN:
                 out.append(cv2.resize(img, (w * f // 4, h * f // 4), interpolation=cv2.INTER_AREA))
         out += [lut[1.6][img], lut[0.6][img]]
+        if not more:
+            continue
+        rgb = photo_rgb(name)
+        if not (rgb[..., 0] == rgb[..., 1]).all():
+            out += [np.ascontiguousarray(rgb[..., c]) for c in range(3)]
+        out += [255 - img, cv2.GaussianBlur(img, (0, 0), 1.5)]
+        M = cv2.getRotationMatrix2D((w / 2, h / 2), 45, 1.0)
+        side = int(min(h, w) / np.sqrt(2)) - 2
+        if side >= 2 * WIN:
+            r = cv2.warpAffine(img, M, (w, h))
+            y0, x0 = (h - side) // 2, (w - side) // 2
+            out.append(np.ascontiguousarray(r[y0:y0 + side, x0:x0 + side]))
     return tuple(out)
 
 

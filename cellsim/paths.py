@@ -13,3 +13,19 @@ def cache_dir() -> Path:
     d = Path(os.environ.get("CELLSIM_CACHE", Path.home() / ".cache" / "cellsim"))
     d.mkdir(parents=True, exist_ok=True)
     return d
+
+
+def code_key(*sources) -> str:
+    """A cache key from the code that builds a cached thing: the SHA-256 of the source files named (a
+    module's ``__file__``, any path) and of the SPE kernels named ``kernel:NAME`` (their ``.cl`` with the
+    headers, as a cost profile is keyed), so an edit to any of them builds the thing afresh instead of a
+    hand-bumped version number that can be forgotten."""
+    import hashlib
+    h = hashlib.sha256()
+    for src in sources:
+        if isinstance(src, str) and src.startswith("kernel:"):
+            from .runtime.ocl import kernel_source_hash
+            h.update(kernel_source_hash(src[7:]).encode())
+        else:
+            h.update(Path(src).read_bytes())
+    return h.hexdigest()[:16]

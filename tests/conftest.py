@@ -1,6 +1,34 @@
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
 import pytest
 
 from cellsim.machine import load_machine
+
+_SUITE_CACHE = None
+
+
+def pytest_configure(config):
+    """The suite builds everything it caches afresh, in a folder of its own, never the user's
+    ``~/.cache/cellsim``: a test cannot pass on a cache an older version of the code built, nor leave its
+    own builds behind. Only the downloads are shared, copied in: they are pinned by SHA-256 and checked on
+    use. ``CELLSIM_TEST_CACHE=DIR`` names a folder to keep and reuse instead (for quick local reruns)."""
+    global _SUITE_CACHE
+    user = Path(os.environ.get("CELLSIM_CACHE", Path.home() / ".cache" / "cellsim"))
+    keep = os.environ.get("CELLSIM_TEST_CACHE")
+    folder = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="cellsim-suite-cache-"))
+    folder.mkdir(parents=True, exist_ok=True)
+    if (user / "downloads").is_dir() and not (folder / "downloads").exists():
+        shutil.copytree(user / "downloads", folder / "downloads")
+    os.environ["CELLSIM_CACHE"] = str(folder)
+    _SUITE_CACHE = None if keep else folder
+
+
+def pytest_unconfigure(config):
+    if _SUITE_CACHE is not None:
+        shutil.rmtree(_SUITE_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

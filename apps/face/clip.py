@@ -32,7 +32,6 @@ from .render import Camera, rasterise, rotation, sample_bilinear, to_camera, ver
 TEX = 256
 FPS = 30
 CLIP_FRAMES = 90
-CLIP_VERSION = 1
 
 
 @lru_cache(maxsize=1)
@@ -124,11 +123,14 @@ def render_face(model: FaceModel, R, t, expr, cam: Camera, bg: np.ndarray, tex: 
 
 
 def clip_key(model: str, n: int, cam: Camera) -> str:
-    """The cache key: the motion's version, the frame count, the camera, and the bytes of what is rendered
+    """The cache key: the code that renders it (this module, the model's and the renderer's source), the
+    frame count, the camera, and the bytes of what is rendered
     (the model's vertices, blend shapes, texture coordinates and the texture), so a change to the models
     re-renders the clip instead of scoring the tracker against a stale one."""
     m = load_model(model)
-    h = hashlib.sha1(f"{CLIP_VERSION} {model} {n} {cam}".encode())
+    from cellsim.paths import code_key
+    from . import model as model_mod, render as render_mod
+    h = hashlib.sha1(f"{code_key(__file__, model_mod.__file__, render_mod.__file__)} {model} {n} {cam}".encode())
     for a in (m.vertices, m.faces, m.uv, *m.blend.values(), face_texture()):
         h.update(np.ascontiguousarray(a).tobytes())
     return h.hexdigest()[:12]

@@ -42,7 +42,6 @@ HPX = 300.0                   # pixels per metre in the database images
 CY = 0.04                     # the image centre sits this far below the eyes (metres)
 YAWS = (-45.0, -30.0, -15.0, 0.0, 15.0, 30.0, 45.0)
 PITCHES = (-20.0, 0.0, 20.0)
-HAIR_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -166,7 +165,10 @@ def render_view(style: str, yaw: float, pitch: float, model: str = "neutral") ->
 def database(style: str, model: str = "neutral", progress: bool = True) -> np.ndarray:
     """One style's views, [len(PITCHES), len(YAWS), HS, HS, 4], rendered once and cached."""
     check_style(style)
-    h = hashlib.sha1(f"{HAIR_VERSION} {style} {STYLES[style]} {model} {HS} {HPX} {CY} {YAWS} {PITCHES}".encode())
+    from cellsim.paths import code_key
+    from . import model as model_mod, render as render_mod
+    code = code_key(__file__, model_mod.__file__, render_mod.__file__)         # the code that grows and renders it
+    h = hashlib.sha1(f"{code} {style} {STYLES[style]} {model} {HS} {HPX} {CY} {YAWS} {PITCHES}".encode())
     m = load_model(model)
     h.update(np.ascontiguousarray(m.from_base(shaped_base(model))).tobytes())   # the head the hair is grown on
     key = h.hexdigest()[:12]

@@ -25,7 +25,6 @@ from cellsim.errors import CellsimError
 
 from .assets import makehuman_dir
 
-BUILD_VERSION = "1"
 DM = 0.1  # MakeHuman's base mesh is in decimetres
 
 # (id, gender, height cm, chest cm); gender 1 = male, 0 = female
@@ -311,8 +310,10 @@ def build(size_id: str) -> BodyModel:
 
 
 def load_body(size_id: str) -> BodyModel:
-    """The model, from the cache when built before (keyed by the build version and the size)."""
-    key = hashlib.sha256(f"{BUILD_VERSION}:{size_id}".encode()).hexdigest()[:10]
+    """The model, from the cache when built before (keyed by this module's source, which builds it, and the
+    size)."""
+    from cellsim.paths import code_key
+    key = hashlib.sha256(f"{code_key(__file__)}:{size_id}".encode()).hexdigest()[:10]
     p = cache_dir() / "bodies" / f"{size_id}-{key}.npz"
     if p.exists():
         z = np.load(p, allow_pickle=False)

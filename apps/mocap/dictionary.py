@@ -20,7 +20,6 @@ from .render import Camera, camera_for, fine_camera, pack_mesh, render_graph
 from .silhouette import SUPERSAMPLE, pack, template_features, weighted_area
 from .skin import Rig, yaw
 
-VERSION = "2"   # 2: supersampled, sub-pixel centred templates; the root's place in each crop
 
 
 @dataclass
@@ -42,7 +41,10 @@ class Dictionary:
 
 def _key(body: BodyModel, space: PoseSpace, S: int) -> str:
     h = hashlib.sha256()
-    h.update(json.dumps([VERSION, body.id, [f.rsplit("/", 1)[-1] for f in space.files], len(space), S]).encode())
+    from cellsim.paths import code_key
+    from . import body as body_mod, render, silhouette, skin
+    code = code_key(__file__, body_mod.__file__, render.__file__, silhouette.__file__, skin.__file__, "kernel:render")
+    h.update(json.dumps([code, body.id, [f.rsplit("/", 1)[-1] for f in space.files], len(space), S]).encode())
     h.update(space.clip.tobytes() + space.frame.tobytes() + space.yaw.tobytes())
     return h.hexdigest()[:16]
 

@@ -28,7 +28,6 @@ from .dictionary import Dictionary
 from .poses import PoseSpace
 from .silhouette import numerators_packed
 
-VERSION = "1"
 
 
 @dataclass
@@ -153,7 +152,10 @@ def split_large(samples, space, D, T, gpu, progress=None, checkpoint=None):
 
 
 def _key(space: PoseSpace, D: Dictionary, thresholds) -> str:
-    h = hashlib.sha256(json.dumps([VERSION, [f.rsplit("/", 1)[-1] for f in space.files], len(space), D.S,
+    from cellsim.paths import code_key
+    from . import silhouette, treedist
+    code = code_key(__file__, silhouette.__file__, treedist.__file__, "kernel:treedist")
+    h = hashlib.sha256(json.dumps([code, [f.rsplit("/", 1)[-1] for f in space.files], len(space), D.S,
                                    list(map(float, thresholds))]).encode())
     h.update(D.packed[:: max(1, len(space) // 64)].tobytes())
     return h.hexdigest()[:16]

@@ -144,15 +144,25 @@ def test_project_and_bin_equal_the_makeup_records_and_tiles():
     V[:, :3] = m.vertices
     out = H.run(14, np.concatenate([H._u8(H.project_header(R, t, cam)), H._u8(V)]), V.nbytes)
     assert np.allclose(out.view(np.float32).reshape(-1, 4), H.projected(m, R, t, cam), rtol=1e-5, atol=1e-3)
-    src, prm, dst = H.bin_input(m, m.faces, m.eye_faces, R, t, cam)
-    got = H.run(15, src, dst, arg=len(m.faces), prm=prm)
+    from cellsim.runtime.ocl import get_device
+    # the model's triangles in one call, or as many of the first as this device's local memory holds (PoCL
+    # sizes it from the host's cache: 512 KB on a 2-core EPYC, too small for all 9,000)
     T = len(m.faces)
+    while True:
+        src, prm, dst = H.bin_input(m, m.faces[:T], m.eye_faces[:T], R, t, cam)
+        if H._pad16(H._pad16(len(src)) + dst) <= get_device().local_mem_bytes:
+            break
+        T = T * 3 // 4
+    assert T >= 4000
+    got = H.run(15, src, dst, arg=T, prm=prm)
     P = to_camera(m.vertices, R, t)
     Rec = records(P, m, cam)
-    assert np.allclose(got[:64 * T].view(np.float32).reshape(T, 16), Rec, rtol=1e-5, atol=1e-3)
+    d = drawn(Rec, m)
+    d = d[d < T]
+    assert np.allclose(got[:64 * T].view(np.float32).reshape(T, 16), Rec[:T], rtol=1e-5, atol=1e-3)
     keep = got[-T:].astype(bool)
-    assert np.array_equal(np.nonzero(keep)[0], drawn(Rec, m)) or (keep != np.isin(np.arange(T), drawn(Rec, m))).sum() <= 2
-    tiles, _ = bin_tiles(Rec[drawn(Rec, m)], cam, 32)
+    assert np.array_equal(np.nonzero(keep)[0], d) or (keep != np.isin(np.arange(T), d)).sum() <= 2
+    tiles, _ = bin_tiles(Rec[d], cam, 32)
     counts = got[64 * T:-T].view(np.int32).reshape(cam.height // 32, cam.width // 32)
     want = np.zeros_like(counts)
     for (tx, ty), tri in tiles.items():

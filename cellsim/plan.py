@@ -359,12 +359,7 @@ class DmaPlan:
     def set_units(self, index: int, units: float) -> None:
         """Charge compute step ``index`` ``units`` of work (data-dependent work measured by a functional
         run, e.g. the feature evaluations a cascade actually did); the models see it at the next run."""
-        s = self.steps[index]
-        if s.op != Op.COMPUTE:
-            raise PlanError(f"task {self.task!r}: step {index} is {s.op.name}, not a compute step")
-        self.steps[index] = s._replace(units=float(units))
-        if hasattr(self, "_compiled"):
-            del self._compiled
+        self.set_units_many([index], [units])
 
     def set_units_many(self, indices, units) -> None:
         """``set_units`` for many compute steps at once (a detection frame recharges thousands)."""

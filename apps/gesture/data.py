@@ -110,14 +110,19 @@ def faces(split: str, per_face: int = 10, seed: int = 1, varied: bool = False) -
     return np.stack(out)
 
 
+def _ramp(rng, h: int, w: int) -> np.ndarray:
+    """A brightness ramp across an h x w image (a light from the side): 1 at the centre, up to +-35% at
+    the edges, in a random direction."""
+    g = rng.uniform(-0.35, 0.35, 2)
+    yy, xx = np.mgrid[0:h, 0:w] / max(h, w) - 0.5
+    return 1.0 + 2 * g[0] * xx + 2 * g[1] * yy
+
+
 def _light(rng, win: np.ndarray) -> np.ndarray:
     """A training face under other light: a brightness ramp across it (a light from the side, up to
     +-35%), a gamma of 0.7..1.4, a blur of up to 0.8 pixels (an upscaled or defocused face) and sensor
     noise of up to 4 grey levels."""
-    h, w = win.shape
-    g = rng.uniform(-0.35, 0.35, 2)
-    yy, xx = np.mgrid[0:h, 0:w] / max(h, w) - 0.5
-    out = win.astype(np.float32) * (1.0 + 2 * g[0] * xx + 2 * g[1] * yy)
+    out = win.astype(np.float32) * _ramp(rng, *win.shape)
     out = 255.0 * (np.clip(out, 0, 255) / 255.0) ** rng.uniform(0.7, 1.4)
     sigma = rng.uniform(0, 0.8)
     if sigma > 0.3:
@@ -160,9 +165,7 @@ def _render_hand(rng, shape: str, R: int, background: np.ndarray, split: str, va
     light = np.array([rng.uniform(-1.4, 1.4), rng.uniform(-1.4, 1.4), 1.0])
     img, mask = render(h, P, R, albedo=float(rng.uniform(55, 240)), light=light,
                        ambient=float(rng.uniform(0.1, 0.55)), roll_deg=float(rng.uniform(-8, 8)), background=bg)
-    g = rng.uniform(-0.35, 0.35, 2)
-    yy, xx = np.mgrid[0:R, 0:R] / R - 0.5
-    ramp = 1.0 + g[0] * xx * 2 + g[1] * yy * 2
+    ramp = _ramp(rng, R, R)
     on = mask > 0
     out = img.astype(np.float32)
     out[on] = np.clip(out[on] * ramp[on], 0, 255)

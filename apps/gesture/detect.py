@@ -383,8 +383,8 @@ def detect(m: Machine, cascades: list[Cascade], gray: np.ndarray, *, scale_facto
            min_size=None, max_size=None, max_scales=None, device=None, variant: str = "host") -> Detections:
     """Run the detectors for real (PoCL) and return the grouped detections and the timed graph.
     ``min_neighbors``: one for all detectors, or a dict by detector name. ``variant``: the build of
-    ``kernels/haar.cl`` to run, ``"host"`` (one unaligned load where the SPU program shuffles two aligned
-    ones: faster here, the same results) or ``"spu"``, the program the machine models count."""
+    ``kernels/haar.cl`` to run, ``"host"`` (the same stages passed, by a route faster on a CPU: see the
+    kernel's header) or ``"spu"``, the program the machine models count."""
     from cellsim.runtime import run_functional
     if gray.ndim != 2 or gray.dtype != np.uint8:
         raise CellsimError(f"detect: expected a 2-D uint8 grey image, got {gray.dtype} {gray.shape}")

@@ -248,11 +248,11 @@ def stage_accept(casc: Cascade, windows: np.ndarray) -> np.ndarray:
     return casc.stages_passed(ii, sq, xs, np.zeros_like(xs)) == len(casc.stages)
 
 
-@lru_cache(maxsize=2)
-def negative_variants(more: bool = True) -> tuple:
+@lru_cache(maxsize=1)
+def negative_variants() -> tuple:
     """The images negatives are mined from: each training photograph as it is, mirrored, turned a quarter,
     shrunk to 3/4 and to 1/2 (other scales of the same texture), and darkened and brightened by a gamma of
-    1.6 and 0.6 (other exposures): 7 variants each. ``more`` adds 6 that change the texture statistics a
+    1.6 and 0.6 (other exposures); and 6 more (13 in all) that change the texture statistics a
     detector could learn a background by: each colour channel alone (a colour photograph's red, green and
     blue differ), the negative, a blur of 1.5 pixels and a turn of 45 degrees (the largest upright
     rectangle inside it)."""
@@ -267,8 +267,6 @@ def negative_variants(more: bool = True) -> tuple:
             if min(h, w) * f // 4 >= 2 * WIN:
                 out.append(cv2.resize(img, (w * f // 4, h * f // 4), interpolation=cv2.INTER_AREA))
         out += [lut[1.6][img], lut[0.6][img]]
-        if not more:
-            continue
         rgb = photo_rgb(name)
         if not (rgb[..., 0] == rgb[..., 1]).all():
             out += [np.ascontiguousarray(rgb[..., c]) for c in range(3)]

@@ -80,6 +80,7 @@ def calibrate_kernel(kernel: str, *, progress=None) -> dict:
     return prof
 
 
+@lru_cache(maxsize=None)
 def counting_key(kernel: str) -> str:
     """What a profile's counts depend on besides the kernel's source (``source_hash``): for every
     registered function its name, unit, sizes and tolerance, each counted run's layout and the exact

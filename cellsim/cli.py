@@ -216,7 +216,7 @@ def cmd_run_face(args) -> int:
     none = lambda v: None if v in (None, "none") else v      # noqa: E731
     rep = run(m, video=args.input, makeup=none(args.makeup), hair=none(args.hair), video_out=args.video_out,
               frames=args.frames, chin=args.chin, trace=args.trace, camera_sim=args.camera_sim,
-              progress=_progress(args), compare=_compare(args, m))
+              progress=_progress(args), compare=_compare(args, m), kernel_variant=args.kernel_variant)
     _write_report(args, rep)
     q, w = rep["quality"], rep["workload"]
     fw, fh = rep["config"]["frame"]
@@ -232,7 +232,8 @@ def cmd_run_face(args) -> int:
         ph = ", ".join(f"{k} {v['ms']:.2f} ({v['bound_by']})" for k, v in s["phases"].items())
         print(f"  {name:13s} {s['ms_per_frame']:7.3f} ms/frame simulated ({s['fps']:.0f} fps; paper budget "
               f"33.3 ms): {ph}")
-    print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame on {rep['host']['device']} (median frame)")
+    print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame on {rep['host']['device']} (median frame; the "
+          f"{rep['host']['kernel_variant']} build of the kernels)")
     if "stopped" in q:
         print(f"cellsim: error: stopped at frame {q['stopped']['frame']}: {q['stopped']['error']} "
               f"(the report and video hold the frames before it)", file=sys.stderr)
@@ -673,6 +674,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--chin", type=V.input_file, metavar="FILE.json", help="chin-contour points on the first "
                    "frame, [[x, y], ...] (default: the built-in clip's; a user video without them uses the "
                    "neutral model)")
+    s.add_argument("--kernel-variant", choices=["host", "spu"], default="host",
+                   help="the build of the SPE kernels the host runs: host (faster here) or spu (the programs the "
+                        "machines time); both give the same results (default: host)")
     s.set_defaults(fn=cmd_run_face)
 
     for name, doc in RUNTIME_GRAPHS.items():

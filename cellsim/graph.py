@@ -7,6 +7,7 @@ real by :mod:`cellsim.runtime` and timed by :mod:`cellsim.sim`.
 from __future__ import annotations
 
 import bisect
+from itertools import chain
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
@@ -100,17 +101,38 @@ class Task:
 
 
 def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: Sequence[Region]) -> None:
-    """Every main-memory byte a plan moves must lie in a region the task declares (dependencies rely on it)."""
+    """Every main-memory byte a plan moves must lie in a region the task declares (dependencies rely on it).
+
+    Checked over all of a plan's transfers at once: with the declared regions sorted by start, a span
+    [ea, ea + size) lies in one of them exactly when the furthest end among the regions starting at or
+    before ``ea`` reaches ``ea + size`` (a frame's plans move tens of thousands of list elements)."""
+    spans: dict[bool, list] = {True: [], False: []}         # reading: the step and its (ea, size) pairs
     for s in plan.dma_steps():
-        if s.peer >= 0:
+        if s.peer < 0:
+            spans[s.op in (Op.GET, Op.GETL)].append(s)
+    for reading, steps in spans.items():
+        if not steps:
             continue
-        declared = reads if s.op in (Op.GET, Op.GETL) else writes
-        spans = s.elements or ((s.ea, s.size),)
-        for ea, size in spans:
-            if not any(r.ea <= ea and ea + size <= r.ea + r.size for r in declared):
-                kind = "reads" if s.op in (Op.GET, Op.GETL) else "writes"
-                raise GraphError(f"task {name!r}: {s.name} moves ea {ea:#x}+{size}, outside every region in "
-                                 f"its {kind}= ({[r.name for r in declared]})")
+        declared = reads if reading else writes
+        pairs = [s.elements if s.elements else ((s.ea, s.size),) for s in steps]
+        counts = np.fromiter((len(e) for e in pairs), np.int64, len(pairs))
+        flat = np.fromiter(chain.from_iterable(chain.from_iterable(pairs)), np.int64).reshape(-1, 2)
+        ea, end = flat[:, 0], flat[:, 0] + flat[:, 1]
+        if declared:
+            starts = np.array([r.ea for r in declared], np.int64)
+            ends = np.array([r.ea + r.size for r in declared], np.int64)
+            o = np.argsort(starts, kind="stable")
+            starts, reach = starts[o], np.maximum.accumulate(ends[o])
+            k = np.searchsorted(starts, ea, side="right") - 1
+            ok = (k >= 0) & (reach[np.maximum(k, 0)] >= end)
+        else:
+            ok = np.zeros(len(ea), bool)
+        if not ok.all():
+            j = int(np.argmin(ok))
+            s = steps[int(np.searchsorted(np.cumsum(counts), j, side="right"))]
+            kind = "reads" if reading else "writes"
+            raise GraphError(f"task {name!r}: {s.name} moves ea {int(ea[j]):#x}+{int(end[j] - ea[j])}, outside "
+                             f"every region in its {kind}= ({[r.name for r in declared]})")
 
 
 class TaskGraph:

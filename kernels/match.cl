@@ -10,6 +10,8 @@
  *                the paper's "over 10x with parallelism and SIMD". units: points.
  * In fn 0 a work-item takes one (point, position row) pair; the 8-pixel rows are compared as uchar8
  * vectors (abs_diff, widen, multiply-add), as an SPU compares bytes in its 128-bit registers.
+ * The host build (CELLSIM_HOST, cellsim/runtime/ocl.py VARIANTS) reads each row where it lies instead of
+ * shuffling two quadwords; the scores are the same integers (tests/test_face.py).
  */
 #include "spe.h"
 
@@ -52,6 +54,25 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
             uint acc[POS];
             for (int dx = 0; dx < POS; ++dx) acc[dx] = 0u;
             if (fn == 0) {
+#ifdef CELLSIM_HOST
+                /* the host build: the same sums, each 8-byte row read where it lies (consecutive element
+                 * loads, which the compiler merges into one unaligned load) instead of two aligned
+                 * quadwords and a shuffle by a table's mask, which PoCL compiles to scalar code */
+                for (int r = 0; r < TPL; ++r) {
+                    __local const uchar *t = tpl + r * TPL;
+                    const uchar8 tt = (uchar8)(t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7]);
+                    __local const uchar *w = win + (dy + r) * rw + ox;
+                    for (int dx = 0; dx < POS; ++dx) {
+                        __local const uchar *e = w + dx;
+                        const uchar8 v = (uchar8)(e[0], e[1], e[2], e[3], e[4], e[5], e[6], e[7]);
+                        const ushort8 d = convert_ushort8(abs_diff(v, tt));
+                        const uint8 s = convert_uint8(d * d);
+                        const uint4 h = s.lo + s.hi;
+                        const uint2 h2 = h.lo + h.hi;
+                        acc[dx] += h2.x + h2.y;
+                    }
+                }
+#else
                 for (int r = 0; r < TPL; ++r) {
                     const uchar16 tq = ((__local const uchar16 *)tpl)[r >> 1];    /* two template rows */
                     const uchar8 tt = (r & 1) ? tq.hi : tq.lo;
@@ -67,6 +88,7 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
                         acc[dx] += h2.x + h2.y;
                     }
                 }
+#endif
             } else {                                    /* the scalar baseline: a byte at a time */
                 for (int dx = 0; dx < POS; ++dx)
                     for (int r = 0; r < TPL; ++r)

@@ -8,9 +8,15 @@ In one run, on frames of the built-in clip (640 x 480):
    machine models' predicted milliseconds for the same graph, and the paper's "over 10x from parallelism
    and SIMD" checked in the model (the scalar kernel, fn 1, on one SPE against the SIMD one on eight);
 2. make-up: the SPE rasteriser graph (the round face, 6,300 triangles, glam make-up) on PoCL, against its
-   numpy reference (the baseline), in frames per second, and the predicted frames per second.
+   numpy reference (the baseline), in frames per second, and the predicted frames per second;
+3. the whole frame, as `cellsim run face` does it (640 x 480, 500 points, glam make-up, bob hair): the
+   tracker's step (templates, the matcher graph, the pose fit, visibility and re-seeding), the make-up
+   graph and the hair graphs, through the task graphs on PoCL, with both builds of the kernels, against
+   the paper's 33.3 ms budget (30 fps). Each phase is split into the Python that builds its graphs and
+   the graphs' runs on PoCL (`FunctionalResult.seconds`: the transfers and the kernels).
 
-Host times are wall time, best of 3; the first run of each is a warm-up (kernel build).
+Host times are wall time, best of 3 (the whole frame: the median over frames 4 to 23 of the clip, after
+three frames that build the kernels); the first run of each is a warm-up (kernel build).
 """
 from __future__ import annotations
 
@@ -91,7 +97,65 @@ def main() -> int:
           f"{np.array_equal(out, ref)}")
     print(f"  predicted cell-be                  {1e3 / mk_cell:8.1f} fps  ({mk_cell:.3f} ms)")
     print(f"  predicted opteron280x2             {1e3 / mk_pc:8.1f} fps  ({mk_pc:.3f} ms)")
+    whole_frame(cell)
     return 0
+
+
+def whole_frame(cell, frames: int = 20) -> None:
+    """The app's frame loop, phase by phase, with each build of the kernels."""
+    import time
+    import cellsim.runtime as runtime
+    from cellsim.apps.face import hair as hairmod
+    from cellsim.apps.face.app import BUDGET_MS
+    from cellsim.apps.face.model import chin_contour
+    from cellsim.apps.face.render import project
+    from cellsim.apps.face.track import EXPR, Tracker
+    clip, truth, cam = builtin_clip(n=frames + 4, progress=False)
+    tm = load_model(truth.model)
+    P0 = project(to_camera(tm.vertices, truth.R[0], truth.t[0]), cam)
+    mouth0 = project(to_camera(tm.landmarks["mouth"][None], truth.R[0], truth.t[0]), cam)[0]
+    chin = chin_contour(P0, mouth0, tm)
+    tex, db, dev = makeup_layers("glam"), hairmod.database("bob", progress=False), get_device()
+    runs: list[float] = []
+    real = runtime.run_functional
+
+    def counted(*a, **k):                 # the graphs' own run time, beside the frame's wall time (the apps
+        # import run_functional from cellsim.runtime when they call it, so this wrapper sees every run)
+        r = real(*a, **k)
+        runs.append(r.seconds)
+        return r
+    print(f"the whole frame, {cam.width}x{cam.height}, 500 points, glam make-up, bob hair (median of {frames} "
+          f"frames; ms):")
+    print(f"  {'build':5s} {'track':>14s} {'make-up':>14s} {'hair':>14s} {'frame':>7s}   (each phase: Python + "
+          f"graph runs)   against 33.3 ms")
+    runtime.run_functional = counted
+    try:
+        for variant in ("host", "spu"):
+            tr = Tracker(cell, clip[0], cam, chin, device=dev, variant=variant)
+            st, rows = tr.st, []
+            for k in range(1, len(clip)):
+                row = []
+                for phase in ("track", "makeup", "hair"):
+                    runs.clear()
+                    t0 = time.perf_counter()
+                    if phase == "track":
+                        res = tr.step(clip[k])
+                        P = to_camera(st.model.shape(dict(zip(EXPR, res.expr))), res.R, res.t)
+                    elif phase == "makeup":
+                        out, _ = apply_makeup(cell, clip[k], P, st.model, cam, tex, dev, variant)
+                    else:
+                        rgba = np.concatenate([out, np.full(out.shape[:2] + (1,), 255, np.uint8)], axis=2)
+                        hairmod.apply_hair(cell, rgba, db, res.R, res.t, cam, dev, variant)
+                    wall = time.perf_counter() - t0
+                    row += [wall - sum(runs), sum(runs)]
+                if k > 3:
+                    rows.append(row)
+            ms = np.median(np.array(rows) * 1e3, axis=0)
+            frame = float(np.median(np.array(rows).sum(1) * 1e3))
+            cells = "".join(f" {ms[2 * i]:6.1f} + {ms[2 * i + 1]:5.1f}" for i in range(3))
+            print(f"  {variant:5s}{cells} {frame:7.1f}   {1e3 / frame:5.1f} fps, {frame / BUDGET_MS:.1f}x the budget")
+    finally:
+        runtime.run_functional = real
 
 
 if __name__ == "__main__":

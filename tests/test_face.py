@@ -22,6 +22,7 @@ def test_sqdiff_scores_equal_cv2_match_template(cell, device, photo):
     t = np.stack([g[y + oy: y + oy + 8, x + ox: x + ox + 8] for (x, y), (ox, oy) in zip(c, off)])
     got = match(cell, g, t, c, device=device)
     assert np.array_equal(match(cell, g, t, c, device=device, fn=1), got)     # the scalar baseline agrees
+    assert np.array_equal(match(cell, g, t, c, device=device, variant="host"), got)   # and the host build
     want = np.stack([cv2.matchTemplate(g[y:y + 20, x:x + 20], tt, cv2.TM_SQDIFF) for (x, y), tt in zip(c, t)])
     assert np.abs(want - np.rint(want)).max() < 1e-6
     assert np.array_equal(got, np.rint(want))
@@ -156,6 +157,35 @@ def test_face_run_tracks_the_builtin_clip_against_ground_truth(face_report):
     assert max(q["locate_error_px"].values()) < 5
     assert w["triangles"] == 6300 and w["hair_images"] == 63
     assert face_report["host"]["ms_per_frame"] > 0
+    assert face_report["host"]["kernel_variant"] == "host"
+
+
+def test_the_surface_at_the_vertices_is_the_full_rasterisers(cell):
+    """The tracker's visibility reads the z-buffer at its vertices' pixels only (``surface_at``): the same
+    triangles and barycentrics as rasterising the whole frame, over the clip's poses and expressions and at
+    pixels the mesh does not cover; the texture scores over the points' box are the whole frame's (to float
+    rounding)."""
+    from cellsim.apps.face.clip import CLIP_FRAMES, builtin_clip
+    from cellsim.apps.face.model import load_model
+    from cellsim.apps.face.render import project, rasterise, surface_at, to_camera
+    from cellsim.apps.face.track import EXPR, texture_score
+    frames, truth, cam = builtin_clip(n=CLIP_FRAMES, progress=False)
+    m = load_model(truth.model)
+    rng = np.random.default_rng(5)
+    for k in range(0, CLIP_FRAMES, 15):
+        P = to_camera(m.shape(dict(zip(EXPR, truth.expr[k]))), truth.R[k], truth.t[k])
+        x = project(P, cam)
+        px = np.r_[np.clip(x[:, 0].astype(int), 0, cam.width - 1), rng.integers(0, cam.width, 300)]
+        py = np.r_[np.clip(x[:, 1].astype(int), 0, cam.height - 1), rng.integers(0, cam.height, 300)]
+        tri, bary = rasterise(P, m.faces, cam)
+        t2, b2 = surface_at(P, m.faces, cam, px, py)
+        assert (t2 >= 0).mean() > 0.8 and (t2 < 0).any()
+        assert np.array_equal(t2, tri[py, px]) and np.array_equal(b2, bary[py, px])
+        gray = cv2.cvtColor(frames[k], cv2.COLOR_RGB2GRAY)
+        pts = x[(x[:, 0] > 20) & (x[:, 1] > 20) & (x[:, 0] < cam.width - 20) & (x[:, 1] < cam.height - 20)]
+        whole = cv2.cornerMinEigenVal(gray, 8, 3)[pts[:, 1].astype(int), pts[:, 0].astype(int)]
+        # the same measure; the box filter's float sums start elsewhere, so the last bits may differ
+        np.testing.assert_allclose(texture_score(gray, pts), whole, rtol=1e-4, atol=1e-9)
 
 
 def test_face_frames_are_timed_on_both_machines_with_a_bound_per_phase(face_report):

@@ -81,3 +81,38 @@ def test_a_consumer_declared_before_its_producer_does_not_wait_for_it(cell):
     g.ppe_step("late reader", None, reads=[a], writes=[b], calls=[HostCall("stream", 0, 4096, 8192)])
     early, w, late = g["early reader"].index, g["writer"].index, g["late reader"].index
     assert early in g.ancestors(w) and w in g.ancestors(late) and w not in g.ancestors(early)
+
+
+@pytest.mark.parametrize("case", ["get", "list element", "put", "list past the end", "no reads"])
+def test_a_transfer_outside_the_declared_regions_is_refused(cell, case):
+    """A plan may move only bytes its task declares (the dependencies come from the declarations): a get,
+    one list element among many, a put, or a list element running past its region's end are refused,
+    naming the command; spans inside overlapping declared regions are accepted."""
+    g = TaskGraph(cell, "undeclared")
+    a, b, out = g.region("a", nbytes=8192), g.region("b", nbytes=4096), g.region("out", nbytes=4096)
+    p = g.plan("t")
+    buf, lst = p.ls.alloc("buf", 8192), p.ls.alloc("list", 8 * 64, align=8)
+    reads, writes = [a.slice(0, 4096), a.slice(2048, 4096)], [out]     # overlapping: 0..6144 of a
+    if case == "get":
+        p.get(buf, b, 128, 1)
+    elif case == "list element":
+        p.getl(buf, lst, [(a, 16 * i, 16) for i in range(40)] + [(a, 6144, 16)], 1)
+    elif case == "put":
+        p.get(buf, a, 128, 1)
+        p.wait(1)
+        p.put(buf, b, 128, 2)
+    elif case == "list past the end":
+        p.getl(buf, lst, [(a, 0, 16), (a, 6144 - 32, 48)], 1)
+    else:
+        p.get(buf, a, 128, 1)
+        reads = []
+    p.wait_all()
+    with pytest.raises(GraphError, match="outside every region"):
+        g.spe_task("t", "stream", p, reads=reads, writes=writes)
+    ok = TaskGraph(cell, "declared")
+    a = ok.region("a", nbytes=8192)
+    q = ok.plan("t")
+    buf, lst = q.ls.alloc("buf", 8192), q.ls.alloc("list", 8 * 64, align=8)
+    q.getl(buf, lst, [(a, 16 * i, 16) for i in range(40)] + [(a, 6144 - 48, 48)], 1)
+    q.wait_all()
+    ok.spe_task("t", "stream", q, reads=[a.slice(0, 4096), a.slice(2048, 4096)], writes=[a.slice(0, 16)])

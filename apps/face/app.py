@@ -34,6 +34,11 @@ from .timing import aggregate, frame_phases
 from .track import EXPR, Tracker
 
 BUDGET_MS = 1000 / 30
+KERNEL_VARIANTS = {
+    "host": "the SPE kernels built with CELLSIM_HOST (kernels/match.cl reads its rows unaligned instead of "
+            "shuffling quadwords): the same results as the SPU programs (tests/test_face.py); the machines "
+            "time the SPU programs' counted instructions",
+    "spu": "the SPE kernels as the SPU runs them, the programs the machines time"}
 CAMERA_NOISE = 4.0          # grey levels, the gesture demo's simulated camera
 CAMERA_SEED = 3
 
@@ -67,9 +72,10 @@ def _user_clip(video: str, frames: int | None):
 def run(machine: Machine, *, video: str | None = None, makeup: str | None = "glam", hair: str | None = "bob",
         video_out: str | None = None, frames: int | None = None, chin: str | None = None,
         trace: str | None = None, camera_sim: bool = False, progress: bool = True,
-        compare: list | None = None) -> dict:
+        compare: list | None = None, kernel_variant: str = "host") -> dict:
     """Track, make up and restyle ``video`` (default: the built-in clip), timing every frame on ``machine``
-    and on each of ``compare`` (default: the Opteron PC)."""
+    and on each of ``compare`` (default: the Opteron PC). ``kernel_variant``: the build of the SPE kernels
+    the host runs ("host", the default, or "spu", the programs the machines time; the same results)."""
     from tqdm import tqdm
 
     from cellsim.report import make_report
@@ -102,7 +108,9 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
     compare = [load_machine("opteron280x2")] if compare is None else list(compare)
     timed = [(machine, machine)] + [(c, graph_machine(c)) for c in compare]   # (timed on, graphs built for)
     t0 = time.perf_counter()
-    tracker = Tracker(machine, clip[0], cam, chin_pts, device=dev)
+    if kernel_variant not in KERNEL_VARIANTS:
+        raise CellsimError(f"no kernel variant {kernel_variant!r}: one of {', '.join(KERNEL_VARIANTS)}")
+    tracker = Tracker(machine, clip[0], cam, chin_pts, device=dev, variant=kernel_variant)
     init_ms = (time.perf_counter() - t0) * 1e3
     st = tracker.st
     if truth is not None:
@@ -131,12 +139,12 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
             out = f
             built = {"track": res.graph} if res is not None else {}
             if tex is not None:
-                out, built["makeup"] = apply_makeup(machine, out, P, st.model, cam, tex, dev)
+                out, built["makeup"] = apply_makeup(machine, out, P, st.model, cam, tex, dev, kernel_variant)
             rgba = np.concatenate([out, np.full(out.shape[:2] + (1,), 255, np.uint8)], axis=2)
             views = w = A = None
             if db is not None:
-                rgba, built["hair blend"], built["hair composite"], _ = hairmod.apply_hair(machine, rgba, db, R, t,
-                                                                                           cam, dev)
+                rgba, built["hair blend"], built["hair composite"], _ = hairmod.apply_hair(
+                    machine, rgba, db, R, t, cam, dev, kernel_variant)
                 yaw, pitch, _ = angles(R)
                 views, w = hairmod.nearest_views(yaw, pitch)
                 A = hairmod.placement(R, t, cam)
@@ -174,6 +182,10 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
             stopped = {"frame": k, "error": str(e)}
             break
 
+    if stopped and not any(sims.values()):    # nothing was timed: the error is the result
+        if vw is not None:
+            vw.abort()
+        raise CellsimError(f"face: frame {stopped['frame']}: {stopped['error']}")
     simulated = {}
     for mname, per in sims.items():
         if not per:
@@ -227,7 +239,8 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                   "hair_images": len(hairmod.STYLES) * len(hairmod.YAWS) * len(hairmod.PITCHES) if db is not None else 0,
                   "hair_views_per_style": len(hairmod.YAWS) * len(hairmod.PITCHES) if db is not None else 0,
                   "hair_image": [hs, hs], "hair_views_blended": 4},
-        host={"device": dev.description, **host_times(host_ms), "init_ms": init_ms, **model_times(model_ms)},
+        host={"device": dev.description, **host_times(host_ms), "init_ms": init_ms, **model_times(model_ms),
+              "kernel_variant": kernel_variant, "kernel_variant_is": KERNEL_VARIANTS[kernel_variant]},
         simulated=simulated, quality=q)
 
 

@@ -308,12 +308,14 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
 
 
 def apply_makeup(m: Machine, frame_rgb: np.ndarray, P: np.ndarray, model: FaceModel, cam: Camera,
-                 mk: Makeup, device=None):
-    """Run the make-up graph for real (PoCL): (RGB frame with make-up, graph)."""
+                 mk: Makeup, device=None, variant: str = "spu"):
+    """Run the make-up graph for real (PoCL): (RGB frame with make-up, graph). ``variant``: the build of
+    the kernels that runs (``cellsim.runtime.ocl.VARIANTS``); the graph, and what the models time, is
+    the same."""
     from cellsim.runtime import run_functional
     rgba = np.concatenate([frame_rgb, np.full(frame_rgb.shape[:2] + (1,), 255, np.uint8)], axis=2)
     g, fr, _ = makeup_graph(m, to_tiles(rgba), P, model, cam, mk)
-    out = from_tiles(run_functional(g, device).read(fr, np.uint8), cam.width, cam.height)
+    out = from_tiles(run_functional(g, device, variant=variant).read(fr, np.uint8), cam.width, cam.height)
     return np.ascontiguousarray(out[..., :3]), g
 
 

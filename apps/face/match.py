@@ -92,11 +92,11 @@ def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: n
     return g, scores
 
 
-def match(m: Machine, frame, templates, corners, device=None, fn: int = 0) -> np.ndarray:
-    """[N, 13, 13] float32 TM_SQDIFF scores, run on the SPEs (PoCL)."""
+def match(m: Machine, frame, templates, corners, device=None, fn: int = 0, variant: str = "spu") -> np.ndarray:
+    """[N, 13, 13] float32 TM_SQDIFF scores, run on the SPEs (PoCL); ``variant`` the kernel's build."""
     from cellsim.runtime import run_functional
     g, sc = match_graph(m, frame, templates, corners, fn=fn)
-    out = run_functional(g, device).read(sc, np.uint32).reshape(len(templates), OUT)[:, :POS * POS]
+    out = run_functional(g, device, variant=variant).read(sc, np.uint32).reshape(len(templates), OUT)[:, :POS * POS]
     return out.reshape(-1, POS, POS).astype(np.float32)
 
 

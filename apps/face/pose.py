@@ -163,8 +163,9 @@ class SpePose:
     """``parts_fn`` for ``track.fit``: each call runs one iteration's SPE tasks for real (PoCL); the graph
     is built once per set of records and its header refilled for each iteration."""
 
-    def __init__(self, m: Machine, device=None):
+    def __init__(self, m: Machine, device=None, variant: str = "spu"):
         self.m, self.device, self._key, self._g = m, device, None, None
+        self.variant = variant
 
     def __call__(self, h: np.ndarray, recs: np.ndarray) -> np.ndarray:
         from cellsim.runtime import run_functional
@@ -173,7 +174,7 @@ class SpePose:
             self._key = recs
         g, hr, parts, ns = self._g
         g.set_data(hr, h)
-        raw = run_functional(g, self.device).read(parts, np.float32).reshape(ns, PART)
+        raw = run_functional(g, self.device, variant=self.variant).read(parts, np.float32).reshape(ns, PART)
         return raw[:, :USED].astype(np.float64)            # the pad floats are never written
 
 

@@ -63,13 +63,11 @@ def project(P: np.ndarray, cam: Camera) -> np.ndarray:
                      cam.focal * P[:, 1] / P[:, 2] + cam.height / 2], axis=1)
 
 
-def rasterise(P: np.ndarray, F: np.ndarray, cam: Camera, x0: int = 0, y0: int = 0,
-              w: int | None = None, h: int | None = None):
-    """Nearest covering triangle per pixel of the window (x0, y0, w, h) and its perspective-correct
-    barycentrics: (tri [h, w] int32, -1 where none; bary [h, w, 3] float32)."""
+def _setup(P: np.ndarray, F: np.ndarray, cam: Camera, x0: int, y0: int, w: int, h: int):
+    """What both rasterisers need per triangle, in float32: 1/z per vertex, the screen corners, the
+    signed area, the pixel box clipped to the window (x0, y0, w, h), and the triangles to draw (in
+    front of the camera, not degenerate, box not empty)."""
     f32 = np.float32
-    w = cam.width if w is None else w
-    h = cam.height if h is None else h
     S = project(P, cam).astype(f32)
     iz = (f32(1) / P[:, 2].astype(f32))
     a, b, c = S[F[:, 0]], S[F[:, 1]], S[F[:, 2]]
@@ -81,15 +79,15 @@ def rasterise(P: np.ndarray, F: np.ndarray, cam: Camera, x0: int = 0, y0: int = 
     bx1 = np.minimum(x0 + w - 1, np.ceil(xs.max(1) - f32(0.5)).astype(np.int64))
     by0 = np.maximum(y0, np.floor(ys.min(1) - f32(0.5)).astype(np.int64))
     by1 = np.minimum(y0 + h - 1, np.ceil(ys.max(1) - f32(0.5)).astype(np.int64))
-    bw, bh = bx1 - bx0 + 1, by1 - by0 + 1
-    ok = front & (bw > 0) & (bh > 0)
-    tri_ids = np.nonzero(ok)[0]
-    n = (bw * bh)[tri_ids]
-    tri = np.repeat(tri_ids, n)
-    start = np.repeat(np.cumsum(n) - n, n)
-    k = np.arange(len(tri)) - start
-    px = bx0[tri] + k % bw[tri]
-    py = by0[tri] + k // bw[tri]
+    ids = np.nonzero(front & (bx1 >= bx0) & (by1 >= by0))[0]
+    return iz, a, b, c, area, (bx0, bx1, by0, by1), ids
+
+
+def _nearest(iz, F, a, b, c, area, tri, px, py, key):
+    """Of the candidate (triangle, pixel) pairs, those whose pixel centre the triangle covers, and for each
+    ``key`` (a pixel) the nearest (largest 1/z; ties to the lower triangle): (keys, triangles, their
+    perspective-correct barycentrics)."""
+    f32 = np.float32
     fx, fy = px.astype(f32) + f32(0.5), py.astype(f32) + f32(0.5)
     inv = f32(1) / area[tri]
     A, B, Cc = a[tri], b[tri], c[tri]
@@ -97,21 +95,66 @@ def rasterise(P: np.ndarray, F: np.ndarray, cam: Camera, x0: int = 0, y0: int = 
     w1 = ((Cc[:, 0] - fx) * (A[:, 1] - fy) - (Cc[:, 1] - fy) * (A[:, 0] - fx)) * inv
     w2 = f32(1) - w0 - w1
     inside = (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
-    tri, px, py, w0, w1, w2 = tri[inside], px[inside], py[inside], w0[inside], w1[inside], w2[inside]
+    tri, key, w0, w1, w2 = tri[inside], key[inside], w0[inside], w1[inside], w2[inside]
     I = iz[F[tri]]
     q0, q1, q2 = w0 * I[:, 0], w1 * I[:, 1], w2 * I[:, 2]
     izp = q0 + q1 + q2                        # 1/z at the pixel; nearest = largest
-    pix = (py - y0) * w + (px - x0)
-    order = np.lexsort((tri, -izp, pix))
+    order = np.lexsort((tri, -izp, key))
     first = np.ones(len(order), bool)
-    first[1:] = pix[order][1:] != pix[order][:-1]
+    first[1:] = key[order][1:] != key[order][:-1]
     win = order[first]
+    rz = f32(1) / izp[win]
+    return key[win], tri[win], np.stack([q0[win] * rz, q1[win] * rz, q2[win] * rz], 1)
+
+
+def rasterise(P: np.ndarray, F: np.ndarray, cam: Camera, x0: int = 0, y0: int = 0,
+              w: int | None = None, h: int | None = None):
+    """Nearest covering triangle per pixel of the window (x0, y0, w, h) and its perspective-correct
+    barycentrics: (tri [h, w] int32, -1 where none; bary [h, w, 3] float32)."""
+    w = cam.width if w is None else w
+    h = cam.height if h is None else h
+    iz, a, b, c, area, (bx0, bx1, by0, by1), tri_ids = _setup(P, F, cam, x0, y0, w, h)
+    bw, bh = bx1 - bx0 + 1, by1 - by0 + 1
+    n = (bw * bh)[tri_ids]
+    tri = np.repeat(tri_ids, n)
+    start = np.repeat(np.cumsum(n) - n, n)
+    k = np.arange(len(tri)) - start
+    px = bx0[tri] + k % bw[tri]
+    py = by0[tri] + k // bw[tri]
+    pix, t_win, b_win = _nearest(iz, F, a, b, c, area, tri, px, py, (py - y0) * w + (px - x0))
     out_t = np.full(h * w, -1, np.int32)
     out_b = np.zeros((h * w, 3), np.float32)
-    out_t[pix[win]] = tri[win]
-    rz = f32(1) / izp[win]
-    out_b[pix[win]] = np.stack([q0[win] * rz, q1[win] * rz, q2[win] * rz], 1)
+    out_t[pix] = t_win
+    out_b[pix] = b_win
     return out_t.reshape(h, w), out_b.reshape(h, w, 3)
+
+
+def surface_at(P: np.ndarray, F: np.ndarray, cam: Camera, px: np.ndarray, py: np.ndarray):
+    """``rasterise``'s answer at the pixels (px, py) only (integer, inside the frame): the nearest
+    covering triangle and its perspective-correct barycentrics there, (tri [n] int32, bary [n, 3]),
+    equal to ``rasterise(P, F, cam)`` read at those pixels. The same float32 arithmetic and tie-breaks
+    (nearest, then the lower triangle), but the coverage test runs only where a triangle's box meets a
+    wanted pixel: the tracker needs the surface at its few thousand vertices, not at every pixel."""
+    w, h = cam.width, cam.height
+    pix_q = np.asarray(py, np.int64) * w + np.asarray(px, np.int64)
+    upix, back = np.unique(pix_q, return_inverse=True)
+    iz, a, b, c, area, (bx0, bx1, by0, by1), ids = _setup(P, F, cam, 0, 0, w, h)
+    bh = by1 - by0 + 1
+    # each box's rows, and in each row the wanted pixels between the box's ends (upix is sorted)
+    n = bh[ids]
+    tri = np.repeat(ids, n)
+    row = by0[tri] + np.arange(len(tri)) - np.repeat(np.cumsum(n) - n, n)
+    lo = np.searchsorted(upix, row * w + bx0[tri], "left")
+    m = np.searchsorted(upix, row * w + bx1[tri], "right") - lo
+    tri = np.repeat(tri, m)
+    qi = np.repeat(lo, m) + np.arange(len(tri)) - np.repeat(np.cumsum(m) - m, m)
+    pix = upix[qi]
+    q, t_win, b_win = _nearest(iz, F, a, b, c, area, tri, pix % w, pix // w, qi)
+    out_t = np.full(len(upix), -1, np.int32)
+    out_b = np.zeros((len(upix), 3), np.float32)
+    out_t[q] = t_win
+    out_b[q] = b_win
+    return out_t[back], out_b[back]
 
 
 def sample_bilinear(tex: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:

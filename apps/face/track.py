@@ -39,7 +39,7 @@ from cellsim.machine import Machine
 
 from .match import OUT, POS, TPL, WIN, match_graph
 from .model import FaceModel, select_model
-from .render import Camera, project, rasterise, to_camera, vertex_normals
+from .render import Camera, project, surface_at, to_camera, vertex_normals
 
 N_POINTS = 500
 LOST_MSD = 600.0            # mean squared grey difference per template pixel
@@ -59,20 +59,20 @@ class Located:
     nose: np.ndarray        # [2]
 
 
-def locate(m: Machine, gray: np.ndarray, device=None) -> Located:
+def locate(m: Machine, gray: np.ndarray, device=None, variant: str = "spu") -> Located:
     """Eyes and mouth in the first frame, on the runtime's detector."""
     from cellsim.apps.gesture.cascade import load_opencv_xml
     from cellsim.apps.gesture.detect import detect
     face_c = load_opencv_xml(cv2.data.haarcascades + "haarcascade_frontalface_default.xml")
     eye_c = load_opencv_xml(cv2.data.haarcascades + "haarcascade_eye.xml")
-    faces = detect(m, [face_c], gray, min_size=(60, 60), device=device).boxes[face_c.name]
+    faces = detect(m, [face_c], gray, min_size=(60, 60), device=device, variant=variant).boxes[face_c.name]
     if not faces:
         raise CellsimError("face: no face found in the first frame")
     x, y, w, h = max(faces, key=lambda r: r[2] * r[3])
     y1 = y + int(h * 0.6)
     roi = np.ascontiguousarray(gray[y:y1, x:x + w])
     eyes = detect(m, [eye_c], roi, min_size=(w // 8, w // 8), max_size=(w // 3, w // 3),
-                  device=device).boxes[eye_c.name]
+                  device=device, variant=variant).boxes[eye_c.name]
     eyes = sorted(eyes, key=lambda r: -r[2] * r[3])[:2]
     if len(eyes) < 2:
         raise CellsimError(f"face: found {len(eyes)} eye(s) in the face at {(x, y, w, h)}; need two")
@@ -137,11 +137,10 @@ def visible(model: FaceModel, V: np.ndarray, R, t, cam: Camera) -> np.ndarray:
     n = vertex_normals(P, model.faces)
     view = P / np.linalg.norm(P, axis=1, keepdims=True)
     facing = (n * view).sum(1) < -0.25
-    tri, bary = rasterise(P, model.faces, cam)
     x = project(P, cam)
     xi = np.clip(x[:, 0].astype(int), 0, cam.width - 1)
     yi = np.clip(x[:, 1].astype(int), 0, cam.height - 1)
-    t_at = tri[yi, xi]
+    t_at, b_at = surface_at(P, model.faces, cam, xi, yi)      # the z-buffer at the vertices' pixels
     owner = np.zeros(len(V), bool)
     ok = t_at >= 0
     owner[ok] = (model.faces[t_at[ok]] == np.arange(len(V))[ok, None]).any(1)
@@ -150,17 +149,24 @@ def visible(model: FaceModel, V: np.ndarray, R, t, cam: Camera) -> np.ndarray:
     eye[np.unique(model.faces[model.eye_faces])] = True
     zsurf = np.full(len(V), np.inf)
     Fv = model.faces[np.maximum(t_at, 0)]
-    zsurf[ok] = (P[Fv[ok], 2] * bary[yi[ok], xi[ok]]).sum(1)
+    zsurf[ok] = (P[Fv[ok], 2] * b_at[ok]).sum(1)
     near = np.abs(zsurf - P[:, 2]) < 0.004
     return facing & ~eye & (owner | near)
 
 
 def texture_score(gray: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Shi-Tomasi (min-eigenvalue) score of the 8 x 8 patch centred on each point."""
-    ev = cv2.cornerMinEigenVal(gray, TPL, 3)
+    """Shi-Tomasi (min-eigenvalue) score of the 8 x 8 patch centred on each point. Computed over the
+    points' box only, with a margin wider than the filters' reach (a 3 x 3 Sobel, then the 8 x 8 block),
+    so the scores are those of the whole frame's map (to float rounding: the box filter's running sums
+    start elsewhere)."""
     xi = np.clip(pts[:, 0].astype(int), 0, gray.shape[1] - 1)
     yi = np.clip(pts[:, 1].astype(int), 0, gray.shape[0] - 1)
-    return ev[yi, xi]
+    if not len(xi):
+        return np.zeros(0, np.float32)
+    x0, y0 = max(0, xi.min() - 16), max(0, yi.min() - 16)
+    x1, y1 = min(gray.shape[1], xi.max() + 17), min(gray.shape[0], yi.max() + 17)
+    ev = cv2.cornerMinEigenVal(np.ascontiguousarray(gray[y0:y1, x0:x1]), TPL, 3)
+    return ev[yi - y0, xi - x0]
 
 
 def _inside(pts, cam: Camera) -> np.ndarray:
@@ -182,10 +188,12 @@ def seed(st: State, gray: np.ndarray, cam: Camera, keep: np.ndarray | None = Non
     cand = cand[~np.isin(cand, kept_idx)]
     score = texture_score(gray, P[cand])
     order = cand[np.argsort(-score)]
-    taken = list(kept_pos)
-    grid: dict = {}
-    for q in taken:
-        grid.setdefault((int(q[0] // MIN_GAP), int(q[1] // MIN_GAP)), []).append(q)
+    if len(kept_pos) and len(order):        # candidates too close to a kept point, all at once
+        from scipy.spatial import cKDTree
+        _, j = cKDTree(kept_pos).query(P[order])
+        d = kept_pos[j] - P[order]
+        order = order[(d[:, 0] ** 2 + d[:, 1] ** 2) >= MIN_GAP ** 2]
+    grid: dict = {}                          # then greedily, each new point clear of those added before
     new = []
     for v in order:
         if len(kept_idx) + len(new) >= n:
@@ -294,11 +302,12 @@ class Tracker:
     """Holds the state between frames; ``step`` tracks one frame on the runtime."""
 
     def __init__(self, m: Machine, first_rgb: np.ndarray, cam: Camera, chin: np.ndarray | None,
-                 device=None, models=None, n_points: int = N_POINTS):
+                 device=None, models=None, n_points: int = N_POINTS, variant: str = "spu"):
         from .model import load_model
         self.m, self.cam, self.device, self.n = m, cam, device, n_points
+        self.variant = variant                   # the kernels' build the host runs (runtime/ocl.py VARIANTS)
         gray = cv2.cvtColor(first_rgb, cv2.COLOR_RGB2GRAY)
-        self.loc = locate(m, gray, device)
+        self.loc = locate(m, gray, device, variant)
         if chin is not None and len(chin):
             model, self.selection = select_model(self.loc.eyes, self.loc.mouth, chin, cam.focal, models)
         else:
@@ -306,7 +315,7 @@ class Tracker:
         R, t = initial_pose(model, self.loc, chin, cam)
         self.st = State(model, R, t)
         from .pose import SpePose
-        self.pose = SpePose(m, device)
+        self.pose = SpePose(m, device, variant)
         seed(self.st, gray, cam, n=n_points)
         self.prev = gray
 
@@ -317,7 +326,7 @@ class Tracker:
         tpl = cut_templates(self.prev, tl)
         from cellsim.runtime import run_functional
         g, sc = match_graph(self.m, gray, tpl, corners)
-        raw = run_functional(g, self.device).read(sc, np.uint32).reshape(len(tpl), OUT)[:, :POS * POS]
+        raw = run_functional(g, self.device, variant=self.variant).read(sc, np.uint32).reshape(len(tpl), OUT)[:, :POS * POS]
         scores = raw.reshape(-1, POS, POS).astype(np.float32)
         d, off, best, edge = _subpix(scores)
         tracked = corners + d + off + (st.pos - tl)          # the template's centre moved with it

@@ -142,9 +142,57 @@ def face_trace(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def face_report(cell, face_trace):
+def face_video(tmp_path_factory):
+    return tmp_path_factory.mktemp("face") / "face.mp4"
+
+
+@pytest.fixture(scope="module")
+def face_report(cell, face_trace, face_video):
     from cellsim.apps.face.app import run
-    return run(cell, frames=10, trace=str(face_trace), progress=False)
+    return run(cell, frames=10, trace=str(face_trace), video_out=str(face_video), show_points=True, progress=False)
+
+
+def test_the_video_shows_the_camera_beside_the_result(face_report, face_video):
+    """The demo video: 10 frames, each the camera's frame beside the result, in H.264."""
+    cap = cv2.VideoCapture(str(face_video))
+    frames = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        frames.append(f)
+    assert len(frames) == 10 and frames[0].shape == (480, 1280, 3)
+    assert open(face_video, "rb").read(64).find(b"ftyp") > 0
+    from cellsim.apps.face.clip import builtin_clip
+    clip, _, _ = builtin_clip(n=10, progress=False)
+    left = cv2.cvtColor(frames[5][80:, :630], cv2.COLOR_BGR2RGB).astype(int)
+    right = cv2.cvtColor(frames[5][80:, 650:], cv2.COLOR_BGR2RGB).astype(int)
+    cam = clip[5][80:, :630].astype(int)
+    assert np.median(np.abs(left - cam)) < 4            # the camera's side is the input (H.264 rounding)
+    assert np.abs(right - clip[5][80:, 10:]).mean() > 3 * np.abs(left - cam).mean()   # the other is not
+
+
+def test_the_video_frame_labels_its_sides_and_draws_the_points_when_asked():
+    """``compose``: the camera's frame and the result side by side, both labelled; the tracked points (green
+    kept, red lost) and the model's name only with ``points``. Outside the labels and points each side is
+    its image unchanged."""
+    from cellsim.apps.face.app import compose
+    rng = np.random.default_rng(2)
+    frame = rng.integers(60, 200, (128, 128, 3), dtype=np.uint8)
+    result = rng.integers(60, 200, (128, 128, 4), dtype=np.uint8)
+    pts = np.array([[40.2, 100.6], [100.0, 110.0]])
+    plain = compose(frame, result, makeup="glam", hair="bob")
+    drawn = compose(frame, result, makeup="glam", hair="bob", points=pts, ok=np.array([True, False]), model="round")
+    assert plain.shape == drawn.shape == (128, 256, 3)
+    below = slice(80, 128)                                  # under the labels
+    assert np.array_equal(plain[below, :127], frame[below, :127])
+    assert np.array_equal(plain[below, 129:], result[below, 1:, :3])
+    assert not np.array_equal(plain[:50, 129:], result[:50, 1:, :3])          # the styles' labels
+    assert np.array_equal(drawn[below, 129:], plain[below, 129:])
+    assert tuple(drawn[101, 40]) == (40, 230, 40) and tuple(drawn[110, 100]) == (230, 40, 40)
+    changed = np.argwhere((drawn[below, :127] != plain[below, :127]).any(2)) + [80, 0]
+    assert len(changed) and all(min(np.hypot(*(c[::-1] - pts).T)) < 3 for c in changed)
+    assert not np.array_equal(drawn[:70, :127], plain[:70, :127])            # the model's name
 
 
 def test_face_run_tracks_the_builtin_clip_against_ground_truth(face_report):

@@ -56,6 +56,30 @@ def read_chin(path: str) -> np.ndarray:
     return pts
 
 
+def compose(frame: np.ndarray, result: np.ndarray, *, makeup: str | None, hair: str | None,
+            points: np.ndarray | None = None, ok: np.ndarray | None = None, model: str | None = None) -> np.ndarray:
+    """The demo video's frame: the camera's frame (left) beside the result (right), each labelled, the
+    result with its make-up and hair styles. With ``points`` (``--show-points``), the tracked points are
+    drawn on the camera's frame, green where kept and red where lost (``ok``), with the selected model's
+    name. RGB uint8, twice the frame's width."""
+    font, white, aa = cv2.FONT_HERSHEY_SIMPLEX, (255, 255, 255), cv2.LINE_AA
+    left, right = frame.copy(), np.ascontiguousarray(result[..., :3]).copy()
+    if points is not None:
+        keep = np.ones(len(points), bool) if ok is None else np.asarray(ok, bool)
+        for (x, y), k in zip(np.rint(points).astype(int), keep):
+            cv2.circle(left, (int(x), int(y)), 1, (40, 230, 40) if k else (230, 40, 40), -1, aa)
+    def label(img, lines):
+        for i, t in enumerate(lines):
+            y = 22 + 22 * i
+            cv2.putText(img, t, (9, y + 1), font, 0.6, (0, 0, 0), 3, aa)      # a dark edge keeps it legible
+            cv2.putText(img, t, (8, y), font, 0.6, white, 1, aa)
+    label(left, ["camera"] + ([f"model: {model}", f"{len(points)} points"] if points is not None and model else []))
+    label(right, [f"make-up: {makeup or 'none'}", f"hair: {hair or 'none'}"])
+    out = np.concatenate([left, right], axis=1)
+    out[:, frame.shape[1] - 1:frame.shape[1] + 1] = 0                        # the seam
+    return out
+
+
 def _user_clip(video: str, frames: int | None):
     from cellsim.apps.mocap.video import read_video
     clip = np.asarray(read_video(video, frames))
@@ -72,10 +96,12 @@ def _user_clip(video: str, frames: int | None):
 def run(machine: Machine, *, video: str | None = None, makeup: str | None = "glam", hair: str | None = "bob",
         video_out: str | None = None, frames: int | None = None, chin: str | None = None,
         trace: str | None = None, camera_sim: bool = False, progress: bool = True,
-        compare: list | None = None, kernel_variant: str = "host") -> dict:
+        compare: list | None = None, kernel_variant: str = "host", show_points: bool = False) -> dict:
     """Track, make up and restyle ``video`` (default: the built-in clip), timing every frame on ``machine``
     and on each of ``compare`` (default: the Opteron PC). ``kernel_variant``: the build of the SPE kernels
-    the host runs ("host", the default, or "spu", the programs the machines time; the same results)."""
+    the host runs ("host", the default, or "spu", the programs the machines time; the same results).
+    The video (``video_out``) shows the camera's frame beside the result (``compose``); ``show_points``
+    draws the tracked points and the selected model on the camera's side."""
     from tqdm import tqdm
 
     from cellsim.report import make_report
@@ -150,7 +176,12 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                 A = hairmod.placement(R, t, cam)
             host_ms.append((time.perf_counter() - t1) * 1e3)
             if vw is not None:
-                vw.write(rgba[..., :3])
+                if res is None:
+                    pts, ok = st.pos, None
+                else:
+                    pts, ok = res.tracked, res.ok
+                vw.write(compose(f, rgba, makeup=makeup, hair=hair, points=pts if show_points else None, ok=ok,
+                                 model=st.model.name))
             if res is not None:
                 points.append(len(res.idx))
                 reseeded.append(res.reseeded)

@@ -16,7 +16,9 @@ import numpy as np
 from .errors import GraphError
 from .machine import Machine
 from .memory import MainMemory, Region, aligned_empty  # noqa: F401  (part of the graph API)
-from .plan import DmaPlan, LocalStore, Op
+from .plan import DMA_OPS, DmaPlan, LocalStore, Op
+
+_DMA = frozenset(DMA_OPS)
 
 
 class _Accesses:
@@ -107,16 +109,21 @@ def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: S
     [ea, ea + size) lies in one of them exactly when the furthest end among the regions starting at or
     before ``ea`` reaches ``ea + size`` (a frame's plans move tens of thousands of list elements)."""
     spans: dict[bool, list] = {True: [], False: []}         # reading: the step and its (ea, size) pairs
-    for s in plan.dma_steps():
-        if s.peer < 0:
-            spans[s.op in (Op.GET, Op.GETL)].append(s)
+    arrays = plan.list_arrays
+    for i, s in enumerate(plan.steps):
+        if s.op in _DMA and s.peer < 0:
+            spans[s.op in (Op.GET, Op.GETL)].append((i, s))
     for reading, steps in spans.items():
         if not steps:
             continue
         declared = reads if reading else writes
-        pairs = [s.elements if s.elements else ((s.ea, s.size),) for s in steps]
-        counts = np.fromiter((len(e) for e in pairs), np.int64, len(pairs))
-        flat = np.fromiter(chain.from_iterable(chain.from_iterable(pairs)), np.int64).reshape(-1, 2)
+        # the steps built from arrays first, then the others' pairs in one pass
+        held = [arrays[i] for i, _ in steps if i in arrays]
+        rest = [s.elements if s.elements else ((s.ea, s.size),) for i, s in steps if i not in arrays]
+        steps = [s for i, s in steps if i in arrays] + [s for i, s in steps if i not in arrays]
+        counts = np.fromiter(chain((len(e) for e in held), (len(e) for e in rest)), np.int64, len(steps))
+        flat = np.concatenate([*held, np.fromiter(chain.from_iterable(chain.from_iterable(rest)),
+                                                  np.int64).reshape(-1, 2)])
         ea, end = flat[:, 0], flat[:, 0] + flat[:, 1]
         if declared:
             starts = np.array([r.ea for r in declared], np.int64)

@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import TYPE_CHECKING, Iterable, NamedTuple, Sequence
 
+import numpy as np
+
 from .errors import (DmaAlignmentError, DmaListError, DmaRangeError, DmaSizeError, DmaTagError,
                      LocalStoreOverflow, PlanError)
 from .memory import Region
@@ -172,6 +174,9 @@ class DmaPlan:
         self.peers: set[int] = set()
         self.uses_image = False
         self._inflight: list[tuple[int, int, int, Op, str]] = []   # (tag, lo, hi, op, name)
+        # the (ea, size) pairs of lists built from arrays (``pipeline``), by step index: the executor and
+        # the graph's declared-region check read these instead of converting the steps' tuples back
+        self.list_arrays: dict[int, np.ndarray] = {}
 
     # ----------------------------------------------------------------- checks
     def _where(self, what: str) -> str:
@@ -276,14 +281,7 @@ class DmaPlan:
         mfc = self._mfc
         self._tag(tag, name)
         n = len(elements)
-        if not 1 <= n <= mfc.list_max_elements:
-            raise DmaListError(f"{self._where(name)}: list of {n} elements; the MFC takes 1..{mfc.list_max_elements}")
-        if list_buf.offset % 8:
-            raise DmaListError(f"{self._where(name)}: list buffer {list_buf.name!r} at {list_buf.offset} "
-                               f"must be 8-byte aligned")
-        if n * mfc.list_element_bytes > list_buf.size:
-            raise DmaListError(f"{self._where(name)}: {n} elements need {n * mfc.list_element_bytes} B of list "
-                               f"buffer {list_buf.name!r}, which has {list_buf.size} B")
+        self._list_head(name, list_buf, n)
         pairs, off = [], 0
         mx, memb, align = mfc.max_transfer_bytes, self._memory.bytes, mfc.best_alignment
         bsize, boff = buf.size, buf.offset
@@ -314,6 +312,18 @@ class DmaPlan:
                                list_ls=list_buf.offset, name=name))
         self._inflight.append((tag, buf.offset, buf.offset + off, op, name))
 
+    def _list_head(self, name: str, list_buf: Buffer, n: int, what: str = "") -> None:
+        """A list's own rules: its element count, and its list buffer's alignment and size."""
+        mfc = self._mfc
+        where = self._where(name) + (f" ({what})" if what else "")
+        if not 1 <= n <= mfc.list_max_elements:
+            raise DmaListError(f"{where}: list of {n} elements; the MFC takes 1..{mfc.list_max_elements}")
+        if list_buf.offset % 8:
+            raise DmaListError(f"{where}: list buffer {list_buf.name!r} at {list_buf.offset} must be 8-byte aligned")
+        if n * mfc.list_element_bytes > list_buf.size:
+            raise DmaListError(f"{where}: {n} elements need {n * mfc.list_element_bytes} B of list buffer "
+                               f"{list_buf.name!r}, which has {list_buf.size} B")
+
     def wait(self, *tags: int) -> None:
         """Block until every command in the named tag groups has completed."""
         mask = 0
@@ -336,6 +346,124 @@ class DmaPlan:
                 fetch(i + 1)
             self.wait(gets + i % 2)
             step(i)
+
+    def pipeline(self, bufs: Sequence[Buffer], lists: Sequence[Buffer], gather: "Gather",
+                 computes: Sequence[Sequence[dict]], scatter: "Scatter", *, gets: int = 1, puts: int = 3) -> None:
+        """``double_buffered`` over ``len(computes)`` items with its work given as arrays, for plans of
+        thousands of commands built every frame: item i gathers its ``gather`` elements into
+        ``bufs[i % 2]`` with one list (``lists[i % 2]``) on tag ``gets + i % 2``, runs its ``computes``
+        (keyword arguments of ``compute``, buffers included), and puts its ``scatter`` commands from
+        ``bufs``' other member or the same one on tag ``puts + i % 2``. The commands, waits and order are
+        those of ``double_buffered`` with ``getl``, ``compute`` and ``put``, under the same rules; the
+        element and transfer rules are checked for all items at once. The two buffers and two list
+        buffers must be distinct and nothing may be in flight on them when it starts: then the pipeline's
+        waits are what keeps it free of hazards, as in ``double_buffered``."""
+        n = len(computes)
+        if n == 0:
+            return
+        mfc, memb = self._mfc, self._memory.bytes
+        own = [*bufs, *lists, *scatter.buffers]
+        ranges = sorted({(b.offset, b.offset + b.size) for b in own})
+        four = [(b.offset, b.offset + b.size) for b in (*bufs, *lists)]
+        if len(set(four)) != 4 or any(a < d and c < b for i, (a, b) in enumerate(four) for (c, d) in four[i + 1:]):
+            raise PlanError(f"task {self.task!r}: pipeline: its two buffers and two list buffers must not overlap")
+        for lo, hi in ranges:
+            self._hazard(lo, hi, Op.GET, "pipeline")
+        tags = (gets, gets + 1, puts, puts + 1)
+        for t in tags:
+            self._tag(t, "pipeline")
+        busy = sorted({x[0] for x in self._inflight if x[0] in tags})
+        if busy:
+            raise PlanError(f"{self._where('pipeline')}: tags {busy} still have commands in flight; the pipeline "
+                            f"waits on its own tags, so wait on them first")
+        # the gathers: every element's rules at once, then each item's list against its buffers
+        g = gather
+        item, roff, size = (np.asarray(a, np.int64) for a in (g.item, g.offsets, g.sizes))
+        which = np.asarray(g.which, np.int64)
+        if len(item) and (np.any(np.diff(item) < 0) or item[0] < 0 or item[-1] >= n):
+            raise PlanError(f"task {self.task!r}: pipeline: gather elements must be grouped by item, 0..{n - 1}")
+        count = np.bincount(item, minlength=n)
+        first = np.cumsum(count) - count
+        off = np.cumsum(size) - size
+        off -= np.repeat(off[first[count > 0]], count[count > 0])          # the offset within its buffer
+        base = np.array([bufs[0].offset, bufs[1].offset], np.int64)[item % 2]
+        bsize = np.array([bufs[0].size, bufs[1].size], np.int64)[item % 2]
+        ls = base + off
+        reg_ea = np.array([r.ea for r in g.regions], np.int64)[which]
+        reg_size = np.array([r.size for r in g.regions], np.int64)[which]
+        ea = reg_ea + roff
+        ok = ((size >= 16) & (size <= mfc.max_transfer_bytes) & (((size | ls | ea) & 15) == 0) & (off + size <= bsize)
+              & (roff >= 0) & (roff + size <= reg_size) & (ea + size <= memb))
+        for i in range(n):
+            where = f"getl {bufs[i % 2].name!r}"
+            self._list_head(where, lists[i % 2], int(count[i]), f"item {i}")
+        a = mfc.best_alignment
+        mis_g = (ls % a != 0) | (ea % a != 0) | (size % a != 0)
+        for j in np.nonzero(~ok)[0]:          # anything else through the full checks (small transfers)
+            i, where = int(item[j]), f"getl {bufs[int(item[j]) % 2].name!r} element {int(j - first[item[j]])}"
+            self._in_buffer(bufs[i % 2], int(off[j]), int(size[j]), where)
+            self._in_region(g.regions[int(which[j])], int(roff[j]), int(size[j]), where)
+            check_transfer(self._where(where), int(size[j]), int(ls[j]), int(ea[j]), self.machine)
+        pairs = list(zip(ea.tolist(), size.tolist()))
+        pair_arr = np.stack([ea, size], axis=1)
+        filled = np.bincount(item, weights=size, minlength=n).astype(np.int64)
+        # the scatters: each a put of one item from one of the buffers
+        sc = scatter
+        s_item, s_buf, s_off, s_dst, s_size = (np.asarray(x, np.int64) for x in
+                                                (sc.item, sc.buffer, sc.offsets, sc.dst_offsets, sc.sizes))
+        if len(s_item) and (np.any(np.diff(s_item) < 0) or s_item[0] < 0 or s_item[-1] >= n):
+            raise PlanError(f"task {self.task!r}: pipeline: scatter commands must be grouped by item, 0..{n - 1}")
+        s_count = np.bincount(s_item, minlength=n)
+        sb_off = np.array([b.offset for b in sc.buffers], np.int64)[s_buf]
+        sb_size = np.array([b.size for b in sc.buffers], np.int64)[s_buf]
+        s_ls, s_ea = sb_off + s_off, sc.region.ea + s_dst
+        s_ok = ((s_size >= 16) & (s_size <= mfc.max_transfer_bytes) & (((s_size | s_ls | s_ea) & 15) == 0)
+                & (s_off >= 0) & (s_off + s_size <= sb_size) & (s_dst >= 0) & (s_dst + s_size <= sc.region.size)
+                & (s_ea + s_size <= memb))
+        for j in np.nonzero(~s_ok)[0]:
+            b, where = sc.buffers[int(s_buf[j])], f"put {sc.buffers[int(s_buf[j])].name!r}"
+            self._in_buffer(b, int(s_off[j]), int(s_size[j]), where)
+            self._in_region(sc.region, int(s_dst[j]), int(s_size[j]), where)
+            check_transfer(self._where(where), int(s_size[j]), int(s_ls[j]), int(s_ea[j]), self.machine)
+        mis_s = (s_ls % a != 0) | (s_ea % a != 0) | (s_size % a != 0)
+        s_rows = list(zip(s_ls.tolist(), s_ea.tolist(), s_size.tolist(), s_buf.tolist()))
+        s_first = (np.cumsum(s_count) - s_count).tolist()
+        s_count, count, first, filled = s_count.tolist(), count.tolist(), first.tolist(), filled.tolist()
+        put_names = [f"put {b.name!r}" for b in sc.buffers]
+        steps, N = self.steps, Op
+
+        def fetch(i):
+            b, lb, tag = bufs[i % 2], lists[i % 2], gets + i % 2
+            el = tuple(pairs[first[i]:first[i] + count[i]])
+            self.list_arrays[len(steps)] = pair_arr[first[i]:first[i] + count[i]]
+            steps.append(Step(N.GETL, tag, b.offset, 0, filled[i], -1, el, lb.offset, 0, 0.0, 0,
+                              f"getl {b.name!r}"))
+
+        def wait(tag):
+            steps.append(Step(N.WAIT, 1 << tag, 0, 0, 0, -1, (), 0, 0, 0.0, 0, f"wait [{tag}]"))
+
+        inflight = []
+        fetch(0)
+        for i in range(n):
+            if i + 1 < n:
+                if i >= 1:
+                    wait(puts + (i + 1) % 2)
+                    inflight = [x for x in inflight if x[0] != puts + (i + 1) % 2]
+                fetch(i + 1)
+            wait(gets + i % 2)
+            for c in computes[i]:
+                self.compute(**c)
+            tag = puts + i % 2
+            for ls_, ea_, sz, bi in s_rows[s_first[i]:s_first[i] + s_count[i]]:
+                steps.append(Step(N.PUT, tag, ls_, ea_, sz, -1, (), 0, 0, 0.0, 0, put_names[bi]))
+                inflight.append((tag, ls_, ls_ + sz, N.PUT, put_names[bi]))
+        self._inflight += inflight
+        st = self.stats
+        st.commands += n + len(s_rows)
+        st.list_elements += len(pairs)
+        st.bytes_in += int(size.sum())
+        st.bytes_out += int(s_size.sum())
+        st.misaligned128 += int(mis_g.sum()) + int(mis_s.sum())
 
     def wait_all(self) -> None:
         tags = sorted({x[0] for x in self._inflight})
@@ -391,6 +519,28 @@ class DmaPlan:
 
     def dma_steps(self) -> Iterable[Step]:
         return (s for s in self.steps if s.op in DMA_OPS)
+
+
+class Gather(NamedTuple):
+    """``pipeline``'s gathers as arrays: element ``j`` of item ``item[j]``'s list moves ``sizes[j]`` bytes
+    from ``offsets[j]`` of ``regions[which[j]]`` (elements grouped by item, in order)."""
+    regions: tuple
+    item: "np.ndarray"
+    which: "np.ndarray"
+    offsets: "np.ndarray"
+    sizes: "np.ndarray"
+
+
+class Scatter(NamedTuple):
+    """``pipeline``'s puts as arrays: command ``j`` of item ``item[j]`` puts ``sizes[j]`` bytes from
+    ``offsets[j]`` of ``buffers[buffer[j]]`` to ``dst_offsets[j]`` of ``region`` (grouped by item)."""
+    region: "Region"
+    buffers: tuple
+    item: "np.ndarray"
+    buffer: "np.ndarray"
+    offsets: "np.ndarray"
+    dst_offsets: "np.ndarray"
+    sizes: "np.ndarray"
 
 
 @dataclass(frozen=True)

@@ -139,3 +139,85 @@ def test_local_store_budget_property(cell, sizes):
     for a, b in zip(placed, placed[1:]):
         assert a.offset + a.size <= b.offset
     assert ls.used <= cell.spe.local_store_bytes
+
+
+def _pipeline(g, items, way):
+    """Work through ``double_buffered`` (getl, compute, put per command: ``way`` "calls") or ``pipeline``
+    (arrays): ``items`` is a list of (gathered element sizes, put sizes)."""
+    import numpy as np
+    from cellsim.plan import Gather, Scatter
+    src, dst = g.region("src", nbytes=1 << 20), g.region("dst", nbytes=1 << 20)
+    p = g.plan("t")
+    bufs = [p.ls.alloc(f"in{k}", 8192) for k in range(2)]
+    lists = [p.ls.alloc(f"list{k}", 8 * 64, align=8) for k in range(2)]
+    outs = [p.ls.alloc(f"out{k}", 4096) for k in range(2)]
+    els = [[(4096 * i + 64 * e, sz) for e, sz in enumerate(sizes)] for i, (sizes, _) in enumerate(items)]
+    computes = [[dict(fn=0, src=bufs[i % 2], dst=outs[i % 2], size=sum(s), dst_size=sum(q) or 16, units=i,
+                      arg=i, name="work")] for i, (s, q) in enumerate(items)]
+    if way == "calls":
+        def fetch(i):
+            p.getl(bufs[i % 2], lists[i % 2], [(src, off, sz) for off, sz in els[i]], 1 + i % 2)
+
+        def step(i):
+            p.compute(**computes[i][0])
+            o = 0
+            for j, q in enumerate(items[i][1]):
+                p.put(outs[i % 2], dst, q, 3 + i % 2, buf_off=o, dst_off=8192 * i + 256 * j)
+                o += q
+        p.double_buffered(len(items), fetch, step)
+    else:
+        it = np.array([i for i, e in enumerate(els) for _ in e], np.int64)
+        gather = Gather((src,), it, np.zeros(len(it), np.int64), [off for e in els for off, _ in e],
+                        [sz for e in els for _, sz in e])
+        si = np.array([i for i, (_, q) in enumerate(items) for _ in q], np.int64)
+        so = [o for _, q in items for o in np.cumsum([0, *q])[:-1]]
+        sd = [8192 * i + 256 * j for i, (_, q) in enumerate(items) for j in range(len(q))]
+        p.pipeline(bufs, lists, gather, computes,
+                   Scatter(dst, tuple(outs), si, si % 2, so, sd, [x for _, q in items for x in q]))
+    p.wait_all()
+    return p
+
+
+_QUADWORDS = st.lists(st.tuples(st.lists(st.sampled_from([16, 32, 48, 64]), min_size=1, max_size=12),
+                                st.lists(st.sampled_from([16, 32, 128]), max_size=5)), min_size=1, max_size=7)
+_ANY = st.lists(st.tuples(st.lists(st.sampled_from([16, 32, 48, 64, 1, 2, 4, 8]), min_size=1, max_size=12),
+                          st.lists(st.sampled_from([16, 32, 128, 1, 2, 4, 8]), max_size=5)), min_size=1, max_size=7)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.one_of(_QUADWORDS, _ANY))
+def test_a_pipeline_from_arrays_is_the_same_plan_as_its_commands_one_by_one(cell, items):
+    """``DmaPlan.pipeline`` gives the steps, statistics and in-flight state that ``double_buffered`` with
+    ``getl``, ``compute`` and ``put`` give, small transfers (checked one by one) included, and the same
+    refusal where a command breaks a rule."""
+    out = []
+    for way in ("calls", "arrays"):
+        try:
+            out.append(_pipeline(TaskGraph(cell, way), items, way))
+        except (DmaSizeError, DmaAlignmentError, DmaRangeError, DmaListError) as e:
+            out.append(type(e))
+    a, b = out
+    if isinstance(a, type) or isinstance(b, type):
+        assert a == b
+    else:
+        assert a.steps == b.steps and a.stats == b.stats and a._inflight == b._inflight
+
+
+def test_a_pipeline_refuses_shared_buffers_and_busy_tags(g):
+    import numpy as np
+    from cellsim.plan import Gather, Scatter
+    src = g.region("src", nbytes=1 << 16)
+    p = g.plan("t")
+    b0, b1, l0 = p.ls.alloc("b0", 4096), p.ls.alloc("b1", 4096), p.ls.alloc("l0", 512, align=8)
+    one = np.zeros(1, np.int64)
+    gather, scatter = Gather((src,), one, one, one, one + 16), Scatter(src, (b0,), one[:0], one[:0], one[:0], one[:0], one[:0])
+    with pytest.raises(PlanError, match="must not overlap"):
+        p.pipeline([b0, b1], [l0, l0], gather, [[]], scatter)
+    l1 = p.ls.alloc("l1", 512, align=8)
+    p.get(b0, src, 16, 3, buf_off=2048)
+    with pytest.raises(PlanError, match="in flight"):
+        p.pipeline([b0, b1], [l0, l1], gather, [[]], scatter)
+    p.wait(3)
+    p.get(p.ls.alloc("other", 64), src, 16, 4)
+    with pytest.raises(PlanError, match=r"tags \[4\] still have commands in flight"):
+        p.pipeline([b0, b1], [l0, l1], gather, [[]], scatter)

@@ -13,17 +13,12 @@ import numpy as np
 from cellsim.errors import CellsimError
 from cellsim.graph import TaskGraph
 from cellsim.machine import Machine
+from cellsim.plan import Gather, Scatter
 
 TPL, WIN = 8, 20
 POS = WIN - TPL + 1          # 13 positions a side: 169 per point
 OUT = 176                    # uints per point's scores (169, padded to 16 bytes)
 BATCH = 16
-
-
-def _row_span(x: int) -> tuple[int, int, int]:
-    a = x // 16 * 16
-    rw = -(-(x + WIN) // 16) * 16 - a
-    return a, rw, x - a
 
 
 def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: np.ndarray, name: str = "match",
@@ -50,43 +45,52 @@ def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: n
     spes = m.spe.count
     per = -(-n // spes)
     esz = m.mfc.list_element_bytes
+    a = xs // 16 * 16                          # each window row's aligned span: from a, rw bytes
+    rw = -(-(xs + WIN) // 16) * 16 - a
+    ox = xs - a
     for s in range(spes):
         lo, hi = s * per, min(n, (s + 1) * per)
         if lo >= hi:
             break
-        # batches of points with the same row span (one compute per batch needs one layout)
-        order = sorted(range(lo, hi), key=lambda i: _row_span(xs[i])[1:])
-        batches, cur = [], []
-        for i in order:
-            if cur and (_row_span(xs[i])[1:] != _row_span(xs[cur[0]])[1:] or len(cur) == BATCH):
-                batches.append(cur)
-                cur = []
-            cur.append(i)
-        if cur:
-            batches.append(cur)
+        # batches of points with the same row span (one compute per batch needs one layout): the points
+        # sorted by (rw, ox), stably, each run of equal spans cut into batches of at most BATCH
+        idx = np.arange(lo, hi)
+        order = idx[np.lexsort((ox[idx], rw[idx]))]
+        key = rw[order] * 64 + ox[order]
+        run = np.r_[0, np.cumsum(key[1:] != key[:-1])]
+        place = np.arange(len(order)) - np.searchsorted(run, run)      # within its run
+        item = np.cumsum(np.r_[True, (run[1:] != run[:-1]) | (place[1:] % BATCH == 0)]) - 1
+        nb = int(item[-1]) + 1
+        slot = place % BATCH                                           # the point's place in its batch
         p = g.plan(f"{name}{s}")
         rec_max = TPL * TPL + WIN * 48
         ins = [p.ls.alloc(f"in{k}", BATCH * rec_max) for k in range(2)]
         lists = [p.ls.alloc(f"list{k}", esz * BATCH * (1 + WIN), align=8) for k in range(2)]
         outs = [p.ls.alloc(f"out{k}", 4 * OUT * BATCH) for k in range(2)]
-
-        def fetch(b):
-            els = []
-            for i in batches[b]:
-                a, rw, _ = _row_span(xs[i])
-                els.append((tp, i * TPL * TPL, TPL * TPL))
-                els += [(fr, (ys[i] + r) * W + a, rw) for r in range(WIN)]
-            p.getl(ins[b % 2], lists[b % 2], els, 1 + b % 2)
-
-        def step(b):
-            k, pts = b % 2, batches[b]
-            _, rw, ox = _row_span(xs[pts[0]])
-            rec = TPL * TPL + WIN * rw
-            p.compute(fn, ins[k], outs[k], rec * len(pts), dst_size=4 * OUT * len(pts), units=len(pts),
-                      arg=rw | ox << 8, name="sqdiff" if fn == 0 else "sqdiff scalar")
-            for j, i in enumerate(pts):          # scores back to each point's slot
-                p.put(outs[k], scores, 4 * OUT, 3 + k, buf_off=4 * OUT * j, dst_off=4 * OUT * i)
-        p.double_buffered(len(batches), fetch, step)
+        # per point, in batch order: its template, then its window's 20 rows
+        k = len(order)
+        offs = np.empty((k, 1 + WIN), np.int64)
+        offs[:, 0] = order * (TPL * TPL)
+        offs[:, 1:] = (ys[order, None] + np.arange(WIN)) * W + a[order, None]
+        sizes = np.empty((k, 1 + WIN), np.int64)
+        sizes[:, 0] = TPL * TPL
+        sizes[:, 1:] = rw[order, None]
+        which = np.ones((k, 1 + WIN), np.int64)
+        which[:, 0] = 0
+        gather = Gather((tp, fr), np.repeat(item, 1 + WIN), which.ravel(), offs.ravel(), sizes.ravel())
+        # each point's scores back to its slot
+        scatter = Scatter(scores, tuple(outs), item, item % 2, 4 * OUT * slot, 4 * OUT * order,
+                          np.full(k, 4 * OUT, np.int64))
+        heads = np.r_[0, np.nonzero(np.diff(item))[0] + 1]
+        counts = np.diff(np.r_[heads, k])
+        computes = []
+        for b in range(nb):
+            i0, c = int(order[heads[b]]), int(counts[b])
+            rec = TPL * TPL + WIN * int(rw[i0])
+            computes.append([dict(fn=fn, src=ins[b % 2], dst=outs[b % 2], size=rec * c, dst_size=4 * OUT * c,
+                                  units=c, arg=int(rw[i0]) | int(ox[i0]) << 8,
+                                  name="sqdiff" if fn == 0 else "sqdiff scalar")])
+        p.pipeline(ins, lists, gather, computes, scatter)
         p.wait_all()
         g.spe_task(f"{name}{s}", "match", p, reads=[fr, tp], writes=[scores.slice(4 * OUT * lo, 4 * OUT * (hi - lo))])
     return g, scores

@@ -20,25 +20,38 @@ from .ocl import OclDevice, get_device
 WORK_ITEMS = 16  # work-items per work-group (per SPE); 16 measured fastest on PoCL here (perf/run.py)
 
 
-def encode_plan(task: Task, list_base: int) -> tuple[np.ndarray, list[tuple[int, int]]]:
-    """The int8 records of one plan (layout in ``kernels/spe.h``) and its list elements."""
-    steps = task.plan.steps
-    base = task.plan.ls.reserved  # the __local buffer holds the data area only
-    rec = np.zeros((len(steps), 8), np.int32)
-    lists: list[tuple[int, int]] = []
-    for i, s in enumerate(steps):
-        if s.op in (Op.GET, Op.PUT):
-            rec[i, :6] = (s.op, s.tag, s.ls - base, s.ea, s.size, s.peer)
-        elif s.op in (Op.GETL, Op.PUTL):
-            rec[i, :7] = (s.op, s.tag, s.ls - base, 0, s.size, list_base + len(lists), len(s.elements))
-            lists.extend(s.elements)
-        elif s.op == Op.WAIT:
-            rec[i, :2] = (s.op, np.uint32(s.tag).view(np.int32))
-        elif s.op == Op.COMPUTE:
-            rec[i, :7] = (s.op, 0, s.ls - base, s.ea - base, s.size, s.fn, s.arg)
-        else:  # IMPORT / EXPORT: the image is addressed by absolute local-store offsets
-            rec[i, :5] = (s.op, 0, s.ls - base, s.ls, s.size)
-    return rec, lists
+def encode_plan(task: Task, list_base: int) -> tuple[np.ndarray, np.ndarray]:
+    """The int32 records of one plan (layout in ``kernels/spe.h``) and its list elements ([n, 2] int32
+    (ea, size)), built column by column for all steps at once."""
+    plan = task.plan
+    steps = plan.steps
+    base = plan.ls.reserved  # the __local buffer holds the data area only
+    # op, tag, ls, ea, size, peer, list length, fn, arg
+    f = np.array([(s.op, s.tag, s.ls, s.ea, s.size, s.peer, len(s.elements), s.fn, s.arg) for s in steps],
+                 np.int64).reshape(-1, 9)
+    op, tag, ls, ea, size, peer, nel, fn, arg = f.T
+    rec = np.zeros((len(steps), 8), np.int64)
+    rec[:, 0] = op
+    rec[:, 2] = ls - base
+    rec[:, 4] = size
+    dma = (op == Op.GET) | (op == Op.PUT)
+    lst = (op == Op.GETL) | (op == Op.PUTL)
+    comp = op == Op.COMPUTE
+    img = (op == Op.IMPORT) | (op == Op.EXPORT)
+    wait = op == Op.WAIT
+    rec[dma | lst, 1] = tag[dma | lst]
+    rec[dma, 3], rec[dma, 5] = ea[dma], peer[dma]
+    starts = np.cumsum(nel) - nel
+    rec[lst, 5], rec[lst, 6] = list_base + starts[lst], nel[lst]
+    rec[comp, 3], rec[comp, 5], rec[comp, 6] = ea[comp] - base, fn[comp], arg[comp]
+    rec[img, 3] = ls[img]
+    rec[wait, 1] = tag[wait].astype(np.uint32).view(np.int32)
+    rec[wait, 2:] = 0
+    arrays = plan.list_arrays
+    parts = [arrays[i] if i in arrays else np.array(s.elements, np.int64).reshape(-1, 2)
+             for i in np.nonzero(lst)[0].tolist() for s in (steps[i],)]
+    lists = np.concatenate(parts).astype(np.int32) if parts else np.zeros((0, 2), np.int32)
+    return rec.astype(np.int32), lists
 
 
 @dataclass
@@ -148,9 +161,8 @@ def _launch(dev: OclDevice, batch: list[Task], assign: list[int], mem, lsimg, ls
     for t, spe in zip(batch, assign):
         enc = getattr(t, "_encoded", None)
         if enc is None or enc[2] != nlist:
-            rec, lst = encode_plan(t, nlist)
-            # the list elements as an array once, not per launch (a detection graph has ~100k of them)
-            enc = (rec, np.array(lst, np.int32).reshape(-1, 2), nlist)
+            rec, lst = encode_plan(t, nlist)       # once per task, not per launch
+            enc = (rec, lst, nlist)
             t._encoded = enc  # type: ignore[attr-defined]
         rec, lst, _ = enc
         p = b"" if t.params is None else np.ascontiguousarray(t.params).tobytes()

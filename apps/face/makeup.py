@@ -35,6 +35,7 @@ import numpy as np
 from cellsim.errors import CellsimError
 from cellsim.graph import HostCall, TaskGraph
 from cellsim.machine import Machine
+from cellsim.plan import Gather, Scatter
 
 from .model import FaceModel, load_model
 from .render import Camera, bilinear_rgba, project, rasterise
@@ -203,8 +204,9 @@ def bin_tiles(R: np.ndarray, cam: Camera, ts: int):
     key, tri, g, tx, ty = key[order], tri[order], g[order], tx[order], ty[order]
     starts = np.nonzero(np.r_[True, key[1:] != key[:-1]])[0]
     ends = np.r_[starts[1:], len(key)]
-    tiles = {(int(tx[a]), int(ty[a])): tri[a:b] for a, b in zip(starts, ends)}
-    groups = {(int(tx[a]), int(ty[a])): int(g[a:b].sum()) for a, b in zip(starts, ends)}
+    keys = list(zip(tx[starts].tolist(), ty[starts].tolist()))
+    tiles = dict(zip(keys, np.split(tri, starts[1:])))
+    groups = dict(zip(keys, np.add.reduceat(g, starts).tolist() if len(g) else []))
     return tiles, groups
 
 
@@ -282,25 +284,33 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
         lists = [p.ls.alloc(f"list{k}", esz * els_max, align=8) for k in range(2)]
         p.wait(0)
 
-        def fetch(j):
-            x, y, ts, tri, _ = tiles[mine[j]]
-            els = [(dr, 16 * mine[j], 16)] + [(fr, o, n) for o, n in tile_rows(W, x, y, ts)]
-            els += [(rec, REC * int(t), REC) for t in tri]
-            p.getl(bufs[j % 2], lists[j % 2], els, 1 + j % 2)
-
-        def step(j):
+        # per tile: its descriptor, its pixels' rows and its triangles' records gathered by one list;
+        # setup, visibility and shade in place; the rows put back (a list would scatter from the
+        # buffer's start)
+        g_item, g_which, g_off, g_size, s_item, s_off, s_dst, s_size, computes = [], [], [], [], [], [], [], [], []
+        for j, i in enumerate(mine):
+            x, y, ts, tri, groups = tiles[i]
+            rows = np.array(tile_rows(W, x, y, ts), np.int64).reshape(-1, 2)
+            nr, nt = len(rows), len(tri)
+            g_item.append(np.full(1 + nr + nt, j))
+            g_which.append(np.concatenate([[0], np.ones(nr, np.int64), np.full(nt, 2)]))
+            g_off.append(np.concatenate([[16 * i], rows[:, 0], REC * np.asarray(tri, np.int64)]))
+            g_size.append(np.concatenate([[16], rows[:, 1], np.full(nt, REC)]))
+            s_item.append(np.full(nr, j))
+            s_off.append(16 + np.cumsum(rows[:, 1]) - rows[:, 1])
+            s_dst.append(rows[:, 0])
+            s_size.append(rows[:, 1])
             b = bufs[j % 2]
-            x, y, ts, tri, groups = tiles[mine[j]]
-            size = _tile_bytes(ts, len(tri))
+            size = _tile_bytes(ts, nt)
             size += -size % 16
-            p.compute(0, b, b, size, units=len(tri), name="setup")
-            p.compute(1, b, b, size, units=max(1, groups), name="visibility")
-            p.compute(2, b, b, size, units=ts * ts, arg=tb.offset - b.offset, name="shade")
-            off = 16
-            for o, nb in tile_rows(W, x, y, ts):   # back (a list would scatter from the buffer's start)
-                p.put(b, fr, nb, 3 + j % 2, buf_off=off, dst_off=o)
-                off += nb
-        p.double_buffered(len(mine), fetch, step)
+            computes.append([dict(fn=0, src=b, dst=b, size=size, units=nt, name="setup"),
+                             dict(fn=1, src=b, dst=b, size=size, units=max(1, groups), name="visibility"),
+                             dict(fn=2, src=b, dst=b, size=size, units=ts * ts, arg=tb.offset - b.offset,
+                                  name="shade")])
+        cat = np.concatenate
+        s_item = cat(s_item)
+        p.pipeline(bufs, lists, Gather((dr, fr, rec), cat(g_item), cat(g_which), cat(g_off), cat(g_size)),
+                   computes, Scatter(fr, tuple(bufs), s_item, s_item % 2, cat(s_off), cat(s_dst), cat(s_size)))
         p.wait_all()
         own = [frame_tile_slice(fr, W, qx * FT, qy * FT) for qx, qy in sorted(mine_parents)]
         g.spe_task(f"{name}{s}", "raster", p, reads=[*own, rec, dr, tr], writes=own, params=params)

@@ -22,36 +22,31 @@ WORK_ITEMS = 16  # work-items per work-group (per SPE); 16 measured fastest on P
 
 def encode_plan(task: Task, list_base: int) -> tuple[np.ndarray, np.ndarray]:
     """The int32 records of one plan (layout in ``kernels/spe.h``) and its list elements ([n, 2] int32
-    (ea, size)), built column by column for all steps at once."""
+    (ea, size)): each step's record as a tuple, then one array."""
     plan = task.plan
-    steps = plan.steps
     base = plan.ls.reserved  # the __local buffer holds the data area only
-    # op, tag, ls, ea, size, peer, list length, fn, arg
-    f = np.array([(s.op, s.tag, s.ls, s.ea, s.size, s.peer, len(s.elements), s.fn, s.arg) for s in steps],
-                 np.int64).reshape(-1, 9)
-    op, tag, ls, ea, size, peer, nel, fn, arg = f.T
-    rec = np.zeros((len(steps), 8), np.int64)
-    rec[:, 0] = op
-    rec[:, 2] = ls - base
-    rec[:, 4] = size
-    dma = (op == Op.GET) | (op == Op.PUT)
-    lst = (op == Op.GETL) | (op == Op.PUTL)
-    comp = op == Op.COMPUTE
-    img = (op == Op.IMPORT) | (op == Op.EXPORT)
-    wait = op == Op.WAIT
-    rec[dma | lst, 1] = tag[dma | lst]
-    rec[dma, 3], rec[dma, 5] = ea[dma], peer[dma]
-    starts = np.cumsum(nel) - nel
-    rec[lst, 5], rec[lst, 6] = list_base + starts[lst], nel[lst]
-    rec[comp, 3], rec[comp, 5], rec[comp, 6] = ea[comp] - base, fn[comp], arg[comp]
-    rec[img, 3] = ls[img]
-    rec[wait, 1] = tag[wait].astype(np.uint32).view(np.int32)
-    rec[wait, 2:] = 0
+    G, P, GL, PL, W, C = Op.GET, Op.PUT, Op.GETL, Op.PUTL, Op.WAIT, Op.COMPUTE
+    rows, parts, nlist = [], [], list_base
     arrays = plan.list_arrays
-    parts = [arrays[i] if i in arrays else np.array(s.elements, np.int64).reshape(-1, 2)
-             for i in np.nonzero(lst)[0].tolist() for s in (steps[i],)]
-    lists = np.concatenate(parts).astype(np.int32) if parts else np.zeros((0, 2), np.int32)
-    return rec.astype(np.int32), lists
+    for i, s in enumerate(plan.steps):
+        op = s.op
+        if op == G or op == P:
+            rows.append((op, s.tag, s.ls - base, s.ea, s.size, s.peer, 0, 0))
+        elif op == GL or op == PL:
+            n = len(s.elements)
+            rows.append((op, s.tag, s.ls - base, 0, s.size, nlist, n, 0))
+            parts.append(arrays[i] if i in arrays else s.elements)
+            nlist += n
+        elif op == W:
+            rows.append((op, s.tag - (1 << 32) if s.tag >= 1 << 31 else s.tag, 0, 0, 0, 0, 0, 0))
+        elif op == C:
+            rows.append((op, 0, s.ls - base, s.ea - base, s.size, s.fn, s.arg, 0))
+        else:  # IMPORT / EXPORT: the image is addressed by absolute local-store offsets
+            rows.append((op, 0, s.ls - base, s.ls, s.size, 0, 0, 0))
+    rec = np.array(rows, np.int32).reshape(-1, 8)
+    lists = (np.concatenate([np.asarray(x, np.int64).reshape(-1, 2) for x in parts]).astype(np.int32) if parts
+             else np.zeros((0, 2), np.int32))
+    return rec, lists
 
 
 @dataclass

@@ -212,12 +212,14 @@ def cmd_run_face(args) -> int:
         _probe_video(args.input)
     if args.input and args.camera_sim:
         raise InputError("--camera-sim adds sensor noise to the built-in clip; it does not apply to --input")
+    if args.input and args.second_clip:
+        raise InputError("--second-clip runs the second built-in clip; it does not apply to --input")
     m = load_machine(args.machine)
     none = lambda v: None if v in (None, "none") else v      # noqa: E731
     rep = run(m, video=args.input, makeup=none(args.makeup), hair=none(args.hair), video_out=args.video_out,
               frames=args.frames, chin=args.chin, trace=args.trace, camera_sim=args.camera_sim,
               progress=_progress(args), compare=_compare(args, m), kernel_variant=args.kernel_variant,
-              show_points=args.show_points)
+              show_points=args.show_points, clip_name="second" if args.second_clip else "builtin")
     _write_report(args, rep)
     q, w = rep["quality"], rep["workload"]
     fw, fh = rep["config"]["frame"]
@@ -678,6 +680,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--kernel-variant", choices=["host", "spu"], default="host",
                    help="the build of the SPE kernels the host runs: host (faster here) or spu (the programs the "
                         "machines time); both give the same results (default: host)")
+    s.add_argument("--second-clip", action="store_true",
+                   help="the second built-in clip: another photograph (Grace Hopper, matplotlib's sample data) on "
+                        "another model (oval) over another background (scikit-image's rocket)")
     s.add_argument("--show-points", action="store_true",
                    help="in --video-out, draw the tracked points (green kept, red lost) and the selected model on the "
                         "camera's side (the video shows the camera's frame beside the result)")

@@ -152,6 +152,56 @@ def face_report(cell, face_trace, face_video):
     return run(cell, frames=10, trace=str(face_trace), video_out=str(face_video), show_points=True, progress=False)
 
 
+def test_the_lipstick_stays_on_the_lips_on_every_frame(cell, device):
+    """The make-up is anchored to the model's own lip region, so it follows the tracked mouth: over all 90
+    frames of the built-in clip (the jaw opens to 0.5 mid-clip), the lipstick the SPEs paint (the lips layer
+    alone) falls inside the true lip region (the clip's model at its true pose and expression, the region's
+    support widened by 2 px) for at least 97% of its pixels on every frame. Painting with the first
+    frame's pose throughout gives 18 to 45%."""
+    from cellsim.apps.face.clip import builtin_clip
+    from cellsim.apps.face.makeup import apply_makeup, makeup_layers
+    from cellsim.apps.face.model import chin_contour, load_model
+    from cellsim.apps.face.render import project, rasterise, to_camera
+    from cellsim.apps.face.track import EXPR, Tracker
+    frames, truth, cam = builtin_clip(progress=False)
+    tm = load_model(truth.model)
+    P0 = project(to_camera(tm.vertices, truth.R[0], truth.t[0]), cam)
+    mouth0 = project(to_camera(tm.landmarks["mouth"][None], truth.R[0], truth.t[0]), cam)[0]
+    tr = Tracker(cell, frames[0], cam, chin_contour(P0, mouth0, tm), device=device, variant="host")
+    lips = makeup_layers("glam", regions=("lips",))
+    rolled = np.clip((tm.regions["lips"] - 0.4) / 0.4, 0, 1)
+    inside = []
+    for k in range(len(frames)):
+        if k:
+            tr.step(frames[k])
+        st = tr.st
+        P = to_camera(st.model.shape(dict(zip(EXPR, st.expr))), st.R, st.t)
+        out, _ = apply_makeup(cell, frames[k], P, st.model, cam, lips, device, "host")
+        stick = np.abs(out.astype(int) - frames[k]).sum(2) >= 6
+        Pt = to_camera(tm.shape(dict(zip(EXPR, truth.expr[k]))), truth.R[k], truth.t[k])
+        tri, bary = rasterise(Pt, tm.faces, cam)
+        hit = tri >= 0
+        w = np.zeros(tri.shape)
+        w[hit] = (rolled[tm.faces[tri[hit]]] * bary[hit]).sum(1)
+        region = cv2.dilate((w > 0).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        assert stick.sum() > 1000, k
+        inside.append((stick & region).sum() / stick.sum())
+    assert min(inside) >= 0.97, (int(np.argmin(inside)), min(inside))
+
+
+def test_the_second_clip_is_tracked_too(cell):
+    """The second built-in clip (another photograph, Grace Hopper in spectacles, on the oval model over
+    another background): the model is recovered, the mouth located (a face box reaching past the chin once
+    put it on the collar's shadow, 46 px off, and the wrong model was chosen), and the points tracked."""
+    from cellsim.apps.face.app import run
+    rep = run(cell, frames=10, makeup=None, hair=None, progress=False, clip_name="second")
+    q = rep["quality"]
+    assert q["true_model"] == "oval" and q["model_correct"]
+    assert q["locate_error_px"]["mouth"] < 10 and q["locate_error_px"]["eyes"] < 8
+    assert q["tracking_error_px"] < 1.5 and q["pose_error_deg"] < 1.5
+    assert "grace_hopper" in rep["config"]["source"]
+
+
 def test_the_video_shows_the_camera_beside_the_result(face_report, face_video):
     """The demo video: 10 frames, each the camera's frame beside the result, in H.264."""
     cap = cv2.VideoCapture(str(face_video))

@@ -25,7 +25,7 @@ from cellsim.report import host_times, model_times
 from cellsim.sim.analysis import weighted_utilisation
 
 from . import hair as hairmod
-from .clip import CLIP_FRAMES, FPS, Anchors, builtin_clip
+from .clip import CLIP_FRAMES, CLIPS, FPS, Anchors, builtin_clip
 from .makeup import STYLES as MAKEUP_STYLES, apply_makeup, makeup_layers
 from .match import POS
 from .model import chin_contour, load_model
@@ -96,12 +96,14 @@ def _user_clip(video: str, frames: int | None):
 def run(machine: Machine, *, video: str | None = None, makeup: str | None = "glam", hair: str | None = "bob",
         video_out: str | None = None, frames: int | None = None, chin: str | None = None,
         trace: str | None = None, camera_sim: bool = False, progress: bool = True,
-        compare: list | None = None, kernel_variant: str = "host", show_points: bool = False) -> dict:
+        compare: list | None = None, kernel_variant: str = "host", show_points: bool = False,
+        clip_name: str = "builtin") -> dict:
     """Track, make up and restyle ``video`` (default: the built-in clip), timing every frame on ``machine``
     and on each of ``compare`` (default: the Opteron PC). ``kernel_variant``: the build of the SPE kernels
     the host runs ("host", the default, or "spu", the programs the machines time; the same results).
     The video (``video_out``) shows the camera's frame beside the result (``compose``); ``show_points``
-    draws the tracked points and the selected model on the camera's side."""
+    draws the tracked points and the selected model on the camera's side. ``clip_name``: which of the
+    built-in clips (``clip.CLIPS``) runs when there is no ``video``."""
     from tqdm import tqdm
 
     from cellsim.report import make_report
@@ -119,7 +121,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         chin_pts = read_chin(chin) if chin else None
         source = video
     else:
-        clip, truth, cam = builtin_clip(n=frames or CLIP_FRAMES, progress=progress)
+        clip, truth, cam = builtin_clip(n=frames or CLIP_FRAMES, progress=progress, clip=clip_name)
         if camera_sim:                      # a camera's sensor noise over the rendered clip
             rng = np.random.default_rng(CAMERA_SEED)
             clip = np.clip(clip + rng.normal(0, CAMERA_NOISE, clip.shape), 0, 255).astype(np.uint8)
@@ -127,7 +129,10 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         P0 = project(to_camera(tm.vertices, truth.R[0], truth.t[0]), cam)
         mouth0 = project(to_camera(tm.landmarks["mouth"][None], truth.R[0], truth.t[0]), cam)[0]
         chin_pts = chin_contour(P0, mouth0, tm) if chin is None else read_chin(chin)
-        source = "built-in clip" + (f" + camera noise sigma {CAMERA_NOISE}" if camera_sim else "")
+        spec = CLIPS[clip_name]
+        source = (("built-in clip" if clip_name == "builtin" else f"{clip_name} clip") + f" ({spec['photo']} on "
+                  f"the {spec['model']} model over {spec['background']})"
+                  + (f" + camera noise sigma {CAMERA_NOISE}" if camera_sim else ""))
     dev = get_device()
     tex = makeup_layers(makeup) if makeup else None
     db = hairmod.database(hair, progress=progress) if hair else None

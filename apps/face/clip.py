@@ -34,22 +34,50 @@ FPS = 30
 CLIP_FRAMES = 90
 
 
-@lru_cache(maxsize=1)
-def face_texture() -> np.ndarray:
-    """The TEX x TEX RGB texture over the models' planar texture coordinates (uint8)."""
-    from skimage import data
-    rgb = data.astronaut()
+# The clips: the built-in one, and a second made from another photograph on another model over another
+# background (``--second-clip``), to check that the tracker's figures are not the first clip's alone.
+CLIPS = {
+    "builtin": {"photo": "astronaut", "model": "round", "background": "coffee"},
+    "second": {"photo": "grace_hopper", "model": "oval", "background": "rocket"},
+}
+PHOTOS = {"astronaut": "scikit-image's data.astronaut() (Eileen Collins)",
+          "grace_hopper": "matplotlib's sample_data/grace_hopper.jpg (Grace Hopper)"}
+
+
+def photograph(name: str) -> np.ndarray:
+    """A face photograph shipped in an installed wheel (RGB uint8)."""
+    if name == "astronaut":
+        from skimage import data
+        return data.astronaut()
+    if name == "grace_hopper":
+        import matplotlib.cbook as cbook
+        with cbook.get_sample_data("grace_hopper.jpg") as f:
+            return cv2.cvtColor(cv2.imdecode(np.frombuffer(f.read(), np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    raise CellsimError(f"no face photograph {name!r}: one of {', '.join(PHOTOS)}")
+
+
+@lru_cache(maxsize=None)
+def face_texture(photo: str = "astronaut") -> np.ndarray:
+    """The TEX x TEX RGB texture over the models' planar texture coordinates (uint8), from ``photo``."""
+    rgb = photograph(photo)
     g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
     casc = lambda n: cv2.CascadeClassifier(cv2.data.haarcascades + n)   # noqa: E731
     faces = casc("haarcascade_frontalface_default.xml").detectMultiScale(g, 1.1, 5)
     if not len(faces):
-        raise CellsimError("face texture: no face found in the astronaut photograph")
+        raise CellsimError(f"face texture: no face found in the {photo} photograph")
     x, y, w, h = max(faces, key=lambda r: r[2] * r[3])
-    eyes = casc("haarcascade_eye.xml").detectMultiScale(g[y:y + h // 2 + h // 10, x:x + w], 1.05, 5)
+    upper = g[y:y + h // 2 + h // 10, x:x + w]
+
+    def one_each_side(found):
+        """The largest eye box in each half of the face (a cascade may find one eye twice)."""
+        sides = [[e for e in found if (e[0] + e[2] / 2 < w / 2) == left] for left in (True, False)]
+        return [max(side, key=lambda r: r[2] * r[3]) for side in sides if side]
+    eyes = one_each_side(casc("haarcascade_eye.xml").detectMultiScale(upper, 1.05, 5))
+    if len(eyes) < 2:                 # behind spectacles
+        eyes = one_each_side(casc("haarcascade_eye_tree_eyeglasses.xml").detectMultiScale(upper, 1.05, 3))
     mouths = casc("haarcascade_smile.xml").detectMultiScale(g[y + h // 2:y + h, x:x + w], 1.1, 10)
     if len(eyes) < 2 or not len(mouths):
-        raise CellsimError("face texture: the astronaut's eyes or mouth were not found")
-    eyes = sorted(eyes, key=lambda r: r[2] * r[3])[-2:]
+        raise CellsimError(f"face texture: the {photo} photograph's eyes or mouth were not found")
     ec = sorted([(x + ex + ew / 2, y + ey + eh / 2) for ex, ey, ew, eh in eyes])   # image left first
     mx, my, mw, mh = max(mouths, key=lambda r: r[2] * r[3])
     mc = (x + mx + mw / 2, y + h // 2 + my + mh / 2)
@@ -73,9 +101,10 @@ def face_texture() -> np.ndarray:
     return cv2.remap(rgb, mx_, my_, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
-def background(cam: Camera) -> np.ndarray:
+def background(cam: Camera, name: str = "coffee") -> np.ndarray:
+    """One of scikit-image's photographs, resized to the frame."""
     from skimage import data
-    return cv2.resize(data.coffee(), (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+    return cv2.resize(getattr(data, name)(), (cam.width, cam.height), interpolation=cv2.INTER_AREA)
 
 
 @dataclass
@@ -122,7 +151,7 @@ def render_face(model: FaceModel, R, t, expr, cam: Camera, bg: np.ndarray, tex: 
     return np.clip(out + 0.5, 0, 255).astype(np.uint8)
 
 
-def clip_key(model: str, n: int, cam: Camera) -> str:
+def clip_key(model: str, n: int, cam: Camera, photo: str = "astronaut", bg: str = "coffee") -> str:
     """The cache key: the code that renders it (this module, the model's and the renderer's source), the
     frame count, the camera, and the bytes of what is rendered
     (the model's vertices, blend shapes, texture coordinates and the texture), so a change to the models
@@ -130,27 +159,34 @@ def clip_key(model: str, n: int, cam: Camera) -> str:
     m = load_model(model)
     from cellsim.paths import code_key
     from . import model as model_mod, render as render_mod
-    h = hashlib.sha1(f"{code_key(__file__, model_mod.__file__, render_mod.__file__)} {model} {n} {cam}".encode())
-    for a in (m.vertices, m.faces, m.uv, *m.blend.values(), face_texture()):
+    h = hashlib.sha1(f"{code_key(__file__, model_mod.__file__, render_mod.__file__)} {model} {n} {cam} {photo} "
+                     f"{bg}".encode())
+    for a in (m.vertices, m.faces, m.uv, *m.blend.values(), face_texture(photo)):
         h.update(np.ascontiguousarray(a).tobytes())
     return h.hexdigest()[:12]
 
 
-def builtin_clip(model: str = "round", n: int = CLIP_FRAMES, cam: Camera = Camera(), progress: bool = True):
+def builtin_clip(model: str | None = None, n: int = CLIP_FRAMES, cam: Camera = Camera(), progress: bool = True,
+                 clip: str = "builtin"):
     """(frames [T, H, W, 3] uint8 RGB, Truth, Camera), rendered once and cached; the first ``n`` frames
-    (the motion is a function of time, so a shorter clip is the longer one's start)."""
+    (the motion is a function of time, so a shorter clip is the longer one's start). ``clip``: which of
+    ``CLIPS`` (its photograph, model and background); ``model`` overrides its model."""
+    if clip not in CLIPS:
+        raise CellsimError(f"no face clip {clip!r}: one of {', '.join(CLIPS)}")
+    spec = CLIPS[clip]
+    model = model or spec["model"]
     ang, tr, expr = motion(n)
     Rs = np.array([rotation(*a) for a in ang])
     truth = Truth(model, Rs, tr, ang, expr)
-    path = cache_dir() / "face" / f"clip-{clip_key(model, n, cam)}.npz"
+    path = cache_dir() / "face" / f"clip-{clip_key(model, n, cam, spec['photo'], spec['background'])}.npz"
     if path.exists():
         return np.load(path)["frames"], truth, cam
     m = load_model(model)
-    tex, bg = face_texture(), background(cam)
+    tex, bg = face_texture(spec["photo"]), background(cam, spec["background"])
     it = range(n)
     if progress:
         from tqdm import tqdm
-        it = tqdm(it, desc="rendering the face clip", unit="frame", leave=False)
+        it = tqdm(it, desc=f"rendering the {clip} face clip", unit="frame", leave=False)
     frames = np.stack([render_face(m, Rs[i], tr[i], expr[i], cam, bg, tex) for i in it])
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")

@@ -80,15 +80,17 @@ ORDER = ("cheeks", "eyelids", "lips")                       # drawn bottom to to
 
 
 @lru_cache(maxsize=None)
-def makeup_layers(style: str = "glam", scale: float = 1.0) -> Makeup:
+def makeup_layers(style: str = "glam", scale: float = 1.0, regions: tuple = ORDER) -> Makeup:
     """The style's three RGBA layers (blush on the cheeks, eye shadow on the upper lids, lipstick), each
     over its region's box in texture space. ``scale`` shrinks the resolution (the cost harness's small
-    local memory)."""
+    local memory). ``regions``: the layers to make (the lipstick alone, say), in drawing order."""
     if style not in STYLES:
         raise CellsimError(f"no make-up style {style!r}: one of {', '.join(STYLES)}")
+    if not regions or any(r not in ORDER for r in regions):
+        raise CellsimError(f"make-up regions {regions!r}: some of {', '.join(ORDER)}")
     m = load_model("neutral")
     layers = []
-    for region in ORDER:
+    for region in (r for r in ORDER if r in regions):
         rgb, opacity = STYLES[style][region]
         res = max(16, int(LAYER_RES[region] * scale))
         cam = Camera(res, res, float(res))

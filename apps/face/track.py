@@ -77,9 +77,13 @@ def locate(m: Machine, gray: np.ndarray, device=None, variant: str = "spu") -> L
     if len(eyes) < 2:
         raise CellsimError(f"face: found {len(eyes)} eye(s) in the face at {(x, y, w, h)}; need two")
     E = np.array(sorted([(x + ex + ew / 2, y + ey + eh / 2) for ex, ey, ew, eh in eyes]))
-    # the lip line: darkest smoothed row of the lower face between the eye columns
+    # the lip line: darkest smoothed row of the lower face between the eye columns, 0.6 to 1.5 eye
+    # distances below the eyes (every model's mouth is 0.83 to 1.22 below; a face box reaching past the chin
+    # gave a collar's shadow instead)
     xa, xb = int(E[0, 0]), int(E[1, 0])
-    ya, yb = int(E[:, 1].mean() + 0.35 * w), min(gray.shape[0], y + h)
+    d = float(np.linalg.norm(E[1] - E[0]))
+    ya = int(E[:, 1].mean() + 0.6 * d)
+    yb = min(gray.shape[0], y + h, int(E[:, 1].mean() + 1.5 * d))
     prof = cv2.GaussianBlur(gray[ya:yb, xa:xb].astype(np.float32), (0, 0), 2).mean(axis=1)
     mouth = np.array([(E[0, 0] + E[1, 0]) / 2, ya + int(np.argmin(prof)) + 0.5])
     # the nose: the nostrils' line, the darkest row of the middle third between the eyes, from 45% to

@@ -157,7 +157,7 @@ def test_the_lipstick_stays_on_the_lips_on_every_frame(cell, device):
     frames of the built-in clip (the jaw opens to 0.5 mid-clip), the lipstick the SPEs paint (the lips layer
     alone) falls inside the true lip region (the clip's model at its true pose and expression, the region's
     support widened by 2 px) for at least 97% of its pixels on every frame. Painting with the first
-    frame's pose throughout gives 18 to 45%."""
+    frame's pose throughout gives 18% at worst (median 45%)."""
     from cellsim.apps.face.clip import builtin_clip
     from cellsim.apps.face.makeup import apply_makeup, makeup_layers
     from cellsim.apps.face.model import chin_contour, load_model

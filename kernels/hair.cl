@@ -1,8 +1,13 @@
 /* hair.cl: image-based hairstyle rendering (the paper's section 3).
  *
  *   fn 0 BLEND      src: K (= arg) chunks of the same rows of K database images, premultiplied RGBA bytes,
- *                   each nbytes / K long; dst: their weighted sum, rounded (params: K float weights).
- *                   units: pixels (of one image).
+ *                   each nbytes / K long (params: K float weights). dst: per pixel, the alpha of the
+ *                   most opaque view that covers it (alpha > 0, weight > 0), faded by the covering views'
+ *                   weight below one half (alpha x min(1, cover / 0.5)); the colour, the weighted mean
+ *                   of the views' premultiplied colours over their weighted alpha, times that alpha;
+ *                   rounded. So the hair is as opaque as its densest view wherever views carrying half
+ *                   the weight have it, instead of turning translucent where the views disagree, and
+ *                   its outline moves smoothly from one view's to the next's. units: pixels (of one image).
  *   fn 1 COMPOSITE  src: a band of frame rows, RGBA, after a 16-byte descriptor (int4: band x0, y0,
  *                   width, rows); the blended hair image (HS x HS premultiplied RGBA) resident at arg
  *                   bytes from src. params: float inverse affine (a, b, c, d, e, f: hair pixel =
@@ -23,9 +28,18 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
         const int k = arg, per = nbytes / k;
         for (int i = lid; i < per / 4; i += lsz) {          /* one RGBA pixel a step */
             float4 acc = (float4)(0.0f);
-            for (int j = 0; j < k; ++j)
-                acc = acc + convert_float4(((__local const uchar4 *)(src + j * per))[i]) * w[j];
-            ((__local uchar4 *)dst)[i] = convert_uchar4_sat(acc + 0.5f);
+            float cover = 0.0f, amax = 0.0f;
+            for (int j = 0; j < k; ++j) {
+                const uchar4 v = ((__local const uchar4 *)(src + j * per))[i];
+                acc = acc + convert_float4(v) * w[j];
+                if (v.w && w[j] > 0.0f) {
+                    cover = cover + w[j];
+                    amax = fmax(amax, (float)v.w);
+                }
+            }
+            const float alpha = amax * fmin(1.0f, cover / 0.5f);
+            const float4 o = acc.w > 0.0f ? (float4)(acc.xyz / acc.w * alpha, alpha) : (float4)(0.0f);
+            ((__local uchar4 *)dst)[i] = convert_uchar4_sat(o + 0.5f);
         }
     } else if (fn == 1) {
         __global const float *A = (__global const float *)params;

@@ -121,6 +121,34 @@ def test_hair_blend_and_composite_on_the_spes_equal_the_numpy_reference(cell, de
     assert np.array_equal(got, want) and (want != rgba).any(axis=2).sum() > 5000
 
 
+@pytest.mark.parametrize("yaw, pitch", [(7.5, 10.0), (37.0, -15.0)])
+def test_the_blended_hair_is_opaque_where_its_views_are(cell, device, yaw, pitch):
+    """Between database views the SPE blend keeps the hair as opaque as its views: wherever views carrying
+    half the weight or more are opaque, the blend is opaque (a weighted sum left 30 to 45% of those pixels
+    partly transparent, and the frame showed through); where only views carrying less have hair it fades,
+    and nothing is drawn where no view has hair. Against a numpy reference computed apart."""
+    from cellsim.apps.face import hair
+    from cellsim.runtime import run_functional
+    views, w = hair.nearest_views(yaw, pitch)
+    db = np.zeros((len(hair.PITCHES), len(hair.YAWS), hair.HS, hair.HS, 4), np.uint8)
+    for pi, yi in views:
+        db[pi, yi] = hair.render_view("bob", hair.YAWS[yi], hair.PITCHES[pi])
+    g, out = hair.blend_graph(cell, db, views, w)
+    got = run_functional(g, device, variant="host").read(out, np.uint8).reshape(hair.HS, hair.HS, 4)
+    assert np.array_equal(got, hair.blend_reference(db, views, w))
+    a = np.stack([db[pi, yi][..., 3] for pi, yi in views]).astype(float)
+    wt = np.asarray(w, float)[:, None, None]
+    opaque_weight = ((a == 255) * wt).sum(0)
+    covered_weight = ((a > 0) * wt).sum(0)
+    solid = opaque_weight >= 0.5
+    assert solid.sum() > 2000 and (got[..., 3][solid] == 255).all()
+    plain = np.clip((a * wt).sum(0) + 0.5, 0, 255).astype(np.uint8)       # what a weighted sum gives
+    assert (plain[solid] < 250).mean() > 0.2
+    thin = (covered_weight > 0) & (covered_weight < 0.5)
+    assert (got[..., 3][thin] <= np.ceil(a.max(0)[thin] * covered_weight[thin] / 0.5) + 1).all()
+    assert (got[covered_weight == 0] == 0).all()
+
+
 def test_hair_placement_follows_the_head():
     """The composite's map sends a head point's frame position to where the view renders it."""
     from cellsim.apps.face import hair
@@ -466,9 +494,10 @@ def test_makeup_against_a_reference_that_shares_no_code(cell, device, expr):
 
 
 def test_hair_against_a_reference_that_shares_no_code(cell, device):
-    """The SPE hair blend and composite against OpenCV: the views averaged in float64, the blended image
-    warped onto the frame by cv2.warpAffine (the placement's inverse map, OpenCV's pixel-centre
-    convention) and laid over it premultiplied."""
+    """The SPE hair blend and composite against OpenCV: the views blended in float64 (the densest covering
+    view's alpha faded below half the weight, the weighted mean colour), the blended image warped onto the frame by
+    cv2.warpAffine (the placement's inverse map, OpenCV's pixel-centre convention) and laid over it
+    premultiplied."""
     import cv2
     from cellsim.apps.face import hair
     m, cam, R, t, frame, _ = _posed()
@@ -479,7 +508,15 @@ def test_hair_against_a_reference_that_shares_no_code(cell, device):
         db[pi, yi] = hair.render_view("long", hair.YAWS[yi], hair.PITCHES[pi])
     rgba = np.concatenate([frame, np.full(frame.shape[:2] + (1,), 255, np.uint8)], axis=2)
     got, _, _, blended = hair.apply_hair(cell, rgba, db, R, t, cam, device)
-    mix = sum(db[pi, yi].astype(np.float64) * wj for (pi, yi), wj in zip(views, w))
+    stack = np.stack([db[pi, yi].astype(np.float64) for pi, yi in views])
+    wt = np.asarray(w, np.float64)[:, None, None]
+    covering = (stack[..., 3] > 0) & (wt > 0)
+    alpha = np.where(covering, stack[..., 3], 0).max(0) * np.minimum(1, (covering * wt).sum(0) / 0.5)
+    weighted = (stack * wt[..., None]).sum(0)
+    mix = np.zeros_like(weighted)
+    has = weighted[..., 3] > 0
+    mix[has, :3] = weighted[has, :3] / weighted[has, 3:] * alpha[has, None]
+    mix[..., 3] = np.where(has, alpha, 0)
     assert np.abs(blended.astype(int) - np.rint(mix)).max() <= 1
     A = hair.placement(R, t, cam).astype(np.float64)            # frame pixel centre -> hair texel centre
     M = np.hstack([A[:, :2], (A[:, :2] @ [0.5, 0.5] + A[:, 2] - 0.5)[:, None]])

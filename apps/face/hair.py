@@ -361,10 +361,24 @@ def apply_hair(m: Machine, frame_rgba: np.ndarray, db_style: np.ndarray, R, t, c
 
 # ----------------------------------------------------------------------------- numpy reference
 def blend_reference(db_style: np.ndarray, views, w) -> np.ndarray:
-    acc = np.zeros((HS, HS, 4), np.float32)
-    for (pi, yi), wj in zip(views, np.asarray(w, np.float32)):
-        acc = acc + db_style[pi, yi].astype(np.float32) * wj
-    return np.clip(acc + np.float32(0.5), 0, 255).astype(np.uint8)
+    """``hair.cl`` fn 0 in numpy, the same float32 operations in the same order: the densest covering
+    view's alpha, faded below half the weight, and the views' weighted mean colour at that alpha."""
+    f32 = np.float32
+    acc = np.zeros((HS, HS, 4), f32)
+    cover = np.zeros((HS, HS), f32)
+    amax = np.zeros((HS, HS), f32)
+    for (pi, yi), wj in zip(views, np.asarray(w, f32)):
+        v = db_style[pi, yi]
+        acc = acc + v.astype(f32) * wj
+        c = (v[..., 3] > 0) & (wj > 0)
+        cover = np.where(c, cover + wj, cover)
+        amax = np.where(c, np.maximum(amax, v[..., 3].astype(f32)), amax)
+    alpha = amax * np.minimum(f32(1), cover / f32(0.5))
+    has = acc[..., 3] > 0
+    o = np.zeros((HS, HS, 4), f32)
+    o[has, :3] = acc[has, :3] / acc[has, 3:] * alpha[has, None]
+    o[has, 3] = alpha[has]
+    return np.clip(o + f32(0.5), 0, 255).astype(np.uint8)
 
 
 def composite_reference(frame_rgba: np.ndarray, hair: np.ndarray, A: np.ndarray, cam: Camera) -> np.ndarray:

@@ -121,11 +121,12 @@ def test_hair_blend_and_composite_on_the_spes_equal_the_numpy_reference(cell, de
     assert np.array_equal(got, want) and (want != rgba).any(axis=2).sum() > 5000
 
 
-@pytest.mark.parametrize("yaw, pitch", [(7.5, 10.0), (37.0, -15.0)])
+@pytest.mark.parametrize("yaw, pitch", [(3.75, 5.0), (33.75, -15.0)])
 def test_the_blended_hair_is_opaque_where_its_views_are(cell, device, yaw, pitch):
     """Between database views the SPE blend keeps the hair as opaque as its views: wherever views carrying
-    half the weight or more are opaque, the blend is opaque (a weighted sum left 30 to 45% of those pixels
-    partly transparent, and the frame showed through); where only views carrying less have hair it fades,
+    half the weight or more are opaque, the blend is opaque (a weighted sum left 14 to 24% of those pixels
+    partly transparent with these views, 30 to 45% with views 15 degrees apart, and the frame showed
+    through); where only views carrying less have hair it fades,
     and nothing is drawn where no view has hair. Against a numpy reference computed apart."""
     from cellsim.apps.face import hair
     from cellsim.runtime import run_functional
@@ -143,10 +144,28 @@ def test_the_blended_hair_is_opaque_where_its_views_are(cell, device, yaw, pitch
     solid = opaque_weight >= 0.5
     assert solid.sum() > 2000 and (got[..., 3][solid] == 255).all()
     plain = np.clip((a * wt).sum(0) + 0.5, 0, 255).astype(np.uint8)       # what a weighted sum gives
-    assert (plain[solid] < 250).mean() > 0.2
+    assert (plain[solid] < 250).mean() > 0.1
     thin = (covered_weight > 0) & (covered_weight < 0.5)
     assert (got[..., 3][thin] <= np.ceil(a.max(0)[thin] * covered_weight[thin] / 0.5) + 1).all()
     assert (got[covered_weight == 0] == 0).all()
+
+
+def test_the_hair_views_are_close_enough_not_to_ghost(cell):
+    """Halfway between two neighbouring database views, their blend is close to the view rendered there:
+    the outlines (alpha over 128) overlap by 0.9 or more (intersection over union), and the colour is
+    within 4 grey levels on average (views 15 degrees apart gave 0.86 and 2.2 for the bob)."""
+    from cellsim.apps.face import hair
+    for k in (6, 8):                                    # 0 to 7.5 and 15 to 22.5 degrees of yaw
+        lo, hi = hair.YAWS[k], hair.YAWS[k + 1]
+        views = [(2, k), (2, k + 1)]
+        db = np.zeros((len(hair.PITCHES), len(hair.YAWS), hair.HS, hair.HS, 4), np.uint8)
+        for pi, yi in views:
+            db[pi, yi] = hair.render_view("bob", hair.YAWS[yi], hair.PITCHES[pi])
+        blend = hair.blend_reference(db, views, np.array([0.5, 0.5], np.float32))
+        there = hair.render_view("bob", (lo + hi) / 2, 0.0)
+        a, b = blend[..., 3] > 128, there[..., 3] > 128
+        assert (a & b).sum() / (a | b).sum() >= 0.9
+        assert np.abs(blend[..., :3].astype(int) - there[..., :3]).mean() < 4
 
 
 def test_hair_placement_follows_the_head():
@@ -281,7 +300,8 @@ def test_face_run_tracks_the_builtin_clip_against_ground_truth(face_report):
     assert q["tracking_error_px"] < 1.5 and q["pose_error_deg"] < 1.0
     assert q["points"] >= 450 and w["positions_per_point"] == 169
     assert max(q["locate_error_px"].values()) < 5
-    assert w["triangles"] == 6300 and w["hair_images"] == 63
+    from cellsim.apps.face import hair
+    assert w["triangles"] == 6300 and w["hair_images"] == len(hair.STYLES) * len(hair.YAWS) * len(hair.PITCHES) == 195
     assert face_report["host"]["ms_per_frame"] > 0
     assert face_report["host"]["kernel_variant"] == "host"
 

@@ -40,8 +40,11 @@ from .render import Camera, angles, bilinear_rgba, project, rasterise, rotation
 HS = 128                      # database image side, pixels
 HPX = 300.0                   # pixels per metre in the database images
 CY = 0.04                     # the image centre sits this far below the eyes (metres)
-YAWS = (-45.0, -30.0, -15.0, 0.0, 15.0, 30.0, 45.0)
-PITCHES = (-20.0, 0.0, 20.0)
+# views 7.5 degrees apart in yaw and 10 in pitch: halfway between two views 15 degrees apart the blend's
+# outline overlapped a view rendered there by 0.86 to 0.91 (intersection over union), and by 0.92 to 0.94
+# at 7.5 degrees, with half the colour error (docs/FACE.md)
+YAWS = tuple(float(y) for y in np.arange(-45.0, 45.1, 7.5))
+PITCHES = (-20.0, -10.0, 0.0, 10.0, 20.0)
 
 
 @dataclass(frozen=True)

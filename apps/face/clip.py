@@ -27,7 +27,7 @@ from cellsim.paths import cache_dir
 from cellsim.errors import CellsimError
 
 from .model import FaceModel, load_model
-from .render import Camera, rasterise, rotation, sample_bilinear, to_camera, vertex_normals
+from .render import LIGHT, Camera, rasterise, rotation, sample_bilinear, to_camera, vertex_normals
 
 TEX = 256
 FPS = 30
@@ -143,8 +143,7 @@ def render_face(model: FaceModel, R, t, expr, cam: Camera, bg: np.ndarray, tex: 
     N = vertex_normals(P, model.faces)
     n = (N[Fv] * b[..., None]).sum(1)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
-    light = np.array([-0.4, -0.5, -0.77])
-    light /= np.linalg.norm(light)
+    light = LIGHT
     facing = n[:, 2] < 0                     # normal toward the camera (camera looks down +z)
     shade = np.where(facing, 0.75 + 0.25 * np.maximum(0, n @ light), 0.25)
     out[hit] = col * shade[:, None]

@@ -35,7 +35,7 @@ from cellsim.graph import TaskGraph
 from cellsim.machine import Machine
 
 from .model import head_faces, load_model, scalp_faces, shaped_base
-from .render import Camera, angles, bilinear_rgba, project, rasterise, rotation
+from .render import LIGHT, Camera, angles, bilinear_rgba, project, rasterise, rotation
 
 HS = 128                      # database image side, pixels
 HPX = 300.0                   # pixels per metre in the database images
@@ -143,8 +143,7 @@ def render_view(style: str, yaw: float, pitch: float, model: str = "neutral") ->
     yi = np.clip(pm[:, 1].astype(int), 0, cam.height - 1)
     vis = mid[:, 2] < zbuf[yi, xi] + 0.002
     tang = (b - a) / np.maximum(np.linalg.norm(b - a, axis=1, keepdims=True), 1e-9)
-    light = np.array([-0.4, -0.6, -0.7])
-    light /= np.linalg.norm(light)
+    light = LIGHT                                  # the face's light (the clip's), in the camera's frame
     shade = 0.55 + 0.45 * np.sqrt(np.clip(1 - (tang @ light) ** 2, 0, 1))
     rng = np.random.default_rng(7)
     tint = np.repeat(0.85 + 0.3 * rng.random(len(S)), S.shape[1] - 1)[ok]

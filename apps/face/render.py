@@ -53,6 +53,11 @@ def rotation_error_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
 
 
+# The light, in the camera's frame (from the upper left, toward the face): the built-in clips' faces are
+# shaded by it, and the hair views by the same direction, so the hair is lit as the face is.
+LIGHT = np.array([-0.4, -0.5, -0.77]) / np.linalg.norm([-0.4, -0.5, -0.77])
+
+
 def to_camera(V: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return V @ R.T + t
 

@@ -195,7 +195,7 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
     const int plane = (ch + 1) * stride + 8;
     if (fn == 0) {
         __local int *od = (__local int *)dst;
-        if (lid < 8) od[lid] = d[lid];
+        for (int i = lid; i < 8; i += lsz) od[i] = d[i];     /* the descriptor, with any work-group size */
         __local uint *I = (__local uint *)(dst + 32);
         __local uint *Q = I + plane;
         __local const uchar *px = src + 32;

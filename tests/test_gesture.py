@@ -194,6 +194,28 @@ def test_the_host_build_passes_the_same_stages_as_the_spu_program(cell, device, 
     assert {t.tw % 8 for d in plan.tiles for t in plan.tiles[d]} - {0}    # ragged tiles were exercised
 
 
+@pytest.mark.parametrize("variant", ["spu", "host"])
+def test_detection_does_not_depend_on_the_work_group_size(cell, device, face, variant):
+    """Every window passes the same stages with 1, 3, 4, 7 or 16 work-items an SPE: the integral pass copies
+    its tile's 8-int descriptor with a strided loop (it was copied by the first 8 work-items only, so fewer
+    than 8 left it unwritten, and the run crashed). Two work-items crash PoCL 3.0-rc2 in every SPE kernel
+    (the matcher's too), so two is not tried."""
+    from cellsim.apps.gesture.app import SCALE_FACTOR, detectors, scene
+    from cellsim.apps.gesture.detect import _windows, cached_graph, fill
+    from cellsim.runtime import run_functional
+    gray = cv2.cvtColor(scene(160, 120), cv2.COLOR_RGB2GRAY)
+    cascs = [face, detectors()[0]]
+    g, plan, res = cached_graph(cell, cascs, (160, 120), scale_factor=SCALE_FACTOR, min_size=None, max_size=None,
+                                max_scales=4)
+    fill(g, plan, gray)
+    at = [_windows(plan, d).at for d in range(len(cascs))]
+    runs = [run_functional(g, device, variant=variant, work_items=n).read(res) for n in (16, 7, 4, 3, 1)]
+    for d in range(len(cascs)):
+        assert runs[0][at[d]].max() > 2
+        for r in runs[1:]:
+            assert np.array_equal(r[at[d]], runs[0][at[d]])
+
+
 def test_detect_counts_the_work_tile_by_tile(cell, device):
     """detect()'s vectorised bookkeeping equals the per-tile formulas: the kernel's four-lane group work
     charged to each tile, the windows' feature evaluations, and the windows that passed every stage."""

@@ -361,7 +361,6 @@ class DmaPlan:
         n = len(computes)
         if n == 0:
             return
-        mfc, memb = self._mfc, self._memory.bytes
         own = [*bufs, *lists, *scatter.buffers]
         ranges = sorted({(b.offset, b.offset + b.size) for b in own})
         four = [(b.offset, b.offset + b.size) for b in (*bufs, *lists)]
@@ -392,18 +391,11 @@ class DmaPlan:
         reg_ea = np.array([r.ea for r in g.regions], np.int64)[which]
         reg_size = np.array([r.size for r in g.regions], np.int64)[which]
         ea = reg_ea + roff
-        ok = ((size >= 16) & (size <= mfc.max_transfer_bytes) & (((size | ls | ea) & 15) == 0) & (off + size <= bsize)
-              & (roff >= 0) & (roff + size <= reg_size) & (ea + size <= memb))
         for i in range(n):
-            where = f"getl {bufs[i % 2].name!r}"
-            self._list_head(where, lists[i % 2], int(count[i]), f"item {i}")
-        a = mfc.best_alignment
-        mis_g = (ls % a != 0) | (ea % a != 0) | (size % a != 0)
-        for j in np.nonzero(~ok)[0]:          # anything else through the full checks (small transfers)
-            i, where = int(item[j]), f"getl {bufs[int(item[j]) % 2].name!r} element {int(j - first[item[j]])}"
-            self._in_buffer(bufs[i % 2], int(off[j]), int(size[j]), where)
-            self._in_region(g.regions[int(which[j])], int(roff[j]), int(size[j]), where)
-            check_transfer(self._where(where), int(size[j]), int(ls[j]), int(ea[j]), self.machine)
+            self._list_head(f"getl {bufs[i % 2].name!r}", lists[i % 2], int(count[i]), f"item {i}")
+        mis_g = self._transfers(size, off, bsize, ls, roff, reg_size, ea,
+                                lambda j: (bufs[int(item[j]) % 2], g.regions[int(which[j])],
+                                           f"getl {bufs[int(item[j]) % 2].name!r} element {int(j - first[item[j]])}"))
         pairs = list(zip(ea.tolist(), size.tolist()))
         pair_arr = np.stack([ea, size], axis=1)
         filled = np.bincount(item, weights=size, minlength=n).astype(np.int64)
@@ -417,15 +409,9 @@ class DmaPlan:
         sb_off = np.array([b.offset for b in sc.buffers], np.int64)[s_buf]
         sb_size = np.array([b.size for b in sc.buffers], np.int64)[s_buf]
         s_ls, s_ea = sb_off + s_off, sc.region.ea + s_dst
-        s_ok = ((s_size >= 16) & (s_size <= mfc.max_transfer_bytes) & (((s_size | s_ls | s_ea) & 15) == 0)
-                & (s_off >= 0) & (s_off + s_size <= sb_size) & (s_dst >= 0) & (s_dst + s_size <= sc.region.size)
-                & (s_ea + s_size <= memb))
-        for j in np.nonzero(~s_ok)[0]:
-            b, where = sc.buffers[int(s_buf[j])], f"put {sc.buffers[int(s_buf[j])].name!r}"
-            self._in_buffer(b, int(s_off[j]), int(s_size[j]), where)
-            self._in_region(sc.region, int(s_dst[j]), int(s_size[j]), where)
-            check_transfer(self._where(where), int(s_size[j]), int(s_ls[j]), int(s_ea[j]), self.machine)
-        mis_s = (s_ls % a != 0) | (s_ea % a != 0) | (s_size % a != 0)
+        mis_s = self._transfers(s_size, s_off, sb_size, s_ls, s_dst, sc.region.size, s_ea,
+                                lambda j: (sc.buffers[int(s_buf[j])], sc.region,
+                                           f"put {sc.buffers[int(s_buf[j])].name!r}"))
         s_rows = list(zip(s_ls.tolist(), s_ea.tolist(), s_size.tolist(), s_buf.tolist()))
         s_first = (np.cumsum(s_count) - s_count).tolist()
         s_count, count, first, filled = s_count.tolist(), count.tolist(), first.tolist(), filled.tolist()
@@ -464,6 +450,24 @@ class DmaPlan:
         st.bytes_in += int(size.sum())
         st.bytes_out += int(s_size.sum())
         st.misaligned128 += int(mis_g.sum()) + int(mis_s.sum())
+
+    def _transfers(self, size, off, bsize, ls, roff, rsize, ea, name_of) -> np.ndarray:
+        """The transfer and range rules over arrays of transfers (``pipeline``): ``size`` bytes between
+        ``off`` of a local-store buffer of ``bsize`` B (at ``ls``) and ``roff`` of a region of ``rsize`` B
+        (at ``ea``). The common case (whole aligned quadwords within the MFC's limit, in bounds) is
+        checked at once; any other transfer goes through the scalar checks, which accept small transfers
+        or name the rule broken (``name_of(j)``: transfer j's buffer, region and name). Returns which
+        transfers are not 128-byte aligned."""
+        ok = ((size >= 16) & (size <= self._mfc.max_transfer_bytes) & (((size | ls | ea) & 15) == 0)
+              & (off >= 0) & (off + size <= bsize) & (roff >= 0) & (roff + size <= rsize)
+              & (ea + size <= self._memory.bytes))
+        for j in np.nonzero(~ok)[0]:
+            buf, region, where = name_of(j)
+            self._in_buffer(buf, int(off[j]), int(size[j]), where)
+            self._in_region(region, int(roff[j]), int(size[j]), where)
+            check_transfer(self._where(where), int(size[j]), int(ls[j]), int(ea[j]), self.machine)
+        a = self._mfc.best_alignment
+        return (ls % a != 0) | (ea % a != 0) | (size % a != 0)
 
     def wait_all(self) -> None:
         tags = sorted({x[0] for x in self._inflight})

@@ -215,12 +215,12 @@ class Anchors:
         if not len(ids):
             return
         P = self._P(i)
-        tri, _ = rasterise(P, self.model.faces, self.cam)
-        from .render import project
+        from .render import project, surface_at
         S = project(P, self.cam)
         xi = np.clip(pos[:, 0].astype(int), 0, self.cam.width - 1)
         yi = np.clip(pos[:, 1].astype(int), 0, self.cam.height - 1)
-        for k, p, t in zip(ids, pos, tri[yi, xi]):
+        tri, _ = surface_at(P, self.model.faces, self.cam, xi, yi)     # the true surface at the seeds' pixels
+        for k, p, t in zip(ids, pos, tri):
             if t < 0 or self.model.eye_faces[t]:
                 continue
             a, b, c = S[self.model.faces[t]]

@@ -4,6 +4,7 @@ Its own module so that the applications find the folder without importing the in
 """
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -13,6 +14,17 @@ def cache_dir() -> Path:
     d = Path(os.environ.get("CELLSIM_CACHE", Path.home() / ".cache" / "cellsim"))
     d.mkdir(parents=True, exist_ok=True)
     return d
+
+
+@contextlib.contextmanager
+def cache_file(path: str | Path):
+    """A temporary file beside the cached file ``path`` (same extension), renamed onto it when the block
+    succeeds and removed when it fails. Its name is unique: two threads or processes that build the same
+    cached thing at once each write their own file and the last rename wins (a shared temporary name let one
+    rename the other's file away mid-build: the suite's parallel recount failed so)."""
+    from .outputs import staged
+    with staged(path, now=True) as tmp:
+        yield Path(tmp)
 
 
 def code_key(*sources) -> str:

@@ -469,6 +469,7 @@ def _study_meta(sw: Sweep, app, base: Machine, workload_meta: dict) -> dict:
 def prepare(sw: Sweep, progress: bool = True):
     """Check the design, open (or resume) the study directory and record (or reload) the workload.
     Returns (app, machines by name, workload, Results)."""
+    from .outputs import staged
     from .report import atomic_write
     app = load_app(sw.app)
     if not sw.points:
@@ -516,10 +517,8 @@ def prepare(sw: Sweep, progress: bool = True):
                                f"{str(e)[:120]}); delete it to record the workload again (results.csv is kept)") from None
     else:
         workload = app.record(base, sw.record, progress=progress)
-        tmp = wl_path.with_suffix(".pkl.tmp")
-        with open(tmp, "wb") as f:
+        with staged(wl_path, now=True) as tmp, open(tmp, "wb") as f:
             pickle.dump(workload, f, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(tmp, wl_path)
     meta = _study_meta(sw, app, base, app.describe(workload))
     meta["identity"] = ident
     meta["provenance"] = provenance(machines.values())

@@ -68,3 +68,54 @@ def test_the_mocap_caches_name_their_code_and_kernels(monkeypatch):
     from cellsim.apps.mocap import dictionary, tree
     assert "code_key(" in inspect.getsource(dictionary._key) and '"kernel:render"' in inspect.getsource(dictionary._key)
     assert "code_key(" in inspect.getsource(tree._key) and '"kernel:treedist"' in inspect.getsource(tree._key)
+
+
+def test_two_builders_of_one_cached_file_at_once_both_finish(tmp_path):
+    """Two writers of the same cached file, both mid-write at once (threads here; processes alike), each
+    finish, the file holds one whole version and no temporary is left. With one shared temporary name the
+    first rename took the second writer's file away (the suite's parallel recount failed so in CI)."""
+    import threading
+    target = tmp_path / "built.npy"
+    both_writing = threading.Barrier(2)
+    errors = []
+
+    def build(value):
+        try:
+            with paths.cache_file(target) as tmp:
+                assert tmp.suffix == ".npy" and tmp.parent == tmp_path and tmp != target
+                import numpy as np
+                np.save(tmp, np.full(1000, value))
+                both_writing.wait(timeout=10)
+        except Exception as e:          # noqa: BLE001 - reported below, from the main thread
+            errors.append(e)
+    threads = [threading.Thread(target=build, args=(v,)) for v in (1, 2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    import numpy as np
+    got = np.load(target)
+    assert len(set(got.tolist())) == 1 and got[0] in (1, 2)
+    assert [p.name for p in tmp_path.iterdir()] == ["built.npy"]
+
+
+def test_a_failed_build_leaves_no_cached_file(tmp_path):
+    target = tmp_path / "built.npz"
+    with pytest.raises(RuntimeError), paths.cache_file(target) as tmp:
+        tmp.write_bytes(b"half")
+        raise RuntimeError("the build failed")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_threads_that_need_the_counting_plugin_at_once_all_get_it(tmp_path, monkeypatch):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from cellsim.cost import counter
+    if counter.missing():
+        pytest.skip("the instruction counter's tools are not installed")
+    monkeypatch.setenv("CELLSIM_CACHE", str(tmp_path))
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        libs = list(pool.map(lambda _: counter.plugin_path(), range(3)))
+    assert len(set(libs)) == 1 and libs[0].stat().st_size > 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == [libs[0].name]

@@ -23,7 +23,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from cellsim.paths import cache_dir
+from cellsim.paths import cache_dir, cache_file
 from cellsim.errors import CellsimError
 
 from .model import FaceModel, load_model
@@ -187,10 +187,8 @@ def builtin_clip(model: str | None = None, n: int = CLIP_FRAMES, cam: Camera = C
         from tqdm import tqdm
         it = tqdm(it, desc=f"rendering the {clip} face clip", unit="frame", leave=False)
     frames = np.stack([render_face(m, Rs[i], tr[i], expr[i], cam, bg, tex) for i in it])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, frames=frames)
-    tmp.replace(path)
+    with cache_file(path) as tmp:
+        np.savez_compressed(tmp, frames=frames)
     return frames, truth, cam
 
 

@@ -29,7 +29,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from cellsim.paths import cache_dir
+from cellsim.paths import cache_dir, cache_file
 from cellsim.errors import CellsimError
 from cellsim.graph import TaskGraph
 from cellsim.machine import Machine
@@ -185,10 +185,8 @@ def database(style: str, model: str = "neutral", progress: bool = True) -> np.nd
     imgs = np.zeros((len(PITCHES), len(YAWS), HS, HS, 4), np.uint8)
     for p, y in it:
         imgs[PITCHES.index(p), YAWS.index(y)] = render_view(style, y, p, model)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npy")
-    np.save(tmp, imgs)
-    tmp.replace(path)
+    with cache_file(path) as tmp:
+        np.save(tmp, imgs)
     return imgs
 
 

@@ -20,7 +20,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from cellsim.paths import cache_dir
+from cellsim.paths import cache_dir, cache_file
 from cellsim.errors import CellsimError
 
 from .assets import makehuman_dir
@@ -322,13 +322,11 @@ def load_body(size_id: str) -> BodyModel:
                          z["faces"], z["face_part"], z["weights"], meta["bones"], z["parents"], z["heads"],
                          z["tails"], meta["measured"])
     m = build(size_id)
-    p.parent.mkdir(parents=True, exist_ok=True)
     meta = {"id": m.id, "gender": m.gender, "height_cm": m.height_cm, "chest_cm": m.chest_cm, "bones": m.bones,
             "measured": m.measured}
-    tmp = p.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, vertices=m.vertices, faces=m.faces, face_part=m.face_part, weights=m.weights,
-                        parents=m.parents, heads=m.heads, tails=m.tails, meta=json.dumps(meta))
-    tmp.replace(p)
+    with cache_file(p) as tmp:
+        np.savez_compressed(tmp, vertices=m.vertices, faces=m.faces, face_part=m.face_part, weights=m.weights,
+                            parents=m.parents, heads=m.heads, tails=m.tails, meta=json.dumps(meta))
     return m
 
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cellsim.paths import cache_dir
+from cellsim.paths import cache_dir, cache_file
 from cellsim.machine import Machine
 
 from .body import BodyModel
@@ -98,8 +98,6 @@ def build_dictionary(machine: Machine, body: BodyModel, space: PoseSpace, S: int
         bar.update(len(idx))
     bar.close()
     area = weighted_area(packed)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, packed=packed, area=area, part_area=part_area, root_px=root_px)
-    tmp.replace(path)
+    with cache_file(path) as tmp:
+        np.savez(tmp, packed=packed, area=area, part_area=part_area, root_px=root_px)
     return Dictionary(S, packed, area, part_area, root_px)

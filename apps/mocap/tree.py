@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cellsim.paths import cache_dir
+from cellsim.paths import cache_dir, cache_file
 
 from .dictionary import Dictionary
 from .poses import PoseSpace
@@ -136,10 +136,8 @@ def split_large(samples, space, D, T, gpu, progress=None, checkpoint=None):
         if progress:
             progress(len(reps), len(cand))
         if checkpoint is not None and time.monotonic() - last > CHECKPOINT_SECONDS:
-            checkpoint.parent.mkdir(parents=True, exist_ok=True)
-            tmp = checkpoint.with_suffix(".tmp.npz")
-            np.savez(tmp, reps=np.array(reps, np.int64), cand=cand, mind=mind, sumd=sumd)
-            tmp.replace(checkpoint)
+            with cache_file(checkpoint) as tmp:
+                np.savez(tmp, reps=np.array(reps, np.int64), cand=cand, mind=mind, sumd=sumd)
             last = time.monotonic()
     if checkpoint is not None:
         checkpoint.unlink(missing_ok=True)
@@ -239,14 +237,12 @@ def _unflat(flat, sizes):
 
 def _write(path, tree: Tree, **extra):
     """The built levels of ``tree`` (plus ``extra`` arrays) to ``path``, atomically."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     arrays = dict(extra)
     for l, (r, p, m) in enumerate(zip(tree.rep, tree.parent, tree.members), start=1):
         flat, sizes = _flat(m)
         arrays.update({f"rep{l}": r, f"parent{l}": p, f"members{l}": flat, f"sizes{l}": sizes})
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(path)
+    with cache_file(path) as tmp:
+        np.savez(tmp, **arrays)
 
 
 def _levels(z) -> list[dict]:

@@ -18,17 +18,20 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 from collections import Counter
 from pathlib import Path
 
 from ..errors import CellsimError
-from ..paths import cache_dir
+from ..paths import cache_dir, cache_file
 
 ICD_LIB = Path("/usr/lib/oclgrind/liboclgrind-rt-icd.so")
 OCLGRIND_LIB = "liboclgrind-21.10.so"
 PLUGIN_SRC = Path(__file__).with_name("counter_plugin.cpp")
 LLVM_CONFIG = "llvm-config-14"
 INSTALL_HINT = "apt-get install oclgrind liboclgrind-dev opencl-c-headers g++ (make test does this as root)"
+
+_BUILD_LOCK = threading.Lock()
 
 Key = tuple[str, int, int, int]  # opcode, lanes, lane bytes, address space
 
@@ -60,15 +63,17 @@ def plugin_path() -> Path:
         raise CounterUnavailable(f"instruction counting needs {', '.join(lack)}: {INSTALL_HINT}")
     digest = hashlib.sha256(PLUGIN_SRC.read_bytes()).hexdigest()[:12]
     lib = cache_dir() / f"libcellsim-counter-{digest}.so"
-    if not lib.exists():
-        flags = subprocess.run([LLVM_CONFIG, "--cxxflags"], capture_output=True, text=True, check=True).stdout.split()
-        tmp = lib.with_suffix(".tmp.so")
-        cmd = ["g++", "-O2", "-shared", "-fPIC", "-fno-rtti", *flags, "-std=c++17", "-o", str(tmp),
-               str(PLUGIN_SRC), f"-l:{OCLGRIND_LIB}"]
-        r = subprocess.run(cmd, capture_output=True, text=True)
-        if r.returncode:
-            raise CounterUnavailable(f"building the Oclgrind plugin failed ({' '.join(cmd)}):\n{r.stderr[-2000:]}")
-        os.replace(tmp, lib)
+    with _BUILD_LOCK:                  # threads of one process build it once; processes each write their own file
+        if not lib.exists():
+            flags = subprocess.run([LLVM_CONFIG, "--cxxflags"], capture_output=True, text=True,
+                                   check=True).stdout.split()
+            with cache_file(lib) as tmp:
+                cmd = ["g++", "-O2", "-shared", "-fPIC", "-fno-rtti", *flags, "-std=c++17", "-o", str(tmp),
+                       str(PLUGIN_SRC), f"-l:{OCLGRIND_LIB}"]
+                r = subprocess.run(cmd, capture_output=True, text=True)
+                if r.returncode:
+                    raise CounterUnavailable(f"building the Oclgrind plugin failed ({' '.join(cmd)}):\n"
+                                             f"{r.stderr[-2000:]}")
     return lib
 
 
@@ -77,8 +82,10 @@ def oclgrind_env(*, counts_file: Path | None = None, checks: bool = False) -> di
     if not ICD_LIB.exists():
         raise CounterUnavailable(f"Oclgrind is not installed ({ICD_LIB} missing): {INSTALL_HINT}")
     vendors = cache_dir() / "icd"
-    vendors.mkdir(exist_ok=True)
-    (vendors / "oclgrind.icd").write_text(f"{ICD_LIB}\n")
+    icd = vendors / "oclgrind.icd"
+    if not icd.exists() or icd.read_text() != f"{ICD_LIB}\n":   # never rewritten in place: a concurrent
+        with cache_file(icd) as tmp:                            # run's loader would read it half written
+            tmp.write_text(f"{ICD_LIB}\n")
     env = dict(os.environ, OCL_ICD_VENDORS=str(vendors), CELLSIM_OPENCL_PLATFORM="Oclgrind")
     if counts_file is not None:
         env.update(OCLGRIND_PLUGINS=str(plugin_path()), CELLSIM_COUNTS=str(counts_file))

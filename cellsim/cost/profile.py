@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import CellsimError
+from ..outputs import write_text
 from ..runtime.ocl import KERNEL_DIR, kernel_source_hash
 from .issue import IssueModel, combine, model_for
 
@@ -74,8 +75,7 @@ def calibrate_kernel(kernel: str, *, progress=None) -> dict:
         if progress:
             progress(spec, err)
     out = profile_path(kernel)
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(prof, indent=1) + "\n")
+    write_text(out, json.dumps(prof, indent=1) + "\n", now=True)   # staged: an interrupted calibrate keeps the old
     load_profile.cache_clear()
     return prof
 

@@ -55,6 +55,15 @@ def small(cell):
     return track(cell, Config(clip="69_17", poses=1500, thresholds=(0.25, 0.15, 0.08), frames=8), progress=False)
 
 
+@pytest.fixture(scope="session")
+def turn(cell):
+    """The held-out turn for the quality checks: 3,000 poses (at 1,500 the first frame's leaf is decided by
+    silhouette distances 0.01 apart, so the error moved between 16 and 48 mm with the body's decimation;
+    docs/MOCAP.md), the coarse tree, 8 frames."""
+    from cellsim.apps.mocap.pipeline import Config, track
+    return track(cell, Config(clip="69_17", poses=3000, thresholds=(0.25, 0.15, 0.08), frames=8), progress=False)
+
+
 @pytest.fixture
 def machine_file(tmp_path):
     """Write a variant of the built-in cell-be TOML with one line replaced (or removed) and return its path."""

@@ -77,6 +77,57 @@ def test_body_models_fit_their_size(body):
     assert closest_size(171, 93) == "M170-92" and closest_size(157, 84, gender=0) == "F158-83"
 
 
+def test_the_obj_reader_keeps_base_obj_numbering():
+    """trimesh reads base.obj (cached) into the vertices and groups MakeHuman's targets and rig index: the
+    same vertices, in order, as the file's ``v`` lines and, per group, the file's quads in the file's order
+    (read here line by line, sharing no code with the reader); ``triangles`` splits them as before."""
+    from cellsim.apps.mocap import body as bm
+    from cellsim.apps.mocap.assets import makehuman_dir
+    V, groups = bm._base()
+    verts, faces, cur = [], {}, None
+    for line in open(makehuman_dir() / "3dobjs/base.obj"):
+        if line.startswith("v "):
+            verts.append([float(x) for x in line.split()[1:4]])
+        elif line.startswith("g "):
+            cur = faces.setdefault(line[2:].strip(), [])
+        elif line.startswith("f ") and cur is not None:
+            cur.append([int(t.split("/")[0]) - 1 for t in line.split()[1:]])
+    assert np.array_equal(V, np.array(verts))
+    assert set(groups) == set(faces)
+    for name, quads in faces.items():
+        assert np.array_equal(groups[name], np.array(quads)), name
+    q = groups["body"][:2]
+    assert bm.triangles(q).tolist() == [[*q[0, :3]], [q[0, 0], q[0, 2], q[0, 3]], [*q[1, :3]], [q[1, 0], q[1, 2], q[1, 3]]]
+
+
+def test_the_decimated_body_keeps_its_wrists_and_forearms(body):
+    """The built model's limb girths (the convex hull of the section across the bone, within 8 cm of it)
+    stay within 3% of the full-resolution mesh's. Vertex clustering, which this replaced, thinned the wrists
+    to 75-85% and the forearms to 92%."""
+    import trimesh
+    from scipy.spatial import ConvexHull
+
+    from cellsim.apps.mocap import body as bm
+    full_V, _ = bm.fit_size(body.gender, body.height_cm, body.chest_cm)
+    full = trimesh.Trimesh(full_V * bm.DM, bm._body_faces(), process=False)
+    built = trimesh.Trimesh(body.vertices.astype(np.float64), body.faces, process=False)
+
+    def girth(mesh, o, n):
+        s = mesh.section(plane_origin=o, plane_normal=n)
+        P = s.vertices[np.linalg.norm(s.vertices - o, axis=1) < 0.08] - o
+        e1 = np.cross(n, [0.0, 0.0, 1.0])
+        e1 /= np.linalg.norm(e1)
+        return ConvexHull(np.stack([P @ e1, P @ np.cross(n, e1)], axis=1)).area
+    for bone, at in (("LeftHand", 0.2), ("RightHand", 0.2), ("LeftForeArm", 0.5), ("RightForeArm", 0.5),
+                     ("LeftArm", 0.5), ("LeftLeg", 0.5)):
+        k = body.bones.index(bone)
+        a, b = body.heads[k], body.tails[k]
+        n = (b - a) / np.linalg.norm(b - a)
+        want = girth(full, a + at * (b - a), n)
+        assert girth(built, a + at * (b - a), n) == pytest.approx(want, rel=0.03), bone
+        assert 0.08 < want < 0.35, bone
+
+
 def test_render_kernel_equals_numpy(cell, device, body):
     from cellsim.apps.mocap.render import camera_for
     from cellsim.apps.mocap.render import pack_mesh, render_graph, render_reference
@@ -202,16 +253,16 @@ def test_tree_is_deterministic_cached_and_resumable(small, tmp_path, monkeypatch
     assert T.build_tree(sp, D, th, progress=False).counts == small.tree.counts   # from the cache
 
 
-def test_the_pipeline_tracks_a_held_out_turn(small):
+def test_the_pipeline_tracks_a_held_out_turn(turn):
     """At small scale the turn is followed near the dictionary's floor, never flipped, and the clip never
     leaks into the pose space."""
     from cellsim.apps.mocap.app import dictionary_floor, flipped
-    assert all("69_17" not in f for f in small.space.files)
-    floor = dictionary_floor(small.space.vectors, small.clip.true_vectors)
-    assert small.errors_mm.mean() < 2 * floor.mean() + 20, (small.errors_mm, floor)
-    assert not any(flipped(small.space.vectors[r.best], small.clip.true_vectors[k])
-                   for k, r in enumerate(small.results))
-    assert all(r.evaluations[0] == small.tree.counts[0] for r in small.results)
+    assert all("69_17" not in f for f in turn.space.files)
+    floor = dictionary_floor(turn.space.vectors, turn.clip.true_vectors)
+    assert turn.errors_mm.mean() < 2 * floor.mean() + 20, (turn.errors_mm, floor)
+    assert not any(flipped(turn.space.vectors[r.best], turn.clip.true_vectors[k])
+                   for k, r in enumerate(turn.results))
+    assert all(r.evaluations[0] == turn.tree.counts[0] for r in turn.results)
 
 
 def test_run_mocap_report_video_and_trace(tmp_path, capsys):
@@ -238,8 +289,8 @@ def test_run_mocap_report_video_and_trace(tmp_path, capsys):
 def test_vga_frames_track_like_qvga_and_other_sizes_are_refused(tmp_path, capsys):
     """640 x 480 frames of the same scene give the same features' scale (the person is twice as many
     pixels tall), so the tracker follows as at 320 x 240; a size the scene is not rendered at is refused."""
-    args = ["run", "mocap", "--bvh", "69_17", "--poses", "1500", "--frames", "4", "--thresholds", "0.25",
-            "0.15", "0.08"]
+    args = ["run", "mocap", "--bvh", "69_17", "--poses", "3000", "--frames", "4", "--thresholds", "0.25",
+            "0.15", "0.08"]                          # the turn fixture's pose space (conftest.turn)
     out = {}
     for res in ("320x240", "640x480"):
         assert main(args + ["--resolution", res, "--report", str(tmp_path / f"{res}.json")]) == 0

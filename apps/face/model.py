@@ -30,7 +30,7 @@ from functools import lru_cache
 import numpy as np
 
 from cellsim.apps.mocap.assets import makehuman_dir
-from cellsim.apps.mocap.body import _base, _target
+from cellsim.apps.mocap.body import _base, _target, triangles
 from cellsim.errors import CellsimError
 
 MODELS: dict[str, dict[str, float]] = {
@@ -101,8 +101,7 @@ def _dense(n: int, names) -> np.ndarray:
 
 
 def _cube(V, groups, name):
-    idx = np.unique(np.concatenate([np.array(f) for f in groups[name]]))
-    return V[idx].mean(axis=0)
+    return V[np.unique(groups[name])].mean(axis=0)
 
 
 @lru_cache(maxsize=1)
@@ -111,20 +110,16 @@ def _topology():
     V0, groups = _base()
     eye_z = _cube(V0, groups, "joint-l-eye")[2]
     neck_y = _cube(V0, groups, "joint-neck")[1]
-    quads = [f for f in groups["body"]
-             if V0[f, 1].mean() > neck_y and V0[f, 2].mean() > eye_z - BEHIND_EYES]
-    eyes = groups["helper-l-eye"] + groups["helper-r-eye"]
-    tris, is_eye = [], []
-    for group, flag in ((quads, False), (eyes, True)):
-        for f in group:
-            for k in range(1, len(f) - 1):
-                tris.append((f[0], f[k], f[k + 1]))
-                is_eye.append(flag)
-    T = np.array(tris, np.int64)
+    body = groups["body"]
+    centre = V0[body].mean(axis=1)
+    face = triangles(body[(centre[:, 1] > neck_y) & (centre[:, 2] > eye_z - BEHIND_EYES)])
+    eyes = triangles(np.concatenate([groups["helper-l-eye"], groups["helper-r-eye"]]))
+    T = np.concatenate([face, eyes])
+    is_eye = np.arange(len(T)) >= len(face)
     used = np.unique(T)
     remap = np.full(len(V0), -1, np.int64)
     remap[used] = np.arange(len(used))
-    return used, remap[T].astype(np.int32), np.array(is_eye)
+    return used, remap[T].astype(np.int32), is_eye
 
 
 @lru_cache(maxsize=None)
@@ -194,19 +189,14 @@ def head_faces() -> np.ndarray:
     """Triangles (base-mesh indices) of the whole head above the neck, back and ears included."""
     V0, groups = _base()
     neck_y = _cube(V0, groups, "joint-neck")[1]
-    tris = []
-    for f in groups["body"]:
-        if V0[f, 1].mean() > neck_y:
-            tris += [(f[0], f[k], f[k + 1]) for k in range(1, len(f) - 1)]
-    return np.array(tris, np.int64)
+    body = groups["body"]
+    return triangles(body[V0[body, 1].mean(axis=1) > neck_y])
 
 
 @lru_cache(maxsize=1)
 def scalp_faces() -> np.ndarray:
     """Triangles (base-mesh indices) of MakeHuman's hair helper, a cap over the scalp."""
-    _, groups = _base()
-    return np.array([(f[0], f[k], f[k + 1]) for f in groups["helper-hair"] for k in range(1, len(f) - 1)],
-                    np.int64)
+    return triangles(_base()[1]["helper-hair"])
 
 
 def all_models() -> list[FaceModel]:

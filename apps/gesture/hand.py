@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from cellsim.apps.mocap.assets import makehuman_dir
-from cellsim.apps.mocap.body import _base, _point
+from cellsim.apps.mocap.body import _base, _point, triangles
 
 SHAPES = ("palm", "fist", "vsign")
 CURL = (80.0, 95.0, 60.0)            # a curled finger's three joint bends, degrees
@@ -72,9 +72,8 @@ def load_hand(body: tuple | None = None, forearm: bool = False) -> Hand:
     total = Wfull.sum(1)
     own = Wfull[:, :len(HAND_BONES)].sum(1) >= 0.5
     keep = total >= 0.5
-    quads = groups["body"]
-    tri = [(f[0], f[k], f[k + 1]) for f in quads for k in range(1, len(f) - 1)]
-    tri = np.array([t for t in tri if keep[t[0]] and keep[t[1]] and keep[t[2]]], np.int64)
+    tri = triangles(groups["body"])
+    tri = tri[keep[tri].all(axis=1)]
     used = np.unique(tri)
     remap = -np.ones(len(V), np.int64)
     remap[used] = np.arange(len(used))

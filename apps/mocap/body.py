@@ -1,24 +1,29 @@
 """The 24 standard body models, built from MakeHuman's CC0 base mesh, macro targets and CMU-named rig.
 
 A model is the base mesh with MakeHuman's gender, weight, height and bust-circumference targets applied so
-that its stature and chest girth match one size of the Japanese clothing-size standards, reduced by vertex
-clustering to a few thousand triangles, with the ``cmu_mb`` skeleton (joint positions from the rig's joint
+that its stature and chest girth match one size of the Japanese clothing-size standards, reduced by quadric
+decimation to a few thousand triangles, with the ``cmu_mb`` skeleton (joint positions from the rig's joint
 cubes, which the targets move too), linear-blend skinning weights, and every triangle labelled with one of
 14 body parts. Units: metres, y up, the body facing +z.
 
 Sizes (``SIZES``): a representative grid in the designations of JIS L 4004 (men: height in 5 cm classes
 155-185, chest in 4 cm classes 84-100) and JIS L 4005 (women: heights 150 (PP), 154 (P), 158 (R) and 166 cm
 (T), bust in 3 cm classes 77-89), 10 men and 14 women as in the paper.
+
+The mesh work is trimesh's: its OBJ reader (groups split, vertex order kept), its plane sections for the
+chest girth, and quadric decimation through its backend, fast-simplification.
 """
 from __future__ import annotations
 
 import gzip
 import hashlib
 import json
+import warnings
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+import trimesh
 
 from cellsim.paths import cache_dir, cache_file
 from cellsim.errors import CellsimError
@@ -76,17 +81,50 @@ class BodyModel:
 # ---------------------------------------------------------------------------- MakeHuman files
 @lru_cache(maxsize=1)
 def _base():
-    """Vertices [N, 3] and {group: faces as vertex-index lists} of base.obj."""
-    verts, groups, cur = [], {}, None
-    with open(makehuman_dir() / "3dobjs/base.obj") as f:
-        for line in f:
-            if line.startswith("v "):
-                verts.append(line.split()[1:4])
-            elif line.startswith("g "):
-                cur = groups.setdefault(line[2:].strip(), [])
-            elif line.startswith("f ") and cur is not None:
-                cur.append([int(t.split("/")[0]) - 1 for t in line.split()[1:]])
-    return np.array(verts, dtype=np.float64), groups
+    """Vertices [N, 3] of base.obj and its groups, {name: quads [Q, 4]} in base.obj's own vertex numbering and
+    face order (MakeHuman's targets and rig index those vertices; every group of the file is quads).
+
+    Read by trimesh's OBJ reader with the groups split and the vertex order kept (each group's mesh then
+    holds base.obj's vertices up to the highest it uses, so its faces keep their numbering); its triangles
+    are paired back into the file's quads (``_quads``). In that mode the reader spends about 8 s on the
+    texture coordinates, so the result is cached on disk."""
+    from cellsim.paths import code_key
+    obj = makehuman_dir() / "3dobjs/base.obj"
+    path = cache_dir() / "makehuman" / f"base-{code_key(__file__, obj)}.npz"
+    if path.exists():
+        z = np.load(path, allow_pickle=False)
+        return z["vertices"], {str(n): z[f"g{k}"] for k, n in enumerate(z["names"])}
+    with open(obj) as f, warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)     # its texture-index median over unused vertices
+        scene = trimesh.load(f, file_type="obj", split_groups=True, maintain_order=True, group_material=False,
+                             skip_materials=True, process=False)
+    meshes = scene.geometry
+    V = max((m.vertices for m in meshes.values()), key=len).view(np.ndarray).astype(np.float64)
+    groups = {name: _quads(np.asarray(m.faces, np.int64), f"{obj}: group {name}") for name, m in meshes.items()}
+    with cache_file(path) as tmp:
+        np.savez(tmp, vertices=V, names=np.array(list(groups)), **{f"g{k}": g for k, g in enumerate(groups.values())})
+    return V, groups
+
+
+def _quads(T: np.ndarray, where: str) -> np.ndarray:
+    """The quads trimesh's triangles ``T`` came from, in the file's order. trimesh splits a quad (a, b, c, d)
+    into (a, b, c) and, after every first half, (c, d, a): the two halves share the edge from their first
+    vertex to their third, which no other triangle of a manifold mesh has."""
+    key = np.sort(T[:, [0, 2]], axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    same = (key[order[1:]] == key[order[:-1]]).all(axis=1)
+    first, second = np.minimum(order[:-1][same], order[1:][same]), np.maximum(order[:-1][same], order[1:][same])
+    if 2 * len(first) != len(T) or not (np.array_equal(T[first, 2], T[second, 0])
+                                        and np.array_equal(T[first, 0], T[second, 2])):
+        raise CellsimError(f"{where}: not all quads ({len(T)} triangles, {len(first)} quad pairs); "
+                           "the MakeHuman data is not the pinned version")
+    k = np.argsort(first)
+    return np.concatenate([T[first[k]], T[second[k], 1:2]], axis=1)
+
+
+def triangles(quads: np.ndarray) -> np.ndarray:
+    """Quads [Q, 4] as triangles [2Q, 3]: (a, b, c) then (a, c, d) for each, in order."""
+    return np.stack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]], axis=1).reshape(-1, 3)
 
 
 @lru_cache(maxsize=None)
@@ -149,8 +187,7 @@ def _rig():
 
 def _point(V, groups, spec) -> np.ndarray:
     if spec.get("strategy") == "CUBE":
-        idx = np.unique(np.concatenate([np.array(f) for f in groups[spec["cube_name"]]]))
-        return V[idx].mean(axis=0)
+        return V[np.unique(groups[spec["cube_name"]])].mean(axis=0)
     return V[np.array(spec["vertex_indices"])].mean(axis=0)
 
 
@@ -165,13 +202,7 @@ def skeleton(V):
 
 # ---------------------------------------------------------------------------- measuring
 def _body_faces():
-    _, groups = _base()
-    quads = groups["body"]
-    tri = []
-    for f in quads:
-        for k in range(1, len(f) - 1):
-            tri.append((f[0], f[k], f[k + 1]))
-    return np.array(tri, dtype=np.int64)
+    return triangles(_base()[1]["body"])
 
 
 def stature(V) -> float:
@@ -180,42 +211,22 @@ def stature(V) -> float:
     return float(y.max() - y.min())
 
 
-def _hull_perimeter(pts: np.ndarray) -> float:
-    pts = np.unique(pts.round(6), axis=0)
-    if len(pts) < 3:
-        return 0.0
-    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
-
-    def half(points):
-        h = []
-        for p in points:
-            while len(h) >= 2 and np.cross(h[-1] - h[-2], p - h[-2]) <= 0:
-                h.pop()
-            h.append(p)
-        return h
-    hull = np.array(half(pts)[:-1] + half(pts[::-1])[:-1])
-    return float(np.linalg.norm(np.roll(hull, -1, axis=0) - hull, axis=1).sum())
-
-
 def chest_girth(V, shoulder_x: float) -> float:
-    """The largest tape measure (convex hull of the torso's horizontal section, arms excluded) between
-    68% and 76% of stature: chest girth for men, bust girth for women."""
+    """The largest tape measure (the perimeter of the convex hull of the torso's horizontal section, arms
+    excluded) between 68% and 76% of stature: chest girth for men, bust girth for women."""
+    from scipy.spatial import ConvexHull     # trimesh's hulls are scipy's Qhull; a 2-D hull's "area" is its perimeter
     F = _body_faces()
-    used = np.unique(F)
-    y0 = V[used, 1].min()
+    mesh = trimesh.Trimesh(V, F, process=False)
+    y0 = V[np.unique(F), 1].min()
     H = stature(V)
     best = 0.0
     for frac in np.linspace(0.68, 0.76, 9):
-        y = y0 + frac * H
-        a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-        pts = []
-        for p, q in ((a, b), (b, c), (c, a)):
-            s = (p[:, 1] - y) * (q[:, 1] - y) < 0
-            t = (y - p[s, 1]) / (q[s, 1] - p[s, 1])
-            pts.append(p[s] + t[:, None] * (q[s] - p[s]))
-        P = np.concatenate(pts)
-        P = P[np.abs(P[:, 0]) < 0.95 * shoulder_x]
-        best = max(best, _hull_perimeter(P[:, [0, 2]]))
+        section = mesh.section(plane_origin=[0.0, y0 + frac * H, 0.0], plane_normal=[0.0, 1.0, 0.0])
+        if section is None:
+            continue
+        P = section.vertices[np.abs(section.vertices[:, 0]) < 0.95 * shoulder_x][:, [0, 2]]
+        if len(np.unique(P.round(6), axis=0)) >= 3:
+            best = max(best, float(ConvexHull(P).area))
     return best
 
 
@@ -259,24 +270,26 @@ def fit_size(gender: int, height_cm: float, chest_cm: float) -> tuple[np.ndarray
 
 
 # ---------------------------------------------------------------------------- reduction and skinning
-def decimate(V, F, cell: float):
-    """Vertex clustering on a grid of ``cell``: returns cluster centres, faces over them, and the map."""
+TRIANGLES = 3000   # "a few thousand polygons"
+
+
+def decimate(V, F, triangles: int = TRIANGLES):
+    """Quadric decimation of the mesh (V, F) to ``triangles``: the new vertices, the faces over them, and the
+    map from every vertex of V to the one it collapsed into (-1 for vertices F does not use).
+
+    Through fast-simplification, the backend of trimesh's ``simplify_quadric_decimation``, called directly
+    because the map needs its collapses (trimesh's wrapper drops them): replaying them gives the same mesh
+    and the vertex map that carries the skinning weights."""
+    import fast_simplification
     used = np.unique(F)
-    key = np.floor(V[used] / cell).astype(np.int64)
-    _, cluster_of_used, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    cluster_of_used = cluster_of_used.reshape(-1)
-    nc = counts.size
-    cmap = np.full(len(V), -1, np.int64)
-    cmap[used] = cluster_of_used
-    centres = np.zeros((nc, 3))
-    np.add.at(centres, cluster_of_used, V[used])
-    centres /= counts[:, None]
-    G = cmap[F]
-    keep = (G[:, 0] != G[:, 1]) & (G[:, 1] != G[:, 2]) & (G[:, 0] != G[:, 2])
-    G = G[keep]
-    G = np.unique(np.sort(G, axis=1), axis=0, return_index=True)[1]
-    G = cmap[F][keep][np.sort(G)]
-    return centres, G, cmap, keep
+    index = np.full(len(V), -1, np.int64)
+    index[used] = np.arange(len(used))
+    P, T = V[used], index[F]
+    _, _, collapses = fast_simplification.simplify(P, T, target_count=triangles, return_collapses=True)
+    Pd, Fd, into = fast_simplification.replay_simplification(P, T, collapses)
+    vmap = np.full(len(V), -1, np.int64)
+    vmap[used] = into
+    return Pd, np.asarray(Fd, np.int64), vmap
 
 
 def build(size_id: str) -> BodyModel:
@@ -295,9 +308,7 @@ def build(size_id: str) -> BodyModel:
     F = _body_faces()
     shoulder_x = abs(heads[bones.index("LeftArm"), 0])
     measured = {"stature_cm": stature(Vdm) * 10, "chest_cm": chest_girth(Vdm, shoulder_x) * 10}
-    # ~3,000 triangles ("a few thousand polygons"): pick the grid cell by bisection on the triangle count
-    cell, _ = _bisect(lambda c: -len(decimate(Vdm, F, c)[1]), 0.1, 1.0, -3000, 150)
-    centres, G, cmap, _ = decimate(Vdm, F, cell)
+    centres, G, cmap = decimate(Vdm, F)
     W = np.zeros((len(centres), len(bones)))
     np.add.at(W, cmap[np.unique(F)], Wfull[np.unique(F)])
     W /= np.maximum(W.sum(axis=1, keepdims=True), 1e-12)
@@ -306,7 +317,7 @@ def build(size_id: str) -> BodyModel:
     fp = np.array([np.bincount(dom[t], minlength=len(PARTS)).argmax() for t in G], np.uint8)
     return BodyModel(size_id, gender, height, chest, (centres * DM).astype(np.float32), G.astype(np.int32), fp,
                      W.astype(np.float32), bones, parents, heads * DM, tails * DM,
-                     {**measured, **params, "grid_cell_m": cell * DM})
+                     {**measured, **params})
 
 
 def load_body(size_id: str) -> BodyModel:

@@ -249,6 +249,42 @@ def test_the_second_clip_is_tracked_too(cell):
     assert "grace_hopper" in rep["config"]["source"]
 
 
+def _track_clip(cell, device, frames=90):
+    """Track the built-in clip (tracking only): every kept point's error against the clip's truth, each
+    frame's blink error."""
+    from cellsim.apps.face.app import rotation_error_deg
+    from cellsim.apps.face.clip import Anchors, builtin_clip
+    from cellsim.apps.face.model import chin_contour, load_model
+    from cellsim.apps.face.render import project, to_camera
+    from cellsim.apps.face.track import Tracker
+    clip, truth, cam = builtin_clip(n=frames, progress=False)
+    tm = load_model(truth.model)
+    P0 = project(to_camera(tm.vertices, truth.R[0], truth.t[0]), cam)
+    mouth0 = project(to_camera(tm.landmarks["mouth"][None], truth.R[0], truth.t[0]), cam)[0]
+    tr = Tracker(cell, clip[0], cam, chin_contour(P0, mouth0, tm), device=device, variant="host")
+    anchors = Anchors(truth, cam)
+    anchors.add(0, tr.st.ids, tr.st.pos)
+    errs, blink, pose = [], [], []
+    for k in range(1, frames):
+        r = tr.step(clip[k])
+        g, have = anchors.where(k, r.ids)
+        errs.append(np.linalg.norm(r.tracked[have] - g, axis=1))
+        anchors.add(k, r.seeded_ids, r.seeded_pos)
+        blink.append(abs(r.expr[1] - truth.expr[k][1]))
+        pose.append(rotation_error_deg(r.R, truth.R[k]))
+    return np.concatenate(errs), np.array(blink), np.array(pose)
+
+
+def test_the_points_keep_their_seeded_templates_and_follow_the_blink(cell, device, monkeypatch):
+    """Over the whole built-in clip the points are tracked to under 1 px (median), because each keeps the
+    template cut where it was seeded; the templates that stop matching (the eyelids as the eye closes) are
+    re-cut, so the blink is followed. Re-cutting every template every frame (the old way) drifts to
+    1.07 px; never re-cutting loses the blink (0.11 mean error against 0.014)."""
+    err, blink, pose = _track_clip(cell, device)
+    assert np.median(err) < 1.0 and np.percentile(err, 90) < 2.6, (np.median(err), np.percentile(err, 90))
+    assert blink.mean() < 0.05 and np.median(pose) < 0.4, (blink.mean(), np.median(pose))
+
+
 def test_the_video_shows_the_camera_beside_the_result(face_report, face_video):
     """The demo video: 10 frames, each the camera's frame beside the result, in H.264."""
     cap = cv2.VideoCapture(str(face_video))

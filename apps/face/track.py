@@ -7,10 +7,13 @@
   is not detected: it comes from the fitted model.
 * **Select** the model (``model.select_model``) from the eyes, the mouth and chin-contour points given as
   input, as in the paper; the initial pose from the frontal fit (``initial_pose``).
-* **Track**: every point is a model vertex. Each frame its 8 x 8 template (cut from the previous frame at
-  the point) is matched over the 20 x 20 window around its previous position on the SPEs (``match.py``);
-  the best of the 169 positions, refined to sub-pixel by a parabola through its neighbours, is the
-  point's new position.
+* **Track**: every point is a model vertex. Its 8 x 8 template is cut where and when the point was seeded
+  (with the point's sub-pixel place in it) and matched each frame over the 20 x 20 window around its
+  previous position on the SPEs (``match.py``); the best of the 169 positions, refined to sub-pixel by a
+  parabola through its neighbours, places the point. A template is re-cut at the tracked place only when
+  its match scores worse than ``REFRESH_MSD`` and ``REFRESH_RATIO`` times its first match (its patch has
+  changed: an eyelid closing, a lip stretching), so the points do not drift as a template re-cut every
+  frame does (a random walk of the sub-pixel errors).
 * **Pose and expression** together, by Gauss-Newton on the SPEs (``pose.py``, ``kernels/pose.cl``):
   rotation, translation and the three expression weights (jaw, blink, smile) from the matched points
   against the model, Huber-weighted, from the previous frame's values; two rounds of three iterations,
@@ -21,11 +24,9 @@
   ``LOST_MSD``), its match lands on the window's edge, it is an outlier, its vertex turns away or is
   hidden, or its next window would leave the frame. Each frame the lost points are replaced by the best-textured visible vertices (Shi-Tomasi
   score of their 8 x 8 patch) at their projection, at least ``MIN_GAP`` pixels from every kept point.
-  Kept points stay near where they matched (the next template is cut there), moved ``PULL`` (10%) of
-  the way to their reprojection under the fitted pose and expression: templates cut from the previous
-  frame drift by a random walk (about 2 px median over the 90-frame clip with no pull), and a full pull
-  feeds the model's own error back (pose errors up to 4 degrees); on the built-in clip 10% gave 1.2 px
-  and 0.45 degrees median (0.3: 0.9 px but 1.1 degrees).
+  The next search window is centred ``PULL`` (10%) of the way from where a point matched to its
+  reprojection under the fitted pose and expression (with templates re-cut every frame this pull held
+  their drift; a full pull feeds the model's own error back).
 """
 from __future__ import annotations
 
@@ -49,6 +50,8 @@ ROUNDS, ITERS = 2, 3        # Gauss-Newton: rounds of iterations, outliers dropp
 EXPR = ("jaw", "blink", "smile")
 HALF = (WIN - TPL) // 2     # 6: the window reaches this far either side of the template
 PULL = 0.1                  # kept points move this share of the way to their reprojection
+REFRESH_MSD = 150.0         # a template is re-cut where its match scores worse than this (mean squared difference)
+REFRESH_RATIO = 3.0         # ... and worse than this many times its first match's score
 
 
 @dataclass
@@ -106,6 +109,9 @@ class State:
     pos: np.ndarray = None          # [N, 2] image positions
     ids: np.ndarray = None          # [N] a unique id per point (seeding order)
     next_id: int = 0
+    tpl: np.ndarray = None          # [N, 8, 8] each point's template
+    toff: np.ndarray = None         # [N, 2] the point's place in its template (from the template's top-left)
+    base: np.ndarray = None         # [N] its template's first match score (mean squared difference), NaN before
 
 
 def _expr(e) -> dict:
@@ -178,6 +184,12 @@ def _inside(pts, cam: Camera) -> np.ndarray:
     return (pts[:, 0] >= lo) & (pts[:, 1] >= lo) & (pts[:, 0] < cam.width - lo) & (pts[:, 1] < cam.height - lo)
 
 
+def _cut_at(gray: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Templates centred at ``pos`` and the points' places in them."""
+    tl, _ = windows(pos, cam=None)
+    return cut_templates(gray, tl), pos - tl
+
+
 def seed(st: State, gray: np.ndarray, cam: Camera, keep: np.ndarray | None = None, n: int = N_POINTS,
          vis: np.ndarray | None = None) -> int:
     """Fill ``st`` up to ``n`` points with well-textured visible vertices; returns how many were added.
@@ -221,6 +233,12 @@ def seed(st: State, gray: np.ndarray, cam: Camera, keep: np.ndarray | None = Non
     st.pos = np.vstack([kept_pos, P[new]]) if len(new) else kept_pos
     st.ids = np.concatenate([kept_ids, st.next_id + np.arange(len(new))]).astype(int)
     st.next_id += len(new)
+    tpl, toff = _cut_at(gray, P[new].reshape(-1, 2))
+    base = np.full(len(new), np.nan)
+    if keep is not None and st.tpl is not None:
+        tpl, toff = np.concatenate([st.tpl[keep], tpl]), np.concatenate([st.toff[keep], toff])
+        base = np.concatenate([st.base[keep], base])
+    st.tpl, st.toff, st.base = tpl, toff, base
     return len(new)
 
 
@@ -246,7 +264,7 @@ def _subpix(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
     return np.stack([dx, dy], 1), off, best, edge
 
 
-def windows(pos: np.ndarray, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+def windows(pos: np.ndarray, cam: Camera | None) -> tuple[np.ndarray, np.ndarray]:
     """Template top-left (the 8 x 8 patch centred at each point) and search-window top-left."""
     tl = np.floor(pos - TPL / 2 + 0.5).astype(int)
     return tl, tl - HALF
@@ -321,19 +339,18 @@ class Tracker:
         from .pose import SpePose
         self.pose = SpePose(m, device, variant)
         seed(self.st, gray, cam, n=n_points)
-        self.prev = gray
 
     def step(self, rgb: np.ndarray) -> FrameResult:
         st, cam = self.st, self.cam
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         tl, corners = windows(st.pos, cam)
-        tpl = cut_templates(self.prev, tl)
+        tpl, toff = st.tpl, st.toff
         from cellsim.runtime import run_functional
         g, sc = match_graph(self.m, gray, tpl, corners)
         raw = run_functional(g, self.device, variant=self.variant).read(sc, np.uint32).reshape(len(tpl), OUT)[:, :POS * POS]
         scores = raw.reshape(-1, POS, POS).astype(np.float32)
         d, off, best, edge = _subpix(scores)
-        tracked = corners + d + off + (st.pos - tl)          # the template's centre moved with it
+        tracked = corners + d + off + toff                   # the point's place in its template moved with it
         ok = (best / (TPL * TPL) < LOST_MSD) & ~edge
         inl = np.zeros(len(ok), bool)
         counts: list = []
@@ -349,8 +366,14 @@ class Tracker:
         keep = ok & vis[st.idx] & fits
         result = (tracked, st.idx.copy(), st.ids.copy(), keep.copy())
         st.pos = new_pos
+        msd = best / (TPL * TPL)                             # templates whose appearance has changed
+        st.base = np.where(np.isnan(st.base), msd, st.base)  # (an eyelid closing) are re-cut here
+        stale = keep & (msd > np.maximum(REFRESH_MSD, REFRESH_RATIO * st.base))
+        if stale.any():
+            st.tpl, st.toff, st.base = st.tpl.copy(), st.toff.copy(), st.base.copy()
+            st.tpl[stale], st.toff[stale] = _cut_at(gray, new_pos[stale])
+            st.base[stale] = np.nan
         added = seed(st, gray, cam, keep=keep, n=self.n, vis=vis)
-        self.prev = gray
         return FrameResult(*result, st.R.copy(), st.t.copy(), st.expr.copy(), added,
                            st.ids[-added:] if added else st.ids[:0], st.pos[-added:] if added else st.pos[:0],
                            corners, tpl, g, counts)

@@ -343,7 +343,7 @@ class Tracker:
     def step(self, rgb: np.ndarray) -> FrameResult:
         st, cam = self.st, self.cam
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-        tl, corners = windows(st.pos, cam)
+        _, corners = windows(st.pos, cam)
         tpl, toff = st.tpl, st.toff
         from cellsim.runtime import run_functional
         g, sc = match_graph(self.m, gray, tpl, corners)
@@ -371,7 +371,7 @@ class Tracker:
         stale = keep & (msd > np.maximum(REFRESH_MSD, REFRESH_RATIO * st.base))
         if stale.any():
             st.tpl, st.toff, st.base = st.tpl.copy(), st.toff.copy(), st.base.copy()
-            st.tpl[stale], st.toff[stale] = _cut_at(gray, new_pos[stale])
+            st.tpl[stale], st.toff[stale] = _cut_at(gray, new_pos[stale])   # (at the match: 0.87 px, worse)
             st.base[stale] = np.nan
         added = seed(st, gray, cam, keep=keep, n=self.n, vis=vis)
         return FrameResult(*result, st.R.copy(), st.t.copy(), st.expr.copy(), added,

@@ -108,7 +108,7 @@ def _base():
 
 def _quads(T: np.ndarray, where: str) -> np.ndarray:
     """The quads trimesh's triangles ``T`` came from, in the file's order. trimesh splits a quad (a, b, c, d)
-    into (a, b, c) and, after every first half, (c, d, a): the two halves share the edge from their first
+    into (a, b, c) and (c, d, a), the second halves listed after all the first: the two share the edge from their first
     vertex to their third, which no other triangle of a manifold mesh has."""
     key = np.sort(T[:, [0, 2]], axis=1)
     order = np.lexsort((key[:, 1], key[:, 0]))

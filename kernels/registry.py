@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
+from cellsim.errors import CellsimError
+
 
 @dataclass(frozen=True)
 class FnSpec:
@@ -77,12 +79,15 @@ _add(FnSpec("sgemm", 0, "tile", "k", _sgemm, sizes=(16, 32, 24),
 _add(FnSpec("sgemm", 1, "zero", "byte", _in_place, description="dst = 0 (float4)"))
 
 
-def _render(n):            # a posed body's first n (shuffled) triangles, one 64-row band of a 64-wide image
-    from cellsim.apps.mocap.render import cost_layout
+def _render(n):            # a posed body's first n (shuffled) triangles meeting a 16-row band of a 64-wide image
+    from cellsim.apps.mocap.render import _cost_mesh, cost_layout
+    have = len(_cost_mesh()[1])
+    if n > have:               # F[:n] would silently count fewer (a new body's band has fewer triangles)
+        raise CellsimError(f"render's cost input: {n} triangles asked, only {have} of the body's meet the band")
     return cost_layout(n)
 
 
-_add(FnSpec("render", 0, "render", "triangle", _render, sizes=(300, 900, 600),
+_add(FnSpec("render", 0, "render", "triangle", _render, sizes=(200, 500, 350),   # 508 meet the band
             inputs="cellsim.apps.mocap.render:cost_input",
             description="part-labelled z-buffered rasterisation of a posed body (M170-92, golf swing)"))
 

@@ -32,6 +32,18 @@ def test_every_profile_was_counted_on_todays_inputs():
         assert prof.load_profile(kernel)["counting_key"] == prof.counting_key(kernel), kernel
 
 
+def test_the_render_profile_counts_as_many_triangles_as_it_says():
+    """The render kernel's cost input takes its first n triangles of the body that meet the band; a size
+    beyond what meets it is refused (with the quadric-decimated body only 508 meet it, and the 900 the
+    registry asked for silently counted 508, a 17% fit error)."""
+    from cellsim.apps.mocap.render import _subset
+    spec = FUNCTIONS[("render", 0)]
+    for n in spec.sizes:
+        assert len(_subset(n)[1]) == n
+    with pytest.raises(CellsimError, match="meet the band"):
+        spec.layout(10_000)
+
+
 def test_every_function_recounts_to_its_committed_profile(oclgrind):
     """Every registered function of every kernel, counted again under Oclgrind as `cellsim calibrate`
     counts it, gives exactly the committed per-call and per-unit histograms (a changed Oclgrind, plugin

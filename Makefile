@@ -11,9 +11,11 @@ OCLGRIND_PKGS := oclgrind liboclgrind-dev opencl-c-headers g++
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml setup.py cellsim/sim/_core.pyx
+$(STAMP): pyproject.toml setup.py cellsim/sim/_core.pyx build-constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
+	# mvtb-images is an sdist whose setup.py needs an older setuptools than cellsim's own build does
+	PIP_BUILD_CONSTRAINT=build-constraints.txt $(BIN)/python -m pip install --quiet 'mvtb-images==1.1'
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 

@@ -494,7 +494,8 @@ def cmd_train(args) -> int:
     from .apps.gesture.train import train_all
     m = load_machine(args.machine)
     out = train_all(m, args.out, detectors=args.detector, stages=args.stages, pool=args.pool, hands=args.positives,
-                    n_neg=args.negatives, progress=sys.stderr.isatty(), varied=not args.plain_hands)
+                    n_neg=args.negatives, progress=sys.stderr.isatty(), varied=not args.plain_hands,
+                    **({} if args.mine_scale_factor is None else {"mine_scale": args.mine_scale_factor}))
     for name, path in out.items():
         print(f"{name}: {path}")
     return 0
@@ -773,6 +774,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--pool", type=V.integer(10, 1_000_000), default=4000, help="Haar-like features sampled for the pool")
     s.add_argument("--positives", type=V.integer(10, 1_000_000), default=1500, help="rendered hands per shape")
     s.add_argument("--negatives", type=V.integer(10, 10_000_000), default=2000, help="negative windows per stage")
+    s.add_argument("--mine-scale-factor", type=V.real(1.01, 2.0), default=None, metavar="F",
+                   help="the pyramid step negatives are mined at: finer offers the last stages more windows "
+                        "(default 1.1)")
     s.add_argument("--plain-hands", action="store_true",
                    help="the first detectors' hand renders (base mesh, no forearm, narrow lighting) instead of "
                         "the varied ones (seven MakeHuman bodies, forearm, lighting, clutter)")

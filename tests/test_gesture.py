@@ -242,3 +242,27 @@ def test_detect_counts_the_work_tile_by_tile(cell, device):
                 raw.append((int(round(x * sc.factor)), int(round(y * sc.factor)), *sc.window))
         assert det.raw[c.name] == raw and det.boxes[c.name] == raw
     assert det.feature_evaluations == evals and det.variant == "host"
+
+
+def test_the_photographs_split_into_training_and_held_out_sets_that_share_none():
+    """Every named photograph loads, the mvtb-images scenes among them, and no held-out photograph is a
+    training photograph under another name or at another size: the held-out false positives are measured
+    on backgrounds the mining never saw. (mvtb's stereo pairs are far apart at 32 x 32, 27 to 37 grey
+    levels; a pair is still kept on one side.)"""
+    import hashlib
+
+    from cellsim.apps.gesture import data
+    assert not set(data.TRAIN_PHOTOS) & set(data.TEST_PHOTOS)
+    mvtb = [n for n in data.TRAIN_PHOTOS + data.TEST_PHOTOS if n.startswith("mvtb:")]
+    assert len(mvtb) >= 30, len(mvtb)
+    digest, small = {}, {}
+    for n in data.TRAIN_PHOTOS + data.TEST_PHOTOS:
+        img = data.photo(n)
+        assert img.dtype == np.uint8 and img.ndim == 2 and min(img.shape) >= 2 * data.WIN, n
+        assert max(img.shape) <= max(data.MVTB_SIDE, 1411), n        # mvtb's large scenes are shrunk
+        digest[n] = hashlib.sha1(img.tobytes()).hexdigest()
+        small[n] = cv2.resize(img, (32, 32), interpolation=cv2.INTER_AREA).astype(np.float32)
+    assert not {digest[n] for n in data.TRAIN_PHOTOS} & {digest[n] for n in data.TEST_PHOTOS}
+    for t in data.TEST_PHOTOS:       # the same scene resized or re-encoded differs by a few grey levels at 32 x 32
+        nearest = min(float(np.abs(small[t] - small[n]).mean()) for n in data.TRAIN_PHOTOS)
+        assert nearest > 8.0, (t, nearest)

@@ -38,7 +38,8 @@ def test_an_interrupted_training_resumes_to_the_same_detector(cell, device, tmp_
     # a finished detector is not trained again when the same run is started after a later interruption
     (cut / ".train-gesture.json").write_text(json.dumps({"key": {**{k: v for k, v in SMALL.items() if k != "progress"},
                                                                   "seed": 0, "machine": cell.name,
-                                                                  "varied": True, "cross": True},
+                                                                  "varied": True, "cross": True,
+                                                                  "mine_scale": T.MINE_SCALE},
                                                           "done": ["palm"]}))
     monkeypatch.setattr(T, "mine_negatives", lambda *a, **k: pytest.fail("retrained a finished detector"))
     T.train_all(cell, cut, device=device, **SMALL)

@@ -1,8 +1,10 @@
 """Training and test windows for the detectors, all real or rendered from real models.
 
 - Backgrounds and negatives: every photograph the installed wheels ship (scikit-image's data, scikit-learn's
-  sample images, matplotlib's sample data), split once into a training set and a held-out test set
-  (``astronaut``, ``camera`` and matplotlib's ``grace_hopper`` show people, so they are never negatives).
+  sample images, matplotlib's sample data, and the Machine Vision Toolbox's ``mvtb-images``), split once into
+  a training set and a held-out test set. Photographs of people (``astronaut``, ``camera``, ``grace_hopper``;
+  mvtb's ``lena``, ``monalisa``, ``street``, ``eiffel2-1``, ``greenscreen`` and the Where's Wally pages) are
+  never negatives, and neither are mvtb's drawn test patterns (blobs, sharks, targets, AprilTags).
 - Faces: scikit-image's ``lfw_subset`` (100 faces of Labeled Faces in the Wild, 25 x 25): the first 80
   train (each mirrored and jittered), the last 20 are held out.
 - Hands: MakeHuman's hand posed and rendered (``hand.py``) with a random skin albedo, light, roll and
@@ -19,16 +21,34 @@ import numpy as np
 WIN = 24
 # A name is scikit-image's ``data.NAME``, or ``sklearn:FILE`` (``sklearn.datasets.load_sample_image``), or
 # ``mpl:FILE`` (matplotlib's sample data).
+# ``mvtb:FILE`` (the mvtb-images package), shrunk to at most MVTB_SIDE pixels on the long side.
 TRAIN_PHOTOS = ("coffee", "chelsea", "rocket", "coins", "moon", "page", "text", "brick", "grass", "gravel",
                 "immunohistochemistry", "hubble_deep_field", "clock", "cell", "horse", "logo", "microaneurysms",
-                "shepp_logan_phantom", "sklearn:china.jpg", "mpl:Minduka_Present_Blue_Pack.png", "mpl:logo2.png")
-TEST_PHOTOS = ("retina", "colorwheel", "stereo_motorcycle", "sklearn:flower.jpg")
+                "shepp_logan_phantom", "sklearn:china.jpg", "mpl:Minduka_Present_Blue_Pack.png", "mpl:logo2.png",
+                "mvtb:58060.png", "mvtb:Image18.png", "mvtb:building2-1.png", "mvtb:building2-2.png",
+                "mvtb:building2-3.png", "mvtb:butterfly.jpg", "mvtb:castle.png", "mvtb:castle2.png",
+                "mvtb:flowers1.png", "mvtb:flowers2.png", "mvtb:flowers3.png", "mvtb:flowers4.png",
+                "mvtb:flowers5.png", "mvtb:flowers6.png", "mvtb:flowers7.png", "mvtb:flowers8.png",
+                "mvtb:notre-dame.png", "mvtb:parks.png", "mvtb:road.png", "mvtb:rocks2-l.png", "mvtb:rocks2-r.png",
+                "mvtb:roof.png", "mvtb:tomato_124.png", "mvtb:tomato_14.png", "mvtb:tomato_35.png",
+                "mvtb:yellowtargets.png")
+# Held out: never a negative or a training background. A stereo pair (walls-l, walls-r) stays on one side.
+TEST_PHOTOS = ("retina", "colorwheel", "stereo_motorcycle", "sklearn:flower.jpg",
+               "mvtb:church.png", "mvtb:eiffel2-2.png", "mvtb:flowers9.png", "mvtb:penguins.png",
+               "mvtb:tomato_54.png", "mvtb:walls-l.png", "mvtb:walls-r.png")
+MVTB_SIDE = 640     # the largest frame the detectors are evaluated on
 DETECTORS = ("palm", "fist", "vsign", "face")
 
 
 def _load(name: str) -> np.ndarray:
     """A photograph as shipped (uint8 or float, grey, RGB or RGBA), by the names above."""
-    if name.startswith("sklearn:"):
+    if name.startswith("mvtb:"):
+        from importlib import resources
+        img = cv2.cvtColor(cv2.imread(str(resources.files("mvtbimages") / name.split(":", 1)[1])), cv2.COLOR_BGR2RGB)
+        f = MVTB_SIDE / max(img.shape[:2])
+        if f < 1:
+            img = cv2.resize(img, (round(img.shape[1] * f), round(img.shape[0] * f)), interpolation=cv2.INTER_AREA)
+    elif name.startswith("sklearn:"):
         from sklearn.datasets import load_sample_image
         img = load_sample_image(name.split(":", 1)[1])
     elif name.startswith("mpl:"):

@@ -280,13 +280,21 @@ def negative_variants() -> tuple:
     return tuple(out)
 
 
+# The scale step negatives are mined at (the detector runs at config.SCALE_FACTOR). 1.1 offers about twice
+# the windows 1.25 did: with it the face detector still had 2,000 negatives at its 13th stage, not 1,218.
+MINE_SCALE = 1.1
+
+
 def mine_negatives(machine, casc: Cascade, n: int, rng: np.random.Generator, device=None,
-                   others: np.ndarray | None = None, others_share: float = 0.25) -> np.ndarray:
+                   others: np.ndarray | None = None, others_share: float = 0.25,
+                   scale_factor: float = MINE_SCALE) -> np.ndarray:
     """Up to ``n`` windows of the training photographs that ``casc`` accepts (random crops when it has no
     stage yet), found by running ``casc`` on the runtime's detector (PoCL) and cut from the same scaled
     images the detector scanned. ``others``: windows of the other classes (a palm detector's fists and V
     signs): those ``casc`` still accepts make up to ``others_share`` of the negatives, so a detector learns
-    to reject the other hand shapes as well as the background (a fist seen as a palm is a wrong command)."""
+    to reject the other hand shapes as well as the background (a fist seen as a palm is a wrong command).
+    ``scale_factor``: the pyramid's step over each photograph; a finer one offers more windows, which the
+    last stages run out of."""
     import cv2
     from .data import negatives
     if not casc.stages:
@@ -304,7 +312,7 @@ def mine_negatives(machine, casc: Cascade, n: int, rng: np.random.Generator, dev
         if len(out) >= 2 * n:                # enough to draw n from; later stages scan every variant
             break
         variant = variants[k]
-        det = detect(machine, [casc], variant, scale_factor=1.25, min_neighbors=0, device=device)
+        det = detect(machine, [casc], variant, scale_factor=scale_factor, min_neighbors=0, device=device)
         hits = det.hits[casc.name]
         if not hits:
             continue
@@ -327,11 +335,12 @@ DETECTOR_DIR = __import__("pathlib").Path(__file__).parent / "detectors"
 
 def train_all(machine, out_dir=None, *, detectors=None, stages: int = 12, pool: int = 4000, hands: int = 1500,
               n_neg: int = 2000, max_weak: int = 40, progress: bool = True, seed: int = 0, device=None,
-              varied: bool = True, cross: bool = True) -> dict:
+              varied: bool = True, cross: bool = True, mine_scale: float = MINE_SCALE) -> dict:
     """Train the detectors (three hand shapes and the face) and write ``NAME.cascade.json`` files.
     ``varied``: the hands with the positive variety of ``data._render_hand`` (bodies, forearm, lighting,
     clutter); otherwise the plain renders the first detectors were trained on. ``cross``: each hand detector
-    also mines the other two shapes' renders as negatives (``mine_negatives``).
+    also mines the other two shapes' renders as negatives (``mine_negatives``). ``mine_scale``: the scale step
+    negatives are mined at.
 
     Resumable: ``.train-gesture.json`` in the output folder names the training and the detectors it has
     finished, and ``.NAME.checkpoint.json`` holds the one in progress after each stage. A run interrupted
@@ -349,7 +358,7 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int = 12, pool: 
     out.mkdir(parents=True, exist_ok=True)
     names = list(detectors or DETECTORS)
     run_key = {"detectors": names, "stages": stages, "pool": pool, "hands": hands, "n_neg": n_neg,
-               "max_weak": max_weak, "seed": seed, "machine": machine.name, "varied": varied, "cross": cross}
+               "max_weak": max_weak, "seed": seed, "machine": machine.name, "varied": varied, "cross": cross, "mine_scale": mine_scale}
     run_file = out / ".train-gesture.json"
     done_names: list = []
     try:
@@ -387,7 +396,8 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int = 12, pool: 
                 _done[0] = k - 1
         ck = out / f".{name}.checkpoint.json"
         casc = train_cascade(name, pos, lambda c, n, _rng=rng, _o=others: mine_negatives(machine, c, n, _rng, device,
-                                                                                        others=_o),
+                                                                                        others=_o,
+                                                                                        scale_factor=mine_scale),
                              stages=stages, pool=pool, n_neg=n_neg, max_weak=max_weak, progress=note, seed=seed,
                              checkpoint=ck, rng=rng)
         bar.update(stages - done[0])

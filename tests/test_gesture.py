@@ -266,3 +266,9 @@ def test_the_photographs_split_into_training_and_held_out_sets_that_share_none()
     for t in data.TEST_PHOTOS:       # the same scene resized or re-encoded differs by a few grey levels at 32 x 32
         nearest = min(float(np.abs(small[t] - small[n]).mean()) for n in data.TRAIN_PHOTOS)
         assert nearest > 8.0, (t, nearest)
+
+
+def test_a_missing_photograph_is_named():
+    from cellsim.apps.gesture import data
+    with pytest.raises(CellsimError, match="mvtb:no-such.png"):
+        data._load("mvtb:no-such.png")

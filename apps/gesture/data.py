@@ -18,6 +18,8 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from cellsim.errors import CellsimError
+
 WIN = 24
 # A name is scikit-image's ``data.NAME``, or ``sklearn:FILE`` (``sklearn.datasets.load_sample_image``), or
 # ``mpl:FILE`` (matplotlib's sample data).
@@ -44,7 +46,15 @@ def _load(name: str) -> np.ndarray:
     """A photograph as shipped (uint8 or float, grey, RGB or RGBA), by the names above."""
     if name.startswith("mvtb:"):
         from importlib import resources
-        img = cv2.cvtColor(cv2.imread(str(resources.files("mvtbimages") / name.split(":", 1)[1])), cv2.COLOR_BGR2RGB)
+        try:
+            path = resources.files("mvtbimages") / name.split(":", 1)[1]
+        except ModuleNotFoundError:
+            raise CellsimError(f"photograph {name!r}: the package mvtb-images is not installed (`make install` "
+                               "installs it; see README, Dependencies)") from None
+        img = cv2.imread(str(path))
+        if img is None:
+            raise CellsimError(f"photograph {name!r}: {path} is missing or not an image")
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
         f = MVTB_SIDE / max(img.shape[:2])
         if f < 1:
             img = cv2.resize(img, (round(img.shape[1] * f), round(img.shape[0] * f)), interpolation=cv2.INTER_AREA)

@@ -491,11 +491,11 @@ def cmd_study(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from .apps.gesture.train import train_all
+    from .apps.gesture.train import MINE_SCALE, train_all
     m = load_machine(args.machine)
     out = train_all(m, args.out, detectors=args.detector, stages=args.stages, pool=args.pool, hands=args.positives,
                     n_neg=args.negatives, progress=sys.stderr.isatty(), varied=not args.plain_hands,
-                    **({} if args.mine_scale_factor is None else {"mine_scale": args.mine_scale_factor}))
+                    mine_scale=args.mine_scale_factor or MINE_SCALE)
     for name, path in out.items():
         print(f"{name}: {path}")
     return 0

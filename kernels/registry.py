@@ -10,8 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-from cellsim.errors import CellsimError
-
 
 @dataclass(frozen=True)
 class FnSpec:
@@ -80,10 +78,7 @@ _add(FnSpec("sgemm", 1, "zero", "byte", _in_place, description="dst = 0 (float4)
 
 
 def _render(n):            # a posed body's first n (shuffled) triangles meeting a 16-row band of a 64-wide image
-    from cellsim.apps.mocap.render import _cost_mesh, cost_layout
-    have = len(_cost_mesh()[1])
-    if n > have:               # F[:n] would silently count fewer (a new body's band has fewer triangles)
-        raise CellsimError(f"render's cost input: {n} triangles asked, only {have} of the body's meet the band")
+    from cellsim.apps.mocap.render import cost_layout
     return cost_layout(n)
 
 

@@ -87,10 +87,10 @@ def face_texture(photo: str = "astronaut") -> np.ndarray:
                       m.landmarks["mouth"][:2] * [1, -1]])
     A = cv2.getAffineTransform(src, np.float32([ec[0], ec[1], mc]))
     # texture pixel (i, j) -> uv -> neutral plane point -> photograph
-    from .model import _base, _cube, _topology, UNIT   # the planar map's bounding box
+    from .model import _base, _topology, cube_centre, UNIT   # the planar map's bounding box
     V0, groups = _base()
     used, _, _ = _topology()
-    ref = np.array([_cube(V0, groups, "joint-l-eye"), _cube(V0, groups, "joint-r-eye")]).mean(0)
+    ref = np.array([cube_centre(V0, groups, "joint-l-eye"), cube_centre(V0, groups, "joint-r-eye")]).mean(0)
     Q = (V0[used] - ref) * UNIT
     lo, hi = Q[:, :2].min(0), Q[:, :2].max(0)
     j, i = np.meshgrid(np.arange(TEX) + 0.5, np.arange(TEX) + 0.5)

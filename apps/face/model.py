@@ -30,7 +30,7 @@ from functools import lru_cache
 import numpy as np
 
 from cellsim.apps.mocap.assets import makehuman_dir
-from cellsim.apps.mocap.body import _base, _target, triangles
+from cellsim.apps.mocap.body import _base, _target, cube_centre, triangles
 from cellsim.errors import CellsimError
 
 MODELS: dict[str, dict[str, float]] = {
@@ -100,16 +100,12 @@ def _dense(n: int, names) -> np.ndarray:
     return D
 
 
-def _cube(V, groups, name):
-    return V[np.unique(groups[name])].mean(axis=0)
-
-
 @lru_cache(maxsize=1)
 def _topology():
     """The face's triangles (base-mesh vertex indices), which are eyeballs, and the vertices used."""
     V0, groups = _base()
-    eye_z = _cube(V0, groups, "joint-l-eye")[2]
-    neck_y = _cube(V0, groups, "joint-neck")[1]
+    eye_z = cube_centre(V0, groups, "joint-l-eye")[2]
+    neck_y = cube_centre(V0, groups, "joint-neck")[1]
     body = groups["body"]
     centre = V0[body].mean(axis=1)
     face = triangles(body[(centre[:, 1] > neck_y) & (centre[:, 2] > eye_z - BEHIND_EYES)])
@@ -152,14 +148,14 @@ def load_model(name: str = "neutral") -> FaceModel:
         mag = np.linalg.norm(_dense(n, names), axis=1)[used]
         regions[r] = np.clip(mag / np.percentile(mag[mag > 0], 90), 0, 1)
     V = _raw(name)
-    eye_y = _cube(V0, groups, "joint-l-eye")[1]
+    eye_y = cube_centre(V0, groups, "joint-l-eye")[1]
     regions["eyelids"] = regions["eyelids"] * (V0[used, 1] > eye_y)      # upper lids only
-    eyes = np.array([_cube(V, groups, "joint-l-eye"), _cube(V, groups, "joint-r-eye")])
+    eyes = np.array([cube_centre(V, groups, "joint-l-eye"), cube_centre(V, groups, "joint-r-eye")])
     mid = eyes.mean(axis=0)
     mouth = _lips_centre(V, regions["lips"], used)
     # size normalisation against the neutral head's eye-line-to-mouth distance
     N0 = _raw("neutral")
-    ref = np.array([_cube(N0, groups, "joint-l-eye"), _cube(N0, groups, "joint-r-eye")]).mean(0)
+    ref = np.array([cube_centre(N0, groups, "joint-l-eye"), cube_centre(N0, groups, "joint-r-eye")]).mean(0)
     ref_d = ref[1] - _lips_centre(N0, regions["lips"], used)[1]
     s = UNIT * ref_d / (mid[1] - mouth[1])
     P = (V[used] - mid) * s
@@ -188,7 +184,7 @@ def shaped_base(name: str) -> np.ndarray:
 def head_faces() -> np.ndarray:
     """Triangles (base-mesh indices) of the whole head above the neck, back and ears included."""
     V0, groups = _base()
-    neck_y = _cube(V0, groups, "joint-neck")[1]
+    neck_y = cube_centre(V0, groups, "joint-neck")[1]
     body = groups["body"]
     return triangles(body[V0[body, 1].mean(axis=1) > neck_y])
 

@@ -358,7 +358,8 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int = 12, pool: 
     out.mkdir(parents=True, exist_ok=True)
     names = list(detectors or DETECTORS)
     run_key = {"detectors": names, "stages": stages, "pool": pool, "hands": hands, "n_neg": n_neg,
-               "max_weak": max_weak, "seed": seed, "machine": machine.name, "varied": varied, "cross": cross, "mine_scale": mine_scale}
+               "max_weak": max_weak, "seed": seed, "machine": machine.name, "varied": varied, "cross": cross,
+               "mine_scale": mine_scale}
     run_file = out / ".train-gesture.json"
     done_names: list = []
     try:

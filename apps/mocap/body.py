@@ -185,9 +185,14 @@ def _rig():
     return rig, order, w
 
 
+def cube_centre(V, groups, name: str) -> np.ndarray:
+    """The centre of one of base.obj's joint cubes (a group): the mean of its vertices."""
+    return V[np.unique(groups[name])].mean(axis=0)
+
+
 def _point(V, groups, spec) -> np.ndarray:
     if spec.get("strategy") == "CUBE":
-        return V[np.unique(groups[spec["cube_name"]])].mean(axis=0)
+        return cube_centre(V, groups, spec["cube_name"])
     return V[np.array(spec["vertex_indices"])].mean(axis=0)
 
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cellsim.errors import CellsimError
 from cellsim.graph import TaskGraph
 from cellsim.machine import Machine
 
@@ -159,7 +160,11 @@ def _cost_mesh():
 
 
 def _subset(n):
+    """The cost mesh's first ``n`` triangles; more than meet the band is refused (``F[:n]`` would silently
+    give fewer, and the harness would count them as ``n``)."""
     V, F, parts = _cost_mesh()
+    if n > len(F):
+        raise CellsimError(f"render's cost input: {n} triangles asked, only {len(F)} of the body's meet the band")
     F = F[:n]
     used, inv = np.unique(F, return_inverse=True)
     return V[used], inv.reshape(F.shape).astype(np.int32), parts[:n]

@@ -391,8 +391,11 @@ class DmaPlan:
         reg_ea = np.array([r.ea for r in g.regions], np.int64)[which]
         reg_size = np.array([r.size for r in g.regions], np.int64)[which]
         ea = reg_ea + roff
-        for i in range(n):
-            self._list_head(f"getl {bufs[i % 2].name!r}", lists[i % 2], int(count[i]), f"item {i}")
+        lmax, esz = self._mfc.list_max_elements, self._mfc.list_element_bytes
+        lsize = np.array([lists[0].size, lists[1].size])[np.arange(n) % 2]
+        lalign = np.array([lists[0].offset % 8, lists[1].offset % 8])[np.arange(n) % 2]
+        for i in np.nonzero((count < 1) | (count > lmax) | (count * esz > lsize) | (lalign != 0))[0][:1]:
+            self._list_head(f"getl {bufs[i % 2].name!r}", lists[i % 2], int(count[i]), f"item {i}")   # raises
         mis_g = self._transfers(size, off, bsize, ls, roff, reg_size, ea,
                                 lambda j: (bufs[int(item[j]) % 2], g.regions[int(which[j])],
                                            f"getl {bufs[int(item[j]) % 2].name!r} element {int(j - first[item[j]])}"))
@@ -412,40 +415,43 @@ class DmaPlan:
         mis_s = self._transfers(s_size, s_off, sb_size, s_ls, s_dst, sc.region.size, s_ea,
                                 lambda j: (sc.buffers[int(s_buf[j])], sc.region,
                                            f"put {sc.buffers[int(s_buf[j])].name!r}"))
-        s_rows = list(zip(s_ls.tolist(), s_ea.tolist(), s_size.tolist(), s_buf.tolist()))
-        s_first = (np.cumsum(s_count) - s_count).tolist()
-        s_count, count, first, filled = s_count.tolist(), count.tolist(), first.tolist(), filled.tolist()
+        # every step made up front: the commands' and waits' records are immutable, so shared
+        N = Op
         put_names = [f"put {b.name!r}" for b in sc.buffers]
-        steps, N = self.steps, Op
+        s_tag = (puts + s_item % 2).tolist()
+        s_ls_l = s_ls.tolist()
+        puts_made = [Step(N.PUT, tag, ls_, ea_, sz, -1, (), 0, 0, 0.0, 0, put_names[bi])
+                     for tag, ls_, ea_, sz, bi in zip(s_tag, s_ls_l, s_ea.tolist(), s_size.tolist(), s_buf.tolist())]
+        first_l, count_l, filled_l = first.tolist(), count.tolist(), filled.tolist()
+        getl_names = [f"getl {b.name!r}" for b in bufs]
+        getls = [Step(N.GETL, gets + i % 2, bufs[i % 2].offset, 0, filled_l[i], -1,
+                      tuple(pairs[first_l[i]:first_l[i] + count_l[i]]), lists[i % 2].offset, 0, 0.0, 0,
+                      getl_names[i % 2]) for i in range(n)]
+        waits = {t: Step(N.WAIT, 1 << t, 0, 0, 0, -1, (), 0, 0, 0.0, 0, f"wait [{t}]") for t in tags}
+        s_first = (np.cumsum(s_count) - s_count).tolist()
+        s_end = np.cumsum(s_count).tolist()
+        steps, arrays, checked = self.steps, self.list_arrays, {}
+        append, extend, make = steps.append, steps.extend, self._compute_step
 
         def fetch(i):
-            b, lb, tag = bufs[i % 2], lists[i % 2], gets + i % 2
-            el = tuple(pairs[first[i]:first[i] + count[i]])
-            self.list_arrays[len(steps)] = pair_arr[first[i]:first[i] + count[i]]
-            steps.append(Step(N.GETL, tag, b.offset, 0, filled[i], -1, el, lb.offset, 0, 0.0, 0,
-                              f"getl {b.name!r}"))
+            arrays[len(steps)] = pair_arr[first_l[i]:first_l[i] + count_l[i]]
+            append(getls[i])
 
-        def wait(tag):
-            steps.append(Step(N.WAIT, 1 << tag, 0, 0, 0, -1, (), 0, 0, 0.0, 0, f"wait [{tag}]"))
-
-        inflight = []
         fetch(0)
         for i in range(n):
             if i + 1 < n:
                 if i >= 1:
-                    wait(puts + (i + 1) % 2)
-                    inflight = [x for x in inflight if x[0] != puts + (i + 1) % 2]
+                    append(waits[puts + (i + 1) % 2])     # the put that last used this buffer
                 fetch(i + 1)
-            wait(gets + i % 2)
+            append(waits[gets + i % 2])
             for c in computes[i]:
-                self.compute(**c)
-            tag = puts + i % 2
-            for ls_, ea_, sz, bi in s_rows[s_first[i]:s_first[i] + s_count[i]]:
-                steps.append(Step(N.PUT, tag, ls_, ea_, sz, -1, (), 0, 0, 0.0, 0, put_names[bi]))
-                inflight.append((tag, ls_, ls_ + sz, N.PUT, put_names[bi]))
-        self._inflight += inflight
+                append(make(checked=checked, **c))
+            extend(puts_made[s_first[i]:s_end[i]])
+        # in flight at the end: the last two items' puts (each earlier one's tag has been waited on since)
+        lo = s_first[max(0, n - 2)]
+        self._inflight += [(s.tag, s.ls, s.ls + s.size, N.PUT, s.name) for s in puts_made[lo:]]
         st = self.stats
-        st.commands += n + len(s_rows)
+        st.commands += n + len(puts_made)
         st.list_elements += len(pairs)
         st.bytes_in += int(size.sum())
         st.bytes_out += int(s_size.sum())
@@ -479,14 +485,28 @@ class DmaPlan:
                 name: str = "") -> None:
         """Run kernel function ``fn`` over ``size`` bytes of ``src`` into ``dst_size`` (default ``size``)
         bytes of ``dst`` (may be the same buffer)."""
+        self.steps.append(self._compute_step(fn, src, dst, size, units=units, arg=arg, src_off=src_off,
+                                             dst_off=dst_off, dst_size=dst_size, name=name))
+
+    def _compute_step(self, fn: int, src: Buffer, dst: Buffer, size: int, *, units: float | None = None,
+                      arg: int = 0, src_off: int = 0, dst_off: int = 0, dst_size: int | None = None,
+                      name: str = "", checked: dict | None = None) -> Step:
+        """``compute``'s checked step. ``checked``: the buffer ranges already checked while nothing in
+        flight has changed (``pipeline``'s items), so that each distinct range is checked once."""
         what = name or f"compute fn {fn}"
         dst_size = size if dst_size is None else dst_size
-        a = self._in_buffer(src, src_off, size, what)
-        b = self._in_buffer(dst, dst_off, dst_size, what)
-        self._hazard(a, a + size, Op.COMPUTE, what)
-        self._hazard(b, b + dst_size, Op.GET, what)
-        self.steps.append(Step(Op.COMPUTE, ls=a, ea=b, size=size, fn=fn,
-                               units=float(size if units is None else units), arg=arg, name=what))
+        key = (src, dst, size, dst_size, src_off, dst_off)
+        ab = checked.get(key) if checked is not None else None
+        if ab is None:
+            a = self._in_buffer(src, src_off, size, what)
+            b = self._in_buffer(dst, dst_off, dst_size, what)
+            self._hazard(a, a + size, Op.COMPUTE, what)
+            self._hazard(b, b + dst_size, Op.GET, what)
+            ab = (a, b)
+            if checked is not None:
+                checked[key] = ab
+        return Step(Op.COMPUTE, 0, ab[0], ab[1], size, -1, (), 0, fn, float(size if units is None else units),
+                    arg, what)
 
     def set_units(self, index: int, units: float) -> None:
         """Charge compute step ``index`` ``units`` of work (data-dependent work measured by a functional

@@ -33,6 +33,7 @@ from cellsim.paths import cache_dir, cache_file
 from cellsim.errors import CellsimError
 from cellsim.graph import TaskGraph
 from cellsim.machine import Machine
+from cellsim.plan import Gather, Scatter
 
 from .model import head_faces, load_model, scalp_faces, shaped_base
 from .render import LIGHT, Camera, angles, bilinear_rgba, project, rasterise, rotation
@@ -293,8 +294,9 @@ def composite_graph(m: Machine, frame_tiles: np.ndarray | None, hair: np.ndarray
                     cam: Camera, box=(0, 0, HS, HS), name: str = "hair composite"):
     """Composite the blended hair (HS x HS x 4) over the frame (``makeup.to_tiles`` layout); returns
     (graph, frame region). Tasks take the frame tiles that the hair image's ``box`` (``hair_box``: where
-    any blended view has hair) lands on, in turn; the rest of the frame is untouched."""
-    from .makeup import FT, frame_tile_slice, tile_rows
+    any blended view has hair) lands on, a run of consecutive tiles each; the rest of the frame is
+    untouched."""
+    from .makeup import FT
     W, H = cam.width, cam.height
     x0, y0, bw, bh = footprint(A, cam, box)
     g = TaskGraph(m, name)
@@ -314,31 +316,35 @@ def composite_graph(m: Machine, frame_tiles: np.ndarray | None, hair: np.ndarray
     esz = m.mfc.list_element_bytes
     spes = m.spe.count
     tile_b = FT * FT * 4
+    per = -(-len(tiles) // spes)
+    tiles_a = np.array(tiles, np.int64).reshape(-1, 2)
+    offs = (tiles_a[:, 1] * (W // FT) + tiles_a[:, 0]) * tile_b          # each tile's bytes in the frame
     for s in range(spes):
-        mine = list(range(s, len(tiles), spes))
-        if not mine:
+        # a run of consecutive tiles each (the work per tile is the same), so that what a task declares is
+        # one slice of the frame per row of tiles it touches
+        lo, hi = s * per, min(len(tiles), (s + 1) * per)
+        if lo >= hi:
             break
+        n = hi - lo
         p = g.plan(f"haircomp{s}")
         hb = p.ls.alloc("hair", HS * HS * 4)
         p.get_span(hb, hr, HS * HS * 4, 0)
         bufs = [p.ls.alloc(f"tile{k}", 16 + tile_b) for k in range(2)]
         lists = [p.ls.alloc(f"list{k}", esz * 2, align=8) for k in range(2)]
         p.wait(0)
-
-        def fetch(i):
-            tx, ty = tiles[mine[i]]
-            (o, nb), = tile_rows(W, tx * FT, ty * FT, FT)
-            p.getl(bufs[i % 2], lists[i % 2], [(dr, 16 * mine[i], 16), (fr, o, nb)], 1 + i % 2)
-
-        def step(i):
-            tx, ty = tiles[mine[i]]
-            p.compute(1, bufs[i % 2], bufs[i % 2], 16 + tile_b, units=FT * FT,
-                      arg=hb.offset - bufs[i % 2].offset, name="composite")
-            (o, nb), = tile_rows(W, tx * FT, ty * FT, FT)
-            p.put(bufs[i % 2], fr, nb, 3 + i % 2, buf_off=16, dst_off=o)
-        p.double_buffered(len(mine), fetch, step)
+        # per tile: its descriptor and its pixels by one list; composited in place; its pixels put back
+        item = np.arange(n)
+        o = offs[lo:hi]
+        gather = Gather((dr, fr), np.repeat(item, 2), np.tile([0, 1], n),
+                        np.stack([16 * np.arange(lo, hi), o], 1).ravel(), np.tile([16, tile_b], n))
+        scatter = Scatter(fr, tuple(bufs), item, item % 2, np.full(n, 16), o, np.full(n, tile_b))
+        computes = [[dict(fn=1, src=bufs[i % 2], dst=bufs[i % 2], size=16 + tile_b, units=FT * FT,
+                          arg=hb.offset - bufs[i % 2].offset, name="composite")] for i in range(n)]
+        p.pipeline(bufs, lists, gather, computes, scatter)
         p.wait_all()
-        own = [frame_tile_slice(fr, W, tiles[b][0] * FT, tiles[b][1] * FT) for b in mine]
+        # the frame slices touched: consecutive tiles of a row are consecutive in the tile-major frame
+        cut = np.nonzero(np.diff(o) != tile_b)[0] + 1
+        own = [fr.slice(int(r[0]), int(r[-1] - r[0]) + tile_b) for r in np.split(o, cut)]
         g.spe_task(f"haircomp{s}", "hair", p, reads=[*own, hr, dr], writes=own, params=params)
     return g, fr
 

@@ -24,6 +24,8 @@ shapes of ``faceunits01`` (jaw open, blink, smile), landmarks, make-up regions a
 """
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -75,6 +77,11 @@ class FaceModel:
     @property
     def triangles(self) -> int:
         return len(self.faces)
+
+    @functools.cached_property
+    def eye_vertices(self) -> np.ndarray:
+        """The eyeballs' vertices (indices)."""
+        return np.unique(self.faces[self.eye_faces])
 
     def shape(self, expr: dict[str, float] | None = None) -> np.ndarray:
         V = self.vertices.copy()

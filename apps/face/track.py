@@ -141,27 +141,33 @@ def initial_pose(model: FaceModel, loc: Located, chin: np.ndarray | None, cam: C
     return R, t
 
 
-def visible(model: FaceModel, V: np.ndarray, R, t, cam: Camera) -> np.ndarray:
-    """Vertices facing the camera and not hidden (z-buffer), eyeballs excluded: bool [N]."""
+def visible(model: FaceModel, V: np.ndarray, R, t, cam: Camera, among: np.ndarray | None = None) -> np.ndarray:
+    """Vertices facing the camera and not hidden (z-buffer), eyeballs excluded: bool [N]. ``among``: only
+    these vertices can be wanted (the rest come back False); the z-buffer is read only at the candidates'
+    pixels (facing, not an eyeball, among those wanted), which gives the same answer for them."""
     P = to_camera(V, R, t)
     n = vertex_normals(P, model.faces)
     view = P / np.linalg.norm(P, axis=1, keepdims=True)
-    facing = (n * view).sum(1) < -0.25
-    x = project(P, cam)
+    cand = (n * view).sum(1) < -0.25                   # facing the camera
+    cand[model.eye_vertices] = False
+    if among is not None:
+        cand &= among
+    out = np.zeros(len(V), bool)
+    c = np.nonzero(cand)[0]
+    if not len(c):
+        return out
+    x = project(P[c], cam)
     xi = np.clip(x[:, 0].astype(int), 0, cam.width - 1)
     yi = np.clip(x[:, 1].astype(int), 0, cam.height - 1)
-    t_at, b_at = surface_at(P, model.faces, cam, xi, yi)      # the z-buffer at the vertices' pixels
-    owner = np.zeros(len(V), bool)
+    t_at, b_at = surface_at(P, model.faces, cam, xi, yi)      # the z-buffer at the candidates' pixels
     ok = t_at >= 0
-    owner[ok] = (model.faces[t_at[ok]] == np.arange(len(V))[ok, None]).any(1)
-    # a vertex is shared by several triangles: also accept when its depth matches the surface there
-    eye = np.zeros(len(V), bool)
-    eye[np.unique(model.faces[model.eye_faces])] = True
-    zsurf = np.full(len(V), np.inf)
     Fv = model.faces[np.maximum(t_at, 0)]
-    zsurf[ok] = (P[Fv[ok], 2] * b_at[ok]).sum(1)
-    near = np.abs(zsurf - P[:, 2]) < 0.004
-    return facing & ~eye & (owner | near)
+    owner = ok & (Fv == c[:, None]).any(1)
+    # a vertex is shared by several triangles: also accept when its depth matches the surface there
+    zsurf = np.where(ok, (P[Fv, 2] * b_at).sum(1), np.inf)
+    near = np.abs(zsurf - P[c, 2]) < 0.004
+    out[c] = owner | near
+    return out
 
 
 def texture_score(gray: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -197,7 +203,7 @@ def seed(st: State, gray: np.ndarray, cam: Camera, keep: np.ndarray | None = Non
     V = st.model.shape(_expr(st.expr))
     P = project(to_camera(V, st.R, st.t), cam)
     if vis is None:
-        vis = visible(st.model, V, st.R, st.t, cam) & _inside(P, cam)
+        vis = visible(st.model, V, st.R, st.t, cam, among=_inside(P, cam))
     kept_idx = st.idx[keep] if keep is not None else np.zeros(0, int)
     kept_pos = st.pos[keep] if keep is not None else np.zeros((0, 2))
     cand = np.nonzero(vis)[0]
@@ -359,7 +365,7 @@ class Tracker:
         ok &= inl
         V = st.model.shape(_expr(st.expr))
         P = project(to_camera(V, st.R, st.t), cam)
-        vis = visible(st.model, V, st.R, st.t, cam) & _inside(P, cam)
+        vis = visible(st.model, V, st.R, st.t, cam, among=_inside(P, cam))
         new_pos = (1 - PULL) * tracked + PULL * P[st.idx]
         _, c = windows(new_pos, cam)                         # next frame's window must stay in the frame
         fits = (c[:, 0] >= 0) & (c[:, 1] >= 0) & (c[:, 0] + WIN <= cam.width) & (c[:, 1] + WIN <= cam.height)

@@ -108,22 +108,33 @@ def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: S
     Checked over all of a plan's transfers at once: with the declared regions sorted by start, a span
     [ea, ea + size) lies in one of them exactly when the furthest end among the regions starting at or
     before ``ea`` reaches ``ea + size`` (a frame's plans move tens of thousands of list elements)."""
-    spans: dict[bool, list] = {True: [], False: []}         # reading: the step and its (ea, size) pairs
-    arrays = plan.list_arrays
-    for i, s in enumerate(plan.steps):
-        if s.op in _DMA and s.peer < 0:
-            spans[s.op in (Op.GET, Op.GETL)].append((i, s))
-    for reading, steps in spans.items():
-        if not steps:
+    steps_all, arrays = plan.steps, plan.list_arrays
+    # the steps laid out one by one (outside the ranges ``pipeline`` built, whose transfers it kept as arrays)
+    single: dict[bool, list[int]] = {True: [], False: []}
+    bounds = [0, *chain.from_iterable((lo, hi) for lo, hi, _, _ in plan.piped), len(steps_all)]
+    for a, b in zip(bounds[::2], bounds[1::2]):
+        for i in range(a, b):
+            s = steps_all[i]
+            if s.op in _DMA and s.peer < 0:
+                single[s.op in (Op.GET, Op.GETL)].append(i)
+    for reading in (True, False):
+        # each transfer's (ea, size) and the step it belongs to: lists built from arrays, the other
+        # steps' pairs in one pass, then the pipelines' arrays
+        idx = single[reading]
+        held = [i for i in idx if i in arrays]
+        rest = [i for i in idx if i not in arrays]
+        rest_pairs = [steps_all[i].elements or ((steps_all[i].ea, steps_all[i].size),) for i in rest]
+        piped = [t[2] if reading else t[3] for t in plan.piped]
+        if not held and not rest and not any(len(q[0]) for q in piped):
             continue
+        flat = np.concatenate([*(arrays[i] for i in held),
+                               np.fromiter(chain.from_iterable(chain.from_iterable(rest_pairs)),
+                                           np.int64).reshape(-1, 2),
+                               *(np.stack([ea, size], 1) for ea, size, _ in piped)])
+        owner = np.concatenate([np.repeat(np.array(held, np.int64), [len(arrays[i]) for i in held]),
+                                np.repeat(np.array(rest, np.int64), [len(e) for e in rest_pairs]),
+                                *(step for _, _, step in piped)]).astype(np.int64)
         declared = reads if reading else writes
-        # the steps built from arrays first, then the others' pairs in one pass
-        held = [arrays[i] for i, _ in steps if i in arrays]
-        rest = [s.elements if s.elements else ((s.ea, s.size),) for i, s in steps if i not in arrays]
-        steps = [s for i, s in steps if i in arrays] + [s for i, s in steps if i not in arrays]
-        counts = np.fromiter(chain((len(e) for e in held), (len(e) for e in rest)), np.int64, len(steps))
-        flat = np.concatenate([*held, np.fromiter(chain.from_iterable(chain.from_iterable(rest)),
-                                                  np.int64).reshape(-1, 2)])
         ea, end = flat[:, 0], flat[:, 0] + flat[:, 1]
         if declared:
             starts = np.array([r.ea for r in declared], np.int64)
@@ -136,7 +147,7 @@ def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: S
             ok = np.zeros(len(ea), bool)
         if not ok.all():
             j = int(np.argmin(ok))
-            s = steps[int(np.searchsorted(np.cumsum(counts), j, side="right"))]
+            s = steps_all[int(owner[j])]
             kind = "reads" if reading else "writes"
             raise GraphError(f"task {name!r}: {s.name} moves ea {int(ea[j]):#x}+{int(end[j] - ea[j])}, outside "
                              f"every region in its {kind}= ({[r.name for r in declared]})")

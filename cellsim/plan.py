@@ -177,6 +177,9 @@ class DmaPlan:
         # the (ea, size) pairs of lists built from arrays (``pipeline``), by step index: the executor and
         # the graph's declared-region check read these instead of converting the steps' tuples back
         self.list_arrays: dict[int, np.ndarray] = {}
+        # the step ranges ``pipeline`` built, with their main-memory transfers as arrays: (first step, end,
+        # gathers (ea, size, step of each), puts (ea, size, step of each)), for the declared-region check
+        self.piped: list[tuple[int, int, tuple, tuple]] = []
 
     # ----------------------------------------------------------------- checks
     def _where(self, what: str) -> str:
@@ -433,7 +436,11 @@ class DmaPlan:
         steps, arrays, checked = self.steps, self.list_arrays, {}
         append, extend, make = steps.append, steps.extend, self._compute_step
 
+        start = len(steps)
+        getl_at, put_at = np.zeros(n, np.int64), np.zeros(len(puts_made), np.int64)
+
         def fetch(i):
+            getl_at[i] = len(steps)
             arrays[len(steps)] = pair_arr[first_l[i]:first_l[i] + count_l[i]]
             append(getls[i])
 
@@ -446,7 +453,9 @@ class DmaPlan:
             append(waits[gets + i % 2])
             for c in computes[i]:
                 append(make(checked=checked, **c))
+            put_at[s_first[i]:s_end[i]] = np.arange(len(steps), len(steps) + s_end[i] - s_first[i])
             extend(puts_made[s_first[i]:s_end[i]])
+        self.piped.append((start, len(steps), (ea, size, getl_at[item]), (s_ea, s_size, put_at)))
         # in flight at the end: the last two items' puts (each earlier one's tag has been waited on since)
         lo = s_first[max(0, n - 2)]
         self._inflight += [(s.tag, s.ls, s.ls + s.size, N.PUT, s.name) for s in puts_made[lo:]]

@@ -83,11 +83,13 @@ def test_a_consumer_declared_before_its_producer_does_not_wait_for_it(cell):
     assert early in g.ancestors(w) and w in g.ancestors(late) and w not in g.ancestors(early)
 
 
-@pytest.mark.parametrize("case", ["get", "list element", "put", "list past the end", "no reads"])
+@pytest.mark.parametrize("case", ["get", "list element", "put", "list past the end", "no reads",
+                                  "pipeline gather", "pipeline put"])
 def test_a_transfer_outside_the_declared_regions_is_refused(cell, case):
     """A plan may move only bytes its task declares (the dependencies come from the declarations): a get,
-    one list element among many, a put, or a list element running past its region's end are refused,
-    naming the command; spans inside overlapping declared regions are accepted."""
+    one list element among many, a put, a list element running past its region's end, or a transfer
+    among a pipeline's arrays (``DmaPlan.pipeline``, checked from its arrays) are refused, naming the
+    command; spans inside overlapping declared regions are accepted."""
     g = TaskGraph(cell, "undeclared")
     a, b, out = g.region("a", nbytes=8192), g.region("b", nbytes=4096), g.region("out", nbytes=4096)
     p = g.plan("t")
@@ -103,6 +105,20 @@ def test_a_transfer_outside_the_declared_regions_is_refused(cell, case):
         p.put(buf, b, 128, 2)
     elif case == "list past the end":
         p.getl(buf, lst, [(a, 0, 16), (a, 6144 - 32, 48)], 1)
+    elif case.startswith("pipeline"):
+        import numpy as np
+        from cellsim.plan import Gather, Scatter
+        bufs = [buf, p.ls.alloc("buf1", 8192)]
+        lists = [lst, p.ls.alloc("list1", 8 * 64, align=8)]
+        item = np.repeat(np.arange(4), 3)
+        offs = 16 * np.arange(12) + (6144 if case == "pipeline gather" else 0) * (np.arange(12) == 7)
+        dst = 64 * np.arange(4) + (4096 if case == "pipeline put" else 0) * (np.arange(4) == 2)
+        p.pipeline(bufs, lists, Gather((a,), item, np.zeros(12, np.int64), offs, np.full(12, 16)),
+                   [[] for _ in range(4)], Scatter(b if case == "pipeline put" else out, tuple(bufs), np.arange(4),
+                                                   np.arange(4) % 2, np.zeros(4, np.int64), dst % 4096,
+                                                   np.full(4, 16)))
+        if case == "pipeline put":
+            writes = [b.slice(0, 128)]
     else:
         p.get(buf, a, 128, 1)
         reads = []

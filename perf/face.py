@@ -11,7 +11,8 @@ In one run, on frames of the built-in clip (640 x 480):
    numpy reference (the baseline), in frames per second, and the predicted frames per second;
 3. the whole frame, as `cellsim run face` does it (640 x 480, 500 points, glam make-up, bob hair): the
    tracker's step (templates, the matcher graph, the pose fit, visibility and re-seeding), the make-up
-   graph and the hair graphs, through the task graphs on PoCL, with both builds of the kernels, against
+   graph and the hair graphs, through the task graphs on PoCL, with both builds of the kernels (the frame
+   tile-major from the camera's frame to the hair's composite, then back to rows, as the app does), against
    the paper's 33.3 ms budget (30 fps). Each phase is split into the Python that builds its graphs and
    the graphs' runs on PoCL (`FunctionalResult.seconds`: the transfers and the kernels).
 
@@ -30,7 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common import best_of  # noqa: E402
 from cellsim.apps.face.clip import builtin_clip  # noqa: E402
-from cellsim.apps.face.makeup import apply_makeup, makeup_graph, makeup_reference, makeup_layers, to_tiles  # noqa: E402
+from cellsim.apps.face.makeup import (apply_makeup, apply_makeup_tiles, from_tiles, makeup_graph,  # noqa: E402
+                                      makeup_layers, makeup_reference, rgb_to_tiles, to_tiles)
 from cellsim.apps.face.match import match, match_graph  # noqa: E402
 from cellsim.apps.face.model import load_model  # noqa: E402
 from cellsim.apps.face.render import to_camera  # noqa: E402
@@ -142,10 +144,10 @@ def whole_frame(cell, frames: int = 20) -> None:
                         res = tr.step(clip[k])
                         P = to_camera(st.model.shape(dict(zip(EXPR, res.expr))), res.R, res.t)
                     elif phase == "makeup":
-                        out, _ = apply_makeup(cell, clip[k], P, st.model, cam, tex, dev, variant)
+                        out, _ = apply_makeup_tiles(cell, rgb_to_tiles(clip[k]), P, st.model, cam, tex, dev, variant)
                     else:
-                        rgba = np.concatenate([out, np.full(out.shape[:2] + (1,), 255, np.uint8)], axis=2)
-                        hairmod.apply_hair(cell, rgba, db, res.R, res.t, cam, dev, variant)
+                        out = hairmod.apply_hair_tiles(cell, out, db, res.R, res.t, cam, dev, variant)[0]
+                        from_tiles(out, cam.width, cam.height)
                     wall = time.perf_counter() - t0
                     row += [wall - sum(runs), sum(runs)]
                 if k > 3:

@@ -585,3 +585,13 @@ def test_hair_against_a_reference_that_shares_no_code(cell, device):
     diff = np.abs(got[..., :3].astype(int) - ref.astype(int)).max(2)
     assert (diff > 2).sum() <= 0.01 * covered.sum(), np.bincount(diff.ravel())[:8]
     assert ((got[..., :3] != frame).any(2) & ~covered).sum() <= 0.01 * covered.sum()   # nothing drawn elsewhere
+
+
+def test_a_frame_goes_tile_major_in_one_pass():
+    """The app keeps its frame tile-major from the camera's frame to the hair's composite: ``rgb_to_tiles``
+    is ``to_tiles`` of the frame with an opaque alpha, and ``from_tiles`` turns it back."""
+    from cellsim.apps.face.makeup import from_tiles, rgb_to_tiles, to_tiles
+    f = np.random.default_rng(3).integers(0, 256, (96, 160, 3), np.uint8)
+    rgba = np.concatenate([f, np.full((96, 160, 1), 255, np.uint8)], axis=2)
+    assert np.array_equal(rgb_to_tiles(f), to_tiles(rgba))
+    assert np.array_equal(from_tiles(rgb_to_tiles(f), 160, 96), rgba)

@@ -26,7 +26,7 @@ from cellsim.sim.analysis import weighted_utilisation
 
 from . import hair as hairmod
 from .clip import CLIP_FRAMES, CLIPS, FPS, Anchors, builtin_clip
-from .makeup import STYLES as MAKEUP_STYLES, apply_makeup, makeup_layers
+from .makeup import STYLES as MAKEUP_STYLES, apply_makeup_tiles, from_tiles, makeup_layers, rgb_to_tiles
 from .match import POS
 from .model import chin_contour, load_model
 from .render import Camera, angles, project, rotation_error_deg, to_camera
@@ -167,15 +167,16 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                 R, t, e = res.R, res.t, res.expr
             V = st.model.shape(dict(zip(EXPR, e)))
             P = to_camera(V, R, t)
-            out = f
             built = {"track": res.graph} if res is not None else {}
+            out = rgb_to_tiles(f)                   # tile-major RGBA from here to the hair's composite
             if tex is not None:
-                out, built["makeup"] = apply_makeup(machine, out, P, st.model, cam, tex, dev, kernel_variant)
-            rgba = np.concatenate([out, np.full(out.shape[:2] + (1,), 255, np.uint8)], axis=2)
+                out, built["makeup"] = apply_makeup_tiles(machine, out, P, st.model, cam, tex, dev, kernel_variant)
             views = w = A = None
             if db is not None:
-                rgba, built["hair blend"], built["hair composite"], _ = hairmod.apply_hair(
-                    machine, rgba, db, R, t, cam, dev, kernel_variant)
+                out, built["hair blend"], built["hair composite"], _ = hairmod.apply_hair_tiles(
+                    machine, out, db, R, t, cam, dev, kernel_variant)
+            rgba = from_tiles(out, cam.width, cam.height)
+            if db is not None:
                 yaw, pitch, _ = angles(R)
                 views, w = hairmod.nearest_views(yaw, pitch)
                 A = hairmod.placement(R, t, cam)

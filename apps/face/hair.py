@@ -353,16 +353,22 @@ def apply_hair(m: Machine, frame_rgba: np.ndarray, db_style: np.ndarray, R, t, c
                variant: str = "spu"):
     """Blend and composite on the runtime (PoCL): (frame RGBA with hair, blend graph, composite graph).
     ``variant``: the build of the kernels that runs (``cellsim.runtime.ocl.VARIANTS``)."""
+    from .makeup import from_tiles, to_tiles
+    tiles, gb, gc, hair = apply_hair_tiles(m, to_tiles(frame_rgba), db_style, R, t, cam, device, variant)
+    return from_tiles(tiles, cam.width, cam.height), gb, gc, hair
+
+
+def apply_hair_tiles(m: Machine, frame_tiles: np.ndarray, db_style: np.ndarray, R, t, cam: Camera,
+                     device=None, variant: str = "spu"):
+    """``apply_hair`` on a frame in the tile-major RGBA layout (``makeup.to_tiles``), returned in it."""
     from cellsim.runtime import run_functional
     yaw, pitch, _ = angles(R)
     views, w = nearest_views(yaw, pitch)
     gb, out = blend_graph(m, db_style, views, w)
     hair = run_functional(gb, device, variant=variant).read(out, np.uint8).reshape(HS, HS, 4)
-    from .makeup import from_tiles, to_tiles
     A = placement(R, t, cam)
-    gc, fr = composite_graph(m, to_tiles(frame_rgba), hair, A, cam, hair_box(db_style, views))
-    res = from_tiles(run_functional(gc, device, variant=variant).read(fr, np.uint8), cam.width, cam.height)
-    return res, gb, gc, hair
+    gc, fr = composite_graph(m, frame_tiles, hair, A, cam, hair_box(db_style, views))
+    return run_functional(gc, device, variant=variant).read(fr, np.uint8), gb, gc, hair
 
 
 # ----------------------------------------------------------------------------- numpy reference

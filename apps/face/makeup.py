@@ -130,6 +130,16 @@ def to_tiles(rgba: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(rgba.reshape(H // FT, FT, W // FT, FT, 4).transpose(0, 2, 1, 3, 4)).reshape(-1)
 
 
+def rgb_to_tiles(rgb: np.ndarray) -> np.ndarray:
+    """An H x W x 3 frame straight into the tile-major RGBA layout (opaque), in one pass: what
+    ``to_tiles`` gives for the frame with an alpha of 255 added."""
+    H, W = rgb.shape[:2]
+    out = np.empty((H // FT, W // FT, FT, FT, 4), np.uint8)
+    out[..., :3] = rgb.reshape(H // FT, FT, W // FT, FT, 3).transpose(0, 2, 1, 3, 4)
+    out[..., 3] = 255
+    return out.reshape(-1)
+
+
 def from_tiles(flat: np.ndarray, W: int, H: int) -> np.ndarray:
     return np.ascontiguousarray(flat.reshape(H // FT, W // FT, FT, FT, 4).transpose(0, 2, 1, 3, 4)).reshape(H, W, 4)
 
@@ -324,11 +334,17 @@ def apply_makeup(m: Machine, frame_rgb: np.ndarray, P: np.ndarray, model: FaceMo
     """Run the make-up graph for real (PoCL): (RGB frame with make-up, graph). ``variant``: the build of
     the kernels that runs (``cellsim.runtime.ocl.VARIANTS``); the graph, and what the models time, is
     the same."""
+    tiles, g = apply_makeup_tiles(m, rgb_to_tiles(frame_rgb), P, model, cam, mk, device, variant)
+    return np.ascontiguousarray(from_tiles(tiles, cam.width, cam.height)[..., :3]), g
+
+
+def apply_makeup_tiles(m: Machine, frame_tiles: np.ndarray, P: np.ndarray, model: FaceModel, cam: Camera,
+                       mk: Makeup, device=None, variant: str = "spu"):
+    """``apply_makeup`` on a frame already in the tile-major RGBA layout (``rgb_to_tiles``), which it
+    returns in that layout: the app's frame stays tile-major from the camera's frame to the hair's."""
     from cellsim.runtime import run_functional
-    rgba = np.concatenate([frame_rgb, np.full(frame_rgb.shape[:2] + (1,), 255, np.uint8)], axis=2)
-    g, fr, _ = makeup_graph(m, to_tiles(rgba), P, model, cam, mk)
-    out = from_tiles(run_functional(g, device, variant=variant).read(fr, np.uint8), cam.width, cam.height)
-    return np.ascontiguousarray(out[..., :3]), g
+    g, fr, _ = makeup_graph(m, frame_tiles, P, model, cam, mk)
+    return run_functional(g, device, variant=variant).read(fr, np.uint8), g
 
 
 def makeup_reference(frame_rgb: np.ndarray, P: np.ndarray, model: FaceModel, cam: Camera,

@@ -26,6 +26,7 @@ in screen tiles (``kernels/raster.cl``), and a numpy reference that gives the sa
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -217,9 +218,30 @@ def bin_tiles(R: np.ndarray, cam: Camera, ts: int):
     starts = np.nonzero(np.r_[True, key[1:] != key[:-1]])[0]
     ends = np.r_[starts[1:], len(key)]
     keys = list(zip(tx[starts].tolist(), ty[starts].tolist()))
-    tiles = dict(zip(keys, np.split(tri, starts[1:])))
+    tiles = _Bins(tri, dict(zip(keys, zip(starts.tolist(), ends.tolist()))))
     groups = dict(zip(keys, np.add.reduceat(g, starts).tolist() if len(g) else []))
     return tiles, groups
+
+
+class _Bins(Mapping):
+    """``bin_tiles``' {(tx, ty): triangle indices}: each tile's run of one sorted array, cut when asked
+    for (a frame has thousands of small tiles, few of which a plan uses)."""
+
+    def __init__(self, tri: np.ndarray, spans: dict):
+        self._tri, self._spans = tri, spans
+
+    def __getitem__(self, key):
+        a, b = self._spans[key]
+        return self._tri[a:b]
+
+    def __contains__(self, key) -> bool:
+        return key in self._spans
+
+    def __iter__(self):
+        return iter(self._spans)
+
+    def __len__(self) -> int:
+        return len(self._spans)
 
 
 def _tile_bytes(ts: int, n: int) -> int:
@@ -235,10 +257,12 @@ def plan_tiles(R: np.ndarray, cam: Camera, max_bytes: int | None = None):
     """The tiles to draw: every frame tile (FT = 32) whose buffer fits ``max_bytes``, else its 16 x 16
     quarters, else their 8 x 8 quarters (dense meshes around the eyes and nostrils, or a small local
     store). Returns [(x, y, ts, triangles, quads)] ordered by frame tile."""
-    levels = {ts: bin_tiles(R, cam, ts) for ts in (FT, FT // 2, FT // 4)}
+    levels: dict = {FT: bin_tiles(R, cam, FT)}
     out = []
 
     def place(tx, ty, ts):
+        if ts not in levels:                    # the finer levels binned only when a tile needs them
+            levels[ts] = bin_tiles(R, cam, ts)
         tiles, groups = levels[ts]
         if (tx, ty) not in tiles:
             return

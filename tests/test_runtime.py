@@ -93,6 +93,29 @@ def test_ppe_step_reads_and_writes_memory(cell, device):
     assert g["reduce"].deps == (0, 1)
 
 
+def test_only_what_a_run_writes_comes_back_and_the_rest_is_as_it_went_in(cell, device):
+    """``run_functional`` reads back only the tasks' declared writes and what PPE steps wrote: those hold
+    the results, every other byte of the result's arena is its initial data (an input, a region no task
+    touches)."""
+    g, want = stream_graph(cell, nbytes=64 << 10, spes=2)
+    (y,) = want
+    keep = g.region("untouched", np.arange(64, dtype=np.uint8))
+    total = g.region("sum", nbytes=16)
+
+    def reduce(mem):
+        mem.write(total, np.array([mem.read(y).astype(np.uint64).sum(), 7], np.uint64))
+
+    g.ppe_step("reduce", reduce, reads=[y], writes=[total], cost={"ppu": Cost(100, 0)})
+    res = run_functional(g, device)
+    assert np.array_equal(res.read(y), want[y]) and list(res.read(total, np.uint64)) == [want[y].astype(np.uint64).sum(), 7]
+    before = g.memory.initial_image()
+    touched = np.zeros(len(before), bool)
+    for t in g.tasks:
+        for r in t.writes:
+            touched[r.ea:r.ea + r.size] = True
+    assert np.array_equal(res.image[~touched], before[~touched]) and np.array_equal(res.read(keep), np.arange(64))
+
+
 def test_streaming_read_reduction_equals_numpy(cell, device):
     """Gets of 32 KB (two commands per chunk) XOR-reduced in the local store equal numpy."""
     from cellsim.examples import read_graph

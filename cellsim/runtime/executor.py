@@ -70,6 +70,7 @@ class _Memory:
 
     def __init__(self, dev: OclDevice, buf, image: np.ndarray):
         self.dev, self.buf, self.image = dev, buf, image
+        self.written: list[Region] = []       # what PPE steps wrote, read back with the tasks' writes
 
     def read(self, region: Region, dtype=np.uint8, shape=None) -> np.ndarray:
         out = aligned_empty(region.size)
@@ -82,6 +83,7 @@ class _Memory:
         if data.size != region.size:
             raise GraphError(f"PPE write to region {region.name!r}: {data.size} B for a {region.size} B region")
         self.dev.cl.enqueue_copy(self.dev.queue, self.buf, data, dst_offset=region.ea)
+        self.written.append(region)
 
 
 def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
@@ -143,9 +145,23 @@ def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
                     ready.append(d)
     if done != len(graph.tasks):
         raise GraphError(f"graph {graph.name!r}: {len(graph.tasks) - done} tasks never became ready (a cycle?)")
-    cl.enqueue_copy(dev.queue, image, mem)
+    # only what the run can have changed comes back: the tasks' declared writes (a plan moves no byte
+    # outside them, graph._check_declared) and what PPE steps wrote; the rest of the arena is as it went in
+    for a, b in _merged([*(r for t in graph.tasks for r in t.writes), *host_mem.written]):
+        cl.enqueue_copy(dev.queue, image[a:b], mem, src_offset=a)
     dev.queue.finish()
     return FunctionalResult(graph, image, dev.description, time.perf_counter() - t0, launches, launch_s, variant)
+
+
+def _merged(regions) -> list[tuple[int, int]]:
+    """The byte ranges [a, b) the regions cover, overlapping and touching ones merged, in order."""
+    out: list[list[int]] = []
+    for a, b in sorted((r.ea, r.ea + r.size) for r in regions):
+        if out and a <= out[-1][1]:
+            out[-1][1] = max(out[-1][1], b)
+        else:
+            out.append([a, b])
+    return [(a, b) for a, b in out]
 
 
 def _launch(dev: OclDevice, batch: list[Task], assign: list[int], mem, lsimg, ls_bytes: int,

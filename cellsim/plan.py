@@ -133,6 +133,52 @@ class Step(NamedTuple):
 _OP_NAMES = {op: op.name.lower() for op in Op}
 
 
+class Pairs:
+    """A list command's (ea, size) elements kept as the [n, 2] array ``pipeline`` built them from, read
+    as the tuple of pairs ``getl`` makes (made the first time they are iterated, compared or hashed):
+    a frame's plans hold tens of thousands of elements, which the runtime reads from the arrays and only
+    the timed models iterate."""
+
+    __slots__ = ("array", "_pairs")
+
+    def __init__(self, array: np.ndarray):
+        self.array = array
+        self._pairs = None
+
+    def pairs(self) -> tuple:
+        if self._pairs is None:
+            a = self.array
+            self._pairs = tuple(zip(a[:, 0].tolist(), a[:, 1].tolist()))
+        return self._pairs
+
+    def __len__(self) -> int:
+        return len(self.array)
+
+    def __bool__(self) -> bool:
+        return len(self.array) > 0
+
+    def __getitem__(self, i):
+        return self.pairs()[i]
+
+    def __iter__(self):
+        return iter(self.pairs())
+
+    def __eq__(self, other) -> bool:
+        return self.pairs() == (other.pairs() if isinstance(other, Pairs) else other)
+
+    def __hash__(self) -> int:
+        return hash(self.pairs())
+
+    def __repr__(self) -> str:
+        return repr(self.pairs())
+
+    def __getstate__(self):
+        return self.array
+
+    def __setstate__(self, array):
+        self.array, self._pairs = array, None
+
+
 def check_transfer(where: str, size: int, ls: int, ea: int, machine: "Machine") -> None:
     """Raise unless one transfer (a command or a list element) obeys the MFC size and alignment rules."""
     mx = machine.mfc.max_transfer_bytes
@@ -402,7 +448,6 @@ class DmaPlan:
         mis_g = self._transfers(size, off, bsize, ls, roff, reg_size, ea,
                                 lambda j: (bufs[int(item[j]) % 2], g.regions[int(which[j])],
                                            f"getl {bufs[int(item[j]) % 2].name!r} element {int(j - first[item[j]])}"))
-        pairs = list(zip(ea.tolist(), size.tolist()))
         pair_arr = np.stack([ea, size], axis=1)
         filled = np.bincount(item, weights=size, minlength=n).astype(np.int64)
         # the scatters: each a put of one item from one of the buffers
@@ -428,7 +473,7 @@ class DmaPlan:
         first_l, count_l, filled_l = first.tolist(), count.tolist(), filled.tolist()
         getl_names = [f"getl {b.name!r}" for b in bufs]
         getls = [Step(N.GETL, gets + i % 2, bufs[i % 2].offset, 0, filled_l[i], -1,
-                      tuple(pairs[first_l[i]:first_l[i] + count_l[i]]), lists[i % 2].offset, 0, 0.0, 0,
+                      Pairs(pair_arr[first_l[i]:first_l[i] + count_l[i]]), lists[i % 2].offset, 0, 0.0, 0,
                       getl_names[i % 2]) for i in range(n)]
         waits = {t: Step(N.WAIT, 1 << t, 0, 0, 0, -1, (), 0, 0, 0.0, 0, f"wait [{t}]") for t in tags}
         s_first = (np.cumsum(s_count) - s_count).tolist()
@@ -461,7 +506,7 @@ class DmaPlan:
         self._inflight += [(s.tag, s.ls, s.ls + s.size, N.PUT, s.name) for s in puts_made[lo:]]
         st = self.stats
         st.commands += n + len(puts_made)
-        st.list_elements += len(pairs)
+        st.list_elements += len(pair_arr)
         st.bytes_in += int(size.sum())
         st.bytes_out += int(s_size.sum())
         st.misaligned128 += int(mis_g.sum()) + int(mis_s.sum())
@@ -504,7 +549,7 @@ class DmaPlan:
         flight has changed (``pipeline``'s items), so that each distinct range is checked once."""
         what = name or f"compute fn {fn}"
         dst_size = size if dst_size is None else dst_size
-        key = (src, dst, size, dst_size, src_off, dst_off)
+        key = (id(src), id(dst), size, dst_size, src_off, dst_off)    # the buffers live while ``checked`` does
         ab = checked.get(key) if checked is not None else None
         if ab is None:
             a = self._in_buffer(src, src_off, size, what)

@@ -221,3 +221,17 @@ def test_a_pipeline_refuses_shared_buffers_and_busy_tags(g):
     p.get(p.ls.alloc("other", 64), src, 16, 4)
     with pytest.raises(PlanError, match=r"tags \[4\] still have commands in flight"):
         p.pipeline([b0, b1], [l0, l1], gather, [[]], scatter)
+
+
+def test_a_pipelines_list_elements_read_as_the_pairs_getl_makes():
+    """``pipeline``'s lists keep their elements as arrays (``Pairs``): equal and hashed as the tuple of
+    (ea, size) pairs ``getl`` makes, iterated as pairs of ints, and the same after a pickle."""
+    import pickle
+    import numpy as np
+    from cellsim.plan import Pairs
+    t = ((4096, 64), (8192, 16))
+    p = Pairs(np.array(t, np.int64))
+    assert p == t and t == p and hash(p) == hash(t) and list(p) == list(t) and len(p) == 2 and p[1] == (8192, 16)
+    assert all(type(x) is int for pair in p for x in pair)
+    q = pickle.loads(pickle.dumps(p))
+    assert q == p and q == t and not Pairs(np.zeros((0, 2), np.int64))

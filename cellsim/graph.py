@@ -127,16 +127,19 @@ def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: S
         piped = [t[2] if reading else t[3] for t in plan.piped]
         if not held and not rest and not any(len(q[0]) for q in piped):
             continue
-        flat = np.concatenate([*(arrays[i] for i in held),
-                               np.fromiter(chain.from_iterable(chain.from_iterable(rest_pairs)),
-                                           np.int64).reshape(-1, 2),
-                               *(np.stack([ea, size], 1) for ea, size, _ in piped)])
-        owner = np.concatenate([np.repeat(np.array(held, np.int64), [len(arrays[i]) for i in held]),
-                                np.repeat(np.array(rest, np.int64), [len(e) for e in rest_pairs]),
-                                *(step for _, _, step in piped)]).astype(np.int64)
+        rest_flat = np.fromiter(chain.from_iterable(chain.from_iterable(rest_pairs)), np.int64).reshape(-1, 2)
+        ea = np.concatenate([*(arrays[i][:, 0] for i in held), rest_flat[:, 0], *(q[0] for q in piped)])
+        end = ea + np.concatenate([*(arrays[i][:, 1] for i in held), rest_flat[:, 1], *(q[1] for q in piped)])
+
+        def owner(j: int) -> int:            # the step transfer j belongs to (for the message)
+            return int(np.concatenate([np.repeat(np.array(held, np.int64), [len(arrays[i]) for i in held]),
+                                       np.repeat(np.array(rest, np.int64), [len(e) for e in rest_pairs]),
+                                       *(q[2] for q in piped)]).astype(np.int64)[j])
+
         declared = reads if reading else writes
-        ea, end = flat[:, 0], flat[:, 0] + flat[:, 1]
-        if declared:
+        if len(declared) == 1:
+            ok = (ea >= declared[0].ea) & (end <= declared[0].ea + declared[0].size)
+        elif declared:
             starts = np.array([r.ea for r in declared], np.int64)
             ends = np.array([r.ea + r.size for r in declared], np.int64)
             o = np.argsort(starts, kind="stable")
@@ -147,7 +150,7 @@ def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: S
             ok = np.zeros(len(ea), bool)
         if not ok.all():
             j = int(np.argmin(ok))
-            s = steps_all[int(owner[j])]
+            s = steps_all[owner(j)]
             kind = "reads" if reading else "writes"
             raise GraphError(f"task {name!r}: {s.name} moves ea {int(ea[j]):#x}+{int(end[j] - ea[j])}, outside "
                              f"every region in its {kind}= ({[r.name for r in declared]})")

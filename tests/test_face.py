@@ -119,6 +119,13 @@ def test_hair_blend_and_composite_on_the_spes_equal_the_numpy_reference(cell, de
     assert np.array_equal(blended, want_blend)
     want = hair.composite_reference(rgba, want_blend, hair.placement(R, t, cam), cam)
     assert np.array_equal(got, want) and (want != rgba).any(axis=2).sum() > 5000
+    # a later frame between the same four views reuses the blend graph, re-weighted: still the reference
+    R2 = hair.rotation(yaw + 2.0, pitch - 1.0, 0.0)
+    views2, w2 = hair.nearest_views(*hair.angles(R2)[:2])
+    assert views2 == views and not np.allclose(w2, w)
+    got2, gb2, _, blended2 = hair.apply_hair(cell, rgba, db, R2, t, cam, device)
+    assert gb2 is gb and np.array_equal(blended2, hair.blend_reference(db, views2, w2))
+    assert not np.array_equal(blended2, blended)
 
 
 @pytest.mark.parametrize("yaw, pitch", [(3.75, 5.0), (33.75, -15.0)])

@@ -349,6 +349,28 @@ def composite_graph(m: Machine, frame_tiles: np.ndarray | None, hair: np.ndarray
     return g, fr
 
 
+_BLENDS: list = []            # the last few blend graphs: (machine, database, views, graph, blended region)
+
+
+def _blend_for(m: Machine, db_style: np.ndarray, views, w):
+    """``blend_graph`` for these four views, built once and re-weighted for each frame: its plans depend
+    only on which views it blends (and the head usually stays between the same four for many frames);
+    the weights are the tasks' parameters."""
+    key = tuple(views)
+    for i, (mm, db, v, g, out) in enumerate(_BLENDS):
+        if mm is m and db is db_style and v == key:
+            params = np.zeros(4, np.float32)
+            params[:len(w)] = w
+            for t in g.tasks:
+                t.params = params
+            _BLENDS.append(_BLENDS.pop(i))
+            return g, out
+    g, out = blend_graph(m, db_style, views, w)
+    _BLENDS.append((m, db_style, key, g, out))
+    del _BLENDS[:-4]
+    return g, out
+
+
 def apply_hair(m: Machine, frame_rgba: np.ndarray, db_style: np.ndarray, R, t, cam: Camera, device=None,
                variant: str = "spu"):
     """Blend and composite on the runtime (PoCL): (frame RGBA with hair, blend graph, composite graph).
@@ -364,7 +386,7 @@ def apply_hair_tiles(m: Machine, frame_tiles: np.ndarray, db_style: np.ndarray, 
     from cellsim.runtime import run_functional
     yaw, pitch, _ = angles(R)
     views, w = nearest_views(yaw, pitch)
-    gb, out = blend_graph(m, db_style, views, w)
+    gb, out = _blend_for(m, db_style, views, w)
     hair = run_functional(gb, device, variant=variant).read(out, np.uint8).reshape(HS, HS, 4)
     A = placement(R, t, cam)
     gc, fr = composite_graph(m, frame_tiles, hair, A, cam, hair_box(db_style, views))

@@ -119,6 +119,11 @@ def test_hair_blend_and_composite_on_the_spes_equal_the_numpy_reference(cell, de
     assert np.array_equal(blended, want_blend)
     want = hair.composite_reference(rgba, want_blend, hair.placement(R, t, cam), cam)
     assert np.array_equal(got, want) and (want != rgba).any(axis=2).sum() > 5000
+    # it composited only the tiles that can sample hair, fewer than the hair's box lands on
+    from cellsim.apps.face.makeup import to_tiles
+    A = hair.placement(R, t, cam)
+    whole, _ = hair.composite_graph(cell, to_tiles(rgba), want_blend, A, cam, hair.hair_box(db, views))
+    assert whole.summary()["dma_commands"] > 1.1 * gc.summary()["dma_commands"]
     # a later frame between the same four views reuses the blend graph, re-weighted: still the reference
     R2 = hair.rotation(yaw + 2.0, pitch - 1.0, 0.0)
     views2, w2 = hair.nearest_views(*hair.angles(R2)[:2])

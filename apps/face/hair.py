@@ -222,16 +222,42 @@ def placement(R: np.ndarray, t: np.ndarray, cam: Camera) -> np.ndarray:
     return A
 
 
-def hair_box(db_style: np.ndarray, views) -> tuple[int, int, int, int]:
-    """The hair-image box (x0, y0, x1, y1) outside which all of ``views`` are clear: the union of their
-    alpha's bounding boxes, one pixel wider for the bilinear sample (the PPE keeps these per view)."""
+def hair_cover(db_style: np.ndarray, views) -> np.ndarray:
+    """Where any of ``views`` has hair (alpha > 0): bool [HS, HS] (the PPE keeps these per view)."""
     a = np.zeros((HS, HS), bool)
     for pi, yi in views:
         a |= db_style[pi, yi, ..., 3] > 0
+    return a
+
+
+def hair_box(db_style: np.ndarray, views, cover: np.ndarray | None = None) -> tuple[int, int, int, int]:
+    """The hair-image box (x0, y0, x1, y1) outside which all of ``views`` are clear: the union of their
+    alpha's bounding boxes, one pixel wider for the bilinear sample."""
+    a = hair_cover(db_style, views) if cover is None else cover
     if not a.any():
         return 0, 0, 0, 0
     ys, xs = np.nonzero(a)
     return max(0, xs.min() - 1), max(0, ys.min() - 1), min(HS, xs.max() + 2), min(HS, ys.max() + 2)
+
+
+def _tiles_with_hair(tiles: np.ndarray, A: np.ndarray, cover: np.ndarray, ft: int) -> np.ndarray:
+    """Which frame tiles ([n, 2] tile x, y) can sample a texel where ``cover`` has hair: each tile's pixel
+    centres map (affinely) into a hair box bounded by its corners', widened by a texel for the bilinear
+    sample and another for float rounding; a tile whose box is clear samples only clear texels (all
+    bytes zero), which leave its pixels as they were."""
+    if not len(tiles):
+        return np.zeros(0, bool)
+    sat = np.zeros((HS + 1, HS + 1), np.int32)
+    sat[1:, 1:] = cover.astype(np.int32).cumsum(0).cumsum(1)
+    x = tiles[:, 0:1] * ft + np.array([0.5, ft - 0.5, 0.5, ft - 0.5])
+    y = tiles[:, 1:2] * ft + np.array([0.5, 0.5, ft - 0.5, ft - 0.5])
+    hx = A[0, 0] * x + A[0, 1] * y + A[0, 2] - 0.5
+    hy = A[1, 0] * x + A[1, 1] * y + A[1, 2] - 0.5
+    x0 = np.clip(np.floor(hx.min(1)).astype(int) - 1, 0, HS)
+    x1 = np.clip(np.floor(hx.max(1)).astype(int) + 3, 0, HS)
+    y0 = np.clip(np.floor(hy.min(1)).astype(int) - 1, 0, HS)
+    y1 = np.clip(np.floor(hy.max(1)).astype(int) + 3, 0, HS)
+    return (sat[y1, x1] - sat[y0, x1] - sat[y1, x0] + sat[y0, x0]) > 0
 
 
 def footprint(A: np.ndarray, cam: Camera, box=(0, 0, HS, HS)) -> tuple[int, int, int, int]:
@@ -291,11 +317,11 @@ def blend_graph(m: Machine, db: np.ndarray | None, views, w, name: str = "hair b
 
 
 def composite_graph(m: Machine, frame_tiles: np.ndarray | None, hair: np.ndarray | None, A: np.ndarray,
-                    cam: Camera, box=(0, 0, HS, HS), name: str = "hair composite"):
+                    cam: Camera, box=(0, 0, HS, HS), name: str = "hair composite", cover: np.ndarray | None = None):
     """Composite the blended hair (HS x HS x 4) over the frame (``makeup.to_tiles`` layout); returns
     (graph, frame region). Tasks take the frame tiles that the hair image's ``box`` (``hair_box``: where
-    any blended view has hair) lands on, a run of consecutive tiles each; the rest of the frame is
-    untouched."""
+    any blended view has hair) lands on, a run of consecutive tiles each; with ``cover`` (``hair_cover``)
+    only those of them that can sample a texel with hair. The rest of the frame is untouched."""
     from .makeup import FT
     W, H = cam.width, cam.height
     x0, y0, bw, bh = footprint(A, cam, box)
@@ -306,6 +332,11 @@ def composite_graph(m: Machine, frame_tiles: np.ndarray | None, hair: np.ndarray
         return g, fr
     tiles = [(tx, ty) for ty in range(y0 // FT, (y0 + bh - 1) // FT + 1)
              for tx in range(x0 // FT, (x0 + bw - 1) // FT + 1)]
+    if cover is not None:                      # only the tiles that can sample hair (``hair_cover``)
+        keep = _tiles_with_hair(np.array(tiles, np.int64).reshape(-1, 2), A, cover, FT)
+        tiles = [q for q, k in zip(tiles, keep) if k]
+        if not tiles:
+            return g, fr
     desc = np.array([[tx * FT, ty * FT, FT, FT] for tx, ty in tiles], np.int32)
     dr = g.region("tiles", desc.view(np.uint8).reshape(-1))
     params = np.zeros(8, np.float32)
@@ -389,7 +420,8 @@ def apply_hair_tiles(m: Machine, frame_tiles: np.ndarray, db_style: np.ndarray, 
     gb, out = _blend_for(m, db_style, views, w)
     hair = run_functional(gb, device, variant=variant).read(out, np.uint8).reshape(HS, HS, 4)
     A = placement(R, t, cam)
-    gc, fr = composite_graph(m, frame_tiles, hair, A, cam, hair_box(db_style, views))
+    cover = hair_cover(db_style, views)
+    gc, fr = composite_graph(m, frame_tiles, hair, A, cam, hair_box(db_style, views, cover), cover=cover)
     return run_functional(gc, device, variant=variant).read(fr, np.uint8), gb, gc, hair
 
 

@@ -41,7 +41,7 @@ def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corner
     """The phases of one frame on machine ``m`` (a cell machine, or ``graph_machine`` of a PC).
     ``built``: graphs the functional run already built for ``m`` (``track``, ``makeup``, ``hair blend``,
     ``hair composite``), used as they are instead of being built again."""
-    from .hair import blend_graph, composite_graph, hair_box
+    from .hair import blend_graph, composite_graph, hair_box, hair_cover
     from .makeup import makeup_graph
     from .match import match_graph
     built = built or {}
@@ -55,7 +55,8 @@ def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corner
     if hair_db is not None:
         phases.append(("hair blend", built.get("hair blend") or blend_graph(m, hair_db, views, weights)[0]))
         phases.append(("hair composite", built.get("hair composite") or
-                       composite_graph(m, frame_rgba, None, hair_A, cam, hair_box(hair_db, views))[0]))
+                       composite_graph(m, frame_rgba, None, hair_A, cam, hair_box(hair_db, views),
+                                       cover=hair_cover(hair_db, views))[0]))
     return phases
 
 

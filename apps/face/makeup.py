@@ -322,31 +322,41 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
 
         # per tile: its descriptor, its pixels' rows and its triangles' records gathered by one list;
         # setup, visibility and shade in place; the rows put back (a list would scatter from the
-        # buffer's start)
-        g_item, g_which, g_off, g_size, s_item, s_off, s_dst, s_size, computes = [], [], [], [], [], [], [], [], []
-        for j, i in enumerate(mine):
-            x, y, ts, tri, groups = tiles[i]
-            rows = np.array(tile_rows(W, x, y, ts), np.int64).reshape(-1, 2)
-            nr, nt = len(rows), len(tri)
-            g_item.append(np.full(1 + nr + nt, j))
-            g_which.append(np.concatenate([[0], np.ones(nr, np.int64), np.full(nt, 2)]))
-            g_off.append(np.concatenate([[16 * i], rows[:, 0], REC * np.asarray(tri, np.int64)]))
-            g_size.append(np.concatenate([[16], rows[:, 1], np.full(nt, REC)]))
-            s_item.append(np.full(nr, j))
-            s_off.append(16 + np.cumsum(rows[:, 1]) - rows[:, 1])
-            s_dst.append(rows[:, 0])
-            s_size.append(rows[:, 1])
+        # buffer's start). Built as arrays over this task's tiles (``tile_rows``' rows: one element for a
+        # whole frame tile, else one a row)
+        n = len(mine)
+        mi = np.array(mine, np.int64)
+        x, y, ts = (np.array([tiles[i][k] for i in mine], np.int64) for k in range(3))
+        nt = np.array([len(tiles[i][3]) for i in mine], np.int64)
+        whole = ts == FT
+        nr = np.where(whole, 1, ts)
+        base = ((y // FT) * (W // FT) + x // FT) * (FT * FT * 4)
+        r_item = np.repeat(np.arange(n), nr)
+        r_k = np.arange(len(r_item)) - np.repeat(np.cumsum(nr) - nr, nr)          # the row within its tile
+        r_off = base[r_item] + np.where(whole[r_item], 0, ((y[r_item] % FT + r_k) * FT + x[r_item] % FT) * 4)
+        r_size = np.where(whole[r_item], FT * FT * 4, 4 * ts[r_item])
+        t_item = np.repeat(np.arange(n), nt)
+        tri = np.concatenate([np.asarray(tiles[i][3], np.int64) for i in mine])
+        # each tile's elements in order: descriptor, rows, triangles
+        item = np.concatenate([np.arange(n), r_item, t_item])
+        order = np.argsort(item, kind="stable")
+        g_which = np.concatenate([np.zeros(n, np.int64), np.ones(len(r_item), np.int64),
+                                  np.full(len(t_item), 2, np.int64)])[order]
+        g_off = np.concatenate([16 * mi, r_off, REC * tri])[order]
+        g_size = np.concatenate([np.full(n, 16, np.int64), r_size, np.full(len(t_item), REC, np.int64)])[order]
+        s_off = 16 + np.cumsum(r_size) - r_size
+        s_off -= np.repeat(s_off[np.cumsum(nr) - nr] - 16, nr)                    # from each tile's pixels
+        sizes = [_tile_bytes(int(t_), int(k_)) for t_, k_ in zip(ts.tolist(), nt.tolist())]
+        computes = []
+        for j, (i, size) in enumerate(zip(mine, sizes)):
             b = bufs[j % 2]
-            size = _tile_bytes(ts, nt)
             size += -size % 16
-            computes.append([dict(fn=0, src=b, dst=b, size=size, units=nt, name="setup"),
-                             dict(fn=1, src=b, dst=b, size=size, units=max(1, groups), name="visibility"),
-                             dict(fn=2, src=b, dst=b, size=size, units=ts * ts, arg=tb.offset - b.offset,
+            computes.append([dict(fn=0, src=b, dst=b, size=size, units=int(nt[j]), name="setup"),
+                             dict(fn=1, src=b, dst=b, size=size, units=max(1, tiles[i][4]), name="visibility"),
+                             dict(fn=2, src=b, dst=b, size=size, units=int(ts[j] * ts[j]), arg=tb.offset - b.offset,
                                   name="shade")])
-        cat = np.concatenate
-        s_item = cat(s_item)
-        p.pipeline(bufs, lists, Gather((dr, fr, rec), cat(g_item), cat(g_which), cat(g_off), cat(g_size)),
-                   computes, Scatter(fr, tuple(bufs), s_item, s_item % 2, cat(s_off), cat(s_dst), cat(s_size)))
+        p.pipeline(bufs, lists, Gather((dr, fr, rec), item[order], g_which, g_off, g_size),
+                   computes, Scatter(fr, tuple(bufs), r_item, r_item % 2, s_off, r_off, r_size))
         p.wait_all()
         own = [frame_tile_slice(fr, W, qx * FT, qy * FT) for qx, qy in sorted(mine_parents)]
         g.spe_task(f"{name}{s}", "raster", p, reads=[*own, rec, dr, tr], writes=own, params=params)

@@ -48,22 +48,28 @@ def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: n
     a = xs // 16 * 16                          # each window row's aligned span: from a, rw bytes
     rw = -(-(xs + WIN) // 16) * 16 - a
     ox = xs - a
+    # batches of points with the same row span (one compute per batch needs one layout), for every SPE's
+    # share at once: the points sorted by (share, rw, ox), stably, each run of equal spans in a share cut
+    # into batches of at most BATCH
+    share = np.arange(n) // per
+    order_all = np.lexsort((ox, rw, share))
+    key = (share[order_all] * 64 + rw[order_all]) * 64 + ox[order_all]
+    run = np.r_[0, np.cumsum(key[1:] != key[:-1])]
+    place = np.arange(n) - np.searchsorted(run, run)                   # within its run
+    head = np.r_[True, (run[1:] != run[:-1]) | (place[1:] % BATCH == 0)]
+    ends = np.searchsorted(share[order_all], np.arange(spes + 1))      # each share's points in the order
+    rec_max = TPL * TPL + WIN * 48
     for s in range(spes):
         lo, hi = s * per, min(n, (s + 1) * per)
         if lo >= hi:
             break
-        # batches of points with the same row span (one compute per batch needs one layout): the points
-        # sorted by (rw, ox), stably, each run of equal spans cut into batches of at most BATCH
-        idx = np.arange(lo, hi)
-        order = idx[np.lexsort((ox[idx], rw[idx]))]
-        key = rw[order] * 64 + ox[order]
-        run = np.r_[0, np.cumsum(key[1:] != key[:-1])]
-        place = np.arange(len(order)) - np.searchsorted(run, run)      # within its run
-        item = np.cumsum(np.r_[True, (run[1:] != run[:-1]) | (place[1:] % BATCH == 0)]) - 1
+        a_, b_ = int(ends[s]), int(ends[s + 1])
+        order = order_all[a_:b_]
+        item = np.cumsum(head[a_:b_]) - 1
+        item -= item[0]
         nb = int(item[-1]) + 1
-        slot = place % BATCH                                           # the point's place in its batch
+        slot = place[a_:b_] % BATCH                                   # the point's place in its batch
         p = g.plan(f"{name}{s}")
-        rec_max = TPL * TPL + WIN * 48
         ins = [p.ls.alloc(f"in{k}", BATCH * rec_max) for k in range(2)]
         lists = [p.ls.alloc(f"list{k}", esz * BATCH * (1 + WIN), align=8) for k in range(2)]
         outs = [p.ls.alloc(f"out{k}", 4 * OUT * BATCH) for k in range(2)]
@@ -82,14 +88,13 @@ def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: n
         scatter = Scatter(scores, tuple(outs), item, item % 2, 4 * OUT * slot, 4 * OUT * order,
                           np.full(k, 4 * OUT, np.int64))
         heads = np.r_[0, np.nonzero(np.diff(item))[0] + 1]
-        counts = np.diff(np.r_[heads, k])
-        computes = []
-        for b in range(nb):
-            i0, c = int(order[heads[b]]), int(counts[b])
-            rec = TPL * TPL + WIN * int(rw[i0])
-            computes.append([dict(fn=fn, src=ins[b % 2], dst=outs[b % 2], size=rec * c, dst_size=4 * OUT * c,
-                                  units=c, arg=int(rw[i0]) | int(ox[i0]) << 8,
-                                  name="sqdiff" if fn == 0 else "sqdiff scalar")])
+        counts = np.diff(np.r_[heads, k]).tolist()
+        first = order[heads]
+        rws, oxs = rw[first].tolist(), ox[first].tolist()
+        nm = "sqdiff" if fn == 0 else "sqdiff scalar"
+        computes = [[dict(fn=fn, src=ins[b % 2], dst=outs[b % 2], size=(TPL * TPL + WIN * rws[b]) * c,
+                          dst_size=4 * OUT * c, units=c, arg=rws[b] | oxs[b] << 8, name=nm)]
+                    for b, c in zip(range(nb), counts)]
         p.pipeline(ins, lists, gather, computes, scatter)
         p.wait_all()
         g.spe_task(f"{name}{s}", "match", p, reads=[fr, tp], writes=[scores.slice(4 * OUT * lo, 4 * OUT * (hi - lo))])

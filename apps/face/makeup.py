@@ -128,21 +128,19 @@ def makeup_layers(style: str = "glam", scale: float = 1.0, regions: tuple = ORDE
 def to_tiles(rgba: np.ndarray) -> np.ndarray:
     """H x W x 4 -> the tile-major layout (FT x FT tiles, row-major inside, tiles row by row)."""
     H, W = rgba.shape[:2]
-    return np.ascontiguousarray(rgba.reshape(H // FT, FT, W // FT, FT, 4).transpose(0, 2, 1, 3, 4)).reshape(-1)
+    q = np.ascontiguousarray(rgba).view(np.uint32).reshape(H // FT, FT, W // FT, FT)   # a pixel a word
+    return np.ascontiguousarray(q.transpose(0, 2, 1, 3)).view(np.uint8).reshape(-1)
 
 
 def rgb_to_tiles(rgb: np.ndarray) -> np.ndarray:
-    """An H x W x 3 frame straight into the tile-major RGBA layout (opaque), in one pass: what
-    ``to_tiles`` gives for the frame with an alpha of 255 added."""
-    H, W = rgb.shape[:2]
-    out = np.empty((H // FT, W // FT, FT, FT, 4), np.uint8)
-    out[..., :3] = rgb.reshape(H // FT, FT, W // FT, FT, 3).transpose(0, 2, 1, 3, 4)
-    out[..., 3] = 255
-    return out.reshape(-1)
+    """An H x W x 3 frame straight into the tile-major RGBA layout (opaque): what ``to_tiles`` gives for
+    the frame with an alpha of 255 added."""
+    return to_tiles(cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2RGBA))
 
 
 def from_tiles(flat: np.ndarray, W: int, H: int) -> np.ndarray:
-    return np.ascontiguousarray(flat.reshape(H // FT, W // FT, FT, FT, 4).transpose(0, 2, 1, 3, 4)).reshape(H, W, 4)
+    q = np.ascontiguousarray(flat).view(np.uint32).reshape(H // FT, W // FT, FT, FT)
+    return np.ascontiguousarray(q.transpose(0, 2, 1, 3)).view(np.uint8).reshape(H, W, 4)
 
 
 def tile_rows(W: int, x: int, y: int, ts: int) -> list[tuple[int, int]]:

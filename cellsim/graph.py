@@ -117,6 +117,19 @@ def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: S
             s = steps_all[i]
             if s.op in _DMA and s.peer < 0:
                 single[s.op in (Op.GET, Op.GETL)].append(i)
+    if not plan.piped and not arrays and len(single[True]) + len(single[False]) <= 32:
+        # a short plan of commands (a pose iteration's, a blend's chunk list): checked one by one in Python,
+        # cheaper than setting up the arrays
+        for reading in (True, False):
+            declared = reads if reading else writes
+            for i in single[reading]:
+                s = steps_all[i]
+                for ea, size in (s.elements or ((s.ea, s.size),)):
+                    if not any(r.ea <= ea and ea + size <= r.ea + r.size for r in declared):
+                        kind = "reads" if reading else "writes"
+                        raise GraphError(f"task {name!r}: {s.name} moves ea {int(ea):#x}+{int(size)}, outside "
+                                         f"every region in its {kind}= ({[r.name for r in declared]})")
+        return
     for reading in (True, False):
         # each transfer's (ea, size) and the step it belongs to: lists built from arrays, the other
         # steps' pairs in one pass, then the pipelines' arrays

@@ -83,18 +83,24 @@ def test_a_consumer_declared_before_its_producer_does_not_wait_for_it(cell):
     assert early in g.ancestors(w) and w in g.ancestors(late) and w not in g.ancestors(early)
 
 
+@pytest.mark.parametrize("pad", [0, 40])
 @pytest.mark.parametrize("case", ["get", "list element", "put", "list past the end", "no reads",
                                   "pipeline gather", "pipeline put"])
-def test_a_transfer_outside_the_declared_regions_is_refused(cell, case):
+def test_a_transfer_outside_the_declared_regions_is_refused(cell, case, pad):
     """A plan may move only bytes its task declares (the dependencies come from the declarations): a get,
     one list element among many, a put, a list element running past its region's end, or a transfer
     among a pipeline's arrays (``DmaPlan.pipeline``, checked from its arrays) are refused, naming the
-    command; spans inside overlapping declared regions are accepted."""
+    command; spans inside overlapping declared regions are accepted. ``pad``: that many declared gets
+    first, so that a long plan is checked from arrays and a short one command by command."""
     g = TaskGraph(cell, "undeclared")
     a, b, out = g.region("a", nbytes=8192), g.region("b", nbytes=4096), g.region("out", nbytes=4096)
     p = g.plan("t")
     buf, lst = p.ls.alloc("buf", 8192), p.ls.alloc("list", 8 * 64, align=8)
     reads, writes = [a.slice(0, 4096), a.slice(2048, 4096)], [out]     # overlapping: 0..6144 of a
+    for k in range(pad):
+        p.get(buf, a, 16, 5, buf_off=16 * k, src_off=16 * k)
+    if pad:
+        p.wait(5)
     if case == "get":
         p.get(buf, b, 128, 1)
     elif case == "list element":
@@ -123,7 +129,7 @@ def test_a_transfer_outside_the_declared_regions_is_refused(cell, case):
         p.get(buf, a, 128, 1)
         reads = []
     p.wait_all()
-    with pytest.raises(GraphError, match="outside every region"):
+    with pytest.raises(GraphError, match=r"task 't': (get|put|getl)l? '\w+' moves ea 0x[0-9a-f]+\+\d+, outside every region"):
         g.spe_task("t", "stream", p, reads=reads, writes=writes)
     ok = TaskGraph(cell, "declared")
     a = ok.region("a", nbytes=8192)

@@ -607,3 +607,34 @@ def test_a_frame_goes_tile_major_in_one_pass():
     rgba = np.concatenate([f, np.full((96, 160, 1), 255, np.uint8)], axis=2)
     assert np.array_equal(rgb_to_tiles(f), to_tiles(rgba))
     assert np.array_equal(from_tiles(rgb_to_tiles(f), 160, 96), rgba)
+
+
+def test_visibility_at_the_candidates_is_the_whole_frames():
+    """``track.visible`` reads the z-buffer only at the candidate vertices' pixels (facing, not an eyeball,
+    among those wanted): over the clip's poses it gives what reading the whole frame's rasterisation at
+    every vertex gives."""
+    from cellsim.apps.face.clip import CLIP_FRAMES, builtin_clip
+    from cellsim.apps.face.model import load_model
+    from cellsim.apps.face.render import project, rasterise, to_camera, vertex_normals
+    from cellsim.apps.face.track import EXPR, _inside, visible
+    _, truth, cam = builtin_clip(n=CLIP_FRAMES, progress=False)
+    m = load_model(truth.model)
+    eye = np.zeros(len(m.vertices), bool)
+    eye[np.unique(m.faces[m.eye_faces])] = True
+    for k in range(0, CLIP_FRAMES, 30):
+        V = m.shape(dict(zip(EXPR, truth.expr[k])))
+        P = to_camera(V, truth.R[k], truth.t[k])
+        x = project(P, cam)
+        n = vertex_normals(P, m.faces)
+        facing = (n * P / np.linalg.norm(P, axis=1, keepdims=True)).sum(1) < -0.25
+        xi = np.clip(x[:, 0].astype(int), 0, cam.width - 1)
+        yi = np.clip(x[:, 1].astype(int), 0, cam.height - 1)
+        tri, bary = rasterise(P, m.faces, cam)
+        t_at, b_at = tri[yi, xi], bary[yi, xi]
+        ok = t_at >= 0
+        F = m.faces[np.maximum(t_at, 0)]
+        owner = ok & (F == np.arange(len(V))[:, None]).any(1)
+        near = ok & (np.abs((P[F, 2] * b_at).sum(1) - P[:, 2]) < 0.004)
+        want = facing & ~eye & (owner | near) & _inside(x, cam)
+        got = visible(m, V, truth.R[k], truth.t[k], cam, among=_inside(x, cam))
+        assert np.array_equal(got, want) and 500 < got.sum() < len(V)

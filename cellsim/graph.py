@@ -126,9 +126,7 @@ def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: S
                 s = steps_all[i]
                 for ea, size in (s.elements or ((s.ea, s.size),)):
                     if not any(r.ea <= ea and ea + size <= r.ea + r.size for r in declared):
-                        kind = "reads" if reading else "writes"
-                        raise GraphError(f"task {name!r}: {s.name} moves ea {int(ea):#x}+{int(size)}, outside "
-                                         f"every region in its {kind}= ({[r.name for r in declared]})")
+                        _refuse(name, s, ea, size, reading, declared)
         return
     for reading in (True, False):
         # each transfer's (ea, size) and the step it belongs to: lists built from arrays, the other
@@ -163,10 +161,13 @@ def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: S
             ok = np.zeros(len(ea), bool)
         if not ok.all():
             j = int(np.argmin(ok))
-            s = steps_all[owner(j)]
-            kind = "reads" if reading else "writes"
-            raise GraphError(f"task {name!r}: {s.name} moves ea {int(ea[j]):#x}+{int(end[j] - ea[j])}, outside "
-                             f"every region in its {kind}= ({[r.name for r in declared]})")
+            _refuse(name, steps_all[owner(j)], ea[j], end[j] - ea[j], reading, declared)
+
+
+def _refuse(name: str, step, ea: int, size: int, reading: bool, declared) -> None:
+    kind = "reads" if reading else "writes"
+    raise GraphError(f"task {name!r}: {step.name} moves ea {int(ea):#x}+{int(size)}, outside every region in "
+                     f"its {kind}= ({[r.name for r in declared]})")
 
 
 class TaskGraph:

@@ -175,11 +175,10 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
             if db is not None:
                 out, built["hair blend"], built["hair composite"], _ = hairmod.apply_hair_tiles(
                     machine, out, db, R, t, cam, dev, kernel_variant)
-            rgba = from_tiles(out, cam.width, cam.height)
-            if db is not None:
                 yaw, pitch, _ = angles(R)
                 views, w = hairmod.nearest_views(yaw, pitch)
                 A = hairmod.placement(R, t, cam)
+            rgba = from_tiles(out, cam.width, cam.height)
             host_ms.append((time.perf_counter() - t1) * 1e3)
             if vw is not None:
                 if res is None:

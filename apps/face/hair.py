@@ -278,6 +278,13 @@ def footprint(A: np.ndarray, cam: Camera, box=(0, 0, HS, HS)) -> tuple[int, int,
 BLEND_ROWS = 4                # rows of each view a chunk
 
 
+def _blend_params(w) -> np.ndarray:
+    """The blend tasks' parameters: the views' weights, four floats."""
+    params = np.zeros(4, np.float32)
+    params[:len(w)] = w
+    return params
+
+
 def blend_graph(m: Machine, db: np.ndarray | None, views, w, name: str = "hair blend"):
     """Blend four views of one style (db: [P, Y, HS, HS, 4]); returns (graph, blended region)."""
     g = TaskGraph(m, name)
@@ -285,8 +292,7 @@ def blend_graph(m: Machine, db: np.ndarray | None, views, w, name: str = "hair b
     nviews = len(PITCHES) * len(YAWS)
     src = g.region("hair database", db.reshape(-1) if db is not None else None, nbytes=nviews * img)
     out = g.region("hair blended", nbytes=img)
-    params = np.zeros(4, np.float32)
-    params[:len(w)] = w
+    params = _blend_params(w)
     row = HS * 4
     chunks = [(r, min(BLEND_ROWS, HS - r)) for r in range(0, HS, BLEND_ROWS)]
     spes = m.spe.count
@@ -330,14 +336,13 @@ def composite_graph(m: Machine, frame_tiles: np.ndarray | None, hair: np.ndarray
     hr = g.region("hair blended", hair.reshape(-1) if hair is not None else None, nbytes=HS * HS * 4)
     if bw == 0 or bh == 0:
         return g, fr
-    tiles = [(tx, ty) for ty in range(y0 // FT, (y0 + bh - 1) // FT + 1)
-             for tx in range(x0 // FT, (x0 + bw - 1) // FT + 1)]
+    ty, tx = np.mgrid[y0 // FT:(y0 + bh - 1) // FT + 1, x0 // FT:(x0 + bw - 1) // FT + 1]
+    tiles = np.stack([tx.ravel(), ty.ravel()], 1).astype(np.int64)      # (tile x, tile y), row by row
     if cover is not None:                      # only the tiles that can sample hair (``hair_cover``)
-        keep = _tiles_with_hair(np.array(tiles, np.int64).reshape(-1, 2), A, cover, FT)
-        tiles = [q for q, k in zip(tiles, keep) if k]
-        if not tiles:
+        tiles = tiles[_tiles_with_hair(tiles, A, cover, FT)]
+        if not len(tiles):
             return g, fr
-    desc = np.array([[tx * FT, ty * FT, FT, FT] for tx, ty in tiles], np.int32)
+    desc = np.concatenate([tiles * FT, np.full((len(tiles), 2), FT)], 1).astype(np.int32)
     dr = g.region("tiles", desc.view(np.uint8).reshape(-1))
     params = np.zeros(8, np.float32)
     params[:6] = A.ravel()
@@ -348,8 +353,7 @@ def composite_graph(m: Machine, frame_tiles: np.ndarray | None, hair: np.ndarray
     spes = m.spe.count
     tile_b = FT * FT * 4
     per = -(-len(tiles) // spes)
-    tiles_a = np.array(tiles, np.int64).reshape(-1, 2)
-    offs = (tiles_a[:, 1] * (W // FT) + tiles_a[:, 0]) * tile_b          # each tile's bytes in the frame
+    offs = (tiles[:, 1] * (W // FT) + tiles[:, 0]) * tile_b          # each tile's bytes in the frame
     for s in range(spes):
         # a run of consecutive tiles each (the work per tile is the same), so that what a task declares is
         # one slice of the frame per row of tiles it touches
@@ -390,8 +394,7 @@ def _blend_for(m: Machine, db_style: np.ndarray, views, w):
     key = tuple(views)
     for i, (mm, db, v, g, out) in enumerate(_BLENDS):
         if mm is m and db is db_style and v == key:
-            params = np.zeros(4, np.float32)
-            params[:len(w)] = w
+            params = _blend_params(w)
             for t in g.tasks:
                 t.params = params
             _BLENDS.append(_BLENDS.pop(i))

@@ -143,13 +143,16 @@ def from_tiles(flat: np.ndarray, W: int, H: int) -> np.ndarray:
     return np.ascontiguousarray(q.transpose(0, 2, 1, 3)).view(np.uint8).reshape(H, W, 4)
 
 
-def tile_rows(W: int, x: int, y: int, ts: int) -> list[tuple[int, int]]:
-    """(offset, bytes) of the rows of the ts x ts tile at (x, y) in the tile-major frame: one element when
-    it is a whole frame tile, else one per row."""
-    base = ((y // FT) * (W // FT) + x // FT) * FT * FT * 4
-    if ts == FT:
-        return [(base, FT * FT * 4)]
-    return [(base + ((y % FT + r) * FT + x % FT) * 4, 4 * ts) for r in range(ts)]
+def tile_rows(W: int, x: np.ndarray, y: np.ndarray, ts: np.ndarray):
+    """The rows of the ts x ts tiles at (x, y) (arrays, a tile each) in the tile-major frame: one element
+    for a whole frame tile, else one per row. Returns (each row's tile, offset, bytes) and the rows a tile."""
+    whole = ts == FT
+    nr = np.where(whole, 1, ts)
+    base = ((y // FT) * (W // FT) + x // FT) * (FT * FT * 4)
+    item = np.repeat(np.arange(len(x)), nr)
+    k = np.arange(len(item)) - np.repeat(np.cumsum(nr) - nr, nr)              # the row within its tile
+    off = base[item] + np.where(whole[item], 0, ((y[item] % FT + k) * FT + x[item] % FT) * 4)
+    return item, off, np.where(whole[item], FT * FT * 4, 4 * ts[item]), nr
 
 
 def frame_tile_slice(fr, W: int, x: int, y: int):
@@ -309,30 +312,21 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
         mine = [i for i, (x, y, *_) in enumerate(tiles) if (x // FT, y // FT) in mine_parents]
         if not mine:
             break
-        p = g.plan(f"{name}{s}")
-        tb = p.ls.alloc("layers", mk.nbytes)
-        p.get_span(tb, tr, mk.nbytes, 0)
-        size_max = max(_tile_bytes(tiles[i][2], len(tiles[i][3])) for i in mine)
-        els_max = max(1 + len(tile_rows(W, tiles[i][0], tiles[i][1], tiles[i][2])) + len(tiles[i][3]) for i in mine)
-        bufs = [p.ls.alloc(f"tile{k}", size_max) for k in range(2)]
-        lists = [p.ls.alloc(f"list{k}", esz * els_max, align=8) for k in range(2)]
-        p.wait(0)
-
         # per tile: its descriptor, its pixels' rows and its triangles' records gathered by one list;
         # setup, visibility and shade in place; the rows put back (a list would scatter from the
-        # buffer's start). Built as arrays over this task's tiles (``tile_rows``' rows: one element for a
-        # whole frame tile, else one a row)
+        # buffer's start). Built as arrays over this task's tiles
         n = len(mine)
         mi = np.array(mine, np.int64)
         x, y, ts = (np.array([tiles[i][k] for i in mine], np.int64) for k in range(3))
         nt = np.array([len(tiles[i][3]) for i in mine], np.int64)
-        whole = ts == FT
-        nr = np.where(whole, 1, ts)
-        base = ((y // FT) * (W // FT) + x // FT) * (FT * FT * 4)
-        r_item = np.repeat(np.arange(n), nr)
-        r_k = np.arange(len(r_item)) - np.repeat(np.cumsum(nr) - nr, nr)          # the row within its tile
-        r_off = base[r_item] + np.where(whole[r_item], 0, ((y[r_item] % FT + r_k) * FT + x[r_item] % FT) * 4)
-        r_size = np.where(whole[r_item], FT * FT * 4, 4 * ts[r_item])
+        r_item, r_off, r_size, nr = tile_rows(W, x, y, ts)
+        sizes = [_tile_bytes(int(t_), int(k_)) for t_, k_ in zip(ts.tolist(), nt.tolist())]
+        p = g.plan(f"{name}{s}")
+        tb = p.ls.alloc("layers", mk.nbytes)
+        p.get_span(tb, tr, mk.nbytes, 0)
+        bufs = [p.ls.alloc(f"tile{k}", max(sizes)) for k in range(2)]
+        lists = [p.ls.alloc(f"list{k}", esz * int((1 + nr + nt).max()), align=8) for k in range(2)]
+        p.wait(0)
         t_item = np.repeat(np.arange(n), nt)
         tri = np.concatenate([np.asarray(tiles[i][3], np.int64) for i in mine])
         # each tile's elements in order: descriptor, rows, triangles
@@ -344,7 +338,6 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
         g_size = np.concatenate([np.full(n, 16, np.int64), r_size, np.full(len(t_item), REC, np.int64)])[order]
         s_off = 16 + np.cumsum(r_size) - r_size
         s_off -= np.repeat(s_off[np.cumsum(nr) - nr] - 16, nr)                    # from each tile's pixels
-        sizes = [_tile_bytes(int(t_), int(k_)) for t_, k_ in zip(ts.tolist(), nt.tolist())]
         computes = []
         for j, (i, size) in enumerate(zip(mine, sizes)):
             b = bufs[j % 2]

@@ -24,10 +24,8 @@ shapes of ``faceunits01`` (jaw open, blink, smile), landmarks, make-up regions a
 """
 from __future__ import annotations
 
-import functools
-
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -78,7 +76,7 @@ class FaceModel:
     def triangles(self) -> int:
         return len(self.faces)
 
-    @functools.cached_property
+    @cached_property
     def eye_vertices(self) -> np.ndarray:
         """The eyeballs' vertices (indices)."""
         return np.unique(self.faces[self.eye_faces])

@@ -54,9 +54,12 @@ def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corner
         phases.append(("makeup", built.get("makeup") or makeup_graph(m, frame_rgba, P, model, cam, tex)[0]))
     if hair_db is not None:
         phases.append(("hair blend", built.get("hair blend") or blend_graph(m, hair_db, views, weights)[0]))
-        phases.append(("hair composite", built.get("hair composite") or
-                       composite_graph(m, frame_rgba, None, hair_A, cam, hair_box(hair_db, views),
-                                       cover=hair_cover(hair_db, views))[0]))
+        if "hair composite" in built:
+            phases.append(("hair composite", built["hair composite"]))
+        else:
+            cover = hair_cover(hair_db, views)
+            phases.append(("hair composite", composite_graph(m, frame_rgba, None, hair_A, cam,
+                                                             hair_box(hair_db, views, cover), cover=cover)[0]))
     return phases
 
 

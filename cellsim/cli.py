@@ -219,7 +219,8 @@ def cmd_run_face(args) -> int:
     rep = run(m, video=args.input, makeup=none(args.makeup), hair=none(args.hair), video_out=args.video_out,
               frames=args.frames, chin=args.chin, trace=args.trace, camera_sim=args.camera_sim,
               progress=_progress(args), compare=_compare(args, m), kernel_variant=args.kernel_variant,
-              show_points=args.show_points, clip_name="second" if args.second_clip else "builtin")
+              show_points=args.show_points, clip_name="second" if args.second_clip else "builtin",
+              host_procs=args.host_procs)
     _write_report(args, rep)
     q, w = rep["quality"], rep["workload"]
     fw, fh = rep["config"]["frame"]
@@ -236,7 +237,8 @@ def cmd_run_face(args) -> int:
         print(f"  {name:13s} {s['ms_per_frame']:7.3f} ms/frame simulated ({s['fps']:.0f} fps; paper budget "
               f"33.3 ms): {ph}")
     print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame on {rep['host']['device']} (median frame; the "
-          f"{rep['host']['kernel_variant']} build of the kernels)")
+          f"{rep['host']['kernel_variant']} build of the kernels; {rep['host']['host_procs']} process"
+          f"{'es, tracking and render overlapped' if rep['host']['host_procs'] == 2 else ''})")
     if "stopped" in q:
         print(f"cellsim: error: stopped at frame {q['stopped']['frame']}: {q['stopped']['error']} "
               f"(the report and video hold the frames before it)", file=sys.stderr)
@@ -684,6 +686,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--second-clip", action="store_true",
                    help="the second built-in clip: another photograph (Grace Hopper, matplotlib's sample data) on "
                         "another model (oval) over another background (scikit-image's rocket)")
+    s.add_argument("--host-procs", type=int, choices=[1, 2], default=None,
+                   help="2: a frame's make-up and hair render in a second process while this one tracks the next "
+                        "frame; 1: one after the other here; the same results (default: 2 on a host with two "
+                        "cores or more)")
     s.add_argument("--show-points", action="store_true",
                    help="in --video-out, draw the tracked points (green kept, red lost) and the selected model on the "
                         "camera's side (the video shows the camera's frame beside the result)")

@@ -30,7 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common import best_of  # noqa: E402
-from cellsim.apps.face.clip import builtin_clip  # noqa: E402
+from cellsim.apps.face.clip import builtin_clip, first_chin  # noqa: E402
 from cellsim.apps.face.makeup import (apply_makeup, apply_makeup_tiles, from_tiles, makeup_graph,  # noqa: E402
                                       makeup_layers, makeup_reference, rgb_to_tiles, to_tiles)
 from cellsim.apps.face.match import match, match_graph  # noqa: E402
@@ -100,7 +100,48 @@ def main() -> int:
     print(f"  predicted cell-be                  {1e3 / mk_cell:8.1f} fps  ({mk_cell:.3f} ms)")
     print(f"  predicted opteron280x2             {1e3 / mk_pc:8.1f} fps  ({mk_pc:.3f} ms)")
     whole_frame(cell)
+    overlapped(cell)
     return 0
+
+
+def overlapped(cell, frames: int = 16, rounds: int = 3) -> None:
+    """The app's frame loop (``stages.frames``, host build) with the render stage in a second process (2)
+    against the same loop in one process (1, the baseline), in alternating rounds so that both meet the
+    same spells of this noisy host. Each round tracks the clip from its first frame; the first three
+    frames of a round are not counted (the worker's first kernel builds)."""
+    from cellsim.apps.face import hair as hairmod
+    from cellsim.apps.face import stages
+    from cellsim.apps.face.app import BUDGET_MS
+    from cellsim.apps.face.track import Tracker
+    clip, truth, cam = builtin_clip(n=frames + 4, progress=False)
+    chin = first_chin(truth, cam)
+    tex, db, dev = makeup_layers("glam"), hairmod.database("bob", progress=False), get_device()
+    tr = Tracker(cell, clip[0], cam, chin, device=dev, variant="host")
+    model = tr.st.model
+    per = {1: [], 2: []}
+    same = True
+    with stages.renderer(1, cell, model, cam, tex, db, dev, "host", graphs=False) as one, \
+            stages.renderer(2, cell, model, cam, tex, db, dev, "host", graphs=False) as two:
+        for _ in range(rounds):
+            outs = {}
+            for procs, stage in ((1, one), (2, two)):
+                tr = Tracker(cell, clip[0], cam, chin, device=dev, variant="host")
+                ms, out = [], []
+                for fr in stages.frames(tr, stage, clip):
+                    if fr.seconds is not None and fr.k >= 3:
+                        ms.append(fr.seconds * 1e3)
+                    out.append(fr.rendered.rgba)
+                per[procs].append(float(np.median(ms)))
+                outs[procs] = out
+            same &= all(np.array_equal(a, b) for a, b in zip(outs[1], outs[2]))
+    print(f"the whole frame as `cellsim run face` runs it ({frames} frames, host build, median per round; "
+          f"{rounds} rounds, alternating):")
+    for procs, label in ((1, "1 process: track, then render (baseline)"),
+                         (2, "2 processes: render of frame k beside tracking k+1")):
+        ms = np.array(per[procs])
+        print(f"  {label:52s} {' '.join(f'{v:6.1f}' for v in ms)} ms   {1e3 / np.median(ms):5.1f} fps   "
+              f"{np.median(per[1]) / np.median(ms):.2f}x   {np.median(ms) / BUDGET_MS:.2f}x the 33.3 ms budget")
+    print(f"  same pixels in every frame: {same}")
 
 
 def whole_frame(cell, frames: int = 20) -> None:
@@ -109,14 +150,9 @@ def whole_frame(cell, frames: int = 20) -> None:
     import cellsim.runtime as runtime
     from cellsim.apps.face import hair as hairmod
     from cellsim.apps.face.app import BUDGET_MS
-    from cellsim.apps.face.model import chin_contour
-    from cellsim.apps.face.render import project
     from cellsim.apps.face.track import EXPR, Tracker
     clip, truth, cam = builtin_clip(n=frames + 4, progress=False)
-    tm = load_model(truth.model)
-    P0 = project(to_camera(tm.vertices, truth.R[0], truth.t[0]), cam)
-    mouth0 = project(to_camera(tm.landmarks["mouth"][None], truth.R[0], truth.t[0]), cam)[0]
-    chin = chin_contour(P0, mouth0, tm)
+    chin = first_chin(truth, cam)
     tex, db, dev = makeup_layers("glam"), hairmod.database("bob", progress=False), get_device()
     runs: list[float] = []
     real = runtime.run_functional

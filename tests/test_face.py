@@ -217,16 +217,14 @@ def test_the_lipstick_stays_on_the_lips_on_every_frame(cell, device):
     alone) falls inside the true lip region (the clip's model at its true pose and expression, the region's
     support widened by 2 px) for at least 97% of its pixels on every frame. Painting with the first
     frame's pose throughout gives 18% at worst (median 45%)."""
-    from cellsim.apps.face.clip import builtin_clip
+    from cellsim.apps.face.clip import builtin_clip, first_chin
     from cellsim.apps.face.makeup import apply_makeup, makeup_layers
-    from cellsim.apps.face.model import chin_contour, load_model
+    from cellsim.apps.face.model import load_model
     from cellsim.apps.face.render import project, rasterise, to_camera
     from cellsim.apps.face.track import EXPR, Tracker
     frames, truth, cam = builtin_clip(progress=False)
     tm = load_model(truth.model)
-    P0 = project(to_camera(tm.vertices, truth.R[0], truth.t[0]), cam)
-    mouth0 = project(to_camera(tm.landmarks["mouth"][None], truth.R[0], truth.t[0]), cam)[0]
-    tr = Tracker(cell, frames[0], cam, chin_contour(P0, mouth0, tm), device=device, variant="host")
+    tr = Tracker(cell, frames[0], cam, first_chin(truth, cam), device=device, variant="host")
     lips = makeup_layers("glam", regions=("lips",))
     rolled = np.clip((tm.regions["lips"] - 0.4) / 0.4, 0, 1)
     inside = []
@@ -265,15 +263,10 @@ def _track_clip(cell, device, frames=90):
     """Track the built-in clip (tracking only): every kept point's error against the clip's truth, each
     frame's blink error."""
     from cellsim.apps.face.app import rotation_error_deg
-    from cellsim.apps.face.clip import Anchors, builtin_clip
-    from cellsim.apps.face.model import chin_contour, load_model
-    from cellsim.apps.face.render import project, to_camera
+    from cellsim.apps.face.clip import Anchors, builtin_clip, first_chin
     from cellsim.apps.face.track import Tracker
     clip, truth, cam = builtin_clip(n=frames, progress=False)
-    tm = load_model(truth.model)
-    P0 = project(to_camera(tm.vertices, truth.R[0], truth.t[0]), cam)
-    mouth0 = project(to_camera(tm.landmarks["mouth"][None], truth.R[0], truth.t[0]), cam)[0]
-    tr = Tracker(cell, clip[0], cam, chin_contour(P0, mouth0, tm), device=device, variant="host")
+    tr = Tracker(cell, clip[0], cam, first_chin(truth, cam), device=device, variant="host")
     anchors = Anchors(truth, cam)
     anchors.add(0, tr.st.ids, tr.st.pos)
     errs, blink, pose = [], [], []
@@ -638,3 +631,59 @@ def test_visibility_at_the_candidates_is_the_whole_frames():
         want = facing & ~eye & (owner | near) & _inside(x, cam)
         got = visible(m, V, truth.R[k], truth.t[k], cam, among=_inside(x, cam))
         assert np.array_equal(got, want) and 500 < got.sum() < len(V)
+
+
+# ------------------------------------------------------------------------------------------ the two host stages
+@pytest.fixture(scope="module")
+def stage_setup(cell, device):
+    from cellsim.apps.face import hair as hairmod
+    from cellsim.apps.face.clip import builtin_clip, first_chin
+    from cellsim.apps.face.makeup import makeup_layers
+    clip, truth, cam = builtin_clip(n=6, progress=False)
+    return clip, cam, first_chin(truth, cam), makeup_layers("glam"), hairmod.database("bob", progress=False)
+
+
+def test_the_render_stage_in_a_second_process_gives_the_same_frames(cell, device, stage_setup):
+    """With the render stage in a worker process (``stages.Worker``), each frame comes back in order with the
+    pixels, placement and graphs that rendering it here gives (``stages.Inline``); the worker is another
+    process."""
+    from cellsim.apps.face import stages
+    from cellsim.apps.face.track import Tracker
+    from cellsim.sim import simulate
+    clip, cam, chin, tex, db = stage_setup
+    got = {}
+    for procs in (1, 2):
+        tr = Tracker(cell, clip[0], cam, chin, device=device, variant="host")
+        with stages.renderer(procs, cell, tr.st.model, cam, tex, db, device, "host") as stage:
+            if procs == 2:
+                assert stage._proc.pid != __import__("os").getpid() and stage._proc.poll() is None
+            got[procs] = [(fr.k, fr.rendered, fr.job, fr.seconds, stage.graphs()) for fr in stages.frames(tr, stage, clip)]
+    assert [g[0] for g in got[2]] == list(range(len(clip))) == [g[0] for g in got[1]]
+    for (k, a, ja, sa, ga), (_, b, jb, sb, gb) in zip(got[1], got[2]):
+        assert np.array_equal(a.rgba, b.rgba) and np.array_equal(a.P, b.P) and np.array_equal(ja.R, jb.R)
+        assert a.views == b.views and np.array_equal(a.A, b.A)
+        assert (sa is None) == (sb is None) == (k == len(clip) - 1)
+        assert set(ga) == set(gb) == {"makeup", "hair blend", "hair composite"}
+        for name in ga:
+            assert simulate(ga[name], cell).makespan_ns == simulate(gb[name], cell).makespan_ns
+    # the frames differ from one another (a stage that rendered one pose throughout would pass the above)
+    assert not np.array_equal(got[2][1][1].rgba, got[2][4][1].rgba)
+
+
+def test_a_render_that_fails_in_the_worker_names_its_frame(cell, device, stage_setup):
+    """A render that fails in the worker is this process's error, naming the frame; the worker serves the
+    next frame. A worker that dies is an error naming the frame in flight."""
+    from cellsim.apps.face import stages
+    from cellsim.apps.face.model import load_model
+    clip, cam, chin, tex, db = stage_setup
+    with stages.Worker(cell, load_model("round"), cam, tex, db, "host", graphs=False) as w:
+        good = stages.Job(1, clip[1], np.eye(3), np.array([0.0, 0.0, 0.5]), np.zeros(3))
+        w.submit(stages.Job(7, clip[1][:10], good.R, good.t, good.expr))         # not a frame of this camera
+        with pytest.raises(CellsimError, match="render worker failed at frame 7"):
+            w.result()
+        w.submit(good)
+        assert w.result().rgba.shape == (cam.height, cam.width, 4)
+        w.submit(good)
+        w._proc.kill()
+        with pytest.raises(CellsimError, match="ended at frame 1"):
+            w.result()

@@ -13,6 +13,7 @@ composite), each run for real on PoCL and the same work timed on the Cell and th
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -25,11 +26,13 @@ from cellsim.report import host_times, model_times
 from cellsim.sim.analysis import weighted_utilisation
 
 from . import hair as hairmod
-from .clip import CLIP_FRAMES, CLIPS, FPS, Anchors, builtin_clip
-from .makeup import STYLES as MAKEUP_STYLES, apply_makeup_tiles, from_tiles, makeup_layers, rgb_to_tiles
+from .clip import CLIP_FRAMES, CLIPS, FPS, Anchors, builtin_clip, first_chin
+from .makeup import STYLES as MAKEUP_STYLES, makeup_layers
 from .match import POS
-from .model import chin_contour, load_model
-from .render import Camera, angles, project, rotation_error_deg, to_camera
+from .model import load_model
+from .render import Camera, project, rotation_error_deg, to_camera
+from . import stages
+from .stages import Frame, FrameError, renderer
 from .timing import aggregate, frame_phases
 from .track import EXPR, Tracker
 
@@ -39,6 +42,11 @@ KERNEL_VARIANTS = {
             "shuffling quadwords): the same results as the SPU programs (tests/test_face.py); the machines "
             "time the SPU programs' counted instructions",
     "spu": "the SPE kernels as the SPU runs them, the programs the machines time"}
+HOST_PROCS = {
+    1: "one process: each frame tracked, then made up and restyled",
+    2: "two processes, a pipeline one frame deep: a frame's make-up and hair render in a second process "
+       "while this one tracks the next frame (apps/face/stages.py); ms_per_frame is the time from tracking "
+       "a frame to collecting the one before"}
 CAMERA_NOISE = 4.0          # grey levels, the gesture demo's simulated camera
 CAMERA_SEED = 3
 
@@ -97,13 +105,15 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         video_out: str | None = None, frames: int | None = None, chin: str | None = None,
         trace: str | None = None, camera_sim: bool = False, progress: bool = True,
         compare: list | None = None, kernel_variant: str = "host", show_points: bool = False,
-        clip_name: str = "builtin") -> dict:
+        clip_name: str = "builtin", host_procs: int | None = None) -> dict:
     """Track, make up and restyle ``video`` (default: the built-in clip), timing every frame on ``machine``
     and on each of ``compare`` (default: the Opteron PC). ``kernel_variant``: the build of the SPE kernels
     the host runs ("host", the default, or "spu", the programs the machines time; the same results).
     The video (``video_out``) shows the camera's frame beside the result (``compose``); ``show_points``
     draws the tracked points and the selected model on the camera's side. ``clip_name``: which of the
-    built-in clips (``clip.CLIPS``) runs when there is no ``video``."""
+    built-in clips (``clip.CLIPS``) runs when there is no ``video``. ``host_procs``: 2 overlaps the tracking
+    of a frame with the render of the one before in a second process (``stages.py``), 1 runs them one after
+    the other here; the same results (default: 2 where the host has two cores or more)."""
     from tqdm import tqdm
 
     from cellsim.report import make_report
@@ -125,10 +135,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         if camera_sim:                      # a camera's sensor noise over the rendered clip
             rng = np.random.default_rng(CAMERA_SEED)
             clip = np.clip(clip + rng.normal(0, CAMERA_NOISE, clip.shape), 0, 255).astype(np.uint8)
-        tm = load_model(truth.model)
-        P0 = project(to_camera(tm.vertices, truth.R[0], truth.t[0]), cam)
-        mouth0 = project(to_camera(tm.landmarks["mouth"][None], truth.R[0], truth.t[0]), cam)[0]
-        chin_pts = chin_contour(P0, mouth0, tm) if chin is None else read_chin(chin)
+        chin_pts = first_chin(truth, cam) if chin is None else read_chin(chin)
         spec = CLIPS[clip_name]
         source = (("built-in clip" if clip_name == "builtin" else f"{clip_name} clip") + f" ({spec['photo']} on "
                   f"the {spec['model']} model over {spec['background']})"
@@ -138,6 +145,8 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
     db = hairmod.database(hair, progress=progress) if hair else None
     compare = [load_machine("opteron280x2")] if compare is None else list(compare)
     timed = [(machine, machine)] + [(c, graph_machine(c)) for c in compare]   # (timed on, graphs built for)
+    if host_procs is None:
+        host_procs = 2 if (os.cpu_count() or 1) >= 2 else 1
     t0 = time.perf_counter()
     if kernel_variant not in KERNEL_VARIANTS:
         raise CellsimError(f"no kernel variant {kernel_variant!r}: one of {', '.join(KERNEL_VARIANTS)}")
@@ -155,68 +164,61 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
     errs, pose_err, expr_err, points, reseeded, lost = [], [], [], [], [], []
     triangles = st.model.triangles
     stopped = None
-    for k in tqdm(range(len(clip)), desc="face", unit="frame", disable=not progress):
-        try:
-            f = clip[k]
-            t1 = time.perf_counter()
-            if k == 0:
-                R, t, e = st.R, st.t, st.expr
-                res = None
-            else:
-                res = tracker.step(f)
-                R, t, e = res.R, res.t, res.expr
-            V = st.model.shape(dict(zip(EXPR, e)))
-            P = to_camera(V, R, t)
-            built = {"track": res.graph} if res is not None else {}
-            out = rgb_to_tiles(f)                   # tile-major RGBA from here to the hair's composite
-            if tex is not None:
-                out, built["makeup"] = apply_makeup_tiles(machine, out, P, st.model, cam, tex, dev, kernel_variant)
-            views = w = A = None
-            if db is not None:
-                out, built["hair blend"], built["hair composite"], _ = hairmod.apply_hair_tiles(
-                    machine, out, db, R, t, cam, dev, kernel_variant)
-                yaw, pitch, _ = angles(R)
-                views, w = hairmod.nearest_views(yaw, pitch)
-                A = hairmod.placement(R, t, cam)
-            rgba = from_tiles(out, cam.width, cam.height)
-            host_ms.append((time.perf_counter() - t1) * 1e3)
+
+    def finish(fr: Frame, built: dict) -> None:
+        """Everything after frame k's host stages: the video, the timing on each machine, the scores."""
+        k, res, r = fr.k, fr.res, fr.rendered
+        f = clip[k]
+        if vw is not None:
+            vw.write(compose(f, r.rgba, makeup=makeup, hair=hair, points=fr.points if show_points else None,
+                             ok=None if res is None else res.ok, model=st.model.name))
+        if res is not None:
+            points.append(len(res.idx))
+            reseeded.append(res.reseeded)
+            lost.append(int((~res.ok).sum()))
+            gray = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
+            for mach, gm in timed:
+                t_m = time.perf_counter()
+                ph = frame_phases(gm, width=cam.width, height=cam.height, gray=gray, templates=res.templates,
+                                  corners=res.corners, reseeded=res.reseeded, pose_points=res.pose_points,
+                                  P=r.P, model=st.model, cam=cam,
+                                  tex=tex, hair_db=db, views=r.views, weights=r.weights, hair_A=r.A,
+                                  built={"track": res.graph, **built} if mach is machine else None)
+                sims[mach.name].append(time_phases(ph, mach))
+                model_ms[mach.name].append((time.perf_counter() - t_m) * 1e3)
+                if k == len(clip) // 2:
+                    traced[mach.name] = (mach, ph)
+            if anchors is not None:
+                g, have = anchors.where(k, res.ids)
+                errs.append(np.linalg.norm(res.tracked[have] - g, axis=1))
+                anchors.add(k, res.seeded_ids, res.seeded_pos)
+        if truth is not None:
+            pose_err.append(rotation_error_deg(fr.job.R, truth.R[k]))
+            expr_err.append(np.abs(fr.job.expr - truth.expr[k]))
+
+    # The two host stages overlap (``stages.py``): frame k's make-up and hair render in the render stage
+    # while this process tracks frame k + 1; the timing on the models and the video come after, alone.
+    t_s = time.perf_counter()
+    stage = renderer(host_procs, machine, st.model, cam, tex, db, dev, kernel_variant)
+    stage_ms = (time.perf_counter() - t_s) * 1e3
+    try:
+        for fr in tqdm(stages.frames(tracker, stage, clip), total=len(clip), desc="face", unit="frame",
+                       disable=not progress):
+            if fr.seconds is not None:
+                host_ms.append(fr.seconds * 1e3)
+            finish(fr, stage.graphs())
+    except FrameError as err:      # keep what is done: report and video up to here
+        if err.frame == 0:
             if vw is not None:
-                if res is None:
-                    pts, ok = st.pos, None
-                else:
-                    pts, ok = res.tracked, res.ok
-                vw.write(compose(f, rgba, makeup=makeup, hair=hair, points=pts if show_points else None, ok=ok,
-                                 model=st.model.name))
-            if res is not None:
-                points.append(len(res.idx))
-                reseeded.append(res.reseeded)
-                lost.append(int((~res.ok).sum()))
-                gray = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
-                for mach, gm in timed:
-                    t_m = time.perf_counter()
-                    ph = frame_phases(gm, width=cam.width, height=cam.height, gray=gray, templates=res.templates,
-                                      corners=res.corners, reseeded=res.reseeded, pose_points=res.pose_points,
-                                      P=P, model=st.model, cam=cam,
-                                      tex=tex, hair_db=db, views=views, weights=w, hair_A=A,
-                                      built=built if mach is machine else None)
-                    sims[mach.name].append(time_phases(ph, mach))
-                    model_ms[mach.name].append((time.perf_counter() - t_m) * 1e3)
-                    if k == len(clip) // 2:
-                        traced[mach.name] = (mach, ph)
-                if anchors is not None:
-                    g, have = anchors.where(k, res.ids)
-                    errs.append(np.linalg.norm(res.tracked[have] - g, axis=1))
-                    anchors.add(k, res.seeded_ids, res.seeded_pos)
-            if truth is not None:
-                pose_err.append(rotation_error_deg(R, truth.R[k]))
-                expr_err.append(np.abs(np.asarray(e) - truth.expr[k]))
-        except CellsimError as e:      # keep what is done: report and video up to here
-            if k == 0:
-                if vw is not None:
-                    vw.abort()
-                raise
-            stopped = {"frame": k, "error": str(e)}
-            break
+                vw.abort()
+            raise CellsimError(str(err)) from None
+        stopped = {"frame": err.frame, "error": str(err)}
+    except BaseException:
+        if vw is not None:
+            vw.abort()
+        raise
+    finally:
+        stage.close()
 
     if stopped and not any(sims.values()):    # nothing was timed: the error is the result
         if vw is not None:
@@ -276,7 +278,8 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                   "hair_views_per_style": len(hairmod.YAWS) * len(hairmod.PITCHES) if db is not None else 0,
                   "hair_image": [hs, hs], "hair_views_blended": 4},
         host={"device": dev.description, **host_times(host_ms), "init_ms": init_ms, **model_times(model_ms),
-              "kernel_variant": kernel_variant, "kernel_variant_is": KERNEL_VARIANTS[kernel_variant]},
+              "kernel_variant": kernel_variant, "kernel_variant_is": KERNEL_VARIANTS[kernel_variant],
+              "host_procs": host_procs, "host_procs_are": HOST_PROCS[host_procs], "render_stage_start_ms": stage_ms},
         simulated=simulated, quality=q)
 
 

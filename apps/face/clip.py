@@ -192,6 +192,17 @@ def builtin_clip(model: str | None = None, n: int = CLIP_FRAMES, cam: Camera = C
     return frames, truth, cam
 
 
+def first_chin(truth, cam: Camera) -> np.ndarray:
+    """The chin-contour points an operator would enter on a built-in clip's first frame (the paper's model
+    selection takes them as input): the clip's own model at its first pose, as ``model.chin_contour``."""
+    from .model import chin_contour
+    from .render import project
+    tm = load_model(truth.model)
+    P0 = project(to_camera(tm.vertices, truth.R[0], truth.t[0]), cam)
+    mouth0 = project(to_camera(tm.landmarks["mouth"][None], truth.R[0], truth.t[0]), cam)[0]
+    return chin_contour(P0, mouth0, tm)
+
+
 class Anchors:
     """Ground truth for tracked points: a point seeded at image position p on frame i is the surface
     point of the true face under p's pixel centre's triangle (its barycentrics at p itself) on that frame;

@@ -1,0 +1,291 @@
+"""The face frame's two host stages, and the second one in a worker process.
+
+A frame is tracked (``Tracker.step``: the matcher graph, the pose fit, visibility, re-seeding), then
+rendered (``render_frame``: the make-up graph, the hair's blend and composite graphs). Frame k's render
+needs only frame k's tracked pose; frame k + 1's tracking needs nothing of frame k's render. So the two
+stages can overlap on two host cores, as a pipeline one frame deep: while the tracker works on frame
+k + 1, a worker process renders frame k. Python holds one core at a time per process (the plans are
+built in Python), and a single process kept this 2-core host about 1.06 cores busy (docs/FACE.md "Host
+speed"); a thread would share the interpreter's lock, so the render stage runs in its own process.
+
+``Inline`` renders in the caller, one stage after the other: the same results, the serial baseline.
+``Worker`` renders in a spawned process with its own PoCL device. Both give the same pixels and the same
+graphs (``tests/test_face.py``), and the graphs the machines time are the ones the render ran.
+
+The protocol is ``submit(job)`` then ``result()``, one job in flight: the frame loop submits frame k's
+render, tracks frame k + 1, then collects frame k. ``graphs()`` then gives the graphs frame k's render
+ran (built, and pickled across, only when asked for: the app times them, the benchmark does not).
+"""
+from __future__ import annotations
+
+import time
+import traceback
+from dataclasses import dataclass
+
+import numpy as np
+
+from cellsim.errors import CellsimError
+
+from . import hair as hairmod
+from .makeup import apply_makeup_tiles, from_tiles, rgb_to_tiles
+from .render import Camera, angles, to_camera
+from .track import EXPR
+
+
+@dataclass
+class Job:
+    """One frame to render: the camera's frame and the tracked pose and expression."""
+    k: int
+    frame: np.ndarray        # [H, W, 3] uint8
+    R: np.ndarray
+    t: np.ndarray
+    expr: np.ndarray
+
+
+@dataclass
+class Rendered:
+    k: int
+    rgba: np.ndarray         # [H, W, 4] uint8: the result
+    views: list | None       # the hair's four database views, their weights and its placement (None: no hair)
+    weights: np.ndarray | None
+    A: np.ndarray | None
+    P: np.ndarray            # the posed model's camera-space vertices the make-up used
+
+
+def render_frame(machine, job: Job, model, cam: Camera, tex, db, device, variant: str) -> tuple[Rendered, dict]:
+    """Make-up and hair on ``job``'s frame at its pose, through the task graphs on PoCL: the result and the
+    graphs that ran (``makeup``, ``hair blend``, ``hair composite``). The frame stays tile-major from the
+    camera's frame to the hair's composite."""
+    P = to_camera(model.shape(dict(zip(EXPR, job.expr))), job.R, job.t)
+    built: dict = {}
+    out = rgb_to_tiles(job.frame)
+    if tex is not None:
+        out, built["makeup"] = apply_makeup_tiles(machine, out, P, model, cam, tex, device, variant)
+    views = w = A = None
+    if db is not None:
+        out, built["hair blend"], built["hair composite"], _ = hairmod.apply_hair_tiles(
+            machine, out, db, job.R, job.t, cam, device, variant)
+        yaw, pitch, _ = angles(job.R)
+        views, w = hairmod.nearest_views(yaw, pitch)
+        A = hairmod.placement(job.R, job.t, cam)
+    return Rendered(job.k, from_tiles(out, cam.width, cam.height), views, w, A, P), built
+
+
+class Inline:
+    """The render stage in the caller's process: ``result()`` renders the submitted job."""
+
+    def __init__(self, machine, model, cam: Camera, tex, db, device, variant: str):
+        self._args = (model, cam, tex, db, device, variant)
+        self._machine = machine
+        self._job = self._built = None
+
+    def submit(self, job: Job) -> None:
+        self._job = job
+
+    def result(self) -> Rendered:
+        job, self._job = self._job, None
+        r, self._built = render_frame(self._machine, job, *self._args)
+        return r
+
+    def graphs(self) -> dict:
+        return self._built
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _serve(conn) -> None:
+    """The worker's loop: its set-up first, then render each job, send the result, then (when asked) the
+    graphs it ran."""
+    from cellsim.runtime import get_device
+    machine, model, cam, tex, db, variant, send_graphs = conn.recv()
+    try:
+        device = get_device()
+    except Exception as e:          # noqa: BLE001: the parent reports it
+        conn.send(("error", -1, f"{type(e).__name__}: {e}", isinstance(e, CellsimError)))
+        return
+    conn.send(("ready",))
+    while True:
+        job = conn.recv()
+        if job is None:
+            return
+        try:
+            r, built = render_frame(machine, job, model, cam, tex, db, device, variant)
+        except Exception as e:      # noqa: BLE001
+            msg = str(e) if isinstance(e, CellsimError) else f"{type(e).__name__}: {e}\n{traceback.format_exc()}"
+            conn.send(("error", job.k, msg, isinstance(e, CellsimError)))
+            continue
+        conn.send(("done", r))
+        if send_graphs:
+            conn.send(("graphs", built))
+
+
+class Worker:
+    """The render stage in a second process: a fresh interpreter (``python -m cellsim.apps.face.stages``,
+    so the caller's main module is never imported again, as multiprocessing's spawn would) with its own
+    PoCL device, talking over a local socket. ``graphs``: whether the graphs each frame ran come back
+    (the app times them; pickling them costs the worker a few ms a frame, after the frame's result is
+    sent)."""
+
+    def __init__(self, machine, model, cam: Camera, tex, db, variant: str, *, graphs: bool = True):
+        import os
+        import subprocess
+        import sys
+        import tempfile
+        from multiprocessing.connection import Listener
+        self._dir = tempfile.mkdtemp(prefix="cellsim-face-")
+        key = os.urandom(16)
+        self._listener = Listener(os.path.join(self._dir, "render.sock"), "AF_UNIX", authkey=key)
+        self._graphs, self._k, self._conn = graphs, None, None
+        self._proc = subprocess.Popen([sys.executable, "-m", "cellsim.apps.face.stages", self._listener.address],
+                                      stdin=subprocess.PIPE)
+        self._proc.stdin.write(key)                 # the socket's key, never on the command line
+        self._proc.stdin.close()
+        try:
+            self._conn = self._accept()
+            self._conn.send((machine, model, cam, tex, db, variant, graphs))
+            self._recv("ready")
+        except BaseException:
+            self.close()
+            raise
+
+    def _accept(self):
+        import threading
+        box: list = []
+        th = threading.Thread(target=lambda: box.append(self._listener.accept()), daemon=True)
+        th.start()
+        while th.is_alive():
+            th.join(0.2)
+            if self._proc.poll() is not None and th.is_alive():
+                raise CellsimError(f"face: the render worker process ended while starting (exit code "
+                                   f"{self._proc.returncode})")
+        return box[0]
+
+    def _recv(self, want: str):
+        try:
+            msg = self._conn.recv()
+        except (EOFError, OSError):
+            code = self._proc.wait(5)
+            where = f" at frame {self._k}" if self._k is not None else " while starting"
+            raise CellsimError(f"face: the render worker process ended{where} (exit code {code})") from None
+        if msg[0] == "error":
+            _, k, text, known = msg
+            if known:
+                raise CellsimError(text)
+            raise CellsimError(f"face: the render worker failed at frame {k}: {text}")
+        assert msg[0] == want, (msg[0], want)
+        return msg[1] if len(msg) > 1 else None
+
+    def submit(self, job: Job) -> None:
+        self._k = job.k
+        self._conn.send(job)
+
+    def result(self) -> Rendered:
+        return self._recv("done")
+
+    def graphs(self) -> dict:
+        return self._recv("graphs") if self._graphs else {}
+
+    def close(self) -> None:
+        import shutil
+        import subprocess
+        if self._conn is not None:
+            try:
+                self._conn.send(None)
+            except (BrokenPipeError, OSError):
+                pass
+            self._conn.close()
+            self._conn = None
+        try:
+            self._proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait(5)
+        self._listener.close()
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class FrameError(CellsimError):
+    """A frame's tracking or render failed: ``frame`` is which, the message says why. The frames before it
+    were all yielded (``frames``)."""
+
+    def __init__(self, frame: int, message: str):
+        super().__init__(message)
+        self.frame = frame
+
+
+@dataclass
+class Frame:
+    """One frame through both stages (``frames``)."""
+    k: int
+    res: object              # the tracker's FrameResult (None for frame 0: the located start)
+    job: Job                 # the pose and expression it was rendered at
+    points: np.ndarray       # the tracker's points on this frame (frame 0: the seeds)
+    rendered: Rendered
+    seconds: float | None    # the host's frame time: tracking frame k + 1, then collecting frame k (None for
+                             # the clip's last frame, collected with nothing left to track)
+
+
+def frames(tracker, stage, clip):
+    """Track and render ``clip`` in order, the tracking of frame k + 1 overlapped with the render of frame
+    k when ``stage`` is a ``Worker``. Yields each frame once rendered; nothing new is submitted until the
+    consumer takes the next one, so what it does with a frame (timing it on the models, writing the video)
+    overlaps with neither stage. ``seconds``: from tracking frame k + 1 to collecting frame k (one stage
+    after the other with ``Inline``, so the sum of both). Raises ``FrameError`` after yielding every frame
+    before the one that failed."""
+    st = tracker.st
+    pending = None                      # (job, tracker result, points) of the frame being rendered
+    for k in range(len(clip) + 1):
+        t1 = time.perf_counter()
+        job = failed = None
+        if k < len(clip):
+            try:
+                res = tracker.step(clip[k]) if k else None
+                R, t, e = (res.R, res.t, res.expr) if k else (st.R, st.t, st.expr)
+                job = Job(k, clip[k], R.copy(), t.copy(), np.array(e, float))
+                pts = res.tracked if k else st.pos.copy()
+            except CellsimError as err:
+                failed = FrameError(k, str(err))
+        if pending is not None:
+            pjob, pres, ppts = pending
+            try:
+                r = stage.result()
+            except CellsimError as err:
+                raise FrameError(pjob.k, str(err)) from None
+            yield Frame(pjob.k, pres, pjob, ppts, r, time.perf_counter() - t1 if job is not None else None)
+        if failed is not None:
+            raise failed
+        if job is None:
+            return
+        stage.submit(job)
+        pending = (job, res, pts)
+
+
+def renderer(host_procs: int, machine, model, cam: Camera, tex, db, device, variant: str, *, graphs: bool = True):
+    """``Worker`` when ``host_procs`` is 2 (the tracker in this process, the render in a second one),
+    ``Inline`` when it is 1."""
+    if host_procs not in (1, 2):
+        raise CellsimError(f"face: --host-procs must be 1 or 2, not {host_procs}")
+    if host_procs == 1:
+        return Inline(machine, model, cam, tex, db, device, variant)
+    return Worker(machine, model, cam, tex, db, variant, graphs=graphs)
+
+
+if __name__ == "__main__":          # the render worker (``Worker``), its classes pickled under their module's name
+    import sys
+    from multiprocessing.connection import Client
+
+    from cellsim.apps.face import stages
+    stages._serve(Client(sys.argv[1], "AF_UNIX", authkey=sys.stdin.buffer.read()))

@@ -486,6 +486,10 @@ def test_pose_normal_equations_on_the_spes_equal_numpy_and_converge(cell, device
     for _ in range(4):
         R, t, e, _ = pose.solve_step(run(pose.header(R, t, e, cam), recs), R, t, e)
     assert rotation_error_deg(R, tr.R[10]) < 0.3 and np.linalg.norm(t - tr.t[10]) < 2e-3
+    # the graph kept for 500 points serves other points of that count: refilled, it gives their sums
+    other = pose.records(m, rng.choice(len(m.vertices), 500, replace=False), obs)
+    assert np.array_equal(run(h, other), pose.SpePose(cell, device)(h, other))
+    assert len(run._graphs) == 1
 
 
 def _independent_makeup(frame, P, model, cam, mk):

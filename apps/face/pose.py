@@ -148,7 +148,7 @@ def _iteration(g: TaskGraph, name: str, hr, rr, n: int) -> tuple:
 
 
 def pose_graph(m: Machine, h: np.ndarray, recs: np.ndarray, name: str = "pose"):
-    """One iteration as a graph of its own, to run for real. Returns (graph, header, parts, shares)."""
+    """One iteration as a graph of its own, to run for real. Returns (graph, header, points, parts, shares)."""
     n = len(recs)
     if n < 6:
         raise CellsimError(f"pose: {n} points; at least 6 are needed for 9 unknowns")
@@ -156,23 +156,36 @@ def pose_graph(m: Machine, h: np.ndarray, recs: np.ndarray, name: str = "pose"):
     hr = g.region("pose header", h)
     rr = g.region("pose points", np.ascontiguousarray(recs, np.float32).reshape(-1))
     parts, shares = _iteration(g, name, hr, rr, n)
-    return g, hr, parts, len(shares)
+    return g, hr, rr, parts, len(shares)
 
 
 class SpePose:
-    """``parts_fn`` for ``track.fit``: each call runs one iteration's SPE tasks for real (PoCL); the graph
-    is built once per set of records and its header refilled for each iteration."""
+    """``parts_fn`` for ``track.fit``: each call runs one iteration's SPE tasks for real (PoCL). A graph's
+    plans depend only on how many points it takes, so one graph is kept per point count (the last
+    ``KEEP`` counts used) and refilled with each call's header and points."""
+
+    KEEP = 64
 
     def __init__(self, m: Machine, device=None, variant: str = "spu"):
-        self.m, self.device, self._key, self._g = m, device, None, None
+        from collections import OrderedDict
+        self.m, self.device, self._key = m, device, None
+        self._graphs: OrderedDict = OrderedDict()
         self.variant = variant
 
     def __call__(self, h: np.ndarray, recs: np.ndarray) -> np.ndarray:
         from cellsim.runtime import run_functional
-        if self._key is not recs:
-            self._g = pose_graph(self.m, h, recs)
+        n = len(recs)
+        got = self._graphs.get(n)
+        if got is None:
+            got = self._graphs[n] = pose_graph(self.m, h, recs)
+            if len(self._graphs) > self.KEEP:
+                self._graphs.popitem(last=False)
+        else:
+            self._graphs.move_to_end(n)
+        g, hr, rr, parts, ns = got
+        if self._key is not recs:           # the same records for a round's iterations: set once
+            g.set_data(rr, np.ascontiguousarray(recs, np.float32).reshape(-1))
             self._key = recs
-        g, hr, parts, ns = self._g
         g.set_data(hr, h)
         raw = run_functional(g, self.device, variant=self.variant).read(parts, np.float32).reshape(ns, PART)
         return raw[:, :USED].astype(np.float64)            # the pad floats are never written

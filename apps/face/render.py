@@ -104,7 +104,11 @@ def _nearest(iz, F, a, b, c, area, tri, px, py, key):
     I = iz[F[tri]]
     q0, q1, q2 = w0 * I[:, 0], w1 * I[:, 1], w2 * I[:, 2]
     izp = q0 + q1 + q2                        # 1/z at the pixel; nearest = largest
-    order = np.lexsort((tri, -izp, key))
+    # nearest first within a key, ties to the lower triangle: the pairs come in triangle order, so a stable
+    # sort on (key, 1/z descending) in one int64 does what lexsort((tri, -izp, key)) does (1/z > 0, so its
+    # float32 bits order as it does)
+    desc = np.uint32(0xFFFFFFFF) - izp.view(np.uint32)
+    order = np.argsort((key.astype(np.int64) << 32) | desc.astype(np.int64), kind="stable")
     first = np.ones(len(order), bool)
     first[1:] = key[order][1:] != key[order][:-1]
     win = order[first]
@@ -149,8 +153,11 @@ def surface_at(P: np.ndarray, F: np.ndarray, cam: Camera, px: np.ndarray, py: np
     n = bh[ids]
     tri = np.repeat(ids, n)
     row = by0[tri] + np.arange(len(tri)) - np.repeat(np.cumsum(n) - n, n)
-    lo = np.searchsorted(upix, row * w + bx0[tri], "left")
-    m = np.searchsorted(upix, row * w + bx1[tri], "right") - lo
+    before = np.zeros(w * h + 1, np.int64)      # wanted pixels before each pixel: a box row's are a range
+    before[upix + 1] = 1
+    np.cumsum(before, out=before)
+    lo = before[row * w + bx0[tri]]
+    m = before[row * w + bx1[tri] + 1] - lo
     tri = np.repeat(tri, m)
     qi = np.repeat(lo, m) + np.arange(len(tri)) - np.repeat(np.cumsum(m) - m, m)
     pix = upix[qi]
@@ -188,8 +195,10 @@ def bilinear_rgba(img: np.ndarray, xf: np.ndarray, yf: np.ndarray) -> np.ndarray
 
 
 def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    n = np.zeros_like(V)
+    """Area-weighted vertex normals: each vertex sums the unnormalised normals of its triangles, in the
+    order of ``F``'s first corners, then its second, then its third (``np.bincount`` adds its weights in
+    order, as ``np.add.at`` over each corner in turn does, in a tenth of the time)."""
     fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    for k in range(3):
-        np.add.at(n, F[:, k], fn)
+    corner = F.T.ravel()
+    n = np.stack([np.bincount(corner, weights=np.tile(fn[:, c], 3), minlength=len(V)) for c in range(3)], 1)
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)

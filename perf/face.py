@@ -14,7 +14,10 @@ In one run, on frames of the built-in clip (640 x 480):
    graph and the hair graphs, through the task graphs on PoCL, with both builds of the kernels (the frame
    tile-major from the camera's frame to the hair's composite, then back to rows, as the app does), against
    the paper's 33.3 ms budget (30 fps). Each phase is split into the Python that builds its graphs and
-   the graphs' runs on PoCL (`FunctionalResult.seconds`: the transfers and the kernels).
+   the graphs' runs on PoCL (`FunctionalResult.seconds`: the transfers and the kernels);
+4. the app's own frame loop (`stages.frames`, host build) with the render stage (make-up and hair) in a
+   second process beside the tracking of the next frame, against the same loop in one process (the
+   baseline), in alternating rounds, with the pixels checked equal.
 
 Host times are wall time, best of 3 (the whole frame: the median over frames 4 to 23 of the clip, after
 three frames that build the kernels); the first run of each is a warm-up (kernel build).

@@ -25,13 +25,12 @@ from cellsim.machine import Machine, graph_machine, load_machine
 from cellsim.report import host_times, model_times
 from cellsim.sim.analysis import weighted_utilisation
 
-from . import hair as hairmod
+from . import hair as hairmod, stages
 from .clip import CLIP_FRAMES, CLIPS, FPS, Anchors, builtin_clip, first_chin
 from .makeup import STYLES as MAKEUP_STYLES, makeup_layers
 from .match import POS
 from .model import load_model
 from .render import Camera, project, rotation_error_deg, to_camera
-from . import stages
 from .stages import Frame, FrameError, renderer
 from .timing import aggregate, frame_phases
 from .track import EXPR, Tracker

@@ -112,7 +112,10 @@ def _serve(conn) -> None:
         return
     conn.send(("ready",))
     while True:
-        job = conn.recv()
+        try:
+            job = conn.recv()
+        except EOFError:            # the parent is gone
+            return
         if job is None:
             return
         try:

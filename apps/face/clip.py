@@ -26,8 +26,9 @@ import numpy as np
 from cellsim.paths import cache_dir, cache_file
 from cellsim.errors import CellsimError
 
-from .model import FaceModel, load_model
-from .render import LIGHT, Camera, rasterise, rotation, sample_bilinear, to_camera, vertex_normals
+from .model import FaceModel, chin_contour, load_model
+from .render import (LIGHT, Camera, project, rasterise, rotation, sample_bilinear, surface_at, to_camera,
+                     vertex_normals)
 
 TEX = 256
 FPS = 30
@@ -195,8 +196,6 @@ def builtin_clip(model: str | None = None, n: int = CLIP_FRAMES, cam: Camera = C
 def first_chin(truth, cam: Camera) -> np.ndarray:
     """The chin-contour points an operator would enter on a built-in clip's first frame (the paper's model
     selection takes them as input): the clip's own model at its first pose, as ``model.chin_contour``."""
-    from .model import chin_contour
-    from .render import project
     tm = load_model(truth.model)
     P0 = project(to_camera(tm.vertices, truth.R[0], truth.t[0]), cam)
     mouth0 = project(to_camera(tm.landmarks["mouth"][None], truth.R[0], truth.t[0]), cam)[0]
@@ -224,7 +223,6 @@ class Anchors:
         if not len(ids):
             return
         P = self._P(i)
-        from .render import project, surface_at
         S = project(P, self.cam)
         xi = np.clip(pos[:, 0].astype(int), 0, self.cam.width - 1)
         yi = np.clip(pos[:, 1].astype(int), 0, self.cam.height - 1)
@@ -244,7 +242,6 @@ class Anchors:
 
     def where(self, i: int, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """True positions on frame i of the anchored ids: (positions [M, 2], mask of ids anchored)."""
-        from .render import project
         have = np.array([int(k) in self.tri for k in ids], bool)
         if not have.any():
             return np.zeros((0, 2)), have

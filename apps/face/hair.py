@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -414,15 +415,26 @@ def apply_hair(m: Machine, frame_rgba: np.ndarray, db_style: np.ndarray, R, t, c
     return from_tiles(tiles, cam.width, cam.height), gb, gc, hair
 
 
-def apply_hair_tiles(m: Machine, frame_tiles: np.ndarray, db_style: np.ndarray, R, t, cam: Camera,
-                     device=None, variant: str = "spu"):
-    """``apply_hair`` on a frame in the tile-major RGBA layout (``makeup.to_tiles``), returned in it."""
-    from cellsim.runtime import run_functional
+class HairPlace(NamedTuple):
+    """Where a head pose takes the hair: the four database views and their weights, and the placement."""
+    views: list
+    weights: np.ndarray
+    A: np.ndarray
+
+
+def hair_place(R, t, cam: Camera) -> HairPlace:
     yaw, pitch, _ = angles(R)
-    views, w = nearest_views(yaw, pitch)
+    return HairPlace(*nearest_views(yaw, pitch), placement(R, t, cam))
+
+
+def apply_hair_tiles(m: Machine, frame_tiles: np.ndarray, db_style: np.ndarray, R, t, cam: Camera,
+                     device=None, variant: str = "spu", place: HairPlace | None = None):
+    """``apply_hair`` on a frame in the tile-major RGBA layout (``makeup.to_tiles``), returned in it.
+    ``place``: ``hair_place(R, t, cam)`` when the caller has it already."""
+    from cellsim.runtime import run_functional
+    views, w, A = place or hair_place(R, t, cam)
     gb, out = _blend_for(m, db_style, views, w)
     hair = run_functional(gb, device, variant=variant).read(out, np.uint8).reshape(HS, HS, 4)
-    A = placement(R, t, cam)
     cover = hair_cover(db_style, views)
     gc, fr = composite_graph(m, frame_tiles, hair, A, cam, hair_box(db_style, views, cover), cover=cover)
     return run_functional(gc, device, variant=variant).read(fr, np.uint8), gb, gc, hair

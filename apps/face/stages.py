@@ -9,7 +9,7 @@ built in Python), and a single process kept this 2-core host about 1.06 cores bu
 speed"); a thread would share the interpreter's lock, so the render stage runs in its own process.
 
 ``Inline`` renders in the caller, one stage after the other: the same results, the serial baseline.
-``Worker`` renders in a spawned process with its own PoCL device. Both give the same pixels and the same
+``Worker`` renders in a second process with its own PoCL device. Both give the same pixels and the same
 graphs (``tests/test_face.py``), and the graphs the machines time are the ones the render ran.
 
 The protocol is ``submit(job)`` then ``result()``, one job in flight: the frame loop submits frame k's
@@ -28,7 +28,7 @@ from cellsim.errors import CellsimError
 
 from . import hair as hairmod
 from .makeup import apply_makeup_tiles, from_tiles, rgb_to_tiles
-from .render import Camera, angles, to_camera
+from .render import Camera, to_camera
 from .track import EXPR
 
 
@@ -44,7 +44,6 @@ class Job:
 
 @dataclass
 class Rendered:
-    k: int
     rgba: np.ndarray         # [H, W, 4] uint8: the result
     views: list | None       # the hair's four database views, their weights and its placement (None: no hair)
     weights: np.ndarray | None
@@ -61,17 +60,28 @@ def render_frame(machine, job: Job, model, cam: Camera, tex, db, device, variant
     out = rgb_to_tiles(job.frame)
     if tex is not None:
         out, built["makeup"] = apply_makeup_tiles(machine, out, P, model, cam, tex, device, variant)
-    views = w = A = None
+    place = (None, None, None)
     if db is not None:
+        place = hairmod.hair_place(job.R, job.t, cam)
         out, built["hair blend"], built["hair composite"], _ = hairmod.apply_hair_tiles(
-            machine, out, db, job.R, job.t, cam, device, variant)
-        yaw, pitch, _ = angles(job.R)
-        views, w = hairmod.nearest_views(yaw, pitch)
-        A = hairmod.placement(job.R, job.t, cam)
-    return Rendered(job.k, from_tiles(out, cam.width, cam.height), views, w, A, P), built
+            machine, out, db, job.R, job.t, cam, device, variant, place=place)
+    return Rendered(from_tiles(out, cam.width, cam.height), *place, P), built
 
 
-class Inline:
+class _Stage:
+    """What both render stages share: a context manager that closes the stage."""
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class Inline(_Stage):
     """The render stage in the caller's process: ``result()`` renders the submitted job."""
 
     def __init__(self, machine, model, cam: Camera, tex, db, device, variant: str):
@@ -89,15 +99,6 @@ class Inline:
 
     def graphs(self) -> dict:
         return self._built
-
-    def close(self) -> None:
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 def _serve(conn) -> None:
@@ -129,7 +130,7 @@ def _serve(conn) -> None:
             conn.send(("graphs", built))
 
 
-class Worker:
+class Worker(_Stage):
     """The render stage in a second process: a fresh interpreter (``python -m cellsim.apps.face.stages``,
     so the caller's main module is never imported again, as multiprocessing's spawn would) with its own
     PoCL device, talking over a local socket. ``graphs``: whether the graphs each frame ran come back
@@ -181,7 +182,8 @@ class Worker:
             _, k, text, known = msg
             if known:
                 raise CellsimError(text)
-            raise CellsimError(f"face: the render worker failed at frame {k}: {text}")
+            raise CellsimError(f"face: the render worker failed {f'at frame {k}' if k >= 0 else 'while starting'}: "
+                               f"{text}")
         assert msg[0] == want, (msg[0], want)
         return msg[1] if len(msg) > 1 else None
 
@@ -213,12 +215,6 @@ class Worker:
         self._listener.close()
         shutil.rmtree(self._dir, ignore_errors=True)
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
 
 class FrameError(CellsimError):
     """A frame's tracking or render failed: ``frame`` is which, the message says why. The frames before it
@@ -232,13 +228,16 @@ class FrameError(CellsimError):
 @dataclass
 class Frame:
     """One frame through both stages (``frames``)."""
-    k: int
     res: object              # the tracker's FrameResult (None for frame 0: the located start)
     job: Job                 # the pose and expression it was rendered at
     points: np.ndarray       # the tracker's points on this frame (frame 0: the seeds)
     rendered: Rendered
     seconds: float | None    # the host's frame time: tracking frame k + 1, then collecting frame k (None for
                              # the clip's last frame, collected with nothing left to track)
+
+    @property
+    def k(self) -> int:
+        return self.job.k
 
 
 def frames(tracker, stage, clip):
@@ -267,7 +266,7 @@ def frames(tracker, stage, clip):
                 r = stage.result()
             except CellsimError as err:
                 raise FrameError(pjob.k, str(err)) from None
-            yield Frame(pjob.k, pres, pjob, ppts, r, time.perf_counter() - t1 if job is not None else None)
+            yield Frame(pres, pjob, ppts, r, time.perf_counter() - t1 if job is not None else None)
         if failed is not None:
             raise failed
         if job is None:

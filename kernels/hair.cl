@@ -8,17 +8,18 @@
  *                   rounded. So the hair is as opaque as its densest view wherever views carrying half
  *                   the weight have it, instead of turning translucent where the views disagree, and
  *                   its outline moves smoothly from one view's to the next's. units: pixels (of one image).
- *   fn 1 COMPOSITE  src: a band of frame rows, RGBA, after a 16-byte descriptor (int4: band x0, y0,
- *                   width, rows); the blended hair image (HS x HS premultiplied RGBA) resident at arg
- *                   bytes from src. params: float inverse affine (a, b, c, d, e, f: hair pixel =
- *                   (a x + b y + c, d x + e y + f) of frame pixel centre (x + 0.5, y + 0.5)), int HS.
- *                   Each pixel samples the hair bilinearly (texel centres at i + 0.5; outside the image
- *                   is clear) and takes out = frame (1 - alpha) + hair, rounded. units: pixels.
+ *   fn 1 COMPOSITE  src: a 32-byte descriptor (int4: tile x0, y0, width, rows; int4: its box's texel x0,
+ *                   y0, width, rows), then the tile's frame pixels, RGBA; the tile's box of the blended
+ *                   hair (premultiplied RGBA, fn 0's output) at arg bytes from src. params: the four
+ *                   weights, then float inverse affine (a, b, c, d, e, f: hair texel = (a x + b y + c,
+ *                   d x + e y + f) of frame pixel centre (x + 0.5, y + 0.5)), then int HS. Each pixel
+ *                   samples the hair bilinearly (texel centres at i + 0.5; outside the HS x HS image is
+ *                   clear; the box holds every texel the tile's pixels sample) and takes
+ *                   out = frame (1 - alpha) + hair, rounded. units: pixels.
  * The numpy reference (apps/face/hair.py) does the same float32 operations in the same order.
  */
 #pragma OPENCL FP_CONTRACT OFF
 #include "spe.h"
-#include "sample.h"
 
 void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int arg,
                  __global const uchar *params) {
@@ -42,18 +43,23 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
             ((__local uchar4 *)dst)[i] = convert_uchar4_sat(o + 0.5f);
         }
     } else if (fn == 1) {
-        __global const float *A = (__global const float *)params;
-        const int hs = ((__global const int *)params)[6];
-        const int4 d = ((__local const int4 *)src)[0];
-        __local uchar4 *px = (__local uchar4 *)(src + 16);
-        __local const uchar4 *hair = (__local const uchar4 *)(src + arg);
+        __global const float *A = (__global const float *)params + 4;
+        const int hs = ((__global const int *)params)[10];
+        const int4 d = ((__local const int4 *)src)[0], b = ((__local const int4 *)src)[1];
+        __local uchar4 *px = (__local uchar4 *)(src + 32);
+        __local const uchar4 *box = (__local const uchar4 *)(src + arg);
         const float lim = (float)hs - 1.0f;
         for (int i = lid; i < d.z * d.w; i += lsz) {
             const float fx = (float)(d.x + i % d.z) + 0.5f, fy = (float)(d.y + i / d.z) + 0.5f;
             const float hx = A[0] * fx + A[1] * fy + A[2] - 0.5f;
             const float hy = A[3] * fx + A[4] * fy + A[5] - 0.5f;
             if (!(hx >= 0.0f && hy >= 0.0f && hx <= lim && hy <= lim)) continue;
-            const float4 c = bilinear_rgba(hair, hs, hs, hx, hy);
+            /* sample.h's bilinear sample of the whole image, read from the tile's box */
+            const int xi = min((int)hx, hs - 2), yi = min((int)hy, hs - 2);
+            const float ox = hx - (float)xi, oy = hy - (float)yi;
+            __local const uchar4 *r0 = box + (yi - b.y) * b.z + (xi - b.x), *r1 = r0 + b.z;
+            const float4 c = (convert_float4(r0[0]) * (1.0f - ox) + convert_float4(r0[1]) * ox) * (1.0f - oy)
+                           + (convert_float4(r1[0]) * (1.0f - ox) + convert_float4(r1[1]) * ox) * oy;
             const float a = c.w / 255.0f;
             const float4 f = convert_float4(px[i]);
             const float4 o = f * (1.0f - a) + c + 0.5f;

@@ -11,7 +11,7 @@ In one run, on frames of the built-in clip (640 x 480):
    numpy reference (the baseline), in frames per second, and the predicted frames per second;
 3. the whole frame, as `cellsim run face` does it (640 x 480, 500 points, glam make-up, bob hair): the
    tracker's step (templates, the matcher graph, the pose fit, visibility and re-seeding), the make-up
-   graph and the hair graphs, through the task graphs on PoCL, with both builds of the kernels (the frame
+   graph and the hair graph, through the task graphs on PoCL, with both builds of the kernels (the frame
    tile-major from the camera's frame to the hair's composite, then back to rows, as the app does), against
    the paper's 33.3 ms budget (30 fps). Each phase is split into the Python that builds its graphs and
    the graphs' runs on PoCL (`FunctionalResult.seconds`: the transfers and the kernels);

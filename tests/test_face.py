@@ -104,57 +104,107 @@ def test_makeup_rasteriser_on_the_spes_equals_the_numpy_reference(cell, device):
     assert 32 in sizes and sizes & {16, 8}
 
 
-def test_hair_blend_and_composite_on_the_spes_equal_the_numpy_reference(cell, device):
+@pytest.fixture(scope="module")
+def hair_views():
+    """The long style's four views around a posed head (the longest hair: the most tiles), rendered once."""
     from cellsim.apps.face import hair
     m, cam, R, t, frame, _ = _posed()
-    yaw, pitch, _ = hair.angles(R)
-    views, w = hair.nearest_views(yaw, pitch)
-    assert w.sum() == pytest.approx(1) and (yaw, pitch) != (0, 0)
+    views, w = hair.nearest_views(*hair.angles(R)[:2])
     db = np.zeros((len(hair.PITCHES), len(hair.YAWS), hair.HS, hair.HS, 4), np.uint8)
     for pi, yi in views:                                              # only the four views it reads
         db[pi, yi] = hair.render_view("long", hair.YAWS[yi], hair.PITCHES[pi])
+    return db, views, w
+
+
+@pytest.mark.parametrize("variant", ["spu", "host"])
+def test_hair_blend_and_composite_on_the_spes_equal_the_numpy_reference(cell, device, hair_views, variant):
+    """Tile by tile, each SPE blends the box of texels its tile samples and composites the tile from it:
+    the frame equals the whole blended image's composite (numpy), with either build of the kernel."""
+    from cellsim.apps.face import hair
+    m, cam, R, t, frame, _ = _posed()
+    db, views, w = hair_views
+    assert w.sum() == pytest.approx(1) and (w > 0).sum() == 4
     rgba = np.concatenate([frame, np.full(frame.shape[:2] + (1,), 255, np.uint8)], axis=2)
-    got, gb, gc, blended = hair.apply_hair(cell, rgba, db, R, t, cam, device)
-    want_blend = hair.blend_reference(db, views, w)
-    assert np.array_equal(blended, want_blend)
-    want = hair.composite_reference(rgba, want_blend, hair.placement(R, t, cam), cam)
-    assert np.array_equal(got, want) and (want != rgba).any(axis=2).sum() > 5000
-    # it composited only the tiles that can sample hair, fewer than the hair's box lands on
-    from cellsim.apps.face.makeup import to_tiles
+    got, g = hair.apply_hair(cell, rgba, db, R, t, cam, device, variant)
     A = hair.placement(R, t, cam)
-    whole, _ = hair.composite_graph(cell, to_tiles(rgba), want_blend, A, cam, hair.hair_box(db, views))
-    assert whole.summary()["dma_commands"] > 1.1 * gc.summary()["dma_commands"]
-    # a later frame between the same four views reuses the blend graph, re-weighted: still the reference
-    R2 = hair.rotation(yaw + 2.0, pitch - 1.0, 0.0)
-    views2, w2 = hair.nearest_views(*hair.angles(R2)[:2])
-    assert views2 == views and not np.allclose(w2, w)
-    got2, gb2, _, blended2 = hair.apply_hair(cell, rgba, db, R2, t, cam, device)
-    assert gb2 is gb and np.array_equal(blended2, hair.blend_reference(db, views2, w2))
-    assert not np.array_equal(blended2, blended)
+    want = hair.composite_reference(rgba, hair.blend_reference(db, views, w), A, cam)
+    assert np.array_equal(got, want) and (want != rgba).any(axis=2).sum() > 50_000
+    # the texels it blends are about those its tiles sample (the boxes overlap, and are widened for the
+    # bilinear sample and to whole quadwords), the tiles those where the hair is
+    blended = sum(s.units for t_ in g.tasks for s in t_.plan.steps if s.op == 6 and s.fn == 0)
+    tiles = sum(s.units for t_ in g.tasks for s in t_.plan.steps if s.op == 6 and s.fn == 1) / 1024
+    sampled = tiles * 1024 * abs(np.linalg.det(A[:, :2]))
+    assert 100 < tiles < 0.6 * cam.width * cam.height / 1024 and sampled < blended < 2 * sampled
+
+
+def test_the_hair_database_is_at_screen_resolution_and_fits_memory(cell):
+    """A texel of the database is no larger than a frame pixel over the built-in clip (the views were
+    upscaled about 4.5 times before), and one style's views fit the smallest reference system's memory
+    (a PS3's 256 MB) beside everything else a face frame holds."""
+    from cellsim.apps.face import hair
+    from cellsim.apps.face.clip import CLIP_FRAMES, builtin_clip
+    _, truth, cam = builtin_clip(n=CLIP_FRAMES, progress=False)
+    texels_per_pixel = hair.HPX * truth.t[:, 2] / cam.focal
+    assert texels_per_pixel.min() >= 1.0
+    style_bytes = len(hair.PITCHES) * len(hair.YAWS) * hair.HS * hair.HS * 4
+    assert style_bytes <= 128 * 2 ** 20
+
+
+def test_a_head_far_from_the_camera_takes_a_coarser_level_of_the_hair(cell, device, hair_views):
+    """A head 1.5 m away, rolled 30 degrees: at full resolution a frame pixel would cover 2.8 texels, and two
+    tiles' boxes of four views would not fit a local store. The frame takes the half-resolution level
+    (each view area-averaged), and equals the numpy composite of that level's blend; the hair is drawn."""
+    from cellsim.apps.face import hair
+    from cellsim.errors import LocalStoreOverflow
+    m, cam, R, t, frame, _ = _posed()
+    db, views, w = hair_views
+    R, t = hair.rotation(*hair.angles(R)[:2], 30.0), np.array([0.0, 0.0, 1.5])
+    A = hair.placement(R, t, cam)
+    assert hair.mip_level(A) == 1 and hair.mip_level(hair.placement(R, np.array([0.0, 0, 0.6]), cam)) == 0
+    rgba = np.concatenate([frame, np.full(frame.shape[:2] + (1,), 255, np.uint8)], axis=2)
+    got, g = hair.apply_hair(cell, rgba, db, R, t, cam, device, "host")
+    lv = hair.level(db, 1)
+    assert lv.shape[2] == hair.HS // 2
+    want = hair.composite_reference(rgba, hair.blend_reference(lv, views, w), A / 2, cam)
+    assert np.array_equal(got, want) and (want != rgba).any(axis=2).sum() > 5000
+    # at full resolution it would not have fitted: the error says what did not
+    cover = np.ones((hair.HS // hair.COVER_BLOCK,) * 2, bool)
+    small = cell.with_overrides({"spe.local_store_bytes": 65536})
+    with pytest.raises(LocalStoreOverflow, match="level 0 of the hair database"):
+        hair.hair_graph(small, None, None, views, w, hair.placement(R, np.array([0.0, 0, 0.6]), cam), cam,
+                        cover=cover)
 
 
 @pytest.mark.parametrize("yaw, pitch", [(3.75, 5.0), (33.75, -15.0)])
 def test_the_blended_hair_is_opaque_where_its_views_are(cell, device, yaw, pitch):
-    """Between database views the SPE blend keeps the hair as opaque as its views: wherever views carrying
+    """Between database views the blend keeps the hair as opaque as its views: wherever views carrying
     half the weight or more are opaque, the blend is opaque (a weighted sum left 14 to 24% of those pixels
     partly transparent with these views, 30 to 45% with views 15 degrees apart, and the frame showed
     through); where only views carrying less have hair it fades,
-    and nothing is drawn where no view has hair. Against a numpy reference computed apart."""
+    and nothing is drawn where no view has hair. The SPEs' composite of it, at one texel a pixel, is it."""
     from cellsim.apps.face import hair
+    from cellsim.apps.face.makeup import from_tiles, to_tiles
+    from cellsim.apps.face.render import Camera
     from cellsim.runtime import run_functional
     views, w = hair.nearest_views(yaw, pitch)
     db = np.zeros((len(hair.PITCHES), len(hair.YAWS), hair.HS, hair.HS, 4), np.uint8)
     for pi, yi in views:
         db[pi, yi] = hair.render_view("bob", hair.YAWS[yi], hair.PITCHES[pi])
-    g, out = hair.blend_graph(cell, db, views, w)
-    got = run_functional(g, device, variant="host").read(out, np.uint8).reshape(hair.HS, hair.HS, 4)
-    assert np.array_equal(got, hair.blend_reference(db, views, w))
+    got = hair.blend_reference(db, views, w)
+    # the SPEs composite it over black at one texel a frame pixel: the frame is the blend's colour
+    cam = Camera(hair.HS, hair.HS, 800.0)
+    A = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    frame = np.zeros((hair.HS, hair.HS, 4), np.uint8)
+    frame[..., 3] = 255
+    g, fr = hair.hair_graph(cell, to_tiles(frame), db, views, w, A, cam)
+    spe = from_tiles(run_functional(g, device, variant="host").read(fr, np.uint8), hair.HS, hair.HS)
+    assert np.array_equal(spe[..., :3], got[..., :3])
     a = np.stack([db[pi, yi][..., 3] for pi, yi in views]).astype(float)
     wt = np.asarray(w, float)[:, None, None]
     opaque_weight = ((a == 255) * wt).sum(0)
     covered_weight = ((a > 0) * wt).sum(0)
     solid = opaque_weight >= 0.5
-    assert solid.sum() > 2000 and (got[..., 3][solid] == 255).all()
+    assert solid.sum() > 50_000 and (got[..., 3][solid] == 255).all()
     plain = np.clip((a * wt).sum(0) + 0.5, 0, 255).astype(np.uint8)       # what a weighted sum gives
     assert (plain[solid] < 250).mean() > 0.1
     thin = (covered_weight > 0) & (covered_weight < 0.5)
@@ -191,7 +241,8 @@ def test_hair_placement_follows_the_head():
         f = project(to_camera(X[None], R, t), cam)[0]
         pv = rotation(10, 5, 0) @ X
         want = [pv[0] * hair.HPX + hair.HS / 2, (pv[1] - hair.CY) * hair.HPX + hair.HS / 2]
-        assert np.allclose(A[:, :2] @ f + A[:, 2], want, atol=0.3)   # the view is orthographic
+        # the view is orthographic, the frame perspective: within a millimetre on the head
+        assert np.allclose(A[:, :2] @ f + A[:, 2], want, atol=1e-3 * hair.HPX)
 
 
 # ------------------------------------------------------------------------------------------ end to end
@@ -379,7 +430,7 @@ def test_face_frames_are_timed_on_both_machines_with_a_bound_per_phase(face_repo
     sims = face_report["simulated"]
     assert set(sims) == {"cell-be", "opteron280x2"}
     for s in sims.values():
-        assert set(s["phases"]) == {"frame prep", "track", "pose", "makeup", "hair blend", "hair composite"}
+        assert set(s["phases"]) == {"frame prep", "track", "pose", "makeup", "hair"}
         assert all(p["bound_by"] and p["ms"] > 0 for p in s["phases"].values())
         assert s["ms_per_frame"] == pytest.approx(sum(p["ms"] for p in s["phases"].values()))
     assert sims["cell-be"]["ms_per_frame"] <= 1000 / 30                # the paper's claim holds in the model
@@ -390,8 +441,7 @@ def test_the_face_trace_lays_one_frames_phases_end_to_end(face_report, face_trac
     ev = json.loads(face_trace.read_text())["traceEvents"]
     for pid, name in ((1, "cell-be"), (2, "opteron280x2")):
         spans = [e for e in ev if e.get("pid") == pid and e.get("tid") == 99 and e["ph"] == "X"]
-        assert [e["name"] for e in spans] == ["frame prep", "track", "pose", "makeup", "hair blend",
-                                              "hair composite"]
+        assert [e["name"] for e in spans] == ["frame prep", "track", "pose", "makeup", "hair"]
         for a, b in zip(spans, spans[1:]):
             assert b["ts"] == pytest.approx(a["ts"] + a["dur"])
         assert any(e.get("pid") == pid and e["ph"] == "X" and e.get("tid", 0) >= 100 for e in ev)  # SPE work
@@ -407,7 +457,7 @@ def test_a_user_video_runs_with_the_neutral_model(cell, tmp_path):
     write_video(str(path), list(frames), 30)
     rep = run(cell, video=str(path), frames=3, makeup="natural", hair=None, progress=False)
     assert rep["quality"]["model"] == "neutral" and "tracking_error_px" not in rep["quality"]
-    assert "hair blend" not in rep["simulated"]["cell-be"]["phases"]
+    assert "hair" not in rep["simulated"]["cell-be"]["phases"]
 
 
 def test_the_simulated_camera_adds_noise_and_the_tracker_holds(cell):
@@ -558,7 +608,7 @@ def test_makeup_against_a_reference_that_shares_no_code(cell, device, expr):
     assert (diff > 2).sum() <= 0.01 * painted_ref.sum(), np.bincount(diff.ravel())[:8]
 
 
-def test_hair_against_a_reference_that_shares_no_code(cell, device):
+def test_hair_against_a_reference_that_shares_no_code(cell, device, hair_views):
     """The SPE hair blend and composite against OpenCV: the views blended in float64 (the densest covering
     view's alpha faded below half the weight, the weighted mean colour), the blended image warped onto the frame by
     cv2.warpAffine (the placement's inverse map, OpenCV's pixel-centre convention) and laid over it
@@ -566,13 +616,9 @@ def test_hair_against_a_reference_that_shares_no_code(cell, device):
     import cv2
     from cellsim.apps.face import hair
     m, cam, R, t, frame, _ = _posed()
-    yaw, pitch, _ = hair.angles(R)
-    views, w = hair.nearest_views(yaw, pitch)
-    db = np.zeros((len(hair.PITCHES), len(hair.YAWS), hair.HS, hair.HS, 4), np.uint8)
-    for pi, yi in views:
-        db[pi, yi] = hair.render_view("long", hair.YAWS[yi], hair.PITCHES[pi])
+    db, views, w = hair_views
     rgba = np.concatenate([frame, np.full(frame.shape[:2] + (1,), 255, np.uint8)], axis=2)
-    got, _, _, blended = hair.apply_hair(cell, rgba, db, R, t, cam, device)
+    got, _ = hair.apply_hair(cell, rgba, db, R, t, cam, device)
     stack = np.stack([db[pi, yi].astype(np.float64) for pi, yi in views])
     wt = np.asarray(w, np.float64)[:, None, None]
     covering = (stack[..., 3] > 0) & (wt > 0)
@@ -582,7 +628,7 @@ def test_hair_against_a_reference_that_shares_no_code(cell, device):
     has = weighted[..., 3] > 0
     mix[has, :3] = weighted[has, :3] / weighted[has, 3:] * alpha[has, None]
     mix[..., 3] = np.where(has, alpha, 0)
-    assert np.abs(blended.astype(int) - np.rint(mix)).max() <= 1
+    blended = np.rint(mix)                                    # a blended image, as one would store it
     A = hair.placement(R, t, cam).astype(np.float64)            # frame pixel centre -> hair texel centre
     M = np.hstack([A[:, :2], (A[:, :2] @ [0.5, 0.5] + A[:, 2] - 0.5)[:, None]])
     warped = cv2.warpAffine(blended.astype(np.float32), M, (cam.width, cam.height),
@@ -667,7 +713,7 @@ def test_the_render_stage_in_a_second_process_gives_the_same_frames(cell, device
         assert np.array_equal(a.rgba, b.rgba) and np.array_equal(a.P, b.P) and np.array_equal(ja.R, jb.R)
         assert a.views == b.views and np.array_equal(a.A, b.A)
         assert (sa is None) == (sb is None) == (k == len(clip) - 1)
-        assert set(ga) == set(gb) == {"makeup", "hair blend", "hair composite"}
+        assert set(ga) == set(gb) == {"makeup", "hair"}
         for name in ga:
             assert simulate(ga[name], cell).makespan_ns == simulate(gb[name], cell).makespan_ns
     # the frames differ from one another (a stage that rendered one pose throughout would pass the above)

@@ -198,24 +198,26 @@ def blend_input(n: int):
 
 
 def composite_layout(n: int):
-    band = 16 + 4 * n
-    band += -band % 16
-    return band + 32 * 32 * 4, 0, 0, 16 + 4 * n, band
+    band = 32 + 4 * n
+    return band + _BOX * _BOX * 4, 0, 0, band, band
+
+
+_BOX = 32                    # the box of blended texels the harness's row samples
 
 
 def composite_input(n: int):
+    """One tile row of n frame pixels, all of them over the hair, and the 32 x 32 texel box it samples
+    (the descriptor's second int4) at the end of the row."""
     import cv2
+    from .hair import HS, hair_params
     _, _, _, _, frame = _scene()
-    hair = cv2.resize(_hair_view(), (32, 32), interpolation=cv2.INTER_AREA)
+    hair = cv2.resize(_hair_view(), (_BOX, _BOX), interpolation=cv2.INTER_AREA)
     x0, y0 = 200, 150
+    bx0, by0 = 300, 200                              # the box's place in the HS x HS view
     row = np.concatenate([frame[y0, x0:x0 + n], np.full((n, 1), 255, np.uint8)], 1)
-    band = np.concatenate([np.array([x0, y0, n, 1], np.int32).view(np.uint8), row.reshape(-1)])
-    band = np.concatenate([band, np.zeros(-len(band) % 16, np.uint8)])
-    # frame pixel -> hair pixel: the row lands across the hair image's upper third
+    desc = np.array([x0, y0, n, 1, bx0, by0, _BOX, _BOX], np.int32).view(np.uint8)
+    # frame pixel -> texel: the row lands across the box's upper third
     k = 30.0 / n
-    A = np.array([k, 0, 1 - k * x0, 0, 0, 10.5], np.float32)
-    params = np.zeros(8, np.float32)
-    params[:6] = A
-    p = params.view(np.int32)
-    p[6] = 32
-    return np.concatenate([band, hair.reshape(-1)]), p.tobytes()
+    A = np.array([[k, 0, bx0 + 1 - k * x0], [0, 0, by0 + 10.5]], np.float32)
+    assert HS >= bx0 + _BOX and HS >= by0 + _BOX
+    return np.concatenate([desc, row.reshape(-1), hair.reshape(-1)]), hair_params(np.zeros(4), A).tobytes()

@@ -7,18 +7,19 @@ composited onto the frame on the SPEs (``kernels/hair.cl``).
   segment under the style's gravity, kept outside an ellipsoid around the skull, a fringe stopped above
   the eyebrows, ends cut at the style's length.
   Styles (``STYLES``): ``short``, ``bob``, ``long``.
-* **Database** (``database``): each style seen from yaws ``YAWS`` and pitches ``PITCHES`` (21 views) as
-  HS x HS premultiplied RGBA images, HPX pixels per metre, centred ``CY`` below the eyes. Strand segments
-  are drawn far to near (anti-aliased lines at twice the resolution, then area-averaged), each only where
-  it is in front of the head's own surface (z-buffered against the whole head mesh), so the head hides
-  the hair behind it; the head itself stays transparent. Cached under ``~/.cache/cellsim/face/``.
-* **Blend** (phase ``hair blend``): the four views around the tracked (yaw, pitch), bilinear weights.
-  SPE tasks take bands of rows; each fetches the four images' rows in chunks, double-buffered, so the
-  database transfer overlaps the blending, and puts the blended rows.
-* **Composite** (phase ``hair composite``): the blend, placed by the tracked head's roll, scale and
-  position (an in-plane similarity: yaw and pitch are in the views), over the frame. SPE tasks take the
-  32 x 32 frame tiles the hair covers in turn, double-buffered, with the blended image resident in the
-  local store.
+* **Database** (``database``): each style seen from yaws ``YAWS`` and pitches ``PITCHES`` (65 views) as
+  HS x HS premultiplied RGBA images, HPX pixels per metre (screen resolution: a texel is at most a frame
+  pixel over the built-in clips), centred ``CY`` below the eyes. Strand segments are drawn far to near
+  (anti-aliased lines ``STRAND_M`` wide at twice the resolution, then area-averaged), each only where it
+  is in front of the head's own surface, so the head hides the hair behind it; the head itself stays
+  transparent. Cached under ``~/.cache/cellsim/face/``.
+* **Blend and composite** (phase ``hair``, ``hair_graph``): the four views around the tracked (yaw,
+  pitch), bilinear weights, placed by the tracked head's roll, scale and position (an in-plane
+  similarity: yaw and pitch are in the views). SPE tasks take the 32 x 32 frame tiles that can sample
+  hair, double-buffered: per tile one DMA list brings the tile and its box of texels from each of the
+  four views, the SPE blends the box and composites the tile from it. A blended view at this
+  resolution (1.6 MB) would not fit a local store. A head far from the camera takes a coarser mipmap
+  level of the database (``mip_level``, ``level``), so that a tile's box stays small.
 """
 from __future__ import annotations
 
@@ -31,16 +32,20 @@ import cv2
 import numpy as np
 
 from cellsim.paths import cache_dir, cache_file
-from cellsim.errors import CellsimError
+from cellsim.errors import CellsimError, LocalStoreOverflow
 from cellsim.graph import TaskGraph
 from cellsim.machine import Machine
 from cellsim.plan import Gather, Scatter
 
 from .model import head_faces, load_model, scalp_faces, shaped_base
-from .render import LIGHT, Camera, angles, bilinear_rgba, project, rasterise, rotation
+from .render import LIGHT, Camera, angles, bilinear_rgba, project, rotation, surface_at
 
-HS = 128                      # database image side, pixels
-HPX = 300.0                   # pixels per metre in the database images
+# At screen resolution: a texel of a view is at most a frame pixel over the built-in clips (the head 0.57 to
+# 0.63 m from an 800 px camera: 1.07 to 1.18 texels a frame pixel). 128 px views at 300 px a metre were
+# upscaled about 4.5 times on screen (docs/FACE.md, "Hair").
+HS = 640                      # database image side, pixels
+HPX = 1500.0                  # pixels per metre in the database images
+STRAND_M = 1.2e-3             # the drawn width of a strand (a lock), metres
 CY = 0.04                     # the image centre sits this far below the eyes (metres)
 # views 7.5 degrees apart in yaw and 10 in pitch: halfway between two views 15 degrees apart the blend's
 # outline overlapped a view rendered there by 0.86 to 0.91 (intersection over union), and by 0.92 to 0.94
@@ -56,14 +61,14 @@ class Style:
     lift: float          # initial upward bias at the root
     cut_y: float         # strands end below this height (metres from the eyes, y up)
     colour: tuple        # RGB
-    strands: int = 2500
+    strands: int = 20000
     segments: int = 14
 
 
 STYLES = {
-    "short": Style(0.06, 0.10, 0.35, -0.02, (55, 38, 25), strands=4000),
-    "bob": Style(0.17, 0.25, 0.15, -0.085, (115, 55, 30), strands=4000),
-    "long": Style(0.34, 0.35, 0.1, -0.24, (190, 150, 85), strands=4000),
+    "short": Style(0.06, 0.10, 0.35, -0.02, (55, 38, 25)),
+    "bob": Style(0.17, 0.25, 0.15, -0.085, (115, 55, 30)),
+    "long": Style(0.34, 0.35, 0.1, -0.24, (190, 150, 85)),
 }
 SKULL_C = np.array([0.0, 0.02, -0.045])          # head ellipsoid in the model frame (metres)
 SKULL_R = np.array([0.083, 0.125, 0.105])
@@ -122,17 +127,13 @@ def _view_camera():
 
 
 def render_view(style: str, yaw: float, pitch: float, model: str = "neutral") -> np.ndarray:
-    """One database image: HS x HS premultiplied RGBA uint8."""
+    """One database image: HS x HS premultiplied RGBA uint8. Drawn at twice the size, then area-averaged."""
     st = STYLES[style]
     m = load_model(model)
     cam, off = _view_camera()
     R = rotation(yaw, pitch, 0.0)
     Vb = m.from_base(shaped_base(model))
     H = Vb @ R.T + off
-    tri, bary = rasterise(H, head_faces(), cam)
-    zbuf = np.full(tri.shape, np.inf)
-    hit = tri >= 0
-    zbuf[hit] = (H[head_faces()[tri[hit]], 2] * bary[hit]).sum(1)
     S = strands(style, model)
     C = S @ R.T + off
     a, b = C[:, :-1].reshape(-1, 3), C[:, 1:].reshape(-1, 3)
@@ -143,7 +144,12 @@ def render_view(style: str, yaw: float, pitch: float, model: str = "neutral") ->
     pm = project(mid, cam)
     xi = np.clip(pm[:, 0].astype(int), 0, cam.width - 1)
     yi = np.clip(pm[:, 1].astype(int), 0, cam.height - 1)
-    vis = mid[:, 2] < zbuf[yi, xi] + 0.002
+    # a segment is drawn where it is in front of the head's own surface at its middle's pixel (the head's
+    # depth only at those pixels: the whole z-buffer at this size would be most of a view's time)
+    F = head_faces()
+    tri, bary = surface_at(H, F, cam, xi, yi)
+    zhead = np.where(tri >= 0, (H[F[np.maximum(tri, 0)], 2] * bary).sum(1), np.inf)
+    vis = mid[:, 2] < zhead + 0.002
     tang = (b - a) / np.maximum(np.linalg.norm(b - a, axis=1, keepdims=True), 1e-9)
     light = LIGHT                                  # the face's light (the clip's), in the camera's frame
     shade = 0.55 + 0.45 * np.sqrt(np.clip(1 - (tang @ light) ** 2, 0, 1))
@@ -153,12 +159,13 @@ def render_view(style: str, yaw: float, pitch: float, model: str = "neutral") ->
     rgb = np.zeros((cam.height, cam.width, 3), np.uint8)
     alpha = np.zeros((cam.height, cam.width), np.uint8)
     order = np.argsort(-mid[:, 2])
+    order = order[vis[order]]
     sh = 4                                   # sub-pixel bits for cv2.line
-    for i in order[vis[order]]:
-        p0 = tuple(int(v) for v in np.round(pa[i] * (1 << sh)))
-        p1 = tuple(int(v) for v in np.round(pb[i] * (1 << sh)))
-        cv2.line(rgb, p0, p1, tuple(float(c) for c in col[i]), 2, cv2.LINE_AA, sh)
-        cv2.line(alpha, p0, p1, 255, 2, cv2.LINE_AA, sh)
+    width = max(1, int(round(STRAND_M * 2 * HPX)))
+    p0s, p1s = np.round(pa * (1 << sh)).astype(np.int64), np.round(pb * (1 << sh)).astype(np.int64)
+    for p0, p1, c in zip(p0s[order].tolist(), p1s[order].tolist(), col[order].tolist()):
+        cv2.line(rgb, p0, p1, c, width, cv2.LINE_AA, sh)
+        cv2.line(alpha, p0, p1, 255, width, cv2.LINE_AA, sh)
     out = np.zeros((HS, HS, 4), np.uint8)
     out[..., :3] = cv2.resize(rgb, (HS, HS), interpolation=cv2.INTER_AREA)
     out[..., 3] = cv2.resize(alpha, (HS, HS), interpolation=cv2.INTER_AREA)
@@ -172,7 +179,7 @@ def database(style: str, model: str = "neutral", progress: bool = True) -> np.nd
     from cellsim.paths import code_key
     from . import model as model_mod, render as render_mod
     code = code_key(__file__, model_mod.__file__, render_mod.__file__)         # the code that grows and renders it
-    h = hashlib.sha1(f"{code} {style} {STYLES[style]} {model} {HS} {HPX} {CY} {YAWS} {PITCHES}".encode())
+    h = hashlib.sha1(f"{code} {style} {STYLES[style]} {model} {HS} {HPX} {STRAND_M} {CY} {YAWS} {PITCHES}".encode())
     m = load_model(model)
     h.update(np.ascontiguousarray(m.from_base(shaped_base(model))).tobytes())   # the head the hair is grown on
     key = h.hexdigest()[:12]
@@ -223,42 +230,68 @@ def placement(R: np.ndarray, t: np.ndarray, cam: Camera) -> np.ndarray:
     return A
 
 
-def hair_cover(db_style: np.ndarray, views) -> np.ndarray:
-    """Where any of ``views`` has hair (alpha > 0): bool [HS, HS] (the PPE keeps these per view)."""
-    a = np.zeros((HS, HS), bool)
-    for pi, yi in views:
-        a |= db_style[pi, yi, ..., 3] > 0
-    return a
+COVER_BLOCK = 16              # texels a side of a block of the views' hair cover
 
 
-def hair_box(db_style: np.ndarray, views, cover: np.ndarray | None = None) -> tuple[int, int, int, int]:
-    """The hair-image box (x0, y0, x1, y1) outside which all of ``views`` are clear: the union of their
-    alpha's bounding boxes, one pixel wider for the bilinear sample."""
-    a = hair_cover(db_style, views) if cover is None else cover
-    if not a.any():
-        return 0, 0, 0, 0
-    ys, xs = np.nonzero(a)
-    return max(0, xs.min() - 1), max(0, ys.min() - 1), min(HS, xs.max() + 2), min(HS, ys.max() + 2)
+_COVERS: list = []            # the last few databases' covers: (database, cover)
 
 
-def _tiles_with_hair(tiles: np.ndarray, A: np.ndarray, cover: np.ndarray, ft: int) -> np.ndarray:
-    """Which frame tiles ([n, 2] tile x, y) can sample a texel where ``cover`` has hair: each tile's pixel
-    centres map (affinely) into a hair box bounded by its corners', widened by a texel for the bilinear
-    sample and another for float rounding; a tile whose box is clear samples only clear texels (all
-    bytes zero), which leave its pixels as they were."""
-    if not len(tiles):
-        return np.zeros(0, bool)
-    sat = np.zeros((HS + 1, HS + 1), np.int32)
-    sat[1:, 1:] = cover.astype(np.int32).cumsum(0).cumsum(1)
-    x = tiles[:, 0:1] * ft + np.array([0.5, ft - 0.5, 0.5, ft - 0.5])
-    y = tiles[:, 1:2] * ft + np.array([0.5, 0.5, ft - 0.5, ft - 0.5])
-    hx = A[0, 0] * x + A[0, 1] * y + A[0, 2] - 0.5
-    hy = A[1, 0] * x + A[1, 1] * y + A[1, 2] - 0.5
-    x0 = np.clip(np.floor(hx.min(1)).astype(int) - 1, 0, HS)
-    x1 = np.clip(np.floor(hx.max(1)).astype(int) + 3, 0, HS)
-    y0 = np.clip(np.floor(hy.min(1)).astype(int) - 1, 0, HS)
-    y1 = np.clip(np.floor(hy.max(1)).astype(int) + 3, 0, HS)
-    return (sat[y1, x1] - sat[y0, x1] - sat[y1, x0] + sat[y0, x0]) > 0
+def cover_blocks(db_style: np.ndarray) -> np.ndarray:
+    """Which COVER_BLOCK x COVER_BLOCK texel blocks of each view hold hair (alpha > 0): bool [P, Y, S / B,
+    S / B] for views S texels a side, made once per database (the PPE keeps it beside the views)."""
+    for db, cov in _COVERS:
+        if db is db_style:
+            return cov
+    P, Y, S = db_style.shape[:3]
+    n = S // COVER_BLOCK
+    cov = (db_style[..., 3] > 0).reshape(P, Y, n, COVER_BLOCK, n, COVER_BLOCK).any(axis=(3, 5))
+    _COVERS.append((db_style, cov))
+    del _COVERS[:-4]
+    return cov
+
+
+# Mipmap levels for a head far from the camera: level L is the database at 1 / 2^L of its resolution
+# (each view area-averaged; premultiplied colour averages correctly). A frame tile samples a box of texels
+# that grows with the texels a pixel covers; at level 0 past about 1.7 texels a pixel two tiles' boxes of
+# four views no longer fit a local store at every roll (docs/FACE.md), and sampling the full-resolution
+# views that sparsely would skip texels (aliasing). A frame takes the first level at which a pixel covers
+# at most MIP_MAX texels.
+MIP_MAX = 1.5
+MIP_LEVELS = 4                # 640, 320, 160 and 80 texels a side
+
+
+_LEVELS: list = []            # the last few databases' levels: (database, [level 0, level 1, ...])
+
+
+def mip_level(A: np.ndarray) -> int:
+    """The database level a frame's hair takes: the first with at most MIP_MAX texels a frame pixel."""
+    k = float(np.sqrt(abs(np.linalg.det(A[:, :2]))))
+    L = 0
+    while k / 2 ** L > MIP_MAX and L < MIP_LEVELS - 1:
+        L += 1
+    return L
+
+
+def level(db_style: np.ndarray, L: int) -> np.ndarray:
+    """Level ``L`` of a style's database, [P, Y, HS >> L, HS >> L, 4] (made once, from level 0)."""
+    if L == 0:
+        return db_style
+    for db, levels in _LEVELS:
+        if db is db_style:
+            break
+    else:
+        levels = [db_style]
+        _LEVELS.append((db_style, levels))
+        del _LEVELS[:-2]
+    while len(levels) <= L:
+        prev = levels[-1]
+        P, Y, S = prev.shape[:3]
+        nxt = np.empty((P, Y, S // 2, S // 2, 4), np.uint8)
+        for pi in range(P):
+            for yi in range(Y):
+                nxt[pi, yi] = cv2.resize(prev[pi, yi], (S // 2, S // 2), interpolation=cv2.INTER_AREA)
+        levels.append(nxt)
+    return levels[L]
 
 
 def footprint(A: np.ndarray, cam: Camera, box=(0, 0, HS, HS)) -> tuple[int, int, int, int]:
@@ -276,143 +309,159 @@ def footprint(A: np.ndarray, cam: Camera, box=(0, 0, HS, HS)) -> tuple[int, int,
     return x0, y0, max(0, x1 - x0), max(0, y1 - y0)
 
 
-BLEND_ROWS = 4                # rows of each view a chunk
+def hair_tiles(A: np.ndarray, cam: Camera, cover: np.ndarray, ft: int, S: int = HS) -> tuple[np.ndarray, np.ndarray]:
+    """The frame tiles that can sample hair, and the texel box each one samples: (tiles [n, 2] as tile x,
+    y, row by row; boxes [n, 4] as x0, y0, x1, y1). ``cover``: the four views' union of ``cover_blocks``.
+    A tile's pixel centres map (affinely) into a box bounded by its corners' images, widened by a texel
+    for the bilinear sample's neighbour and another for float rounding, clipped to the image, its columns
+    widened to whole quadwords (4 texels). A tile whose box holds no block with hair samples only clear
+    texels, which leave its pixels as they were, and is left out. ``S``: the views' side in texels."""
+    B = COVER_BLOCK
+    ys, xs = np.nonzero(cover)
+    if not len(ys):
+        return np.zeros((0, 2), np.int64), np.zeros((0, 4), np.int64)
+    x0, y0, bw, bh = footprint(A, cam, (max(0, xs.min() * B - 1), max(0, ys.min() * B - 1),
+                                        min(S, (xs.max() + 1) * B + 1), min(S, (ys.max() + 1) * B + 1)))
+    if bw == 0 or bh == 0:
+        return np.zeros((0, 2), np.int64), np.zeros((0, 4), np.int64)
+    ty, tx = np.mgrid[y0 // ft:(y0 + bh - 1) // ft + 1, x0 // ft:(x0 + bw - 1) // ft + 1]
+    tiles = np.stack([tx.ravel(), ty.ravel()], 1).astype(np.int64)
+    x = tiles[:, 0:1] * ft + np.array([0.5, ft - 0.5, 0.5, ft - 0.5])
+    y = tiles[:, 1:2] * ft + np.array([0.5, 0.5, ft - 0.5, ft - 0.5])
+    hx = A[0, 0] * x + A[0, 1] * y + A[0, 2] - 0.5
+    hy = A[1, 0] * x + A[1, 1] * y + A[1, 2] - 0.5
+    bx0 = np.clip(np.floor(hx.min(1)).astype(np.int64) - 1, 0, S) // 4 * 4
+    bx1 = -(-np.clip(np.floor(hx.max(1)).astype(np.int64) + 3, 0, S) // 4) * 4
+    by0 = np.clip(np.floor(hy.min(1)).astype(np.int64) - 1, 0, S)
+    by1 = np.clip(np.floor(hy.max(1)).astype(np.int64) + 3, 0, S)
+    n = S // B
+    sat = np.zeros((n + 1, n + 1), np.int32)
+    sat[1:, 1:] = cover.astype(np.int32).cumsum(0).cumsum(1)
+    c0, c1 = bx0 // B, np.minimum(n, -(-bx1 // B))
+    r0, r1 = by0 // B, np.minimum(n, -(-by1 // B))
+    ok = (bx1 > bx0) & (by1 > by0)
+    ok &= (sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]) > 0
+    return tiles[ok], np.stack([bx0, by0, bx1, by1], 1)[ok]
 
 
-def _blend_params(w) -> np.ndarray:
-    """The blend tasks' parameters: the views' weights, four floats."""
-    params = np.zeros(4, np.float32)
+DESC = 32                     # a tile's descriptor: int4 (x0, y0, w, h) of its pixels, int4 (x0, y0, w, h) of its box
+
+
+def hair_params(w, A: np.ndarray, S: int = HS) -> np.ndarray:
+    """The hair tasks' parameters: the four views' weights, the placement's six floats, the views' side S
+    (int)."""
+    params = np.zeros(12, np.float32)
     params[:len(w)] = w
+    params[4:10] = A.ravel()
+    params.view(np.int32)[10] = S
     return params
 
 
-def blend_graph(m: Machine, db: np.ndarray | None, views, w, name: str = "hair blend"):
-    """Blend four views of one style (db: [P, Y, HS, HS, 4]); returns (graph, blended region)."""
-    g = TaskGraph(m, name)
-    img = HS * HS * 4
-    nviews = len(PITCHES) * len(YAWS)
-    src = g.region("hair database", db.reshape(-1) if db is not None else None, nbytes=nviews * img)
-    out = g.region("hair blended", nbytes=img)
-    params = _blend_params(w)
-    row = HS * 4
-    chunks = [(r, min(BLEND_ROWS, HS - r)) for r in range(0, HS, BLEND_ROWS)]
-    spes = m.spe.count
-    K = len(views)
-    for s in range(spes):
-        mine = chunks[s::spes]
-        if not mine:
-            break
-        p = g.plan(f"hairblend{s}")
-        ins = [p.ls.alloc(f"in{k}", K * BLEND_ROWS * row) for k in range(2)]
-        outs = [p.ls.alloc(f"out{k}", BLEND_ROWS * row) for k in range(2)]
+def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray | None, views, w, A: np.ndarray,
+               cam: Camera, name: str = "hair", cover: np.ndarray | None = None):
+    """Blend four database views and composite the blend over the frame (``makeup.to_tiles`` layout), tile
+    by tile: returns (graph, frame region). ``db_style``: [P, Y, HS, HS, 4], level 0; the frame takes the
+    level ``mip_level(A)`` of it. ``cover``: where those four views hold hair at that level (the union of
+    their ``cover_blocks``; from ``db_style`` when not given).
 
-        def fetch(i):
-            r, n = mine[i]
-            for j, (pi, yi) in enumerate(views):
-                base = (pi * len(YAWS) + yi) * img
-                p.get(ins[i % 2], src, n * row, 1 + i % 2, buf_off=j * n * row, src_off=base + r * row)
-
-        def step(i):
-            r, n = mine[i]
-            p.compute(0, ins[i % 2], outs[i % 2], K * n * row, dst_size=n * row, units=n * HS, arg=K, name="blend")
-            p.put(outs[i % 2], out, n * row, 3 + i % 2, dst_off=r * row)
-        p.double_buffered(len(mine), fetch, step)
-        p.wait_all()
-        g.spe_task(f"hairblend{s}", "hair", p, reads=[src], writes=[out.slice(r * row, n * row) for r, n in mine],
-                   params=params)
-    return g, out
-
-
-def composite_graph(m: Machine, frame_tiles: np.ndarray | None, hair: np.ndarray | None, A: np.ndarray,
-                    cam: Camera, box=(0, 0, HS, HS), name: str = "hair composite", cover: np.ndarray | None = None):
-    """Composite the blended hair (HS x HS x 4) over the frame (``makeup.to_tiles`` layout); returns
-    (graph, frame region). Tasks take the frame tiles that the hair image's ``box`` (``hair_box``: where
-    any blended view has hair) lands on, a run of consecutive tiles each; with ``cover`` (``hair_cover``)
-    only those of them that can sample a texel with hair. The rest of the frame is untouched."""
+    Per frame tile that can sample hair (``hair_tiles``), an SPE gets by one DMA list the tile's
+    descriptor, its pixels, and the rows of the tile's texel box from each of the four views; blends the
+    box (``hair.cl`` fn 0) and composites the tile from it (fn 1); puts the pixels back. At screen
+    resolution a blended view (1.6 MB) is far larger than a local store, and a tile samples only a box of
+    about its own size; a texel where two tiles' boxes overlap is blended by both. The tiles are dealt out
+    as runs of consecutive tiles, so that what a task declares is one slice of the frame per row of tiles.
+    The rest of the frame is untouched."""
     from .makeup import FT
     W, H = cam.width, cam.height
-    x0, y0, bw, bh = footprint(A, cam, box)
+    L = mip_level(A)
+    S = HS >> L                                # the level's side, texels
+    A = A / 2 ** L                             # frame pixel -> the level's texel
+    db = None if db_style is None else level(db_style, L)
+    img = S * S * 4
+    if cover is None:
+        cb = cover_blocks(db)
+        cover = np.zeros(cb.shape[2:], bool)
+        for pi, yi in views:
+            cover |= cb[pi, yi]
+    tiles, boxes = hair_tiles(A, cam, cover, FT, S)
     g = TaskGraph(m, name)
     fr = g.region("frame", frame_tiles, nbytes=4 * W * H)
-    hr = g.region("hair blended", hair.reshape(-1) if hair is not None else None, nbytes=HS * HS * 4)
-    if bw == 0 or bh == 0:
+    vs = None if db is None else np.concatenate([db[pi, yi].reshape(-1) for pi, yi in views])
+    # the four views: in the database in main memory (the region holds only these four: the graph reads
+    # no other, and a frame's functional run then moves 6.6 MB instead of the whole style's 107 MB)
+    vr = g.region("hair views", vs, nbytes=len(views) * img)
+    if not len(tiles):
         return g, fr
-    ty, tx = np.mgrid[y0 // FT:(y0 + bh - 1) // FT + 1, x0 // FT:(x0 + bw - 1) // FT + 1]
-    tiles = np.stack([tx.ravel(), ty.ravel()], 1).astype(np.int64)      # (tile x, tile y), row by row
-    if cover is not None:                      # only the tiles that can sample hair (``hair_cover``)
-        tiles = tiles[_tiles_with_hair(tiles, A, cover, FT)]
-        if not len(tiles):
-            return g, fr
-    desc = np.concatenate([tiles * FT, np.full((len(tiles), 2), FT)], 1).astype(np.int32)
+    bw, bh = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
+    desc = np.concatenate([tiles * FT, np.full((len(tiles), 2), FT), boxes[:, :2], bw[:, None], bh[:, None]],
+                          1).astype(np.int32)
     dr = g.region("tiles", desc.view(np.uint8).reshape(-1))
-    params = np.zeros(8, np.float32)
-    params[:6] = A.ravel()
-    params = params.view(np.int32)
-    params[6] = HS
-    params = params.view(np.float32)
+    params = hair_params(w, A, S)
+    K = len(views)
     esz = m.mfc.list_element_bytes
     spes = m.spe.count
     tile_b = FT * FT * 4
+    box_b = bw * bh * 4
     per = -(-len(tiles) // spes)
     offs = (tiles[:, 1] * (W // FT) + tiles[:, 0]) * tile_b          # each tile's bytes in the frame
     for s in range(spes):
-        # a run of consecutive tiles each (the work per tile is the same), so that what a task declares is
-        # one slice of the frame per row of tiles it touches
         lo, hi = s * per, min(len(tiles), (s + 1) * per)
         if lo >= hi:
             break
         n = hi - lo
-        p = g.plan(f"haircomp{s}")
-        hb = p.ls.alloc("hair", HS * HS * 4)
-        p.get_span(hb, hr, HS * HS * 4, 0)
-        bufs = [p.ls.alloc(f"tile{k}", 16 + tile_b) for k in range(2)]
-        lists = [p.ls.alloc(f"list{k}", esz * 2, align=8) for k in range(2)]
-        p.wait(0)
-        # per tile: its descriptor and its pixels by one list; composited in place; its pixels put back
-        item = np.arange(n)
-        o = offs[lo:hi]
-        gather = Gather((dr, fr), np.repeat(item, 2), np.tile([0, 1], n),
-                        np.stack([16 * np.arange(lo, hi), o], 1).ravel(), np.tile([16, tile_b], n))
-        scatter = Scatter(fr, tuple(bufs), item, item % 2, np.full(n, 16), o, np.full(n, tile_b))
-        computes = [[dict(fn=1, src=bufs[i % 2], dst=bufs[i % 2], size=16 + tile_b, units=FT * FT,
-                          arg=hb.offset - bufs[i % 2].offset, name="composite")] for i in range(n)]
+        p = g.plan(f"hair{s}")
+        mine_b, mine_h = box_b[lo:hi], bh[lo:hi]
+        try:
+            bufs = [p.ls.alloc(f"tile{k}", DESC + tile_b + K * int(mine_b.max())) for k in range(2)]
+            blended = p.ls.alloc("blended", int(mine_b.max()))
+            lists = [p.ls.alloc(f"list{k}", esz * (2 + K * int(mine_h.max())), align=8) for k in range(2)]
+        except LocalStoreOverflow as e:
+            raise LocalStoreOverflow(
+                f"{e}: a frame tile samples a box of up to {int(bw[lo:hi].max())} x {int(mine_h.max())} texels "
+                f"of each of {K} hair views (level {L} of the hair database, {S} texels a side) beside two "
+                f"tiles' pixels") from None
+        # per tile: its descriptor, its pixels, then each view's rows of its box, by one list
+        rows = np.repeat(mine_h, K)                                   # per (tile, view)
+        nel = 2 + K * mine_h
+        item = np.repeat(np.arange(n), nel)
+        first = np.cumsum(nel) - nel
+        which = np.full(int(nel.sum()), 2, np.int64)
+        which[first], which[first + 1] = 0, 1
+        offsets = np.zeros(len(which), np.int64)
+        sizes = np.zeros(len(which), np.int64)
+        offsets[first], sizes[first] = DESC * np.arange(lo, hi), DESC
+        offsets[first + 1], sizes[first + 1] = offs[lo:hi], tile_b
+        rest = np.ones(len(which), bool)
+        rest[first], rest[first + 1] = False, False
+        t_of = np.repeat(np.arange(lo, hi), K * mine_h)             # each row element's tile
+        v_of = np.repeat(np.tile(np.arange(K), n), rows)             # and view
+        r_in = np.arange(len(t_of)) - np.repeat(np.cumsum(rows) - rows, rows)
+        offsets[rest] = v_of * img + (boxes[t_of, 1] + r_in) * (S * 4) + boxes[t_of, 0] * 4
+        sizes[rest] = bw[t_of] * 4
+        gather = Gather((dr, fr, vr), item, which, offsets, sizes)
+        k = np.arange(n)
+        scatter = Scatter(fr, tuple(bufs), k, k % 2, np.full(n, DESC), offs[lo:hi], np.full(n, tile_b))
+        computes = [[dict(fn=0, src=bufs[i % 2], dst=blended, size=K * int(mine_b[i]), src_off=DESC + tile_b,
+                          dst_size=int(mine_b[i]), units=int(mine_b[i]) // 4, arg=K, name="blend"),
+                     dict(fn=1, src=bufs[i % 2], dst=bufs[i % 2], size=DESC + tile_b, units=FT * FT,
+                          arg=blended.offset - bufs[i % 2].offset, name="composite")] for i in range(n)]
         p.pipeline(bufs, lists, gather, computes, scatter)
         p.wait_all()
         # the frame slices touched: consecutive tiles of a row are consecutive in the tile-major frame
+        o = offs[lo:hi]
         cut = np.nonzero(np.diff(o) != tile_b)[0] + 1
         own = [fr.slice(int(r[0]), int(r[-1] - r[0]) + tile_b) for r in np.split(o, cut)]
-        g.spe_task(f"haircomp{s}", "hair", p, reads=[*own, hr, dr], writes=own, params=params)
+        g.spe_task(f"hair{s}", "hair", p, reads=[*own, vr, dr], writes=own, params=params)
     return g, fr
-
-
-_BLENDS: list = []            # the last few blend graphs: (machine, database, views, graph, blended region)
-
-
-def _blend_for(m: Machine, db_style: np.ndarray, views, w):
-    """``blend_graph`` for these four views, built once and re-weighted for each frame: its plans depend
-    only on which views it blends (and the head usually stays between the same four for many frames);
-    the weights are the tasks' parameters."""
-    key = tuple(views)
-    for i, (mm, db, v, g, out) in enumerate(_BLENDS):
-        if mm is m and db is db_style and v == key:
-            params = _blend_params(w)
-            for t in g.tasks:
-                t.params = params
-            _BLENDS.append(_BLENDS.pop(i))
-            return g, out
-    g, out = blend_graph(m, db_style, views, w)
-    _BLENDS.append((m, db_style, key, g, out))
-    del _BLENDS[:-4]
-    return g, out
 
 
 def apply_hair(m: Machine, frame_rgba: np.ndarray, db_style: np.ndarray, R, t, cam: Camera, device=None,
                variant: str = "spu"):
-    """Blend and composite on the runtime (PoCL): (frame RGBA with hair, blend graph, composite graph).
+    """Blend and composite on the runtime (PoCL): (frame RGBA with hair, the graph that ran).
     ``variant``: the build of the kernels that runs (``cellsim.runtime.ocl.VARIANTS``)."""
     from .makeup import from_tiles, to_tiles
-    tiles, gb, gc, hair = apply_hair_tiles(m, to_tiles(frame_rgba), db_style, R, t, cam, device, variant)
-    return from_tiles(tiles, cam.width, cam.height), gb, gc, hair
+    tiles, g = apply_hair_tiles(m, to_tiles(frame_rgba), db_style, R, t, cam, device, variant)
+    return from_tiles(tiles, cam.width, cam.height), g
 
 
 class HairPlace(NamedTuple):
@@ -429,15 +478,12 @@ def hair_place(R, t, cam: Camera) -> HairPlace:
 
 def apply_hair_tiles(m: Machine, frame_tiles: np.ndarray, db_style: np.ndarray, R, t, cam: Camera,
                      device=None, variant: str = "spu", place: HairPlace | None = None):
-    """``apply_hair`` on a frame in the tile-major RGBA layout (``makeup.to_tiles``), returned in it.
-    ``place``: ``hair_place(R, t, cam)`` when the caller has it already."""
+    """``apply_hair`` on a frame in the tile-major RGBA layout (``makeup.to_tiles``), returned in it, with
+    the graph. ``place``: ``hair_place(R, t, cam)`` when the caller has it already."""
     from cellsim.runtime import run_functional
     views, w, A = place or hair_place(R, t, cam)
-    gb, out = _blend_for(m, db_style, views, w)
-    hair = run_functional(gb, device, variant=variant).read(out, np.uint8).reshape(HS, HS, 4)
-    cover = hair_cover(db_style, views)
-    gc, fr = composite_graph(m, frame_tiles, hair, A, cam, hair_box(db_style, views, cover), cover=cover)
-    return run_functional(gc, device, variant=variant).read(fr, np.uint8), gb, gc, hair
+    g, fr = hair_graph(m, frame_tiles, db_style, views, w, A, cam)
+    return run_functional(g, device, variant=variant).read(fr, np.uint8), g
 
 
 # ----------------------------------------------------------------------------- numpy reference
@@ -445,9 +491,10 @@ def blend_reference(db_style: np.ndarray, views, w) -> np.ndarray:
     """``hair.cl`` fn 0 in numpy, the same float32 operations in the same order: the densest covering
     view's alpha, faded below half the weight, and the views' weighted mean colour at that alpha."""
     f32 = np.float32
-    acc = np.zeros((HS, HS, 4), f32)
-    cover = np.zeros((HS, HS), f32)
-    amax = np.zeros((HS, HS), f32)
+    S = db_style.shape[2]
+    acc = np.zeros((S, S, 4), f32)
+    cover = np.zeros((S, S), f32)
+    amax = np.zeros((S, S), f32)
     for (pi, yi), wj in zip(views, np.asarray(w, f32)):
         v = db_style[pi, yi]
         acc = acc + v.astype(f32) * wj
@@ -456,17 +503,19 @@ def blend_reference(db_style: np.ndarray, views, w) -> np.ndarray:
         amax = np.where(c, np.maximum(amax, v[..., 3].astype(f32)), amax)
     alpha = amax * np.minimum(f32(1), cover / f32(0.5))
     has = acc[..., 3] > 0
-    o = np.zeros((HS, HS, 4), f32)
+    o = np.zeros((S, S, 4), f32)
     o[has, :3] = acc[has, :3] / acc[has, 3:] * alpha[has, None]
     o[has, 3] = alpha[has]
     return np.clip(o + f32(0.5), 0, 255).astype(np.uint8)
 
 
 def composite_reference(frame_rgba: np.ndarray, hair: np.ndarray, A: np.ndarray, cam: Camera) -> np.ndarray:
-    """Every frame pixel the whole hair image covers (a clear hair pixel leaves the frame as it was)."""
+    """Every frame pixel the whole hair image (S x S, ``A`` mapping to its texels) covers (a clear hair pixel
+    leaves the frame as it was)."""
     f32 = np.float32
     out = frame_rgba.copy()
-    x0, y0, bw, bh = footprint(A, cam)
+    S = hair.shape[0]
+    x0, y0, bw, bh = footprint(A, cam, (0, 0, S, S))
     if not bw or not bh:
         return out
     a = A.astype(f32)
@@ -474,7 +523,7 @@ def composite_reference(frame_rgba: np.ndarray, hair: np.ndarray, A: np.ndarray,
     fy = (np.arange(y0, y0 + bh, dtype=f32) + f32(0.5))[:, None]
     hx = a[0, 0] * fx + a[0, 1] * fy + a[0, 2] - f32(0.5)
     hy = a[1, 0] * fx + a[1, 1] * fy + a[1, 2] - f32(0.5)
-    lim = f32(HS - 1)
+    lim = f32(S - 1)
     ok = (hx >= 0) & (hy >= 0) & (hx <= lim) & (hy <= lim)
     c = bilinear_rgba(hair, hx[ok], hy[ok])
     one = f32(1)

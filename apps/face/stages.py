@@ -53,7 +53,7 @@ class Rendered:
 
 def render_frame(machine, job: Job, model, cam: Camera, tex, db, device, variant: str) -> tuple[Rendered, dict]:
     """Make-up and hair on ``job``'s frame at its pose, through the task graphs on PoCL: the result and the
-    graphs that ran (``makeup``, ``hair blend``, ``hair composite``). The frame stays tile-major from the
+    graphs that ran (``makeup``, ``hair``). The frame stays tile-major from the
     camera's frame to the hair's composite."""
     P = to_camera(model.shape(dict(zip(EXPR, job.expr))), job.R, job.t)
     built: dict = {}
@@ -63,7 +63,7 @@ def render_frame(machine, job: Job, model, cam: Camera, tex, db, device, variant
     place = (None, None, None)
     if db is not None:
         place = hairmod.hair_place(job.R, job.t, cam)
-        out, built["hair blend"], built["hair composite"], _ = hairmod.apply_hair_tiles(
+        out, built["hair"] = hairmod.apply_hair_tiles(
             machine, out, db, job.R, job.t, cam, device, variant, place=place)
     return Rendered(from_tiles(out, cam.width, cam.height), *place, P), built
 

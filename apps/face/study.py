@@ -18,7 +18,7 @@ from cellsim.machine import Machine, graph_machine, load_machine
 
 class FaceStudy:
     name = "face"
-    phases = ("frame prep", "track", "pose", "makeup", "hair blend", "hair composite")
+    phases = ("frame prep", "track", "pose", "makeup", "hair")
     paper_ms = {"cell-be": 1000 / 30}
     workload_keys = {"points": (500, "tracked points timed (the paper's about 500)"),
                      "makeup": (1, "1: render the make-up, 0: leave the phase out"),

@@ -11,7 +11,7 @@ A frame's work, phase by phase (each phase a graph; phases run one after another
    pass per round (fn 12) and the re-seeding (Shi-Tomasi scores, fn 13, and the new templates cut) on the
    PPE (``pose.py``).
 4. ``makeup``: the make-up rasteriser (``makeup.py``), including its PPE projection and binning.
-5. ``hair blend`` and ``hair composite`` (``hair.py``).
+5. ``hair``: the hair's blend and composite, tile by tile (``hair.py``).
 
 The matching, pose, rasterising and hair work are the frame's real work, measured by the functional run
 (the points tracked, the points in each Gauss-Newton round, the triangles binned, the quads tested, the
@@ -39,9 +39,9 @@ def prep_graph(m: Machine, width: int, height: int) -> TaskGraph:
 def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corners, reseeded: int, pose_points,
                  P, model, cam, tex, hair_db, views, weights, hair_A, frame_rgba=None, built: dict | None = None):
     """The phases of one frame on machine ``m`` (a cell machine, or ``graph_machine`` of a PC).
-    ``built``: graphs the functional run already built for ``m`` (``track``, ``makeup``, ``hair blend``,
-    ``hair composite``), used as they are instead of being built again."""
-    from .hair import blend_graph, composite_graph, hair_box, hair_cover
+    ``built``: graphs the functional run already built for ``m`` (``track``, ``makeup``, ``hair``), used as
+    they are instead of being built again."""
+    from .hair import hair_graph
     from .makeup import makeup_graph
     from .match import match_graph
     built = built or {}
@@ -53,13 +53,7 @@ def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corner
     if tex is not None:
         phases.append(("makeup", built.get("makeup") or makeup_graph(m, frame_rgba, P, model, cam, tex)[0]))
     if hair_db is not None:
-        phases.append(("hair blend", built.get("hair blend") or blend_graph(m, hair_db, views, weights)[0]))
-        if "hair composite" in built:
-            phases.append(("hair composite", built["hair composite"]))
-        else:
-            cover = hair_cover(hair_db, views)
-            phases.append(("hair composite", composite_graph(m, frame_rgba, None, hair_A, cam,
-                                                             hair_box(hair_db, views, cover), cover=cover)[0]))
+        phases.append(("hair", built.get("hair") or hair_graph(m, frame_rgba, hair_db, views, weights, hair_A, cam)[0]))
     return phases
 
 

@@ -386,10 +386,10 @@ def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray 
     tiles, boxes = hair_tiles(A, cam, cover, FT, S)
     g = TaskGraph(m, name)
     fr = g.region("frame", frame_tiles, nbytes=4 * W * H)
-    vs = None if db is None else np.concatenate([db[pi, yi].reshape(-1) for pi, yi in views])
-    # the four views: in the database in main memory (the region holds only these four: the graph reads
-    # no other, and a frame's functional run then moves 6.6 MB instead of the whole style's 107 MB)
-    vr = g.region("hair views", vs, nbytes=len(views) * img)
+    # the four views, each where the database holds it in main memory (a region each: the graph reads no
+    # other view, so a frame's functional run moves 6.6 MB instead of the whole style's 107 MB)
+    vrs = [g.region(f"hair view {pi} {yi}", None if db is None else db[pi, yi].reshape(-1), nbytes=img)
+           for pi, yi in views]
     if not len(tiles):
         return g, fr
     bw, bh = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
@@ -425,7 +425,7 @@ def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray 
         nel = 2 + K * mine_h
         item = np.repeat(np.arange(n), nel)
         first = np.cumsum(nel) - nel
-        which = np.full(int(nel.sum()), 2, np.int64)
+        which = np.zeros(int(nel.sum()), np.int64)
         which[first], which[first + 1] = 0, 1
         offsets = np.zeros(len(which), np.int64)
         sizes = np.zeros(len(which), np.int64)
@@ -436,9 +436,10 @@ def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray 
         t_of = np.repeat(np.arange(lo, hi), K * mine_h)             # each row element's tile
         v_of = np.repeat(np.tile(np.arange(K), n), rows)             # and view
         r_in = np.arange(len(t_of)) - np.repeat(np.cumsum(rows) - rows, rows)
-        offsets[rest] = v_of * img + (boxes[t_of, 1] + r_in) * (S * 4) + boxes[t_of, 0] * 4
+        which[rest] = 2 + v_of
+        offsets[rest] = (boxes[t_of, 1] + r_in) * (S * 4) + boxes[t_of, 0] * 4
         sizes[rest] = bw[t_of] * 4
-        gather = Gather((dr, fr, vr), item, which, offsets, sizes)
+        gather = Gather((dr, fr, *vrs), item, which, offsets, sizes)
         k = np.arange(n)
         scatter = Scatter(fr, tuple(bufs), k, k % 2, np.full(n, DESC), offs[lo:hi], np.full(n, tile_b))
         computes = [[dict(fn=0, src=bufs[i % 2], dst=blended, size=K * int(mine_b[i]), src_off=DESC + tile_b,
@@ -451,7 +452,7 @@ def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray 
         o = offs[lo:hi]
         cut = np.nonzero(np.diff(o) != tile_b)[0] + 1
         own = [fr.slice(int(r[0]), int(r[-1] - r[0]) + tile_b) for r in np.split(o, cut)]
-        g.spe_task(f"hair{s}", "hair", p, reads=[*own, vr, dr], writes=own, params=params)
+        g.spe_task(f"hair{s}", "hair", p, reads=[*own, *vrs, dr], writes=own, params=params)
     return g, fr
 
 

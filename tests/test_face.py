@@ -332,13 +332,45 @@ def _track_clip(cell, device, frames=90):
 
 
 def test_the_points_keep_their_seeded_templates_and_follow_the_blink(cell, device, monkeypatch):
-    """Over the whole built-in clip the points are tracked to under 1 px (median), because each keeps the
-    template cut where it was seeded; the templates that stop matching (the eyelids as the eye closes) are
-    re-cut, so the blink is followed. Re-cutting every template every frame (the old way) drifts to
-    1.07 px; never re-cutting loses the blink (0.11 mean error against 0.014)."""
+    """Over the whole built-in clip the points are tracked to under 1 px (median) and 2 px (90th
+    percentile), the issue's targets. Each keeps the template cut where it was seeded; the templates that
+    stop matching (the eyelids as the eye closes) are re-cut, so the blink is followed; a point the fit
+    leaves more than 2 px from its reprojection is re-seeded, and seeds are only where the template lies
+    on the face. Re-cutting every template every frame (the old way) drifts to 1.07 px; never re-cutting
+    loses the blink (0.11 mean error against 0.014); without the 2 px cut and the seeds' support the 90th
+    percentile is 2.47 px."""
     err, blink, pose = _track_clip(cell, device)
-    assert np.median(err) < 1.0 and np.percentile(err, 90) < 2.6, (np.median(err), np.percentile(err, 90))
+    assert np.median(err) < 1.0 and np.percentile(err, 90) < 2.0, (np.median(err), np.percentile(err, 90))
     assert blink.mean() < 0.05 and np.median(pose) < 0.4, (blink.mean(), np.median(pose))
+
+
+def test_new_points_are_seeded_where_their_templates_lie_on_the_face(cell, device):
+    """Every point seeded, on the first frame and after, has its template's four corners on the fitted
+    face's own skin (the nearest surface there a face triangle, not an eyeball's or nothing): none
+    straddles the face's outline, an eye or the open mouth. Seeding by texture and visibility alone put 60
+    of the first frame's 500 there, and 7 to 16 of each later frame's 21 to 56 seeds."""
+    from cellsim.apps.face.clip import builtin_clip, first_chin
+    from cellsim.apps.face.model import load_model
+    from cellsim.apps.face.render import surface_at, to_camera
+    from cellsim.apps.face.track import EXPR, SUPPORT_PX, Tracker
+    clip, truth, cam = builtin_clip(n=12, progress=False)
+    tr = Tracker(cell, clip[0], cam, first_chin(truth, cam), device=device, variant="host")
+    m = tr.st.model
+    off = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]]) * SUPPORT_PX
+
+    def off_face(pos, R, t, e):            # the seeds whose template has a corner off the fitted face
+        q = (pos[:, None] + off[None]).reshape(-1, 2).astype(int)
+        tri, _ = surface_at(to_camera(m.shape(dict(zip(EXPR, e))), R, t), m.faces, cam, q[:, 0], q[:, 1])
+        return int((~((tri >= 0) & ~m.eye_faces[np.maximum(tri, 0)])).reshape(-1, 4).any(1).sum())
+    st = tr.st
+    assert len(st.idx) == 500 and off_face(st.pos, st.R, st.t, st.expr) == 0
+    seeded = 0
+    for k in range(1, 12):
+        r = tr.step(clip[k])
+        seeded += len(r.seeded_pos)
+        assert off_face(r.seeded_pos, r.R, r.t, r.expr) == 0, (k, off_face(r.seeded_pos, r.R, r.t, r.expr))
+    assert seeded > 100
+
 
 
 def test_the_video_shows_the_camera_beside_the_result(face_report, face_video):
@@ -461,11 +493,16 @@ def test_a_user_video_runs_with_the_neutral_model(cell, tmp_path):
 
 
 def test_the_simulated_camera_adds_noise_and_the_tracker_holds(cell):
+    """Through the simulated camera's noise, over the first 45 frames (the first blink at frame 30), the
+    points stay within the tracking targets and the blink is followed, closing and opening again. With
+    eyelid points cut at 2 px like the rest, the lids' replacements were seeded at the fit's half-closed
+    lid and held the blink near 0.13 after the eye reopened (blink error 0.049)."""
     from cellsim.apps.face.app import run
-    rep = run(cell, frames=5, camera_sim=True, makeup=None, hair=None, progress=False)
+    rep = run(cell, frames=45, camera_sim=True, makeup=None, hair=None, progress=False)
     q = rep["quality"]
     assert "camera noise" in rep["config"]["source"] and rep["workload"]["hair_images"] == 0
-    assert q["model_correct"] and q["tracking_error_px"] < 2.0 and q["pose_error_deg"] < 1.0
+    assert q["model_correct"] and q["tracking_error_px"] < 1.0 and q["tracking_error_p90_px"] < 2.0
+    assert q["pose_error_deg"] < 1.0 and q["expression_error"]["blink"] < 0.035, q
     assert set(rep["simulated"]["cell-be"]["phases"]) == {"frame prep", "track", "pose"}
 
 

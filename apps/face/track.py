@@ -52,6 +52,10 @@ HALF = (WIN - TPL) // 2     # 6: the window reaches this far either side of the 
 PULL = 0.1                  # kept points move this share of the way to their reprojection
 REFRESH_MSD = 150.0         # a template is re-cut where its match scores worse than this (mean squared difference)
 REFRESH_RATIO = 3.0         # ... and worse than this many times its first match's score
+KEEP_PX = 2.0               # after the fit, a point this far from its reprojection (or 2.5 medians) is re-seeded
+KEEP_LID_PX = 2.5           # ... a point on an eyelid (its region weight over 0.05) this far
+SUPPORT_PX = 3.5            # a seed's template corners' pixel centres, from its centre: all must be on the face
+PROBES = 400                # the best-textured candidates whose templates' support is tested each frame
 
 
 @dataclass
@@ -141,25 +145,43 @@ def initial_pose(model: FaceModel, loc: Located, chin: np.ndarray | None, cam: C
     return R, t
 
 
-def visible(model: FaceModel, V: np.ndarray, R, t, cam: Camera, among: np.ndarray | None = None) -> np.ndarray:
-    """Vertices facing the camera and not hidden (z-buffer), eyeballs excluded: bool [N]. ``among``: only
-    these vertices can be wanted (the rest come back False); the z-buffer is read only at the candidates'
-    pixels (facing, not an eyeball, among those wanted), which gives the same answer for them."""
-    P = to_camera(V, R, t)
+def facing(model: FaceModel, P: np.ndarray, among: np.ndarray | None = None) -> np.ndarray:
+    """Vertices (camera-space ``P``) whose normal is within 75 degrees of the view, eyeballs excluded, among
+    ``among``: what ``visible`` then tests against the z-buffer. bool [N]."""
     n = vertex_normals(P, model.faces)
     view = P / np.linalg.norm(P, axis=1, keepdims=True)
     cand = (n * view).sum(1) < -0.25                   # facing the camera
     cand[model.eye_vertices] = False
     if among is not None:
         cand &= among
+    return cand
+
+
+def visible(model: FaceModel, V: np.ndarray, R, t, cam: Camera, among: np.ndarray | None = None,
+            probes: np.ndarray | None = None, cand: np.ndarray | None = None):
+    """Vertices facing the camera and not hidden (z-buffer), eyeballs excluded: bool [N]. ``among``: only
+    these vertices can be wanted (the rest come back False); the z-buffer is read only at the candidates'
+    pixels (facing, not an eyeball, among those wanted), which gives the same answer for them.
+
+    ``probes`` (pixels [M, 2], integer): also whether the face's own skin is nearest there (a triangle,
+    not an eyeball's), read in the same z-buffer pass; then returns (visible, on the face [M]).
+    ``cand``: ``facing(model, P, among)``, when the caller has it."""
+    P = to_camera(V, R, t)
+    if cand is None:
+        cand = facing(model, P, among)
     out = np.zeros(len(V), bool)
     c = np.nonzero(cand)[0]
-    if not len(c):
-        return out
+    npr = 0 if probes is None else len(probes)
+    if not len(c) and not npr:
+        return out if probes is None else (out, np.zeros(0, bool))
     x = project(P[c], cam)
     xi = np.clip(x[:, 0].astype(int), 0, cam.width - 1)
     yi = np.clip(x[:, 1].astype(int), 0, cam.height - 1)
-    t_at, b_at = surface_at(P, model.faces, cam, xi, yi)      # the z-buffer at the candidates' pixels
+    if npr:
+        xi = np.concatenate([xi, np.clip(probes[:, 0], 0, cam.width - 1)])
+        yi = np.concatenate([yi, np.clip(probes[:, 1], 0, cam.height - 1)])
+    t_all, b_all = surface_at(P, model.faces, cam, xi, yi)     # the z-buffer at the candidates' pixels
+    t_at, b_at = t_all[:len(c)], b_all[:len(c)]
     ok = t_at >= 0
     Fv = model.faces[np.maximum(t_at, 0)]
     owner = ok & (Fv == c[:, None]).any(1)
@@ -167,7 +189,10 @@ def visible(model: FaceModel, V: np.ndarray, R, t, cam: Camera, among: np.ndarra
     zsurf = np.where(ok, (P[Fv, 2] * b_at).sum(1), np.inf)
     near = np.abs(zsurf - P[c, 2]) < 0.004
     out[c] = owner | near
-    return out
+    if probes is None:
+        return out
+    t_pr = t_all[len(c):]
+    return out, (t_pr >= 0) & ~model.eye_faces[np.maximum(t_pr, 0)]
 
 
 def texture_score(gray: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -196,25 +221,50 @@ def _cut_at(gray: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return cut_templates(gray, tl), pos - tl
 
 
+def support_probes(P: np.ndarray, cand: np.ndarray) -> np.ndarray:
+    """The pixels whose surface decides whether the templates of the vertices ``cand`` (projected at ``P``)
+    lie on the face: each one's four corner pixels, [4 len(cand), 2] integer."""
+    off = np.array([[-SUPPORT_PX, -SUPPORT_PX], [SUPPORT_PX, -SUPPORT_PX], [-SUPPORT_PX, SUPPORT_PX],
+                    [SUPPORT_PX, SUPPORT_PX]])
+    return (P[cand][:, None, :] + off[None]).reshape(-1, 2).astype(np.int64)
+
+
+def seed_candidates(st: State, gray: np.ndarray, cam: Camera, kept_idx: np.ndarray, kept_pos: np.ndarray,
+                    limit: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """At the current pose: which vertices are visible (``visible``: bool [N]), and the vertices a frame may
+    seed from, best-textured first (Shi-Tomasi score of the 8 x 8 patch at each one's projection), at most
+    ``limit`` (None: all): facing, inside the frame's margin, not kept, at least ``MIN_GAP`` from every
+    kept point, visible, and with the template's four corners on the face's own skin (not the background,
+    an eyeball or the open mouth; read in the same z-buffer pass as the visibility). A template that
+    straddles the face's outline or an eye follows what is behind it as much as the face."""
+    V = st.model.shape(_expr(st.expr))
+    C = to_camera(V, st.R, st.t)
+    P = project(C, cam)
+    front = facing(st.model, C, _inside(P, cam))
+    cand = np.nonzero(front)[0]
+    cand = cand[~np.isin(cand, kept_idx)]
+    if len(kept_pos) and len(cand):
+        from scipy.spatial import cKDTree
+        d, _ = cKDTree(kept_pos).query(P[cand])
+        cand = cand[d >= MIN_GAP]
+    cand = cand[np.argsort(-texture_score(gray, P[cand]), kind="stable")]
+    if limit is not None:
+        cand = cand[:limit]
+    vis, on = visible(st.model, V, st.R, st.t, cam, probes=support_probes(P, cand), cand=front)
+    return vis, cand[vis[cand] & on.reshape(-1, 4).all(1)]
+
+
 def seed(st: State, gray: np.ndarray, cam: Camera, keep: np.ndarray | None = None, n: int = N_POINTS,
-         vis: np.ndarray | None = None) -> int:
-    """Fill ``st`` up to ``n`` points with well-textured visible vertices; returns how many were added.
-    ``vis``: the vertices usable at the current pose, when the caller has them already."""
+         order: np.ndarray | None = None) -> int:
+    """Fill ``st`` up to ``n`` points from the vertices ``seed_candidates`` offers (``order``: what it gave
+    the caller at the current pose), each new point clear of those added before; returns how many were
+    added."""
     V = st.model.shape(_expr(st.expr))
     P = project(to_camera(V, st.R, st.t), cam)
-    if vis is None:
-        vis = visible(st.model, V, st.R, st.t, cam, among=_inside(P, cam))
     kept_idx = st.idx[keep] if keep is not None else np.zeros(0, int)
     kept_pos = st.pos[keep] if keep is not None else np.zeros((0, 2))
-    cand = np.nonzero(vis)[0]
-    cand = cand[~np.isin(cand, kept_idx)]
-    score = texture_score(gray, P[cand])
-    order = cand[np.argsort(-score)]
-    if len(kept_pos) and len(order):        # candidates too close to a kept point, all at once
-        from scipy.spatial import cKDTree
-        _, j = cKDTree(kept_pos).query(P[order])
-        d = kept_pos[j] - P[order]
-        order = order[(d[:, 0] ** 2 + d[:, 1] ** 2) >= MIN_GAP ** 2]
+    if order is None:
+        _, order = seed_candidates(st, gray, cam, kept_idx, kept_pos, None)
     grid: dict = {}                          # then greedily, each new point clear of those added before
     new = []
     for v in order:
@@ -365,11 +415,17 @@ class Tracker:
         ok &= inl
         V = st.model.shape(_expr(st.expr))
         P = project(to_camera(V, st.R, st.t), cam)
-        vis = visible(st.model, V, st.R, st.t, cam, among=_inside(P, cam))
         new_pos = (1 - PULL) * tracked + PULL * P[st.idx]
         _, c = windows(new_pos, cam)                         # next frame's window must stay in the frame
         fits = (c[:, 0] >= 0) & (c[:, 1] >= 0) & (c[:, 0] + WIN <= cam.width) & (c[:, 1] + WIN <= cam.height)
-        keep = ok & vis[st.idx] & fits
+        # visibility, and the seeding candidates (those clear of the points that may be kept)
+        vis, order = seed_candidates(st, gray, cam, st.idx[ok & fits], new_pos[ok & fits], PROBES)
+        # a point the fit leaves more than KEEP_PX from its reprojection (or 2.5 medians of them) is re-seeded;
+        # an eyelid's, which the blink's fit follows a frame late, more than KEEP_LID_PX
+        off = np.linalg.norm(tracked - P[st.idx], axis=1)
+        lim = np.where(st.model.regions["eyelids"][st.idx] > 0.05, KEEP_LID_PX, KEEP_PX)
+        near = off < np.maximum(lim, 2.5 * float(np.median(off[ok]))) if ok.any() else ok
+        keep = ok & vis[st.idx] & fits & near
         result = (tracked, st.idx.copy(), st.ids.copy(), keep.copy())
         st.pos = new_pos
         msd = best / (TPL * TPL)                             # templates whose appearance has changed
@@ -379,7 +435,7 @@ class Tracker:
             st.tpl, st.toff, st.base = st.tpl.copy(), st.toff.copy(), st.base.copy()
             st.tpl[stale], st.toff[stale] = _cut_at(gray, new_pos[stale])   # (at the match: 0.87 px, worse)
             st.base[stale] = np.nan
-        added = seed(st, gray, cam, keep=keep, n=self.n, vis=vis)
+        added = seed(st, gray, cam, keep=keep, n=self.n, order=order)
         return FrameResult(*result, st.R.copy(), st.t.copy(), st.expr.copy(), added,
                            st.ids[-added:] if added else st.ids[:0], st.pos[-added:] if added else st.pos[:0],
                            corners, tpl, g, counts)

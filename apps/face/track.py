@@ -21,9 +21,12 @@
   (``cv2.solvePnP`` for the pose with a separate expression step did as well: 1.08 px and 0.50 degrees
   on the built-in clip against 1.07 px and 0.44 degrees; the SPE solve gives the phase a counted cost.)
 * **Re-seeding**: a point is lost when its best score is poor (mean squared difference over
-  ``LOST_MSD``), its match lands on the window's edge, it is an outlier, its vertex turns away or is
-  hidden, or its next window would leave the frame. Each frame the lost points are replaced by the best-textured visible vertices (Shi-Tomasi
-  score of their 8 x 8 patch) at their projection, at least ``MIN_GAP`` pixels from every kept point.
+  ``LOST_MSD``), its match lands on the window's edge, it is an outlier, the fit leaves it more than
+  ``KEEP_PX`` from its reprojection (``KEEP_LID_PX`` on an eyelid), its vertex turns away or is hidden,
+  or its next window would leave the frame. Each frame the lost points are replaced by the best-textured
+  visible vertices (Shi-Tomasi score of their 8 x 8 patch) at their projection, at least ``MIN_GAP``
+  pixels from every kept point, whose template lies on the face (its corners ``SUPPORT_PX`` from its
+  centre all on the face's skin: ``seed_candidates``).
   The next search window is centred ``PULL`` (10%) of the way from where a point matched to its
   reprojection under the fitted pose and expression (with templates re-cut every frame this pull held
   their drift; a full pull feeds the model's own error back).

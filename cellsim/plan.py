@@ -463,44 +463,60 @@ class DmaPlan:
         mis_s = self._transfers(s_size, s_off, sb_size, s_ls, s_dst, sc.region.size, s_ea,
                                 lambda j: (sc.buffers[int(s_buf[j])], sc.region,
                                            f"put {sc.buffers[int(s_buf[j])].name!r}"))
-        # every step made up front: the commands' and waits' records are immutable, so shared
-        N = Op
+        # every step made up front: the commands' and waits' records are immutable, so shared. Made with
+        # tuple.__new__ (a named tuple's own __new__ is a Python call a step), each list's elements sliced
+        # once, and the computes whose buffer ranges are checked already made here directly
+        N, new_ = Op, tuple.__new__
         put_names = [f"put {b.name!r}" for b in sc.buffers]
-        s_tag = (puts + s_item % 2).tolist()
-        s_ls_l = s_ls.tolist()
-        puts_made = [Step(N.PUT, tag, ls_, ea_, sz, -1, (), 0, 0, 0.0, 0, put_names[bi])
-                     for tag, ls_, ea_, sz, bi in zip(s_tag, s_ls_l, s_ea.tolist(), s_size.tolist(), s_buf.tolist())]
+        puts_made = [new_(Step, (N.PUT, tag, ls_, ea_, sz, -1, (), 0, 0, 0.0, 0, put_names[bi]))
+                     for tag, ls_, ea_, sz, bi in zip((puts + s_item % 2).tolist(), s_ls.tolist(), s_ea.tolist(),
+                                                      s_size.tolist(), s_buf.tolist())]
         first_l, count_l, filled_l = first.tolist(), count.tolist(), filled.tolist()
+        elems = [pair_arr[f:f + c] for f, c in zip(first_l, count_l)]
         getl_names = [f"getl {b.name!r}" for b in bufs]
-        getls = [Step(N.GETL, gets + i % 2, bufs[i % 2].offset, 0, filled_l[i], -1,
-                      Pairs(pair_arr[first_l[i]:first_l[i] + count_l[i]]), lists[i % 2].offset, 0, 0.0, 0,
-                      getl_names[i % 2]) for i in range(n)]
-        waits = {t: Step(N.WAIT, 1 << t, 0, 0, 0, -1, (), 0, 0, 0.0, 0, f"wait [{t}]") for t in tags}
+        gb, lb = [bufs[0].offset, bufs[1].offset], [lists[0].offset, lists[1].offset]
+        getls = [new_(Step, (N.GETL, gets + i % 2, gb[i % 2], 0, filled_l[i], -1, Pairs(elems[i]), lb[i % 2], 0,
+                             0.0, 0, getl_names[i % 2])) for i in range(n)]
+        wait_get, wait_put = ([new_(Step, (N.WAIT, 1 << t, 0, 0, 0, -1, (), 0, 0, 0.0, 0, f"wait [{t}]")) for t in (a, a + 1)]
+                              for a in (gets, puts))
         s_first = (np.cumsum(s_count) - s_count).tolist()
         s_end = np.cumsum(s_count).tolist()
         steps, arrays, checked = self.steps, self.list_arrays, {}
-        append, extend, make = steps.append, steps.extend, self._compute_step
+        append, extend, make, known = steps.append, steps.extend, self._compute_step, checked.get
+        C = N.COMPUTE
+
+        def compute(c: dict) -> Step:
+            size = c["size"]
+            dst_size = c.get("dst_size")
+            dst_size = size if dst_size is None else dst_size
+            ab = known((id(c["src"]), id(c["dst"]), size, dst_size, c.get("src_off", 0), c.get("dst_off", 0)))
+            if ab is None:                     # these ranges' first use: checked (and remembered)
+                return make(checked=checked, **c)
+            units = c.get("units")
+            return new_(Step, (C, 0, ab[0], ab[1], size, -1, (), 0, c["fn"], float(size if units is None else units),
+                               c.get("arg", 0), c.get("name") or f"compute fn {c['fn']}"))
 
         start = len(steps)
-        getl_at, put_at = np.zeros(n, np.int64), np.zeros(len(puts_made), np.int64)
-
-        def fetch(i):
-            getl_at[i] = len(steps)
-            arrays[len(steps)] = pair_arr[first_l[i]:first_l[i] + count_l[i]]
-            append(getls[i])
-
-        fetch(0)
+        getl_at, put_start = [0] * n, [0] * n
+        arrays[start] = elems[0]
+        append(getls[0])
         for i in range(n):
             if i + 1 < n:
                 if i >= 1:
-                    append(waits[puts + (i + 1) % 2])     # the put that last used this buffer
-                fetch(i + 1)
-            append(waits[gets + i % 2])
+                    append(wait_put[(i + 1) % 2])     # the put that last used this buffer
+                j = len(steps)
+                getl_at[i + 1] = j
+                arrays[j] = elems[i + 1]
+                append(getls[i + 1])
+            append(wait_get[i % 2])
             for c in computes[i]:
-                append(make(checked=checked, **c))
-            put_at[s_first[i]:s_end[i]] = np.arange(len(steps), len(steps) + s_end[i] - s_first[i])
+                append(compute(c))
+            put_start[i] = len(steps)
             extend(puts_made[s_first[i]:s_end[i]])
-        self.piped.append((start, len(steps), (ea, size, getl_at[item]), (s_ea, s_size, put_at)))
+        getl_at[0] = start
+        put_at = (np.repeat(np.array(put_start, np.int64), s_count) + np.arange(len(puts_made), dtype=np.int64)
+                  - np.repeat(np.array(s_first, np.int64), s_count))
+        self.piped.append((start, len(steps), (ea, size, np.array(getl_at, np.int64)[item]), (s_ea, s_size, put_at)))
         # in flight at the end: the last two items' puts (each earlier one's tag has been waited on since)
         lo = s_first[max(0, n - 2)]
         self._inflight += [(s.tag, s.ls, s.ls + s.size, N.PUT, s.name) for s in puts_made[lo:]]

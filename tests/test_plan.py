@@ -1,5 +1,5 @@
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 
 from cellsim.errors import (DmaAlignmentError, DmaListError, DmaRangeError, DmaSizeError, DmaTagError,
                             LocalStoreOverflow, PlanError)
@@ -186,6 +186,7 @@ _ANY = st.lists(st.tuples(st.lists(st.sampled_from([16, 32, 48, 64, 1, 2, 4, 8])
 
 @settings(max_examples=60, deadline=None)
 @given(st.one_of(_QUADWORDS, _ANY))
+@example([([32, 16], [16])] * 5)                 # computes that repeat their buffer ranges (made directly)
 def test_a_pipeline_from_arrays_is_the_same_plan_as_its_commands_one_by_one(cell, items):
     """``DmaPlan.pipeline`` gives the steps, statistics and in-flight state that ``double_buffered`` with
     ``getl``, ``compute`` and ``put`` give, small transfers (checked one by one) included, and the same

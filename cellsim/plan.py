@@ -497,7 +497,7 @@ class DmaPlan:
                                c.get("arg", 0), c.get("name") or f"compute fn {c['fn']}"))
 
         start = len(steps)
-        getl_at, put_start = [0] * n, [0] * n
+        getl_at, put_start = [start] + [0] * (n - 1), [0] * n
         arrays[start] = elems[0]
         append(getls[0])
         for i in range(n):
@@ -513,7 +513,6 @@ class DmaPlan:
                 append(compute(c))
             put_start[i] = len(steps)
             extend(puts_made[s_first[i]:s_end[i]])
-        getl_at[0] = start
         put_at = (np.repeat(np.array(put_start, np.int64), s_count) + np.arange(len(puts_made), dtype=np.int64)
                   - np.repeat(np.array(s_first, np.int64), s_count))
         self.piped.append((start, len(steps), (ea, size, np.array(getl_at, np.int64)[item]), (s_ea, s_size, put_at)))

@@ -197,12 +197,12 @@ def blend_input(n: int):
     return np.concatenate([c.reshape(-1) for c in chunks] + [np.zeros(4 * n, np.uint8)]), w.tobytes()
 
 
+_BOX = 32                    # the box of blended texels the composite harness's row samples
+
+
 def composite_layout(n: int):
     band = 32 + 4 * n
     return band + _BOX * _BOX * 4, 0, 0, band, band
-
-
-_BOX = 32                    # the box of blended texels the harness's row samples
 
 
 def composite_input(n: int):

@@ -233,21 +233,28 @@ def placement(R: np.ndarray, t: np.ndarray, cam: Camera) -> np.ndarray:
 COVER_BLOCK = 16              # texels a side of a block of the views' hair cover
 
 
-_COVERS: list = []            # the last few databases' covers: (database, cover)
+_DERIVED: list = []           # what is made once per database array: (array, {what: value}), the last few
+
+
+def _derived(db: np.ndarray) -> dict:
+    """The things made once from a database array (its levels, its cover), kept while it is in use."""
+    for arr, made in _DERIVED:
+        if arr is db:
+            return made
+    _DERIVED.append((db, {}))
+    del _DERIVED[:-6]
+    return _DERIVED[-1][1]
 
 
 def cover_blocks(db_style: np.ndarray) -> np.ndarray:
     """Which COVER_BLOCK x COVER_BLOCK texel blocks of each view hold hair (alpha > 0): bool [P, Y, S / B,
     S / B] for views S texels a side, made once per database (the PPE keeps it beside the views)."""
-    for db, cov in _COVERS:
-        if db is db_style:
-            return cov
-    P, Y, S = db_style.shape[:3]
-    n = S // COVER_BLOCK
-    cov = (db_style[..., 3] > 0).reshape(P, Y, n, COVER_BLOCK, n, COVER_BLOCK).any(axis=(3, 5))
-    _COVERS.append((db_style, cov))
-    del _COVERS[:-4]
-    return cov
+    made = _derived(db_style)
+    if "cover" not in made:
+        P, Y, S = db_style.shape[:3]
+        n = S // COVER_BLOCK
+        made["cover"] = (db_style[..., 3] > 0).reshape(P, Y, n, COVER_BLOCK, n, COVER_BLOCK).any(axis=(3, 5))
+    return made["cover"]
 
 
 # Mipmap levels for a head far from the camera: level L is the database at 1 / 2^L of its resolution
@@ -260,9 +267,6 @@ MIP_MAX = 1.5
 MIP_LEVELS = 4                # 640, 320, 160 and 80 texels a side
 
 
-_LEVELS: list = []            # the last few databases' levels: (database, [level 0, level 1, ...])
-
-
 def mip_level(A: np.ndarray) -> int:
     """The database level a frame's hair takes: the first with at most MIP_MAX texels a frame pixel."""
     k = float(np.sqrt(abs(np.linalg.det(A[:, :2]))))
@@ -273,16 +277,8 @@ def mip_level(A: np.ndarray) -> int:
 
 
 def level(db_style: np.ndarray, L: int) -> np.ndarray:
-    """Level ``L`` of a style's database, [P, Y, HS >> L, HS >> L, 4] (made once, from level 0)."""
-    if L == 0:
-        return db_style
-    for db, levels in _LEVELS:
-        if db is db_style:
-            break
-    else:
-        levels = [db_style]
-        _LEVELS.append((db_style, levels))
-        del _LEVELS[:-2]
+    """Level ``L`` of a style's database, [P, Y, HS >> L, HS >> L, 4] (made once, from the level above)."""
+    levels = _derived(db_style).setdefault("levels", [db_style])
     while len(levels) <= L:
         prev = levels[-1]
         P, Y, S = prev.shape[:3]

@@ -232,18 +232,23 @@ def support_probes(P: np.ndarray, cand: np.ndarray) -> np.ndarray:
     return (P[cand][:, None, :] + off[None]).reshape(-1, 2).astype(np.int64)
 
 
+def _posed(st: State, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """The model at the state's pose and expression: its vertices (model frame) and their projections."""
+    V = st.model.shape(_expr(st.expr))
+    return V, project(to_camera(V, st.R, st.t), cam)
+
+
 def seed_candidates(st: State, gray: np.ndarray, cam: Camera, kept_idx: np.ndarray, kept_pos: np.ndarray,
-                    limit: int | None) -> tuple[np.ndarray, np.ndarray]:
+                    limit: int | None, posed: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """At the current pose: which vertices are visible (``visible``: bool [N]), and the vertices a frame may
     seed from, best-textured first (Shi-Tomasi score of the 8 x 8 patch at each one's projection), at most
     ``limit`` (None: all): facing, inside the frame's margin, not kept, at least ``MIN_GAP`` from every
     kept point, visible, and with the template's four corners on the face's own skin (not the background,
     an eyeball or the open mouth; read in the same z-buffer pass as the visibility). A template that
-    straddles the face's outline or an eye follows what is behind it as much as the face."""
-    V = st.model.shape(_expr(st.expr))
-    C = to_camera(V, st.R, st.t)
-    P = project(C, cam)
-    front = facing(st.model, C, _inside(P, cam))
+    straddles the face's outline or an eye follows what is behind it as much as the face. ``posed``:
+    ``_posed(st, cam)``, when the caller has it."""
+    V, P = posed or _posed(st, cam)
+    front = facing(st.model, to_camera(V, st.R, st.t), _inside(P, cam))
     cand = np.nonzero(front)[0]
     cand = cand[~np.isin(cand, kept_idx)]
     if len(kept_pos) and len(cand):
@@ -258,16 +263,16 @@ def seed_candidates(st: State, gray: np.ndarray, cam: Camera, kept_idx: np.ndarr
 
 
 def seed(st: State, gray: np.ndarray, cam: Camera, keep: np.ndarray | None = None, n: int = N_POINTS,
-         order: np.ndarray | None = None) -> int:
+         order: np.ndarray | None = None, posed: tuple | None = None) -> int:
     """Fill ``st`` up to ``n`` points from the vertices ``seed_candidates`` offers (``order``: what it gave
-    the caller at the current pose), each new point clear of those added before; returns how many were
-    added."""
-    V = st.model.shape(_expr(st.expr))
-    P = project(to_camera(V, st.R, st.t), cam)
+    the caller at the current pose, and ``posed``, ``_posed(st, cam)``), each new point clear of those
+    added before; returns how many were added."""
+    posed = posed or _posed(st, cam)
+    P = posed[1]
     kept_idx = st.idx[keep] if keep is not None else np.zeros(0, int)
     kept_pos = st.pos[keep] if keep is not None else np.zeros((0, 2))
     if order is None:
-        _, order = seed_candidates(st, gray, cam, kept_idx, kept_pos, None)
+        _, order = seed_candidates(st, gray, cam, kept_idx, kept_pos, None, posed)
     grid: dict = {}                          # then greedily, each new point clear of those added before
     new = []
     for v in order:
@@ -416,13 +421,13 @@ class Tracker:
         if ok.sum() >= 6:
             inl[ok], counts = fit(st, tracked[ok], st.idx[ok], cam, self.pose)
         ok &= inl
-        V = st.model.shape(_expr(st.expr))
-        P = project(to_camera(V, st.R, st.t), cam)
+        posed = _posed(st, cam)
+        P = posed[1]
         new_pos = (1 - PULL) * tracked + PULL * P[st.idx]
         _, c = windows(new_pos, cam)                         # next frame's window must stay in the frame
         fits = (c[:, 0] >= 0) & (c[:, 1] >= 0) & (c[:, 0] + WIN <= cam.width) & (c[:, 1] + WIN <= cam.height)
         # visibility, and the seeding candidates (those clear of the points that may be kept)
-        vis, order = seed_candidates(st, gray, cam, st.idx[ok & fits], new_pos[ok & fits], PROBES)
+        vis, order = seed_candidates(st, gray, cam, st.idx[ok & fits], new_pos[ok & fits], PROBES, posed)
         # a point the fit leaves more than KEEP_PX from its reprojection (or 2.5 medians of them) is re-seeded;
         # an eyelid's, which the blink's fit follows a frame late, more than KEEP_LID_PX
         off = np.linalg.norm(tracked - P[st.idx], axis=1)
@@ -438,7 +443,7 @@ class Tracker:
             st.tpl, st.toff, st.base = st.tpl.copy(), st.toff.copy(), st.base.copy()
             st.tpl[stale], st.toff[stale] = _cut_at(gray, new_pos[stale])   # (at the match: 0.87 px, worse)
             st.base[stale] = np.nan
-        added = seed(st, gray, cam, keep=keep, n=self.n, order=order)
+        added = seed(st, gray, cam, keep=keep, n=self.n, order=order, posed=posed)
         return FrameResult(*result, st.R.copy(), st.t.copy(), st.expr.copy(), added,
                            st.ids[-added:] if added else st.ids[:0], st.pos[-added:] if added else st.pos[:0],
                            corners, tpl, g, counts)

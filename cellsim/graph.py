@@ -108,7 +108,7 @@ def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: S
     Checked over all of a plan's transfers at once: with the declared regions sorted by start, a span
     [ea, ea + size) lies in one of them exactly when the furthest end among the regions starting at or
     before ``ea`` reaches ``ea + size`` (a frame's plans move tens of thousands of list elements)."""
-    steps_all, arrays = plan.steps, plan.list_arrays
+    steps_all, arrays = plan._steps, plan.list_arrays      # (None within the pipelines' ranges)
     # the steps laid out one by one (outside the ranges ``pipeline`` built, whose transfers it kept as arrays)
     single: dict[bool, list[int]] = {True: [], False: []}
     bounds = [0, *chain.from_iterable((lo, hi) for lo, hi, _, _ in plan.piped), len(steps_all)]
@@ -161,7 +161,7 @@ def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: S
             ok = np.zeros(len(ea), bool)
         if not ok.all():
             j = int(np.argmin(ok))
-            _refuse(name, steps_all[owner(j)], ea[j], end[j] - ea[j], reading, declared)
+            _refuse(name, plan.steps[owner(j)], ea[j], end[j] - ea[j], reading, declared)
 
 
 def _refuse(name: str, step, ea: int, size: int, reading: bool, declared) -> None:

@@ -215,7 +215,8 @@ class DmaPlan:
         self._mfc, self._memory = machine.mfc, machine.memory    # the sections, looked up once
         self.check_hazards = check_hazards
         self.ls = ls or LocalStore(machine, task)
-        self.steps: list[Step] = []
+        self._steps: list[Step | None] = []   # ``steps``: None where a ``_Block`` still holds them
+        self._blocks: list[_Block] = []
         self.stats = PlanStats()
         self.peers: set[int] = set()
         self.uses_image = False
@@ -228,17 +229,27 @@ class DmaPlan:
         self.piped: list[tuple[int, int, tuple, tuple]] = []
 
     # ----------------------------------------------------------------- checks
-    def _where(self, what: str) -> str:
-        return f"task {self.task!r}: {what} (step {len(self.steps)})"
+    @property
+    def steps(self) -> list[Step]:
+        """The plan's steps in order (the ranges ``pipeline`` keeps as arrays made into ``Step`` tuples the
+        first time they are read)."""
+        if self._blocks:
+            for b in self._blocks:
+                self._steps[b.start:b.start + len(b)] = b.steps()
+            self._blocks = []
+        return self._steps
+
+    def _where(self, what: str, step: int | None = None) -> str:
+        return f"task {self.task!r}: {what} (step {len(self._steps) if step is None else step})"
 
     def _tag(self, tag: int, what: str) -> None:
         n = self._mfc.tag_groups
         if not (0 <= tag < n):
             raise DmaTagError(f"{self._where(what)}: tag {tag} outside 0..{n - 1}")
 
-    def _in_buffer(self, buf: Buffer, off: int, size: int, what: str) -> int:
+    def _in_buffer(self, buf: Buffer, off: int, size: int, what: str, step: int | None = None) -> int:
         if off < 0 or off + size > buf.size:
-            raise DmaRangeError(f"{self._where(what)}: bytes {off}..{off + size} outside local-store buffer "
+            raise DmaRangeError(f"{self._where(what, step)}: bytes {off}..{off + size} outside local-store buffer "
                                 f"{buf.name!r} of {buf.size} B")
         return buf.offset + off
 
@@ -314,7 +325,7 @@ class DmaPlan:
         self._hazard(ls, ls + size, op, name)
         self._count(size, ls, ea, op == Op.PUT)
         self.stats.commands += 1
-        self.steps.append(Step(op, tag=tag, ls=ls, ea=ea, size=size, peer=peer, name=name))
+        self._steps.append(Step(op, tag=tag, ls=ls, ea=ea, size=size, peer=peer, name=name))
         self._inflight.append((tag, ls, ls + size, op, name))
 
     def getl(self, buf: Buffer, list_buf: Buffer, elements: Sequence[tuple["Region", int, int]], tag: int) -> None:
@@ -357,7 +368,7 @@ class DmaPlan:
         self._hazard(buf.offset, buf.offset + off, op, name)
         self.stats.commands += 1
         self.stats.list_elements += n
-        self.steps.append(Step(op, tag=tag, ls=buf.offset, size=off, elements=tuple(pairs),
+        self._steps.append(Step(op, tag=tag, ls=buf.offset, size=off, elements=tuple(pairs),
                                list_ls=list_buf.offset, name=name))
         self._inflight.append((tag, buf.offset, buf.offset + off, op, name))
 
@@ -380,7 +391,7 @@ class DmaPlan:
             self._tag(t, "wait")
             mask |= 1 << t
         self._inflight = [x for x in self._inflight if not (mask >> x[0]) & 1]
-        self.steps.append(Step(Op.WAIT, tag=mask, name=f"wait {sorted(tags)}"))
+        self._steps.append(Step(Op.WAIT, tag=mask, name=f"wait {sorted(tags)}"))
 
     def double_buffered(self, n: int, fetch, step, *, gets: int = 1, puts: int = 3) -> None:
         """The usual two-buffer pipeline over ``n`` items: ``fetch(i)`` gets item i into buffer i % 2 on
@@ -397,152 +408,26 @@ class DmaPlan:
             step(i)
 
     def pipeline(self, bufs: Sequence[Buffer], lists: Sequence[Buffer], gather: "Gather",
-                 computes: Sequence[Sequence[dict]], scatter: "Scatter", *, gets: int = 1, puts: int = 3) -> None:
-        """``double_buffered`` over ``len(computes)`` items with its work given as arrays, for plans of
-        thousands of commands built every frame: item i gathers its ``gather`` elements into
-        ``bufs[i % 2]`` with one list (``lists[i % 2]``) on tag ``gets + i % 2``, runs its ``computes``
-        (keyword arguments of ``compute``, buffers included), and puts its ``scatter`` commands from
-        ``bufs``' other member or the same one on tag ``puts + i % 2``. The commands, waits and order are
-        those of ``double_buffered`` with ``getl``, ``compute`` and ``put``, under the same rules; the
-        element and transfer rules are checked for all items at once. The two buffers and two list
-        buffers must be distinct and nothing may be in flight on them when it starts: then the pipeline's
-        waits are what keeps it free of hazards, as in ``double_buffered``."""
-        n = len(computes)
-        if n == 0:
+                 computes: "Computes | Sequence[Sequence[dict]]", scatter: "Scatter", *, gets: int = 1,
+                 puts: int = 3) -> None:
+        """``double_buffered`` over the items with its work given as arrays, for plans of thousands of
+        commands built every frame: item i gathers its ``gather`` elements into ``bufs[i % 2]`` with one
+        list (``lists[i % 2]``) on tag ``gets + i % 2``, runs its ``computes`` (a ``Computes``, or per item
+        a list of ``compute``'s keyword arguments, buffers included), and puts its ``scatter`` commands
+        from ``bufs``' other member or the same one on tag ``puts + i % 2``. The commands, waits and order
+        are those of ``double_buffered`` with ``getl``, ``compute`` and ``put``, under the same rules and
+        the same hazard checks, checked over the arrays at once. The two buffers and two list buffers must
+        be distinct and nothing may be in flight on them when it starts. ``pipelines`` does this for the
+        plans of many tasks in one pass.
+
+        The steps are kept as arrays (``_Block``): the functional runtime encodes its records from them
+        directly, and ``steps`` makes the ``Step`` tuples the models read the first time it is asked."""
+        if not isinstance(computes, Computes):
+            computes = Computes.from_dicts(computes)
+        if computes.items == 0:
             return
-        own = [*bufs, *lists, *scatter.buffers]
-        ranges = sorted({(b.offset, b.offset + b.size) for b in own})
-        four = [(b.offset, b.offset + b.size) for b in (*bufs, *lists)]
-        if len(set(four)) != 4 or any(a < d and c < b for i, (a, b) in enumerate(four) for (c, d) in four[i + 1:]):
-            raise PlanError(f"task {self.task!r}: pipeline: its two buffers and two list buffers must not overlap")
-        for lo, hi in ranges:
-            self._hazard(lo, hi, Op.GET, "pipeline")
-        tags = (gets, gets + 1, puts, puts + 1)
-        for t in tags:
-            self._tag(t, "pipeline")
-        busy = sorted({x[0] for x in self._inflight if x[0] in tags})
-        if busy:
-            raise PlanError(f"{self._where('pipeline')}: tags {busy} still have commands in flight; the pipeline "
-                            f"waits on its own tags, so wait on them first")
-        # the gathers: every element's rules at once, then each item's list against its buffers
-        g = gather
-        item, roff, size = (np.asarray(a, np.int64) for a in (g.item, g.offsets, g.sizes))
-        which = np.asarray(g.which, np.int64)
-        if len(item) and (np.any(np.diff(item) < 0) or item[0] < 0 or item[-1] >= n):
-            raise PlanError(f"task {self.task!r}: pipeline: gather elements must be grouped by item, 0..{n - 1}")
-        count = np.bincount(item, minlength=n)
-        first = np.cumsum(count) - count
-        off = np.cumsum(size) - size
-        off -= np.repeat(off[first[count > 0]], count[count > 0])          # the offset within its buffer
-        base = np.array([bufs[0].offset, bufs[1].offset], np.int64)[item % 2]
-        bsize = np.array([bufs[0].size, bufs[1].size], np.int64)[item % 2]
-        ls = base + off
-        reg_ea = np.array([r.ea for r in g.regions], np.int64)[which]
-        reg_size = np.array([r.size for r in g.regions], np.int64)[which]
-        ea = reg_ea + roff
-        lmax, esz = self._mfc.list_max_elements, self._mfc.list_element_bytes
-        lsize = np.array([lists[0].size, lists[1].size])[np.arange(n) % 2]
-        lalign = np.array([lists[0].offset % 8, lists[1].offset % 8])[np.arange(n) % 2]
-        for i in np.nonzero((count < 1) | (count > lmax) | (count * esz > lsize) | (lalign != 0))[0][:1]:
-            self._list_head(f"getl {bufs[i % 2].name!r}", lists[i % 2], int(count[i]), f"item {i}")   # raises
-        mis_g = self._transfers(size, off, bsize, ls, roff, reg_size, ea,
-                                lambda j: (bufs[int(item[j]) % 2], g.regions[int(which[j])],
-                                           f"getl {bufs[int(item[j]) % 2].name!r} element {int(j - first[item[j]])}"))
-        pair_arr = np.stack([ea, size], axis=1)
-        filled = np.bincount(item, weights=size, minlength=n).astype(np.int64)
-        # the scatters: each a put of one item from one of the buffers
-        sc = scatter
-        s_item, s_buf, s_off, s_dst, s_size = (np.asarray(x, np.int64) for x in
-                                                (sc.item, sc.buffer, sc.offsets, sc.dst_offsets, sc.sizes))
-        if len(s_item) and (np.any(np.diff(s_item) < 0) or s_item[0] < 0 or s_item[-1] >= n):
-            raise PlanError(f"task {self.task!r}: pipeline: scatter commands must be grouped by item, 0..{n - 1}")
-        s_count = np.bincount(s_item, minlength=n)
-        sb_off = np.array([b.offset for b in sc.buffers], np.int64)[s_buf]
-        sb_size = np.array([b.size for b in sc.buffers], np.int64)[s_buf]
-        s_ls, s_ea = sb_off + s_off, sc.region.ea + s_dst
-        mis_s = self._transfers(s_size, s_off, sb_size, s_ls, s_dst, sc.region.size, s_ea,
-                                lambda j: (sc.buffers[int(s_buf[j])], sc.region,
-                                           f"put {sc.buffers[int(s_buf[j])].name!r}"))
-        # every step made up front: the commands' and waits' records are immutable, so shared. Made with
-        # tuple.__new__ (a named tuple's own __new__ is a Python call a step), each list's elements sliced
-        # once, and the computes whose buffer ranges are checked already made here directly
-        N, new_ = Op, tuple.__new__
-        put_names = [f"put {b.name!r}" for b in sc.buffers]
-        puts_made = [new_(Step, (N.PUT, tag, ls_, ea_, sz, -1, (), 0, 0, 0.0, 0, put_names[bi]))
-                     for tag, ls_, ea_, sz, bi in zip((puts + s_item % 2).tolist(), s_ls.tolist(), s_ea.tolist(),
-                                                      s_size.tolist(), s_buf.tolist())]
-        first_l, count_l, filled_l = first.tolist(), count.tolist(), filled.tolist()
-        elems = [pair_arr[f:f + c] for f, c in zip(first_l, count_l)]
-        getl_names = [f"getl {b.name!r}" for b in bufs]
-        gb, lb = [bufs[0].offset, bufs[1].offset], [lists[0].offset, lists[1].offset]
-        getls = [new_(Step, (N.GETL, gets + i % 2, gb[i % 2], 0, filled_l[i], -1, Pairs(elems[i]), lb[i % 2], 0,
-                             0.0, 0, getl_names[i % 2])) for i in range(n)]
-        wait_get, wait_put = ([new_(Step, (N.WAIT, 1 << t, 0, 0, 0, -1, (), 0, 0, 0.0, 0, f"wait [{t}]")) for t in (a, a + 1)]
-                              for a in (gets, puts))
-        s_first = (np.cumsum(s_count) - s_count).tolist()
-        s_end = np.cumsum(s_count).tolist()
-        steps, arrays, checked = self.steps, self.list_arrays, {}
-        append, extend, make, known = steps.append, steps.extend, self._compute_step, checked.get
-        C = N.COMPUTE
-
-        def compute(c: dict) -> Step:
-            size = c["size"]
-            dst_size = c.get("dst_size")
-            dst_size = size if dst_size is None else dst_size
-            ab = known((id(c["src"]), id(c["dst"]), size, dst_size, c.get("src_off", 0), c.get("dst_off", 0)))
-            if ab is None:                     # these ranges' first use: checked (and remembered)
-                return make(checked=checked, **c)
-            units = c.get("units")
-            return new_(Step, (C, 0, ab[0], ab[1], size, -1, (), 0, c["fn"], float(size if units is None else units),
-                               c.get("arg", 0), c.get("name") or f"compute fn {c['fn']}"))
-
-        start = len(steps)
-        getl_at, put_start = [start] + [0] * (n - 1), [0] * n
-        arrays[start] = elems[0]
-        append(getls[0])
-        for i in range(n):
-            if i + 1 < n:
-                if i >= 1:
-                    append(wait_put[(i + 1) % 2])     # the put that last used this buffer
-                j = len(steps)
-                getl_at[i + 1] = j
-                arrays[j] = elems[i + 1]
-                append(getls[i + 1])
-            append(wait_get[i % 2])
-            for c in computes[i]:
-                append(compute(c))
-            put_start[i] = len(steps)
-            extend(puts_made[s_first[i]:s_end[i]])
-        put_at = (np.repeat(np.array(put_start, np.int64), s_count) + np.arange(len(puts_made), dtype=np.int64)
-                  - np.repeat(np.array(s_first, np.int64), s_count))
-        self.piped.append((start, len(steps), (ea, size, np.array(getl_at, np.int64)[item]), (s_ea, s_size, put_at)))
-        # in flight at the end: the last two items' puts (each earlier one's tag has been waited on since)
-        lo = s_first[max(0, n - 2)]
-        self._inflight += [(s.tag, s.ls, s.ls + s.size, N.PUT, s.name) for s in puts_made[lo:]]
-        st = self.stats
-        st.commands += n + len(puts_made)
-        st.list_elements += len(pair_arr)
-        st.bytes_in += int(size.sum())
-        st.bytes_out += int(s_size.sum())
-        st.misaligned128 += int(mis_g.sum()) + int(mis_s.sum())
-
-    def _transfers(self, size, off, bsize, ls, roff, rsize, ea, name_of) -> np.ndarray:
-        """The transfer and range rules over arrays of transfers (``pipeline``): ``size`` bytes between
-        ``off`` of a local-store buffer of ``bsize`` B (at ``ls``) and ``roff`` of a region of ``rsize`` B
-        (at ``ea``). The common case (whole aligned quadwords within the MFC's limit, in bounds) is
-        checked at once; any other transfer goes through the scalar checks, which accept small transfers
-        or name the rule broken (``name_of(j)``: transfer j's buffer, region and name). Returns which
-        transfers are not 128-byte aligned."""
-        ok = ((size >= 16) & (size <= self._mfc.max_transfer_bytes) & (((size | ls | ea) & 15) == 0)
-              & (off >= 0) & (off + size <= bsize) & (roff >= 0) & (roff + size <= rsize)
-              & (ea + size <= self._memory.bytes))
-        for j in np.nonzero(~ok)[0]:
-            buf, region, where = name_of(j)
-            self._in_buffer(buf, int(off[j]), int(size[j]), where)
-            self._in_region(region, int(roff[j]), int(size[j]), where)
-            check_transfer(self._where(where), int(size[j]), int(ls[j]), int(ea[j]), self.machine)
-        a = self._mfc.best_alignment
-        return (ls % a != 0) | (ea % a != 0) | (size % a != 0)
+        pipelines([self], [computes.items], [bufs], [lists], gather, computes._replace(buffers=(computes.buffers,)),
+                  scatter._replace(buffers=(tuple(scatter.buffers),)), gets=gets, puts=puts)
 
     def wait_all(self) -> None:
         tags = sorted({x[0] for x in self._inflight})
@@ -554,7 +439,7 @@ class DmaPlan:
                 name: str = "") -> None:
         """Run kernel function ``fn`` over ``size`` bytes of ``src`` into ``dst_size`` (default ``size``)
         bytes of ``dst`` (may be the same buffer)."""
-        self.steps.append(self._compute_step(fn, src, dst, size, units=units, arg=arg, src_off=src_off,
+        self._steps.append(self._compute_step(fn, src, dst, size, units=units, arg=arg, src_off=src_off,
                                              dst_off=dst_off, dst_size=dst_size, name=name))
 
     def _compute_step(self, fn: int, src: Buffer, dst: Buffer, size: int, *, units: float | None = None,
@@ -596,11 +481,11 @@ class DmaPlan:
     def export(self, buf: Buffer) -> None:
         self._hazard(buf.offset, buf.offset + buf.size, Op.EXPORT, f"export {buf.name!r}")
         self.uses_image = True
-        self.steps.append(Step(Op.EXPORT, ls=buf.offset, size=buf.size, name=f"export {buf.name!r}"))
+        self._steps.append(Step(Op.EXPORT, ls=buf.offset, size=buf.size, name=f"export {buf.name!r}"))
 
     def import_(self, buf: Buffer) -> None:
         self.uses_image = True
-        self.steps.append(Step(Op.IMPORT, ls=buf.offset, size=buf.size, name=f"import {buf.name!r}"))
+        self._steps.append(Step(Op.IMPORT, ls=buf.offset, size=buf.size, name=f"import {buf.name!r}"))
 
     def finish(self) -> "DmaPlan":
         """Close the plan: every command must have been waited on before the task ends."""
@@ -634,6 +519,378 @@ class Scatter(NamedTuple):
     offsets: "np.ndarray"
     dst_offsets: "np.ndarray"
     sizes: "np.ndarray"
+
+
+class Computes(NamedTuple):
+    """``pipeline``'s computes as arrays, grouped by item: compute ``j`` of item ``item[j]`` runs kernel
+    function ``fn[j]`` over ``size[j]`` bytes of ``buffers[src[j]]`` from ``src_off[j]`` into
+    ``dst_size[j]`` bytes (default ``size``) of ``buffers[dst[j]]`` from ``dst_off[j]``, is charged
+    ``units[j]`` of work (default its size) and passed ``arg[j]``; its step is named ``names[name[j]]``
+    (without names, ``compute fn N``). ``items``: the pipeline's item count (an item may have no compute).
+    Any field but ``item`` may be a scalar, the same for every compute."""
+    items: int
+    buffers: tuple
+    item: "np.ndarray"
+    fn: object
+    src: object
+    dst: object
+    size: object
+    dst_size: object = None
+    units: object = None
+    arg: object = 0
+    src_off: object = 0
+    dst_off: object = 0
+    names: tuple = ()
+    name: object = 0
+
+    @classmethod
+    def from_dicts(cls, computes: Sequence[Sequence[dict]]) -> "Computes":
+        """Per item a list of ``compute``'s keyword arguments (buffers included), as arrays."""
+        bufs: list = []
+        where: dict = {}
+        names: dict = {}
+        rows = []
+        for i, cs in enumerate(computes):
+            for d in cs:
+                for key in ("src", "dst"):
+                    if id(d[key]) not in where:
+                        where[id(d[key])] = len(bufs)
+                        bufs.append(d[key])
+                size = d["size"]
+                dst_size, units = d.get("dst_size"), d.get("units")
+                nm = d.get("name") or f"compute fn {d['fn']}"
+                rows.append((i, d["fn"], where[id(d["src"])], where[id(d["dst"])], size,
+                             size if dst_size is None else dst_size, size if units is None else units,
+                             d.get("arg", 0), d.get("src_off", 0), d.get("dst_off", 0), names.setdefault(nm, len(names))))
+        cols = list(zip(*rows)) if rows else [()] * 11
+        a = [np.array(x, np.float64 if k == 6 else np.int64) for k, x in enumerate(cols)]
+        return cls(len(computes), tuple(bufs), *a[:10], names=tuple(names), name=a[10])
+
+    def arrays(self):
+        """(item, fn, src, dst, size, dst_size, units, arg, src_off, dst_off, name): arrays of one length,
+        ``units`` float64, the rest int64."""
+        i64 = np.int64
+        item = np.asarray(self.item, i64)
+        k = len(item)
+
+        def col(x, dtype=i64):
+            return np.broadcast_to(np.asarray(x, dtype), (k,))
+        size = col(self.size)
+        dst_size = size if self.dst_size is None else col(self.dst_size)
+        units = size.astype(np.float64) if self.units is None else col(self.units, np.float64)
+        fn = col(self.fn)
+        name = col(self.name) if self.names else np.searchsorted(np.unique(fn), fn).astype(i64)
+        return (item, fn, col(self.src), col(self.dst), size, dst_size, units, col(self.arg), col(self.src_off),
+                col(self.dst_off), name)
+
+    def names_list(self) -> list:
+        if self.names:
+            return list(self.names)
+        return [f"compute fn {f}" for f in np.unique(np.broadcast_to(np.asarray(self.fn, np.int64),
+                                                                       (len(np.asarray(self.item)),))).tolist()]
+
+    def name_of(self, j: int) -> str:
+        return self.names_list()[int(self.arrays()[10][j])]
+
+
+_OPS = {int(op): op for op in Op}
+
+
+class _Block:
+    """A range of steps ``pipeline`` made, kept as columns: the runtime encodes its records from them
+    (``records``), and ``steps`` makes the ``Step`` tuples (what the models read) the first time a plan's
+    steps are asked for. ``pairs``: every list's (ea, size) elements, in order."""
+
+    __slots__ = ("start", "op", "col", "units", "names", "pairs")
+
+    def __init__(self, start: int, op: np.ndarray, col: dict, units: np.ndarray, names: list, pairs: np.ndarray):
+        self.start, self.op, self.col, self.units, self.names, self.pairs = start, op, col, units, names, pairs
+
+    def __len__(self) -> int:
+        return len(self.op)
+
+    def steps(self) -> list[Step]:
+        c, names, new_ = self.col, self.names, tuple.__new__
+        els: list = [()] * len(self.op)
+        at = np.nonzero(self.op == Op.GETL)[0]
+        for p, a, k in zip(at.tolist(), c["el0"][at].tolist(), c["nel"][at].tolist()):
+            els[p] = Pairs(self.pairs[a:a + k])
+        return [new_(Step, (_OPS[o], t, ls, ea, s, -1, e, ll, f, u, a, names[nm]))
+                for o, t, ls, ea, s, e, ll, f, u, a, nm in
+                zip(self.op.tolist(), c["tag"].tolist(), c["ls"].tolist(), c["ea"].tolist(), c["size"].tolist(),
+                    els, c["list_ls"].tolist(), c["fn"].tolist(), self.units.tolist(), c["arg"].tolist(),
+                    c["name"].tolist())]
+
+    def records(self, base: int, nlist: int) -> np.ndarray:
+        """The steps' int32 records (``kernels/spe.h``, as ``runtime.executor.encode_plan`` lays them out):
+        ``base`` the local store's reserved bytes, ``nlist`` the index of the block's first list element
+        among the plan's."""
+        op, c = self.op, self.col
+        gl, pu, wt, cp = op == Op.GETL, op == Op.PUT, op == Op.WAIT, op == Op.COMPUTE
+        rec = np.zeros((len(op), 8), np.int64)
+        rec[:, 0] = op
+        rec[:, 1] = np.where(cp, 0, np.where(wt & (c["tag"] >= 1 << 31), c["tag"] - (1 << 32), c["tag"]))
+        rec[:, 2] = np.where(wt, 0, c["ls"] - base)
+        rec[:, 3] = np.where(pu, c["ea"], np.where(cp, c["ea"] - base, 0))
+        rec[:, 4] = c["size"]
+        rec[:, 5] = np.where(pu, -1, np.where(gl, nlist + c["el0"], np.where(cp, c["fn"], 0)))
+        rec[:, 6] = np.where(gl, c["nel"], np.where(cp, c["arg"], 0))
+        return rec.astype(np.int32)
+
+
+def pipelines(plans: Sequence[DmaPlan], items, bufs: Sequence[Sequence[Buffer]], lists: Sequence[Sequence[Buffer]],
+              gather: Gather, computes: Computes, scatter: Scatter, *, gets: int = 1, puts: int = 3) -> None:
+    """``DmaPlan.pipeline`` for many plans at once (an SPE task each, of one graph), checked and laid out
+    over arrays of all their items together: the per-plan work is a few slices. Plan ``p`` has
+    ``items[p]`` items, numbered on from the plan before's (the arrays' ``item`` columns are these
+    numbers, grouped by plan in order), its two buffers ``bufs[p]`` and list buffers ``lists[p]``;
+    ``computes.buffers[p]`` and ``scatter.buffers[p]`` are its tuples of the buffers their ``src``,
+    ``dst`` and ``buffer`` columns index. Every plan gets the steps ``pipeline`` would give it alone."""
+    i64 = np.int64
+    P = len(plans)
+    counts_p = np.asarray(items, i64).reshape(P)
+    if not P:
+        return
+    if np.any(counts_p < 1):
+        raise PlanError(f"task {plans[int(np.argmin(counts_p))].task!r}: pipeline: a plan with no items")
+    m0 = plans[0]
+    mfc, memb = m0._mfc, m0._memory.bytes
+    tags = (gets, gets + 1, puts, puts + 1)
+    for p, plan in enumerate(plans):
+        own = [*bufs[p], *lists[p], *scatter.buffers[p]]
+        four = [(b.offset, b.offset + b.size) for b in (*bufs[p], *lists[p])]
+        if len(set(four)) != 4 or any(a < d and c < b for i, (a, b) in enumerate(four) for (c, d) in four[i + 1:]):
+            raise PlanError(f"task {plan.task!r}: pipeline: its two buffers and two list buffers must not overlap")
+        if plan._inflight:
+            for lo, hi in sorted({(b.offset, b.offset + b.size) for b in own}):
+                plan._hazard(lo, hi, Op.GET, "pipeline")
+        for t in tags:
+            plan._tag(t, "pipeline")
+        busy = sorted({x[0] for x in plan._inflight if x[0] in tags})
+        if busy:
+            raise PlanError(f"{plan._where('pipeline')}: tags {busy} still have commands in flight; the pipeline "
+                            f"waits on its own tags, so wait on them first")
+    N = int(counts_p.sum())
+    p_start = np.cumsum(counts_p) - counts_p                  # each plan's first item
+    pidx = np.repeat(np.arange(P, dtype=i64), counts_p)       # each item's plan
+    li = np.arange(N, dtype=i64) - p_start[pidx]              # and its number in the plan
+    par = li % 2
+    gb = np.array([[b.offset for b in bb] for bb in bufs], i64).reshape(P, 2)
+    gsz = np.array([[b.size for b in bb] for bb in bufs], i64).reshape(P, 2)
+    lb = np.array([[b.offset for b in bb] for bb in lists], i64).reshape(P, 2)
+    lsz = np.array([[b.size for b in bb] for bb in lists], i64).reshape(P, 2)
+
+    def grouped(x, what):
+        if len(x) and (np.any(x[1:] < x[:-1]) or x[0] < 0 or x[-1] >= N):
+            raise PlanError(f"task {plans[0].task!r}{' (of several)' if P > 1 else ''}: pipeline: {what} must be "
+                            f"grouped by item, 0..{N - 1}")
+
+    # the gathers: every element's rules at once, then each item's list against its buffers
+    g = gather
+    item, roff, size = (np.asarray(a, i64) for a in (g.item, g.offsets, g.sizes))
+    which = np.asarray(g.which, i64)
+    grouped(item, "gather elements")
+    count = np.bincount(item, minlength=N)
+    first = np.cumsum(count) - count
+    off = np.cumsum(size) - size
+    off -= np.repeat(off[first[count > 0]], count[count > 0])          # the offset within its buffer
+    e_plan, e_par = pidx[item], par[item]
+    ls = gb[e_plan, e_par] + off
+    ea = np.array([r.ea for r in g.regions], i64)[which] + roff
+    reg_size = np.array([r.size for r in g.regions], i64)[which]
+    lmax, esz = mfc.list_max_elements, mfc.list_element_bytes
+    for i in np.nonzero((count < 1) | (count > lmax) | (count * esz > lsz[pidx, par]) | (lb[pidx, par] % 8 != 0))[0][:1]:
+        p, k = int(pidx[i]), int(par[i])
+        plans[p]._list_head(f"getl {bufs[p][k].name!r}", lists[p][k], int(count[i]), f"item {int(li[i])}")  # raises
+
+    def g_names(j):
+        p, k = int(e_plan[j]), int(e_par[j])
+        return (plans[p], bufs[p][k], g.regions[int(which[j])], f"getl {bufs[p][k].name!r} element {int(j - first[item[j]])}")
+    mis_g = _transfer_rules(mfc, memb, size, off, gsz[e_plan, e_par], ls, roff, reg_size, ea, g_names)
+    filled = np.bincount(item, weights=size, minlength=N).astype(i64)
+    # the scatters: each a put of one item from one of its plan's buffers
+    sc = scatter
+    s_item, s_buf, s_off, s_dst, s_size = (np.asarray(x, i64) for x in
+                                            (sc.item, sc.buffer, sc.offsets, sc.dst_offsets, sc.sizes))
+    grouped(s_item, "scatter commands")
+    s_count = np.bincount(s_item, minlength=N)
+    s_plan = pidx[s_item]
+    nsb = max(len(bb) for bb in sc.buffers)
+    sbo = np.array([[b.offset for b in bb] + [0] * (nsb - len(bb)) for bb in sc.buffers], i64).reshape(P, nsb)
+    sbs = np.array([[b.size for b in bb] + [0] * (nsb - len(bb)) for bb in sc.buffers], i64).reshape(P, nsb)
+    s_ls, s_ea = sbo[s_plan, s_buf] + s_off, sc.region.ea + s_dst
+
+    def s_names(j):
+        p = int(s_plan[j])
+        b = sc.buffers[p][int(s_buf[j])]
+        return plans[p], b, sc.region, f"put {b.name!r}"
+    mis_s = _transfer_rules(mfc, memb, s_size, s_off, sbs[s_plan, s_buf], s_ls, s_dst, sc.region.size, s_ea, s_names)
+    # the computes, grouped by item
+    c = computes
+    c_item, fn, c_src, c_dst, c_size, c_dsize, c_units, c_arg, c_soff, c_doff, c_name = c.arrays()
+    grouped(c_item, "computes")
+    c_count = np.bincount(c_item, minlength=N)
+    c_plan = pidx[c_item]
+    # where every step goes: per item, [the wait for item i - 1's puts (when i >= 1 and an item
+    # follows), item i + 1's list (when it follows)], item i's wait, its computes, its puts
+    nxt = li + 1 < counts_p[pidx]
+    wp = (li >= 1) & nxt
+    h = wp.astype(i64) + nxt + 1 + c_count + s_count       # each item's steps
+    base = np.array([len(plan._steps) for plan in plans], i64)
+    cs = np.cumsum(h) - h
+    at = base[pidx] + 1 + cs - cs[p_start][pidx]           # each item's first step, in its plan
+    wg_at = at + wp + nxt                                  # its wait on its list
+    getl_at = np.where(li == 0, base[pidx], np.r_[0, (at + wp)[:-1]])   # its list
+    c_at = np.repeat(wg_at + 1, c_count) + np.arange(len(c_item)) - np.repeat(np.cumsum(c_count) - c_count, c_count)
+    put_at = (np.repeat(wg_at + 1 + c_count, s_count) + np.arange(len(s_item))
+              - np.repeat(np.cumsum(s_count) - s_count, s_count))
+    # the computes' ranges in their buffers, then their hazards
+    ncb = max(len(bb) for bb in c.buffers) if len(c.buffers) else 1
+    cbo = np.array([[b.offset for b in bb] + [0] * (ncb - len(bb)) for bb in c.buffers] or [[0]], i64)
+    cbs = np.array([[b.size for b in bb] + [0] * (ncb - len(bb)) for bb in c.buffers] or [[0]], i64)
+    c_a, c_b = cbo[c_plan, c_src] + c_soff, cbo[c_plan, c_dst] + c_doff
+    bad = np.nonzero((c_soff < 0) | (c_soff + c_size > cbs[c_plan, c_src]) | (c_doff < 0)
+                     | (c_doff + c_dsize > cbs[c_plan, c_dst]))[0]
+    if len(bad):
+        j = int(bad[0])
+        p = int(c_plan[j])
+        plans[p]._in_buffer(c.buffers[p][c_src[j]], int(c_soff[j]), int(c_size[j]), c.name_of(j), int(c_at[j]))
+        plans[p]._in_buffer(c.buffers[p][c_dst[j]], int(c_doff[j]), int(c_dsize[j]), c.name_of(j), int(c_at[j]))
+    checked = np.array([plan.check_hazards for plan in plans])
+    if checked.any():
+        _pipeline_hazards(plans, checked, c, c_item, c_plan, c_at, (c_a, c_a + c_size), (c_b, c_b + c_dsize), li,
+                          counts_p, pidx, bufs, gets, gb, filled, nxt, sc, s_item, s_buf, s_plan, s_ls, s_size,
+                          put_at, puts)
+    # the steps' columns, all plans' blocks one after another
+    S_p = 1 + np.bincount(pidx, weights=h, minlength=P).astype(i64)
+    col0 = np.cumsum(S_p) - S_p                           # each plan's block in the columns
+    shift = col0 - base                                    # a step's place in its plan -> its column
+    T = int(S_p.sum())
+    op = np.empty(T, i64)
+    col = {k: np.zeros(T, i64) for k in ("tag", "ls", "ea", "size", "list_ls", "fn", "arg", "nel", "el0", "name")}
+    units = np.zeros(T, np.float64)
+    e_first = first - np.repeat(first[p_start], counts_p)  # an item's first element, within its plan's
+    k = getl_at + shift[pidx]
+    op[k] = Op.GETL
+    col["tag"][k], col["ls"][k], col["size"][k] = gets + par, gb[pidx, par], filled
+    col["list_ls"][k], col["nel"][k], col["el0"][k], col["name"][k] = lb[pidx, par], count, e_first, par
+    k = (at + shift[pidx])[wp]
+    op[k], col["tag"][k], col["name"][k] = Op.WAIT, 1 << (puts + (li[wp] + 1) % 2), 4 + (li[wp] + 1) % 2
+    k = wg_at + shift[pidx]
+    op[k], col["tag"][k], col["name"][k] = Op.WAIT, 1 << (gets + par), 2 + par
+    k = c_at + shift[c_plan]
+    op[k], col["ls"][k], col["ea"][k], col["size"][k] = Op.COMPUTE, c_a, c_b, c_size
+    cnames = c.names_list()
+    col["fn"][k], col["arg"][k], units[k], col["name"][k] = fn, c_arg, c_units, 6 + c_name
+    k = put_at + shift[s_plan]
+    op[k], col["tag"][k], col["ls"][k], col["ea"][k], col["size"][k] = Op.PUT, puts + par[s_item], s_ls, s_ea, s_size
+    col["name"][k] = 6 + len(cnames) + s_buf
+    pair_arr = np.stack([ea, size], axis=1)
+    # per plan: its block, its transfers for the declared-region check, its state at the end
+    e_lo = np.searchsorted(item, p_start)
+    e_hi = np.searchsorted(item, p_start + counts_p)
+    s_lo = np.searchsorted(s_item, np.maximum(p_start, p_start + counts_p - 2))
+    s_hi = np.searchsorted(s_item, p_start + counts_p)
+    s_lo_all = np.searchsorted(s_item, p_start)
+    g_at_e = getl_at[item]
+    mis = (np.bincount(e_plan, weights=mis_g, minlength=P) + np.bincount(s_plan, weights=mis_s, minlength=P)).astype(i64)
+    b_in = np.bincount(e_plan, weights=size, minlength=P).astype(i64)
+    b_out = np.bincount(s_plan, weights=s_size, minlength=P).astype(i64)
+    for p, plan in enumerate(plans):
+        a, b = int(col0[p]), int(col0[p] + S_p[p])
+        ea_, eb_ = int(e_lo[p]), int(e_hi[p])
+        names = [*(f"getl {x.name!r}" for x in bufs[p]), *(f"wait [{t}]" for t in tags), *cnames,
+                 *(f"put {x.name!r}" for x in sc.buffers[p])]
+        plan._blocks.append(_Block(int(base[p]), op[a:b], {key: v[a:b] for key, v in col.items()}, units[a:b],
+                                   names, pair_arr[ea_:eb_]))
+        plan._steps.extend([None] * (b - a))
+        sa, sb = int(s_lo_all[p]), int(s_hi[p])
+        plan.piped.append((int(base[p]), int(base[p] + S_p[p]), (ea[ea_:eb_], size[ea_:eb_], g_at_e[ea_:eb_]),
+                           (s_ea[sa:sb], s_size[sa:sb], put_at[sa:sb])))
+        # in flight at the end: the last two items' puts (each earlier one's tag has been waited on since)
+        for j in range(int(s_lo[p]), sb):
+            plan._inflight.append((puts + int(par[s_item[j]]), int(s_ls[j]), int(s_ls[j] + s_size[j]), Op.PUT,
+                                   f"put {sc.buffers[p][int(s_buf[j])].name!r}"))
+        st = plan.stats
+        st.commands += int(counts_p[p]) + (sb - sa)
+        st.list_elements += eb_ - ea_
+        st.bytes_in += int(b_in[p])
+        st.bytes_out += int(b_out[p])
+        st.misaligned128 += int(mis[p])
+
+
+def _transfer_rules(mfc, memory_bytes: int, size, off, bsize, ls, roff, rsize, ea, name_of) -> np.ndarray:
+    """The transfer and range rules over arrays of transfers (``pipelines``): ``size`` bytes between
+    ``off`` of a local-store buffer of ``bsize`` B (at ``ls``) and ``roff`` of a region of ``rsize`` B
+    (at ``ea``). The common case (whole aligned quadwords within the MFC's limit, in bounds) is checked
+    at once; any other transfer goes through the scalar checks, which accept small transfers or name the
+    rule broken (``name_of(j)``: transfer j's plan, buffer, region and name). Returns which transfers are
+    not 128-byte aligned."""
+    ok = ((size >= 16) & (size <= mfc.max_transfer_bytes) & (((size | ls | ea) & 15) == 0)
+          & (off >= 0) & (off + size <= bsize) & (roff >= 0) & (roff + size <= rsize)
+          & (ea + size <= memory_bytes))
+    for j in np.nonzero(~ok)[0]:
+        plan, buf, region, where = name_of(j)
+        plan._in_buffer(buf, int(off[j]), int(size[j]), where)
+        plan._in_region(region, int(roff[j]), int(size[j]), where)
+        check_transfer(plan._where(where), int(size[j]), int(ls[j]), int(ea[j]), plan.machine)
+    a = mfc.best_alignment
+    return (ls % a != 0) | (ea % a != 0) | (size % a != 0)
+
+
+def _pipeline_hazards(plans, checked, c, c_item, c_plan, c_at, src, dst, li, counts_p, pidx, bufs, gets, gb, filled,
+                      nxt, sc, s_item, s_buf, s_plan, s_ls, s_size, put_at, puts) -> None:
+    """``pipelines``' hazards, those ``double_buffered`` with ``compute`` and ``put`` would refuse: a compute
+    reading or writing bytes a list still fills (one in flight before the pipeline, or the next item's),
+    a compute writing bytes a put still reads (one in flight before, or, on a plan's last item, whose
+    compute no wait precedes, the previous item's), and a put reading bytes the next item's list fills.
+    Raises at the first such step of the first plan that has one (plans whose ``check_hazards`` is off
+    are skipped)."""
+    i64 = np.int64
+    found = []                 # (plan, step, what, lo, hi, in-flight name, tag) of each kind's first hit
+
+    def first_hit(lo, hi, a, b, plan_of, at, what_of, name_of, tag_of):
+        hit = np.nonzero((lo < b) & (a < hi) & checked[plan_of])[0]
+        if len(hit):
+            j = int(hit[0])
+            found.append((int(plan_of[j]), int(at[j]), what_of(j), int(lo[j]), int(hi[j]), name_of(j), tag_of(j)))
+
+    cname = c.name_of
+    for p, plan in enumerate(plans):                    # in flight since before the pipeline
+        mine = np.nonzero(c_plan == p)[0]
+        for tag, a, b, o, name in (plan._inflight if checked[p] and len(mine) else ()):
+            for lo, hi, reading in ((src[0], src[1], True), (dst[0], dst[1], False)):
+                if reading and o not in (Op.GET, Op.GETL):
+                    continue
+                first_hit(lo[mine], hi[mine], a, b, c_plan[mine], c_at[mine], lambda j: cname(int(mine[j])),
+                          lambda j, name=name: name, lambda j, tag=tag: tag)
+    # the next item's list, in flight while item i computes and puts
+    nb = (li + 1) % 2
+    nl_lo = np.where(nxt, gb[pidx, nb], 0)
+    nl_hi = np.where(nxt, gb[pidx, nb] + np.r_[filled[1:], 0], 0)
+
+    def getl_name(p, i):
+        return f"getl {bufs[p][(int(li[i]) + 1) % 2].name!r}"
+    for lo, hi in (src, dst):
+        first_hit(lo, hi, nl_lo[c_item], nl_hi[c_item], c_plan, c_at, cname,
+                  lambda j: getl_name(int(c_plan[j]), int(c_item[j])), lambda j: gets + (int(li[c_item[j]]) + 1) % 2)
+    first_hit(s_ls, s_ls + s_size, nl_lo[s_item], nl_hi[s_item], s_plan, put_at,
+              lambda j: f"put {sc.buffers[int(s_plan[j])][int(s_buf[j])].name!r}",
+              lambda j: getl_name(int(s_plan[j]), int(s_item[j])), lambda j: gets + (int(li[s_item[j]]) + 1) % 2)
+    # a plan's last item computes while the one before it still puts
+    last = np.nonzero((li[c_item] == counts_p[c_plan] - 1) & (counts_p[c_plan] >= 2))[0]
+    if len(last):
+        prev = np.nonzero((li[s_item] == counts_p[s_plan] - 2))[0]
+        for q in prev.tolist():
+            mine = last[c_plan[last] == s_plan[q]]
+            first_hit(dst[0][mine], dst[1][mine], s_ls[q], s_ls[q] + s_size[q], c_plan[mine], c_at[mine],
+                      lambda j, mine=mine: cname(int(mine[j])),
+                      lambda j, q=q: f"put {sc.buffers[int(s_plan[q])][int(s_buf[q])].name!r}",
+                      lambda j, q=q: puts + int(counts_p[s_plan[q]] - 2) % 2)
+    if found:
+        p, at, what, lo, hi, name, tag = min(found, key=lambda f: (f[0], f[1]))
+        raise PlanError(f"task {plans[p].task!r}: {what} (step {at}): local-store bytes {lo}..{hi} are still in "
+                        f"flight in {name} (tag {tag}); wait on tag {tag} first")
 
 
 @dataclass(frozen=True)

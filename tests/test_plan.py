@@ -236,3 +236,119 @@ def test_a_pipelines_list_elements_read_as_the_pairs_getl_makes():
     assert all(type(x) is int for pair in p for x in pair)
     q = pickle.loads(pickle.dumps(p))
     assert q == p and q == t and not Pairs(np.zeros((0, 2), np.int64))
+
+
+def _many(cell, per_plan, together):
+    """``per_plan``: each plan's items (as ``_pipeline``'s); built by one ``pipelines`` call over all the plans
+    (``together``) or by ``pipeline`` on each. Returns the plans."""
+    import numpy as np
+    from cellsim.plan import Computes, Gather, Scatter, pipelines
+    g = TaskGraph(cell, "many")
+    src, dst = g.region("src", nbytes=1 << 20), g.region("dst", nbytes=1 << 20)
+    plans, bufs, lists, outs = [], [], [], []
+    for k, items in enumerate(per_plan):
+        p = g.plan(f"t{k}")
+        p.ls.alloc("pad", 128 * (k + 1))           # the plans' buffers at different offsets
+        bufs.append(tuple(p.ls.alloc(f"in{j}", 8192) for j in range(2)))
+        lists.append(tuple(p.ls.alloc(f"list{j}", 8 * 64, align=8) for j in range(2)))
+        outs.append(tuple(p.ls.alloc(f"out{j}", 4096) for j in range(2)))
+        plans.append(p)
+    cols = {k: [] for k in ("it", "off", "sz", "si", "sb", "so", "sd", "ss", "ci", "cb", "csz", "cdsz", "cu")}
+    base = 0
+    for k, items in enumerate(per_plan):
+        for i, (sizes, puts) in enumerate(items):
+            cols["it"] += [base + i] * len(sizes)
+            cols["off"] += [4096 * (i + 8 * k) + 64 * e for e in range(len(sizes))]
+            cols["sz"] += sizes
+            cols["si"] += [base + i] * len(puts)
+            cols["sb"] += [i % 2] * len(puts)
+            cols["so"] += [int(o) for o in np.cumsum([0, *puts])[:-1]]
+            cols["sd"] += [8192 * (i + 8 * k) + 256 * j for j in range(len(puts))]
+            cols["ss"] += puts
+            cols["ci"].append(base + i)
+            cols["cb"].append(i % 2)
+            cols["csz"].append(sum(sizes))
+            cols["cdsz"].append(sum(puts) or 16)
+            cols["cu"].append(i)
+        base += len(items)
+    a = {k: np.array(v, np.int64) for k, v in cols.items()}
+    gather = Gather((src,), a["it"], np.zeros(len(a["it"]), np.int64), a["off"], a["sz"])
+    scatter = Scatter(dst, outs, a["si"], a["sb"], a["so"], a["sd"], a["ss"])
+    computes = Computes(base, tuple((*i_, *o_) for i_, o_ in zip(bufs, outs)), a["ci"], 0, a["cb"], 2 + a["cb"],
+                        a["csz"], dst_size=a["cdsz"], units=a["cu"], arg=a["cu"], names=("work",))
+    counts = [len(items) for items in per_plan]
+    if together:
+        pipelines(plans, counts, bufs, lists, gather, computes, scatter)
+    else:
+        first = np.cumsum(counts) - counts
+        for k, p in enumerate(plans):
+            lo, hi = int(first[k]), int(first[k] + counts[k])
+
+            def part(x, col):
+                m = (col >= lo) & (col < hi)
+                return x[m], m
+            gi, gm = part(a["it"], a["it"])
+            si, sm = part(a["si"], a["si"])
+            ci, cm = part(a["ci"], a["ci"])
+            p.pipeline(bufs[k], lists[k], Gather((src,), gi - lo, np.zeros(len(gi), np.int64), a["off"][gm], a["sz"][gm]),
+                       Computes(counts[k], (*bufs[k], *outs[k]), ci - lo, 0, a["cb"][cm], 2 + a["cb"][cm], a["csz"][cm],
+                                dst_size=a["cdsz"][cm], units=a["cu"][cm], arg=a["cu"][cm], names=("work",)),
+                       Scatter(dst, outs[k], si - lo, a["sb"][sm], a["so"][sm], a["sd"][sm], a["ss"][sm]))
+    for p in plans:
+        p.wait_all()
+    return plans
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(_QUADWORDS, min_size=1, max_size=4))
+def test_pipelines_over_many_plans_give_each_plan_what_pipeline_gives_it_alone(cell, per_plan):
+    """``pipelines`` lays out every plan's items in one pass: each plan gets the steps, statistics, in-flight
+    state, declared-transfer arrays and encoded records that ``pipeline`` gives it alone; and a plan's records
+    encoded from the arrays equal those encoded from its ``Step`` tuples (the models' form)."""
+    import numpy as np
+    from types import SimpleNamespace
+    from cellsim.runtime.executor import encode_plan
+    one, many = _many(cell, per_plan, False), _many(cell, per_plan, True)
+    for a, b in zip(one, many):
+        enc = encode_plan(SimpleNamespace(plan=b), 5)
+        assert b._blocks                              # still arrays
+        assert a.steps == b.steps and a.stats == b.stats and a._inflight == b._inflight
+        assert not b._blocks                          # made into steps when read
+        for x, y in zip(a.piped, b.piped):
+            assert x[:2] == y[:2] and all(np.array_equal(u, v) for q, r in zip(x[2:], y[2:]) for u, v in zip(q, r))
+        again = encode_plan(SimpleNamespace(plan=b), 5)    # now from the Step tuples
+        assert all(np.array_equal(u, v) for u, v in zip(enc, again))
+
+
+def test_a_pipeline_refuses_a_compute_on_the_buffer_the_next_item_fills(g):
+    """A compute of item i that writes the buffer item i + 1's list is filling is refused by ``pipeline`` as by
+    ``double_buffered`` with ``compute``, naming the same step and the list's tag; so is a put from it."""
+    import numpy as np
+    from cellsim.plan import Gather, Scatter
+    src, dst = g.region("src", nbytes=1 << 16), g.region("dst", nbytes=1 << 16)
+    msgs = []
+    for way in ("calls", "arrays", "put"):
+        p = g.plan(f"t{way}")
+        bufs = [p.ls.alloc(f"in{k}", 1024) for k in range(2)]
+        lists = [p.ls.alloc(f"list{k}", 64, align=8) for k in range(2)]
+        out = p.ls.alloc("out", 1024)
+        wrong = [dict(fn=0, src=bufs[i % 2], dst=bufs[(i + 1) % 2], size=64, name="work") for i in range(3)]
+        if way == "calls":
+            with pytest.raises(PlanError) as e:
+                p.double_buffered(3, lambda i: p.getl(bufs[i % 2], lists[i % 2], [(src, 64 * i, 64)], 1 + i % 2),
+                                  lambda i: p.compute(**wrong[i]))
+        else:
+            it = np.arange(3)
+            gather = Gather((src,), it, np.zeros(3, np.int64), 64 * it, np.full(3, 64))
+            if way == "arrays":
+                computes, sb = [[w] for w in wrong], (out,)
+                scatter = Scatter(dst, sb, it[:0], it[:0], it[:0], it[:0], it[:0])
+            else:                                 # each item put from the buffer the next one fills
+                computes = [[dict(fn=0, src=bufs[i % 2], dst=bufs[i % 2], size=64)] for i in range(3)]
+                scatter = Scatter(dst, tuple(bufs), it, (it + 1) % 2, np.zeros(3, np.int64), 64 * it, np.full(3, 64))
+            with pytest.raises(PlanError) as e:
+                p.pipeline(bufs, lists, gather, computes, scatter)
+        msgs.append(str(e.value))
+    assert "(step 3)" in msgs[0] and "in flight in getl 'in1' (tag 2)" in msgs[0]
+    assert msgs[1] == msgs[0].replace("'tcalls'", "'tarrays'")
+    assert "put 'in1' (step 4)" in msgs[2] and "in flight in getl 'in1' (tag 2)" in msgs[2]

@@ -35,7 +35,7 @@ from cellsim.paths import cache_dir, cache_file
 from cellsim.errors import CellsimError, LocalStoreOverflow
 from cellsim.graph import TaskGraph
 from cellsim.machine import Machine
-from cellsim.plan import Gather, Scatter
+from cellsim.plan import Computes, Gather, Scatter, pipelines
 
 from .model import head_faces, load_model, scalp_faces, shaped_base
 from .render import LIGHT, Camera, angles, bilinear_rgba, project, rotation, surface_at
@@ -400,49 +400,62 @@ def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray 
     box_b = bw * bh * 4
     per = -(-len(tiles) // spes)
     offs = (tiles[:, 1] * (W // FT) + tiles[:, 0]) * tile_b          # each tile's bytes in the frame
+    # the tasks' plans and buffers first (task s takes tiles lo..hi), then every task's work as arrays at once
+    plans, spans, bufs, lists, blended = [], [], [], [], []
     for s in range(spes):
         lo, hi = s * per, min(len(tiles), (s + 1) * per)
         if lo >= hi:
             break
-        n = hi - lo
         p = g.plan(f"hair{s}")
         mine_b, mine_h = box_b[lo:hi], bh[lo:hi]
         try:
-            bufs = [p.ls.alloc(f"tile{k}", DESC + tile_b + K * int(mine_b.max())) for k in range(2)]
-            blended = p.ls.alloc("blended", int(mine_b.max()))
-            lists = [p.ls.alloc(f"list{k}", esz * (2 + K * int(mine_h.max())), align=8) for k in range(2)]
+            bufs.append(tuple(p.ls.alloc(f"tile{k}", DESC + tile_b + K * int(mine_b.max())) for k in range(2)))
+            blended.append(p.ls.alloc("blended", int(mine_b.max())))
+            lists.append(tuple(p.ls.alloc(f"list{k}", esz * (2 + K * int(mine_h.max())), align=8) for k in range(2)))
         except LocalStoreOverflow as e:
             raise LocalStoreOverflow(
                 f"{e}: a frame tile samples a box of up to {int(bw[lo:hi].max())} x {int(mine_h.max())} texels "
                 f"of each of {K} hair views (level {L} of the hair database, {S} texels a side) beside two "
                 f"tiles' pixels") from None
-        # per tile: its descriptor, its pixels, then each view's rows of its box, by one list
-        rows = np.repeat(mine_h, K)                                   # per (tile, view)
-        nel = 2 + K * mine_h
-        item = np.repeat(np.arange(n), nel)
-        first = np.cumsum(nel) - nel
-        which = np.zeros(int(nel.sum()), np.int64)
-        which[first], which[first + 1] = 0, 1
-        offsets = np.zeros(len(which), np.int64)
-        sizes = np.zeros(len(which), np.int64)
-        offsets[first], sizes[first] = DESC * np.arange(lo, hi), DESC
-        offsets[first + 1], sizes[first + 1] = offs[lo:hi], tile_b
-        rest = np.ones(len(which), bool)
-        rest[first], rest[first + 1] = False, False
-        t_of = np.repeat(np.arange(lo, hi), K * mine_h)             # each row element's tile
-        v_of = np.repeat(np.tile(np.arange(K), n), rows)             # and view
-        r_in = np.arange(len(t_of)) - np.repeat(np.cumsum(rows) - rows, rows)
-        which[rest] = 2 + v_of
-        offsets[rest] = (boxes[t_of, 1] + r_in) * (S * 4) + boxes[t_of, 0] * 4
-        sizes[rest] = bw[t_of] * 4
-        gather = Gather((dr, fr, *vrs), item, which, offsets, sizes)
-        k = np.arange(n)
-        scatter = Scatter(fr, tuple(bufs), k, k % 2, np.full(n, DESC), offs[lo:hi], np.full(n, tile_b))
-        computes = [[dict(fn=0, src=bufs[i % 2], dst=blended, size=K * int(mine_b[i]), src_off=DESC + tile_b,
-                          dst_size=int(mine_b[i]), units=int(mine_b[i]) // 4, arg=K, name="blend"),
-                     dict(fn=1, src=bufs[i % 2], dst=bufs[i % 2], size=DESC + tile_b, units=FT * FT,
-                          arg=blended.offset - bufs[i % 2].offset, name="composite")] for i in range(n)]
-        p.pipeline(bufs, lists, gather, computes, scatter)
+        plans.append(p)
+        spans.append((lo, hi))
+    T = spans[-1][1]
+    # per tile: its descriptor, its pixels, then each view's rows of its box, by one list
+    rows = np.repeat(bh, K)                                          # per (tile, view)
+    nel = 2 + K * bh
+    item = np.repeat(np.arange(T), nel)
+    first = np.cumsum(nel) - nel
+    which = np.zeros(int(nel.sum()), np.int64)
+    which[first], which[first + 1] = 0, 1
+    offsets = np.zeros(len(which), np.int64)
+    sizes = np.zeros(len(which), np.int64)
+    offsets[first], sizes[first] = DESC * np.arange(T), DESC
+    offsets[first + 1], sizes[first + 1] = offs, tile_b
+    rest = np.ones(len(which), bool)
+    rest[first], rest[first + 1] = False, False
+    t_of = np.repeat(np.arange(T), K * bh)                          # each row element's tile
+    v_of = np.repeat(np.tile(np.arange(K), T), rows)                 # and view
+    r_in = np.arange(len(t_of)) - np.repeat(np.cumsum(rows) - rows, rows)
+    which[rest] = 2 + v_of
+    offsets[rest] = (boxes[t_of, 1] + r_in) * (S * 4) + boxes[t_of, 0] * 4
+    sizes[rest] = bw[t_of] * 4
+    gather = Gather((dr, fr, *vrs), item, which, offsets, sizes)
+    k = np.arange(T)
+    par = (k - k // per * per) % 2                                   # the tile's buffer in its task
+    scatter = Scatter(fr, bufs, k, par, np.full(T, DESC), offs, np.full(T, tile_b))
+    # per tile: the blend of its box (fn 0) into ``blended``, then the composite of its pixels (fn 1)
+    two = np.repeat(k, 2)
+    f1 = np.tile([0, 1], T)
+    bb = np.repeat(box_b, 2)
+    p2 = np.repeat(par, 2)
+    to_blend = np.array([[b.offset - x.offset for x in bb_] for bb_, b in zip(bufs, blended)], np.int64)
+    computes = Computes(T, tuple((*bb_, b) for bb_, b in zip(bufs, blended)), two, f1, p2, np.where(f1 == 0, 2, p2),
+                        np.where(f1 == 0, K * bb, DESC + tile_b), dst_size=np.where(f1 == 0, bb, DESC + tile_b),
+                        units=np.where(f1 == 0, bb // 4, FT * FT),
+                        arg=np.where(f1 == 0, K, to_blend[two // per, p2]),
+                        src_off=np.where(f1 == 0, DESC + tile_b, 0), names=("blend", "composite"), name=f1)
+    pipelines(plans, [hi - lo for lo, hi in spans], bufs, lists, gather, computes, scatter)
+    for s, (p, (lo, hi)) in enumerate(zip(plans, spans)):
         p.wait_all()
         # the frame slices touched: consecutive tiles of a row are consecutive in the tile-major frame
         o = offs[lo:hi]

@@ -36,7 +36,7 @@ import numpy as np
 from cellsim.errors import CellsimError
 from cellsim.graph import HostCall, TaskGraph
 from cellsim.machine import Machine
-from cellsim.plan import Gather, Scatter
+from cellsim.plan import Computes, Gather, Scatter, pipelines
 
 from .model import FaceModel, load_model
 from .render import Camera, bilinear_rgba, project, rasterise
@@ -307,28 +307,40 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
     tr = g.region("makeup layers", mk.blob)
     params = mk.params
     esz = m.mfc.list_element_bytes
+    # the tasks' plans and buffers first, then every task's tiles as arrays at once: per tile, its
+    # descriptor, its pixels' rows and its triangles' records gathered by one list; setup, visibility and
+    # shade in place; the rows put back (a list would scatter from the buffer's start)
+    plans, mines, owns, bufs, lists, layers = [], [], [], [], [], []
+    x_all, y_all, ts_all = (np.array([t[k] for t in tiles] or [0], np.int64) for k in range(3))
+    nt_all = np.array([len(t[3]) for t in tiles] or [0], np.int64)
     for s in range(m.spe.count):
         mine_parents = set(parents[s::m.spe.count])
         mine = [i for i, (x, y, *_) in enumerate(tiles) if (x // FT, y // FT) in mine_parents]
         if not mine:
             break
-        # per tile: its descriptor, its pixels' rows and its triangles' records gathered by one list;
-        # setup, visibility and shade in place; the rows put back (a list would scatter from the
-        # buffer's start). Built as arrays over this task's tiles
-        n = len(mine)
         mi = np.array(mine, np.int64)
-        x, y, ts = (np.array([tiles[i][k] for i in mine], np.int64) for k in range(3))
-        nt = np.array([len(tiles[i][3]) for i in mine], np.int64)
-        r_item, r_off, r_size, nr = tile_rows(W, x, y, ts)
-        sizes = [_tile_bytes(int(t_), int(k_)) for t_, k_ in zip(ts.tolist(), nt.tolist())]
+        nr = np.where(ts_all[mi] == FT, 1, ts_all[mi])
+        sizes = [_tile_bytes(int(t_), int(k_)) for t_, k_ in zip(ts_all[mi].tolist(), nt_all[mi].tolist())]
         p = g.plan(f"{name}{s}")
         tb = p.ls.alloc("layers", mk.nbytes)
         p.get_span(tb, tr, mk.nbytes, 0)
-        bufs = [p.ls.alloc(f"tile{k}", max(sizes)) for k in range(2)]
-        lists = [p.ls.alloc(f"list{k}", esz * int((1 + nr + nt).max()), align=8) for k in range(2)]
+        bufs.append(tuple(p.ls.alloc(f"tile{k}", max(sizes)) for k in range(2)))
+        lists.append(tuple(p.ls.alloc(f"list{k}", esz * int((1 + nr + nt_all[mi]).max()), align=8) for k in range(2)))
         p.wait(0)
+        plans.append(p)
+        mines.append(mi)
+        layers.append(tb)
+        owns.append([frame_tile_slice(fr, W, qx * FT, qy * FT) for qx, qy in sorted(mine_parents)])
+    if plans:
+        counts = np.array([len(mi) for mi in mines], np.int64)
+        mi = np.concatenate(mines)
+        n = len(mi)
+        local = np.arange(n) - np.repeat(np.cumsum(counts) - counts, counts)   # a tile's number in its task
+        x, y, ts, nt = x_all[mi], y_all[mi], ts_all[mi], nt_all[mi]
+        r_item, r_off, r_size, nr = tile_rows(W, x, y, ts)
+        sz = np.array([_tile_bytes(int(t_), int(k_)) for t_, k_ in zip(ts.tolist(), nt.tolist())], np.int64)
         t_item = np.repeat(np.arange(n), nt)
-        tri = np.concatenate([np.asarray(tiles[i][3], np.int64) for i in mine])
+        tri = np.concatenate([np.asarray(tiles[i][3], np.int64) for i in mi.tolist()])
         # each tile's elements in order: descriptor, rows, triangles
         item = np.concatenate([np.arange(n), r_item, t_item])
         order = np.argsort(item, kind="stable")
@@ -338,18 +350,21 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
         g_size = np.concatenate([np.full(n, 16, np.int64), r_size, np.full(len(t_item), REC, np.int64)])[order]
         s_off = 16 + np.cumsum(r_size) - r_size
         s_off -= np.repeat(s_off[np.cumsum(nr) - nr] - 16, nr)                    # from each tile's pixels
-        computes = []
-        for j, (i, size) in enumerate(zip(mine, sizes)):
-            b = bufs[j % 2]
-            size += -size % 16
-            computes.append([dict(fn=0, src=b, dst=b, size=size, units=int(nt[j]), name="setup"),
-                             dict(fn=1, src=b, dst=b, size=size, units=max(1, tiles[i][4]), name="visibility"),
-                             dict(fn=2, src=b, dst=b, size=size, units=int(ts[j] * ts[j]), arg=tb.offset - b.offset,
-                                  name="shade")])
-        p.pipeline(bufs, lists, Gather((dr, fr, rec), item[order], g_which, g_off, g_size),
-                   computes, Scatter(fr, tuple(bufs), r_item, r_item % 2, s_off, r_off, r_size))
+        # per tile, in place in its buffer: setup (fn 0), visibility (fn 1), shade (fn 2)
+        three = np.repeat(np.arange(n), 3)
+        f3 = np.tile([0, 1, 2], n)
+        vis = np.array([max(1, tiles[i][4]) for i in mi.tolist()], np.int64)
+        b_of = local[three] % 2
+        task = np.repeat(np.arange(len(plans)), counts)[three]
+        to_layers = np.array([[tb.offset - b.offset for b in bb] for bb, tb in zip(bufs, layers)], np.int64)
+        computes = Computes(n, bufs, three, f3, b_of, b_of, np.repeat(sz + -sz % 16, 3),
+                            units=np.stack([nt, vis, ts * ts], 1).ravel(),
+                            arg=np.where(f3 == 2, to_layers[task, b_of], 0),
+                            names=("setup", "visibility", "shade"), name=f3)
+        pipelines(plans, counts, bufs, lists, Gather((dr, fr, rec), item[order], g_which, g_off, g_size),
+                  computes, Scatter(fr, bufs, r_item, local[r_item] % 2, s_off, r_off, r_size))
+    for s, (p, own) in enumerate(zip(plans, owns)):
         p.wait_all()
-        own = [frame_tile_slice(fr, W, qx * FT, qy * FT) for qx, qy in sorted(mine_parents)]
         g.spe_task(f"{name}{s}", "raster", p, reads=[*own, rec, dr, tr], writes=own, params=params)
     return g, fr, len(tiles)
 

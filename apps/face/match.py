@@ -13,7 +13,7 @@ import numpy as np
 from cellsim.errors import CellsimError
 from cellsim.graph import TaskGraph
 from cellsim.machine import Machine
-from cellsim.plan import Gather, Scatter
+from cellsim.plan import Computes, Gather, Scatter, pipelines
 
 TPL, WIN = 8, 20
 POS = WIN - TPL + 1          # 13 positions a side: 169 per point
@@ -59,43 +59,49 @@ def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: n
     head = np.r_[True, (run[1:] != run[:-1]) | (place[1:] % BATCH == 0)]
     ends = np.searchsorted(share[order_all], np.arange(spes + 1))      # each share's points in the order
     rec_max = TPL * TPL + WIN * 48
+    nm = "sqdiff" if fn == 0 else "sqdiff scalar"
+    plans, bufs, lists, outs, counts = [], [], [], [], []
     for s in range(spes):
         lo, hi = s * per, min(n, (s + 1) * per)
         if lo >= hi:
             break
-        a_, b_ = int(ends[s]), int(ends[s + 1])
-        order = order_all[a_:b_]
-        item = np.cumsum(head[a_:b_]) - 1
-        item -= item[0]
-        nb = int(item[-1]) + 1
-        slot = place[a_:b_] % BATCH                                   # the point's place in its batch
         p = g.plan(f"{name}{s}")
-        ins = [p.ls.alloc(f"in{k}", BATCH * rec_max) for k in range(2)]
-        lists = [p.ls.alloc(f"list{k}", esz * BATCH * (1 + WIN), align=8) for k in range(2)]
-        outs = [p.ls.alloc(f"out{k}", 4 * OUT * BATCH) for k in range(2)]
-        # per point, in batch order: its template, then its window's 20 rows
-        k = len(order)
-        offs = np.empty((k, 1 + WIN), np.int64)
-        offs[:, 0] = order * (TPL * TPL)
-        offs[:, 1:] = (ys[order, None] + np.arange(WIN)) * W + a[order, None]
-        sizes = np.empty((k, 1 + WIN), np.int64)
-        sizes[:, 0] = TPL * TPL
-        sizes[:, 1:] = rw[order, None]
-        which = np.ones((k, 1 + WIN), np.int64)
-        which[:, 0] = 0
-        gather = Gather((tp, fr), np.repeat(item, 1 + WIN), which.ravel(), offs.ravel(), sizes.ravel())
-        # each point's scores back to its slot
-        scatter = Scatter(scores, tuple(outs), item, item % 2, 4 * OUT * slot, 4 * OUT * order,
-                          np.full(k, 4 * OUT, np.int64))
-        heads = np.r_[0, np.nonzero(np.diff(item))[0] + 1]
-        counts = np.diff(np.r_[heads, k]).tolist()
-        first = order[heads]
-        rws, oxs = rw[first].tolist(), ox[first].tolist()
-        nm = "sqdiff" if fn == 0 else "sqdiff scalar"
-        computes = [[dict(fn=fn, src=ins[b % 2], dst=outs[b % 2], size=(TPL * TPL + WIN * rws[b]) * c,
-                          dst_size=4 * OUT * c, units=c, arg=rws[b] | oxs[b] << 8, name=nm)]
-                    for b, c in zip(range(nb), counts)]
-        p.pipeline(ins, lists, gather, computes, scatter)
+        bufs.append(tuple(p.ls.alloc(f"in{k}", BATCH * rec_max) for k in range(2)))
+        lists.append(tuple(p.ls.alloc(f"list{k}", esz * BATCH * (1 + WIN), align=8) for k in range(2)))
+        outs.append(tuple(p.ls.alloc(f"out{k}", 4 * OUT * BATCH) for k in range(2)))
+        plans.append(p)
+    k = int(ends[len(plans)])                  # the points of the tasks made, in batch order
+    order = order_all[:k]
+    item = np.cumsum(head[:k]) - 1             # each point's batch, numbered over every task's
+    nb = int(item[-1]) + 1
+    slot = place[:k] % BATCH                   # the point's place in its batch
+    # per point, in batch order: its template, then its window's 20 rows
+    offs = np.empty((k, 1 + WIN), np.int64)
+    offs[:, 0] = order * (TPL * TPL)
+    offs[:, 1:] = (ys[order, None] + np.arange(WIN)) * W + a[order, None]
+    sizes = np.empty((k, 1 + WIN), np.int64)
+    sizes[:, 0] = TPL * TPL
+    sizes[:, 1:] = rw[order, None]
+    which = np.ones((k, 1 + WIN), np.int64)
+    which[:, 0] = 0
+    gather = Gather((tp, fr), np.repeat(item, 1 + WIN), which.ravel(), offs.ravel(), sizes.ravel())
+    # each batch's number in its task, which picks its buffers
+    heads = np.r_[0, np.nonzero(np.diff(item))[0] + 1]
+    task_first = item[ends[:len(plans)]]       # each task's first batch
+    counts = np.diff(np.r_[task_first, nb])
+    local = np.arange(nb) - np.repeat(task_first, counts)
+    # each point's scores back to its slot
+    scatter = Scatter(scores, outs, item, local[item] % 2, 4 * OUT * slot, 4 * OUT * order,
+                      np.full(k, 4 * OUT, np.int64))
+    per_batch = np.diff(np.r_[heads, k])
+    first = order[heads]
+    b = np.arange(nb)
+    computes = Computes(nb, tuple((*i_, *o_) for i_, o_ in zip(bufs, outs)), b, fn, local % 2, 2 + local % 2,
+                        (TPL * TPL + WIN * rw[first]) * per_batch, dst_size=4 * OUT * per_batch, units=per_batch,
+                        arg=rw[first] | ox[first] << 8, names=(nm,))
+    pipelines(plans, counts, bufs, lists, gather, computes, scatter)
+    for s, p in enumerate(plans):
+        lo, hi = s * per, min(n, (s + 1) * per)
         p.wait_all()
         g.spe_task(f"{name}{s}", "match", p, reads=[fr, tp], writes=[scores.slice(4 * OUT * lo, 4 * OUT * (hi - lo))])
     return g, scores

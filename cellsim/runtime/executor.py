@@ -22,28 +22,40 @@ WORK_ITEMS = 16  # work-items per work-group (per SPE); 16 measured fastest on P
 
 def encode_plan(task: Task, list_base: int) -> tuple[np.ndarray, np.ndarray]:
     """The int32 records of one plan (layout in ``kernels/spe.h``) and its list elements ([n, 2] int32
-    (ea, size)): each step's record as a tuple, then one array."""
+    (ea, size)): the ranges ``pipeline`` built encoded from its arrays at once (``plan._Block.records``),
+    every other step's record as a tuple."""
     plan = task.plan
     base = plan.ls.reserved  # the __local buffer holds the data area only
     G, P, GL, PL, W, C = Op.GET, Op.PUT, Op.GETL, Op.PUTL, Op.WAIT, Op.COMPUTE
-    rows, parts, nlist = [], [], list_base
-    arrays = plan.list_arrays
-    for i, s in enumerate(plan.steps):
-        op = s.op
-        if op == G or op == P:
-            rows.append((op, s.tag, s.ls - base, s.ea, s.size, s.peer, 0, 0))
-        elif op == GL or op == PL:
-            n = len(s.elements)
-            rows.append((op, s.tag, s.ls - base, 0, s.size, nlist, n, 0))
-            parts.append(arrays[i] if i in arrays else s.elements)
-            nlist += n
-        elif op == W:
-            rows.append((op, s.tag - (1 << 32) if s.tag >= 1 << 31 else s.tag, 0, 0, 0, 0, 0, 0))
-        elif op == C:
-            rows.append((op, 0, s.ls - base, s.ea - base, s.size, s.fn, s.arg, 0))
-        else:  # IMPORT / EXPORT: the image is addressed by absolute local-store offsets
-            rows.append((op, 0, s.ls - base, s.ls, s.size, 0, 0, 0))
-    rec = np.array(rows, np.int32).reshape(-1, 8)
+    steps, arrays = plan._steps, plan.list_arrays
+    recs, rows, parts, nlist, pos = [], [], [], list_base, 0
+    for blk in [*plan._blocks, None]:
+        for i in range(pos, len(steps) if blk is None else blk.start):
+            s = steps[i]
+            op = s.op
+            if op == G or op == P:
+                rows.append((op, s.tag, s.ls - base, s.ea, s.size, s.peer, 0, 0))
+            elif op == GL or op == PL:
+                n = len(s.elements)
+                rows.append((op, s.tag, s.ls - base, 0, s.size, nlist, n, 0))
+                parts.append(arrays[i] if i in arrays else s.elements)
+                nlist += n
+            elif op == W:
+                rows.append((op, s.tag - (1 << 32) if s.tag >= 1 << 31 else s.tag, 0, 0, 0, 0, 0, 0))
+            elif op == C:
+                rows.append((op, 0, s.ls - base, s.ea - base, s.size, s.fn, s.arg, 0))
+            else:  # IMPORT / EXPORT: the image is addressed by absolute local-store offsets
+                rows.append((op, 0, s.ls - base, s.ls, s.size, 0, 0, 0))
+        if rows:
+            recs.append(np.array(rows, np.int32).reshape(-1, 8))
+            rows = []
+        if blk is None:
+            break
+        recs.append(blk.records(base, nlist))
+        parts.append(blk.pairs)
+        nlist += len(blk.pairs)
+        pos = blk.start + len(blk)
+    rec = np.concatenate(recs) if recs else np.zeros((0, 8), np.int32)
     lists = (np.concatenate([np.asarray(x, np.int64).reshape(-1, 2) for x in parts]).astype(np.int32) if parts
              else np.zeros((0, 2), np.int32))
     return rec, lists

@@ -77,10 +77,14 @@ class MainMemory:
     def initial_image(self) -> np.ndarray:
         """The arena as it is before any task runs: zeros plus each region's initial data."""
         img = aligned_empty(max(self.top, 16))
-        img[:] = 0
-        for name, data in self._init.items():
-            r = self.regions[name]
-            img[r.ea:r.ea + r.size] = data
+        at = 0                                  # regions are carved in address order: zero only the gaps
+        for name, r in self.regions.items():
+            data = self._init.get(name)
+            if data is not None:
+                img[at:r.ea] = 0
+                img[r.ea:r.ea + r.size] = data
+                at = r.ea + r.size
+        img[at:] = 0
         return img
 
 

@@ -69,48 +69,54 @@ def project(P: np.ndarray, cam: Camera) -> np.ndarray:
 
 
 def _setup(P: np.ndarray, F: np.ndarray, cam: Camera, x0: int, y0: int, w: int, h: int):
-    """What both rasterisers need per triangle, in float32: 1/z per vertex, the screen corners, the
-    signed area, the pixel box clipped to the window (x0, y0, w, h), and the triangles to draw (in
-    front of the camera, not degenerate, box not empty)."""
+    """What both rasterisers need per triangle, in float32: its screen corners and the reciprocal of its
+    signed area (``tab`` [7, T]: ax, ay, bx, by, cx, cy, 1/area), 1/z at its corners (``izF`` [3, T]), the
+    pixel box clipped to the window (x0, y0, w, h), and the triangles to draw (in front of the camera, not
+    degenerate, box not empty). Kept as rows, so that a (triangle, pixel) pair's data is one gather."""
     f32 = np.float32
-    S = project(P, cam).astype(f32)
+    S = np.ascontiguousarray(project(P, cam).astype(f32).T)
     iz = (f32(1) / P[:, 2].astype(f32))
-    a, b, c = S[F[:, 0]], S[F[:, 1]], S[F[:, 2]]
-    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-    front = (P[F, 2] > 0).all(axis=1) & (np.abs(area) > f32(1e-6))
-    xs = np.stack([a[:, 0], b[:, 0], c[:, 0]], 1)
-    ys = np.stack([a[:, 1], b[:, 1], c[:, 1]], 1)
-    bx0 = np.maximum(x0, np.floor(xs.min(1) - f32(0.5)).astype(np.int64))
-    bx1 = np.minimum(x0 + w - 1, np.ceil(xs.max(1) - f32(0.5)).astype(np.int64))
-    by0 = np.maximum(y0, np.floor(ys.min(1) - f32(0.5)).astype(np.int64))
-    by1 = np.minimum(y0 + h - 1, np.ceil(ys.max(1) - f32(0.5)).astype(np.int64))
+    Ft = np.ascontiguousarray(F.T)
+    tab = np.empty((7, len(F)), f32)
+    for k in range(3):
+        S.take(Ft[k], axis=1, out=tab[2 * k:2 * k + 2])
+    ax, ay, bx, by, cx, cy = tab[:6]
+    area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    with np.errstate(divide="ignore"):                # (degenerate triangles are not drawn)
+        np.divide(f32(1), area, out=tab[6])
+    front = (P[:, 2] > 0)[Ft].all(axis=0) & (np.abs(area) > f32(1e-6))
+    half = f32(0.5)
+    bx0 = np.maximum(x0, np.floor(np.minimum(np.minimum(ax, bx), cx) - half).astype(np.int64))
+    bx1 = np.minimum(x0 + w - 1, np.ceil(np.maximum(np.maximum(ax, bx), cx) - half).astype(np.int64))
+    by0 = np.maximum(y0, np.floor(np.minimum(np.minimum(ay, by), cy) - half).astype(np.int64))
+    by1 = np.minimum(y0 + h - 1, np.ceil(np.maximum(np.maximum(ay, by), cy) - half).astype(np.int64))
     ids = np.nonzero(front & (bx1 >= bx0) & (by1 >= by0))[0]
-    return iz, a, b, c, area, (bx0, bx1, by0, by1), ids
+    return tab, iz[Ft], (bx0, bx1, by0, by1), ids
 
 
-def _nearest(iz, F, a, b, c, area, tri, px, py, key):
+def _nearest(tab, izF, tri, px, py, key):
     """Of the candidate (triangle, pixel) pairs, those whose pixel centre the triangle covers, and for each
     ``key`` (a pixel) the nearest (largest 1/z; ties to the lower triangle): (keys, triangles, their
     perspective-correct barycentrics)."""
     f32 = np.float32
     fx, fy = px.astype(f32) + f32(0.5), py.astype(f32) + f32(0.5)
-    inv = f32(1) / area[tri]
-    A, B, Cc = a[tri], b[tri], c[tri]
-    w0 = ((B[:, 0] - fx) * (Cc[:, 1] - fy) - (B[:, 1] - fy) * (Cc[:, 0] - fx)) * inv
-    w1 = ((Cc[:, 0] - fx) * (A[:, 1] - fy) - (Cc[:, 1] - fy) * (A[:, 0] - fx)) * inv
+    A0, A1, B0, B1, C0, C1, inv = tab.take(tri, axis=1)
+    w0 = ((B0 - fx) * (C1 - fy) - (B1 - fy) * (C0 - fx)) * inv
+    w1 = ((C0 - fx) * (A1 - fy) - (C1 - fy) * (A0 - fx)) * inv
     w2 = f32(1) - w0 - w1
-    inside = (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
+    inside = np.nonzero((w0 >= 0) & (w1 >= 0) & (w2 >= 0))[0]
     tri, key, w0, w1, w2 = tri[inside], key[inside], w0[inside], w1[inside], w2[inside]
-    I = iz[F[tri]]
-    q0, q1, q2 = w0 * I[:, 0], w1 * I[:, 1], w2 * I[:, 2]
+    I0, I1, I2 = izF.take(tri, axis=1)
+    q0, q1, q2 = w0 * I0, w1 * I1, w2 * I2
     izp = q0 + q1 + q2                        # 1/z at the pixel; nearest = largest
     # nearest first within a key, ties to the lower triangle: the pairs come in triangle order, so a stable
     # sort on (key, 1/z descending) in one int64 does what lexsort((tri, -izp, key)) does (1/z > 0, so its
     # float32 bits order as it does)
     desc = np.uint32(0xFFFFFFFF) - izp.view(np.uint32)
     order = np.argsort((key.astype(np.int64) << 32) | desc.astype(np.int64), kind="stable")
+    ks = key[order]
     first = np.ones(len(order), bool)
-    first[1:] = key[order][1:] != key[order][:-1]
+    first[1:] = ks[1:] != ks[:-1]
     win = order[first]
     rz = f32(1) / izp[win]
     return key[win], tri[win], np.stack([q0[win] * rz, q1[win] * rz, q2[win] * rz], 1)
@@ -122,7 +128,7 @@ def rasterise(P: np.ndarray, F: np.ndarray, cam: Camera, x0: int = 0, y0: int = 
     barycentrics: (tri [h, w] int32, -1 where none; bary [h, w, 3] float32)."""
     w = cam.width if w is None else w
     h = cam.height if h is None else h
-    iz, a, b, c, area, (bx0, bx1, by0, by1), tri_ids = _setup(P, F, cam, x0, y0, w, h)
+    tab, izF, (bx0, bx1, by0, by1), tri_ids = _setup(P, F, cam, x0, y0, w, h)
     bw, bh = bx1 - bx0 + 1, by1 - by0 + 1
     n = (bw * bh)[tri_ids]
     tri = np.repeat(tri_ids, n)
@@ -130,7 +136,7 @@ def rasterise(P: np.ndarray, F: np.ndarray, cam: Camera, x0: int = 0, y0: int = 
     k = np.arange(len(tri)) - start
     px = bx0[tri] + k % bw[tri]
     py = by0[tri] + k // bw[tri]
-    pix, t_win, b_win = _nearest(iz, F, a, b, c, area, tri, px, py, (py - y0) * w + (px - x0))
+    pix, t_win, b_win = _nearest(tab, izF, tri, px, py, (py - y0) * w + (px - x0))
     out_t = np.full(h * w, -1, np.int32)
     out_b = np.zeros((h * w, 3), np.float32)
     out_t[pix] = t_win
@@ -147,7 +153,7 @@ def surface_at(P: np.ndarray, F: np.ndarray, cam: Camera, px: np.ndarray, py: np
     w, h = cam.width, cam.height
     pix_q = np.asarray(py, np.int64) * w + np.asarray(px, np.int64)
     upix, back = np.unique(pix_q, return_inverse=True)
-    iz, a, b, c, area, (bx0, bx1, by0, by1), ids = _setup(P, F, cam, 0, 0, w, h)
+    tab, izF, (bx0, bx1, by0, by1), ids = _setup(P, F, cam, 0, 0, w, h)
     bh = by1 - by0 + 1
     # each box's rows, and in each row the wanted pixels between the box's ends (upix is sorted)
     n = bh[ids]
@@ -159,9 +165,9 @@ def surface_at(P: np.ndarray, F: np.ndarray, cam: Camera, px: np.ndarray, py: np
     lo = before[row * w + bx0[tri]]
     m = before[row * w + bx1[tri] + 1] - lo
     tri = np.repeat(tri, m)
-    qi = np.repeat(lo, m) + np.arange(len(tri)) - np.repeat(np.cumsum(m) - m, m)
+    qi = np.repeat(lo - (np.cumsum(m) - m), m) + np.arange(len(tri))
     pix = upix[qi]
-    q, t_win, b_win = _nearest(iz, F, a, b, c, area, tri, pix % w, pix // w, qi)
+    q, t_win, b_win = _nearest(tab, izF, tri, pix % w, pix // w, qi)
     out_t = np.full(len(upix), -1, np.int32)
     out_b = np.zeros((len(upix), 3), np.float32)
     out_t[q] = t_win

@@ -114,7 +114,9 @@ def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
     mf = cl.mem_flags
     image = graph.memory.initial_image()
     t0 = time.perf_counter()
-    mem = cl.Buffer(dev.ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=image)
+    # the arena is the device buffer's storage (PoCL's CPU device then copies nothing either way); the
+    # results are read through a map, which on a device that copies hands back its own array
+    mem = cl.Buffer(dev.ctx, mf.READ_WRITE | mf.USE_HOST_PTR, hostbuf=image)
     needs_img = any(t.plan is not None and (t.plan.peers or t.plan.uses_image) for t in graph.tasks)
     lsimg = cl.Buffer(dev.ctx, mf.READ_WRITE, ls_bytes * spes if needs_img else 16)
     host_mem = _Memory(dev, mem, image)
@@ -159,9 +161,16 @@ def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
         raise GraphError(f"graph {graph.name!r}: {len(graph.tasks) - done} tasks never became ready (a cycle?)")
     # only what the run can have changed comes back: the tasks' declared writes (a plan moves no byte
     # outside them, graph._check_declared) and what PPE steps wrote; the rest of the arena is as it went in
-    for a, b in _merged([*(r for t in graph.tasks for r in t.writes), *host_mem.written]):
-        cl.enqueue_copy(dev.queue, image[a:b], mem, src_offset=a)
+    back = _merged([*(r for t in graph.tasks for r in t.writes), *host_mem.written])
     dev.queue.finish()
+    if back:
+        view, _ = cl.enqueue_map_buffer(dev.queue, mem, cl.map_flags.READ, 0, image.shape, image.dtype,
+                                        is_blocking=True)
+        if view.ctypes.data != image.ctypes.data:        # a device with its own copy of the arena
+            for a, b in back:
+                image[a:b] = view[a:b]
+        view.base.release(dev.queue)
+        dev.queue.finish()
     return FunctionalResult(graph, image, dev.description, time.perf_counter() - t0, launches, launch_s, variant)
 
 

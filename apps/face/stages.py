@@ -101,13 +101,45 @@ class Inline(_Stage):
         return self._built
 
 
+class _Frames:
+    """The two frames that cross between the processes each frame, in shared memory: the camera's frame
+    (H x W x 3) in, the result (H x W x 4) out. Pickled through the socket they cost the two processes
+    about 4 ms of CPU a frame together; here a frame is one copy in and one copy out. One job is in flight
+    at a time, so one slot each way is enough: the parent writes frame k + 1 only after collecting k."""
+
+    def __init__(self, cam: Camera, names: tuple[str, str] | None = None):
+        from multiprocessing import shared_memory
+        shapes = ((cam.height, cam.width, 3), (cam.height, cam.width, 4))
+        if names is None:           # the parent makes them
+            self.shm = [shared_memory.SharedMemory(create=True, size=int(np.prod(q))) for q in shapes]
+        else:                       # the worker attaches; the parent alone removes them
+            from multiprocessing import resource_tracker
+            self.shm = [shared_memory.SharedMemory(name=n) for n in names]
+            for m in self.shm:
+                resource_tracker.unregister(m._name, "shared_memory")
+        self.frame, self.result = (np.ndarray(q, np.uint8, buffer=m.buf) for q, m in zip(shapes, self.shm))
+        self.owner = names is None
+
+    @property
+    def names(self) -> tuple[str, str]:
+        return tuple(m.name for m in self.shm)
+
+    def close(self) -> None:
+        self.frame = self.result = None
+        for m in self.shm:
+            m.close()
+            if self.owner:
+                m.unlink()
+
+
 def _serve(conn) -> None:
     """The worker's loop: its set-up first, then render each job, send the result, then (when asked) the
-    graphs it ran."""
+    graphs it ran. A job without its frame finds it in the shared frames, and its result goes back there."""
     from cellsim.runtime import get_device
-    machine, model, cam, tex, db, variant, send_graphs = conn.recv()
+    machine, model, cam, tex, db, variant, send_graphs, names = conn.recv()
     try:
         device = get_device()
+        shared = _Frames(cam, names) if names else None
     except Exception as e:          # noqa: BLE001: the parent reports it
         conn.send(("error", -1, f"{type(e).__name__}: {e}", isinstance(e, CellsimError)))
         return
@@ -120,11 +152,16 @@ def _serve(conn) -> None:
         if job is None:
             return
         try:
+            if job.frame is None:
+                job.frame = shared.frame
             r, built = render_frame(machine, job, model, cam, tex, db, device, variant)
         except Exception as e:      # noqa: BLE001
             msg = str(e) if isinstance(e, CellsimError) else f"{type(e).__name__}: {e}\n{traceback.format_exc()}"
             conn.send(("error", job.k, msg, isinstance(e, CellsimError)))
             continue
+        if shared is not None:
+            shared.result[...] = r.rgba
+            r.rgba = None
         conn.send(("done", r))
         if send_graphs:
             conn.send(("graphs", built))
@@ -147,13 +184,18 @@ class Worker(_Stage):
         key = os.urandom(16)
         self._listener = Listener(os.path.join(self._dir, "render.sock"), "AF_UNIX", authkey=key)
         self._graphs, self._k, self._conn = graphs, None, None
+        try:
+            self._shared = _Frames(cam)
+        except OSError:                             # no shared memory here: the frames are pickled
+            self._shared = None
         self._proc = subprocess.Popen([sys.executable, "-m", "cellsim.apps.face.stages", self._listener.address],
                                       stdin=subprocess.PIPE)
         self._proc.stdin.write(key)                 # the socket's key, never on the command line
         self._proc.stdin.close()
         try:
             self._conn = self._accept()
-            self._conn.send((machine, model, cam, tex, db, variant, graphs))
+            self._conn.send((machine, model, cam, tex, db, variant, graphs,
+                             self._shared.names if self._shared is not None else None))
             self._recv("ready")
         except BaseException:
             self.close()
@@ -188,11 +230,19 @@ class Worker(_Stage):
         return msg[1] if len(msg) > 1 else None
 
     def submit(self, job: Job) -> None:
+        import dataclasses
         self._k = job.k
+        sh = self._shared
+        if sh is not None and job.frame.shape == sh.frame.shape and job.frame.dtype == np.uint8:
+            sh.frame[...] = job.frame
+            job = dataclasses.replace(job, frame=None)
         self._conn.send(job)
 
     def result(self) -> Rendered:
-        return self._recv("done")
+        r = self._recv("done")
+        if r.rgba is None:
+            r.rgba = self._shared.result.copy()
+        return r
 
     def graphs(self) -> dict:
         return self._recv("graphs") if self._graphs else {}
@@ -213,6 +263,9 @@ class Worker(_Stage):
             self._proc.kill()
             self._proc.wait(5)
         self._listener.close()
+        if self._shared is not None:
+            self._shared.close()
+            self._shared = None
         shutil.rmtree(self._dir, ignore_errors=True)
 
 

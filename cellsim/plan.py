@@ -597,14 +597,17 @@ _OPS = {int(op): op for op in Op}
 
 
 class _Block:
-    """A range of steps ``pipeline`` made, kept as columns: the runtime encodes its records from them
-    (``records``), and ``steps`` makes the ``Step`` tuples (what the models read) the first time a plan's
-    steps are asked for. ``pairs``: every list's (ea, size) elements, in order."""
+    """A range of steps ``pipeline`` made, kept as columns: the runtime takes their records (``records``),
+    and ``steps`` makes the ``Step`` tuples (what the models read) the first time a plan's steps are asked
+    for. ``pairs``: every list's (ea, size) elements, in order; ``rec``: the steps' records with the lists'
+    elements numbered from the block's first, ``lists``: which steps are lists."""
 
-    __slots__ = ("start", "op", "col", "units", "names", "pairs")
+    __slots__ = ("start", "op", "col", "units", "names", "pairs", "rec", "lists")
 
-    def __init__(self, start: int, op: np.ndarray, col: dict, units: np.ndarray, names: list, pairs: np.ndarray):
+    def __init__(self, start: int, op: np.ndarray, col: dict, units: np.ndarray, names: list, pairs: np.ndarray,
+                 rec: np.ndarray, lists: np.ndarray):
         self.start, self.op, self.col, self.units, self.names, self.pairs = start, op, col, units, names, pairs
+        self.rec, self.lists = rec, lists
 
     def __len__(self) -> int:
         return len(self.op)
@@ -612,8 +615,7 @@ class _Block:
     def steps(self) -> list[Step]:
         c, names, new_ = self.col, self.names, tuple.__new__
         els: list = [()] * len(self.op)
-        at = np.nonzero(self.op == Op.GETL)[0]
-        for p, a, k in zip(at.tolist(), c["el0"][at].tolist(), c["nel"][at].tolist()):
+        for p, a, k in zip(self.lists.tolist(), c["el0"][self.lists].tolist(), c["nel"][self.lists].tolist()):
             els[p] = Pairs(self.pairs[a:a + k])
         return [new_(Step, (_OPS[o], t, ls, ea, s, -1, e, ll, f, u, a, names[nm]))
                 for o, t, ls, ea, s, e, ll, f, u, a, nm in
@@ -621,21 +623,27 @@ class _Block:
                     els, c["list_ls"].tolist(), c["fn"].tolist(), self.units.tolist(), c["arg"].tolist(),
                     c["name"].tolist())]
 
-    def records(self, base: int, nlist: int) -> np.ndarray:
-        """The steps' int32 records (``kernels/spe.h``, as ``runtime.executor.encode_plan`` lays them out):
-        ``base`` the local store's reserved bytes, ``nlist`` the index of the block's first list element
-        among the plan's."""
-        op, c = self.op, self.col
-        gl, pu, wt, cp = op == Op.GETL, op == Op.PUT, op == Op.WAIT, op == Op.COMPUTE
-        rec = np.zeros((len(op), 8), np.int64)
-        rec[:, 0] = op
-        rec[:, 1] = np.where(cp, 0, np.where(wt & (c["tag"] >= 1 << 31), c["tag"] - (1 << 32), c["tag"]))
-        rec[:, 2] = np.where(wt, 0, c["ls"] - base)
-        rec[:, 3] = np.where(pu, c["ea"], np.where(cp, c["ea"] - base, 0))
-        rec[:, 4] = c["size"]
-        rec[:, 5] = np.where(pu, -1, np.where(gl, nlist + c["el0"], np.where(cp, c["fn"], 0)))
-        rec[:, 6] = np.where(gl, c["nel"], np.where(cp, c["arg"], 0))
-        return rec.astype(np.int32)
+    def records(self, nlist: int) -> np.ndarray:
+        """The steps' int32 records (``kernels/spe.h``, as ``runtime.executor.encode_plan`` lays them out),
+        ``nlist`` the index of the block's first list element among the plan's."""
+        rec = self.rec.copy()
+        rec[self.lists, 5] += nlist
+        return rec
+
+
+def _records(op: np.ndarray, c: dict, base: np.ndarray) -> np.ndarray:
+    """``pipelines``' steps as int32 records (``kernels/spe.h``): ``base`` each step's local store's reserved
+    bytes (the kernel's local store holds the data area only), lists' elements numbered as in ``el0``."""
+    gl, pu, wt, cp = op == Op.GETL, op == Op.PUT, op == Op.WAIT, op == Op.COMPUTE
+    rec = np.zeros((len(op), 8), np.int64)
+    rec[:, 0] = op
+    rec[:, 1] = np.where(cp, 0, np.where(wt & (c["tag"] >= 1 << 31), c["tag"] - (1 << 32), c["tag"]))
+    rec[:, 2] = np.where(wt, 0, c["ls"] - base)
+    rec[:, 3] = np.where(pu, c["ea"], np.where(cp, c["ea"] - base, 0))
+    rec[:, 4] = c["size"]
+    rec[:, 5] = np.where(pu, -1, np.where(gl, c["el0"], np.where(cp, c["fn"], 0)))
+    rec[:, 6] = np.where(gl, c["nel"], np.where(cp, c["arg"], 0))
+    return rec.astype(np.int32)
 
 
 def pipelines(plans: Sequence[DmaPlan], items, bufs: Sequence[Sequence[Buffer]], lists: Sequence[Sequence[Buffer]],
@@ -786,6 +794,8 @@ def pipelines(plans: Sequence[DmaPlan], items, bufs: Sequence[Sequence[Buffer]],
     op[k], col["tag"][k], col["ls"][k], col["ea"][k], col["size"][k] = Op.PUT, puts + par[s_item], s_ls, s_ea, s_size
     col["name"][k] = 6 + len(cnames) + s_buf
     pair_arr = np.stack([ea, size], axis=1)
+    rec = _records(op, col, np.repeat(np.array([plan.ls.reserved for plan in plans], i64), S_p))
+    g_local = getl_at - base[pidx]                         # each plan's lists, within its block
     # per plan: its block, its transfers for the declared-region check, its state at the end
     e_lo = np.searchsorted(item, p_start)
     e_hi = np.searchsorted(item, p_start + counts_p)
@@ -802,7 +812,8 @@ def pipelines(plans: Sequence[DmaPlan], items, bufs: Sequence[Sequence[Buffer]],
         names = [*(f"getl {x.name!r}" for x in bufs[p]), *(f"wait [{t}]" for t in tags), *cnames,
                  *(f"put {x.name!r}" for x in sc.buffers[p])]
         plan._blocks.append(_Block(int(base[p]), op[a:b], {key: v[a:b] for key, v in col.items()}, units[a:b],
-                                   names, pair_arr[ea_:eb_]))
+                                   names, pair_arr[ea_:eb_], rec[a:b],
+                                   g_local[int(p_start[p]):int(p_start[p] + counts_p[p])]))
         plan._steps.extend([None] * (b - a))
         sa, sb = int(s_lo_all[p]), int(s_hi[p])
         plan.piped.append((int(base[p]), int(base[p] + S_p[p]), (ea[ea_:eb_], size[ea_:eb_], g_at_e[ea_:eb_]),

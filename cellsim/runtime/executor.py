@@ -22,7 +22,7 @@ WORK_ITEMS = 16  # work-items per work-group (per SPE); 16 measured fastest on P
 
 def encode_plan(task: Task, list_base: int) -> tuple[np.ndarray, np.ndarray]:
     """The int32 records of one plan (layout in ``kernels/spe.h``) and its list elements ([n, 2] int32
-    (ea, size)): the ranges ``pipeline`` built encoded from its arrays at once (``plan._Block.records``),
+    (ea, size)): the ranges ``pipeline`` built taken as the records it made for them (``plan._Block``),
     every other step's record as a tuple."""
     plan = task.plan
     base = plan.ls.reserved  # the __local buffer holds the data area only
@@ -51,7 +51,7 @@ def encode_plan(task: Task, list_base: int) -> tuple[np.ndarray, np.ndarray]:
             rows = []
         if blk is None:
             break
-        recs.append(blk.records(base, nlist))
+        recs.append(blk.records(nlist))
         parts.append(blk.pairs)
         nlist += len(blk.pairs)
         pos = blk.start + len(blk)

@@ -74,6 +74,11 @@ class MainMemory:
                              + ("" if r is None else f" of {r.size} B"))
         self._init[name] = d
 
+    def forget_data(self) -> None:
+        """Drop the regions' initial data, for a graph kept (or sent) only to be timed: the models read its
+        plans and regions, never the bytes. A functional run of it then starts from zeros."""
+        self._init.clear()
+
     def initial_image(self) -> np.ndarray:
         """The arena as it is before any task runs: zeros plus each region's initial data."""
         img = aligned_empty(max(self.top, 16))

@@ -134,7 +134,8 @@ class _Frames:
 
 def _serve(conn) -> None:
     """The worker's loop: its set-up first, then render each job, send the result, then (when asked) the
-    graphs it ran. A job without its frame finds it in the shared frames, and its result goes back there."""
+    graphs it ran, without their regions' data (the models time the plans). A job without its frame finds
+    it in the shared frames, and its result goes back there."""
     from cellsim.runtime import get_device
     machine, model, cam, tex, db, variant, send_graphs, names = conn.recv()
     try:
@@ -163,7 +164,9 @@ def _serve(conn) -> None:
             shared.result[...] = r.rgba
             r.rgba = None
         conn.send(("done", r))
-        if send_graphs:
+        if send_graphs:             # to be timed: without the frame and hair views they were run on (10 MB)
+            for g in built.values():
+                g.memory.forget_data()
             conn.send(("graphs", built))
 
 

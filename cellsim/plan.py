@@ -837,15 +837,19 @@ def _transfer_rules(mfc, memory_bytes: int, size, off, bsize, ls, roff, rsize, e
     at once; any other transfer goes through the scalar checks, which accept small transfers or name the
     rule broken (``name_of(j)``: transfer j's plan, buffer, region and name). Returns which transfers are
     not 128-byte aligned."""
-    ok = ((size >= 16) & (size <= mfc.max_transfer_bytes) & (((size | ls | ea) & 15) == 0)
+    low = size | ls | ea
+    ok = ((size >= 16) & (size <= mfc.max_transfer_bytes) & ((low & 15) == 0)
           & (off >= 0) & (off + size <= bsize) & (roff >= 0) & (roff + size <= rsize)
           & (ea + size <= memory_bytes))
-    for j in np.nonzero(~ok)[0]:
-        plan, buf, region, where = name_of(j)
-        plan._in_buffer(buf, int(off[j]), int(size[j]), where)
-        plan._in_region(region, int(roff[j]), int(size[j]), where)
-        check_transfer(plan._where(where), int(size[j]), int(ls[j]), int(ea[j]), plan.machine)
+    if not ok.all():
+        for j in np.nonzero(~ok)[0]:
+            plan, buf, region, where = name_of(j)
+            plan._in_buffer(buf, int(off[j]), int(size[j]), where)
+            plan._in_region(region, int(roff[j]), int(size[j]), where)
+            check_transfer(plan._where(where), int(size[j]), int(ls[j]), int(ea[j]), plan.machine)
     a = mfc.best_alignment
+    if a & (a - 1) == 0:                       # a power of two (128): one mask
+        return (low & (a - 1)) != 0
     return (ls % a != 0) | (ea % a != 0) | (size % a != 0)
 
 
@@ -868,8 +872,10 @@ def _pipeline_hazards(plans, checked, c, c_item, c_plan, c_at, src, dst, li, cou
 
     cname = c.name_of
     for p, plan in enumerate(plans):                    # in flight since before the pipeline
+        if not (plan._inflight and checked[p]):
+            continue
         mine = np.nonzero(c_plan == p)[0]
-        for tag, a, b, o, name in (plan._inflight if checked[p] and len(mine) else ()):
+        for tag, a, b, o, name in plan._inflight:
             for lo, hi, reading in ((src[0], src[1], True), (dst[0], dst[1], False)):
                 if reading and o not in (Op.GET, Op.GETL):
                     continue
@@ -888,16 +894,20 @@ def _pipeline_hazards(plans, checked, c, c_item, c_plan, c_at, src, dst, li, cou
     first_hit(s_ls, s_ls + s_size, nl_lo[s_item], nl_hi[s_item], s_plan, put_at,
               lambda j: f"put {sc.buffers[int(s_plan[j])][int(s_buf[j])].name!r}",
               lambda j: getl_name(int(s_plan[j]), int(s_item[j])), lambda j: gets + (int(li[s_item[j]]) + 1) % 2)
-    # a plan's last item computes while the one before it still puts
+    # a plan's last item computes while the one before it still puts: each such compute against each
+    # such put of its plan
     last = np.nonzero((li[c_item] == counts_p[c_plan] - 1) & (counts_p[c_plan] >= 2))[0]
-    if len(last):
-        prev = np.nonzero((li[s_item] == counts_p[s_plan] - 2))[0]
-        for q in prev.tolist():
-            mine = last[c_plan[last] == s_plan[q]]
-            first_hit(dst[0][mine], dst[1][mine], s_ls[q], s_ls[q] + s_size[q], c_plan[mine], c_at[mine],
-                      lambda j, mine=mine: cname(int(mine[j])),
-                      lambda j, q=q: f"put {sc.buffers[int(s_plan[q])][int(s_buf[q])].name!r}",
-                      lambda j, q=q: puts + int(counts_p[s_plan[q]] - 2) % 2)
+    prev = np.nonzero(li[s_item] == counts_p[s_plan] - 2)[0]
+    if len(last) and len(prev):
+        lo, hi = dst[0][last][:, None], dst[1][last][:, None]
+        hit = ((c_plan[last][:, None] == s_plan[prev][None, :]) & checked[c_plan[last]][:, None]
+               & (lo < (s_ls + s_size)[prev][None, :]) & (s_ls[prev][None, :] < hi))
+        if hit.any():
+            jl, jq = (int(x) for x in np.argwhere(hit)[0])           # the first such compute, in step order
+            j, q = int(last[jl]), int(prev[jq])
+            found.append((int(c_plan[j]), int(c_at[j]), cname(j), int(dst[0][j]), int(dst[1][j]),
+                          f"put {sc.buffers[int(s_plan[q])][int(s_buf[q])].name!r}",
+                          puts + int(counts_p[s_plan[q]] - 2) % 2))
     if found:
         p, at, what, lo, hi, name, tag = min(found, key=lambda f: (f[0], f[1]))
         raise PlanError(f"task {plans[p].task!r}: {what} (step {at}): local-store bytes {lo}..{hi} are still in "

@@ -108,7 +108,7 @@ def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: S
     Checked over all of a plan's transfers at once: with the declared regions sorted by start, a span
     [ea, ea + size) lies in one of them exactly when the furthest end among the regions starting at or
     before ``ea`` reaches ``ea + size`` (a frame's plans move tens of thousands of list elements)."""
-    steps_all, arrays = plan._steps, plan.list_arrays      # (None within the pipelines' ranges)
+    steps_all = plan._steps                  # (None within the pipelines' ranges)
     # the steps laid out one by one (outside the ranges ``pipeline`` built, whose transfers it kept as arrays)
     single: dict[bool, list[int]] = {True: [], False: []}
     bounds = [0, *chain.from_iterable((lo, hi) for lo, hi, _, _ in plan.piped), len(steps_all)]
@@ -117,7 +117,7 @@ def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: S
             s = steps_all[i]
             if s.op in _DMA and s.peer < 0:
                 single[s.op in (Op.GET, Op.GETL)].append(i)
-    if not plan.piped and not arrays and len(single[True]) + len(single[False]) <= 32:
+    if not plan.piped and len(single[True]) + len(single[False]) <= 32:
         # a short plan of commands (a pose iteration's, a blend's chunk list): checked one by one in Python,
         # cheaper than setting up the arrays
         for reading in (True, False):
@@ -129,22 +129,19 @@ def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: S
                         _refuse(name, s, ea, size, reading, declared)
         return
     for reading in (True, False):
-        # each transfer's (ea, size) and the step it belongs to: lists built from arrays, the other
-        # steps' pairs in one pass, then the pipelines' arrays
-        idx = single[reading]
-        held = [i for i in idx if i in arrays]
-        rest = [i for i in idx if i not in arrays]
+        # each transfer's (ea, size) and the step it belongs to: the steps' pairs in one pass, then the
+        # pipelines' arrays
+        rest = single[reading]
         rest_pairs = [steps_all[i].elements or ((steps_all[i].ea, steps_all[i].size),) for i in rest]
         piped = [t[2] if reading else t[3] for t in plan.piped]
-        if not held and not rest and not any(len(q[0]) for q in piped):
+        if not rest and not any(len(q[0]) for q in piped):
             continue
         rest_flat = np.fromiter(chain.from_iterable(chain.from_iterable(rest_pairs)), np.int64).reshape(-1, 2)
-        ea = np.concatenate([*(arrays[i][:, 0] for i in held), rest_flat[:, 0], *(q[0] for q in piped)])
-        end = ea + np.concatenate([*(arrays[i][:, 1] for i in held), rest_flat[:, 1], *(q[1] for q in piped)])
+        ea = np.concatenate([rest_flat[:, 0], *(q[0] for q in piped)])
+        end = ea + np.concatenate([rest_flat[:, 1], *(q[1] for q in piped)])
 
         def owner(j: int) -> int:            # the step transfer j belongs to (for the message)
-            return int(np.concatenate([np.repeat(np.array(held, np.int64), [len(arrays[i]) for i in held]),
-                                       np.repeat(np.array(rest, np.int64), [len(e) for e in rest_pairs]),
+            return int(np.concatenate([np.repeat(np.array(rest, np.int64), [len(e) for e in rest_pairs]),
                                        *(q[2] for q in piped)]).astype(np.int64)[j])
 
         declared = reads if reading else writes

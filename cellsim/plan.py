@@ -221,9 +221,6 @@ class DmaPlan:
         self.peers: set[int] = set()
         self.uses_image = False
         self._inflight: list[tuple[int, int, int, Op, str]] = []   # (tag, lo, hi, op, name)
-        # the (ea, size) pairs of lists built from arrays (``pipeline``), by step index: the executor and
-        # the graph's declared-region check read these instead of converting the steps' tuples back
-        self.list_arrays: dict[int, np.ndarray] = {}
         # the step ranges ``pipeline`` built, with their main-memory transfers as arrays: (first step, end,
         # gathers (ea, size, step of each), puts (ea, size, step of each)), for the declared-region check
         self.piped: list[tuple[int, int, tuple, tuple]] = []
@@ -444,23 +441,15 @@ class DmaPlan:
 
     def _compute_step(self, fn: int, src: Buffer, dst: Buffer, size: int, *, units: float | None = None,
                       arg: int = 0, src_off: int = 0, dst_off: int = 0, dst_size: int | None = None,
-                      name: str = "", checked: dict | None = None) -> Step:
-        """``compute``'s checked step. ``checked``: the buffer ranges already checked while nothing in
-        flight has changed (``pipeline``'s items), so that each distinct range is checked once."""
+                      name: str = "") -> Step:
+        """``compute``'s checked step."""
         what = name or f"compute fn {fn}"
         dst_size = size if dst_size is None else dst_size
-        key = (id(src), id(dst), size, dst_size, src_off, dst_off)    # the buffers live while ``checked`` does
-        ab = checked.get(key) if checked is not None else None
-        if ab is None:
-            a = self._in_buffer(src, src_off, size, what)
-            b = self._in_buffer(dst, dst_off, dst_size, what)
-            self._hazard(a, a + size, Op.COMPUTE, what)
-            self._hazard(b, b + dst_size, Op.GET, what)
-            ab = (a, b)
-            if checked is not None:
-                checked[key] = ab
-        return Step(Op.COMPUTE, 0, ab[0], ab[1], size, -1, (), 0, fn, float(size if units is None else units),
-                    arg, what)
+        a = self._in_buffer(src, src_off, size, what)
+        b = self._in_buffer(dst, dst_off, dst_size, what)
+        self._hazard(a, a + size, Op.COMPUTE, what)
+        self._hazard(b, b + dst_size, Op.GET, what)
+        return Step(Op.COMPUTE, 0, a, b, size, -1, (), 0, fn, float(size if units is None else units), arg, what)
 
     def set_units(self, index: int, units: float) -> None:
         """Charge compute step ``index`` ``units`` of work (data-dependent work measured by a functional

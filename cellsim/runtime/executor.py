@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import GraphError, KernelError
 from ..graph import Region, Task, TaskGraph, aligned_empty
-from ..plan import Op
+from ..plan import Op, Pairs
 from .ocl import OclDevice, get_device
 
 WORK_ITEMS = 16  # work-items per work-group (per SPE); 16 measured fastest on PoCL here (perf/run.py)
@@ -27,7 +27,7 @@ def encode_plan(task: Task, list_base: int) -> tuple[np.ndarray, np.ndarray]:
     plan = task.plan
     base = plan.ls.reserved  # the __local buffer holds the data area only
     G, P, GL, PL, W, C = Op.GET, Op.PUT, Op.GETL, Op.PUTL, Op.WAIT, Op.COMPUTE
-    steps, arrays = plan._steps, plan.list_arrays
+    steps = plan._steps
     recs, rows, parts, nlist, pos = [], [], [], list_base, 0
     for blk in [*plan._blocks, None]:
         for i in range(pos, len(steps) if blk is None else blk.start):
@@ -38,7 +38,7 @@ def encode_plan(task: Task, list_base: int) -> tuple[np.ndarray, np.ndarray]:
             elif op == GL or op == PL:
                 n = len(s.elements)
                 rows.append((op, s.tag, s.ls - base, 0, s.size, nlist, n, 0))
-                parts.append(arrays[i] if i in arrays else s.elements)
+                parts.append(s.elements.array if isinstance(s.elements, Pairs) else s.elements)
                 nlist += n
             elif op == W:
                 rows.append((op, s.tag - (1 << 32) if s.tag >= 1 << 31 else s.tag, 0, 0, 0, 0, 0, 0))

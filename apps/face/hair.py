@@ -174,7 +174,9 @@ def render_view(style: str, yaw: float, pitch: float, model: str = "neutral") ->
 
 
 def database(style: str, model: str = "neutral", progress: bool = True) -> np.ndarray:
-    """One style's views, [len(PITCHES), len(YAWS), HS, HS, 4], rendered once and cached."""
+    """One style's views, [len(PITCHES), len(YAWS), HS, HS, 4], rendered once and cached; the cache file
+    mapped read-only (a style is 107 MB, and a frame reads four of its views; a render worker maps the
+    same file instead of being sent it)."""
     check_style(style)
     from cellsim.paths import code_key
     from . import model as model_mod, render as render_mod
@@ -185,7 +187,7 @@ def database(style: str, model: str = "neutral", progress: bool = True) -> np.nd
     key = h.hexdigest()[:12]
     path = cache_dir() / "face" / f"hair-{style}-{key}.npy"
     if path.exists():
-        return np.load(path)
+        return np.load(path, mmap_mode="r")      # mapped, not read: a run touches four views a frame
     jobs = [(p, y) for p in PITCHES for y in YAWS]
     it = jobs
     if progress:
@@ -196,7 +198,7 @@ def database(style: str, model: str = "neutral", progress: bool = True) -> np.nd
         imgs[PITCHES.index(p), YAWS.index(y)] = render_view(style, y, p, model)
     with cache_file(path) as tmp:
         np.save(tmp, imgs)
-    return imgs
+    return np.load(path, mmap_mode="r")
 
 
 # ----------------------------------------------------------------------------- per frame

@@ -132,6 +132,20 @@ class _Frames:
                 m.unlink()
 
 
+def _shipped(db):
+    """The hair database as it goes to the worker: a mapped cache file by its name (the worker maps it too,
+    and the two share the pages), anything else as itself."""
+    if isinstance(db, np.memmap) and db.filename and db.mode == "r":
+        return ("mapped", db.filename)
+    return db
+
+
+def _unshipped(db):
+    if isinstance(db, tuple) and db and db[0] == "mapped":
+        return np.load(db[1], mmap_mode="r")
+    return db
+
+
 def _serve(conn) -> None:
     """The worker's loop: its set-up first, then render each job, send the result, then (when asked) the
     graphs it ran, without their regions' data (the models time the plans). A job without its frame finds
@@ -139,6 +153,7 @@ def _serve(conn) -> None:
     from cellsim.runtime import get_device
     machine, model, cam, tex, db, variant, send_graphs, names = conn.recv()
     try:
+        db = _unshipped(db)
         device = get_device()
         shared = _Frames(cam, names) if names else None
     except Exception as e:          # noqa: BLE001: the parent reports it
@@ -197,7 +212,7 @@ class Worker(_Stage):
         self._proc.stdin.close()
         try:
             self._conn = self._accept()
-            self._conn.send((machine, model, cam, tex, db, variant, graphs,
+            self._conn.send((machine, model, cam, tex, _shipped(db), variant, graphs,
                              self._shared.names if self._shared is not None else None))
             self._recv("ready")
         except BaseException:

@@ -16,7 +16,10 @@
  *                   samples the hair bilinearly (texel centres at i + 0.5; outside the HS x HS image is
  *                   clear; the box holds every texel the tile's pixels sample) and takes
  *                   out = frame (1 - alpha) + hair, rounded. units: pixels.
- * The numpy reference (apps/face/hair.py) does the same float32 operations in the same order.
+ * The numpy reference (apps/face/hair.py) does the same float32 operations in the same order. The host
+ * build (CELLSIM_HOST, cellsim/runtime/ocl.py VARIANTS) skips the texels and pixels whose taps are all
+ * clear, whose results those operations leave at zero and unchanged; the SPU program the models count
+ * does every one.
  */
 #pragma OPENCL FP_CONTRACT OFF
 #include "spe.h"
@@ -28,6 +31,17 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
         __global const float *w = (__global const float *)params;
         const int k = arg, per = nbytes / k;
         for (int i = lid; i < per / 4; i += lsz) {          /* one RGBA pixel a step */
+#ifdef CELLSIM_HOST
+            /* host build: a texel clear in every view (premultiplied, so all four bytes zero) blends to
+               zero, as the loop below would make it; skip the loop */
+            uint any = 0;
+            for (int j = 0; j < k; ++j)
+                any |= ((__local const uint *)(src + j * per))[i];
+            if (!any) {
+                ((__local uint *)dst)[i] = 0;
+                continue;
+            }
+#endif
             float4 acc = (float4)(0.0f);
             float cover = 0.0f, amax = 0.0f;
             for (int j = 0; j < k; ++j) {
@@ -58,6 +72,11 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
             const int xi = min((int)hx, hs - 2), yi = min((int)hy, hs - 2);
             const float ox = hx - (float)xi, oy = hy - (float)yi;
             __local const uchar4 *r0 = box + (yi - b.y) * b.z + (xi - b.x), *r1 = r0 + b.z;
+#ifdef CELLSIM_HOST
+            /* host build: four clear taps leave the pixel as it is (its bytes are integers, so
+               convert_uchar_sat(f + 0.5) is f); skip the sample */
+            if (!(as_uint(r0[0]) | as_uint(r0[1]) | as_uint(r1[0]) | as_uint(r1[1]))) continue;
+#endif
             const float4 c = (convert_float4(r0[0]) * (1.0f - ox) + convert_float4(r0[1]) * ox) * (1.0f - oy)
                            + (convert_float4(r1[0]) * (1.0f - ox) + convert_float4(r1[1]) * ox) * oy;
             const float a = c.w / 255.0f;

@@ -160,7 +160,9 @@ def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
     if done != len(graph.tasks):
         raise GraphError(f"graph {graph.name!r}: {len(graph.tasks) - done} tasks never became ready (a cycle?)")
     # only what the run can have changed comes back: the tasks' declared writes (a plan moves no byte
-    # outside them, graph._check_declared) and what PPE steps wrote; the rest of the arena is as it went in
+    # outside them, graph._check_declared) and what PPE steps wrote; the rest of the arena is as it went in.
+    # On a device that works in the arena itself (PoCL's CPU device maps it in place) the writes are there
+    # already; a device with its own copy maps its array, and those ranges are copied from it
     back = _merged([*(r for t in graph.tasks for r in t.writes), *host_mem.written])
     dev.queue.finish()
     if back:

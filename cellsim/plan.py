@@ -651,6 +651,8 @@ def pipelines(plans: Sequence[DmaPlan], items, bufs: Sequence[Sequence[Buffer]],
     if np.any(counts_p < 1):
         raise PlanError(f"task {plans[int(np.argmin(counts_p))].task!r}: pipeline: a plan with no items")
     m0 = plans[0]
+    if any(plan.machine is not m0.machine for plan in plans):
+        raise PlanError(f"pipeline: tasks {[plan.task for plan in plans]} are planned for different machines")
     mfc, memb = m0._mfc, m0._memory.bytes
     tags = (gets, gets + 1, puts, puts + 1)
     for p, plan in enumerate(plans):

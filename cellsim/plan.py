@@ -556,8 +556,8 @@ class Computes(NamedTuple):
         return cls(len(computes), tuple(bufs), *a[:10], names=tuple(names), name=a[10])
 
     def arrays(self):
-        """(item, fn, src, dst, size, dst_size, units, arg, src_off, dst_off, name): arrays of one length,
-        ``units`` float64, the rest int64."""
+        """(item, fn, src, dst, size, dst_size, units, arg, src_off, dst_off, name, names): arrays of one
+        length, ``units`` float64, the rest int64, and the step names ``name`` indexes."""
         i64 = np.int64
         item = np.asarray(self.item, i64)
         k = len(item)
@@ -568,18 +568,20 @@ class Computes(NamedTuple):
         dst_size = size if self.dst_size is None else col(self.dst_size)
         units = size.astype(np.float64) if self.units is None else col(self.units, np.float64)
         fn = col(self.fn)
-        name = col(self.name) if self.names else np.searchsorted(np.unique(fn), fn).astype(i64)
-        return (item, fn, col(self.src), col(self.dst), size, dst_size, units, col(self.arg), col(self.src_off),
-                col(self.dst_off), name)
-
-    def names_list(self) -> list:
         if self.names:
-            return list(self.names)
-        return [f"compute fn {f}" for f in np.unique(np.broadcast_to(np.asarray(self.fn, np.int64),
-                                                                       (len(np.asarray(self.item)),))).tolist()]
+            name, names = col(self.name), list(self.names)
+        else:
+            fns, name = np.unique(fn, return_inverse=True)
+            name, names = name.astype(i64).reshape(k), [f"compute fn {f}" for f in fns.tolist()]
+        return (item, fn, col(self.src), col(self.dst), size, dst_size, units, col(self.arg), col(self.src_off),
+                col(self.dst_off), name, names)
 
-    def name_of(self, j: int) -> str:
-        return self.names_list()[int(self.arrays()[10][j])]
+
+def item_numbers(counts) -> np.ndarray:
+    """Each item's number within its plan, for items numbered on from plan to plan (``pipelines``' order):
+    plan p has ``counts[p]`` of them. An item's buffers are its number's parity."""
+    counts = np.asarray(counts, np.int64)
+    return np.arange(int(counts.sum()), dtype=np.int64) - np.repeat(np.cumsum(counts) - counts, counts)
 
 
 _OPS = {int(op): op for op in Op}
@@ -672,7 +674,7 @@ def pipelines(plans: Sequence[DmaPlan], items, bufs: Sequence[Sequence[Buffer]],
     N = int(counts_p.sum())
     p_start = np.cumsum(counts_p) - counts_p                  # each plan's first item
     pidx = np.repeat(np.arange(P, dtype=i64), counts_p)       # each item's plan
-    li = np.arange(N, dtype=i64) - p_start[pidx]              # and its number in the plan
+    li = item_numbers(counts_p)                               # and its number in the plan
     par = li % 2
     gb = np.array([[b.offset for b in bb] for bb in bufs], i64).reshape(P, 2)
     gsz = np.array([[b.size for b in bb] for bb in bufs], i64).reshape(P, 2)
@@ -726,7 +728,10 @@ def pipelines(plans: Sequence[DmaPlan], items, bufs: Sequence[Sequence[Buffer]],
     mis_s = _transfer_rules(mfc, memb, s_size, s_off, sbs[s_plan, s_buf], s_ls, s_dst, sc.region.size, s_ea, s_names)
     # the computes, grouped by item
     c = computes
-    c_item, fn, c_src, c_dst, c_size, c_dsize, c_units, c_arg, c_soff, c_doff, c_name = c.arrays()
+    c_item, fn, c_src, c_dst, c_size, c_dsize, c_units, c_arg, c_soff, c_doff, c_name, cnames = c.arrays()
+
+    def cname(j):
+        return cnames[int(c_name[j])]
     grouped(c_item, "computes")
     c_count = np.bincount(c_item, minlength=N)
     c_plan = pidx[c_item]
@@ -753,11 +758,11 @@ def pipelines(plans: Sequence[DmaPlan], items, bufs: Sequence[Sequence[Buffer]],
     if len(bad):
         j = int(bad[0])
         p = int(c_plan[j])
-        plans[p]._in_buffer(c.buffers[p][c_src[j]], int(c_soff[j]), int(c_size[j]), c.name_of(j), int(c_at[j]))
-        plans[p]._in_buffer(c.buffers[p][c_dst[j]], int(c_doff[j]), int(c_dsize[j]), c.name_of(j), int(c_at[j]))
+        plans[p]._in_buffer(c.buffers[p][c_src[j]], int(c_soff[j]), int(c_size[j]), cname(j), int(c_at[j]))
+        plans[p]._in_buffer(c.buffers[p][c_dst[j]], int(c_doff[j]), int(c_dsize[j]), cname(j), int(c_at[j]))
     checked = np.array([plan.check_hazards for plan in plans])
     if checked.any():
-        _pipeline_hazards(plans, checked, c, c_item, c_plan, c_at, (c_a, c_a + c_size), (c_b, c_b + c_dsize), li,
+        _pipeline_hazards(plans, checked, cname, c_item, c_plan, c_at, (c_a, c_a + c_size), (c_b, c_b + c_dsize), li,
                           counts_p, pidx, bufs, gets, gb, filled, nxt, sc, s_item, s_buf, s_plan, s_ls, s_size,
                           put_at, puts)
     # the steps' columns, all plans' blocks one after another
@@ -779,7 +784,6 @@ def pipelines(plans: Sequence[DmaPlan], items, bufs: Sequence[Sequence[Buffer]],
     op[k], col["tag"][k], col["name"][k] = Op.WAIT, 1 << (gets + par), 2 + par
     k = c_at + shift[c_plan]
     op[k], col["ls"][k], col["ea"][k], col["size"][k] = Op.COMPUTE, c_a, c_b, c_size
-    cnames = c.names_list()
     col["fn"][k], col["arg"][k], units[k], col["name"][k] = fn, c_arg, c_units, 6 + c_name
     k = put_at + shift[s_plan]
     op[k], col["tag"][k], col["ls"][k], col["ea"][k], col["size"][k] = Op.PUT, puts + par[s_item], s_ls, s_ea, s_size
@@ -844,7 +848,7 @@ def _transfer_rules(mfc, memory_bytes: int, size, off, bsize, ls, roff, rsize, e
     return (ls % a != 0) | (ea % a != 0) | (size % a != 0)
 
 
-def _pipeline_hazards(plans, checked, c, c_item, c_plan, c_at, src, dst, li, counts_p, pidx, bufs, gets, gb, filled,
+def _pipeline_hazards(plans, checked, cname, c_item, c_plan, c_at, src, dst, li, counts_p, pidx, bufs, gets, gb, filled,
                       nxt, sc, s_item, s_buf, s_plan, s_ls, s_size, put_at, puts) -> None:
     """``pipelines``' hazards, those ``double_buffered`` with ``compute`` and ``put`` would refuse: a compute
     reading or writing bytes a list still fills (one in flight before the pipeline, or the next item's),
@@ -861,7 +865,6 @@ def _pipeline_hazards(plans, checked, c, c_item, c_plan, c_at, src, dst, li, cou
             j = int(hit[0])
             found.append((int(plan_of[j]), int(at[j]), what_of(j), int(lo[j]), int(hi[j]), name_of(j), tag_of(j)))
 
-    cname = c.name_of
     for p, plan in enumerate(plans):                    # in flight since before the pipeline
         if not (plan._inflight and checked[p]):
             continue

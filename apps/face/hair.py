@@ -35,7 +35,7 @@ from cellsim.paths import cache_dir, cache_file
 from cellsim.errors import CellsimError, LocalStoreOverflow
 from cellsim.graph import TaskGraph
 from cellsim.machine import Machine
-from cellsim.plan import Computes, Gather, Scatter, pipelines
+from cellsim.plan import Computes, Gather, Scatter, item_numbers, pipelines
 
 from .model import head_faces, load_model, scalp_faces, shaped_base
 from .render import LIGHT, Camera, angles, bilinear_rgba, project, rotation, surface_at
@@ -443,7 +443,8 @@ def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray 
     sizes[rest] = bw[t_of] * 4
     gather = Gather((dr, fr, *vrs), item, which, offsets, sizes)
     k = np.arange(T)
-    par = (k - k // per * per) % 2                                   # the tile's buffer in its task
+    counts = [hi - lo for lo, hi in spans]
+    par = item_numbers(counts) % 2                                   # the tile's buffer in its task
     scatter = Scatter(fr, bufs, k, par, np.full(T, DESC), offs, np.full(T, tile_b))
     # per tile: the blend of its box (fn 0) into ``blended``, then the composite of its pixels (fn 1)
     two = np.repeat(k, 2)
@@ -456,7 +457,7 @@ def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray 
                         units=np.where(f1 == 0, bb // 4, FT * FT),
                         arg=np.where(f1 == 0, K, to_blend[two // per, p2]),
                         src_off=np.where(f1 == 0, DESC + tile_b, 0), names=("blend", "composite"), name=f1)
-    pipelines(plans, [hi - lo for lo, hi in spans], bufs, lists, gather, computes, scatter)
+    pipelines(plans, counts, bufs, lists, gather, computes, scatter)
     for s, (p, (lo, hi)) in enumerate(zip(plans, spans)):
         p.wait_all()
         # the frame slices touched: consecutive tiles of a row are consecutive in the tile-major frame

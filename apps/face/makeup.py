@@ -36,7 +36,7 @@ import numpy as np
 from cellsim.errors import CellsimError
 from cellsim.graph import HostCall, TaskGraph
 from cellsim.machine import Machine
-from cellsim.plan import Computes, Gather, Scatter, pipelines
+from cellsim.plan import Computes, Gather, Scatter, item_numbers, pipelines
 
 from .model import FaceModel, load_model
 from .render import Camera, bilinear_rgba, project, rasterise
@@ -313,19 +313,20 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
     plans, mines, owns, bufs, lists, layers = [], [], [], [], [], []
     x_all, y_all, ts_all = (np.array([t[k] for t in tiles] or [0], np.int64) for k in range(3))
     nt_all = np.array([len(t[3]) for t in tiles] or [0], np.int64)
+    sz_all = np.array([_tile_bytes(int(t_), int(k_)) for t_, k_ in zip(ts_all.tolist(), nt_all.tolist())], np.int64)
+    nr_all = np.where(ts_all == FT, 1, ts_all)          # the rows a tile's list fetches (tile_rows)
     for s in range(m.spe.count):
         mine_parents = set(parents[s::m.spe.count])
         mine = [i for i, (x, y, *_) in enumerate(tiles) if (x // FT, y // FT) in mine_parents]
         if not mine:
             break
         mi = np.array(mine, np.int64)
-        nr = np.where(ts_all[mi] == FT, 1, ts_all[mi])
-        sizes = [_tile_bytes(int(t_), int(k_)) for t_, k_ in zip(ts_all[mi].tolist(), nt_all[mi].tolist())]
         p = g.plan(f"{name}{s}")
         tb = p.ls.alloc("layers", mk.nbytes)
         p.get_span(tb, tr, mk.nbytes, 0)
-        bufs.append(tuple(p.ls.alloc(f"tile{k}", max(sizes)) for k in range(2)))
-        lists.append(tuple(p.ls.alloc(f"list{k}", esz * int((1 + nr + nt_all[mi]).max()), align=8) for k in range(2)))
+        bufs.append(tuple(p.ls.alloc(f"tile{k}", int(sz_all[mi].max())) for k in range(2)))
+        lists.append(tuple(p.ls.alloc(f"list{k}", esz * int((1 + nr_all[mi] + nt_all[mi]).max()), align=8)
+                           for k in range(2)))
         p.wait(0)
         plans.append(p)
         mines.append(mi)
@@ -335,10 +336,9 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
         counts = np.array([len(mi) for mi in mines], np.int64)
         mi = np.concatenate(mines)
         n = len(mi)
-        local = np.arange(n) - np.repeat(np.cumsum(counts) - counts, counts)   # a tile's number in its task
-        x, y, ts, nt = x_all[mi], y_all[mi], ts_all[mi], nt_all[mi]
+        local = item_numbers(counts)                                          # a tile's number in its task
+        x, y, ts, nt, sz = x_all[mi], y_all[mi], ts_all[mi], nt_all[mi], sz_all[mi]
         r_item, r_off, r_size, nr = tile_rows(W, x, y, ts)
-        sz = np.array([_tile_bytes(int(t_), int(k_)) for t_, k_ in zip(ts.tolist(), nt.tolist())], np.int64)
         t_item = np.repeat(np.arange(n), nt)
         tri = np.concatenate([np.asarray(tiles[i][3], np.int64) for i in mi.tolist()])
         # each tile's elements in order: descriptor, rows, triangles

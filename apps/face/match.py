@@ -13,7 +13,7 @@ import numpy as np
 from cellsim.errors import CellsimError
 from cellsim.graph import TaskGraph
 from cellsim.machine import Machine
-from cellsim.plan import Computes, Gather, Scatter, pipelines
+from cellsim.plan import Computes, Gather, Scatter, item_numbers, pipelines
 
 TPL, WIN = 8, 20
 POS = WIN - TPL + 1          # 13 positions a side: 169 per point
@@ -60,7 +60,7 @@ def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: n
     ends = np.searchsorted(share[order_all], np.arange(spes + 1))      # each share's points in the order
     rec_max = TPL * TPL + WIN * 48
     nm = "sqdiff" if fn == 0 else "sqdiff scalar"
-    plans, bufs, lists, outs, counts = [], [], [], [], []
+    plans, bufs, lists, outs = [], [], [], []
     for s in range(spes):
         lo, hi = s * per, min(n, (s + 1) * per)
         if lo >= hi:
@@ -89,7 +89,7 @@ def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: n
     heads = np.r_[0, np.nonzero(np.diff(item))[0] + 1]
     task_first = item[ends[:len(plans)]]       # each task's first batch
     counts = np.diff(np.r_[task_first, nb])
-    local = np.arange(nb) - np.repeat(task_first, counts)
+    local = item_numbers(counts)
     # each point's scores back to its slot
     scatter = Scatter(scores, outs, item, local[item] % 2, 4 * OUT * slot, 4 * OUT * order,
                       np.full(k, 4 * OUT, np.int64))

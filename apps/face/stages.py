@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -248,12 +248,11 @@ class Worker(_Stage):
         return msg[1] if len(msg) > 1 else None
 
     def submit(self, job: Job) -> None:
-        import dataclasses
         self._k = job.k
         sh = self._shared
         if sh is not None and job.frame.shape == sh.frame.shape and job.frame.dtype == np.uint8:
             sh.frame[...] = job.frame
-            job = dataclasses.replace(job, frame=None)
+            job = replace(job, frame=None)
         self._conn.send(job)
 
     def result(self) -> Rendered:

@@ -102,14 +102,68 @@ class Task:
                              f"(it has {sorted(self.cost)})") from None
 
 
-def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: Sequence[Region]) -> None:
-    """Every main-memory byte a plan moves must lie in a region the task declares (dependencies rely on it).
+_TASK_SHIFT = 44             # a transfer's key: task number << 44 | ea (main memory is below 2^44 bytes)
 
-    Checked over all of a plan's transfers at once: with the declared regions sorted by start, a span
-    [ea, ea + size) lies in one of them exactly when the furthest end among the regions starting at or
-    before ``ea`` reaches ``ea + size`` (a frame's plans move tens of thousands of list elements)."""
+
+def _check_declared(items: Sequence[tuple[str, DmaPlan, Sequence[Region], Sequence[Region]]]) -> None:
+    """Every main-memory byte a plan moves must lie in a region its task declares (dependencies rely on it),
+    for the tasks (name, plan, reads, writes) given, in one pass over arrays. A refusal names the first
+    task, in order, that moves a byte outside its regions, its gets before its puts, as checking the tasks
+    one at a time would.
+
+    With the declared regions sorted by start, a span [ea, ea + size) lies in one of them exactly when the
+    furthest end among the regions starting at or before ``ea`` reaches ``ea + size``. Every task's regions
+    and transfers are keyed by the task's number above the address, so one sorted search serves them all
+    (a frame's plans move tens of thousands of list elements, in eight tasks a graph)."""
+    # per reading/writing: (task number, its transfers' ea, end) for the batch
+    batch: dict[bool, list[tuple[int, np.ndarray, np.ndarray]]] = {True: [], False: []}
+    failed: dict[bool, int] = {}             # the first task failing its gets, its puts
+    for j, (name, plan, reads, writes) in enumerate(items):
+        got = _transfers(plan, reads, writes)
+        for reading in (True, False):
+            if isinstance(got[reading], bool):
+                if not got[reading]:
+                    failed.setdefault(reading, j)
+            elif len(got[reading][0]):
+                batch[reading].append((j, *got[reading]))
+    for reading in (True, False):
+        parts = batch[reading]
+        if not parts:
+            continue
+        tid = np.concatenate([np.full(len(e), j, np.int64) for j, e, _ in parts])
+        base = tid << _TASK_SHIFT
+        ea = base + np.concatenate([e for _, e, _ in parts])
+        end = base + np.concatenate([x for _, _, x in parts])
+        keys, reach = [], []
+        for j in sorted({j for j, _, _ in parts}):
+            declared = items[j][2] if reading else items[j][3]
+            if not declared:
+                continue
+            st = np.array([r.ea for r in declared], np.int64)
+            en = np.array([r.ea + r.size for r in declared], np.int64)
+            o = np.argsort(st, kind="stable")
+            keys.append((j << _TASK_SHIFT) + st[o])
+            reach.append((j << _TASK_SHIFT) + np.maximum.accumulate(en[o]))
+        if keys:
+            keys_a, reach_a = np.concatenate(keys), np.concatenate(reach)
+            k = np.searchsorted(keys_a, ea, side="right") - 1
+            kk = np.maximum(k, 0)
+            # (a region found of an earlier task reaches below this task's base, so it fails the reach test)
+            ok = (k >= 0) & (reach_a[kk] >= end)
+        else:
+            ok = np.zeros(len(ea), bool)
+        if not ok.all():                      # the first failing transfer's task (tasks in order)
+            failed[reading] = min(failed.get(reading, len(items)), int(tid[np.argmin(ok)]))
+    if failed:
+        j = min(failed.values())
+        name, plan, reads, writes = items[j]
+        _refuse_first(name, plan, reads, writes, reading=failed.get(True) == j)
+
+
+def _single(plan: DmaPlan) -> dict[bool, list[int]]:
+    """The plan's main-memory transfer steps laid out one by one (outside the ranges ``pipeline`` built,
+    whose transfers it kept as arrays), gets and puts apart."""
     steps_all = plan._steps                  # (None within the pipelines' ranges)
-    # the steps laid out one by one (outside the ranges ``pipeline`` built, whose transfers it kept as arrays)
     single: dict[bool, list[int]] = {True: [], False: []}
     bounds = [0, *chain.from_iterable((lo, hi) for lo, hi, _, _ in plan.piped), len(steps_all)]
     for a, b in zip(bounds[::2], bounds[1::2]):
@@ -117,48 +171,48 @@ def _check_declared(name: str, plan: DmaPlan, reads: Sequence[Region], writes: S
             s = steps_all[i]
             if s.op in _DMA and s.peer < 0:
                 single[s.op in (Op.GET, Op.GETL)].append(i)
+    return single
+
+
+def _transfers(plan: DmaPlan, reads, writes) -> dict:
+    """A plan's main-memory transfers as arrays, {reading: (ea, end)}. A short plan of commands (a pose
+    iteration's, a blend's chunk list) is checked here one by one in Python, cheaper than setting up the
+    arrays: {reading: whether all its transfers lie in the declared regions}."""
+    steps_all = plan._steps
+    single = _single(plan)
+    out: dict = {}
     if not plan.piped and len(single[True]) + len(single[False]) <= 32:
-        # a short plan of commands (a pose iteration's, a blend's chunk list): checked one by one in Python,
-        # cheaper than setting up the arrays
         for reading in (True, False):
             declared = reads if reading else writes
-            for i in single[reading]:
-                s = steps_all[i]
-                for ea, size in (s.elements or ((s.ea, s.size),)):
-                    if not any(r.ea <= ea and ea + size <= r.ea + r.size for r in declared):
-                        _refuse(name, s, ea, size, reading, declared)
-        return
+            out[reading] = all(any(r.ea <= ea and ea + size <= r.ea + r.size for r in declared)
+                               for i in single[reading]
+                               for ea, size in (steps_all[i].elements or ((steps_all[i].ea, steps_all[i].size),)))
+        return out
     for reading in (True, False):
-        # each transfer's (ea, size) and the step it belongs to: the steps' pairs in one pass, then the
-        # pipelines' arrays
         rest = single[reading]
-        rest_pairs = [steps_all[i].elements or ((steps_all[i].ea, steps_all[i].size),) for i in rest]
+        rest_flat = np.fromiter(chain.from_iterable(chain.from_iterable(
+            steps_all[i].elements or ((steps_all[i].ea, steps_all[i].size),) for i in rest)),
+            np.int64).reshape(-1, 2)
         piped = [t[2] if reading else t[3] for t in plan.piped]
-        if not rest and not any(len(q[0]) for q in piped):
-            continue
-        rest_flat = np.fromiter(chain.from_iterable(chain.from_iterable(rest_pairs)), np.int64).reshape(-1, 2)
         ea = np.concatenate([rest_flat[:, 0], *(q[0] for q in piped)])
-        end = ea + np.concatenate([rest_flat[:, 1], *(q[1] for q in piped)])
+        out[reading] = (ea, ea + np.concatenate([rest_flat[:, 1], *(q[1] for q in piped)]))
+    return out
 
-        def owner(j: int) -> int:            # the step transfer j belongs to (for the message)
-            return int(np.concatenate([np.repeat(np.array(rest, np.int64), [len(e) for e in rest_pairs]),
-                                       *(q[2] for q in piped)]).astype(np.int64)[j])
 
-        declared = reads if reading else writes
-        if len(declared) == 1:
-            ok = (ea >= declared[0].ea) & (end <= declared[0].ea + declared[0].size)
-        elif declared:
-            starts = np.array([r.ea for r in declared], np.int64)
-            ends = np.array([r.ea + r.size for r in declared], np.int64)
-            o = np.argsort(starts, kind="stable")
-            starts, reach = starts[o], np.maximum.accumulate(ends[o])
-            k = np.searchsorted(starts, ea, side="right") - 1
-            ok = (k >= 0) & (reach[np.maximum(k, 0)] >= end)
-        else:
-            ok = np.zeros(len(ea), bool)
-        if not ok.all():
-            j = int(np.argmin(ok))
-            _refuse(name, plan.steps[owner(j)], ea[j], end[j] - ea[j], reading, declared)
+def _refuse_first(name: str, plan: DmaPlan, reads, writes, reading: bool) -> None:
+    """Refuse the task's first transfer (gets before puts when ``reading``) outside its declared regions."""
+    steps_all = plan._steps
+    single = _single(plan)
+    rest = single[reading]
+    rest_pairs = [steps_all[i].elements or ((steps_all[i].ea, steps_all[i].size),) for i in rest]
+    piped = [t[2] if reading else t[3] for t in plan.piped]
+    declared = reads if reading else writes
+    pairs = [(int(ea), int(size), i) for i, e in zip(rest, rest_pairs) for ea, size in e]
+    pairs += [(int(a), int(b), int(c)) for q in piped for a, b, c in zip(q[0], q[1], q[2])]
+    for ea, size, i in pairs:
+        if not any(r.ea <= ea and ea + size <= r.ea + r.size for r in declared):
+            _refuse(name, plan.steps[i], ea, size, reading, declared)
+    raise AssertionError(f"task {name!r}: a transfer outside its regions was flagged but not found")
 
 
 def _refuse(name: str, step, ea: int, size: int, reading: bool, declared) -> None:
@@ -205,18 +259,29 @@ class TaskGraph:
                  spe: int | None = None, params: np.ndarray | None = None, after: Sequence[str] = ()) -> Task:
         """An SPE task. Its compute steps cost what the kernel's profile and the machine's issue model say,
         unless ``cost`` declares cycles for a processor (``spu``, ``ppu``, ``k8``)."""
-        if plan.task != name:
-            raise GraphError(f"task {name!r} was given the plan of task {plan.task!r}")
-        if plan._inflight:
-            plan.finish()
-        if (plan.peers or plan.uses_image) and spe is None:
-            raise GraphError(f"task {name!r} addresses local stores directly (peers {sorted(plan.peers)}, "
-                             f"image={plan.uses_image}): pin it with spe=N")
-        if spe is not None and not 0 <= spe < self.machine.units:
-            raise GraphError(f"task {name!r}: spe={spe} outside 0..{self.machine.units - 1}")
-        _check_declared(name, plan, reads, writes)
-        return self._add(Task(name, kernel, plan, tuple(reads), tuple(writes), dict(cost or {}), spe,
-                              params, None, tuple(after)))
+        return self.spe_tasks([dict(name=name, kernel=kernel, plan=plan, reads=reads, writes=writes, cost=cost,
+                                    spe=spe, params=params, after=after)])[0]
+
+    def spe_tasks(self, specs: Sequence[Mapping]) -> list[Task]:
+        """Several SPE tasks, in order, each given as ``spe_task``'s arguments by name (a mapping): the same
+        checks and tasks as ``spe_task`` one at a time, their plans' declared regions checked in one pass
+        (a graph's eight tasks of thousands of transfers each). None is added if one is refused."""
+        tasks = []
+        for sp in specs:
+            name, plan, spe = sp["name"], sp["plan"], sp.get("spe")
+            if plan.task != name:
+                raise GraphError(f"task {name!r} was given the plan of task {plan.task!r}")
+            if plan._inflight:
+                plan.finish()
+            if (plan.peers or plan.uses_image) and spe is None:
+                raise GraphError(f"task {name!r} addresses local stores directly (peers {sorted(plan.peers)}, "
+                                 f"image={plan.uses_image}): pin it with spe=N")
+            if spe is not None and not 0 <= spe < self.machine.units:
+                raise GraphError(f"task {name!r}: spe={spe} outside 0..{self.machine.units - 1}")
+            tasks.append(Task(name, sp["kernel"], plan, tuple(sp.get("reads", ())), tuple(sp.get("writes", ())),
+                              dict(sp.get("cost") or {}), spe, sp.get("params"), None, tuple(sp.get("after", ()))))
+        _check_declared([(t.name, t.plan, t.reads, t.writes) for t in tasks])
+        return [self._add(t) for t in tasks]
 
     def ppe_step(self, name: str, fn: Callable | None, *, reads: Sequence[Region] = (),
                  writes: Sequence[Region] = (), calls: Sequence[HostCall] = (),

@@ -138,3 +138,42 @@ def test_a_transfer_outside_the_declared_regions_is_refused(cell, case, pad):
     q.getl(buf, lst, [(a, 16 * i, 16) for i in range(40)] + [(a, 6144 - 48, 48)], 1)
     q.wait_all()
     ok.spe_task("t", "stream", q, reads=[a.slice(0, 4096), a.slice(2048, 4096)], writes=[a.slice(0, 16)])
+
+
+@pytest.mark.parametrize("short", [True, False])
+def test_spe_tasks_refuses_the_first_task_that_moves_an_undeclared_byte(cell, short):
+    """``spe_tasks`` checks several tasks' plans in one pass: it names the first task, in order, whose plan
+    moves a byte outside its regions, that task's gets before its puts (as ``spe_task`` one at a time
+    would), adds none of them when one is refused, and adds them all, with their dependencies, when every
+    transfer is declared. ``short``: plans of a few commands (checked one by one) or long ones (from
+    arrays)."""
+    def build(bad):
+        g = TaskGraph(cell, "batch")
+        a, b, out = g.region("a", nbytes=8192), g.region("b", nbytes=4096), g.region("out", nbytes=4096)
+        specs = []
+        for s in range(4):
+            p = g.plan(f"t{s}")
+            buf = p.ls.alloc("buf", 4096)
+            for k in range(2 if short else 40):
+                p.get(buf, a, 16, 1, buf_off=16 * k, src_off=16 * k + 1024 * s)
+            if bad.get(s) == "get":
+                p.get(buf, b, 16, 1, buf_off=2048)
+            p.wait(1)
+            p.put(buf, out, 16, 2, dst_off=16 * s)
+            if bad.get(s) == "put":
+                p.put(buf, b, 16, 2, buf_off=16)
+            p.wait_all()
+            specs.append(dict(name=f"t{s}", kernel="stream", plan=p, reads=[a.slice(1024 * s, 1024)],
+                              writes=[out.slice(16 * s, 16)]))
+        return g, specs
+
+    for bad, named in [({2: "get", 3: "get"}, "t2': get"), ({1: "put", 2: "get"}, "t1': put"),
+                       ({3: "put"}, "t3': put"), ({0: "get", 3: "get"}, "t0': get")]:
+        g, specs = build(bad)
+        with pytest.raises(GraphError, match=named + r" '\w+' moves ea 0x[0-9a-f]+\+16, outside every region"):
+            g.spe_tasks(specs)
+        assert len(g) == 0
+    g, specs = build({})
+    tasks = g.spe_tasks(specs)
+    assert [t.name for t in tasks] == ["t0", "t1", "t2", "t3"] and [t.index for t in tasks] == [0, 1, 2, 3]
+    assert all(t.deps == () for t in tasks)                   # disjoint slices: no task waits for another

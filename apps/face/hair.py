@@ -458,13 +458,15 @@ def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray 
                         arg=np.where(f1 == 0, K, to_blend[two // per, p2]),
                         src_off=np.where(f1 == 0, DESC + tile_b, 0), names=("blend", "composite"), name=f1)
     pipelines(plans, counts, bufs, lists, gather, computes, scatter)
+    specs = []
     for s, (p, (lo, hi)) in enumerate(zip(plans, spans)):
         p.wait_all()
         # the frame slices touched: consecutive tiles of a row are consecutive in the tile-major frame
         o = offs[lo:hi]
         cut = np.nonzero(np.diff(o) != tile_b)[0] + 1
         own = [fr.slice(int(r[0]), int(r[-1] - r[0]) + tile_b) for r in np.split(o, cut)]
-        g.spe_task(f"hair{s}", "hair", p, reads=[*own, *vrs, dr], writes=own, params=params)
+        specs.append(dict(name=f"hair{s}", kernel="hair", plan=p, reads=[*own, *vrs, dr], writes=own, params=params))
+    g.spe_tasks(specs)
     return g, fr
 
 

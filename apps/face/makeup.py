@@ -363,9 +363,10 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
                             names=("setup", "visibility", "shade"), name=f3)
         pipelines(plans, counts, bufs, lists, Gather((dr, fr, rec), item[order], g_which, g_off, g_size),
                   computes, Scatter(fr, bufs, r_item, local[r_item] % 2, s_off, r_off, r_size))
-    for s, (p, own) in enumerate(zip(plans, owns)):
+    for p in plans:
         p.wait_all()
-        g.spe_task(f"{name}{s}", "raster", p, reads=[*own, rec, dr, tr], writes=own, params=params)
+    g.spe_tasks([dict(name=f"{name}{s}", kernel="raster", plan=p, reads=[*own, rec, dr, tr], writes=own,
+                      params=params) for s, (p, own) in enumerate(zip(plans, owns))])
     return g, fr, len(tiles)
 
 

@@ -100,10 +100,11 @@ def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: n
                         (TPL * TPL + WIN * rw[first]) * per_batch, dst_size=4 * OUT * per_batch, units=per_batch,
                         arg=rw[first] | ox[first] << 8, names=(nm,))
     pipelines(plans, counts, bufs, lists, gather, computes, scatter)
-    for s, p in enumerate(plans):
-        lo, hi = s * per, min(n, (s + 1) * per)
+    for p in plans:
         p.wait_all()
-        g.spe_task(f"{name}{s}", "match", p, reads=[fr, tp], writes=[scores.slice(4 * OUT * lo, 4 * OUT * (hi - lo))])
+    g.spe_tasks([dict(name=f"{name}{s}", kernel="match", plan=p, reads=[fr, tp],
+                      writes=[scores.slice(4 * OUT * s * per, 4 * OUT * (min(n, (s + 1) * per) - s * per))])
+                 for s, p in enumerate(plans)])
     return g, scores
 
 

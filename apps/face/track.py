@@ -240,9 +240,9 @@ def _posed(st: State, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
 
 def seed_candidates(st: State, gray: np.ndarray, cam: Camera, kept_idx: np.ndarray, kept_pos: np.ndarray,
                     limit: int | None, posed: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """At the current pose: which vertices are visible (``visible``: bool [N]), and the vertices a frame may
-    seed from, best-textured first (Shi-Tomasi score of the 8 x 8 patch at each one's projection), at most
-    ``limit`` (None: all): facing, inside the frame's margin, not kept, at least ``MIN_GAP`` from every
+    """At the current pose: which of the vertices ``kept_idx`` and the candidates are visible (``visible``:
+    bool [N], False for the rest), and the vertices a frame may seed from, best-textured first (Shi-Tomasi
+    score of the 8 x 8 patch at each one's projection), at most ``limit`` (None: all): facing, inside the frame's margin, not kept, at least ``MIN_GAP`` from every
     kept point, visible, and with the template's four corners on the face's own skin (not the background,
     an eyeball or the open mouth; read in the same z-buffer pass as the visibility). A template that
     straddles the face's outline or an eye follows what is behind it as much as the face. ``posed``:
@@ -258,7 +258,12 @@ def seed_candidates(st: State, gray: np.ndarray, cam: Camera, kept_idx: np.ndarr
     cand = cand[np.argsort(-texture_score(gray, P[cand]), kind="stable")]
     if limit is not None:
         cand = cand[:limit]
-    vis, on = visible(st.model, V, st.R, st.t, cam, probes=support_probes(P, cand), cand=front)
+    # the z-buffer read at the vertices whose visibility is asked for: those that may be kept, and the
+    # candidates (``visible``'s answer for each is the same as with every facing vertex asked)
+    need = np.zeros(len(front), bool)
+    need[kept_idx] = True
+    need[cand] = True
+    vis, on = visible(st.model, V, st.R, st.t, cam, probes=support_probes(P, cand), cand=front & need)
     return vis, cand[vis[cand] & on.reshape(-1, 4).all(1)]
 
 

@@ -242,11 +242,11 @@ def seed_candidates(st: State, gray: np.ndarray, cam: Camera, kept_idx: np.ndarr
                     limit: int | None, posed: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """At the current pose: which of the vertices ``kept_idx`` and the candidates are visible (``visible``:
     bool [N], False for the rest), and the vertices a frame may seed from, best-textured first (Shi-Tomasi
-    score of the 8 x 8 patch at each one's projection), at most ``limit`` (None: all): facing, inside the frame's margin, not kept, at least ``MIN_GAP`` from every
-    kept point, visible, and with the template's four corners on the face's own skin (not the background,
-    an eyeball or the open mouth; read in the same z-buffer pass as the visibility). A template that
-    straddles the face's outline or an eye follows what is behind it as much as the face. ``posed``:
-    ``_posed(st, cam)``, when the caller has it."""
+    score of the 8 x 8 patch at each one's projection), at most ``limit`` (None: all): facing, inside the
+    frame's margin, not kept, at least ``MIN_GAP`` from every kept point, visible, and with the template's
+    four corners on the face's own skin (not the background, an eyeball or the open mouth; read in the
+    same z-buffer pass as the visibility). A template that straddles the face's outline or an eye follows
+    what is behind it as much as the face. ``posed``: ``_posed(st, cam)``, when the caller has it."""
     V, P = posed or _posed(st, cam)
     front = facing(st.model, to_camera(V, st.R, st.t), _inside(P, cam))
     cand = np.nonzero(front)[0]

@@ -195,7 +195,7 @@ def cmd_run_gesture(args) -> int:
               f"positives per frame {fp}; OpenCV face cascade agreement {q['opencv_agreement']:.3f}")
         if "plain_hands" in q:
             pr = ", ".join(f"{n} {r:.2f}" for n, r in q["plain_hands"]["detection_rate"].items())
-            print(f"  held out, plain hands (the renders the shipped detectors were trained on): detection {pr}; "
+            print(f"  held out, plain hands (the base mesh's hand, narrow lighting): detection {pr}; "
                   f"false positives per frame {q['plain_hands']['false_positives_per_frame']:.2f}")
     for name, s in rep["simulated"].items():
         print(f"  {name:13s} {s['ms_per_frame']:8.3f} ms/frame simulated ({s['fps']:.0f} fps), bound by {s['bound_by']}")

@@ -172,11 +172,12 @@ def test_the_host_build_passes_the_same_stages_as_the_spu_program(cell, device, 
     """The host build of kernels/haar.cl (eight windows a vector, then four; one-pass integrals) gives every
     window the stages the SPU program gives it: OpenCV's face cascade (three-rectangle features, 25 stages)
     and the shipped Joint Haar detectors (several features a weak classifier), step 2 and step 1 scales,
-    tiles whose width is not a multiple of 8."""
-    from cellsim.apps.gesture.app import SCALE_FACTOR, SCALES, detectors, scene
+    tiles whose width is not a multiple of 8. The frame is the demo clip's with a fist and a face in it, so
+    that windows pass deep into every cascade."""
+    from cellsim.apps.gesture.app import SCALE_FACTOR, SCALES, demo_clip, detectors
     from cellsim.apps.gesture.detect import _windows, cached_graph, fill
     from cellsim.runtime import run_functional
-    gray = cv2.cvtColor(scene(*size), cv2.COLOR_RGB2GRAY)
+    gray = cv2.resize(cv2.cvtColor(demo_clip()[0][85], cv2.COLOR_RGB2GRAY), size, interpolation=cv2.INTER_AREA)
     cascs = [face, *detectors()]
     g, plan, res = cached_graph(cell, cascs, size, scale_factor=SCALE_FACTOR, min_size=None, max_size=None,
                                 max_scales=SCALES)

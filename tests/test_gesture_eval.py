@@ -56,24 +56,55 @@ def _det(raw: dict) -> Detections:
     return Detections({}, raw, {}, 0, 0, None, None, {}, {})
 
 
-def test_frame_scores_count_hits_false_positives_and_the_decision():
-    class C:
-        def __init__(self, name):
-            self.name = name
-    cascs = [C("palm"), C("fist"), C("vsign"), C("face")]
+class _C:
+    def __init__(self, name):
+        self.name, self.meta = name, {}
+
+
+def _score(raw, truth, ops):
+    cascs = [_C(n) for n in raw]
+    return E._frame_score(E._frame_groups(cascs, _det(raw), truth, sorted(set(ops.values()))), truth, ops)
+
+
+def test_frame_score_counts_hits_false_positives_and_the_decision_with_the_hands_arbitrated():
     box = (100, 60, 60, 60)
     on = [(100 + d, 60 + d, 60, 60) for d in (0, 1, 2, 1, 0)]        # five windows on the object
     raw = {"palm": on, "fist": on[:4] + [(10, 10, 30, 30)] * 5, "vsign": [], "face": [(200, 150, 40, 40)] * 4}
-    scores, decided = E._frame_scores(cascs, _det(raw), ("palm", box), (0, 3))
-    # minNeighbors 3: palm hits (5 > 3); fist's 4 windows on the palm are one false positive, its 5 elsewhere
-    # another; the face's 4 windows a third; at 0 every raw window counts
-    assert scores["palm"] == [(True, 0), (True, 0)]
-    assert scores["fist"] == [(False, 9), (False, 2)]
-    assert scores["vsign"] == [(False, 0), (False, 0)] and scores["face"] == [(False, 4), (False, 1)]
-    assert decided == "palm"                     # 5 grouped windows against fist's 4
+    three = dict.fromkeys(raw, 3)
+    scores, decided = _score(raw, ("palm", box), three)
+    # minNeighbors 3: palm hits (5 windows > 3); fist's 4 windows on the palm lose the arbitration to the
+    # palm's 5 (support 4/3 against 5/3) and are dropped; its 5 elsewhere are a false positive; the face's 4
+    # windows another
+    assert scores["palm"] == (True, 0) and scores["fist"] == (False, 1)
+    assert scores["vsign"] == (False, 0) and scores["face"] == (False, 1)
+    assert decided == "palm"
+    # at 0 every raw window is a box of support 1: arbitration keeps the earlier detector's (palm) on a tie
+    scores, _ = _score(raw, ("palm", box), dict.fromkeys(raw, 0))
+    assert scores["palm"] == (True, 0) and scores["fist"] == (False, 5) and scores["face"] == (False, 4)
+    # support is per operating point: the fist at 1 has 4/1 on the palm against the palm's 5/3, and wins,
+    # so the palm's box goes, the palm misses, and the decision is a wrong command
+    scores, decided = _score(raw, ("palm", box), {**three, "fist": 1})
+    assert scores["palm"] == (False, 0) and scores["fist"] == (False, 2) and decided == "fist"
     raw["palm"] = on[:3]
-    assert E._frame_scores(cascs, _det(raw), ("palm", box), (3,))[1] == "fist"   # now a wrong command
-    assert E._frame_scores(cascs, _det({n: [] for n in raw}), ("palm", box), (3,))[1] == "none"
+    assert _score(raw, ("palm", box), three)[1] == "fist"            # palm too weak: a wrong command
+    assert _score({n: [] for n in raw}, ("palm", box), three)[1] == "none"
+    # the face is never arbitrated: its box on a palm stays, a false positive
+    raw = {"palm": on, "face": on}
+    assert _score(raw, ("palm", box), {"palm": 3, "face": 3})[0] == {"palm": (True, 0), "face": (False, 1)}
+
+
+def test_arbitrate_drops_the_less_supported_of_two_overlapping_hand_boxes():
+    from cellsim.apps.gesture.detect import arbitrate
+    a, b, far = (10, 10, 50, 50), (14, 12, 50, 50), (200, 10, 50, 50)
+    boxes = {"palm": [a, far], "fist": [b], "face": [a]}
+    counts = {"palm": [8, 4], "fist": [5], "face": [9]}
+    kept, kc = arbitrate(boxes, counts, {"palm": 4, "fist": 2, "face": 3}, ("palm", "fist", "vsign"))
+    # palm's box on the hand: 8/4 = 2 against the fist's 5/2 = 2.5: the palm's goes, its far box stays
+    assert kept == {"palm": [far], "fist": [b], "face": [a]} and kc == {"palm": [4], "fist": [5], "face": [9]}
+    kept, _ = arbitrate(boxes, counts, {"palm": 2, "fist": 2}, ("palm", "fist"))
+    assert kept["palm"] == [a, far] and kept["fist"] == []           # 8/2 against 5/2: the fist's goes
+    kept, _ = arbitrate(boxes, counts, {"palm": 4, "fist": 2}, ("palm", "fist"), thr=0.95)
+    assert kept["palm"] == [a, far] and kept["fist"] == [b]          # not overlapping enough: both stay
 
 
 def test_held_out_frames_show_their_objects_where_the_truth_says():
@@ -99,7 +130,9 @@ def test_eval_end_to_end_and_a_zeroed_detector_scores_zero(cell, device, tmp_pat
     for n, pts in r["roc"].items():       # more neighbours required: never more detections or false positives
         rates = [p["detection_rate"] for p in pts]
         fps = [p["false_positives_per_frame"] for p in pts]
-        assert all(a >= b for a, b in zip(rates, rates[1:])) and all(a >= b for a, b in zip(fps, fps[1:]))
+        # (from minNeighbors 1: at 0 every window is a box of support 1, which a hand detector's group at
+        # its point outweighs in the arbitration, so the rate at 0 may be below the rate at 1)
+        assert all(a >= b for a, b in zip(rates[1:], rates[2:])) and all(a >= b for a, b in zip(fps, fps[1:]))
     broken = load_cascade("palm")
     broken.stages[-1].threshold = math.inf
     res0 = E.evaluate(cell, [broken, *cascs[1:]], sizes=[(320, 240)], per_class=6, device=device, progress=False,
@@ -123,34 +156,45 @@ def test_cli_eval_writes_json_and_roc_and_refuses_bad_input(tmp_path, capsys):
     assert "not WIDTHxHEIGHT" in capsys.readouterr().err
 
 
-def test_operating_points_maximise_the_weakest_detector_within_the_frame_budget(monkeypatch):
-    """The choice reads the validation ROCs: of every combination, the one whose false positives (all
+def test_operating_points_maximise_the_weakest_detector_within_the_frame_budget():
+    """The choice over stored validation frames: of every combination, the one whose false positives (all
     detectors together) stay within 0.1 a frame at every size and whose weakest rate is highest; then the
-    higher mean rate, fewer false positives, stricter points. No combination within budget: the strictest."""
-    class C:
-        def __init__(self, name):
-            self.name, self.meta = name, {}
+    higher mean rate, fewer false positives, stricter points; the hand detectors scored together, their
+    boxes arbitrated. No combination within budget: the strictest."""
+    def frames(rows):
+        """rows: (truth, {detector: raw windows}) -> stored frames"""
+        names = ("palm", "fist", "face")
+        cascs = [_C(n) for n in names]
+        return [(E._frame_groups(cascs, _det({n: raw.get(n, []) for n in names}), t, E.NEIGHBOURS), t)
+                for t, raw in rows]
 
-    def roc(rates, fps):
-        return [{"min_neighbors": m, "detection_rate": r, "false_positives_per_frame": f}
-                for m, r, f in zip(E.NEIGHBOURS, rates, fps)]
-    k = len(E.NEIGHBOURS)
-    falling = [1.0 - 0.05 * i for i in range(k)]
-    palm_a = roc(falling, [0.2, 0.05, 0.02, 0.01] + [0.0] * (k - 4))
-    palm_b = roc(falling, [0.2, 0.05, 0.03, 0.02] + [0.0] * (k - 4))     # the second size is stricter
-    fist = roc(falling, [0.3, 0.06] + [0.0] * (k - 2))
-    flat = roc([0.97] * k, [0.0] * k)                                      # all equal: the strictest
-    fake = {"sizes": {"320x240": {"roc": {"palm": palm_a, "fist": fist, "vsign": flat}},
-                      "640x480": {"roc": {"palm": palm_b, "fist": fist, "vsign": flat}}}}
-    monkeypatch.setattr(E, "evaluate", lambda *a, **kw: fake)
-    got = E.choose_operating_points(None, [C("palm"), C("fist"), C("vsign")])
-    # palm 1 + fist 1 is 0.11 a frame: over. palm 1 + fist 2 (0.95, 0.90; 0.05 a frame) and palm 2 +
-    # fist 1 (0.90, 0.95; 0.09) tie on the weakest and the mean; fewer false positives decide.
-    assert {n: v["min_neighbors"] for n, v in got.items()} == {"palm": 1, "fist": 2, "vsign": max(E.NEIGHBOURS)}
-    assert got["palm"]["validation_fp_per_frame"] == [0.05, 0.05] and got["fist"]["validation_detection_rate"] == 0.9
-    never = roc(falling, [1.0] * k)
-    fake["sizes"]["320x240"]["roc"]["vsign"] = fake["sizes"]["640x480"]["roc"]["vsign"] = never
-    got = E.choose_operating_points(None, [C("palm"), C("fist"), C("vsign")])
+    def on(box, n):
+        return [(box[0] + d % 3, box[1] + d % 2, box[2], box[3]) for d in range(n)]
+    P, F, X = (20, 20, 60, 60), (120, 20, 60, 60), (200, 150, 40, 40)
+    base = [(("palm", P), {"palm": on(P, 6), "fist": on(P, 4)}),     # the fist fires on the palm
+            (("palm", P), {"palm": on(P, 3)}),
+            (("fist", F), {"fist": on(F, 5)}),
+            (("fist", F), {"fist": on(F, 2)}),
+            (("face", X), {"face": on(X, 4)}),
+            (None, {"face": on((10, 150, 40, 40), 2)})]
+    rows = base * 5
+    got = E._choose({"a": frames(rows)}, ["palm", "fist", "face"], 0.1)
+    pts = {n: v["min_neighbors"] for n, v in got.items()}
+    # the fist finds its 2-window fists only at 1 or 0; at 1 its 4 windows on the palm have support 4, which
+    # the palm's 6 beats only at the palm's 1 (6 / 2 = 3 at 2): the two points are chosen together. The face
+    # hits at 3 or lower and fires on the background below 2: the stricter 3
+    assert pts == {"palm": 1, "fist": 1, "face": 3}, got
+    assert got["palm"]["validation_detection_rate"] == 1.0 and got["fist"]["validation_detection_rate"] == 1.0
+    assert got["fist"]["arbitrated"] and not got["face"]["arbitrated"]
+    assert got["face"]["validation_fp_per_frame"] == [0.0] and got["fist"]["validation_fp_per_frame"] == [0.0]
+    # without the palm's box to win the arbitration the fist's windows on the palm are a false positive in a
+    # sixth of the frames: the fist must run at 4 (above its 4 windows there), losing its 2-window fists
+    rows = [(("palm", P), {"fist": on(P, 4)}), *base[1:]] * 5
+    got = E._choose({"a": frames(rows)}, ["palm", "fist", "face"], 0.1)
+    assert got["fist"]["min_neighbors"] == 4 and got["fist"]["validation_detection_rate"] == 0.5
+    # nothing within budget (the face fires everywhere at every point): the strictest for all
+    rows = [(t, {**raw, "face": on((10, 150, 40, 40), 30)}) for t, raw in rows]
+    got = E._choose({"a": frames(rows)}, ["palm", "fist", "face"], 0.1)
     assert {v["min_neighbors"] for v in got.values()} == {max(E.NEIGHBOURS)}
 
 

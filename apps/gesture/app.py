@@ -20,9 +20,9 @@ from cellsim.report import host_times, model_times
 from cellsim.sim.analysis import weighted_utilisation
 
 from .cascade import load_cascade
-from .config import HANDS, MIN_NEIGHBORS, SCALE_FACTOR, SCALES, operating_points  # noqa: F401 (read here too)
+from .config import ARBITRATION_IOU, HANDS, MIN_NEIGHBORS, SCALE_FACTOR, SCALES, operating_points  # noqa: F401
 from .data import DETECTORS, WIN, photo
-from .detect import detect, timed_graph
+from .detect import arbitrate, detect, support, timed_graph
 
 COMMANDS = {"palm": "select", "vsign": "play", "fist": "stop"}
 SMOOTH, HOLD = 5, 4
@@ -87,8 +87,10 @@ def held_out_clip(w: int = 320, h: int = 240):
 
 
 class Decider:
-    """Per-frame gesture: the hand detection with the most grouped windows (OpenCV's neighbours: the
-    strongest evidence when two hand detectors fire on one hand); smoothed over the last SMOOTH frames."""
+    """Per-frame gesture: the hand detection with the most support (``step``'s ``scores``: its grouped
+    windows over its detector's operating point, ``detect.support``; the boxes arbitrated first, so two
+    hand detectors firing on one hand leave the better-supported box); smoothed over the last SMOOTH
+    frames."""
 
     def __init__(self):
         self.recent: deque = deque(maxlen=SMOOTH)
@@ -146,8 +148,8 @@ def held_out_quality(m: Machine, cascs, per_shape: int = 25, seed: int = 11, dev
             "held_out_hands": r["hands"],
             "plain_hands": {"detection_rate": {n: d["rate"] for n, d in plain["detection_rate"].items()},
                             "false_positives_per_frame": plain["false_positives_per_frame"],
-                            "hands": "plain: the base mesh's hand, narrow lighting (what the shipped detectors "
-                                     "were trained on)"}}
+                            "hands": "plain: the base mesh's hand (not among the training bodies), narrow "
+                                     "lighting"}}
 
 
 def opencv_agreement(m: Machine, device=None) -> dict:
@@ -230,7 +232,8 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
         t0 = time.perf_counter()
         det = detect(machine, cascs, gray, scale_factor=SCALE_FACTOR, min_neighbors=ops,
                      max_scales=SCALES, device=dev, variant=kernel_variant)
-        gesture, cmd = dec.step(det.boxes, det.scores)
+        boxes, counts = arbitrate(det.boxes, det.scores, ops, HANDS)
+        gesture, cmd = dec.step(boxes, {n: [support(c, ops[n]) for c in cs] for n, cs in counts.items()})
         host_ms.append((time.perf_counter() - t0) * 1e3)
         windows += det.windows
         evals += det.feature_evaluations
@@ -250,7 +253,7 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
         if trace and k == len(clip) // 2:
             traced = graphs
         if vw is not None:
-            vw.write(annotate(f, det.boxes, gesture, banner if banner_left > 0 else None))
+            vw.write(annotate(f, boxes, gesture, banner if banner_left > 0 else None))
         banner_left -= 1
     n = len(clip)
     simulated = {}
@@ -289,7 +292,8 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
         "gesture",
         machines=[machine, *compare],
         config={"machine": machine.effective(), "compared": [c.name for c in compare], "source": source,
-                "scale_factor": SCALE_FACTOR, "min_neighbors": ops, "smooth": SMOOTH, "hold": HOLD},
+                "scale_factor": SCALE_FACTOR, "min_neighbors": ops, "smooth": SMOOTH, "hold": HOLD,
+                "arbitration": {"among": list(HANDS), "iou": ARBITRATION_IOU}},
         workload={"frame": [w, h], "frames": n, "detectors": [c.name for c in cascs], "scales": SCALES,
                   "window": [WIN, WIN], "windows_per_frame": windows / n,
                   "feature_evaluations_per_frame": evals / n,

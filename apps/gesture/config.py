@@ -5,6 +5,7 @@ SCALE_FACTOR = 1.18            # 12 scales: windows of 24 to 24 x 1.18^11 = 147 
 MIN_NEIGHBORS = 3
 VALIDATION_SEED = 101           # the frames operating points are chosen on (the evaluation's are seed 11)
 FRAME_FP_BUDGET = 0.1          # false positives per frame, all detectors together, at the chosen points
+ARBITRATION_IOU = 0.3          # a hand box overlapping another hand detector's better-supported box is dropped
 
 
 def operating_points(cascades) -> dict:

@@ -26,6 +26,7 @@ from cellsim.graph import HostCall, TaskGraph
 from cellsim.machine import Machine
 
 from .cascade import Cascade
+from .config import ARBITRATION_IOU
 
 TILE_SIDES = (32, 24, 16, 8)
 DESC = 32
@@ -487,6 +488,37 @@ def select_groups(avg: list, cnt: list, min_neighbors: int, eps: float = 0.2) ->
             out.append(r1)
             counts.append(int(n1))
     return out, counts
+
+
+def support(count: int, min_neighbors: int) -> float:
+    """A grouped box's support: its member windows over its detector's operating point (minNeighbors, at
+    least 1), so that detectors run at different points compare on one scale."""
+    return count / max(1, min_neighbors)
+
+
+def dropped(boxes: dict, counts: dict, min_neighbors: dict, among, thr: float = ARBITRATION_IOU) -> set:
+    """``arbitrate``'s answer as the (detector, box index) pairs it drops."""
+    allb = [(n, i, b, support(c, min_neighbors.get(n, 3)))
+            for n in among for i, (b, c) in enumerate(zip(boxes.get(n, []), counts.get(n, [])))]
+    drop = set()
+    for k, (n, i, b, s) in enumerate(allb):
+        for j, (n2, _, b2, s2) in enumerate(allb):
+            if n2 != n and (s2 > s or (s2 == s and j < k)) and iou(b, b2) >= thr:
+                drop.add((n, i))
+                break
+    return drop
+
+
+def arbitrate(boxes: dict, counts: dict, min_neighbors: dict, among,
+              thr: float = ARBITRATION_IOU) -> tuple[dict, dict]:
+    """Between the detectors ``among`` (the hand shapes, which fire on each other's hands): a box is dropped
+    where another of them has a box overlapping it (IoU >= ``thr``) with more ``support``; on a tie the
+    earlier detector's box (in ``among``'s order) stays. The other detectors' boxes are untouched.
+    Returns (boxes, counts) by detector, in the same order."""
+    drop = dropped(boxes, counts, min_neighbors, among, thr)
+    out_b = {n: [b for i, b in enumerate(bs) if (n, i) not in drop] for n, bs in boxes.items()}
+    out_c = {n: [c for i, c in enumerate(cs) if (n, i) not in drop] for n, cs in counts.items()}
+    return out_b, out_c
 
 
 def iou(a, b) -> float:

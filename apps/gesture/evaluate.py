@@ -26,9 +26,10 @@ import math
 import cv2
 import numpy as np
 
-from .config import FRAME_FP_BUDGET, HANDS, MIN_NEIGHBORS, SCALE_FACTOR, SCALES, VALIDATION_SEED, operating_points
+from .config import (ARBITRATION_IOU, FRAME_FP_BUDGET, HANDS, SCALE_FACTOR, SCALES, VALIDATION_SEED,
+                     operating_points)
 from .data import TEST_PHOTOS, hand_over, photo
-from .detect import detect, iou, rect_classes, select_groups
+from .detect import detect, dropped, iou, rect_classes, select_groups, support
 
 MATCH_IOU = 0.4
 NEIGHBOURS = tuple(range(0, 13))     # the ROC's operating points (minNeighbors)
@@ -84,72 +85,101 @@ def held_out_frames(size=(320, 240), per_class: int = 100, seed: int = 11, varie
             yield f, t
 
 
-def _frame_scores(cascs, det, truth, neighbours, ops=None):
-    """Per detector and minNeighbors: (hit or not, false positives); and the frame's hand decision at each
-    detector's operating point (``ops``, default ``MIN_NEIGHBORS``)."""
-    ops = ops or {}
+def _frame_groups(cascs, det, truth, neighbours) -> dict:
+    """Per detector and minNeighbors: the frame's grouped boxes, their member counts, and whether each
+    matches the object (IoU >= ``MATCH_IOU``, any class). {name: {minNeighbors: (boxes, counts, match)}}."""
     out = {}
-    decision = None
     for c in cascs:
-        avg, cnt = rect_classes(det.raw[c.name])
-        row = []
+        raw = det.raw[c.name]
+        avg, cnt = rect_classes(raw)
+        out[c.name] = {}
         for m in neighbours:
-            boxes, counts = (list(det.raw[c.name]), [1] * len(det.raw[c.name])) if m <= 0 else \
-                select_groups(avg, cnt, m)
-            match = [truth is not None and iou(b, truth[1]) >= MATCH_IOU for b in boxes]
-            own = truth is not None and truth[0] == c.name
-            hit = own and any(match)
-            fp = sum(1 for mt in match if not (mt and own))
-            row.append((hit, fp))
-            if m == ops.get(c.name, MIN_NEIGHBORS) and c.name in HANDS and truth is not None and truth[0] in HANDS:
-                for b, sc, mt in zip(boxes, counts, match):
-                    if mt and (decision is None or sc > decision[1]):
-                        decision = (c.name, sc)
-        out[c.name] = row
+            boxes, counts = (list(raw), [1] * len(raw)) if m <= 0 else select_groups(avg, cnt, m)
+            out[c.name][m] = (boxes, counts, [truth is not None and iou(b, truth[1]) >= MATCH_IOU for b in boxes])
+    return out
+
+
+def _frame_score(groups: dict, truth, ops: dict) -> tuple[dict, str]:
+    """One frame at the points ``ops``, the hand detectors' boxes arbitrated (``detect.arbitrate``, as the
+    app does): per detector (hit, false positives), and the hand decision (the app's rule: of the hand
+    boxes matching the hand, the one with the most support; "none" when none matches it)."""
+    at = {n: g[ops[n]] for n, g in groups.items()}
+    hands = [n for n in HANDS if n in at]
+    if sum(len(at[n][0]) for n in hands) > 1:                # (one box or none: nothing to arbitrate)
+        drop = dropped({n: at[n][0] for n in hands}, {n: at[n][1] for n in hands}, ops, hands)
+        at.update({n: tuple([v for i, v in enumerate(x) if (n, i) not in drop] for x in at[n]) for n in hands})
+    out, decision = {}, None
+    for n, (boxes, counts, match) in at.items():
+        own = truth is not None and truth[0] == n
+        out[n] = (own and any(match), sum(1 for mt in match if not (mt and own)))
+        if n in HANDS and truth is not None and truth[0] in HANDS:
+            for sc, mt in zip(counts, match):
+                s_ = support(sc, ops[n])
+                if mt and (decision is None or s_ > decision[1]):
+                    decision = (n, s_)
     return out, (decision[0] if decision else "none")
 
 
+def _tally(frames: list, names: list, ops: dict) -> tuple[dict, dict, dict, dict]:
+    """Over stored frames [(groups, truth)] at the points ``ops``: hits, false positives, frames holding
+    each detector's object, and the hand confusion."""
+    hits, fps, present = dict.fromkeys(names, 0), dict.fromkeys(names, 0), dict.fromkeys(names, 0)
+    confusion = {a: {b: 0 for b in (*HANDS, "none")} for a in HANDS}
+    for groups, t in frames:
+        sc, decided = _frame_score(groups, t, ops)
+        for n in names:
+            hits[n] += sc[n][0]
+            fps[n] += sc[n][1]
+        if t is not None:
+            if t[0] in present:
+                present[t[0]] += 1
+            if t[0] in HANDS:
+                confusion[t[0]][decided] += 1
+    return hits, fps, present, confusion
+
+
 def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 11, neighbours=NEIGHBOURS,
-             device=None, progress: bool = True, varied: bool = True) -> dict:
+             device=None, progress: bool = True, varied: bool = True, ops: dict | None = None,
+             keep_frames: bool = False) -> dict:
     """The held-out figures of ``cascs`` at each frame size (module docstring); ``varied``: which held-out
-    hands (``held_out_frames``)."""
+    hands (``held_out_frames``); ``ops``: the operating points (default each detector's own,
+    ``config.operating_points``). Each detector's ROC varies its own point with the others at theirs (the
+    hand detectors' boxes arbitrated at every point). ``keep_frames``: also return each size's stored
+    frames (``_frame_groups`` and the truth) under ``"_frames"``, for ``choose_operating_points``."""
     from tqdm import tqdm
-    ops = operating_points(cascs)
+    ops = dict(ops or operating_points(cascs))
     neighbours = tuple(sorted({*neighbours, *ops.values()}))
     names = [c.name for c in cascs]
     result = {"per_class": per_class, "seed": seed, "match": f"IoU >= {MATCH_IOU} with the pasted object's square",
               "min_neighbors": ops, "scale_factor": SCALE_FACTOR, "scales": SCALES,
+              "arbitration": f"hand boxes ({', '.join(HANDS)}) overlapping another hand detector's box with more "
+                             f"support (IoU >= {ARBITRATION_IOU}) dropped (detect.arbitrate)",
               "held_out_photos": list(TEST_PHOTOS), "sizes": {},
               "hands": "varied: the held-out MakeHuman bodies, forearm, lighting, clutter" if varied else
               "plain: the base mesh's hand, narrow lighting"}
+    stored = {}
     for W, H in sizes:
         n_frames = per_class * (len(HANDS) + 2)
-        hits = {n: np.zeros(len(neighbours), int) for n in names}
-        fps = {n: np.zeros(len(neighbours), int) for n in names}
-        present = {n: 0 for n in names}
-        confusion = {a: {b: 0 for b in (*HANDS, "none")} for a in HANDS}
+        frames = []
         for f, t in tqdm(held_out_frames((W, H), per_class, seed, varied), total=n_frames, desc=f"eval {W}x{H}",
                          unit="frame", disable=not progress):
             det = detect(machine, cascs, f, scale_factor=SCALE_FACTOR, min_neighbors=0, max_scales=SCALES,
                          device=device)
-            scores, decided = _frame_scores(cascs, det, t, neighbours, ops)
-            for n in names:
-                hits[n] += [h for h, _ in scores[n]]
-                fps[n] += [fp for _, fp in scores[n]]
-            if t is not None:
-                if t[0] in present:
-                    present[t[0]] += 1
-                if t[0] in HANDS:
-                    confusion[t[0]][decided] += 1
-        op = {n: neighbours.index(ops[n]) for n in names}
+            frames.append((_frame_groups(cascs, det, t, neighbours), t))
+        hits, fps, present, confusion = _tally(frames, names, ops)
         rates = {}
         for n in names:
-            k, m = int(hits[n][op[n]]), present[n]
+            k, m = hits[n], present[n]
             rates[n] = {"rate": k / m if m else None, "ci95": list(wilson(k, m)), "hits": k, "frames": m}
-        fp_total = int(sum(fps[n][op[n]] for n in names))
-        roc = {n: [{"min_neighbors": int(mn), "detection_rate": (int(hits[n][i]) / present[n]) if present[n] else None,
-                    "false_positives_per_frame": int(fps[n][i]) / n_frames}
-                   for i, mn in enumerate(neighbours)] for n in names}
+        fp_total = int(sum(fps.values()))
+        roc = {}
+        for n in names:
+            roc[n] = []
+            for mn in neighbours:
+                h, fp, _, _ = (hits, fps, present, None) if mn == ops[n] else _tally(frames, [n], {**ops, n: mn})
+                roc[n].append({"min_neighbors": int(mn),
+                               "detection_rate": (h[n] / present[n]) if present[n] else None,
+                               "false_positives_per_frame": fp[n] / n_frames})
         best = {}
         for n in names:      # each detector's best rate at <= 0.1 false positives per frame (its own)
             ok = [p for p in roc[n] if p["false_positives_per_frame"] <= 0.1 and p["detection_rate"] is not None]
@@ -159,10 +189,13 @@ def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 1
             "frames": n_frames, "detection_rate": rates,
             "false_positives_per_frame": fp_total / n_frames,
             "false_positives_per_frame_ci95": list(poisson_ci(fp_total, n_frames)),
-            "false_positives_per_frame_by_detector": {n: int(fps[n][op[n]]) / n_frames for n in names},
+            "false_positives_per_frame_by_detector": {n: fps[n] / n_frames for n in names},
             "roc": roc, "best_at_0.1_fppf": best, "confusion": confusion,
             "meets_target": all(rates[n]["rate"] is not None and rates[n]["rate"] >= 0.9 for n in names)
             and fp_total / n_frames <= 0.1}
+        stored[f"{W}x{H}"] = frames
+    if keep_frames:
+        result["_frames"] = stored
     return result
 
 
@@ -231,33 +264,74 @@ def choose_operating_points(machine, cascs, *, sizes=SIZES, per_class: int = 60,
     of minNeighbors (0..12 each), the one whose false positives per frame, all detectors together, stay
     within ``budget`` at every frame size and whose weakest detector's detection rate (over the sizes
     together) is highest: the target asks every detector for 0.9. Ties go to the higher mean rate, then to
-    fewer false positives, then to the stricter points. Returns {name: (minNeighbors, the validation
-    figures)}."""
-    import itertools
+    fewer false positives, then to the stricter points. The hand detectors are scored together, their
+    boxes arbitrated as the app does (so one hand detector's point changes another's figures); every other
+    detector on its own. Returns {name: (minNeighbors, the validation figures)}."""
     r = evaluate(machine, cascs, sizes=sizes, per_class=per_class, seed=seed, device=device, progress=progress,
-                 varied=varied)
-    names = [c.name for c in cascs]
-    # per detector and minNeighbors: mean rate over the sizes, and its false positives at each size
-    rate = np.array([[np.mean([(s["roc"][n][i]["detection_rate"] or 0.0) for s in r["sizes"].values()])
-                      for i in range(len(NEIGHBOURS))] for n in names])
-    fp = np.array([[[s["roc"][n][i]["false_positives_per_frame"] for s in r["sizes"].values()]
-                    for i in range(len(NEIGHBOURS))] for n in names])      # [detector, point, size]
+                 varied=varied, keep_frames=True)
+    return _choose(r["_frames"], [c.name for c in cascs], budget, seed, per_class)
+
+
+def _choose(frames: dict, names: list, budget: float, seed=None, per_class=None) -> dict:
+    """``choose_operating_points``' search over stored frames {size: [(groups, truth)]}."""
+    import itertools
+    hands = [n for n in names if n in HANDS]
+    others = [n for n in names if n not in HANDS]
+    keys = list(frames)
+    P = len(NEIGHBOURS)
+
+    cut: dict = {}              # the frames' groups of a subset of the detectors, made once
+
+    def tally(subset, ops):     # per size: (rates {n}, false positives a frame {n})
+        out = []
+        for k in keys:
+            fr = cut.get((k, *subset))
+            if fr is None:
+                fr = cut[(k, *subset)] = [({n: g[n] for n in subset}, t) for g, t in frames[k]]
+            hits, fps, present, _ = _tally(fr, subset, ops)
+            out.append(({n: hits[n] / present[n] if present[n] else 0.0 for n in subset},
+                        {n: fps[n] / len(fr) for n in subset}))
+        return out
+    # the other detectors alone: rate over the sizes and false positives at each size, per point
+    o_rate = np.zeros((len(others), P))
+    o_fp = np.zeros((len(others), P, len(keys)))
+    for d, n in enumerate(others):
+        for i, mn in enumerate(NEIGHBOURS):
+            got = tally([n], {n: mn})
+            o_rate[d, i] = np.mean([r_[n] for r_, _ in got])
+            o_fp[d, i] = [f_[n] for _, f_ in got]
     best = None
-    for combo in itertools.product(range(len(NEIGHBOURS)), repeat=len(names)):
-        total = sum(fp[d, i] for d, i in enumerate(combo))
-        if (total > budget + 1e-12).any():
+    h_figs = {}
+    for hc in itertools.product(range(P), repeat=len(hands)):
+        ops_h = {n: NEIGHBOURS[i] for n, i in zip(hands, hc)}
+        got = tally(hands, ops_h) if hands else [({}, {})] * len(keys)
+        fp_h = np.array([sum(f_.values()) for _, f_ in got])
+        if (fp_h > budget + 1e-12).any():
             continue
-        rates = [rate[d, i] for d, i in enumerate(combo)]
-        key = (min(rates), float(np.mean(rates)), -float(total.max()), sum(combo))
-        if best is None or key > best[0]:
-            best = (key, combo)
-    if best is None:                        # nothing within budget: the strictest point for every detector
-        combo = (len(NEIGHBOURS) - 1,) * len(names)
-    else:
-        combo = best[1]
+        h_rate = [float(np.mean([r_[n] for r_, _ in got])) for n in hands]
+        h_fp = {n: [f_[n] for _, f_ in got] for n in hands}
+        for oc in itertools.product(range(P), repeat=len(others)):
+            total = fp_h + sum((o_fp[d, i] for d, i in enumerate(oc)), np.zeros(len(keys)))
+            if (total > budget + 1e-12).any():
+                continue
+            rates = h_rate + [o_rate[d, i] for d, i in enumerate(oc)]
+            key = (min(rates), float(np.mean(rates)), -float(total.max()), sum(hc) + sum(oc))
+            if best is None or key > best[0]:
+                best = (key, hc, oc)
+                h_figs = {"rate": h_rate, "fp": h_fp}
     out = {}
-    for d, (n, i) in enumerate(zip(names, combo)):
-        out[n] = {"min_neighbors": int(NEIGHBOURS[i]), "validation_detection_rate": float(rate[d, i]),
-                  "validation_fp_per_frame": [float(v) for v in fp[d, i]], "validation_seed": seed,
-                  "validation_per_class": per_class, "frame_fp_budget": budget}
-    return out
+    if best is None:                        # nothing within budget: the strictest point for every detector
+        hc, oc = (P - 1,) * len(hands), (P - 1,) * len(others)
+        got = tally(hands, {n: NEIGHBOURS[-1] for n in hands}) if hands else []
+        h_figs = {"rate": [float(np.mean([r_[n] for r_, _ in got])) for n in hands],
+                  "fp": {n: [f_[n] for _, f_ in got] for n in hands}}
+    else:
+        _, hc, oc = best
+    for d, (n, i) in enumerate(zip(hands, hc)):
+        out[n] = (int(NEIGHBOURS[i]), h_figs["rate"][d], h_figs["fp"][n])
+    for d, (n, i) in enumerate(zip(others, oc)):
+        out[n] = (int(NEIGHBOURS[i]), float(o_rate[d, i]), [float(v) for v in o_fp[d, i]])
+    return {n: {"min_neighbors": out[n][0], "validation_detection_rate": float(out[n][1]),
+                "validation_fp_per_frame": [float(v) for v in out[n][2]], "validation_seed": seed,
+                "validation_per_class": per_class, "frame_fp_budget": budget,
+                "arbitrated": n in HANDS} for n in names}

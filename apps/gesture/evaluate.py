@@ -5,16 +5,19 @@ a random place and scale to the frame size, with one held-out object pasted at a
 hand shape rendered with the held-out seed (``data.hand_over``) or one of the 20 held-out LFW faces; and as
 many empty frames. Each frame is detected once, through the runtime's task graph on PoCL, with every window
 that passes a detector's whole cascade kept (minNeighbors 0). The grouping is then applied at each
-minNeighbors of the ROC (``detect.rect_classes`` once a frame, ``detect.select_groups`` per point):
+minNeighbors of the ROC (``detect.rect_classes`` once a frame, ``detect.select_groups`` per point), and the
+hand detectors' boxes are arbitrated as the app does (``detect.arbitrate``: of two overlapping boxes of
+different hand shapes, the one with less support goes):
 
 - **detection rate** of a detector: the share of frames holding its object in which one of its boxes
   matches the object (IoU >= 0.4 with the pasted square), with a 95% Wilson interval;
 - **false positives**: every box that matches no object of its own class (a palm box on a fist is one),
   per frame, per detector and in all;
-- **ROC**: detection rate against that detector's false positives per frame, one point per minNeighbors;
-- **confusion** between the hand shapes, at the app's operating point: in a frame holding a hand, the hand
-  box with the most grouped windows among those matching the hand decides (the app's rule,
-  ``app.Decider``); "none" when no hand box matches it.
+- **ROC**: detection rate against that detector's false positives per frame, one point per minNeighbors,
+  the other detectors at their operating points;
+- **confusion** between the hand shapes, at the operating points: in a frame holding a hand, the hand box
+  with the most support among those matching the hand decides (the app's rule, ``app.Decider``); "none"
+  when no hand box matches it.
 
 Object sizes are drawn from 36 to 140 pixels at every frame size: the scan covers windows of 24 to 147
 pixels (12 scales of 1.18), so a 640 x 480 frame shows the same hands further from the camera.
@@ -139,15 +142,14 @@ def _tally(frames: list, names: list, ops: dict) -> tuple[dict, dict, dict, dict
 
 
 def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 11, neighbours=NEIGHBOURS,
-             device=None, progress: bool = True, varied: bool = True, ops: dict | None = None,
-             keep_frames: bool = False) -> dict:
-    """The held-out figures of ``cascs`` at each frame size (module docstring); ``varied``: which held-out
-    hands (``held_out_frames``); ``ops``: the operating points (default each detector's own,
-    ``config.operating_points``). Each detector's ROC varies its own point with the others at theirs (the
-    hand detectors' boxes arbitrated at every point). ``keep_frames``: also return each size's stored
+             device=None, progress: bool = True, varied: bool = True, keep_frames: bool = False) -> dict:
+    """The held-out figures of ``cascs`` at each frame size (module docstring), at each detector's operating
+    point (``config.operating_points``); ``varied``: which held-out hands (``held_out_frames``). Each
+    detector's ROC varies its own point with the others at theirs (the hand detectors' boxes arbitrated at
+    every point). ``keep_frames``: also return each size's stored
     frames (``_frame_groups`` and the truth) under ``"_frames"``, for ``choose_operating_points``."""
     from tqdm import tqdm
-    ops = dict(ops or operating_points(cascs))
+    ops = operating_points(cascs)
     neighbours = tuple(sorted({*neighbours, *ops.values()}))
     names = [c.name for c in cascs]
     result = {"per_class": per_class, "seed": seed, "match": f"IoU >= {MATCH_IOU} with the pasted object's square",

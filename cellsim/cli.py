@@ -776,9 +776,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "the built-in detectors)")
     s.add_argument("--detector", action="append", choices=["palm", "fist", "vsign", "face"],
                    help="train only these (repeatable)")
-    s.add_argument("--stages", type=V.integer(1, 40), default=12)
+    s.add_argument("--stages", type=V.integer(1, 40), default=None,
+                   help="at most this many stages a detector (default: the shipped detectors', 18 for the hand "
+                        "shapes and 16 for the face)")
     s.add_argument("--pool", type=V.integer(10, 1_000_000), default=4000, help="Haar-like features sampled for the pool")
-    s.add_argument("--positives", type=V.integer(10, 1_000_000), default=1500, help="rendered hands per shape")
+    s.add_argument("--positives", type=V.integer(10, 1_000_000), default=2500,
+                   help="rendered hands per shape (default: the shipped detectors' 2500)")
     s.add_argument("--negatives", type=V.integer(10, 10_000_000), default=2000, help="negative windows per stage")
     s.add_argument("--mine-scale-factor", type=V.real(1.01, 2.0), default=None, metavar="F",
                    help="the pyramid step negatives are mined at: finer offers the last stages more windows "

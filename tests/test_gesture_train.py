@@ -52,3 +52,30 @@ def test_a_checkpoint_of_another_training_is_not_resumed(cell, device, tmp_path)
     T.train_all(cell, out, device=device, **{**SMALL, "stages": 1})
     c = json.loads((out / "palm.cascade.json").read_text())
     assert len(c["stages"]) == 1 and c["meta"]["feature_pool"] == 300
+
+
+def test_the_default_training_is_what_the_shipped_detectors_were_trained_with(cell, tmp_path, monkeypatch):
+    """`cellsim train gesture` with no options trains the shipped detectors' settings (their files' meta:
+    2,500 positives a hand shape; 18 stages at most for a hand shape, 16 for the face, a detector stopping
+    earlier only when its negatives run out), not shallower ones over them."""
+    from cellsim.apps.gesture.app import detectors
+    from cellsim.cli import build_parser
+    for c in detectors():
+        assert len(c.meta["stages"]) <= T.SHIPPED_STAGES[c.name], c.name
+        assert len(c.meta["stages"]) == T.SHIPPED_STAGES[c.name] or c.meta["stages"][-1]["negatives"] < 2000
+        if c.name != "face":
+            assert c.meta["positives"] == T.SHIPPED_POSITIVES
+    args = build_parser().parse_args(["train", "gesture"])
+    assert args.stages is None and args.positives == T.SHIPPED_POSITIVES
+    seen = {}
+
+    def fake_cascade(name, pos, negatives_fn, *, stages, **kw):
+        seen[name] = (stages, len(pos))
+        raise KeyboardInterrupt                      # stop before any training
+    monkeypatch.setattr(T, "train_cascade", fake_cascade)
+    from cellsim.apps.gesture import data
+    monkeypatch.setattr(data, "positives", lambda name, n, *a, **k: [None] * n)   # no rendering
+    for name in ("vsign", "face"):
+        with pytest.raises(KeyboardInterrupt):
+            T.train_all(cell, tmp_path / name, detectors=[name], progress=False, cross=False)
+    assert seen == {"vsign": (18, 2500), "face": (16, 2500)}

@@ -333,10 +333,18 @@ def mine_negatives(machine, casc: Cascade, n: int, rng: np.random.Generator, dev
 DETECTOR_DIR = __import__("pathlib").Path(__file__).parent / "detectors"
 
 
-def train_all(machine, out_dir=None, *, detectors=None, stages: int = 12, pool: int = 4000, hands: int = 1500,
+# what the shipped detectors (apps/gesture/detectors) were trained with: stages by detector, rendered positives
+SHIPPED_STAGES = {"palm": 18, "fist": 18, "vsign": 18, "face": 16}
+SHIPPED_POSITIVES = 2500
+
+
+def train_all(machine, out_dir=None, *, detectors=None, stages: int | None = None, pool: int = 4000,
+              hands: int = SHIPPED_POSITIVES,
               n_neg: int = 2000, max_weak: int = 40, progress: bool = True, seed: int = 0, device=None,
               varied: bool = True, cross: bool = True, mine_scale: float = MINE_SCALE) -> dict:
     """Train the detectors (three hand shapes and the face) and write ``NAME.cascade.json`` files.
+    ``stages``: at most this many stages each (None: the shipped detectors' ``SHIPPED_STAGES``); ``hands``:
+    rendered positives a shape (the shipped detectors': ``SHIPPED_POSITIVES``).
     ``varied``: the hands with the positive variety of ``data._render_hand`` (bodies, forearm, lighting,
     clutter); otherwise the plain renders the first detectors were trained on. ``cross``: each hand detector
     also mines the other two shapes' renders as negatives (``mine_negatives``). ``mine_scale``: the scale step
@@ -357,6 +365,7 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int = 12, pool: 
     out = Path(out_dir) if out_dir else DETECTOR_DIR
     out.mkdir(parents=True, exist_ok=True)
     names = list(detectors or DETECTORS)
+    per = {n: stages if stages is not None else SHIPPED_STAGES[n] for n in names}
     run_key = {"detectors": names, "stages": stages, "pool": pool, "hands": hands, "n_neg": n_neg,
                "max_weak": max_weak, "seed": seed, "machine": machine.name, "varied": varied, "cross": cross,
                "mine_scale": mine_scale}
@@ -372,12 +381,12 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int = 12, pool: 
     except (OSError, ValueError):
         pass
     write_text(run_file, json.dumps({"key": run_key, "done": done_names}), now=True)
-    bar = tqdm(total=len(names) * stages, desc="train gesture", unit="stage", disable=not progress)
+    bar = tqdm(total=sum(per.values()), desc="train gesture", unit="stage", disable=not progress)
     written = {}
     for name in names:
         path = out / f"{name}.cascade.json"
         if name in done_names:
-            bar.update(stages)
+            bar.update(per[name])
             written[name] = str(path)
             continue
         rng = np.random.default_rng(seed)
@@ -399,9 +408,9 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int = 12, pool: 
         casc = train_cascade(name, pos, lambda c, n, _rng=rng, _o=others: mine_negatives(machine, c, n, _rng, device,
                                                                                         others=_o,
                                                                                         scale_factor=mine_scale),
-                             stages=stages, pool=pool, n_neg=n_neg, max_weak=max_weak, progress=note, seed=seed,
+                             stages=per[name], pool=pool, n_neg=n_neg, max_weak=max_weak, progress=note, seed=seed,
                              checkpoint=ck, rng=rng)
-        bar.update(stages - done[0])
+        bar.update(per[name] - done[0])
         casc.save(path)
         done_names.append(name)
         write_text(run_file, json.dumps({"key": run_key, "done": done_names}), now=True)

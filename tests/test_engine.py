@@ -72,6 +72,35 @@ def test_app_graph_with_ppe_steps_identical(machine):
     _same(g, m, trace=True)
 
 
+@pytest.mark.parametrize("machine", ["cell-be", "cell-odd"])
+def test_pipelined_graphs_identical(machine):
+    """Graphs whose DMA lists ``pipelines`` laid out as arrays (``plan.Pairs``, which the compiled engine
+    reads as an array): the face's matcher and make-up graphs on a frame of the built-in clip."""
+    import cv2
+    import numpy as np
+    from cellsim.apps.face.clip import builtin_clip
+    from cellsim.apps.face.makeup import makeup_graph, makeup_layers, rgb_to_tiles
+    from cellsim.apps.face.match import match_graph
+    from cellsim.apps.face.model import load_model
+    from cellsim.apps.face.render import to_camera
+    from cellsim.apps.face.track import State, cut_templates, seed, windows
+    from cellsim.plan import Pairs
+    m = MACHINES[machine]()
+    frames, truth, cam = builtin_clip(n=3, progress=False)
+    model = load_model(truth.model)
+    st = State(model, truth.R[1], truth.t[1], truth.expr[1].copy())
+    gray = cv2.cvtColor(frames[2], cv2.COLOR_RGB2GRAY)
+    seed(st, cv2.cvtColor(frames[1], cv2.COLOR_RGB2GRAY), cam)
+    tl, corners = windows(st.pos, cam)
+    P = to_camera(model.shape(dict(zip(("jaw", "blink", "smile"), truth.expr[2]))), truth.R[2], truth.t[2])
+    for g in (match_graph(m, gray, cut_templates(gray, tl), corners)[0],
+              makeup_graph(m, rgb_to_tiles(frames[2]), P, model, cam, makeup_layers("glam"))[0]):
+        lists = [s_ for t in g.tasks if t.plan is not None for s_ in t.plan.steps if s_.elements]
+        assert lists and all(isinstance(s_.elements, Pairs) and s_.elements.array.dtype == np.int64
+                             for s_ in lists)
+        _same(g, m, trace=False)
+
+
 def test_dma_bench_suite_identical(monkeypatch):
     from cellsim import bench
     m = load_machine("cell-be")

@@ -456,6 +456,8 @@ cdef class CPlan:
     def __init__(self, list compiled):
         cdef COp c
         cdef dict slots = {}
+        cdef const i64[:, ::1] mv
+        cdef Py_ssize_t k
         self.py = compiled
         self.slot_keys = []
         for t in compiled:
@@ -468,10 +470,21 @@ cdef class CPlan:
                     c.ea = t[3]
                 else:
                     c.el0 = <int>(self.els.size() // 2)
-                    for ea, size in t[3]:
-                        self.els.push_back(ea)
-                        self.els.push_back(size)
-                        c.nel += 1
+                    arr = getattr(t[3], "array", None)      # a plan.Pairs: its [n, 2] int64 array, read in C
+                    try:
+                        mv = arr
+                    except (TypeError, ValueError):          # not one (a list of pairs, another dtype)
+                        arr = None
+                    if arr is not None:
+                        for k in range(mv.shape[0]):
+                            self.els.push_back(mv[k, 0])
+                            self.els.push_back(mv[k, 1])
+                        c.nel = <int>mv.shape[0]
+                    else:
+                        for ea, size in t[3]:
+                            self.els.push_back(ea)
+                            self.els.push_back(size)
+                            c.nel += 1
             elif c.kind == K_WAIT:
                 c.tag = <int>self.tags.size()
                 for tag in t[1]:

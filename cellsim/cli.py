@@ -174,7 +174,7 @@ def cmd_run_gesture(args) -> int:
     rep = run(m, video=args.input, camera_sim=args.camera_sim, held_out=args.held_out_clip,
               video_out=args.video_out, frames=args.frames,
               quality=not args.no_quality, progress=_progress(args), trace=args.trace, compare=_compare(args, m),
-              kernel_variant=args.kernel_variant)
+              kernel_variant=args.kernel_variant, detectors_dir=args.detectors)
     _write_report(args, rep)
     q, w = rep["quality"], rep["workload"]
     print(f"gesture ({rep['config']['source']}): {w['frames']} frames of {w['frame'][0]}x{w['frame'][1]}, "
@@ -668,6 +668,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the second built-in clip: another held-out photograph, face and MakeHuman bodies, the "
                         "shapes in another order (stop, select, play)")
     s.add_argument("--no-quality", action="store_true", help="skip the held-out and OpenCV checks")
+    s.add_argument("--detectors", type=V.detector_dir, metavar="DIR",
+                   help="the four NAME.cascade.json in DIR (`cellsim train gesture --out DIR`; "
+                        "apps/gesture/detectors-plain: the first ones) instead of the shipped detectors")
     s.add_argument("--kernel-variant", choices=["host", "spu"], default="host",
                    help="the build of kernels/haar.cl the host runs: host (8 windows a vector, faster here) or "
                         "spu (the program the machines time); both give the same detections (default: host)")

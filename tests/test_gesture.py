@@ -111,6 +111,24 @@ def test_group_rectangles_follows_opencv(face):
     assert sorted(got) == sorted(tuple(int(v) for v in r) for r in cv)
 
 
+def test_run_gesture_takes_other_detectors(tmp_path):
+    """``--detectors DIR`` runs the app on another folder's four detectors at their files' points (the first
+    detectors carry none: minNeighbors 3), and the report says which."""
+    import json
+    from pathlib import Path
+    from cellsim.cli import main
+    plain = Path(__file__).parent.parent / "apps" / "gesture" / "detectors-plain"
+    rep = tmp_path / "g.json"
+    assert main(["run", "gesture", "--frames", "3", "--no-quality", "--compare", "none", "--detectors", str(plain),
+                 "--report", str(rep)]) == 0
+    r = json.loads(rep.read_text())
+    assert r["config"]["detectors"] == str(plain) and r["config"]["min_neighbors"] == dict.fromkeys(
+        ("palm", "fist", "vsign", "face"), 3)
+    assert main(["run", "gesture", "--frames", "3", "--no-quality", "--compare", "none", "--report", str(rep)]) == 0
+    r = json.loads(rep.read_text())
+    assert r["config"]["detectors"].startswith("built-in") and r["config"]["min_neighbors"]["vsign"] == 2
+
+
 def test_run_gesture_report_video_and_commands(tmp_path, capsys):
     """The built-in clip end to end: the report's schema and figures, the annotated video."""
     import json

@@ -125,6 +125,7 @@ def test_cli_fuzz_refuses_in_one_line_or_runs(cmd, data, no_work, capsys, tmp_pa
     (["detect", "--cascade", "palm", "--image", "IMG", "--min-neighbors", "-5"], "--min-neighbors: -5"),
     (["bench", "sgemm", "--n", "0"], "--n: 0"),
     (["run", "gesture", "--input", "MISSING"], "missing.mp4: no such file"),
+    (["run", "gesture", "--detectors", "DIR"], "has no palm.cascade.json, fist.cascade.json"),
     (["run", "stream", "--report", "DIR"], "is a directory"),
     (["sweep", "mocap", "--set", "spes=1..100000000", "--out", "DIR/s"], "100,000,000 points"),
     (["run", "stream", "--device", "9:9"], "no such OpenCL device"),

@@ -30,8 +30,11 @@ COLOURS = {"palm": (0, 255, 0), "fist": (255, 64, 64), "vsign": (64, 160, 255), 
 FPS = 15.0
 
 
-def detectors() -> list:
-    return [load_cascade(n) for n in DETECTORS]
+def detectors(folder=None) -> list:
+    """The four detectors: the shipped ones, or ``NAME.cascade.json`` in ``folder`` (``cellsim train gesture
+    --out``), each at its file's operating point."""
+    from pathlib import Path
+    return [load_cascade(n if folder is None else Path(folder) / f"{n}.cascade.json") for n in DETECTORS]
 
 
 def scene(w: int, h: int, name: str = "stereo_motorcycle") -> np.ndarray:
@@ -183,18 +186,19 @@ KERNEL_VARIANTS = {
 def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False, held_out: bool = False,
         video_out: str | None = None,
         frames: int | None = None, quality: bool = True, progress: bool = True, trace: str | None = None,
-        compare: list | None = None, kernel_variant: str = "host") -> dict:
+        compare: list | None = None, kernel_variant: str = "host", detectors_dir: str | None = None) -> dict:
     """Recognise the gestures in ``video`` (default: the built-in demo clip), timing every frame's detection
     graph on ``machine`` and on each of ``compare`` (default: the Opteron PC); ``trace``: the middle frame's
     graph on every machine. ``kernel_variant``: the build of ``kernels/haar.cl`` the host runs ("host", the
-    same results faster here, or "spu", the program the machines count)."""
+    same results faster here, or "spu", the program the machines count). ``detectors_dir``: a folder of
+    the four ``NAME.cascade.json`` instead of the shipped detectors."""
     from tqdm import tqdm
 
     from cellsim.report import make_report
     from cellsim.sim import simulate, summarise
     if machine.kind != "cell":
         raise CellsimError(f"gesture builds its task graphs for a cell machine; {machine.name!r} is {machine.kind}")
-    cascs = detectors()
+    cascs = detectors(detectors_dir)
     ops = operating_points(cascs)
     truth = None
     if video:
@@ -293,7 +297,8 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
         machines=[machine, *compare],
         config={"machine": machine.effective(), "compared": [c.name for c in compare], "source": source,
                 "scale_factor": SCALE_FACTOR, "min_neighbors": ops, "smooth": SMOOTH, "hold": HOLD,
-                "arbitration": {"among": list(HANDS), "iou": ARBITRATION_IOU}},
+                "arbitration": {"among": list(HANDS), "iou": ARBITRATION_IOU},
+                "detectors": str(detectors_dir) if detectors_dir else "built-in (apps/gesture/detectors)"},
         workload={"frame": [w, h], "frames": n, "detectors": [c.name for c in cascs], "scales": SCALES,
                   "window": [WIN, WIN], "windows_per_frame": windows / n,
                   "feature_evaluations_per_frame": evals / n,

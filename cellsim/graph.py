@@ -160,6 +160,16 @@ def _check_declared(items: Sequence[tuple[str, DmaPlan, Sequence[Region], Sequen
         _refuse_first(name, plan, reads, writes, reading=failed.get(True) == j)
 
 
+def _spans(step) -> tuple:
+    """A transfer step's main-memory (ea, size) spans: its list's elements, or its one span."""
+    return step.elements or ((step.ea, step.size),)
+
+
+def _piped(plan: DmaPlan, reading: bool) -> list[tuple]:
+    """The plan's pipelines' gets (``reading``) or puts, each (ea, size, step of each) arrays."""
+    return [t[2] if reading else t[3] for t in plan.piped]
+
+
 def _single(plan: DmaPlan) -> dict[bool, list[int]]:
     """The plan's main-memory transfer steps laid out one by one (outside the ranges ``pipeline`` built,
     whose transfers it kept as arrays), gets and puts apart."""
@@ -185,15 +195,12 @@ def _transfers(plan: DmaPlan, reads, writes) -> dict:
         for reading in (True, False):
             declared = reads if reading else writes
             out[reading] = all(any(r.ea <= ea and ea + size <= r.ea + r.size for r in declared)
-                               for i in single[reading]
-                               for ea, size in (steps_all[i].elements or ((steps_all[i].ea, steps_all[i].size),)))
+                               for i in single[reading] for ea, size in _spans(steps_all[i]))
         return out
     for reading in (True, False):
-        rest = single[reading]
         rest_flat = np.fromiter(chain.from_iterable(chain.from_iterable(
-            steps_all[i].elements or ((steps_all[i].ea, steps_all[i].size),) for i in rest)),
-            np.int64).reshape(-1, 2)
-        piped = [t[2] if reading else t[3] for t in plan.piped]
+            _spans(steps_all[i]) for i in single[reading])), np.int64).reshape(-1, 2)
+        piped = _piped(plan, reading)
         ea = np.concatenate([rest_flat[:, 0], *(q[0] for q in piped)])
         out[reading] = (ea, ea + np.concatenate([rest_flat[:, 1], *(q[1] for q in piped)]))
     return out
@@ -202,13 +209,9 @@ def _transfers(plan: DmaPlan, reads, writes) -> dict:
 def _refuse_first(name: str, plan: DmaPlan, reads, writes, reading: bool) -> None:
     """Refuse the task's first transfer (gets before puts when ``reading``) outside its declared regions."""
     steps_all = plan._steps
-    single = _single(plan)
-    rest = single[reading]
-    rest_pairs = [steps_all[i].elements or ((steps_all[i].ea, steps_all[i].size),) for i in rest]
-    piped = [t[2] if reading else t[3] for t in plan.piped]
     declared = reads if reading else writes
-    pairs = [(int(ea), int(size), i) for i, e in zip(rest, rest_pairs) for ea, size in e]
-    pairs += [(int(a), int(b), int(c)) for q in piped for a, b, c in zip(q[0], q[1], q[2])]
+    pairs = [(int(ea), int(size), i) for i in _single(plan)[reading] for ea, size in _spans(steps_all[i])]
+    pairs += [(int(a), int(b), int(c)) for q in _piped(plan, reading) for a, b, c in zip(q[0], q[1], q[2])]
     for ea, size, i in pairs:
         if not any(r.ea <= ea and ea + size <= r.ea + r.size for r in declared):
             _refuse(name, plan.steps[i], ea, size, reading, declared)

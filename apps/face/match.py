@@ -60,11 +60,12 @@ def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: n
     ends = np.searchsorted(share[order_all], np.arange(spes + 1))      # each share's points in the order
     rec_max = TPL * TPL + WIN * 48
     nm = "sqdiff" if fn == 0 else "sqdiff scalar"
-    plans, bufs, lists, outs = [], [], [], []
+    plans, bufs, lists, outs, spans = [], [], [], [], []
     for s in range(spes):
         lo, hi = s * per, min(n, (s + 1) * per)
         if lo >= hi:
             break
+        spans.append((lo, hi))
         p = g.plan(f"{name}{s}")
         bufs.append(tuple(p.ls.alloc(f"in{k}", BATCH * rec_max) for k in range(2)))
         lists.append(tuple(p.ls.alloc(f"list{k}", esz * BATCH * (1 + WIN), align=8) for k in range(2)))
@@ -103,8 +104,8 @@ def match_graph(m: Machine, frame: np.ndarray, templates: np.ndarray, corners: n
     for p in plans:
         p.wait_all()
     g.spe_tasks([dict(name=f"{name}{s}", kernel="match", plan=p, reads=[fr, tp],
-                      writes=[scores.slice(4 * OUT * s * per, 4 * OUT * (min(n, (s + 1) * per) - s * per))])
-                 for s, p in enumerate(plans)])
+                      writes=[scores.slice(4 * OUT * lo, 4 * OUT * (hi - lo))])
+                 for s, (p, (lo, hi)) in enumerate(zip(plans, spans))])
     return g, scores
 
 

@@ -26,7 +26,7 @@ from cellsim.graph import HostCall, TaskGraph
 from cellsim.machine import Machine
 
 from .cascade import Cascade
-from .config import ARBITRATION_IOU
+from .config import ARBITRATION_IOU, MIN_NEIGHBORS
 
 TILE_SIDES = (32, 24, 16, 8)
 DESC = 32
@@ -498,7 +498,7 @@ def support(count: int, min_neighbors: int) -> float:
 
 def dropped(boxes: dict, counts: dict, min_neighbors: dict, among, thr: float = ARBITRATION_IOU) -> set:
     """``arbitrate``'s answer as the (detector, box index) pairs it drops."""
-    allb = [(n, i, b, support(c, min_neighbors.get(n, 3)))
+    allb = [(n, i, b, support(c, min_neighbors.get(n, MIN_NEIGHBORS)))
             for n in among for i, (b, c) in enumerate(zip(boxes.get(n, []), counts.get(n, [])))]
     drop = set()
     for k, (n, i, b, s) in enumerate(allb):

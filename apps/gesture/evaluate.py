@@ -24,6 +24,7 @@ pixels (12 scales of 1.18), so a 640 x 480 frame shows the same hands further fr
 """
 from __future__ import annotations
 
+import itertools
 import math
 
 import cv2
@@ -276,7 +277,6 @@ def choose_operating_points(machine, cascs, *, sizes=SIZES, per_class: int = 60,
 
 def _choose(frames: dict, names: list, budget: float, seed=None, per_class=None) -> dict:
     """``choose_operating_points``' search over stored frames {size: [(groups, truth)]}."""
-    import itertools
     hands = [n for n in names if n in HANDS]
     others = [n for n in names if n not in HANDS]
     keys = list(frames)

@@ -17,9 +17,10 @@
  *                   clear; the box holds every texel the tile's pixels sample) and takes
  *                   out = frame (1 - alpha) + hair, rounded. units: pixels.
  * The numpy reference (apps/face/hair.py) does the same float32 operations in the same order. The host
- * build (CELLSIM_HOST, cellsim/runtime/ocl.py VARIANTS) skips the texels and pixels whose taps are all
- * clear, whose results those operations leave at zero and unchanged; the SPU program the models count
- * does every one.
+ * build (CELLSIM_HOST, cellsim/runtime/ocl.py VARIANTS) blends four views without branches (selects
+ * for fmax and fmin, which PoCL's host build calls as library functions), composites row by row (no
+ * division a pixel), and skips the pixels whose taps are all clear, which those operations leave
+ * unchanged; the SPU program the models count is the plain loops.
  */
 #pragma OPENCL FP_CONTRACT OFF
 #include "spe.h"
@@ -30,6 +31,33 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
     if (fn == 0) {
         __global const float *w = (__global const float *)params;
         const int k = arg, per = nbytes / k;
+#ifdef CELLSIM_HOST
+        /* host build, four views (the app's blend): the loop below without its branches, so that PoCL
+           keeps it in registers: a view that does not cover the texel adds +0 to cover, and offers amax
+           +0 (amax is at least +0, and neither is ever NaN), so the same float operations in the same
+           order give the same bytes; a clear texel blends to zero as below. (fmax and fmin are library
+           calls in PoCL's host build: the selects are not.) */
+        if (k == 4) {
+            for (int i = lid; i < per / 4; i += lsz) {
+                float4 acc = (float4)(0.0f);
+                float cover = 0.0f, amax = 0.0f;
+#pragma unroll
+                for (int j = 0; j < 4; ++j) {
+                    const uchar4 v = ((__local const uchar4 *)(src + j * per))[i];
+                    const float wj = w[j];
+                    const int on = v.w && wj > 0.0f;
+                    acc = acc + convert_float4(v) * wj;
+                    cover = cover + (on ? wj : 0.0f);
+                    const float a = on ? (float)v.w : 0.0f;
+                    amax = a > amax ? a : amax;
+                }
+                const float c2 = cover / 0.5f;
+                const float alpha = amax * (c2 < 1.0f ? c2 : 1.0f);
+                const float4 o = acc.w > 0.0f ? (float4)(acc.xyz / acc.w * alpha, alpha) : (float4)(0.0f);
+                ((__local uchar4 *)dst)[i] = convert_uchar4_sat(o + 0.5f);
+            }
+        } else
+#endif
         for (int i = lid; i < per / 4; i += lsz) {          /* one RGBA pixel a step */
 #ifdef CELLSIM_HOST
             /* host build: a texel clear in every view (premultiplied, so all four bytes zero) blends to
@@ -63,13 +91,24 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
         __local uchar4 *px = (__local uchar4 *)(src + 32);
         __local const uchar4 *box = (__local const uchar4 *)(src + arg);
         const float lim = (float)hs - 1.0f;
+#ifdef CELLSIM_HOST
+        /* host build: the same pixels row by row (no division per pixel; which work-item takes a pixel
+           does not change it), and min() written out (a library call in PoCL's host build) */
+        for (int r = 0; r < d.w; ++r)
+        for (int cx = lid; cx < d.z; cx += lsz) {
+            const int i = r * d.z + cx;
+            const float fx = (float)(d.x + cx) + 0.5f, fy = (float)(d.y + r) + 0.5f;
+#define HAIR_MIN(a, b) ((a) < (b) ? (a) : (b))
+#else
         for (int i = lid; i < d.z * d.w; i += lsz) {
             const float fx = (float)(d.x + i % d.z) + 0.5f, fy = (float)(d.y + i / d.z) + 0.5f;
+#define HAIR_MIN(a, b) min(a, b)
+#endif
             const float hx = A[0] * fx + A[1] * fy + A[2] - 0.5f;
             const float hy = A[3] * fx + A[4] * fy + A[5] - 0.5f;
             if (!(hx >= 0.0f && hy >= 0.0f && hx <= lim && hy <= lim)) continue;
             /* sample.h's bilinear sample of the whole image, read from the tile's box */
-            const int xi = min((int)hx, hs - 2), yi = min((int)hy, hs - 2);
+            const int xi = HAIR_MIN((int)hx, hs - 2), yi = HAIR_MIN((int)hy, hs - 2);
             const float ox = hx - (float)xi, oy = hy - (float)yi;
             __local const uchar4 *r0 = box + (yi - b.y) * b.z + (xi - b.x), *r1 = r0 + b.z;
 #ifdef CELLSIM_HOST

@@ -37,7 +37,7 @@ def test_an_interrupted_training_resumes_to_the_same_detector(cell, device, tmp_
 
     # a finished detector is not trained again when the same run is started after a later interruption
     (cut / ".train-gesture.json").write_text(json.dumps({"key": {**{k: v for k, v in SMALL.items() if k != "progress"},
-                                                                  "seed": 0, "machine": cell.name,
+                                                                  "min_tpr": T.MIN_TPR, "seed": 0, "machine": cell.name,
                                                                   "varied": True, "cross": True,
                                                                   "mine_scale": T.MINE_SCALE},
                                                           "done": ["palm"]}))
@@ -79,3 +79,26 @@ def test_the_default_training_is_what_the_shipped_detectors_were_trained_with(ce
         with pytest.raises(KeyboardInterrupt):
             T.train_all(cell, tmp_path / name, detectors=[name], progress=False, cross=False)
     assert seen == {"vsign": (18, 2500), "face": (16, 2500)}
+
+
+def test_the_stage_options_set_every_stage(cell, device, tmp_path, monkeypatch):
+    """`--max-weak` caps each stage's weak classifiers and `--min-hit-rate` is the share of the training
+    hands each stage passes: from the command line to the training, and in the stages trained."""
+    from cellsim.cli import main
+    seen = {}
+
+    def fake_all(machine, out, **kw):
+        seen.update(kw)
+        return {}
+    monkeypatch.setattr(T, "train_all", fake_all)
+    assert main(["train", "gesture", "--detector", "vsign", "--max-weak", "7", "--min-hit-rate", "0.99",
+                 "--out", str(tmp_path / "cli")]) == 0
+    assert seen["max_weak"] == 7 and seen["min_tpr"] == 0.99
+    main(["train", "gesture", "--detector", "vsign", "--out", str(tmp_path / "cli")])
+    assert seen["max_weak"] == T.MAX_WEAK and seen["min_tpr"] == T.MIN_TPR
+    monkeypatch.undo()
+    out = tmp_path / "o"
+    T.train_all(cell, out, device=device, **{**SMALL, "stages": 2, "max_weak": 2, "min_tpr": 0.9})
+    log = json.loads((out / "palm.cascade.json").read_text())["meta"]["stages"]
+    assert len(log) == 2 and all(s["weak"] <= 2 for s in log)
+    assert all(0.9 <= s["tpr"] < 0.995 for s in log)      # set at 0.9, not the default's 0.995

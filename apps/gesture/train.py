@@ -163,8 +163,12 @@ class Trainer:
         return weak, h
 
 
+MAX_WEAK = 40                 # weak classifiers a stage at most
+MIN_TPR = 0.995               # the share of the training positives every stage passes
+
+
 def train_cascade(name: str, pos: np.ndarray, negatives_fn, *, stages: int = 10, pool: int = 4000,
-                  max_weak: int = 40, min_tpr: float = 0.995, max_fpr: float = 0.4, n_neg: int = 2000,
+                  max_weak: int = MAX_WEAK, min_tpr: float = MIN_TPR, max_fpr: float = 0.4, n_neg: int = 2000,
                   progress=None, seed: int = 0, checkpoint=None, rng: np.random.Generator | None = None) -> Cascade:
     """``negatives_fn(cascade, n)``: up to ``n`` training-photograph windows the cascade so far accepts.
 
@@ -340,15 +344,17 @@ SHIPPED_POSITIVES = 2500
 
 def train_all(machine, out_dir=None, *, detectors=None, stages: int | None = None, pool: int = 4000,
               hands: int = SHIPPED_POSITIVES,
-              n_neg: int = 2000, max_weak: int = 40, progress: bool = True, seed: int = 0, device=None,
-              varied: bool = True, cross: bool = True, mine_scale: float = MINE_SCALE) -> dict:
+              n_neg: int = 2000, max_weak: int = MAX_WEAK, min_tpr: float = MIN_TPR, progress: bool = True,
+              seed: int = 0, device=None, varied: bool = True, cross: bool = True,
+              mine_scale: float = MINE_SCALE) -> dict:
     """Train the detectors (three hand shapes and the face) and write ``NAME.cascade.json`` files.
     ``stages``: at most this many stages each (None: the shipped detectors' ``SHIPPED_STAGES``); ``hands``:
     rendered positives a shape (the shipped detectors': ``SHIPPED_POSITIVES``).
     ``varied``: the hands with the positive variety of ``data._render_hand`` (bodies, forearm, lighting,
     clutter); otherwise the plain renders the first detectors were trained on. ``cross``: each hand detector
     also mines the other two shapes' renders as negatives (``mine_negatives``). ``mine_scale``: the scale step
-    negatives are mined at.
+    negatives are mined at. ``max_weak``: at most this many weak classifiers a stage; ``min_tpr``: the share of
+    the training positives each stage must pass (its threshold is set there).
 
     Resumable: ``.train-gesture.json`` in the output folder names the training and the detectors it has
     finished, and ``.NAME.checkpoint.json`` holds the one in progress after each stage. A run interrupted
@@ -367,7 +373,7 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int | None = Non
     names = list(detectors or DETECTORS)
     per = {n: stages if stages is not None else SHIPPED_STAGES[n] for n in names}
     run_key = {"detectors": names, "stages": stages, "pool": pool, "hands": hands, "n_neg": n_neg,
-               "max_weak": max_weak, "seed": seed, "machine": machine.name, "varied": varied, "cross": cross,
+               "max_weak": max_weak, "min_tpr": min_tpr, "seed": seed, "machine": machine.name, "varied": varied, "cross": cross,
                "mine_scale": mine_scale}
     run_file = out / ".train-gesture.json"
     done_names: list = []
@@ -408,7 +414,7 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int | None = Non
         casc = train_cascade(name, pos, lambda c, n, _rng=rng, _o=others: mine_negatives(machine, c, n, _rng, device,
                                                                                         others=_o,
                                                                                         scale_factor=mine_scale),
-                             stages=per[name], pool=pool, n_neg=n_neg, max_weak=max_weak, progress=note, seed=seed,
+                             stages=per[name], pool=pool, n_neg=n_neg, max_weak=max_weak, min_tpr=min_tpr, progress=note, seed=seed,
                              checkpoint=ck, rng=rng)
         bar.update(per[name] - done[0])
         casc.save(path)

@@ -61,6 +61,16 @@
  *                 int4 triangles, the projected float4 vertices, their float2 texture coordinates; params
  *                 int W, H, TS, vertices; dst n records, the tile counts (ints), n bytes (drawn).
  *                 units: triangles.
+ *   fn 16 SURFACE the face's nearest surface at wanted pixels (apps/face/render.py surface_at, the
+ *                 tracker's visibility and its seeds' skin test): per triangle its screen box and 1/area,
+ *                 and at each wanted pixel in the box the edge functions, the inside test and the
+ *                 interpolated 1/z, the nearest kept (largest 1/z; a tie keeps the lower triangle); then
+ *                 each pixel's perspective-correct barycentrics. src nv float4 projected vertices (sx, sy,
+ *                 1/z, z), nt int4 triangles (three vertex indices, pad), np ints (the wanted pixels,
+ *                 y W + x, ascending, distinct); params int W, H, nv, np. dst np int4 (triangle or -1,
+ *                 then the three barycentrics as floats), np floats (the nearest 1/z), H + 1 ints (each
+ *                 row's first wanted pixel), H rows of (W + 255) / 256 uints (a bit a block of 8 pixels:
+ *                 whether it holds a wanted pixel). units: triangles.
  */
 #include "spe.h"
 #include "pixels.h"
@@ -579,6 +589,93 @@ static void bin(__local const uchar *src, __local uchar *dst, int n, __global co
     }
 }
 
+#define SMIN(a, b) ((a) < (b) ? (a) : (b))
+#define SMAX(a, b) ((a) > (b) ? (a) : (b))
+/* SURFACE: the float32 arithmetic of render.py's _setup and _nearest, in the same order, contraction off,
+ * so that its triangles and barycentrics are the numpy reference's. */
+static void surface(__local const uchar *src, __local uchar *dst, int nt, __global const uchar *params) {
+#pragma OPENCL FP_CONTRACT OFF
+    const int W = P(params, 0), H = P(params, 1), nv = P(params, 2), np = P(params, 3);
+    __local const float *v = (__local const float *)src;
+    __local const int *tri = (__local const int *)(src + 16 * nv);
+    __local const int *pix = tri + 4 * nt;
+    __local int *out = (__local int *)dst;
+    __local float *outf = (__local float *)dst;
+    __local float *best = (__local float *)(dst + 16 * np);
+    __local int *row = (__local int *)(dst + 20 * np);
+    /* per row, a bit for each 8-pixel block holding a wanted pixel: most of a triangle's box rows hold none
+       in its few columns, and are passed over in two loads instead of a search */
+    const int words = (W + 255) / 256;
+    __local uint *block = (__local uint *)(row + H + 1);
+    for (int i = 0; i < H * words; ++i) block[i] = 0u;
+    int k = 0;
+    for (int y = 0; y <= H; ++y) {               /* each row's first wanted pixel */
+        while (k < np && pix[k] < y * W) {
+            const int b = (pix[k] - y * W + W) >> 3;    /* (the pixel lies in row y - 1) */
+            block[(y - 1) * words + (b >> 5)] |= 1u << (b & 31);
+            ++k;
+        }
+        row[y] = k;
+    }
+    for (int i = 0; i < np; ++i) out[4 * i] = -1;
+    for (int t = 0; t < nt; ++t) {
+        __local const float *a = v + 4 * tri[4 * t], *b = v + 4 * tri[4 * t + 1], *c = v + 4 * tri[4 * t + 2];
+        const float ax = a[0], ay = a[1], bx = b[0], by = b[1], cx = c[0], cy = c[1];
+        const float area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax);
+        if (!(a[3] > 0.0f && b[3] > 0.0f && c[3] > 0.0f && (area > 1e-6f || area < -1e-6f))) continue;
+        /* the box of pixel centres, clipped to the frame (selects, as fsel or minss: the corners of a
+           triangle in front are never NaN; clamped before the cast, which cannot overflow; floor and ceil
+           by the cast's truncation, as fctiwz does) */
+        const float mnx = SMAX(SMIN(SMIN(ax, bx), cx) - 0.5f, -1.0e9f), mxx = SMIN(SMAX(SMAX(ax, bx), cx) - 0.5f, 1.0e9f);
+        const float mny = SMAX(SMIN(SMIN(ay, by), cy) - 0.5f, -1.0e9f), mxy = SMIN(SMAX(SMAX(ay, by), cy) - 0.5f, 1.0e9f);
+        const int ix0 = (int)mnx, ix1 = (int)mxx, iy0 = (int)mny, iy1 = (int)mxy;
+        const int x0 = SMAX(0, ix0 - (mnx < (float)ix0)), x1 = SMIN(W - 1, ix1 + (mxx > (float)ix1));
+        const int y0 = SMAX(0, iy0 - (mny < (float)iy0)), y1 = SMIN(H - 1, iy1 + (mxy > (float)iy1));
+        if (x1 < x0 || y1 < y0) continue;
+        const float inv = 1.0f / area;
+        const int b0 = x0 >> 3, b1 = x1 >> 3;
+        for (int y = y0; y <= y1; ++y) {
+            __local const uint *bw = block + y * words;
+            int any = 0;
+            for (int b = b0; b <= b1; ++b) any |= (bw[b >> 5] >> (b & 31)) & 1u;
+            if (!any) continue;
+            const float fy = (float)y + 0.5f;
+            int i = row[y], e = row[y + 1];
+            while (i < e) {                          /* the row's first wanted pixel at or after x0 */
+                const int mid = (i + e) >> 1;
+                if (pix[mid] < y * W + x0) i = mid + 1;
+                else e = mid;
+            }
+            for (; i < row[y + 1] && pix[i] <= y * W + x1; ++i) {
+                const float fx = (float)(pix[i] - y * W) + 0.5f;
+                const float w0 = ((bx - fx) * (cy - fy) - (by - fy) * (cx - fx)) * inv;
+                const float w1 = ((cx - fx) * (ay - fy) - (cy - fy) * (ax - fx)) * inv;
+                const float w2 = 1.0f - w0 - w1;
+                if (!(w0 >= 0.0f && w1 >= 0.0f && w2 >= 0.0f)) continue;
+                const float q0 = w0 * a[2], q1 = w1 * b[2], q2 = w2 * c[2];
+                const float iz = q0 + q1 + q2;
+                if (out[4 * i] < 0 || iz > best[i]) {
+                    out[4 * i] = t;
+                    best[i] = iz;
+                    outf[4 * i + 1] = q0;
+                    outf[4 * i + 2] = q1;
+                    outf[4 * i + 3] = q2;
+                }
+            }
+        }
+    }
+    for (int i = 0; i < np; ++i) {
+        if (out[4 * i] < 0) {
+            outf[4 * i + 1] = outf[4 * i + 2] = outf[4 * i + 3] = 0.0f;
+            continue;
+        }
+        const float rz = 1.0f / best[i];
+        outf[4 * i + 1] = outf[4 * i + 1] * rz;
+        outf[4 * i + 2] = outf[4 * i + 2] * rz;
+        outf[4 * i + 3] = outf[4 * i + 3] * rz;
+    }
+}
+
 void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int arg,
                  __global const uchar *params) {
     if (get_local_id(0) == 0) {
@@ -598,6 +695,7 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
         else if (fn == 13) tensor(src, (__local float *)dst, nbytes / 100);
         else if (fn == 14) project((__local const float *)src, (__local float *)dst, (nbytes - 64) / 16);
         else if (fn == 15) bin(src, dst, arg, params);
+        else if (fn == 16) surface(src, dst, arg, params);
     }
     barrier(CLK_LOCAL_MEM_FENCE);
 }

@@ -14,17 +14,18 @@ import numpy as np
 
 NAMES = {0: "erode3", 1: "dilate3", 2: "resample", 3: "chamfer", 4: "maxfilter", 5: "align", 6: "pack",
          7: "select", 8: "leaves", 9: "resize8", 10: "prep", 11: "solve", 12: "residuals", 13: "tensor",
-         14: "project", 15: "bin"}
+         14: "project", 15: "bin", 16: "surface"}
 UNITS = {0: "pixel", 1: "pixel", 2: "output pixel", 3: "pixel", 4: "pixel", 5: "fine output pixel",
          6: "pixel", 7: "node or member", 8: "sample", 9: "output pixel", 10: "pixel", 11: "part",
-         12: "point", 13: "point", 14: "vertex", 15: "triangle"}
+         12: "point", 13: "point", 14: "vertex", 15: "triangle", 16: "triangle"}
 SIZES = {0: (1024, 4096, 2048), 1: (1024, 4096, 2048), 2: (1024, 4096, 2048), 3: (1024, 4096, 2048),
          4: (1024, 4096, 2048), 5: (1024, 4096, 2304), 6: (1024, 4096, 2304), 7: (256, 1024, 512),
          8: (1024, 3072, 2048), 9: (1024, 4096, 2048), 10: (1024, 4096, 2048), 11: (2, 8, 4),
-         12: (16, 64, 32), 13: (4, 16, 8), 14: (64, 256, 128), 15: (48, 160, 96)}
+         12: (16, 64, 32), 13: (4, 16, 8), 14: (64, 256, 128), 15: (48, 160, 96), 16: (48, 160, 96)}
 # the binning's work per triangle depends on which triangles (culled or not, how many tiles each meets):
 # its linear fit is checked to 5%
-TOLERANCE = {15: 0.05}
+# and the surface's per triangle on whether it faces the camera and how many wanted pixels its box holds
+TOLERANCE = {15: 0.05, 16: 0.05}
 MAXW = 1088
 CHAMFER = (0.955, 1.3693)
 
@@ -247,7 +248,7 @@ def case(fn: int, n: int):
         g = _gray()
         pts = np.stack([rng.integers(20, 490, n), rng.integers(20, 490, n)], 1)
         return tensor_input(g, pts), 4 * n, 0, b"", 100 * n
-    if fn in (14, 15):
+    if fn in (14, 15, 16):
         src, prm, dst = face_input(fn, n)
         return src, dst, n, prm, len(src)
     raise KeyError(fn)
@@ -304,7 +305,42 @@ def face_input(fn: int, n: int):
         return np.concatenate([_u8(project_header(R, t, cam)), _u8(V)]), b"", 16 * n
     tri = rng.permutation(len(m.faces))[:n]       # nested: a larger count takes the smaller's triangles too
     used, faces = np.unique(m.faces[tri], return_inverse=True)   # only the vertices they use (Oclgrind's 32 KB)
+    if fn == 16:
+        # pixels as seed_candidates asks about them: facing vertices' (the kept points and the candidates)
+        # and the four template corners of some, those in the chosen triangles' boxes; 460 vertices and
+        # 200 corner sets put 3.5 wanted pixels in a triangle's box (7.1 box rows a triangle), as the
+        # built-in clip's frames do (3.4 and 7.0: 1,699 distinct pixels over all 6,300 triangles)
+        from cellsim.apps.face.render import project, to_camera
+        from cellsim.apps.face.track import PROBES, facing, support_probes
+        P = to_camera(m.vertices, R, t)
+        x = project(P, cam)
+        front = rng.permutation(np.nonzero(facing(m, P))[0])[:460]
+        q = np.concatenate([x[front].astype(np.int64), support_probes(x, front[:PROBES // 2])])
+        q = q[(q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] < cam.width) & (q[:, 1] < cam.height)]
+        c = x[m.faces[tri]]                                  # [n, 3, 2]
+        lo, hi = np.floor(c.min(1) - 0.5), np.ceil(c.max(1) - 0.5)
+        inbox = ((q[:, None, 0] >= lo[None, :, 0]) & (q[:, None, 0] <= hi[None, :, 0])
+                 & (q[:, None, 1] >= lo[None, :, 1]) & (q[:, None, 1] <= hi[None, :, 1])).any(1)
+        return surface_input(to_camera(m.vertices[used], R, t), faces.reshape(-1, 3), cam, q[inbox, 0], q[inbox, 1])
     return bin_input(m, faces.reshape(-1, 3), m.eye_faces[tri], R, t, cam, vertices=used)
+
+
+def surface_input(P: np.ndarray, faces: np.ndarray, cam, px: np.ndarray, py: np.ndarray):
+    """SURFACE's (src, params, dst bytes) for camera-space vertices ``P``, triangles ``faces`` and the pixels
+    (px, py) (integers inside the frame; any order, repeats allowed): the vertices projected as
+    ``render._setup`` projects them (float64, then float32), the pixels' distinct indices ascending."""
+    from cellsim.apps.face.render import project
+    f32 = np.float32
+    V = np.empty((len(P), 4), f32)
+    V[:, :2] = project(P, cam)
+    V[:, 3] = P[:, 2]
+    V[:, 2] = f32(1) / V[:, 3]
+    tris = np.zeros((len(faces), 4), np.int32)
+    tris[:, :3] = faces
+    pix = np.unique(np.asarray(py, np.int64) * cam.width + np.asarray(px, np.int64)).astype(np.int32)
+    src = np.concatenate([_u8(V), _u8(tris), _u8(pix)])
+    dst = 20 * len(pix) + 4 * (cam.height + 1) + 4 * cam.height * ((cam.width + 255) // 256)
+    return src, params(cam.width, cam.height, len(P), len(pix)), dst
 
 
 def projected(m, R, t, cam) -> np.ndarray:

@@ -38,7 +38,7 @@ def _app_graphs(m):
     out = [mt.bgsub_graph(m)[0], mt.features_graph(m, 48), mt.prior_graph(m, 2000, 32)[0],
            mt.level_graph(m, "level2", np.arange(0, 400, 3), 48, 2000, 900), mt.leaves_graph(m, 300, 2000),
            build_graph(m, [load_cascade("haarcascade_frontalface_default")], None, (320, 240))[0],
-           prep_graph(m, 640, 480), timing_graph(m, [300, 280], 3, 12, 500),
+           prep_graph(m, 640, 480), timing_graph(m, [300, 280], 3, 12, 500, visibility=(3211, 6300, 1700)),
            makeup_graph(m, None, P, mesh, cam, makeup_layers("glam"))[0]]
     return out
 

@@ -168,3 +168,34 @@ def test_project_and_bin_equal_the_makeup_records_and_tiles():
     for (tx, ty), tri in tiles.items():
         want[ty, tx] = len(tri)
     assert np.abs(counts - want).sum() <= 0.01 * want.sum() and want.sum() > 0
+
+
+def test_surface_equals_the_trackers_z_buffer_read_and_the_full_rasteriser():
+    """SURFACE (fn 16), the tracker's visibility on the PPE, gives ``render.surface_at``'s numpy answer to
+    the bit at the pixels the tracker reads (its points', its candidates' and their templates' corners) on
+    two models at three poses of the built-in clip, and ``rasterise``'s (a reference that shares no code
+    with either) where that covers the frame."""
+    from cellsim.apps.face.clip import builtin_clip
+    from cellsim.apps.face.model import load_model
+    from cellsim.apps.face.render import project, rasterise, surface_at, to_camera
+    from cellsim.apps.face.track import EXPR, facing, support_probes
+    from cellsim.runtime.ocl import get_device
+    dev = get_device()
+    _, truth, cam = builtin_clip(n=30, progress=False)
+    for name in ("round", "neutral"):
+        m = load_model(name)
+        for k in (3, 17, 29):
+            P = to_camera(m.shape(dict(zip(EXPR, truth.expr[k]))), truth.R[k], truth.t[k])
+            x = project(P, cam)
+            front = np.nonzero(facing(m, P))[0]
+            q = np.concatenate([x[front].astype(np.int64), support_probes(x, front[:400]),
+                                x[::7].astype(np.int64) + 3])       # and some off the face
+            q = q[(q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] < cam.width) & (q[:, 1] < cam.height)]
+            want_t, want_b = surface_at(P, m.faces, cam, q[:, 0], q[:, 1])
+            got_t, got_b = surface_at(P, m.faces, cam, q[:, 0], q[:, 1], device=dev)
+            assert np.array_equal(got_t, want_t) and np.array_equal(got_b, want_b), (name, k)
+            assert 0.5 < (got_t >= 0).mean() < 1                   # most on the face, some off it
+            if k == 17:
+                tri, bary = rasterise(P, m.faces, cam)
+                assert np.array_equal(got_t, tri[q[:, 1], q[:, 0]])
+                assert np.allclose(got_b, bary[q[:, 1], q[:, 0]], atol=1e-6)

@@ -191,9 +191,13 @@ class SpePose:
         return raw[:, :USED].astype(np.float64)            # the pad floats are never written
 
 
-def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templates: int, name: str = "pose"):
+def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templates: int, name: str = "pose",
+                 visibility: tuple | None = None, height: int = 480):
     """The pose phase as the models time it: each round's ``iters`` iterations (SPE normals, then the
-    PPE's solve) and its residual pass, chained through the header, then the PPE's re-seeding."""
+    PPE's solve) and its residual pass, chained through the header, then the PPE's visibility (the
+    model's vertices projected, ``host.cl`` fn 14, and the z-buffer read at the points' and candidates'
+    pixels, fn 16: ``visibility`` = (vertices, triangles, distinct pixels), the frame ``height`` rows)
+    and its re-seeding."""
     from .match import TPL
     g = TaskGraph(m, name)
     hr = g.region("pose header", nbytes=4 * HEADER)
@@ -203,11 +207,19 @@ def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templ
             _iteration(g, f"{name}{r}.{it}", hr, rr, n)
         g.ppe_step(f"{name} residuals {r}", None, reads=[hr, rr], writes=[hr],
                    calls=[HostCall("host", 12, n, 4 * HEADER + 4 * REC * n + 5 * n)])
+    seen = []
+    if visibility is not None:
+        nv, nt, npx = visibility
+        vr = g.region("visibility", nbytes=max(16, 20 * npx))
+        g.ppe_step(f"{name} visibility", None, reads=[hr], writes=[vr],
+                   calls=[HostCall("host", 14, nv, 64 + 32 * nv),
+                          HostCall("host", 16, nt, 16 * nv + 16 * nt + 24 * npx + 4 * (height + 1))])
+        seen = [vr]
     tpl = g.region("templates", nbytes=max(16, TPL * TPL * templates))
     calls = [HostCall("stream", 0, TPL * TPL * templates, 2 * TPL * TPL * templates)]
     if reseeded:
         calls.insert(0, HostCall("host", 13, reseeded, 104 * reseeded))
-    g.ppe_step(f"{name} re-seed", None, reads=[hr], writes=[tpl], calls=calls)
+    g.ppe_step(f"{name} re-seed", None, reads=[hr, *seen], writes=[tpl], calls=calls)
     return g
 
 

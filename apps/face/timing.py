@@ -8,8 +8,9 @@ A frame's work, phase by phase (each phase a graph; phases run one after another
    list into a local store, 169 SSDs, the scores put back.
 3. ``pose``: Gauss-Newton for pose and expression (``pose.py``): per iteration, SPE tasks accumulate the
    normal equations over their points (``kernels/pose.cl``) and the PPE solves (host fn 11); a residual
-   pass per round (fn 12) and the re-seeding (Shi-Tomasi scores, fn 13, and the new templates cut) on the
-   PPE (``pose.py``).
+   pass per round (fn 12), the visibility (the vertices projected, fn 14, and the z-buffer read at the
+   points' and candidates' pixels, fn 16) and the re-seeding (Shi-Tomasi scores, fn 13, and the new
+   templates cut) on the PPE (``pose.py``).
 4. ``makeup``: the make-up rasteriser (``makeup.py``), including its PPE projection and binning.
 5. ``hair``: the hair's blend and composite, tile by tile (``hair.py``).
 
@@ -37,10 +38,12 @@ def prep_graph(m: Machine, width: int, height: int) -> TaskGraph:
 
 
 def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corners, reseeded: int, pose_points,
-                 P, model, cam, tex, hair_db, views, weights, hair_A, frame_rgba=None, built: dict | None = None):
+                 P, model, cam, tex, hair_db, views, weights, hair_A, frame_rgba=None, built: dict | None = None,
+                 visibility: tuple | None = None):
     """The phases of one frame on machine ``m`` (a cell machine, or ``graph_machine`` of a PC).
     ``built``: graphs the functional run already built for ``m`` (``track``, ``makeup``, ``hair``), used as
-    they are instead of being built again."""
+    they are instead of being built again. ``visibility``: the size of the tracker's z-buffer read
+    (``FrameResult.visibility``)."""
     from .hair import hair_graph
     from .makeup import makeup_graph
     from .match import match_graph
@@ -49,7 +52,8 @@ def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corner
     phases.append(("track", built.get("track") or match_graph(m, gray, templates, corners)[0]))
     from .pose import timing_graph
     from .track import ITERS
-    phases.append(("pose", timing_graph(m, list(pose_points), ITERS, reseeded, len(templates))))
+    phases.append(("pose", timing_graph(m, list(pose_points), ITERS, reseeded, len(templates),
+                                        visibility=visibility, height=height)))
     if tex is not None:
         phases.append(("makeup", built.get("makeup") or makeup_graph(m, frame_rgba, P, model, cam, tex)[0]))
     if hair_db is not None:

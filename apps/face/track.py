@@ -161,14 +161,17 @@ def facing(model: FaceModel, P: np.ndarray, among: np.ndarray | None = None) -> 
 
 
 def visible(model: FaceModel, V: np.ndarray, R, t, cam: Camera, among: np.ndarray | None = None,
-            probes: np.ndarray | None = None, cand: np.ndarray | None = None):
+            probes: np.ndarray | None = None, cand: np.ndarray | None = None, device=None,
+            work: dict | None = None):
     """Vertices facing the camera and not hidden (z-buffer), eyeballs excluded: bool [N]. ``among``: only
     these vertices can be wanted (the rest come back False); the z-buffer is read only at the candidates'
     pixels (facing, not an eyeball, among those wanted), which gives the same answer for them.
 
     ``probes`` (pixels [M, 2], integer): also whether the face's own skin is nearest there (a triangle,
     not an eyeball's), read in the same z-buffer pass; then returns (visible, on the face [M]).
-    ``cand``: ``facing(model, P, among)``, when the caller has it."""
+    ``cand``: ``facing(model, P, among)``, when the caller has it. ``device``: the z-buffer read as the PPE's
+    counted step (``render.surface_at`` on the device), else in numpy; ``work``: gets the step's size,
+    (vertices, triangles, distinct pixels read), for the models."""
     P = to_camera(V, R, t)
     if cand is None:
         cand = facing(model, P, among)
@@ -183,7 +186,9 @@ def visible(model: FaceModel, V: np.ndarray, R, t, cam: Camera, among: np.ndarra
     if npr:
         xi = np.concatenate([xi, np.clip(probes[:, 0], 0, cam.width - 1)])
         yi = np.concatenate([yi, np.clip(probes[:, 1], 0, cam.height - 1)])
-    t_all, b_all = surface_at(P, model.faces, cam, xi, yi)     # the z-buffer at the candidates' pixels
+    t_all, b_all = surface_at(P, model.faces, cam, xi, yi, device)    # the z-buffer at the candidates' pixels
+    if work is not None:
+        work["surface"] = (len(V), len(model.faces), len(np.unique(yi * cam.width + xi)))
     t_at, b_at = t_all[:len(c)], b_all[:len(c)]
     ok = t_at >= 0
     Fv = model.faces[np.maximum(t_at, 0)]
@@ -239,14 +244,16 @@ def _posed(st: State, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
 
 
 def seed_candidates(st: State, gray: np.ndarray, cam: Camera, kept_idx: np.ndarray, kept_pos: np.ndarray,
-                    limit: int | None, posed: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+                    limit: int | None, posed: tuple | None = None, device=None,
+                    work: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """At the current pose: which of the vertices ``kept_idx`` and the candidates are visible (``visible``:
     bool [N], False for the rest), and the vertices a frame may seed from, best-textured first (Shi-Tomasi
     score of the 8 x 8 patch at each one's projection), at most ``limit`` (None: all): facing, inside the
     frame's margin, not kept, at least ``MIN_GAP`` from every kept point, visible, and with the template's
     four corners on the face's own skin (not the background, an eyeball or the open mouth; read in the
     same z-buffer pass as the visibility). A template that straddles the face's outline or an eye follows
-    what is behind it as much as the face. ``posed``: ``_posed(st, cam)``, when the caller has it."""
+    what is behind it as much as the face. ``posed``: ``_posed(st, cam)``, when the caller has it;
+    ``device`` and ``work``: ``visible``'s."""
     V, P = posed or _posed(st, cam)
     front = facing(st.model, to_camera(V, st.R, st.t), _inside(P, cam))
     cand = np.nonzero(front)[0]
@@ -263,7 +270,8 @@ def seed_candidates(st: State, gray: np.ndarray, cam: Camera, kept_idx: np.ndarr
     need = np.zeros(len(front), bool)
     need[kept_idx] = True
     need[cand] = True
-    vis, on = visible(st.model, V, st.R, st.t, cam, probes=support_probes(P, cand), cand=front & need)
+    vis, on = visible(st.model, V, st.R, st.t, cam, probes=support_probes(P, cand), cand=front & need, device=device,
+                      work=work)
     return vis, cand[vis[cand] & on.reshape(-1, 4).all(1)]
 
 
@@ -360,6 +368,7 @@ class FrameResult:
     templates: np.ndarray
     graph: object = None     # the matching graph this frame ran (the same plan the models time)
     pose_points: list = None  # points in each Gauss-Newton round
+    visibility: tuple = None  # the z-buffer read's size: (vertices, triangles, distinct pixels), for the models
 
 
 def fit(st: State, x: np.ndarray, idx: np.ndarray, cam: Camera, parts_fn, rounds: int = ROUNDS,
@@ -432,7 +441,10 @@ class Tracker:
         _, c = windows(new_pos, cam)                         # next frame's window must stay in the frame
         fits = (c[:, 0] >= 0) & (c[:, 1] >= 0) & (c[:, 0] + WIN <= cam.width) & (c[:, 1] + WIN <= cam.height)
         # visibility, and the seeding candidates (those clear of the points that may be kept)
-        vis, order = seed_candidates(st, gray, cam, st.idx[ok & fits], new_pos[ok & fits], PROBES, posed)
+        from cellsim.runtime import get_device
+        work: dict = {}
+        vis, order = seed_candidates(st, gray, cam, st.idx[ok & fits], new_pos[ok & fits], PROBES, posed,
+                                     self.device or get_device(), work)
         # a point the fit leaves more than KEEP_PX from its reprojection (or 2.5 medians of them) is re-seeded;
         # an eyelid's, which the blink's fit follows a frame late, more than KEEP_LID_PX
         off = np.linalg.norm(tracked - P[st.idx], axis=1)
@@ -451,4 +463,4 @@ class Tracker:
         added = seed(st, gray, cam, keep=keep, n=self.n, order=order, posed=posed)
         return FrameResult(*result, st.R.copy(), st.t.copy(), st.expr.copy(), added,
                            st.ids[-added:] if added else st.ids[:0], st.pos[-added:] if added else st.pos[:0],
-                           corners, tpl, g, counts)
+                           corners, tpl, g, counts, work["surface"])

@@ -192,12 +192,13 @@ class SpePose:
 
 
 def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templates: int, name: str = "pose",
-                 visibility: tuple | None = None, height: int = 480):
+                 visibility: tuple | None = None, height: int = 480, scored: int | None = None):
     """The pose phase as the models time it: each round's ``iters`` iterations (SPE normals, then the
     PPE's solve) and its residual pass, chained through the header, then the PPE's visibility (the
     model's vertices projected, ``host.cl`` fn 14, and the z-buffer read at the points' and candidates'
     pixels, fn 16: ``visibility`` = (vertices, triangles, distinct pixels), the frame ``height`` rows)
-    and its re-seeding."""
+    and its re-seeding: the Shi-Tomasi scores of the ``scored`` candidates (``reseeded`` when not given)
+    and the templates cut."""
     from .match import TPL
     g = TaskGraph(m, name)
     hr = g.region("pose header", nbytes=4 * HEADER)
@@ -217,8 +218,9 @@ def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templ
         seen = [vr]
     tpl = g.region("templates", nbytes=max(16, TPL * TPL * templates))
     calls = [HostCall("stream", 0, TPL * TPL * templates, 2 * TPL * TPL * templates)]
-    if reseeded:
-        calls.insert(0, HostCall("host", 13, reseeded, 104 * reseeded))
+    scores = reseeded if scored is None else scored
+    if scores:
+        calls.insert(0, HostCall("host", 13, scores, 104 * scores))
     g.ppe_step(f"{name} re-seed", None, reads=[hr, *seen], writes=[tpl], calls=calls)
     return g
 

@@ -253,7 +253,7 @@ def seed_candidates(st: State, gray: np.ndarray, cam: Camera, kept_idx: np.ndarr
     four corners on the face's own skin (not the background, an eyeball or the open mouth; read in the
     same z-buffer pass as the visibility). A template that straddles the face's outline or an eye follows
     what is behind it as much as the face. ``posed``: ``_posed(st, cam)``, when the caller has it;
-    ``device`` and ``work``: ``visible``'s."""
+    ``device``: ``visible``'s; ``work`` gets ``visible``'s and the number of candidates scored."""
     V, P = posed or _posed(st, cam)
     front = facing(st.model, to_camera(V, st.R, st.t), _inside(P, cam))
     cand = np.nonzero(front)[0]
@@ -263,6 +263,8 @@ def seed_candidates(st: State, gray: np.ndarray, cam: Camera, kept_idx: np.ndarr
         d, _ = cKDTree(kept_pos).query(P[cand])
         cand = cand[d >= MIN_GAP]
     cand = cand[np.argsort(-texture_score(gray, P[cand]), kind="stable")]
+    if work is not None:
+        work["scored"] = len(cand)
     if limit is not None:
         cand = cand[:limit]
     # the z-buffer read at the vertices whose visibility is asked for: those that may be kept, and the
@@ -369,6 +371,7 @@ class FrameResult:
     graph: object = None     # the matching graph this frame ran (the same plan the models time)
     pose_points: list = None  # points in each Gauss-Newton round
     visibility: tuple = None  # the z-buffer read's size: (vertices, triangles, distinct pixels), for the models
+    scored: int = None        # the candidates whose texture was scored (the re-seeding's Shi-Tomasi scores)
 
 
 def fit(st: State, x: np.ndarray, idx: np.ndarray, cam: Camera, parts_fn, rounds: int = ROUNDS,
@@ -463,4 +466,4 @@ class Tracker:
         added = seed(st, gray, cam, keep=keep, n=self.n, order=order, posed=posed)
         return FrameResult(*result, st.R.copy(), st.t.copy(), st.expr.copy(), added,
                            st.ids[-added:] if added else st.ids[:0], st.pos[-added:] if added else st.pos[:0],
-                           corners, tpl, g, counts, work["surface"])
+                           corners, tpl, g, counts, work["surface"], work["scored"])

@@ -159,9 +159,8 @@ def surface_at(P: np.ndarray, F: np.ndarray, cam: Camera, px: np.ndarray, py: np
         from cellsim.kernels import host
         src, prm, dst = host.surface_input(P, F, cam, px, py)
         out = host.run(16, src, dst, arg=len(F), prm=prm, device=device)
-        q = np.unique(np.asarray(py, np.int64) * w + np.asarray(px, np.int64), return_inverse=True)[1]
-        n = int(np.frombuffer(prm[12:16], np.int32)[0])
-        res = out[:16 * n].view(np.int32).reshape(-1, 4)
+        upix, q = np.unique(np.asarray(py, np.int64) * w + np.asarray(px, np.int64), return_inverse=True)
+        res = out[:16 * len(upix)].view(np.int32).reshape(-1, 4)       # (the pixels in surface_input's order)
         return res[q, 0], res[q, 1:].view(np.float32)
     pix_q = np.asarray(py, np.int64) * w + np.asarray(px, np.int64)
     upix, back = np.unique(pix_q, return_inverse=True)

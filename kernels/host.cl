@@ -71,6 +71,11 @@
  *                 then the three barycentrics as floats), np floats (the nearest 1/z), H + 1 ints (each
  *                 row's first wanted pixel), H rows of (W + 255) / 256 uints (a bit a block of 8 pixels:
  *                 whether it holds a wanted pixel). units: triangles.
+ *   fn 17 NORMALS the face's vertices that face the camera (apps/face/track.py facing): area-weighted
+ *                 vertex normals (each triangle's edge cross product added to its three corners), then per
+ *                 vertex the cosine between its normal and its direction from the camera. src nv float4
+ *                 camera-space vertices (x, y, z, pad), nt int4 triangles; params int nv. dst nv float4 (the
+ *                 summed normals), nv floats (the cosines). units: triangles.
  */
 #include "spe.h"
 #include "pixels.h"
@@ -676,6 +681,29 @@ static void surface(__local const uchar *src, __local uchar *dst, int nt, __glob
     }
 }
 
+/* NORMALS: facing's normals in float32 (numpy sums them in float64: equal to rounding) */
+static void normals(__local const uchar *src, __local uchar *dst, int nt, __global const uchar *params) {
+    const int nv = P(params, 0);
+    __local const float4 *v = (__local const float4 *)src;
+    __local const int4 *tri = (__local const int4 *)(src + 16 * nv);
+    __local float4 *n = (__local float4 *)dst;
+    __local float *cosv = (__local float *)(dst + 16 * nv);
+    for (int i = 0; i < nv; ++i) n[i] = (float4)(0.0f);
+    for (int t = 0; t < nt; ++t) {
+        const int4 q = tri[t];
+        const float4 a = v[q.x], e1 = v[q.y] - a, e2 = v[q.z] - a;
+        const float4 c = (float4)(e1.y * e2.z - e1.z * e2.y, e1.z * e2.x - e1.x * e2.z, e1.x * e2.y - e1.y * e2.x, 0.0f);
+        n[q.x] += c;
+        n[q.y] += c;
+        n[q.z] += c;
+    }
+    for (int i = 0; i < nv; ++i) {
+        const float4 m = n[i], p = v[i];
+        const float ln = sqrt(m.x * m.x + m.y * m.y + m.z * m.z), lp = sqrt(p.x * p.x + p.y * p.y + p.z * p.z);
+        cosv[i] = (m.x * p.x + m.y * p.y + m.z * p.z) / (SMAX(ln, 1e-12f) * lp);
+    }
+}
+
 void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int arg,
                  __global const uchar *params) {
     if (get_local_id(0) == 0) {
@@ -696,6 +724,7 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
         else if (fn == 14) project((__local const float *)src, (__local float *)dst, (nbytes - 64) / 16);
         else if (fn == 15) bin(src, dst, arg, params);
         else if (fn == 16) surface(src, dst, arg, params);
+        else if (fn == 17) normals(src, dst, arg, params);
     }
     barrier(CLK_LOCAL_MEM_FENCE);
 }

@@ -14,14 +14,14 @@ import numpy as np
 
 NAMES = {0: "erode3", 1: "dilate3", 2: "resample", 3: "chamfer", 4: "maxfilter", 5: "align", 6: "pack",
          7: "select", 8: "leaves", 9: "resize8", 10: "prep", 11: "solve", 12: "residuals", 13: "tensor",
-         14: "project", 15: "bin", 16: "surface"}
+         14: "project", 15: "bin", 16: "surface", 17: "normals"}
 UNITS = {0: "pixel", 1: "pixel", 2: "output pixel", 3: "pixel", 4: "pixel", 5: "fine output pixel",
          6: "pixel", 7: "node or member", 8: "sample", 9: "output pixel", 10: "pixel", 11: "part",
-         12: "point", 13: "point", 14: "vertex", 15: "triangle", 16: "triangle"}
+         12: "point", 13: "point", 14: "vertex", 15: "triangle", 16: "triangle", 17: "triangle"}
 SIZES = {0: (1024, 4096, 2048), 1: (1024, 4096, 2048), 2: (1024, 4096, 2048), 3: (1024, 4096, 2048),
          4: (1024, 4096, 2048), 5: (1024, 4096, 2304), 6: (1024, 4096, 2304), 7: (256, 1024, 512),
          8: (1024, 3072, 2048), 9: (1024, 4096, 2048), 10: (1024, 4096, 2048), 11: (2, 8, 4),
-         12: (16, 64, 32), 13: (4, 16, 8), 14: (64, 256, 128), 15: (48, 160, 96), 16: (48, 160, 96)}
+         12: (16, 64, 32), 13: (4, 16, 8), 14: (64, 256, 128), 15: (48, 160, 96), 16: (48, 160, 96), 17: (64, 256, 128)}
 # the binning's work per triangle depends on which triangles (culled or not, how many tiles each meets):
 # its linear fit is checked to 5%
 # and the surface's per triangle on whether it faces the camera and how many wanted pixels its box holds
@@ -248,7 +248,7 @@ def case(fn: int, n: int):
         g = _gray()
         pts = np.stack([rng.integers(20, 490, n), rng.integers(20, 490, n)], 1)
         return tensor_input(g, pts), 4 * n, 0, b"", 100 * n
-    if fn in (14, 15, 16):
+    if fn in (14, 15, 16, 17):
         src, prm, dst = face_input(fn, n)
         return src, dst, n, prm, len(src)
     raise KeyError(fn)
@@ -322,7 +322,43 @@ def face_input(fn: int, n: int):
         inbox = ((q[:, None, 0] >= lo[None, :, 0]) & (q[:, None, 0] <= hi[None, :, 0])
                  & (q[:, None, 1] >= lo[None, :, 1]) & (q[:, None, 1] <= hi[None, :, 1])).any(1)
         return surface_input(to_camera(m.vertices[used], R, t), faces.reshape(-1, 3), cam, q[inbox, 0], q[inbox, 1])
+    if fn == 17:
+        # a patch of the mesh (breadth first through shared vertices from the cheek's triangle): about as
+        # many vertices a triangle as the whole mesh has (0.51), where random triangles have 2.8
+        from cellsim.apps.face.render import to_camera
+        tri = _patch(m.faces, n, int(np.argmin(np.abs(m.vertices[m.faces[:, 0], 0] - 0.04)
+                                               + np.abs(m.vertices[m.faces[:, 0], 1]))))
+        used, faces = np.unique(m.faces[tri], return_inverse=True)
+        return normals_input(to_camera(m.vertices[used], R, t), faces.reshape(-1, 3))
     return bin_input(m, faces.reshape(-1, 3), m.eye_faces[tri], R, t, cam, vertices=used)
+
+
+def _patch(faces: np.ndarray, n: int, start: int) -> np.ndarray:
+    """The first ``n`` triangles reached from ``start`` breadth first through shared vertices (nested: a
+    larger count takes the smaller's triangles too)."""
+    from collections import deque
+    by_vertex: dict = {}
+    for t, f in enumerate(faces.tolist()):
+        for v in f:
+            by_vertex.setdefault(v, []).append(t)
+    order, seen, todo = [start], {start}, deque([start])
+    while todo and len(order) < n:
+        for v in faces[todo.popleft()].tolist():
+            for u in by_vertex[v]:
+                if u not in seen:
+                    seen.add(u)
+                    order.append(u)
+                    todo.append(u)
+    return np.array(order[:n])
+
+
+def normals_input(P: np.ndarray, faces: np.ndarray):
+    """NORMALS' (src, params, dst bytes) for camera-space vertices ``P`` and triangles ``faces``."""
+    V = np.zeros((len(P), 4), np.float32)
+    V[:, :3] = P
+    tris = np.zeros((len(faces), 4), np.int32)
+    tris[:, :3] = faces
+    return np.concatenate([_u8(V), _u8(tris)]), params(len(P)), 20 * len(P)
 
 
 def surface_input(P: np.ndarray, faces: np.ndarray, cam, px: np.ndarray, py: np.ndarray):

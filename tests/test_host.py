@@ -199,3 +199,24 @@ def test_surface_equals_the_trackers_z_buffer_read_and_the_full_rasteriser():
                 tri, bary = rasterise(P, m.faces, cam)
                 assert np.array_equal(got_t, tri[q[:, 1], q[:, 0]])
                 assert np.allclose(got_b, bary[q[:, 1], q[:, 0]], atol=1e-6)
+
+
+def test_normals_equal_the_trackers_facing_test():
+    """NORMALS (fn 17), the facing test the tracker's visibility starts from, gives ``facing``'s cosines
+    (numpy's area-weighted normals, in float64) to float32 rounding, and the same facing vertices."""
+    from cellsim.apps.face.clip import builtin_clip
+    from cellsim.apps.face.model import load_model
+    from cellsim.apps.face.render import to_camera, vertex_normals
+    from cellsim.apps.face.track import EXPR, facing
+    _, truth, cam = builtin_clip(n=20, progress=False)
+    for name, k in (("round", 5), ("neutral", 17)):
+        m = load_model(name)
+        P = to_camera(m.shape(dict(zip(EXPR, truth.expr[k]))), truth.R[k], truth.t[k])
+        src, prm, dst = H.normals_input(P, m.faces)
+        got = H.run(17, src, dst, arg=len(m.faces), prm=prm).view(np.float32)[4 * len(P):]
+        want = (vertex_normals(P, m.faces) * (P / np.linalg.norm(P, axis=1, keepdims=True))).sum(1)
+        assert np.allclose(got, want, atol=1e-4) and not np.allclose(got, -want, atol=1e-4)
+        front = got < -0.25
+        front[m.eye_vertices] = False
+        ref = facing(m, P)
+        assert (front != ref).sum() <= 2 and 0.3 < ref.mean() < 0.8, name

@@ -195,8 +195,9 @@ def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templ
                  visibility: tuple | None = None, height: int = 480, scored: int | None = None):
     """The pose phase as the models time it: each round's ``iters`` iterations (SPE normals, then the
     PPE's solve) and its residual pass, chained through the header, then the PPE's visibility (the
-    model's vertices projected, ``host.cl`` fn 14, and the z-buffer read at the points' and candidates'
-    pixels, fn 16: ``visibility`` = (vertices, triangles, distinct pixels), the frame ``height`` rows)
+    vertices facing the camera, ``host.cl`` fn 17, the vertices projected, fn 14, and the z-buffer read
+    at the points' and candidates' pixels, fn 16: ``visibility`` = (vertices, triangles, distinct
+    pixels), the frame ``height`` rows)
     and its re-seeding: the Shi-Tomasi scores of the ``scored`` candidates (``reseeded`` when not given)
     and the templates cut."""
     from .match import TPL
@@ -213,7 +214,8 @@ def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templ
         nv, nt, npx = visibility
         vr = g.region("visibility", nbytes=max(16, 20 * npx))
         g.ppe_step(f"{name} visibility", None, reads=[hr], writes=[vr],
-                   calls=[HostCall("host", 14, nv, 64 + 32 * nv),
+                   calls=[HostCall("host", 17, nt, 36 * nv + 16 * nt),
+                          HostCall("host", 14, nv, 64 + 32 * nv),
                           HostCall("host", 16, nt, 16 * nv + 16 * nt + 24 * npx + 4 * (height + 1))])
         seen = [vr]
     tpl = g.region("templates", nbytes=max(16, TPL * TPL * templates))

@@ -310,12 +310,15 @@ def face_input(fn: int, n: int):
         # and the four template corners of some, those in the chosen triangles' boxes; 460 vertices and
         # 200 corner sets put 3.5 wanted pixels in a triangle's box (7.1 box rows a triangle), as the
         # built-in clip's frames do (3.4 and 7.0: 1,699 distinct pixels over all 6,300 triangles)
-        from cellsim.apps.face.render import project, to_camera
-        from cellsim.apps.face.track import PROBES, facing, support_probes
+        from cellsim.apps.face.render import project, to_camera, vertex_normals
         P = to_camera(m.vertices, R, t)
         x = project(P, cam)
-        front = rng.permutation(np.nonzero(facing(m, P))[0])[:460]
-        q = np.concatenate([x[front].astype(np.int64), support_probes(x, front[:PROBES // 2])])
+        cos = (vertex_normals(P, m.faces) * (P / np.linalg.norm(P, axis=1, keepdims=True))).sum(1)
+        cos[m.eye_vertices] = 0                                # (track.facing)
+        front = rng.permutation(np.nonzero(cos < -0.25)[0])[:460]
+        corners = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]]) * 3.5      # (track.support_probes)
+        q = np.concatenate([x[front].astype(np.int64),
+                            (x[front[:200], None, :] + corners).reshape(-1, 2).astype(np.int64)])
         q = q[(q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] < cam.width) & (q[:, 1] < cam.height)]
         c = x[m.faces[tri]]                                  # [n, 3, 2]
         lo, hi = np.floor(c.min(1) - 0.5), np.ceil(c.max(1) - 0.5)
@@ -359,6 +362,16 @@ def normals_input(P: np.ndarray, faces: np.ndarray):
     tris = np.zeros((len(faces), 4), np.int32)
     tris[:, :3] = faces
     return np.concatenate([_u8(V), _u8(tris)]), params(len(P)), 20 * len(P)
+
+
+def surface(P: np.ndarray, faces: np.ndarray, cam, px: np.ndarray, py: np.ndarray, device=None):
+    """SURFACE run on the device (one work-item, as the PPE): ``render.surface_at``'s (tri [n] int32, bary
+    [n, 3] float32) at the pixels (px, py), from the code the models count."""
+    src, prm, dst = surface_input(P, faces, cam, px, py)
+    out = run(16, src, dst, arg=len(faces), prm=prm, device=device)
+    upix, q = np.unique(np.asarray(py, np.int64) * cam.width + np.asarray(px, np.int64), return_inverse=True)
+    res = out[:16 * len(upix)].view(np.int32).reshape(-1, 4)         # (the pixels in surface_input's order)
+    return res[q, 0], res[q, 1:].view(np.float32)
 
 
 def surface_input(P: np.ndarray, faces: np.ndarray, cam, px: np.ndarray, py: np.ndarray):

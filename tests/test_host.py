@@ -171,7 +171,7 @@ def test_project_and_bin_equal_the_makeup_records_and_tiles():
 
 
 def test_surface_equals_the_trackers_z_buffer_read_and_the_full_rasteriser():
-    """SURFACE (fn 16), the tracker's visibility on the PPE, gives ``render.surface_at``'s numpy answer to
+    """SURFACE (fn 16, ``host.surface``), the tracker's visibility on the PPE, gives ``render.surface_at``'s numpy answer to
     the bit at the pixels the tracker reads (its points', its candidates' and their templates' corners) on
     two models at three poses of the built-in clip, and ``rasterise``'s (a reference that shares no code
     with either) where that covers the frame."""
@@ -192,7 +192,7 @@ def test_surface_equals_the_trackers_z_buffer_read_and_the_full_rasteriser():
                                 x[::7].astype(np.int64) + 3])       # and some off the face
             q = q[(q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] < cam.width) & (q[:, 1] < cam.height)]
             want_t, want_b = surface_at(P, m.faces, cam, q[:, 0], q[:, 1])
-            got_t, got_b = surface_at(P, m.faces, cam, q[:, 0], q[:, 1], device=dev)
+            got_t, got_b = H.surface(P, m.faces, cam, q[:, 0], q[:, 1], dev)
             assert np.array_equal(got_t, want_t) and np.array_equal(got_b, want_b), (name, k)
             assert 0.5 < (got_t >= 0).mean() < 1                   # most on the face, some off it
             if k == 17:

@@ -144,24 +144,16 @@ def rasterise(P: np.ndarray, F: np.ndarray, cam: Camera, x0: int = 0, y0: int = 
     return out_t.reshape(h, w), out_b.reshape(h, w, 3)
 
 
-def surface_at(P: np.ndarray, F: np.ndarray, cam: Camera, px: np.ndarray, py: np.ndarray, device=None):
+def surface_at(P: np.ndarray, F: np.ndarray, cam: Camera, px: np.ndarray, py: np.ndarray):
     """``rasterise``'s answer at the pixels (px, py) only (integer, inside the frame): the nearest
     covering triangle and its perspective-correct barycentrics there, (tri [n] int32, bary [n, 3]),
     equal to ``rasterise(P, F, cam)`` read at those pixels. The same float32 arithmetic and tie-breaks
     (nearest, then the lower triangle), but the coverage test runs only where a triangle's box meets a
     wanted pixel: the tracker needs the surface at its few thousand vertices, not at every pixel.
 
-    With ``device``: the PPE's step that the models count (``kernels/host.cl`` fn 16 SURFACE), run there
-    (one work-item); without, this numpy form, its reference (the two give the same answer,
-    tests/test_host.py)."""
+    The reference of the PPE's step that the models count, ``kernels/host.cl`` fn 16 SURFACE
+    (``kernels/host.py`` ``surface`` runs it; the two give the same answer, tests/test_host.py)."""
     w, h = cam.width, cam.height
-    if device is not None:
-        from cellsim.kernels import host
-        src, prm, dst = host.surface_input(P, F, cam, px, py)
-        out = host.run(16, src, dst, arg=len(F), prm=prm, device=device)
-        upix, q = np.unique(np.asarray(py, np.int64) * w + np.asarray(px, np.int64), return_inverse=True)
-        res = out[:16 * len(upix)].view(np.int32).reshape(-1, 4)       # (the pixels in surface_input's order)
-        return res[q, 0], res[q, 1:].view(np.float32)
     pix_q = np.asarray(py, np.int64) * w + np.asarray(px, np.int64)
     upix, back = np.unique(pix_q, return_inverse=True)
     tab, izF, (bx0, bx1, by0, by1), ids = _setup(P, F, cam, 0, 0, w, h)

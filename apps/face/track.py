@@ -169,9 +169,10 @@ def visible(model: FaceModel, V: np.ndarray, R, t, cam: Camera, among: np.ndarra
 
     ``probes`` (pixels [M, 2], integer): also whether the face's own skin is nearest there (a triangle,
     not an eyeball's), read in the same z-buffer pass; then returns (visible, on the face [M]).
-    ``cand``: ``facing(model, P, among)``, when the caller has it. ``device``: the z-buffer read as the PPE's
-    counted step (``render.surface_at`` on the device), else in numpy; ``work``: gets the step's size,
-    (vertices, triangles, distinct pixels read), for the models."""
+    ``cand``: ``facing(model, P, among)``, when the caller has it. ``device``: the z-buffer read as the
+    PPE's counted step on the device (``kernels/host.py`` ``surface``), else in numpy
+    (``render.surface_at``); ``work``: gets the step's size, (vertices, triangles, distinct pixels
+    read), for the models."""
     P = to_camera(V, R, t)
     if cand is None:
         cand = facing(model, P, among)
@@ -186,7 +187,11 @@ def visible(model: FaceModel, V: np.ndarray, R, t, cam: Camera, among: np.ndarra
     if npr:
         xi = np.concatenate([xi, np.clip(probes[:, 0], 0, cam.width - 1)])
         yi = np.concatenate([yi, np.clip(probes[:, 1], 0, cam.height - 1)])
-    t_all, b_all = surface_at(P, model.faces, cam, xi, yi, device)    # the z-buffer at the candidates' pixels
+    if device is None:                                        # the z-buffer at the candidates' pixels
+        t_all, b_all = surface_at(P, model.faces, cam, xi, yi)
+    else:
+        from cellsim.kernels.host import surface
+        t_all, b_all = surface(P, model.faces, cam, xi, yi, device)
     if work is not None:
         work["surface"] = (len(V), len(model.faces), len(np.unique(yi * cam.width + xi)))
     t_at, b_at = t_all[:len(c)], b_all[:len(c)]

@@ -631,8 +631,10 @@ static void surface(__local const uchar *src, __local uchar *dst, int nt, __glob
         /* the box of pixel centres, clipped to the frame (selects, as fsel or minss: the corners of a
            triangle in front are never NaN; clamped before the cast, which cannot overflow; floor and ceil
            by the cast's truncation, as fctiwz does) */
-        const float mnx = SMAX(SMIN(SMIN(ax, bx), cx) - 0.5f, -1.0e9f), mxx = SMIN(SMAX(SMAX(ax, bx), cx) - 0.5f, 1.0e9f);
-        const float mny = SMAX(SMIN(SMIN(ay, by), cy) - 0.5f, -1.0e9f), mxy = SMIN(SMAX(SMAX(ay, by), cy) - 0.5f, 1.0e9f);
+        const float mnx = SMAX(SMIN(SMIN(ax, bx), cx) - 0.5f, -1.0e9f);
+        const float mxx = SMIN(SMAX(SMAX(ax, bx), cx) - 0.5f, 1.0e9f);
+        const float mny = SMAX(SMIN(SMIN(ay, by), cy) - 0.5f, -1.0e9f);
+        const float mxy = SMIN(SMAX(SMAX(ay, by), cy) - 0.5f, 1.0e9f);
         const int ix0 = (int)mnx, ix1 = (int)mxx, iy0 = (int)mny, iy1 = (int)mxy;
         const int x0 = SMAX(0, ix0 - (mnx < (float)ix0)), x1 = SMIN(W - 1, ix1 + (mxx > (float)ix1));
         const int y0 = SMAX(0, iy0 - (mny < (float)iy0)), y1 = SMIN(H - 1, iy1 + (mxy > (float)iy1));
@@ -692,7 +694,8 @@ static void normals(__local const uchar *src, __local uchar *dst, int nt, __glob
     for (int t = 0; t < nt; ++t) {
         const int4 q = tri[t];
         const float4 a = v[q.x], e1 = v[q.y] - a, e2 = v[q.z] - a;
-        const float4 c = (float4)(e1.y * e2.z - e1.z * e2.y, e1.z * e2.x - e1.x * e2.z, e1.x * e2.y - e1.y * e2.x, 0.0f);
+        const float4 c = (float4)(e1.y * e2.z - e1.z * e2.y, e1.z * e2.x - e1.x * e2.z,
+                                  e1.x * e2.y - e1.y * e2.x, 0.0f);
         n[q.x] += c;
         n[q.y] += c;
         n[q.z] += c;

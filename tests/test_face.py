@@ -779,8 +779,8 @@ def test_a_render_that_fails_in_the_worker_names_its_frame(cell, device, stage_s
 def test_the_trackers_visibility_is_counted_on_the_models(cell, pc, device):
     """The z-buffer read at the tracker's points and candidates runs every frame: the models time it as
     the PPE's (a PC core's) step, the facing test (host.cl fn 17), the vertices projected (fn 14) and
-    SURFACE (fn 16) at the frame's own size, before the re-seeding that uses it; and the re-seeding's Shi-Tomasi scores are charged for
-    every candidate scored, not only the points seeded."""
+    SURFACE (fn 16) at the frame's own size, before the re-seeding that uses it; and the re-seeding's
+    Shi-Tomasi scores are charged for every candidate scored, not only the points seeded."""
     from cellsim.apps.face.clip import builtin_clip, first_chin
     from cellsim.apps.face.pose import timing_graph
     from cellsim.apps.face.track import Tracker
@@ -796,7 +796,8 @@ def test_the_trackers_visibility_is_counted_on_the_models(cell, pc, device):
         g = timing_graph(gm, res.pose_points, 3, res.reseeded, len(res.templates), visibility=res.visibility,
                          height=cam.height, scored=res.scored)
         step = g["pose visibility"]
-        assert [(c.kernel, c.fn, c.units) for c in step.calls] == [("host", 17, nt), ("host", 14, nv), ("host", 16, nt)]
+        assert [(c.kernel, c.fn, c.units) for c in step.calls] == [("host", 17, nt), ("host", 14, nv),
+                                                                   ("host", 16, nt)]
         assert step.index in g.ancestors(g["pose re-seed"].index)
         c = g["pose re-seed"].calls[0]
         assert (c.kernel, c.fn, c.units) == ("host", 13, res.scored) and res.scored > res.reseeded

@@ -171,10 +171,10 @@ def test_project_and_bin_equal_the_makeup_records_and_tiles():
 
 
 def test_surface_equals_the_trackers_z_buffer_read_and_the_full_rasteriser():
-    """SURFACE (fn 16, ``host.surface``), the tracker's visibility on the PPE, gives ``render.surface_at``'s numpy answer to
-    the bit at the pixels the tracker reads (its points', its candidates' and their templates' corners) on
-    two models at three poses of the built-in clip, and ``rasterise``'s (a reference that shares no code
-    with either) where that covers the frame."""
+    """SURFACE (fn 16, ``host.surface``), the tracker's visibility on the PPE, gives ``render.surface_at``'s
+    numpy answer to the bit at the pixels the tracker reads (its points', its candidates' and their
+    templates' corners) on two models at three poses of the built-in clip, and ``rasterise``'s (a reference
+    that shares no code with either) where that covers the frame."""
     from cellsim.apps.face.clip import builtin_clip
     from cellsim.apps.face.model import load_model
     from cellsim.apps.face.render import project, rasterise, surface_at, to_camera

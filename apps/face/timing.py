@@ -9,8 +9,8 @@ A frame's work, phase by phase (each phase a graph; phases run one after another
 3. ``pose``: Gauss-Newton for pose and expression (``pose.py``): per iteration, SPE tasks accumulate the
    normal equations over their points (``kernels/pose.cl``) and the PPE solves (host fn 11); a residual
    pass per round (fn 12), the visibility (the vertices facing the camera, fn 17, the vertices projected,
-   fn 14, and the z-buffer read at the points' and candidates' pixels, fn 16) and the re-seeding (Shi-Tomasi scores, fn 13, and the new
-   templates cut) on the PPE (``pose.py``).
+   fn 14, and the z-buffer read at the points' and candidates' pixels, fn 16) and the re-seeding
+   (Shi-Tomasi scores, fn 13, and the new templates cut) on the PPE (``pose.py``).
 4. ``makeup``: the make-up rasteriser (``makeup.py``), including its PPE projection and binning.
 5. ``hair``: the hair's blend and composite, tile by tile (``hair.py``).
 

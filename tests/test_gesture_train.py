@@ -101,4 +101,4 @@ def test_the_stage_options_set_every_stage(cell, device, tmp_path, monkeypatch):
     T.train_all(cell, out, device=device, **{**SMALL, "stages": 2, "max_weak": 2, "min_tpr": 0.9})
     log = json.loads((out / "palm.cascade.json").read_text())["meta"]["stages"]
     assert len(log) == 2 and all(s["weak"] <= 2 for s in log)
-    assert all(0.9 <= s["tpr"] < 0.995 for s in log)      # set at 0.9, not the default's 0.995
+    assert all(0.9 <= s["tpr"] < 0.95 for s in log)       # set at 0.9 (the default, 0.995, passes 59 of the 60)

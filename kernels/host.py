@@ -310,15 +310,11 @@ def face_input(fn: int, n: int):
         # and the four template corners of some, those in the chosen triangles' boxes; 460 vertices and
         # 200 corner sets put 3.5 wanted pixels in a triangle's box (7.1 box rows a triangle), as the
         # built-in clip's frames do (3.4 and 7.0: 1,699 distinct pixels over all 6,300 triangles)
-        from cellsim.apps.face.render import project, to_camera, vertex_normals
+        from cellsim.apps.face.render import facing, project, support_probes, to_camera
         P = to_camera(m.vertices, R, t)
         x = project(P, cam)
-        cos = (vertex_normals(P, m.faces) * (P / np.linalg.norm(P, axis=1, keepdims=True))).sum(1)
-        cos[m.eye_vertices] = 0                                # (track.facing)
-        front = rng.permutation(np.nonzero(cos < -0.25)[0])[:460]
-        corners = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]]) * 3.5      # (track.support_probes)
-        q = np.concatenate([x[front].astype(np.int64),
-                            (x[front[:200], None, :] + corners).reshape(-1, 2).astype(np.int64)])
+        front = rng.permutation(np.nonzero(facing(m, P))[0])[:460]
+        q = np.concatenate([x[front].astype(np.int64), support_probes(x, front[:200])])
         q = q[(q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] < cam.width) & (q[:, 1] < cam.height)]
         c = x[m.faces[tri]]                                  # [n, 3, 2]
         lo, hi = np.floor(c.min(1) - 0.5), np.ceil(c.max(1) - 0.5)
@@ -367,18 +363,24 @@ def normals_input(P: np.ndarray, faces: np.ndarray):
 def surface(P: np.ndarray, faces: np.ndarray, cam, px: np.ndarray, py: np.ndarray, device=None):
     """SURFACE run on the device (one work-item, as the PPE): ``render.surface_at``'s (tri [n] int32, bary
     [n, 3] float32) at the pixels (px, py), from the code the models count."""
-    src, prm, dst = surface_input(P, faces, cam, px, py)
-    out = run(16, src, dst, arg=len(faces), prm=prm, device=device)
     upix, q = np.unique(np.asarray(py, np.int64) * cam.width + np.asarray(px, np.int64), return_inverse=True)
-    res = out[:16 * len(upix)].view(np.int32).reshape(-1, 4)         # (the pixels in surface_input's order)
+    src, prm, dst = _surface_src(P, faces, cam, upix)
+    out = run(16, src, dst, arg=len(faces), prm=prm, device=device)
+    res = out[:16 * len(upix)].view(np.int32).reshape(-1, 4)
     return res[q, 0], res[q, 1:].view(np.float32)
+
 
 
 def surface_input(P: np.ndarray, faces: np.ndarray, cam, px: np.ndarray, py: np.ndarray):
     """SURFACE's (src, params, dst bytes) for camera-space vertices ``P``, triangles ``faces`` and the pixels
-    (px, py) (integers inside the frame; any order, repeats allowed): the vertices projected as
-    ``render._setup`` projects them (float64, then float32), the pixels' distinct indices ascending."""
-    from cellsim.apps.face.render import project
+    (px, py) (integers inside the frame; any order, repeats allowed)."""
+    return _surface_src(P, faces, cam, np.unique(np.asarray(py, np.int64) * cam.width + np.asarray(px, np.int64)))
+
+
+def _surface_src(P: np.ndarray, faces: np.ndarray, cam, pix: np.ndarray):
+    """``surface_input`` from the pixels' distinct indices (y W + x, ascending): the vertices projected as
+    ``render._setup`` projects them (float64, then float32)."""
+    from cellsim.apps.face.render import project, surface_bytes
     f32 = np.float32
     V = np.empty((len(P), 4), f32)
     V[:, :2] = project(P, cam)
@@ -386,10 +388,9 @@ def surface_input(P: np.ndarray, faces: np.ndarray, cam, px: np.ndarray, py: np.
     V[:, 2] = f32(1) / V[:, 3]
     tris = np.zeros((len(faces), 4), np.int32)
     tris[:, :3] = faces
-    pix = np.unique(np.asarray(py, np.int64) * cam.width + np.asarray(px, np.int64)).astype(np.int32)
-    src = np.concatenate([_u8(V), _u8(tris), _u8(pix)])
-    dst = 20 * len(pix) + 4 * (cam.height + 1) + 4 * cam.height * ((cam.width + 255) // 256)
-    return src, params(cam.width, cam.height, len(P), len(pix)), dst
+    src = np.concatenate([_u8(V), _u8(tris), _u8(pix.astype(np.int32))])
+    return src, params(cam.width, cam.height, len(P), len(pix)), surface_bytes(len(P), len(faces), len(pix),
+                                                                               cam.width, cam.height)[1]
 
 
 def projected(m, R, t, cam) -> np.ndarray:

@@ -794,7 +794,7 @@ def test_the_trackers_visibility_is_counted_on_the_models(cell, pc, device):
     for m in (cell, pc):
         gm = graph_machine(m)
         g = timing_graph(gm, res.pose_points, 3, res.reseeded, len(res.templates), visibility=res.visibility,
-                         height=cam.height, scored=res.scored)
+                         width=cam.width, height=cam.height, scored=res.scored)
         step = g["pose visibility"]
         assert [(c.kernel, c.fn, c.units) for c in step.calls] == [("host", 17, nt), ("host", 14, nv),
                                                                    ("host", 16, nt)]

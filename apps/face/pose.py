@@ -21,7 +21,7 @@ from cellsim.errors import CellsimError
 from cellsim.graph import HostCall, TaskGraph
 from cellsim.machine import Machine
 
-from .render import Camera
+from .render import Camera, surface_bytes
 
 HEADER = 24
 REC = 16
@@ -192,12 +192,12 @@ class SpePose:
 
 
 def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templates: int, name: str = "pose",
-                 visibility: tuple | None = None, height: int = 480, scored: int | None = None):
+                 visibility: tuple | None = None, width: int = 640, height: int = 480, scored: int | None = None):
     """The pose phase as the models time it: each round's ``iters`` iterations (SPE normals, then the
     PPE's solve) and its residual pass, chained through the header, then the PPE's visibility (the
     vertices facing the camera, ``host.cl`` fn 17, the vertices projected, fn 14, and the z-buffer read
     at the points' and candidates' pixels, fn 16: ``visibility`` = (vertices, triangles, distinct
-    pixels), the frame ``height`` rows)
+    pixels, in a ``width`` x ``height`` frame)
     and its re-seeding: the Shi-Tomasi scores of the ``scored`` candidates (``reseeded`` when not given)
     and the templates cut."""
     from .match import TPL
@@ -216,7 +216,7 @@ def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templ
         g.ppe_step(f"{name} visibility", None, reads=[hr], writes=[vr],
                    calls=[HostCall("host", 17, nt, 36 * nv + 16 * nt),
                           HostCall("host", 14, nv, 64 + 32 * nv),
-                          HostCall("host", 16, nt, 16 * nv + 16 * nt + 24 * npx + 4 * (height + 1))])
+                          HostCall("host", 16, nt, sum(surface_bytes(nv, nt, npx, width, height)))])
         seen = [vr]
     tpl = g.region("templates", nbytes=max(16, TPL * TPL * templates))
     calls = [HostCall("stream", 0, TPL * TPL * templates, 2 * TPL * TPL * templates)]

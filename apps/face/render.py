@@ -211,3 +211,33 @@ def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     corner = F.T.ravel()
     n = np.stack([np.bincount(corner, weights=np.tile(fn[:, c], 3), minlength=len(V)) for c in range(3)], 1)
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+SUPPORT_PX = 3.5            # a seed's template corners' pixel centres, from its centre: all must be on the face
+
+
+def facing(model, P: np.ndarray, among: np.ndarray | None = None) -> np.ndarray:
+    """Vertices (camera-space ``P``) whose normal is within 75 degrees of the view, eyeballs excluded, among
+    ``among``: what ``track.visible`` then tests against the z-buffer. bool [N]."""
+    n = vertex_normals(P, model.faces)
+    view = P / np.linalg.norm(P, axis=1, keepdims=True)
+    cand = (n * view).sum(1) < -0.25                   # facing the camera
+    cand[model.eye_vertices] = False
+    if among is not None:
+        cand &= among
+    return cand
+
+
+def support_probes(P: np.ndarray, cand: np.ndarray) -> np.ndarray:
+    """The pixels whose surface decides whether the templates of the vertices ``cand`` (projected at ``P``)
+    lie on the face: each one's four corner pixels, [4 len(cand), 2] integer."""
+    off = np.array([[-SUPPORT_PX, -SUPPORT_PX], [SUPPORT_PX, -SUPPORT_PX], [-SUPPORT_PX, SUPPORT_PX],
+                    [SUPPORT_PX, SUPPORT_PX]])
+    return (P[cand][:, None, :] + off[None]).reshape(-1, 2).astype(np.int64)
+
+
+def surface_bytes(nv: int, nt: int, npx: int, width: int, height: int) -> tuple[int, int]:
+    """The source and destination bytes of the PPE's z-buffer read (``kernels/host.cl`` fn 16 SURFACE, its
+    layout there) for ``nv`` vertices, ``nt`` triangles and ``npx`` wanted pixels in a ``width`` x ``height``
+    frame."""
+    return 16 * nv + 16 * nt + 4 * npx, 20 * npx + 4 * (height + 1) + 4 * height * ((width + 255) // 256)

@@ -53,7 +53,7 @@ def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corner
     from .pose import timing_graph
     from .track import ITERS
     phases.append(("pose", timing_graph(m, list(pose_points), ITERS, reseeded, len(templates),
-                                        visibility=visibility, height=height, scored=scored)))
+                                        visibility=visibility, width=width, height=height, scored=scored)))
     if tex is not None:
         phases.append(("makeup", built.get("makeup") or makeup_graph(m, frame_rgba, P, model, cam, tex)[0]))
     if hair_db is not None:

@@ -43,7 +43,7 @@ from cellsim.machine import Machine
 
 from .match import OUT, POS, TPL, WIN, match_graph
 from .model import FaceModel, select_model
-from .render import Camera, project, surface_at, to_camera, vertex_normals
+from .render import SUPPORT_PX, Camera, facing, project, support_probes, surface_at, to_camera  # noqa: F401
 
 N_POINTS = 500
 LOST_MSD = 600.0            # mean squared grey difference per template pixel
@@ -57,7 +57,6 @@ REFRESH_MSD = 150.0         # a template is re-cut where its match scores worse 
 REFRESH_RATIO = 3.0         # ... and worse than this many times its first match's score
 KEEP_PX = 2.0               # after the fit, a point this far from its reprojection (or 2.5 medians) is re-seeded
 KEEP_LID_PX = 2.5           # ... a point on an eyelid (its region weight over 0.05) this far
-SUPPORT_PX = 3.5            # a seed's template corners' pixel centres, from its centre: all must be on the face
 PROBES = 400                # the best-textured candidates whose templates' support is tested each frame
 
 
@@ -148,18 +147,6 @@ def initial_pose(model: FaceModel, loc: Located, chin: np.ndarray | None, cam: C
     return R, t
 
 
-def facing(model: FaceModel, P: np.ndarray, among: np.ndarray | None = None) -> np.ndarray:
-    """Vertices (camera-space ``P``) whose normal is within 75 degrees of the view, eyeballs excluded, among
-    ``among``: what ``visible`` then tests against the z-buffer. bool [N]."""
-    n = vertex_normals(P, model.faces)
-    view = P / np.linalg.norm(P, axis=1, keepdims=True)
-    cand = (n * view).sum(1) < -0.25                   # facing the camera
-    cand[model.eye_vertices] = False
-    if among is not None:
-        cand &= among
-    return cand
-
-
 def visible(model: FaceModel, V: np.ndarray, R, t, cam: Camera, among: np.ndarray | None = None,
             probes: np.ndarray | None = None, cand: np.ndarray | None = None, device=None,
             work: dict | None = None):
@@ -232,14 +219,6 @@ def _cut_at(gray: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Templates centred at ``pos`` and the points' places in them."""
     tl, _ = windows(pos, cam=None)
     return cut_templates(gray, tl), pos - tl
-
-
-def support_probes(P: np.ndarray, cand: np.ndarray) -> np.ndarray:
-    """The pixels whose surface decides whether the templates of the vertices ``cand`` (projected at ``P``)
-    lie on the face: each one's four corner pixels, [4 len(cand), 2] integer."""
-    off = np.array([[-SUPPORT_PX, -SUPPORT_PX], [SUPPORT_PX, -SUPPORT_PX], [-SUPPORT_PX, SUPPORT_PX],
-                    [SUPPORT_PX, SUPPORT_PX]])
-    return (P[cand][:, None, :] + off[None]).reshape(-1, 2).astype(np.int64)
 
 
 def _posed(st: State, cam: Camera) -> tuple[np.ndarray, np.ndarray]:

@@ -373,8 +373,8 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int | None = Non
     names = list(detectors or DETECTORS)
     per = {n: stages if stages is not None else SHIPPED_STAGES[n] for n in names}
     run_key = {"detectors": names, "stages": stages, "pool": pool, "hands": hands, "n_neg": n_neg,
-               "max_weak": max_weak, "min_tpr": min_tpr, "seed": seed, "machine": machine.name, "varied": varied, "cross": cross,
-               "mine_scale": mine_scale}
+               "max_weak": max_weak, "min_tpr": min_tpr, "seed": seed, "machine": machine.name, "varied": varied,
+               "cross": cross, "mine_scale": mine_scale}
     run_file = out / ".train-gesture.json"
     done_names: list = []
     try:
@@ -414,8 +414,8 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int | None = Non
         casc = train_cascade(name, pos, lambda c, n, _rng=rng, _o=others: mine_negatives(machine, c, n, _rng, device,
                                                                                         others=_o,
                                                                                         scale_factor=mine_scale),
-                             stages=per[name], pool=pool, n_neg=n_neg, max_weak=max_weak, min_tpr=min_tpr, progress=note, seed=seed,
-                             checkpoint=ck, rng=rng)
+                             stages=per[name], pool=pool, n_neg=n_neg, max_weak=max_weak, min_tpr=min_tpr,
+                             progress=note, seed=seed, checkpoint=ck, rng=rng)
         bar.update(per[name] - done[0])
         casc.save(path)
         done_names.append(name)

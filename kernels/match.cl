@@ -11,7 +11,9 @@
  * In fn 0 a work-item takes one (point, position row) pair; the 8-pixel rows are compared as uchar8
  * vectors (abs_diff, widen, multiply-add), as an SPU compares bytes in its 128-bit registers.
  * The host build (CELLSIM_HOST, cellsim/runtime/ocl.py VARIANTS) reads each row where it lies instead of
- * shuffling two quadwords; the scores are the same integers (tests/test_face.py).
+ * shuffling two quadwords, and squares the differences as ints, with no absolute value (PoCL's host build
+ * calls abs_diff as a function, once per row and position: half the launch's time); the scores are the
+ * same integers (tests/test_face.py).
  */
 #include "spe.h"
 
@@ -57,19 +59,20 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
 #ifdef CELLSIM_HOST
                 /* the host build: the same sums, each 8-byte row read where it lies (consecutive element
                  * loads, which the compiler merges into one unaligned load) instead of two aligned
-                 * quadwords and a shuffle by a table's mask, which PoCL compiles to scalar code */
+                 * quadwords and a shuffle by a table's mask, which PoCL compiles to scalar code; the
+                 * differences widened to ints and squared ((T - W)^2 = |T - W|^2, at most 65025) */
                 for (int r = 0; r < TPL; ++r) {
                     __local const uchar *t = tpl + r * TPL;
-                    const uchar8 tt = (uchar8)(t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7]);
+                    const int8 ti = convert_int8((uchar8)(t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7]));
                     __local const uchar *w = win + (dy + r) * rw + ox;
                     for (int dx = 0; dx < POS; ++dx) {
                         __local const uchar *e = w + dx;
                         const uchar8 v = (uchar8)(e[0], e[1], e[2], e[3], e[4], e[5], e[6], e[7]);
-                        const ushort8 d = convert_ushort8(abs_diff(v, tt));
-                        const uint8 s = convert_uint8(d * d);
-                        const uint4 h = s.lo + s.hi;
-                        const uint2 h2 = h.lo + h.hi;
-                        acc[dx] += h2.x + h2.y;
+                        const int8 d = convert_int8(v) - ti;
+                        const int8 s = d * d;
+                        const int4 h = s.lo + s.hi;
+                        const int2 h2 = h.lo + h.hi;
+                        acc[dx] += (uint)(h2.x + h2.y);
                     }
                 }
 #else

@@ -689,6 +689,29 @@ def test_a_frame_goes_tile_major_in_one_pass():
     assert np.array_equal(from_tiles(rgb_to_tiles(f), 160, 96), rgba)
 
 
+def test_vertex_normals_equal_a_loop_over_the_triangles():
+    """``render.vertex_normals`` (coordinate columns, bincount) gives, on the posed models, the area-weighted
+    normals of a plain loop over the triangles (np.cross, np.add.at): the same to 1e-12, and the normals
+    face the camera on the front of the face (the visibility's facing test reads them)."""
+    from cellsim.apps.face.clip import builtin_clip
+    from cellsim.apps.face.model import load_model
+    from cellsim.apps.face.render import to_camera, vertex_normals
+    from cellsim.apps.face.track import EXPR
+    _, truth, cam = builtin_clip(n=3, progress=False)
+    for name in ("round", "oval"):
+        m = load_model(name)
+        P = to_camera(m.shape(dict(zip(EXPR, truth.expr[2]))), truth.R[2], truth.t[2])
+        acc = np.zeros_like(P)
+        fn = np.cross(P[m.faces[:, 1]] - P[m.faces[:, 0]], P[m.faces[:, 2]] - P[m.faces[:, 0]])
+        for c in range(3):
+            np.add.at(acc, m.faces[:, c], fn)
+        want = acc / np.linalg.norm(acc, axis=1, keepdims=True)
+        got = vertex_normals(P, m.faces)
+        assert np.abs(got - want).max() < 1e-12
+        front = (got * P / np.linalg.norm(P, axis=1, keepdims=True)).sum(1) < -0.25
+        assert 0.3 < front.mean() < 0.9
+
+
 def test_visibility_at_the_candidates_is_the_whole_frames():
     """``track.visible`` reads the z-buffer only at the candidate vertices' pixels (facing, not an eyeball,
     among those wanted): over the clip's poses it gives what reading the whole frame's rasterisation at

@@ -206,10 +206,16 @@ def bilinear_rgba(img: np.ndarray, xf: np.ndarray, yf: np.ndarray) -> np.ndarray
 def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Area-weighted vertex normals: each vertex sums the unnormalised normals of its triangles, in the
     order of ``F``'s first corners, then its second, then its third (``np.bincount`` adds its weights in
-    order, as ``np.add.at`` over each corner in turn does, in a tenth of the time)."""
-    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    corner = F.T.ravel()
-    n = np.stack([np.bincount(corner, weights=np.tile(fn[:, c], 3), minlength=len(V)) for c in range(3)], 1)
+    order, as ``np.add.at`` over each corner in turn does, in a tenth of the time). The triangles' normals
+    are taken coordinate by coordinate (``np.cross``'s products and differences, in a third of its time,
+    with the corners gathered from the vertices' columns)."""
+    X = np.ascontiguousarray(np.asarray(V).T)
+    Fi = np.asarray(F, np.intp)
+    a0, a1, a2 = (np.take(X, np.ascontiguousarray(Fi[:, k]), axis=1) for k in range(3))
+    u, w = a1 - a0, a2 - a0
+    fn = (u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0])
+    corner = Fi.T.ravel()
+    n = np.stack([np.bincount(corner, weights=np.tile(c, 3), minlength=len(V)) for c in fn], 1)
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 

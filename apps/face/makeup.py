@@ -280,10 +280,10 @@ def plan_tiles(R: np.ndarray, cam: Camera, max_bytes: int | None = None):
     return out
 
 
-def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model: FaceModel, cam: Camera,
-                 mk: Makeup, name: str = "makeup"):
-    """The make-up graph over the frame (``to_tiles`` layout of an H x W x 4 uint8 frame; None to time
-    only). Returns (graph, frame region, tiles drawn)."""
+def makeup_plan(m: Machine, P: np.ndarray, model: FaceModel, cam: Camera, mk: Makeup):
+    """What the make-up graph draws at the posed vertices ``P``: the drawn triangles' records and the tiles
+    (``plan_tiles``, each tile's buffer sized to fit ``m``'s local store beside the layers). Needs only the
+    pose, so the face app makes it in the tracker's process while the render of the frame before runs."""
     W, H = cam.width, cam.height
     if W % FT or H % FT:
         raise CellsimError(f"makeup: frame {W}x{H} is not a whole number of {FT}-pixel tiles")
@@ -291,7 +291,16 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
     R = R[drawn(R, model)]
     # two tile buffers must fit beside the layers in what the task's local store leaves free
     free = m.spe.local_store_bytes - m.spe.reserved_bytes - mk.nbytes - 256
-    tiles = plan_tiles(R, cam, free // 2)
+    return R, plan_tiles(R, cam, free // 2)
+
+
+def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model: FaceModel, cam: Camera,
+                 mk: Makeup, name: str = "makeup", plan: tuple | None = None):
+    """The make-up graph over the frame (``to_tiles`` layout of an H x W x 4 uint8 frame; None to time
+    only). ``plan``: ``makeup_plan(m, P, model, cam, mk)``, when the caller has made it. Returns (graph,
+    frame region, tiles drawn)."""
+    W, H = cam.width, cam.height
+    R, tiles = plan if plan is not None else makeup_plan(m, P, model, cam, mk)
     parents = sorted({(x // FT, y // FT) for x, y, *_ in tiles}, key=lambda q: (q[1], q[0]))
     g = TaskGraph(m, name)
     fr = g.region("frame", frame_rgba, nbytes=4 * W * H)
@@ -380,11 +389,12 @@ def apply_makeup(m: Machine, frame_rgb: np.ndarray, P: np.ndarray, model: FaceMo
 
 
 def apply_makeup_tiles(m: Machine, frame_tiles: np.ndarray, P: np.ndarray, model: FaceModel, cam: Camera,
-                       mk: Makeup, device=None, variant: str = "spu"):
+                       mk: Makeup, device=None, variant: str = "spu", plan: tuple | None = None):
     """``apply_makeup`` on a frame already in the tile-major RGBA layout (``rgb_to_tiles``), which it
-    returns in that layout: the app's frame stays tile-major from the camera's frame to the hair's."""
+    returns in that layout: the app's frame stays tile-major from the camera's frame to the hair's.
+    ``plan``: ``makeup_plan``'s, when the caller has it."""
     from cellsim.runtime import run_functional
-    g, fr, _ = makeup_graph(m, frame_tiles, P, model, cam, mk)
+    g, fr, _ = makeup_graph(m, frame_tiles, P, model, cam, mk, plan=plan)
     return run_functional(g, device, variant=variant).read(fr, np.uint8), g
 
 

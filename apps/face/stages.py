@@ -27,7 +27,7 @@ import numpy as np
 from cellsim.errors import CellsimError
 
 from . import hair as hairmod
-from .makeup import apply_makeup_tiles, from_tiles, rgb_to_tiles
+from .makeup import apply_makeup_tiles, from_tiles, makeup_plan, rgb_to_tiles
 from .render import Camera, to_camera
 from .track import EXPR
 
@@ -40,6 +40,7 @@ class Job:
     R: np.ndarray
     t: np.ndarray
     expr: np.ndarray
+    prep: dict | None = None  # the render's set-up made ahead in the tracker's process (``prepare``)
 
 
 @dataclass
@@ -51,18 +52,36 @@ class Rendered:
     P: np.ndarray            # the posed model's camera-space vertices the make-up used
 
 
+def prepare(machine, job: Job, model, cam: Camera, tex, db) -> Job:
+    """``job`` with the render's set-up that needs only its pose: the posed vertices, the make-up's
+    drawn triangles and tiles (``makeup_plan``) and the hair's placement. ``Worker`` makes it in the
+    tracker's process, which would otherwise wait for the render (the longer stage) each frame; the
+    render then builds its graphs from it, the same graphs as from the pose alone."""
+    P = to_camera(model.shape(dict(zip(EXPR, job.expr))), job.R, job.t)
+    prep = {"P": P}
+    if tex is not None:
+        prep["makeup"] = makeup_plan(machine, P, model, cam, tex)
+    if db is not None:
+        prep["place"] = hairmod.hair_place(job.R, job.t, cam)
+    return replace(job, prep=prep)
+
+
 def render_frame(machine, job: Job, model, cam: Camera, tex, db, device, variant: str) -> tuple[Rendered, dict]:
     """Make-up and hair on ``job``'s frame at its pose, through the task graphs on PoCL: the result and the
     graphs that ran (``makeup``, ``hair``). The frame stays tile-major from the
-    camera's frame to the hair's composite."""
-    P = to_camera(model.shape(dict(zip(EXPR, job.expr))), job.R, job.t)
+    camera's frame to the hair's composite. What ``job.prep`` holds (``prepare``) is used, not made again."""
+    if job.prep is None:
+        job = prepare(machine, job, model, cam, tex, db)
+    prep = job.prep
+    P = prep["P"]
     built: dict = {}
     out = rgb_to_tiles(job.frame)
     if tex is not None:
-        out, built["makeup"] = apply_makeup_tiles(machine, out, P, model, cam, tex, device, variant)
+        out, built["makeup"] = apply_makeup_tiles(machine, out, P, model, cam, tex, device, variant,
+                                                  plan=prep["makeup"])
     place = (None, None, None)
     if db is not None:
-        place = hairmod.hair_place(job.R, job.t, cam)
+        place = prep["place"]
         out, built["hair"] = hairmod.apply_hair_tiles(
             machine, out, db, job.R, job.t, cam, device, variant, place=place)
     return Rendered(from_tiles(out, cam.width, cam.height), *place, P), built
@@ -202,6 +221,7 @@ class Worker(_Stage):
         key = os.urandom(16)
         self._listener = Listener(os.path.join(self._dir, "render.sock"), "AF_UNIX", authkey=key)
         self._graphs, self._k, self._conn = graphs, None, None
+        self._prep = (machine, model, cam, tex, db)      # what ``prepare`` needs, in this process
         try:
             self._shared = _Frames(cam)
         except OSError:                             # no shared memory here: the frames are pickled
@@ -249,6 +269,7 @@ class Worker(_Stage):
 
     def submit(self, job: Job) -> None:
         self._k = job.k
+        job = prepare(self._prep[0], job, *self._prep[1:])
         sh = self._shared
         if sh is not None and job.frame.shape == sh.frame.shape and job.frame.dtype == np.uint8:
             sh.frame[...] = job.frame

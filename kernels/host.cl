@@ -76,6 +76,20 @@
  *                 vertex the cosine between its normal and its direction from the camera. src nv float4
  *                 camera-space vertices (x, y, z, pad), nt int4 triangles; params int nv. dst nv float4 (the
  *                 summed normals), nv floats (the cosines). units: triangles.
+ *   fn 18 PEAK    each tracked point's match (apps/face/track.py _subpix): the first smallest of its 13 x 13
+ *                 scores, and along each axis where it has both neighbours the parabola's vertex through
+ *                 the three (0.5 (a - c) / (a - 2 b + c) when that curves upward). src n x 176 uints (the
+ *                 matcher's scores as it puts them); dst n float4 (dx + its offset, dy + its offset, the
+ *                 smallest score, 1 when it lies on the window's edge). units: points.
+ *   fn 19 BLEND   the face model's expression (apps/face/model.py FaceModel.shape): per vertex X0 + e_jaw
+ *                 B_jaw + e_blink B_blink + e_smile B_smile. src n x 12 floats (X0, then the three blend
+ *                 offsets); params float e (3). dst n float4 (X, pad). units: vertices.
+ *   fn 20 GAP     the re-seeding's gap test (apps/face/track.py seed_candidates): which candidates lie at
+ *                 least a gap from every kept point, through a grid of gap-sized cells (the kept points
+ *                 counting-sorted by cell, each candidate measured against its cell's and the eight
+ *                 around it). src k float2 kept points, then n float2 candidates; params int k, float gap.
+ *                 dst n bytes (1: clear), then (16-aligned) the cells' starts (ints) and the kept points'
+ *                 order (ints). units: candidates.
  */
 #include "spe.h"
 #include "pixels.h"
@@ -707,6 +721,89 @@ static void normals(__local const uchar *src, __local uchar *dst, int nt, __glob
     }
 }
 
+/* PEAK: _subpix's float32 arithmetic, in its order */
+static void peak(__local const uint *s, __local float *dst, int n) {
+#pragma OPENCL FP_CONTRACT OFF
+    for (int p = 0; p < n; ++p) {
+        __local const uint *q = s + 176 * p;
+        int k = 0;
+        uint b = q[0];
+        for (int i = 1; i < 169; ++i)
+            if (q[i] < b) {
+                b = q[i];
+                k = i;
+            }
+        const int dy = k / 13, dx = k % 13;
+        const float bf = (float)b;
+        float ox = 0.0f, oy = 0.0f;
+        if (dx > 0 && dx < 12) {
+            const float a = (float)q[k - 1], c = (float)q[k + 1], den = a - 2.0f * bf + c;
+            ox = den > 0.0f ? 0.5f * (a - c) / SMAX(den, 1e-9f) : 0.0f;
+        }
+        if (dy > 0 && dy < 12) {
+            const float a = (float)q[k - 13], c = (float)q[k + 13], den = a - 2.0f * bf + c;
+            oy = den > 0.0f ? 0.5f * (a - c) / SMAX(den, 1e-9f) : 0.0f;
+        }
+        dst[4 * p] = (float)dx + ox;
+        dst[4 * p + 1] = (float)dy + oy;
+        dst[4 * p + 2] = bf;
+        dst[4 * p + 3] = (dx == 0 || dy == 0 || dx == 12 || dy == 12) ? 1.0f : 0.0f;
+    }
+}
+
+static void blend(__local const float *v, __local float *dst, int n, __global const uchar *params) {
+    const float e0 = PF(params, 0), e1 = PF(params, 1), e2 = PF(params, 2);
+    for (int i = 0; i < n; ++i) {
+        __local const float *q = v + 12 * i;
+        for (int c = 0; c < 3; ++c) dst[4 * i + c] = q[c] + e0 * q[3 + c] + e1 * q[6 + c] + e2 * q[9 + c];
+        dst[4 * i + 3] = 0.0f;
+    }
+}
+
+static void gap(__local const float *src, __local uchar *dst, int n, __global const uchar *params) {
+    const int k = P(params, 0);
+    const float g = PF(params, 1);
+    __local const float *kp = src, *cp = src + 2 * k;
+    float x0 = BIG, y0 = BIG, x1 = -BIG, y1 = -BIG;
+    for (int i = 0; i < k + n; ++i) {
+        const float x = src[2 * i], y = src[2 * i + 1];
+        x0 = SMIN(x0, x); x1 = SMAX(x1, x);
+        y0 = SMIN(y0, y); y1 = SMAX(y1, y);
+    }
+    const int w = (int)((x1 - x0) / g) + 3, h = (int)((y1 - y0) / g) + 3;   /* a border cell either side */
+    __local int *start = (__local int *)(dst + ((n + 15) & ~15));
+    __local int *order = start + w * h + 1;
+    for (int i = 0; i <= w * h; ++i) start[i] = 0;
+    for (int i = 0; i < k; ++i) {
+        const int c = ((int)((kp[2 * i + 1] - y0) / g) + 1) * w + (int)((kp[2 * i] - x0) / g) + 1;
+        start[c + 1] += 1;
+    }
+    for (int c = 0; c < w * h; ++c) start[c + 1] += start[c];
+    for (int i = 0; i < k; ++i) {               /* placed in order; each cell's start moves to its end */
+        const int c = ((int)((kp[2 * i + 1] - y0) / g) + 1) * w + (int)((kp[2 * i] - x0) / g) + 1;
+        order[start[c]++] = i;
+    }
+    for (int c = w * h; c > 0; --c) start[c] = start[c - 1];
+    start[0] = 0;
+    for (int j = 0; j < n; ++j) {
+        const float px = cp[2 * j], py = cp[2 * j + 1];
+        const int cx = (int)((px - x0) / g) + 1, cy = (int)((py - y0) / g) + 1;
+        int clear = 1;
+        for (int dy = -1; dy <= 1 && clear; ++dy)
+            for (int dx = -1; dx <= 1 && clear; ++dx) {
+                const int c = (cy + dy) * w + cx + dx;
+                for (int e = start[c]; e < start[c + 1]; ++e) {
+                    const float ex = px - kp[2 * order[e]], ey = py - kp[2 * order[e] + 1];
+                    if (sqrt(ex * ex + ey * ey) < g) {
+                        clear = 0;
+                        break;
+                    }
+                }
+            }
+        dst[j] = (uchar)clear;
+    }
+}
+
 void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int arg,
                  __global const uchar *params) {
     if (get_local_id(0) == 0) {
@@ -728,6 +825,9 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
         else if (fn == 15) bin(src, dst, arg, params);
         else if (fn == 16) surface(src, dst, arg, params);
         else if (fn == 17) normals(src, dst, arg, params);
+        else if (fn == 18) peak((__local const uint *)src, (__local float *)dst, nbytes / 704);
+        else if (fn == 19) blend((__local const float *)src, (__local float *)dst, nbytes / 48, params);
+        else if (fn == 20) gap((__local const float *)src, dst, arg, params);
     }
     barrier(CLK_LOCAL_MEM_FENCE);
 }

@@ -14,18 +14,21 @@ import numpy as np
 
 NAMES = {0: "erode3", 1: "dilate3", 2: "resample", 3: "chamfer", 4: "maxfilter", 5: "align", 6: "pack",
          7: "select", 8: "leaves", 9: "resize8", 10: "prep", 11: "solve", 12: "residuals", 13: "tensor",
-         14: "project", 15: "bin", 16: "surface", 17: "normals"}
+         14: "project", 15: "bin", 16: "surface", 17: "normals", 18: "peak", 19: "blend", 20: "gap"}
 UNITS = {0: "pixel", 1: "pixel", 2: "output pixel", 3: "pixel", 4: "pixel", 5: "fine output pixel",
          6: "pixel", 7: "node or member", 8: "sample", 9: "output pixel", 10: "pixel", 11: "part",
-         12: "point", 13: "point", 14: "vertex", 15: "triangle", 16: "triangle", 17: "triangle"}
+         12: "point", 13: "point", 14: "vertex", 15: "triangle", 16: "triangle", 17: "triangle", 18: "point",
+         19: "vertex", 20: "candidate"}
 SIZES = {0: (1024, 4096, 2048), 1: (1024, 4096, 2048), 2: (1024, 4096, 2048), 3: (1024, 4096, 2048),
          4: (1024, 4096, 2048), 5: (1024, 4096, 2304), 6: (1024, 4096, 2304), 7: (256, 1024, 512),
          8: (1024, 3072, 2048), 9: (1024, 4096, 2048), 10: (1024, 4096, 2048), 11: (2, 8, 4),
-         12: (16, 64, 32), 13: (4, 16, 8), 14: (64, 256, 128), 15: (48, 160, 96), 16: (48, 160, 96), 17: (64, 256, 128)}
+         12: (16, 64, 32), 13: (4, 16, 8), 14: (64, 256, 128), 15: (48, 160, 96), 16: (48, 160, 96), 17: (64, 256, 128),
+         18: (8, 32, 16), 19: (64, 256, 128), 20: (128, 512, 256)}
 # the binning's work per triangle depends on which triangles (culled or not, how many tiles each meets):
 # its linear fit is checked to 5%
-# and the surface's per triangle on whether it faces the camera and how many wanted pixels its box holds
-TOLERANCE = {15: 0.05, 16: 0.05}
+# and the surface's per triangle on whether it faces the camera and how many wanted pixels its box holds;
+# the gap test's per candidate on how many kept points the cells around it hold
+TOLERANCE = {15: 0.05, 16: 0.05, 20: 0.05}
 MAXW = 1088
 CHAMFER = (0.955, 1.3693)
 
@@ -251,7 +254,75 @@ def case(fn: int, n: int):
     if fn in (14, 15, 16, 17):
         src, prm, dst = face_input(fn, n)
         return src, dst, n, prm, len(src)
+    if fn in (18, 19, 20):
+        src, prm, dst, arg = track_input(fn, n)
+        return src, dst, arg, prm, len(src)
     raise KeyError(fn)
+
+
+def peak_input(scores: np.ndarray):
+    """PEAK's (src, params, dst bytes) for the matcher's scores, [n, 176] uint32 as it puts them."""
+    s = np.ascontiguousarray(scores, np.uint32).reshape(-1, 176)
+    return _u8(s), b"", 16 * len(s)
+
+
+def blend_input(model, expr, idx: np.ndarray | None = None):
+    """BLEND's (src, params, dst bytes) for the model's vertices ``idx`` (all when None) at the expression
+    weights ``expr`` (jaw, blink, smile)."""
+    sel = slice(None) if idx is None else idx
+    rec = np.concatenate([model.vertices[sel]] + [model.blend[k][sel] for k in ("jaw", "blink", "smile")],
+                         1).astype(np.float32)
+    return _u8(rec), params(*(float(e) for e in expr)), 16 * len(rec)
+
+
+def gap_input(kept: np.ndarray, cand: np.ndarray, gap: float):
+    """GAP's (src, params, dst bytes) for the kept points and the candidates (pixels, [k, 2] and [n, 2])."""
+    from cellsim.apps.face.render import gap_bytes, gap_size
+    pts = np.concatenate([np.asarray(kept, np.float32).reshape(-1, 2), np.asarray(cand, np.float32).reshape(-1, 2)])
+    return _u8(pts), params(len(kept), float(gap)), gap_bytes(*gap_size(kept, cand, gap))[1]
+
+
+def track_input(fn: int, n: int):
+    """The tracker's PPE steps on the built-in clip's model at one of its poses: PEAK on the matcher's
+    scores of ``n`` points (real windows and templates: frame 7 against frame 6), BLEND on ``n`` of the
+    mesh's vertices at the pose's expression, GAP on ``n`` candidates against 480 kept points (the mesh's
+    facing vertices projected, the kept ones as far apart as seeding leaves them). Returns (src, params,
+    dst bytes, arg)."""
+    m, R, t, cam = _face_pose()
+    rng = np.random.default_rng(5)
+    if fn == 19:
+        idx = np.sort(rng.choice(len(m.vertices), n, replace=False))
+        src, prm, dst = blend_input(m, (0.3, 0.1, 0.2), idx)
+        return src, prm, dst, 0
+    from cellsim.apps.face.render import facing, project, to_camera
+    P = to_camera(m.vertices, R, t)
+    x = project(P, cam)
+    front = np.nonzero(facing(m, P))[0]
+    if fn == 18:
+        import cv2
+        from cellsim.apps.face.clip import builtin_clip
+        from cellsim.apps.face.match import OUT, POS, TPL, WIN
+        clip, _, _ = builtin_clip(n=8, progress=False)
+        prev, cur = (cv2.cvtColor(clip[k], cv2.COLOR_RGB2GRAY) for k in (6, 7))
+        pts = x[rng.choice(front, n, replace=False)].astype(int)
+        s = np.zeros((n, OUT), np.uint32)
+        for i, (px, py) in enumerate(pts):
+            tpl = prev[py - TPL // 2:py + TPL // 2, px - TPL // 2:px + TPL // 2]
+            win = cur[py - WIN // 2:py + WIN // 2, px - WIN // 2:px + WIN // 2]
+            s[i, :POS * POS] = np.rint(cv2.matchTemplate(win, tpl, cv2.TM_SQDIFF)).astype(np.uint32).ravel()
+        src, prm, dst = peak_input(s)
+        return src, prm, dst, 0
+    from cellsim.apps.face.render import MIN_GAP
+    order = rng.permutation(front)
+    kept, rest = [], []
+    for v in order:                                # greedily MIN_GAP apart, as seeding leaves the points
+        if len(kept) < 480 and all(np.hypot(*(x[v] - x[u])) >= MIN_GAP for u in kept[-60:]):
+            kept.append(v)
+        else:
+            rest.append(v)
+    cand = np.array(rest[:n])
+    src, prm, dst = gap_input(x[kept], x[cand], MIN_GAP)
+    return src, prm, dst, len(cand)
 
 
 def ref_chamfer_fast(mask: np.ndarray) -> np.ndarray:

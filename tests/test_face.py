@@ -801,9 +801,11 @@ def test_a_render_that_fails_in_the_worker_names_its_frame(cell, device, stage_s
 
 def test_the_trackers_visibility_is_counted_on_the_models(cell, pc, device):
     """The z-buffer read at the tracker's points and candidates runs every frame: the models time it as
-    the PPE's (a PC core's) step, the facing test (host.cl fn 17), the vertices projected (fn 14) and
-    SURFACE (fn 16) at the frame's own size, before the re-seeding that uses it; and the re-seeding's
-    Shi-Tomasi scores are charged for every candidate scored, not only the points seeded."""
+    the PPE's (a PC core's) step, the expression's blend shapes (host.cl fn 19), the facing test (fn 17),
+    the vertices projected (fn 14) and SURFACE (fn 16) at the frame's own size, before the re-seeding that
+    uses it; the re-seeding's gap test (fn 20) is charged for the candidates it measured against the kept
+    points, and its Shi-Tomasi scores for every candidate scored, not only the points seeded; the matched
+    points' sub-pixel peaks (fn 18) come first."""
     from cellsim.apps.face.clip import builtin_clip, first_chin
     from cellsim.apps.face.pose import timing_graph
     from cellsim.apps.face.track import Tracker
@@ -817,13 +819,19 @@ def test_the_trackers_visibility_is_counted_on_the_models(cell, pc, device):
     for m in (cell, pc):
         gm = graph_machine(m)
         g = timing_graph(gm, res.pose_points, 3, res.reseeded, len(res.templates), visibility=res.visibility,
-                         width=cam.width, height=cam.height, scored=res.scored)
+                         width=cam.width, height=cam.height, scored=res.scored, gap=res.gap)
         step = g["pose visibility"]
-        assert [(c.kernel, c.fn, c.units) for c in step.calls] == [("host", 17, nt), ("host", 14, nv),
-                                                                   ("host", 16, nt)]
+        assert [(c.kernel, c.fn, c.units) for c in step.calls] == [("host", 19, nv), ("host", 17, nt),
+                                                                   ("host", 14, nv), ("host", 16, nt)]
         assert step.index in g.ancestors(g["pose re-seed"].index)
-        c = g["pose re-seed"].calls[0]
-        assert (c.kernel, c.fn, c.units) == ("host", 13, res.scored) and res.scored > res.reseeded
+        kept, cands, cells = res.gap
+        assert 400 < kept <= len(res.templates) and cands > res.scored and cells > 1000
+        c = g["pose re-seed"].calls
+        assert [(x.kernel, x.fn, x.units) for x in c[:2]] == [("host", 20, cands), ("host", 13, res.scored)]
+        assert res.scored > res.reseeded
+        pk = g["pose peaks"].calls[0]
+        assert (pk.kernel, pk.fn, pk.units) == ("host", 18, len(res.templates))
+        assert g["pose peaks"].index in g.ancestors(g[f"pose0.0 solve"].index)
         bare = timing_graph(gm, res.pose_points, 3, res.reseeded, len(res.templates))
         ms, ms_bare = (simulate(x, m).makespan_ns / 1e6 for x in (g, bare))
         assert ms > ms_bare + 0.2, m.name              # about 6,300 triangles' worth of PPE work

@@ -220,3 +220,53 @@ def test_normals_equal_the_trackers_facing_test():
         front[m.eye_vertices] = False
         ref = facing(m, P)
         assert (front != ref).sum() <= 2 and 0.3 < ref.mean() < 0.8, name
+
+
+def test_peak_equals_the_trackers_sub_pixel_fit():
+    """PEAK on the matcher's scores of real windows (frame 7 against frame 6's templates): the best
+    position, its score and the edge flag as ``track._subpix`` gives them, the parabola's offsets to
+    float32 rounding (the kernel returns position plus offset)."""
+    from cellsim.apps.face.track import _subpix
+    src, _, got = _run(18, 32)
+    got = got.view(np.float32).reshape(-1, 4)
+    s = src.view(np.uint32).reshape(-1, 176)[:, :169].reshape(-1, 13, 13).astype(np.float32)
+    d, off, best, edge = _subpix(s)
+    assert np.array_equal(np.rint(got[:, :2] - off).astype(int), d)
+    assert np.abs(got[:, :2] - d - off).max() < 2e-6 and np.abs(off).max() > 0.05
+    assert np.array_equal(got[:, 2], best) and np.array_equal(got[:, 3] > 0, edge)
+
+
+def test_blend_equals_the_models_shape():
+    """BLEND: the face models' vertices at expression weights, as ``FaceModel.shape`` gives them (float64)
+    to float32 rounding, on both models and three expressions."""
+    from cellsim.apps.face.model import load_model
+    for name in ("round", "oval"):
+        m = load_model(name)
+        for e in ((0.0, 0.0, 0.0), (0.6, 0.0, 0.3), (0.2, 1.0, 0.5)):
+            src, prm, dst = H.blend_input(m, e)
+            got = H.run(19, src, dst, prm=prm).view(np.float32).reshape(-1, 4)
+            want = m.shape(dict(zip(("jaw", "blink", "smile"), e)))
+            assert np.abs(got[:, :3] - want).max() < 1e-6 and not got[:, 3].any()
+            if any(e):
+                assert np.abs(want - m.vertices).max() > 1e-3
+
+
+def test_gap_equals_a_kd_trees_nearest_distance():
+    """GAP: which candidates lie at least MIN_GAP from every kept point, as a k-d tree's nearest
+    distance says (scipy's cKDTree, which the tracker uses): on the counting input (480 kept points
+    spread as seeding leaves them) and on candidates placed just inside and just outside the gap."""
+    from scipy.spatial import cKDTree
+    from cellsim.apps.face.track import MIN_GAP
+    src, prm, got = _run(20, 512)
+    pts = src.view(np.float32).reshape(-1, 2).astype(np.float64)
+    kept, cand = pts[:-512], pts[-512:]
+    want = cKDTree(kept).query(cand)[0] >= MIN_GAP
+    assert np.array_equal(got[:512].astype(bool), want) and 0 < want.sum() < 512
+    rng = np.random.default_rng(4)
+    ang = rng.uniform(0, 2 * np.pi, 200)
+    r = np.where(np.arange(200) % 2, MIN_GAP + 0.01, MIN_GAP - 0.01)
+    near = kept[rng.integers(0, len(kept), 200)] + r[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)
+    src, prm, dst = H.gap_input(kept, near, MIN_GAP)
+    got = H.run(20, src, dst, arg=200, prm=prm)[:200].astype(bool)
+    want = cKDTree(kept).query(near)[0] >= MIN_GAP
+    assert np.array_equal(got, want) and 0 < want.sum() < 100

@@ -308,10 +308,12 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
     desc = np.array([(x, y, len(t), ts) for x, y, ts, t, _ in tiles] or [(0, 0, 0, FT)], np.int32)
     dr = g.region("tiles", desc.view(np.uint8).reshape(-1))
     nv, nt = len(P), len(model.faces)
-    mesh = g.region("mesh", nbytes=16 * nv + 8 * nv + 16 * nt)      # vertices, texture coordinates, triangles
+    # the vertices with their three blend offsets, texture coordinates, triangles
+    mesh = g.region("mesh", nbytes=48 * nv + 8 * nv + 16 * nt)
     tiles_n = (W // FT) * (H // FT)
     g.ppe_step("project and bin", None, reads=[mesh], writes=[rec, dr],
-               calls=[HostCall("host", 14, nv, 64 + 32 * nv),
+               calls=[HostCall("host", 19, nv, 64 * nv),
+                      HostCall("host", 14, nv, 64 + 32 * nv),
                       HostCall("host", 15, nt, 16 * nt + 24 * nv + 65 * nt + 4 * tiles_n)])
     tr = g.region("makeup layers", mk.blob)
     params = mk.params

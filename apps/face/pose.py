@@ -21,7 +21,7 @@ from cellsim.errors import CellsimError
 from cellsim.graph import HostCall, TaskGraph
 from cellsim.machine import Machine
 
-from .render import Camera, surface_bytes
+from .render import Camera, gap_bytes, surface_bytes
 
 HEADER = 24
 REC = 16
@@ -192,17 +192,25 @@ class SpePose:
 
 
 def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templates: int, name: str = "pose",
-                 visibility: tuple | None = None, width: int = 640, height: int = 480, scored: int | None = None):
+                 visibility: tuple | None = None, width: int = 640, height: int = 480, scored: int | None = None,
+                 gap: tuple | None = None):
     """The pose phase as the models time it: each round's ``iters`` iterations (SPE normals, then the
     PPE's solve) and its residual pass, chained through the header, then the PPE's visibility (the
     vertices facing the camera, ``host.cl`` fn 17, the vertices projected, fn 14, and the z-buffer read
     at the points' and candidates' pixels, fn 16: ``visibility`` = (vertices, triangles, distinct
     pixels, in a ``width`` x ``height`` frame)
-    and its re-seeding: the Shi-Tomasi scores of the ``scored`` candidates (``reseeded`` when not given)
-    and the templates cut."""
-    from .match import TPL
+    and its re-seeding: the gap test (fn 20, ``gap`` = (kept points, candidates, grid cells) as
+    ``render.gap_size`` gives them), the Shi-Tomasi scores of the ``scored`` candidates (``reseeded`` when
+    not given) and the templates cut. First, each of the ``templates`` points' best match and its
+    sub-pixel peak (fn 18) from the matcher's scores; the visibility's vertices take the expression's
+    blend shapes first (fn 19)."""
+    from .match import OUT, TPL
     g = TaskGraph(m, name)
     hr = g.region("pose header", nbytes=4 * HEADER)
+    if templates:
+        sc = g.region("match scores", nbytes=4 * OUT * templates)
+        g.ppe_step(f"{name} peaks", None, reads=[sc], writes=[hr],
+                   calls=[HostCall("host", 18, templates, (4 * OUT + 16) * templates)])
     for r, n in enumerate(counts):
         rr = g.region(f"pose points {r}", nbytes=4 * REC * n)
         for it in range(iters):
@@ -214,7 +222,8 @@ def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templ
         nv, nt, npx = visibility
         vr = g.region("visibility", nbytes=max(16, 20 * npx))
         g.ppe_step(f"{name} visibility", None, reads=[hr], writes=[vr],
-                   calls=[HostCall("host", 17, nt, 36 * nv + 16 * nt),
+                   calls=[HostCall("host", 19, nv, 64 * nv),
+                          HostCall("host", 17, nt, 36 * nv + 16 * nt),
                           HostCall("host", 14, nv, 64 + 32 * nv),
                           HostCall("host", 16, nt, sum(surface_bytes(nv, nt, npx, width, height)))])
         seen = [vr]
@@ -223,6 +232,8 @@ def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templ
     scores = reseeded if scored is None else scored
     if scores:
         calls.insert(0, HostCall("host", 13, scores, 104 * scores))
+    if gap is not None and gap[1]:
+        calls.insert(0, HostCall("host", 20, gap[1], sum(gap_bytes(*gap))))
     g.ppe_step(f"{name} re-seed", None, reads=[hr, *seen], writes=[tpl], calls=calls)
     return g
 

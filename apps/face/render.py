@@ -242,6 +242,25 @@ def support_probes(P: np.ndarray, cand: np.ndarray) -> np.ndarray:
     return (P[cand][:, None, :] + off[None]).reshape(-1, 2).astype(np.int64)
 
 
+MIN_GAP = 5.0               # pixels between a seeded point and every other (the tracker's, and its gap test's)
+
+
+def gap_size(kept: np.ndarray, cand: np.ndarray, gap: float) -> tuple[int, int, int]:
+    """The size of the re-seeding's gap test (``kernels/host.cl`` fn 20 GAP) for the kept points and the
+    candidates (pixels): (kept points, candidates, cells of its grid over both, ``gap`` a side with a
+    border), the grid sized in float32 as the kernel sizes it."""
+    if not len(kept) or not len(cand):
+        return (len(kept), 0, 0)
+    pts = np.concatenate([np.asarray(kept, np.float32).reshape(-1, 2), np.asarray(cand, np.float32).reshape(-1, 2)])
+    w, h = ((pts.max(0) - pts.min(0)) / np.float32(gap)).astype(int) + 3
+    return (len(kept), len(cand), int(w * h))
+
+
+def gap_bytes(k: int, n: int, cells: int) -> tuple[int, int]:
+    """GAP's source and destination bytes (its layout in ``kernels/host.cl``) for ``gap_size``'s figures."""
+    return 8 * (k + n), -(-n // 16) * 16 + 4 * (cells + 1) + 4 * k
+
+
 def surface_bytes(nv: int, nt: int, npx: int, width: int, height: int) -> tuple[int, int]:
     """The source and destination bytes of the PPE's z-buffer read (``kernels/host.cl`` fn 16 SURFACE, its
     layout there) for ``nv`` vertices, ``nt`` triangles and ``npx`` wanted pixels in a ``width`` x ``height``

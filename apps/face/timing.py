@@ -39,11 +39,12 @@ def prep_graph(m: Machine, width: int, height: int) -> TaskGraph:
 
 def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corners, reseeded: int, pose_points,
                  P, model, cam, tex, hair_db, views, weights, hair_A, frame_rgba=None, built: dict | None = None,
-                 visibility: tuple | None = None, scored: int | None = None):
+                 visibility: tuple | None = None, scored: int | None = None, gap: tuple | None = None):
     """The phases of one frame on machine ``m`` (a cell machine, or ``graph_machine`` of a PC).
     ``built``: graphs the functional run already built for ``m`` (``track``, ``makeup``, ``hair``), used as
     they are instead of being built again. ``visibility``: the size of the tracker's z-buffer read
-    (``FrameResult.visibility``); ``scored``: the candidates it scored (``FrameResult.scored``)."""
+    (``FrameResult.visibility``); ``scored``: the candidates it scored (``FrameResult.scored``); ``gap``: its
+    seeds' gap test's size (``FrameResult.gap``)."""
     from .hair import hair_graph
     from .makeup import makeup_graph
     from .match import match_graph
@@ -53,7 +54,8 @@ def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corner
     from .pose import timing_graph
     from .track import ITERS
     phases.append(("pose", timing_graph(m, list(pose_points), ITERS, reseeded, len(templates),
-                                        visibility=visibility, width=width, height=height, scored=scored)))
+                                        visibility=visibility, width=width, height=height, scored=scored,
+                                        gap=gap)))
     if tex is not None:
         phases.append(("makeup", built.get("makeup") or makeup_graph(m, frame_rgba, P, model, cam, tex)[0]))
     if hair_db is not None:

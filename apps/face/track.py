@@ -43,12 +43,12 @@ from cellsim.machine import Machine
 
 from .match import OUT, POS, TPL, WIN, match_graph
 from .model import FaceModel, select_model
-from .render import SUPPORT_PX, Camera, facing, project, support_probes, surface_at, to_camera  # noqa: F401
+from .render import (MIN_GAP, SUPPORT_PX, Camera, facing, gap_size, project, support_probes,  # noqa: F401
+                     surface_at, to_camera)
 
 N_POINTS = 500
 LOST_MSD = 600.0            # mean squared grey difference per template pixel
 OUTLIER_PX = 3.0
-MIN_GAP = 5.0
 ROUNDS, ITERS = 2, 3        # Gauss-Newton: rounds of iterations, outliers dropped after each round
 EXPR = ("jaw", "blink", "smile")
 HALF = (WIN - TPL) // 2     # 6: the window reaches this far either side of the template
@@ -237,11 +237,14 @@ def seed_candidates(st: State, gray: np.ndarray, cam: Camera, kept_idx: np.ndarr
     four corners on the face's own skin (not the background, an eyeball or the open mouth; read in the
     same z-buffer pass as the visibility). A template that straddles the face's outline or an eye follows
     what is behind it as much as the face. ``posed``: ``_posed(st, cam)``, when the caller has it;
-    ``device``: ``visible``'s; ``work`` gets ``visible``'s and the number of candidates scored."""
+    ``device``: ``visible``'s; ``work`` gets ``visible``'s, the gap test's size (``render.gap_size``) and the
+    number of candidates scored."""
     V, P = posed or _posed(st, cam)
     front = facing(st.model, to_camera(V, st.R, st.t), _inside(P, cam))
     cand = np.nonzero(front)[0]
     cand = cand[~np.isin(cand, kept_idx)]
+    if work is not None:
+        work["gap"] = gap_size(kept_pos, P[cand], MIN_GAP)
     if len(kept_pos) and len(cand):
         from scipy.spatial import cKDTree
         d, _ = cKDTree(kept_pos).query(P[cand])
@@ -356,6 +359,7 @@ class FrameResult:
     pose_points: list = None  # points in each Gauss-Newton round
     visibility: tuple = None  # the z-buffer read's size: (vertices, triangles, distinct pixels), for the models
     scored: int = None        # the candidates whose texture was scored (the re-seeding's Shi-Tomasi scores)
+    gap: tuple = None         # the seeds' gap test's size (kept points, candidates, grid cells), for the models
 
 
 def fit(st: State, x: np.ndarray, idx: np.ndarray, cam: Camera, parts_fn, rounds: int = ROUNDS,
@@ -450,4 +454,4 @@ class Tracker:
         added = seed(st, gray, cam, keep=keep, n=self.n, order=order, posed=posed)
         return FrameResult(*result, st.R.copy(), st.t.copy(), st.expr.copy(), added,
                            st.ids[-added:] if added else st.ids[:0], st.pos[-added:] if added else st.pos[:0],
-                           corners, tpl, g, counts, work["surface"], work["scored"])
+                           corners, tpl, g, counts, work["surface"], work["scored"], work["gap"])

@@ -17,13 +17,16 @@ In one run, on frames of the built-in clip (640 x 480):
    the graphs' runs on PoCL (`FunctionalResult.seconds`: the transfers and the kernels);
 4. the app's own frame loop (`stages.frames`, host build) with the render stage (make-up and hair) in a
    second process beside the tracking of the next frame, against the same loop in one process (the
-   baseline), in alternating rounds, with the pixels checked equal.
+   baseline), in alternating rounds, with the pixels checked equal, and each 2-process round's CPU: the
+   tracker's and the render worker's seconds a frame, and the host's cores busy and stolen (Linux's
+   /proc): this shared host's slow spells are the same work taking more CPU, not stolen time.
 
 Host times are wall time, best of 3 (the whole frame: the median over frames 4 to 23 of the clip, after
 three frames that build the kernels); the first run of each is a warm-up (kernel build).
 """
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -32,7 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import best_of  # noqa: E402
+from common import CpuUse, best_of  # noqa: E402
 from cellsim.apps.face.clip import builtin_clip, first_chin  # noqa: E402
 from cellsim.apps.face.makeup import (apply_makeup, apply_makeup_tiles, from_tiles, makeup_graph,  # noqa: E402
                                       makeup_layers, makeup_reference, rgb_to_tiles, to_tiles)
@@ -122,18 +125,25 @@ def overlapped(cell, frames: int = 16, rounds: int = 3) -> None:
     tr = Tracker(cell, clip[0], cam, chin, device=dev, variant="host")
     model = tr.st.model
     per = {1: [], 2: []}
+    use: list[dict] = []                   # the 2-process rounds' CPU: the tracker's, the worker's, the host's
     same = True
     with stages.renderer(1, cell, model, cam, tex, db, dev, "host", graphs=False) as one, \
             stages.renderer(2, cell, model, cam, tex, db, dev, "host", graphs=False) as two:
+        wpid = two._proc.pid
         for _ in range(rounds):
             outs = {}
             for procs, stage in ((1, one), (2, two)):
                 tr = Tracker(cell, clip[0], cam, chin, device=dev, variant="host")
                 ms, out = [], []
+                cpu = CpuUse([wpid] if procs == 2 else [])
                 for fr in stages.frames(tr, stage, clip):
+                    if fr.k == 3:
+                        cpu.start()
                     if fr.seconds is not None and fr.k >= 3:
                         ms.append(fr.seconds * 1e3)
                     out.append(fr.rendered.rgba)
+                if procs == 2:
+                    use.append({**cpu.stop(), "frames": len(ms)})
                 per[procs].append(float(np.median(ms)))
                 outs[procs] = out
             same &= all(np.array_equal(a, b) for a, b in zip(outs[1], outs[2]))
@@ -145,6 +155,14 @@ def overlapped(cell, frames: int = 16, rounds: int = 3) -> None:
         print(f"  {label:52s} {' '.join(f'{v:6.1f}' for v in ms)} ms   {1e3 / np.median(ms):5.1f} fps   "
               f"{np.median(per[1]) / np.median(ms):.2f}x   {np.median(ms) / BUDGET_MS:.2f}x the 33.3 ms budget")
     print(f"  same pixels in every frame: {same}")
+    if use and use[0]["busy"]:
+        def row(xs, fmt):
+            return " ".join(format(x, fmt) for x in xs)
+        tr_ms = [u["self"] / u["frames"] * 1e3 for u in use]
+        wk_ms = [u[wpid] / u["frames"] * 1e3 for u in use]
+        print(f"  2 processes, CPU a frame: tracker {row(tr_ms, '5.1f')} ms, render worker {row(wk_ms, '5.1f')} ms; "
+              f"the host's cores busy {row([u['busy'] for u in use], '.2f')} of {os.cpu_count()}, stolen "
+              f"{row([u['steal'] for u in use], '.2f')} (in a slow spell the same work takes more CPU)")
 
 
 def whole_frame(cell, frames: int = 20) -> None:

@@ -780,6 +780,28 @@ def test_the_render_stage_in_a_second_process_gives_the_same_frames(cell, device
     assert not np.array_equal(got[2][1][1].rgba, got[2][4][1].rgba)
 
 
+def test_a_set_up_the_tracker_refuses_names_its_frame(cell, device, stage_setup, monkeypatch):
+    """The render's set-up is made in the tracker's process as a job goes to the worker
+    (``stages.prepare``): one that fails is an error naming that frame, after every frame before it."""
+    from cellsim.apps.face import stages
+    from cellsim.apps.face.track import Tracker
+    clip, cam, chin, tex, db = stage_setup
+    real = stages.prepare
+
+    def refuse(machine, job, *a):
+        if job.k == 3:
+            raise CellsimError("no tiles for this pose")
+        return real(machine, job, *a)
+    monkeypatch.setattr(stages, "prepare", refuse)
+    tr = Tracker(cell, clip[0], cam, chin, device=device, variant="host")
+    seen = []
+    with stages.Worker(cell, tr.st.model, cam, tex, db, "host", graphs=False) as w:
+        with pytest.raises(stages.FrameError, match="no tiles") as e:
+            for fr in stages.frames(tr, w, clip[:6]):
+                seen.append(fr.k)
+    assert e.value.frame == 3 and seen == [0, 1, 2]
+
+
 def test_a_render_that_fails_in_the_worker_names_its_frame(cell, device, stage_setup):
     """A render that fails in the worker is this process's error, naming the frame; the worker serves the
     next frame. A worker that dies is an error naming the frame in flight."""

@@ -7,6 +7,9 @@ stages can overlap on two host cores, as a pipeline one frame deep: while the tr
 k + 1, a worker process renders frame k. Python holds one core at a time per process (the plans are
 built in Python), and a single process kept this 2-core host about 1.06 cores busy (docs/FACE.md "Host
 speed"); a thread would share the interpreter's lock, so the render stage runs in its own process.
+The render's set-up that needs only the pose (``prepare``: the posed vertices, the make-up's tiles, the
+hair's placement) is made in the tracker's process as the job is submitted: the render is the longer
+stage, and the tracker would otherwise wait for it.
 
 ``Inline`` renders in the caller, one stage after the other: the same results, the serial baseline.
 ``Worker`` renders in a second process with its own PoCL device. Both give the same pixels and the same
@@ -362,7 +365,10 @@ def frames(tracker, stage, clip):
             raise failed
         if job is None:
             return
-        stage.submit(job)
+        try:
+            stage.submit(job)
+        except CellsimError as err:         # the render's set-up (``prepare``) refused this frame's pose
+            raise FrameError(job.k, str(err)) from None
         pending = (job, res, pts)
 
 

@@ -202,6 +202,12 @@ def check_transfer(where: str, size: int, ls: int, ea: int, machine: "Machine") 
                                 f"(ls {ls:#x}, ea {ea:#x}, limit: 16)")
 
 
+# what a DmaPlan holds (``__init__``'s attributes): ``readdressed`` copies these and nothing a run or a
+# timing caches on a plan
+_PLAN_STATE = ("machine", "task", "_mfc", "_memory", "check_hazards", "ls", "_steps", "_blocks", "stats", "peers",
+               "uses_image", "_inflight", "piped")
+
+
 class DmaPlan:
     """The checked program of one SPE task. Build it with the methods below; every call validates."""
 
@@ -235,6 +241,52 @@ class DmaPlan:
                 self._steps[b.start:b.start + len(b)] = b.steps()
             self._blocks = []
         return self._steps
+
+    def readdressed(self, ea) -> "DmaPlan":
+        """A copy of this plan, made by one ``pipelines`` call, whose gathers' list elements read from the
+        main-memory addresses ``ea`` (one per element, in the order the gathers listed them) instead: the
+        same steps, sizes, buffers and puts. For a plan whose shape stays while its data moves (the
+        matcher's search windows each frame): the new addresses are checked here as a list's elements are
+        (size and alignment rules, within main memory), and the regions they fall in by the graph's
+        ``spe_tasks``, as any plan's are; the 128-byte alignment count is taken again. The copy shares
+        nothing a run or a timing may change (its steps and blocks are its own)."""
+        if len(self._blocks) != 1 or len(self.piped) != 1:
+            raise PlanError(f"task {self.task!r}: readdressed: a plan made by one pipeline, not yet read "
+                            f"step by step, has one block ({len(self._blocks)} here)")
+        blk = self._blocks[0]
+        ea = np.asarray(ea, np.int64).reshape(-1)
+        if len(ea) != len(blk.pairs):
+            raise PlanError(f"task {self.task!r}: readdressed: {len(ea)} addresses for {len(blk.pairs)} list "
+                            f"elements")
+        size = blk.pairs[:, 1]
+        lists = blk.lists
+        el0, nel = blk.col["el0"][lists], blk.col["nel"][lists]
+        inner = np.cumsum(size) - size                    # each element's place in its list's buffer
+        inner -= np.repeat(inner[el0], nel)
+        ls = np.repeat(blk.col["ls"][lists], nel) + inner
+        small = size < 16
+        ok = ((ea >= 0) & (ea + size <= self._memory.bytes)
+              & np.where(small, (ea % np.maximum(size, 1) == 0) & ((ea & 15) == (ls & 15)), (ea & 15) == 0))
+        if not ok.all():
+            j = int(np.argmin(ok))
+            check_transfer(self._where(f"readdressed list element {j}"), int(size[j]), int(ls[j]), int(ea[j]),
+                           self.machine)
+            raise DmaRangeError(f"{self._where(f'readdressed list element {j}')}: ea {int(ea[j]):#x}+"
+                                f"{int(size[j])} outside main memory ({self._memory.bytes} B)")
+        a = self._mfc.best_alignment
+        old, new = ((size | ls | x) % a != 0 for x in (blk.pairs[:, 0], ea))
+        out = DmaPlan.__new__(DmaPlan)
+        out.__dict__.update({k: self.__dict__[k] for k in _PLAN_STATE})
+        out._steps = list(self._steps)
+        out._blocks = [_Block(blk.start, blk.op, blk.col, blk.units, blk.names, np.stack([ea, size], 1),
+                              blk.rec, blk.lists)]
+        start, end, gets, puts = self.piped[0]
+        out.piped = [(start, end, (ea, gets[1], gets[2]), puts)]
+        out.stats = PlanStats(**{**vars(self.stats), "misaligned128": self.stats.misaligned128
+                                 - int(old.sum()) + int(new.sum())})
+        out._inflight = list(self._inflight)
+        out.peers = set(self.peers)
+        return out
 
     def _where(self, what: str, step: int | None = None) -> str:
         return f"task {self.task!r}: {what} (step {len(self._steps) if step is None else step})"

@@ -1,11 +1,11 @@
 /* match.cl: template matching for point tracking (the paper's section 3), an 8 x 8 template against
  * every position of its 20 x 20 search window: 13 x 13 = 169 sums of squared differences (TM_SQDIFF).
  *
- *   fn 0 SQDIFF  src: k point records, each 64 bytes of template (8 rows of 8) then the window as 20 rows
- *                of `rw` bytes (arg = rw | ox << 8: row stride and the window's first byte in a row, as
- *                the DMA list fetched them, rows aligned to 16 bytes); dst: k x 176 uints (169 scores,
- *                padded to 16 bytes), score[dy * 13 + dx] = sum over the template of (T - W)^2, exact
- *                in integers. units: points.
+ *   fn 0 SQDIFF  src: k point records, each a 16-byte header (its first int ox: the window's first byte
+ *                in its rows), 64 bytes of template (8 rows of 8), then the window as 20 rows of `rw` bytes
+ *                (arg = rw: the row stride as the DMA list fetched them, rows aligned to 16 bytes); dst:
+ *                k x 176 uints (169 scores, padded to 16 bytes), score[dy * 13 + dx] = sum over the
+ *                template of (T - W)^2, exact in integers. units: points.
  *   fn 1 SQDIFF_SCALAR  the same scores one byte at a time (no vectors, no shuffles): the baseline for
  *                the paper's "over 10x with parallelism and SIMD". units: points.
  * In fn 0 a work-item takes one (point, position row) pair; the 8-pixel rows are compared as uchar8
@@ -45,13 +45,14 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
                  __global const uchar *params) {
     const int lid = get_local_id(0), lsz = get_local_size(0);
     if (fn == 0 || fn == 1) {
-        const int rw = arg & 255, ox = (arg >> 8) & 255;
-        const int rec = TPL * TPL + WIN * rw;
+        const int rw = arg & 255;
+        const int rec = 16 + TPL * TPL + WIN * rw;
         const int k = nbytes / rec;
         __local uint *out = (__local uint *)dst;
         for (int job = lid; job < k * POS; job += lsz) {
             const int p = job / POS, dy = job % POS;
-            __local const uchar *tpl = src + p * rec;
+            const int ox = ((__local const int *)(src + p * rec))[0];
+            __local const uchar *tpl = src + p * rec + 16;
             __local const uchar *win = tpl + TPL * TPL;
             uint acc[POS];
             for (int dx = 0; dx < POS; ++dx) acc[dx] = 0u;

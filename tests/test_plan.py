@@ -352,3 +352,48 @@ def test_a_pipeline_refuses_a_compute_on_the_buffer_the_next_item_fills(g):
     assert "(step 3)" in msgs[0] and "in flight in getl 'in1' (tag 2)" in msgs[0]
     assert msgs[1] == msgs[0].replace("'tcalls'", "'tarrays'")
     assert "put 'in1' (step 4)" in msgs[2] and "in flight in getl 'in1' (tag 2)" in msgs[2]
+
+
+def _piped_plan(cell, offsets):
+    """One plan of 6 items by ``pipelines``, each item's list three elements (128, 48 and 32 B) read from
+    ``offsets`` [18] of a source region, each item's 96 bytes put back. Returns (graph, plan, src, dst)."""
+    import numpy as np
+    from cellsim.plan import Computes, Gather, Scatter, pipelines
+    g = TaskGraph(cell, "moved")
+    src, dst = g.region("src", nbytes=1 << 16), g.region("dst", nbytes=1 << 12)
+    p = g.plan("t0")
+    bufs = tuple(p.ls.alloc(f"in{j}", 256) for j in range(2))
+    lists = tuple(p.ls.alloc(f"list{j}", 8 * 4, align=8) for j in range(2))
+    outs = tuple(p.ls.alloc(f"out{j}", 128) for j in range(2))
+    it = np.repeat(np.arange(6), 3)
+    gather = Gather((src,), it, np.zeros(18, np.int64), np.asarray(offsets, np.int64), np.tile([128, 48, 32], 6))
+    computes = Computes(6, ((*bufs, *outs),), np.arange(6), 0, np.arange(6) % 2, 2 + np.arange(6) % 2, 96,
+                        dst_size=96, units=1, names=("work",))
+    scatter = Scatter(dst, (outs,), np.arange(6), np.arange(6) % 2, np.zeros(6, np.int64), 96 * np.arange(6),
+                      np.full(6, 96, np.int64))
+    pipelines([p], [6], [bufs], [lists], gather, computes, scatter)
+    p.wait_all()
+    return g, p, src, dst
+
+
+def test_a_readdressed_plan_is_the_plan_built_at_its_addresses(cell):
+    """``DmaPlan.readdressed`` (the matcher's plans each frame): a plan built by ``pipelines`` at some
+    addresses, re-addressed to others, has the steps, statistics (its 128-byte alignment count taken
+    again) and declared-transfer arrays of the plan built at those others, and the original is unchanged;
+    addresses that break a rule or leave main memory are refused, naming the task and the element."""
+    import numpy as np
+    a = np.arange(18) * 256                               # all 128-byte aligned
+    b = np.arange(18) * 272 + 16                          # quadword aligned, not 128
+    _, pa, src, _ = _piped_plan(cell, a)
+    _, pb, _, _ = _piped_plan(cell, b)
+    moved = pa.readdressed(src.ea + b)
+    assert moved.stats == pb.stats and moved.stats.misaligned128 > pa.stats.misaligned128
+    assert all(np.array_equal(u, v) for u, v in zip(moved.piped[0][2], pb.piped[0][2]))
+    assert moved.steps == pb.steps
+    assert pa._blocks and pa.piped[0][2][0][0] == src.ea     # the original untouched
+    with pytest.raises(DmaAlignmentError, match=r"task 't0'.*readdressed list element 4.*16-byte aligned"):
+        pa.readdressed(src.ea + b + np.where(np.arange(18) == 4, 8, 0))
+    with pytest.raises(DmaRangeError, match=r"task 't0'.*readdressed list element 17.*outside main memory"):
+        pa.readdressed(src.ea + b + np.where(np.arange(18) == 17, cell.memory.bytes, 0))
+    with pytest.raises(PlanError, match="17 addresses for 18 list elements"):
+        pa.readdressed(b[:17])

@@ -294,10 +294,7 @@ def track_input(fn: int, n: int):
         idx = np.sort(rng.choice(len(m.vertices), n, replace=False))
         src, prm, dst = blend_input(m, (0.3, 0.1, 0.2), idx)
         return src, prm, dst, 0
-    from cellsim.apps.face.render import facing, project, to_camera
-    P = to_camera(m.vertices, R, t)
-    x = project(P, cam)
-    front = np.nonzero(facing(m, P))[0]
+    x, front = _seen()
     if fn == 18:
         import cv2
         from cellsim.apps.face.clip import builtin_clip
@@ -360,6 +357,18 @@ def _face_pose():
     return m, rotation(*truth.angles[6]), truth.t[6], cam
 
 
+@lru_cache(maxsize=1)
+def _seen():
+    """At ``_face_pose``: every vertex projected to the screen, and the vertices facing the camera
+    (``render.facing``), ascending: where the tracker's counting inputs take their points."""
+    from cellsim.apps.face.render import facing, project, to_camera
+    m, R, t, cam = _face_pose()
+    P = to_camera(m.vertices, R, t)
+    x, front = project(P, cam), np.nonzero(facing(m, P))[0]
+    x.flags.writeable = front.flags.writeable = False
+    return x, front
+
+
 def project_header(R, t, cam) -> np.ndarray:
     h = np.zeros(16, np.float32)
     h[:9], h[9:12] = np.asarray(R).ravel(), t
@@ -381,10 +390,9 @@ def face_input(fn: int, n: int):
         # and the four template corners of some, those in the chosen triangles' boxes; 460 vertices and
         # 200 corner sets put 3.5 wanted pixels in a triangle's box (7.1 box rows a triangle), as the
         # built-in clip's frames do (3.4 and 7.0: 1,699 distinct pixels over all 6,300 triangles)
-        from cellsim.apps.face.render import facing, project, support_probes, to_camera
-        P = to_camera(m.vertices, R, t)
-        x = project(P, cam)
-        front = rng.permutation(np.nonzero(facing(m, P))[0])[:460]
+        from cellsim.apps.face.render import support_probes, to_camera
+        x, front = _seen()
+        front = rng.permutation(front)[:460]
         q = np.concatenate([x[front].astype(np.int64), support_probes(x, front[:200])])
         q = q[(q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] < cam.width) & (q[:, 1] < cam.height)]
         c = x[m.faces[tri]]                                  # [n, 3, 2]

@@ -18,7 +18,8 @@
  *                   out = frame (1 - alpha) + hair, rounded. units: pixels.
  * The numpy reference (apps/face/hair.py) does the same float32 operations in the same order. The host
  * build (CELLSIM_HOST, cellsim/runtime/ocl.py VARIANTS) blends four views without branches (selects
- * for fmax and fmin, which PoCL's host build calls as library functions), composites row by row (no
+ * for fmax and fmin, which PoCL's host build calls as library functions) and skips the texels clear in
+ * all four (40% of a frame's boxes; they blend to zero either way), composites row by row (no
  * division a pixel), and skips the pixels whose taps are all clear, which those operations leave
  * unchanged; the SPU program the models count is the plain loops.
  */
@@ -39,6 +40,12 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
            calls in PoCL's host build: the selects are not.) */
         if (k == 4) {
             for (int i = lid; i < per / 4; i += lsz) {
+                /* a texel clear in all four views blends to zero, as below: skip the arithmetic */
+                if (!(((__local const uint *)src)[i] | ((__local const uint *)(src + per))[i] |
+                      ((__local const uint *)(src + 2 * per))[i] | ((__local const uint *)(src + 3 * per))[i])) {
+                    ((__local uint *)dst)[i] = 0;
+                    continue;
+                }
                 float4 acc = (float4)(0.0f);
                 float cover = 0.0f, amax = 0.0f;
 #pragma unroll

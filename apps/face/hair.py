@@ -355,12 +355,29 @@ def hair_params(w, A: np.ndarray, S: int = HS) -> np.ndarray:
     return params
 
 
+def hair_footprint(db_style: np.ndarray | None, views, A: np.ndarray, cam: Camera,
+                   cover: np.ndarray | None = None) -> tuple[int, np.ndarray, np.ndarray]:
+    """Where the hair at placement ``A`` lands: the database level the frame takes (``mip_level``), and
+    at that level the frame tiles that can sample hair and their texel boxes (``hair_tiles``): (level,
+    tiles, boxes). ``cover``: the four views' union of ``cover_blocks`` at that level (from ``db_style``
+    when not given). Needs only the pose, so the face app makes it in the tracker's process."""
+    from .makeup import FT
+    L = mip_level(A)
+    if cover is None:
+        cb = cover_blocks(level(db_style, L))
+        cover = np.zeros(cb.shape[2:], bool)
+        for pi, yi in views:
+            cover |= cb[pi, yi]
+    return (L, *hair_tiles(A / 2 ** L, cam, cover, FT, HS >> L))
+
+
 def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray | None, views, w, A: np.ndarray,
-               cam: Camera, name: str = "hair", cover: np.ndarray | None = None):
+               cam: Camera, name: str = "hair", cover: np.ndarray | None = None, footprint: tuple | None = None):
     """Blend four database views and composite the blend over the frame (``makeup.to_tiles`` layout), tile
     by tile: returns (graph, frame region). ``db_style``: [P, Y, HS, HS, 4], level 0; the frame takes the
     level ``mip_level(A)`` of it. ``cover``: where those four views hold hair at that level (the union of
-    their ``cover_blocks``; from ``db_style`` when not given).
+    their ``cover_blocks``; from ``db_style`` when not given). ``footprint``: ``hair_footprint``'s, when
+    the caller has it.
 
     Per frame tile that can sample hair (``hair_tiles``), an SPE gets by one DMA list the tile's
     descriptor, its pixels, and the rows of the tile's texel box from each of the four views; blends the
@@ -371,17 +388,11 @@ def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray 
     The rest of the frame is untouched."""
     from .makeup import FT
     W, H = cam.width, cam.height
-    L = mip_level(A)
+    L, tiles, boxes = footprint if footprint is not None else hair_footprint(db_style, views, A, cam, cover)
     S = HS >> L                                # the level's side, texels
     A = A / 2 ** L                             # frame pixel -> the level's texel
     db = None if db_style is None else level(db_style, L)
     img = S * S * 4
-    if cover is None:
-        cb = cover_blocks(db)
-        cover = np.zeros(cb.shape[2:], bool)
-        for pi, yi in views:
-            cover |= cb[pi, yi]
-    tiles, boxes = hair_tiles(A, cam, cover, FT, S)
     g = TaskGraph(m, name)
     fr = g.region("frame", frame_tiles, nbytes=4 * W * H)
     # the four views, each where the database holds it in main memory (a region each: the graph reads no
@@ -492,12 +503,14 @@ def hair_place(R, t, cam: Camera) -> HairPlace:
 
 
 def apply_hair_tiles(m: Machine, frame_tiles: np.ndarray, db_style: np.ndarray, R, t, cam: Camera,
-                     device=None, variant: str = "spu", place: HairPlace | None = None):
+                     device=None, variant: str = "spu", place: HairPlace | None = None,
+                     footprint: tuple | None = None):
     """``apply_hair`` on a frame in the tile-major RGBA layout (``makeup.to_tiles``), returned in it, with
-    the graph. ``place``: ``hair_place(R, t, cam)`` when the caller has it already."""
+    the graph. ``place``: ``hair_place(R, t, cam)``, and ``footprint``: ``hair_footprint`` at it, when the
+    caller has them already."""
     from cellsim.runtime import run_functional
     views, w, A = place or hair_place(R, t, cam)
-    g, fr = hair_graph(m, frame_tiles, db_style, views, w, A, cam)
+    g, fr = hair_graph(m, frame_tiles, db_style, views, w, A, cam, footprint=footprint)
     return run_functional(g, device, variant=variant).read(fr, np.uint8), g
 
 

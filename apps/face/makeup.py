@@ -29,6 +29,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -280,10 +281,33 @@ def plan_tiles(R: np.ndarray, cam: Camera, max_bytes: int | None = None):
     return out
 
 
-def makeup_plan(m: Machine, P: np.ndarray, model: FaceModel, cam: Camera, mk: Makeup):
+class MakeupPlan(NamedTuple):
+    """What the make-up graph draws at a pose, laid out for its tasks (``makeup_plan``): plain arrays, so
+    that it is made in one process and crosses to another cheaply."""
+    R: np.ndarray            # [T, 16] float32: the drawn triangles' records (``records``)
+    desc: np.ndarray         # [n, 4] int32: per tile x, y, its triangle count, its side
+    parents: list            # per task: the frame tiles (qx, qy) it owns, sorted
+    counts: np.ndarray       # per task: its tiles
+    buf_bytes: np.ndarray    # per task: a tile buffer's bytes (its largest tile's), a DMA list's bytes
+    list_bytes: np.ndarray
+    gather: tuple            # (item, which, offset, size): per tile its descriptor, rows and records
+    scatter: tuple           # (item, parity, buffer offset, frame offset, size): per tile its rows
+    computes: tuple          # (item, fn, parity, task, size, units): per tile setup, visibility, shade
+
+    @property
+    def tiles(self) -> int:
+        """The tiles drawn."""
+        return int(self.counts.sum())
+
+
+def makeup_plan(m: Machine, P: np.ndarray, model: FaceModel, cam: Camera, mk: Makeup) -> MakeupPlan:
     """What the make-up graph draws at the posed vertices ``P``: the drawn triangles' records and the tiles
-    (``plan_tiles``, each tile's buffer sized to fit ``m``'s local store beside the layers). Needs only the
-    pose, so the face app makes it in the tracker's process while the render of the frame before runs."""
+    (``plan_tiles``, each tile's buffer sized to fit ``m``'s local store beside the layers), dealt to the
+    tasks and laid out as the graph's DMA lists and computes. Needs only the pose, so the face app makes
+    it in the tracker's process while the render of the frame before runs.
+
+    Frame tiles are dealt to the SPEs in turn, and a task takes every tile (or quarter) of its frame
+    tiles; per tile one DMA list gathers its descriptor, its pixels' rows and its triangles' records."""
     W, H = cam.width, cam.height
     if W % FT or H % FT:
         raise CellsimError(f"makeup: frame {W}x{H} is not a whole number of {FT}-pixel tiles")
@@ -291,22 +315,62 @@ def makeup_plan(m: Machine, P: np.ndarray, model: FaceModel, cam: Camera, mk: Ma
     R = R[drawn(R, model)]
     # two tile buffers must fit beside the layers in what the task's local store leaves free
     free = m.spe.local_store_bytes - m.spe.reserved_bytes - mk.nbytes - 256
-    return R, plan_tiles(R, cam, free // 2)
+    tiles = plan_tiles(R, cam, free // 2)
+    i64 = np.int64
+    desc = np.array([(x, y, len(t), ts) for x, y, ts, t, _ in tiles] or [(0, 0, 0, FT)], np.int32)
+    parents = sorted({(x // FT, y // FT) for x, y, *_ in tiles}, key=lambda q: (q[1], q[0]))
+    spes = m.spe.count
+    x, y, ts = (desc[:len(tiles), k].astype(i64) for k in (0, 1, 3))
+    nt = desc[:len(tiles), 2].astype(i64)
+    rank = {q: k for k, q in enumerate(parents)}
+    task = np.array([rank[(a // FT, b // FT)] % spes for a, b in zip(x.tolist(), y.tolist())], i64)
+    ntask = min(spes, len(parents))
+    mi = np.argsort(task, kind="stable")                                     # the tiles, task by task
+    counts = np.bincount(task, minlength=ntask)
+    sz = np.array([_tile_bytes(int(t_), int(k_)) for t_, k_ in zip(ts.tolist(), nt.tolist())], i64)
+    nr = np.where(ts == FT, 1, ts)                                           # the rows a tile's list fetches
+    esz = m.mfc.list_element_bytes
+    own_parents = [sorted(parents[s::spes]) for s in range(ntask)]
+    if not len(mi):
+        e = np.zeros(0, i64)
+        return MakeupPlan(R, desc, own_parents, counts, e, e, (e,) * 4, (e,) * 5, (e,) * 6)
+    buf_bytes = np.maximum.reduceat(sz[mi], np.cumsum(counts) - counts)
+    list_bytes = esz * np.maximum.reduceat((1 + nr + nt)[mi], np.cumsum(counts) - counts)
+    n = len(mi)
+    local = item_numbers(counts)                                             # a tile's number in its task
+    x, y, ts, nt, sz = x[mi], y[mi], ts[mi], nt[mi], sz[mi]
+    r_item, r_off, r_size, nr = tile_rows(W, x, y, ts)
+    t_item = np.repeat(np.arange(n), nt)
+    tri = np.concatenate([np.asarray(tiles[i][3], i64) for i in mi.tolist()])
+    # each tile's elements in order: descriptor, rows, triangles
+    item = np.concatenate([np.arange(n), r_item, t_item])
+    order = np.argsort(item, kind="stable")
+    g_which = np.concatenate([np.zeros(n, i64), np.ones(len(r_item), i64), np.full(len(t_item), 2, i64)])[order]
+    g_off = np.concatenate([16 * mi, r_off, REC * tri])[order]
+    g_size = np.concatenate([np.full(n, 16, i64), r_size, np.full(len(t_item), REC, i64)])[order]
+    s_off = 16 + np.cumsum(r_size) - r_size
+    s_off -= np.repeat(s_off[np.cumsum(nr) - nr] - 16, nr)                    # from each tile's pixels
+    # per tile, in place in its buffer: setup (fn 0), visibility (fn 1), shade (fn 2)
+    three = np.repeat(np.arange(n), 3)
+    f3 = np.tile([0, 1, 2], n)
+    vis = np.maximum(1, np.array([tiles[i][4] for i in mi.tolist()], i64))
+    return MakeupPlan(R, desc, own_parents, counts, buf_bytes, list_bytes,
+                      (item[order], g_which, g_off, g_size), (r_item, local[r_item] % 2, s_off, r_off, r_size),
+                      (three, f3, local[three] % 2, np.repeat(np.arange(ntask), counts)[three],
+                       np.repeat(sz + -sz % 16, 3), np.stack([nt, vis, ts * ts], 1).ravel()))
 
 
 def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model: FaceModel, cam: Camera,
-                 mk: Makeup, name: str = "makeup", plan: tuple | None = None):
+                 mk: Makeup, name: str = "makeup", plan: MakeupPlan | None = None):
     """The make-up graph over the frame (``to_tiles`` layout of an H x W x 4 uint8 frame; None to time
     only). ``plan``: ``makeup_plan(m, P, model, cam, mk)``, when the caller has made it. Returns (graph,
     frame region, tiles drawn)."""
     W, H = cam.width, cam.height
-    R, tiles = plan if plan is not None else makeup_plan(m, P, model, cam, mk)
-    parents = sorted({(x // FT, y // FT) for x, y, *_ in tiles}, key=lambda q: (q[1], q[0]))
+    L = plan if plan is not None else makeup_plan(m, P, model, cam, mk)
     g = TaskGraph(m, name)
     fr = g.region("frame", frame_rgba, nbytes=4 * W * H)
-    rec = g.region("records", R.view(np.uint8).reshape(-1))
-    desc = np.array([(x, y, len(t), ts) for x, y, ts, t, _ in tiles] or [(0, 0, 0, FT)], np.int32)
-    dr = g.region("tiles", desc.view(np.uint8).reshape(-1))
+    rec = g.region("records", L.R.view(np.uint8).reshape(-1))
+    dr = g.region("tiles", L.desc.view(np.uint8).reshape(-1))
     nv, nt = len(P), len(model.faces)
     # the vertices with their three blend offsets, texture coordinates, triangles
     mesh = g.region("mesh", nbytes=48 * nv + 8 * nv + 16 * nt)
@@ -316,69 +380,33 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
                       HostCall("host", 14, nv, 64 + 32 * nv),
                       HostCall("host", 15, nt, 16 * nt + 24 * nv + 65 * nt + 4 * tiles_n)])
     tr = g.region("makeup layers", mk.blob)
-    params = mk.params
-    esz = m.mfc.list_element_bytes
-    # the tasks' plans and buffers first, then every task's tiles as arrays at once: per tile, its
+    # the tasks' plans and buffers, then every task's tiles at once from the plan's arrays: per tile, its
     # descriptor, its pixels' rows and its triangles' records gathered by one list; setup, visibility and
     # shade in place; the rows put back (a list would scatter from the buffer's start)
-    plans, mines, owns, bufs, lists, layers = [], [], [], [], [], []
-    x_all, y_all, ts_all = (np.array([t[k] for t in tiles] or [0], np.int64) for k in range(3))
-    nt_all = np.array([len(t[3]) for t in tiles] or [0], np.int64)
-    sz_all = np.array([_tile_bytes(int(t_), int(k_)) for t_, k_ in zip(ts_all.tolist(), nt_all.tolist())], np.int64)
-    nr_all = np.where(ts_all == FT, 1, ts_all)          # the rows a tile's list fetches (tile_rows)
-    for s in range(m.spe.count):
-        mine_parents = set(parents[s::m.spe.count])
-        mine = [i for i, (x, y, *_) in enumerate(tiles) if (x // FT, y // FT) in mine_parents]
-        if not mine:
-            break
-        mi = np.array(mine, np.int64)
+    plans, owns, bufs, lists, layers = [], [], [], [], []
+    for s, mine in enumerate(L.parents):
         p = g.plan(f"{name}{s}")
         tb = p.ls.alloc("layers", mk.nbytes)
         p.get_span(tb, tr, mk.nbytes, 0)
-        bufs.append(tuple(p.ls.alloc(f"tile{k}", int(sz_all[mi].max())) for k in range(2)))
-        lists.append(tuple(p.ls.alloc(f"list{k}", esz * int((1 + nr_all[mi] + nt_all[mi]).max()), align=8)
-                           for k in range(2)))
+        bufs.append(tuple(p.ls.alloc(f"tile{k}", int(L.buf_bytes[s])) for k in range(2)))
+        lists.append(tuple(p.ls.alloc(f"list{k}", int(L.list_bytes[s]), align=8) for k in range(2)))
         p.wait(0)
         plans.append(p)
-        mines.append(mi)
         layers.append(tb)
-        owns.append([frame_tile_slice(fr, W, qx * FT, qy * FT) for qx, qy in sorted(mine_parents)])
+        owns.append([frame_tile_slice(fr, W, qx * FT, qy * FT) for qx, qy in mine])
     if plans:
-        counts = np.array([len(mi) for mi in mines], np.int64)
-        mi = np.concatenate(mines)
-        n = len(mi)
-        local = item_numbers(counts)                                          # a tile's number in its task
-        x, y, ts, nt, sz = x_all[mi], y_all[mi], ts_all[mi], nt_all[mi], sz_all[mi]
-        r_item, r_off, r_size, nr = tile_rows(W, x, y, ts)
-        t_item = np.repeat(np.arange(n), nt)
-        tri = np.concatenate([np.asarray(tiles[i][3], np.int64) for i in mi.tolist()])
-        # each tile's elements in order: descriptor, rows, triangles
-        item = np.concatenate([np.arange(n), r_item, t_item])
-        order = np.argsort(item, kind="stable")
-        g_which = np.concatenate([np.zeros(n, np.int64), np.ones(len(r_item), np.int64),
-                                  np.full(len(t_item), 2, np.int64)])[order]
-        g_off = np.concatenate([16 * mi, r_off, REC * tri])[order]
-        g_size = np.concatenate([np.full(n, 16, np.int64), r_size, np.full(len(t_item), REC, np.int64)])[order]
-        s_off = 16 + np.cumsum(r_size) - r_size
-        s_off -= np.repeat(s_off[np.cumsum(nr) - nr] - 16, nr)                    # from each tile's pixels
-        # per tile, in place in its buffer: setup (fn 0), visibility (fn 1), shade (fn 2)
-        three = np.repeat(np.arange(n), 3)
-        f3 = np.tile([0, 1, 2], n)
-        vis = np.array([max(1, tiles[i][4]) for i in mi.tolist()], np.int64)
-        b_of = local[three] % 2
-        task = np.repeat(np.arange(len(plans)), counts)[three]
+        three, f3, b_of, task, size, units = L.computes
         to_layers = np.array([[tb.offset - b.offset for b in bb] for bb, tb in zip(bufs, layers)], np.int64)
-        computes = Computes(n, bufs, three, f3, b_of, b_of, np.repeat(sz + -sz % 16, 3),
-                            units=np.stack([nt, vis, ts * ts], 1).ravel(),
-                            arg=np.where(f3 == 2, to_layers[task, b_of], 0),
+        computes = Computes(int(L.counts.sum()), bufs, three, f3, b_of, b_of, size,
+                            units=units, arg=np.where(f3 == 2, to_layers[task, b_of], 0),
                             names=("setup", "visibility", "shade"), name=f3)
-        pipelines(plans, counts, bufs, lists, Gather((dr, fr, rec), item[order], g_which, g_off, g_size),
-                  computes, Scatter(fr, bufs, r_item, local[r_item] % 2, s_off, r_off, r_size))
+        pipelines(plans, L.counts, bufs, lists, Gather((dr, fr, rec), *L.gather), computes,
+                  Scatter(fr, bufs, *L.scatter))
     for p in plans:
         p.wait_all()
     g.spe_tasks([dict(name=f"{name}{s}", kernel="raster", plan=p, reads=[*own, rec, dr, tr], writes=own,
-                      params=params) for s, (p, own) in enumerate(zip(plans, owns))])
-    return g, fr, len(tiles)
+                      params=mk.params) for s, (p, own) in enumerate(zip(plans, owns))])
+    return g, fr, L.tiles
 
 
 def apply_makeup(m: Machine, frame_rgb: np.ndarray, P: np.ndarray, model: FaceModel, cam: Camera,
@@ -391,7 +419,7 @@ def apply_makeup(m: Machine, frame_rgb: np.ndarray, P: np.ndarray, model: FaceMo
 
 
 def apply_makeup_tiles(m: Machine, frame_tiles: np.ndarray, P: np.ndarray, model: FaceModel, cam: Camera,
-                       mk: Makeup, device=None, variant: str = "spu", plan: tuple | None = None):
+                       mk: Makeup, device=None, variant: str = "spu", plan: MakeupPlan | None = None):
     """``apply_makeup`` on a frame already in the tile-major RGBA layout (``rgb_to_tiles``), which it
     returns in that layout: the app's frame stays tile-major from the camera's frame to the hair's.
     ``plan``: ``makeup_plan``'s, when the caller has it."""

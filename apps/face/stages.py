@@ -57,15 +57,17 @@ class Rendered:
 
 def prepare(machine, job: Job, model, cam: Camera, tex, db) -> Job:
     """``job`` with the render's set-up that needs only its pose: the posed vertices, the make-up's
-    drawn triangles and tiles (``makeup_plan``) and the hair's placement. ``Worker`` makes it in the
-    tracker's process, which would otherwise wait for the render (the longer stage) each frame; the
-    render then builds its graphs from it, the same graphs as from the pose alone."""
+    drawn triangles and tiles laid out for the make-up graph's tasks (``makeup_plan``), and the hair's
+    placement and the frame tiles it lands in (``hair_footprint``). ``Worker`` makes it in the tracker's
+    process, which would otherwise wait for the render (the longer stage) each frame; the render then
+    builds its graphs from it, the same graphs as from the pose alone."""
     P = to_camera(model.shape(dict(zip(EXPR, job.expr))), job.R, job.t)
     prep = {"P": P}
     if tex is not None:
         prep["makeup"] = makeup_plan(machine, P, model, cam, tex)
     if db is not None:
-        prep["place"] = hairmod.hair_place(job.R, job.t, cam)
+        place = prep["place"] = hairmod.hair_place(job.R, job.t, cam)
+        prep["footprint"] = hairmod.hair_footprint(db, place.views, place.A, cam)
     return replace(job, prep=prep)
 
 
@@ -86,7 +88,7 @@ def render_frame(machine, job: Job, model, cam: Camera, tex, db, device, variant
     if db is not None:
         place = prep["place"]
         out, built["hair"] = hairmod.apply_hair_tiles(
-            machine, out, db, job.R, job.t, cam, device, variant, place=place)
+            machine, out, db, job.R, job.t, cam, device, variant, place=place, footprint=prep["footprint"])
     return Rendered(from_tiles(out, cam.width, cam.height), *place, P), built
 
 

@@ -781,8 +781,9 @@ def test_the_render_stage_in_a_second_process_gives_the_same_frames(cell, device
 
 
 def test_a_set_up_the_tracker_refuses_names_its_frame(cell, device, stage_setup, monkeypatch):
-    """The render's set-up is made in the tracker's process as a job goes to the worker
-    (``stages.prepare``): one that fails is an error naming that frame, after every frame before it."""
+    """The render's set-up is made in the tracker's process before a job goes to the worker
+    (``stages.prepare``, while the frame before is rendered): one that fails is an error naming that
+    frame, after every frame before it."""
     from cellsim.apps.face import stages
     from cellsim.apps.face.track import Tracker
     clip, cam, chin, tex, db = stage_setup

@@ -7,9 +7,10 @@ stages can overlap on two host cores, as a pipeline one frame deep: while the tr
 k + 1, a worker process renders frame k. Python holds one core at a time per process (the plans are
 built in Python), and a single process kept this 2-core host about 1.06 cores busy (docs/FACE.md "Host
 speed"); a thread would share the interpreter's lock, so the render stage runs in its own process.
-The render's set-up that needs only the pose (``prepare``: the posed vertices, the make-up's tiles, the
-hair's placement) is made in the tracker's process as the job is submitted: the render is the longer
-stage, and the tracker would otherwise wait for it.
+The render's set-up that needs only the pose (``prepare``: the posed vertices, the make-up's tiles laid out
+for its tasks, the hair's placement and footprint) is made in the tracker's process (``Worker.ready``)
+right after the tracking, while the worker still renders the frame before: made after collecting that
+frame, it would leave the worker idle for as long as it takes.
 
 ``Inline`` renders in the caller, one stage after the other: the same results, the serial baseline.
 ``Worker`` renders in a second process with its own PoCL device. Both give the same pixels and the same
@@ -93,7 +94,11 @@ def render_frame(machine, job: Job, model, cam: Camera, tex, db, device, variant
 
 
 class _Stage:
-    """What both render stages share: a context manager that closes the stage."""
+    """What both render stages share: a context manager that closes the stage, and ``ready(job)``, the
+    job with whatever set-up this stage makes before it is submitted (none here)."""
+
+    def ready(self, job: Job) -> Job:
+        return job
 
     def close(self) -> None:
         pass
@@ -272,9 +277,15 @@ class Worker(_Stage):
         assert msg[0] == want, (msg[0], want)
         return msg[1] if len(msg) > 1 else None
 
+    def ready(self, job: Job) -> Job:
+        """``job`` with its render's set-up (``prepare``), made in this process. ``frames`` calls it while
+        the worker still renders the frame before, so the worker does not wait for it."""
+        return prepare(self._prep[0], job, *self._prep[1:])
+
     def submit(self, job: Job) -> None:
         self._k = job.k
-        job = prepare(self._prep[0], job, *self._prep[1:])
+        if job.prep is None:
+            job = self.ready(job)
         sh = self._shared
         if sh is not None and job.frame.shape == sh.frame.shape and job.frame.dtype == np.uint8:
             sh.frame[...] = job.frame
@@ -356,6 +367,11 @@ def frames(tracker, stage, clip):
                 pts = res.tracked if k else st.pos.copy()
             except CellsimError as err:
                 failed = FrameError(k, str(err))
+            if job is not None:
+                try:                        # the render's set-up, while frame k - 1 is still rendered
+                    job = stage.ready(job)
+                except CellsimError as err:  # (``prepare`` refused this frame's pose)
+                    job, failed = None, FrameError(k, str(err))
         if pending is not None:
             pjob, pres, ppts = pending
             try:
@@ -367,10 +383,7 @@ def frames(tracker, stage, clip):
             raise failed
         if job is None:
             return
-        try:
-            stage.submit(job)
-        except CellsimError as err:         # the render's set-up (``prepare``) refused this frame's pose
-            raise FrameError(job.k, str(err)) from None
+        stage.submit(job)
         pending = (job, res, pts)
 
 

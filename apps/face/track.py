@@ -34,6 +34,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -68,12 +69,20 @@ class Located:
     nose: np.ndarray        # [2]
 
 
+@lru_cache(maxsize=1)
+def _locator_cascades():
+    """OpenCV's frontal face and eye cascades, parsed once: ``locate`` only reads them, and the same
+    objects let the detector reuse its graphs for them (``detect.cached_graph`` keys a cascade by its
+    identity). Parsing the two XML files and building their graphs took about 0.6 s a tracker."""
+    from cellsim.apps.gesture.cascade import load_opencv_xml
+    return (load_opencv_xml(cv2.data.haarcascades + "haarcascade_frontalface_default.xml"),
+            load_opencv_xml(cv2.data.haarcascades + "haarcascade_eye.xml"))
+
+
 def locate(m: Machine, gray: np.ndarray, device=None, variant: str = "spu") -> Located:
     """Eyes and mouth in the first frame, on the runtime's detector."""
-    from cellsim.apps.gesture.cascade import load_opencv_xml
     from cellsim.apps.gesture.detect import detect
-    face_c = load_opencv_xml(cv2.data.haarcascades + "haarcascade_frontalface_default.xml")
-    eye_c = load_opencv_xml(cv2.data.haarcascades + "haarcascade_eye.xml")
+    face_c, eye_c = _locator_cascades()
     faces = detect(m, [face_c], gray, min_size=(60, 60), device=device, variant=variant).boxes[face_c.name]
     if not faces:
         raise CellsimError("face: no face found in the first frame")

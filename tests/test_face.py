@@ -780,6 +780,39 @@ def test_the_render_stage_in_a_second_process_gives_the_same_frames(cell, device
     assert not np.array_equal(got[2][1][1].rgba, got[2][4][1].rgba)
 
 
+def test_the_graphs_from_the_trackers_set_up_are_the_graphs_from_the_pose(cell, pc, stage_setup):
+    """The render's set-up made in the tracker's process (``stages.prepare``: the make-up's task layout, the
+    hair's footprint) and pickled to the worker builds the make-up and hair graphs that the pose alone
+    builds (what ``timing.py`` builds when it is not handed the graphs that ran): every task's steps,
+    regions and dependencies, and the models' times, on both machines and three poses."""
+    import pickle
+    from cellsim.apps.face import hair as hairmod, stages
+    from cellsim.apps.face.makeup import makeup_graph
+    from cellsim.apps.face.model import load_model
+    from cellsim.apps.face.render import rotation
+    from cellsim.machine import graph_machine
+    from cellsim.sim import simulate
+    clip, cam, chin, tex, db = stage_setup
+    model = load_model("round")
+
+    def same(a, b, m):
+        assert [(t.name, t.deps, t.reads, t.writes, t.plan.steps if t.plan else None) for t in a.tasks] == \
+            [(t.name, t.deps, t.reads, t.writes, t.plan.steps if t.plan else None) for t in b.tasks]
+        assert simulate(a, m).makespan_ns == simulate(b, m).makespan_ns
+    for m, timed in ((cell, cell), (graph_machine(pc), pc)):
+        for k, (yaw, pitch, roll) in enumerate(((0, 0, 0), (25, -8, 12), (-30, 10, -20))):
+            job = stages.Job(k, clip[0], rotation(yaw, pitch, roll), np.array([0.0, 0.0, 0.6]),
+                             np.array([0.2, 0.0, 0.4]))
+            prep = pickle.loads(pickle.dumps(stages.prepare(m, job, model, cam, tex, db).prep))
+            P = prep["P"]
+            got = makeup_graph(m, None, P, model, cam, tex, plan=prep["makeup"])[0]
+            same(got, makeup_graph(m, None, P, model, cam, tex)[0], timed)
+            views, w, A = prep["place"]
+            got = hairmod.hair_graph(m, None, db, views, w, A, cam, footprint=prep["footprint"])[0]
+            assert len(got.tasks) == m.spe.count
+            same(got, hairmod.hair_graph(m, None, db, views, w, A, cam)[0], timed)
+
+
 def test_a_set_up_the_tracker_refuses_names_its_frame(cell, device, stage_setup, monkeypatch):
     """The render's set-up is made in the tracker's process before a job goes to the worker
     (``stages.prepare``, while the frame before is rendered): one that fails is an error naming that

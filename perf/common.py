@@ -61,4 +61,3 @@ class CpuUse:
         for p, a in zip(self.pids, p0):
             out[p] = self._proc(p) - a
         return out
-

@@ -246,7 +246,8 @@ class _Bins(Mapping):
         return len(self._spans)
 
 
-def _tile_bytes(ts: int, n: int) -> int:
+def _tile_bytes(ts, n):
+    """A tile buffer's bytes for side ``ts`` and ``n`` triangles (ints, or arrays of them)."""
     return 16 + 4 * ts * ts + (REC + SETUP) * n + 8 * ts * ts
 
 
@@ -318,19 +319,20 @@ def makeup_plan(m: Machine, P: np.ndarray, model: FaceModel, cam: Camera, mk: Ma
     tiles = plan_tiles(R, cam, free // 2)
     i64 = np.int64
     desc = np.array([(x, y, len(t), ts) for x, y, ts, t, _ in tiles] or [(0, 0, 0, FT)], np.int32)
-    parents = sorted({(x // FT, y // FT) for x, y, *_ in tiles}, key=lambda q: (q[1], q[0]))
     spes = m.spe.count
-    x, y, ts = (desc[:len(tiles), k].astype(i64) for k in (0, 1, 3))
-    nt = desc[:len(tiles), 2].astype(i64)
-    rank = {q: k for k, q in enumerate(parents)}
-    task = np.array([rank[(a // FT, b // FT)] % spes for a, b in zip(x.tolist(), y.tolist())], i64)
-    ntask = min(spes, len(parents))
+    x, y, nt, ts = (desc[:len(tiles), k].astype(i64) for k in range(4))
+    # each tile's frame tile, numbered row by row; the frame tiles drawn are dealt to the tasks in turn
+    parent = (y // FT) * (W // FT) + x // FT
+    keys = np.unique(parent)
+    task = np.searchsorted(keys, parent) % spes
+    ntask = min(spes, len(keys))
     mi = np.argsort(task, kind="stable")                                     # the tiles, task by task
     counts = np.bincount(task, minlength=ntask)
-    sz = np.array([_tile_bytes(int(t_), int(k_)) for t_, k_ in zip(ts.tolist(), nt.tolist())], i64)
+    sz = _tile_bytes(ts, nt)
     nr = np.where(ts == FT, 1, ts)                                           # the rows a tile's list fetches
     esz = m.mfc.list_element_bytes
-    own_parents = [sorted(parents[s::spes]) for s in range(ntask)]
+    own_parents = [sorted(zip((keys[s::spes] % (W // FT)).tolist(), (keys[s::spes] // (W // FT)).tolist()))
+                   for s in range(ntask)]
     if not len(mi):
         e = np.zeros(0, i64)
         return MakeupPlan(R, desc, own_parents, counts, e, e, (e,) * 4, (e,) * 5, (e,) * 6)

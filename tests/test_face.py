@@ -104,6 +104,20 @@ def test_makeup_rasteriser_on_the_spes_equals_the_numpy_reference(cell, device):
     assert 32 in sizes and sizes & {16, 8}
 
 
+def test_a_face_outside_the_frame_gets_no_make_up(cell, device):
+    """A pose that puts the whole face outside the frame draws no tile: the frame comes back as it was
+    and the graph is the PPE's projection and binning alone (it raised an IndexError in the binning)."""
+    from cellsim.apps.face.makeup import apply_makeup, makeup_layers, makeup_plan
+    from cellsim.apps.face.render import rotation, to_camera
+    m, cam, *_ = _posed()
+    P = to_camera(m.vertices, rotation(0, 0, 0), np.array([5.0, 5.0, 0.6]))
+    tex = makeup_layers("glam")
+    assert makeup_plan(cell, P, m, cam, tex).tiles == 0
+    frame = np.random.default_rng(0).integers(0, 256, (cam.height, cam.width, 3), np.uint8)
+    got, g = apply_makeup(cell, frame, P, m, cam, tex, device)
+    assert np.array_equal(got, frame) and [t.is_spe for t in g.tasks] == [False]
+
+
 @pytest.fixture(scope="module")
 def hair_views():
     """The long style's four views around a posed head (the longest hair: the most tiles), rendered once."""

@@ -217,7 +217,7 @@ def bin_tiles(R: np.ndarray, cam: Camera, ts: int):
     key = ty * (cam.width // ts + 1) + tx
     order = np.lexsort((tri, key))
     key, tri, g, tx, ty = key[order], tri[order], g[order], tx[order], ty[order]
-    starts = np.nonzero(np.r_[True, key[1:] != key[:-1]])[0]
+    starts = np.nonzero(np.r_[True, key[1:] != key[:-1]])[0] if len(key) else np.zeros(0, np.int64)
     ends = np.r_[starts[1:], len(key)]
     keys = list(zip(tx[starts].tolist(), ty[starts].tolist()))
     tiles = _Bins(tri, dict(zip(keys, zip(starts.tolist(), ends.tolist()))))

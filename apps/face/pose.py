@@ -34,6 +34,9 @@ ITERATIONS = 6
 # (fn 11); per round, each point's residual to pick the inliers (fn 12); per re-seeded point its Shi-Tomasi
 # score (fn 13), and each new template cut from the frame (a copy, kernels/stream.cl fn 0).
 IU = np.triu_indices(NPAR)
+IL = IU[::-1]
+DIAG = np.diag_indices(NPAR)
+RIDGE = np.r_[np.zeros(6), np.ones(3)]   # the ridge's share of each unknown's diagonal
 
 
 def records(model, idx: np.ndarray, obs: np.ndarray) -> np.ndarray:
@@ -106,15 +109,17 @@ def _rodrigues(w: np.ndarray) -> np.ndarray:
 
 def solve_step(parts: np.ndarray, Rm, t, e, lam: float = 1e-3):
     """Sum the parts, solve the damped 9 x 9 system (Levenberg-Marquardt on the diagonal, a ridge on the
-    expression weights), apply the update: (R, t, e, cost before the step)."""
+    expression weights), apply the update: (R, t, e, cost before the step). The system is filled from
+    the upper triangle both ways and damped on its diagonal alone, which gives the same floats as adding
+    the full matrices (a + 0 off the diagonal) in a third of the time: this runs six times a frame."""
     tot = parts.sum(axis=0)
-    A = np.zeros((NPAR, NPAR))
+    A = np.empty((NPAR, NPAR))
     A[IU] = tot[:45]
-    A = A + A.T - np.diag(np.diag(A))
-    b = tot[45:54]
-    ridge = 1e-3 * np.trace(A[6:, 6:]) / 3
-    Ad = A + lam * np.diag(np.diag(A)) + np.diag(np.r_[np.zeros(6), np.full(3, ridge)]) + 1e-12 * np.eye(NPAR)
-    d = np.linalg.solve(Ad, b)
+    A[IL] = tot[:45]
+    dg = A[DIAG]
+    ridge = 1e-3 * (dg[6] + dg[7] + dg[8]) / 3
+    A[DIAG] = dg + lam * dg + RIDGE * ridge + 1e-12
+    d = np.linalg.solve(A, tot[45:54])
     return _rodrigues(d[0:3]) @ Rm, t + d[3:6], np.clip(e + d[6:9], 0, 1), float(tot[54])
 
 
@@ -129,6 +134,7 @@ def _iteration(g: TaskGraph, name: str, hr, rr, n: int) -> tuple:
     per = -(-n // m.spe.count)
     shares = [(a, min(n, a + per)) for a in range(0, n, per)]
     parts = g.region(f"{name} parts", nbytes=4 * PART * len(shares))
+    specs = []
     for s, (lo, hi) in enumerate(shares):
         p = g.plan(f"{name}.{s}")
         k = hi - lo
@@ -141,7 +147,9 @@ def _iteration(g: TaskGraph, name: str, hr, rr, n: int) -> tuple:
                   name="normals")
         p.put(out, parts, 4 * PART, 2, dst_off=4 * PART * s)
         p.wait_all()
-        g.spe_task(f"{name}.{s}", "pose", p, reads=[hr, rr], writes=[parts.slice(4 * PART * s, 4 * PART)])
+        specs.append(dict(name=f"{name}.{s}", kernel="pose", plan=p, reads=[hr, rr],
+                          writes=[parts.slice(4 * PART * s, 4 * PART)]))
+    g.spe_tasks(specs)
     g.ppe_step(f"{name} solve", None, reads=[parts, hr], writes=[hr],
                calls=[HostCall("host", 11, len(shares), 4 * PART * len(shares) + 4 * HEADER + 104)])
     return parts, shares

@@ -130,22 +130,25 @@ def _check_declared(items: Sequence[tuple[str, DmaPlan, Sequence[Region], Sequen
         parts = batch[reading]
         if not parts:
             continue
-        tid = np.concatenate([np.full(len(e), j, np.int64) for j, e, _ in parts])
+        js = [j for j, _, _ in parts]
+        tid = np.repeat(np.array(js, np.int64), [len(e) for _, e, _ in parts])
         base = tid << _TASK_SHIFT
         ea = base + np.concatenate([e for _, e, _ in parts])
         end = base + np.concatenate([x for _, _, x in parts])
-        keys, reach = [], []
-        for j in sorted({j for j, _, _ in parts}):
+        # every task's declared regions at once, keyed by the task's number above the address: sorted by
+        # key, a running maximum of the ends is each task's own (an earlier task's ends lie below its base)
+        owner, starts, ends = [], [], []
+        for j in sorted(set(js)):
             declared = items[j][2] if reading else items[j][3]
-            if not declared:
-                continue
-            st = np.array([r.ea for r in declared], np.int64)
-            en = np.array([r.ea + r.size for r in declared], np.int64)
-            o = np.argsort(st, kind="stable")
-            keys.append((j << _TASK_SHIFT) + st[o])
-            reach.append((j << _TASK_SHIFT) + np.maximum.accumulate(en[o]))
-        if keys:
-            keys_a, reach_a = np.concatenate(keys), np.concatenate(reach)
+            owner += [j] * len(declared)
+            starts += [r.ea for r in declared]
+            ends += [r.ea + r.size for r in declared]
+        if owner:
+            ob = np.array(owner, np.int64) << _TASK_SHIFT
+            keys_a = ob + np.array(starts, np.int64)
+            o = np.argsort(keys_a, kind="stable")
+            keys_a = keys_a[o]
+            reach_a = np.maximum.accumulate((ob + np.array(ends, np.int64))[o])
             k = np.searchsorted(keys_a, ea, side="right") - 1
             kk = np.maximum(k, 0)
             # (a region found of an earlier task reaches below this task's base, so it fails the reach test)

@@ -258,23 +258,30 @@ class DmaPlan:
         if len(ea) != len(blk.pairs):
             raise PlanError(f"task {self.task!r}: readdressed: {len(ea)} addresses for {len(blk.pairs)} list "
                             f"elements")
-        size = blk.pairs[:, 1]
-        lists = blk.lists
-        el0, nel = blk.col["el0"][lists], blk.col["nel"][lists]
-        inner = np.cumsum(size) - size                    # each element's place in its list's buffer
-        inner -= np.repeat(inner[el0], nel)
-        ls = np.repeat(blk.col["ls"][lists], nel) + inner
-        small = size < 16
-        ok = ((ea >= 0) & (ea + size <= self._memory.bytes)
-              & np.where(small, (ea % np.maximum(size, 1) == 0) & ((ea & 15) == (ls & 15)), (ea & 15) == 0))
+        a = self._mfc.best_alignment
+        shape = self.__dict__.get("_shape_of_lists")
+        if shape is None:               # what the elements' rules need of the plan's shape, once per plan
+            size = blk.pairs[:, 1]
+            lists = blk.lists
+            el0, nel = blk.col["el0"][lists], blk.col["nel"][lists]
+            inner = np.cumsum(size) - size                # each element's place in its list's buffer
+            inner -= np.repeat(inner[el0], nel)
+            ls = np.repeat(blk.col["ls"][lists], nel) + inner
+            small = size < 16
+            shape = self._shape_of_lists = (size, ls, small, bool(small.any()), size | ls,
+                                            int(((size | ls | blk.pairs[:, 0]) % a != 0).sum()))
+        size, ls, small, any_small, size_ls, old_mis = shape
+        ok = (ea >= 0) & (ea + size <= self._memory.bytes)
+        if any_small:
+            ok &= np.where(small, (ea % np.maximum(size, 1) == 0) & ((ea & 15) == (ls & 15)), (ea & 15) == 0)
+        else:
+            ok &= (ea & 15) == 0
         if not ok.all():
             j = int(np.argmin(ok))
             check_transfer(self._where(f"readdressed list element {j}"), int(size[j]), int(ls[j]), int(ea[j]),
                            self.machine)
             raise DmaRangeError(f"{self._where(f'readdressed list element {j}')}: ea {int(ea[j]):#x}+"
                                 f"{int(size[j])} outside main memory ({self._memory.bytes} B)")
-        a = self._mfc.best_alignment
-        old, new = ((size | ls | x) % a != 0 for x in (blk.pairs[:, 0], ea))
         out = DmaPlan.__new__(DmaPlan)
         out.__dict__.update({k: self.__dict__[k] for k in _PLAN_STATE})
         out._steps = list(self._steps)
@@ -283,7 +290,7 @@ class DmaPlan:
         start, end, gets, puts = self.piped[0]
         out.piped = [(start, end, (ea, gets[1], gets[2]), puts)]
         out.stats = PlanStats(**{**vars(self.stats), "misaligned128": self.stats.misaligned128
-                                 - int(old.sum()) + int(new.sum())})
+                                 - old_mis + int(((size_ls | ea) % a != 0).sum())})
         out._inflight = list(self._inflight)
         out.peers = set(self.peers)
         return out

@@ -108,7 +108,8 @@ def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
     m = graph.machine
     spes = m.spe.count if m.kind == "cell" else m.units
     ls_bytes = m.spe.local_store_bytes if m.kind == "cell" else 262144
-    for k in {t.kernel for t in graph.tasks if t.is_spe}:
+    fixed = _fixed(graph)
+    for k in fixed.kernels:
         dev.kernel(k, variant=variant)  # build before the clock starts
 
     mf = cl.mem_flags
@@ -117,12 +118,11 @@ def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
     # the arena is the device buffer's storage (PoCL's CPU device then copies nothing either way); the
     # results are read through a map, which on a device that copies hands back its own array
     mem = cl.Buffer(dev.ctx, mf.READ_WRITE | mf.USE_HOST_PTR, hostbuf=image)
-    needs_img = any(t.plan is not None and (t.plan.peers or t.plan.uses_image) for t in graph.tasks)
-    lsimg = cl.Buffer(dev.ctx, mf.READ_WRITE, ls_bytes * spes if needs_img else 16)
+    lsimg = cl.Buffer(dev.ctx, mf.READ_WRITE, ls_bytes * spes if fixed.needs_img else 16)
     host_mem = _Memory(dev, mem, image)
 
     remaining = [len(t.deps) for t in graph.tasks]
-    dependents = graph.dependents()
+    dependents = fixed.dependents
     ready = [t.index for t in graph.tasks if not t.deps]
     done = 0
     launches, launch_s = 0, []
@@ -163,7 +163,7 @@ def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
     # outside them, graph._check_declared) and what PPE steps wrote; the rest of the arena is as it went in.
     # On a device that works in the arena itself (PoCL's CPU device maps it in place) the writes are there
     # already; a device with its own copy maps its array, and those ranges are copied from it
-    back = _merged([*(r for t in graph.tasks for r in t.writes), *host_mem.written])
+    back = _merged([*fixed.writes, *host_mem.written]) if host_mem.written else fixed.back
     dev.queue.finish()
     if back:
         view, _ = cl.enqueue_map_buffer(dev.queue, mem, cl.map_flags.READ, 0, image.shape, image.dtype,
@@ -174,6 +174,32 @@ def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
         view.base.release(dev.queue)
         dev.queue.finish()
     return FunctionalResult(graph, image, dev.description, time.perf_counter() - t0, launches, launch_s, variant)
+
+
+@dataclass
+class _Fixed:
+    """What a run needs of a graph that does not change between its runs (the pose fit runs one graph
+    six times a frame): its SPE kernels, whether any plan addresses local-store images, each task's
+    dependents, and the ranges its tasks declare they write."""
+    size: int
+    kernels: frozenset
+    needs_img: bool
+    dependents: list
+    writes: tuple
+    back: list
+
+
+def _fixed(graph: TaskGraph) -> _Fixed:
+    """``_Fixed`` of ``graph``, kept on it until a task is added."""
+    got = graph.__dict__.get("_run_fixed")
+    if got is None or got.size != len(graph.tasks):
+        tasks = graph.tasks
+        writes = tuple(r for t in tasks for r in t.writes)
+        got = _Fixed(len(tasks), frozenset(t.kernel for t in tasks if t.is_spe),
+                     any(t.plan is not None and (t.plan.peers or t.plan.uses_image) for t in tasks),
+                     graph.dependents(), writes, _merged(writes))
+        graph.__dict__["_run_fixed"] = got
+    return got
 
 
 def _merged(regions) -> list[tuple[int, int]]:

@@ -282,6 +282,18 @@ def gap_input(kept: np.ndarray, cand: np.ndarray, gap: float):
     return _u8(pts), params(len(kept), float(gap)), gap_bytes(*gap_size(kept, cand, gap))[1]
 
 
+def gap(kept: np.ndarray, cand: np.ndarray, g: float, device=None) -> np.ndarray:
+    """GAP run on the device (as the PPE): whether each candidate lies at least ``g`` from every kept
+    point (pixels, [k, 2] and [n, 2]), bool [n], from the code the models count (a k-d tree's nearest
+    distance gives the same answer, tests/test_host.py)."""
+    if not len(cand):
+        return np.zeros(0, bool)
+    if not len(kept):
+        return np.ones(len(cand), bool)
+    src, prm, dst = gap_input(kept, cand, g)
+    return run(20, src, dst, arg=len(cand), prm=prm, device=device)[:len(cand)].astype(bool)
+
+
 def track_input(fn: int, n: int):
     """The tracker's PPE steps on the built-in clip's model at one of its poses: PEAK on the matcher's
     scores of ``n`` points (real windows and templates: frame 7 against frame 6), BLEND on ``n`` of the

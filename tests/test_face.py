@@ -757,6 +757,30 @@ def test_visibility_at_the_candidates_is_the_whole_frames():
         assert np.array_equal(got, want) and 500 < got.sum() < len(V)
 
 
+def test_the_seeding_candidates_on_the_device_are_numpys(cell, device):
+    """``track.seed_candidates`` on the device (the PPE's counted steps: the z-buffer read, SURFACE, and the
+    gap test, GAP) offers the candidates its numpy path (``render.surface_at``, a k-d tree's nearest
+    distances) offers, in the same order, with the same visibility, on tracked frames of the clip, with
+    and without points kept (the gap test then refuses candidates)."""
+    from cellsim.apps.face.clip import builtin_clip, first_chin
+    from cellsim.apps.face.track import PROBES, Tracker, _posed, seed_candidates
+    clip, truth, cam = builtin_clip(n=5, progress=False)
+    tr = Tracker(cell, clip[0], cam, first_chin(truth, cam), device=device, variant="host")
+    for k in range(1, 5):
+        tr.step(clip[k])
+        st = tr.st
+        gray = cv2.cvtColor(clip[k], cv2.COLOR_RGB2GRAY)
+        posed = _posed(st, cam)
+        for keep in (slice(None), slice(0, 0)):
+            got = [seed_candidates(st, gray, cam, st.idx[keep], st.pos[keep], PROBES, posed, dev)
+                   for dev in (None, device)]
+            assert np.array_equal(got[0][0], got[1][0]) and np.array_equal(got[0][1], got[1][1])
+            assert len(got[1][1]) > 50
+    # with every point kept, the gap test leaves fewer candidates than with none
+    assert len(seed_candidates(st, gray, cam, st.idx, st.pos, None, posed, device)[1]) < \
+        len(seed_candidates(st, gray, cam, st.idx[:0], st.pos[:0], None, posed, device)[1])
+
+
 # ------------------------------------------------------------------------------------------ the two host stages
 @pytest.fixture(scope="module")
 def stage_setup(cell, device):

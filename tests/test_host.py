@@ -253,7 +253,7 @@ def test_blend_equals_the_models_shape():
 
 def test_gap_equals_a_kd_trees_nearest_distance():
     """GAP: which candidates lie at least MIN_GAP from every kept point, as a k-d tree's nearest
-    distance says (scipy's cKDTree, which the tracker uses): on the counting input (480 kept points
+    distance says (scipy's cKDTree, the tracker's numpy path): on the counting input (480 kept points
     spread as seeding leaves them) and on candidates placed just inside and just outside the gap."""
     from scipy.spatial import cKDTree
     from cellsim.apps.face.track import MIN_GAP

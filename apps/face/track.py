@@ -255,9 +255,12 @@ def seed_candidates(st: State, gray: np.ndarray, cam: Camera, kept_idx: np.ndarr
     if work is not None:
         work["gap"] = gap_size(kept_pos, P[cand], MIN_GAP)
     if len(kept_pos) and len(cand):
-        from scipy.spatial import cKDTree
-        d, _ = cKDTree(kept_pos).query(P[cand])
-        cand = cand[d >= MIN_GAP]
+        if device is None:
+            from scipy.spatial import cKDTree
+            cand = cand[cKDTree(kept_pos).query(P[cand])[0] >= MIN_GAP]
+        else:                                   # the PPE's counted step (``kernels/host.py`` ``gap``)
+            from cellsim.kernels.host import gap
+            cand = cand[gap(kept_pos, P[cand], MIN_GAP, device)]
     cand = cand[np.argsort(-texture_score(gray, P[cand]), kind="stable")]
     if work is not None:
         work["scored"] = len(cand)

@@ -16,10 +16,11 @@ In one run, on frames of the built-in clip (640 x 480):
    the paper's 33.3 ms budget (30 fps). Each phase is split into the Python that builds its graphs and
    the graphs' runs on PoCL (`FunctionalResult.seconds`: the transfers and the kernels);
 4. the app's own frame loop (`stages.frames`, host build) with the render stage (make-up and hair) in a
-   second process beside the tracking of the next frame, against the same loop in one process (the
-   baseline), in alternating rounds, with the pixels checked equal, and each 2-process round's CPU: the
-   tracker's and the render worker's seconds a frame, and the host's cores busy and stolen (Linux's
-   /proc): this shared host's slow spells are the same work taking more CPU, not stolen time.
+   second process beside the tracking of the next frame, with one frame in flight (as the app runs it)
+   and with two, against the same loop in one process (the baseline), in alternating rounds, with the
+   pixels checked equal, each round's throughput, and each 2-process round's CPU: the tracker's and the
+   render worker's seconds a frame, and the host's cores busy and stolen (Linux's /proc): this shared
+   host's slow spells are the same work taking more CPU, not stolen time.
 
 Host times are wall time, best of 3 (the whole frame: the median over frames 4 to 23 of the clip, after
 three frames that build the kernels); the first run of each is a warm-up (kernel build).
@@ -111,10 +112,14 @@ def main() -> int:
 
 
 def overlapped(cell, frames: int = 16, rounds: int = 3) -> None:
-    """The app's frame loop (``stages.frames``, host build) with the render stage in a second process (2)
-    against the same loop in one process (1, the baseline), in alternating rounds so that both meet the
-    same spells of this noisy host. Each round tracks the clip from its first frame; the first three
-    frames of a round are not counted (the worker's first kernel builds)."""
+    """The app's frame loop (``stages.frames``, host build) with the render stage in a second process, one
+    frame in flight (2, as ``cellsim run face`` runs it) or two (2+: frame k + 1 is submitted while frame
+    k still renders, so that neither stage's slow frames wait for the other's), against the same loop in
+    one process (1, the baseline), in alternating rounds so that all three meet the same spells of this
+    noisy host. Each round tracks the clip from its first frame; the first three frames of a round are not
+    counted (the worker's first kernel builds). A round's figure is the median of its frame times; its
+    throughput, the wall time from the collection of frame 3 to the last frame's over the frames between."""
+    import time
     from cellsim.apps.face import hair as hairmod
     from cellsim.apps.face import stages
     from cellsim.apps.face.app import BUDGET_MS
@@ -124,45 +129,56 @@ def overlapped(cell, frames: int = 16, rounds: int = 3) -> None:
     tex, db, dev = makeup_layers("glam"), hairmod.database("bob", progress=False), get_device()
     tr = Tracker(cell, clip[0], cam, chin, device=dev, variant="host")
     model = tr.st.model
-    per = {1: [], 2: []}
-    use: list[dict] = []                   # the 2-process rounds' CPU: the tracker's, the worker's, the host's
+    kinds = ("1", "2", "2+")
+    per: dict = {k: [] for k in kinds}
+    thru: dict = {k: [] for k in kinds}
+    use: dict = {"2": [], "2+": []}     # the 2-process rounds' CPU: the tracker's, the worker's, the host's
     same = True
     with stages.renderer(1, cell, model, cam, tex, db, dev, "host", graphs=False) as one, \
-            stages.renderer(2, cell, model, cam, tex, db, dev, "host", graphs=False) as two:
-        wpid = two._proc.pid
+            stages.renderer(2, cell, model, cam, tex, db, dev, "host", graphs=False) as two, \
+            stages.renderer(2, cell, model, cam, tex, db, dev, "host", graphs=False, depth=2) as deep:
+        pids = {"2": two._proc.pid, "2+": deep._proc.pid}
         for _ in range(rounds):
             outs = {}
-            for procs, stage in ((1, one), (2, two)):
+            for kind, stage in zip(kinds, (one, two, deep)):
                 tr = Tracker(cell, clip[0], cam, chin, device=dev, variant="host")
-                ms, out = [], []
-                cpu = CpuUse([wpid] if procs == 2 else [])
+                ms, out, at = [], [], {}
+                cpu = CpuUse([pids[kind]] if kind in pids else [])
                 for fr in stages.frames(tr, stage, clip):
                     if fr.k == 3:
                         cpu.start()
                     if fr.seconds is not None and fr.k >= 3:
                         ms.append(fr.seconds * 1e3)
+                    at[fr.k] = time.perf_counter()
                     out.append(fr.rendered.rgba)
-                if procs == 2:
-                    use.append({**cpu.stop(), "frames": len(ms)})
-                per[procs].append(float(np.median(ms)))
-                outs[procs] = out
-            same &= all(np.array_equal(a, b) for a, b in zip(outs[1], outs[2]))
+                if kind in pids:
+                    use[kind].append({**cpu.stop(), "frames": len(clip) - 4, "pid": pids[kind]})
+                per[kind].append(float(np.median(ms)))
+                thru[kind].append((at[len(clip) - 1] - at[3]) / (len(clip) - 4) * 1e3)
+                outs[kind] = out
+            same &= all(np.array_equal(a, b) and np.array_equal(a, c) for a, b, c in zip(*(outs[k] for k in kinds)))
     print(f"the whole frame as `cellsim run face` runs it ({frames} frames, host build, median per round; "
           f"{rounds} rounds, alternating):")
-    for procs, label in ((1, "1 process: track, then render (baseline)"),
-                         (2, "2 processes: render of frame k beside tracking k+1")):
-        ms = np.array(per[procs])
-        print(f"  {label:52s} {' '.join(f'{v:6.1f}' for v in ms)} ms   {1e3 / np.median(ms):5.1f} fps   "
-              f"{np.median(per[1]) / np.median(ms):.2f}x   {np.median(ms) / BUDGET_MS:.2f}x the 33.3 ms budget")
+    labels = {"1": "1 process: track, then render (baseline)",
+              "2": "2 processes: render of frame k beside tracking k+1",
+              "2+": "2 processes, 2 frames in flight"}
+    for kind in kinds:
+        ms = np.array(per[kind])
+        print(f"  {labels[kind]:52s} {' '.join(f'{v:6.1f}' for v in ms)} ms   {1e3 / np.median(ms):5.1f} fps   "
+              f"{np.median(per['1']) / np.median(ms):.2f}x   {np.median(ms) / BUDGET_MS:.2f}x the 33.3 ms budget")
+    print("  throughput (wall time a frame over each round):  "
+          + ";  ".join(f"{kind} {' '.join(f'{v:.1f}' for v in thru[kind])} ms" for kind in kinds))
     print(f"  same pixels in every frame: {same}")
-    if use and use[0]["busy"]:
-        def row(xs, fmt):
-            return " ".join(format(x, fmt) for x in xs)
-        tr_ms = [u["self"] / u["frames"] * 1e3 for u in use]
-        wk_ms = [u[wpid] / u["frames"] * 1e3 for u in use]
-        print(f"  2 processes, CPU a frame: tracker {row(tr_ms, '5.1f')} ms, render worker {row(wk_ms, '5.1f')} ms; "
-              f"the host's cores busy {row([u['busy'] for u in use], '.2f')} of {os.cpu_count()}, stolen "
-              f"{row([u['steal'] for u in use], '.2f')} (in a slow spell the same work takes more CPU)")
+    for kind, rows in use.items():
+        if rows and rows[0]["busy"]:
+            def row(xs, fmt):
+                return " ".join(format(x, fmt) for x in xs)
+            tr_ms = [u["self"] / u["frames"] * 1e3 for u in rows]
+            wk_ms = [u[u["pid"]] / u["frames"] * 1e3 for u in rows]
+            print(f"  {kind} processes' CPU a frame: tracker {row(tr_ms, '5.1f')} ms, render worker "
+                  f"{row(wk_ms, '5.1f')} ms; the host's cores busy {row([u['busy'] for u in rows], '.2f')} of "
+                  f"{os.cpu_count()}, stolen {row([u['steal'] for u in rows], '.2f')}")
+    print("  (in a slow spell the same work takes more CPU)")
 
 
 def whole_frame(cell, frames: int = 20) -> None:

@@ -792,30 +792,58 @@ def stage_setup(cell, device):
 
 
 def test_the_render_stage_in_a_second_process_gives_the_same_frames(cell, device, stage_setup):
-    """With the render stage in a worker process (``stages.Worker``), each frame comes back in order with the
-    pixels, placement and graphs that rendering it here gives (``stages.Inline``); the worker is another
-    process."""
+    """With the render stage in a worker process (``stages.Worker``), with one frame in flight or two, each
+    frame comes back in order with the pixels, placement and graphs that rendering it here gives
+    (``stages.Inline``); the worker is another process. With two in flight the last two frames are
+    collected after the clip's last is tracked (no frame time)."""
     from cellsim.apps.face import stages
     from cellsim.apps.face.track import Tracker
     from cellsim.sim import simulate
     clip, cam, chin, tex, db = stage_setup
     got = {}
-    for procs in (1, 2):
+    for procs, depth in ((1, 1), (2, 1), (2, 2)):
         tr = Tracker(cell, clip[0], cam, chin, device=device, variant="host")
-        with stages.renderer(procs, cell, tr.st.model, cam, tex, db, device, "host") as stage:
+        with stages.renderer(procs, cell, tr.st.model, cam, tex, db, device, "host", depth=depth) as stage:
             if procs == 2:
                 assert stage._proc.pid != __import__("os").getpid() and stage._proc.poll() is None
-            got[procs] = [(fr.k, fr.rendered, fr.job, fr.seconds, stage.graphs()) for fr in stages.frames(tr, stage, clip)]
-    assert [g[0] for g in got[2]] == list(range(len(clip))) == [g[0] for g in got[1]]
-    for (k, a, ja, sa, ga), (_, b, jb, sb, gb) in zip(got[1], got[2]):
-        assert np.array_equal(a.rgba, b.rgba) and np.array_equal(a.P, b.P) and np.array_equal(ja.R, jb.R)
-        assert a.views == b.views and np.array_equal(a.A, b.A)
-        assert (sa is None) == (sb is None) == (k == len(clip) - 1)
-        assert set(ga) == set(gb) == {"makeup", "hair"}
-        for name in ga:
-            assert simulate(ga[name], cell).makespan_ns == simulate(gb[name], cell).makespan_ns
-    # the frames differ from one another (a stage that rendered one pose throughout would pass the above)
-    assert not np.array_equal(got[2][1][1].rgba, got[2][4][1].rgba)
+            got[procs, depth] = [(fr.k, fr.rendered, fr.job, fr.seconds, stage.graphs())
+                                 for fr in stages.frames(tr, stage, clip)]
+    for depth in (1, 2):
+        two = got[2, depth]
+        assert [g[0] for g in two] == list(range(len(clip))) == [g[0] for g in got[1, 1]]
+        for (k, a, ja, sa, ga), (_, b, jb, sb, gb) in zip(got[1, 1], two):
+            assert np.array_equal(a.rgba, b.rgba) and np.array_equal(a.P, b.P) and np.array_equal(ja.R, jb.R)
+            assert a.views == b.views and np.array_equal(a.A, b.A)
+            assert (sa is None) == (k == len(clip) - 1) and (sb is None) == (k >= len(clip) - depth)
+            assert set(ga) == set(gb) == {"makeup", "hair"}
+            for name in ga:
+                assert simulate(ga[name], cell).makespan_ns == simulate(gb[name], cell).makespan_ns
+        # the frames differ from one another (a stage that rendered one pose throughout would pass the above)
+        assert not np.array_equal(two[1][1].rgba, two[4][1].rgba)
+
+
+def test_the_render_worker_holds_at_most_its_frames_in_flight(cell, stage_setup):
+    """``Worker.submit`` refuses a frame beyond its ``depth`` in flight (its frame slot would be the
+    uncollected frame's), and ``result`` gives the frames back oldest first."""
+    from cellsim.apps.face import stages
+    from cellsim.apps.face.model import load_model
+    clip, cam, chin, tex, db = stage_setup
+    with pytest.raises(CellsimError, match="1 or 2"):
+        stages.Worker(cell, load_model("round"), cam, tex, None, "host", graphs=False, depth=3)
+    with stages.Worker(cell, load_model("round"), cam, tex, None, "host", graphs=False, depth=2) as w:
+        jobs = [stages.Job(k, clip[k], np.eye(3), np.array([0.0, 0.0, 0.5]), np.zeros(3)) for k in range(3)]
+        w.submit(jobs[0])
+        w.submit(jobs[1])
+        with pytest.raises(CellsimError, match="2 frames in flight"):
+            w.submit(jobs[2])
+        first = w.result().rgba
+        w.submit(jobs[2])
+        second, third = w.result().rgba, w.result().rgba
+    with stages.Worker(cell, load_model("round"), cam, tex, None, "host", graphs=False) as w:
+        for want, job in zip((first, second, third), jobs):
+            w.submit(job)
+            assert np.array_equal(w.result().rgba, want)
+    assert not np.array_equal(first, second)
 
 
 def test_the_graphs_from_the_trackers_set_up_are_the_graphs_from_the_pose(cell, pc, stage_setup):
@@ -854,7 +882,7 @@ def test_the_graphs_from_the_trackers_set_up_are_the_graphs_from_the_pose(cell, 
 def test_a_set_up_the_tracker_refuses_names_its_frame(cell, device, stage_setup, monkeypatch):
     """The render's set-up is made in the tracker's process before a job goes to the worker
     (``stages.prepare``, while the frame before is rendered): one that fails is an error naming that
-    frame, after every frame before it."""
+    frame, after every frame before it, with one frame in flight or two."""
     from cellsim.apps.face import stages
     from cellsim.apps.face.track import Tracker
     clip, cam, chin, tex, db = stage_setup
@@ -865,13 +893,14 @@ def test_a_set_up_the_tracker_refuses_names_its_frame(cell, device, stage_setup,
             raise CellsimError("no tiles for this pose")
         return real(machine, job, *a)
     monkeypatch.setattr(stages, "prepare", refuse)
-    tr = Tracker(cell, clip[0], cam, chin, device=device, variant="host")
-    seen = []
-    with stages.Worker(cell, tr.st.model, cam, tex, db, "host", graphs=False) as w:
-        with pytest.raises(stages.FrameError, match="no tiles") as e:
-            for fr in stages.frames(tr, w, clip[:6]):
-                seen.append(fr.k)
-    assert e.value.frame == 3 and seen == [0, 1, 2]
+    for depth in (1, 2):
+        tr = Tracker(cell, clip[0], cam, chin, device=device, variant="host")
+        seen = []
+        with stages.Worker(cell, tr.st.model, cam, tex, db, "host", graphs=False, depth=depth) as w:
+            with pytest.raises(stages.FrameError, match="no tiles") as e:
+                for fr in stages.frames(tr, w, clip[:6]):
+                    seen.append(fr.k)
+        assert e.value.frame == 3 and seen == [0, 1, 2], depth
 
 
 def test_a_render_that_fails_in_the_worker_names_its_frame(cell, device, stage_setup):

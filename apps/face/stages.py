@@ -45,6 +45,7 @@ class Job:
     t: np.ndarray
     expr: np.ndarray
     prep: dict | None = None  # the render's set-up made ahead in the tracker's process (``prepare``)
+    slot: int = 0            # which of the shared frame slots holds its frame and gets its result (``Worker``)
 
 
 @dataclass
@@ -114,16 +115,17 @@ class Inline(_Stage):
     """The render stage in the caller's process: ``result()`` renders the submitted job."""
 
     def __init__(self, machine, model, cam: Camera, tex, db, device, variant: str):
+        from collections import deque
         self._args = (model, cam, tex, db, device, variant)
         self._machine = machine
-        self._job = self._built = None
+        self._jobs: deque = deque()
+        self._built = None
 
     def submit(self, job: Job) -> None:
-        self._job = job
+        self._jobs.append(job)
 
     def result(self) -> Rendered:
-        job, self._job = self._job, None
-        r, self._built = render_frame(self._machine, job, *self._args)
+        r, self._built = render_frame(self._machine, self._jobs.popleft(), *self._args)
         return r
 
     def graphs(self) -> dict:
@@ -133,12 +135,15 @@ class Inline(_Stage):
 class _Frames:
     """The two frames that cross between the processes each frame, in shared memory: the camera's frame
     (H x W x 3) in, the result (H x W x 4) out. Pickled through the socket they cost the two processes
-    about 4 ms of CPU a frame together; here a frame is one copy in and one copy out. One job is in flight
-    at a time, so one slot each way is enough: the parent writes frame k + 1 only after collecting k."""
+    about 4 ms of CPU a frame together; here a frame is one copy in and one copy out. ``slots`` of each,
+    one per job that can be in flight (``Worker``'s ``depth``): the parent writes frame k's into slot
+    k mod ``slots`` only after collecting frame k - ``slots``, whose slot it was."""
 
-    def __init__(self, cam: Camera, names: tuple[str, str] | None = None):
+    def __init__(self, cam: Camera, names: tuple[str, ...] | None = None, slots: int = 1):
         from multiprocessing import shared_memory
-        shapes = ((cam.height, cam.width, 3), (cam.height, cam.width, 4))
+        if names is not None:
+            slots = len(names) // 2
+        shapes = [(cam.height, cam.width, 3)] * slots + [(cam.height, cam.width, 4)] * slots
         if names is None:           # the parent makes them
             self.shm = [shared_memory.SharedMemory(create=True, size=int(np.prod(q))) for q in shapes]
         else:                       # the worker attaches; the parent alone removes them
@@ -146,11 +151,12 @@ class _Frames:
             self.shm = [shared_memory.SharedMemory(name=n) for n in names]
             for m in self.shm:
                 resource_tracker.unregister(m._name, "shared_memory")
-        self.frame, self.result = (np.ndarray(q, np.uint8, buffer=m.buf) for q, m in zip(shapes, self.shm))
+        arrays = [np.ndarray(q, np.uint8, buffer=m.buf) for q, m in zip(shapes, self.shm)]
+        self.frame, self.result = arrays[:slots], arrays[slots:]     # a list of each, by slot
         self.owner = names is None
 
     @property
-    def names(self) -> tuple[str, str]:
+    def names(self) -> tuple[str, ...]:
         return tuple(m.name for m in self.shm)
 
     def close(self) -> None:
@@ -189,23 +195,37 @@ def _serve(conn) -> None:
         conn.send(("error", -1, f"{type(e).__name__}: {e}", isinstance(e, CellsimError)))
         return
     conn.send(("ready",))
+    # jobs are read by a thread of their own: with two frames in flight the parent sends the next job
+    # while this loop sends a result and its graphs, and two processes each sending a message larger than
+    # the socket's buffer, neither reading, would wait for each other for ever
+    import queue
+    import threading
+    jobs: queue.Queue = queue.Queue()
+
+    def read() -> None:
+        while True:
+            try:
+                job = conn.recv()
+            except (EOFError, OSError):  # the parent is gone
+                job = None
+            jobs.put(job)
+            if job is None:
+                return
+    threading.Thread(target=read, daemon=True).start()
     while True:
-        try:
-            job = conn.recv()
-        except EOFError:            # the parent is gone
-            return
+        job = jobs.get()
         if job is None:
             return
         try:
             if job.frame is None:
-                job.frame = shared.frame
+                job.frame = shared.frame[job.slot]
             r, built = render_frame(machine, job, model, cam, tex, db, device, variant)
         except Exception as e:      # noqa: BLE001
             msg = str(e) if isinstance(e, CellsimError) else f"{type(e).__name__}: {e}\n{traceback.format_exc()}"
             conn.send(("error", job.k, msg, isinstance(e, CellsimError)))
             continue
         if shared is not None:
-            shared.result[...] = r.rgba
+            shared.result[job.slot][...] = r.rgba
             r.rgba = None
         conn.send(("done", r))
         if send_graphs:             # to be timed: without the frame and hair views they were run on (10 MB)
@@ -221,19 +241,24 @@ class Worker(_Stage):
     (the app times them; pickling them costs the worker a few ms a frame, after the frame's result is
     sent)."""
 
-    def __init__(self, machine, model, cam: Camera, tex, db, variant: str, *, graphs: bool = True):
+    def __init__(self, machine, model, cam: Camera, tex, db, variant: str, *, graphs: bool = True,
+                 depth: int = 1):
         import os
         import subprocess
         import sys
         import tempfile
+        from collections import deque
         from multiprocessing.connection import Listener
+        if depth not in (1, 2):
+            raise CellsimError(f"face: {depth} frames in flight; the render stage takes 1 or 2")
         self._dir = tempfile.mkdtemp(prefix="cellsim-face-")
         key = os.urandom(16)
         self._listener = Listener(os.path.join(self._dir, "render.sock"), "AF_UNIX", authkey=key)
         self._graphs, self._k, self._conn = graphs, None, None
+        self.depth, self._pending = depth, deque()       # the frames submitted and not yet collected
         self._prep = (machine, model, cam, tex, db)      # what ``prepare`` needs, in this process
         try:
-            self._shared = _Frames(cam)
+            self._shared = _Frames(cam, slots=depth)
         except OSError:                             # no shared memory here: the frames are pickled
             self._shared = None
         self._proc = subprocess.Popen([sys.executable, "-m", "cellsim.apps.face.stages", self._listener.address],
@@ -266,7 +291,8 @@ class Worker(_Stage):
             msg = self._conn.recv()
         except (EOFError, OSError):
             code = self._proc.wait(5)
-            where = f" at frame {self._k}" if self._k is not None else " while starting"
+            k = self._pending[0] if self._pending else self._k
+            where = f" at frame {k}" if k is not None else " while starting"
             raise CellsimError(f"face: the render worker process ended{where} (exit code {code})") from None
         if msg[0] == "error":
             _, k, text, known = msg
@@ -283,19 +309,31 @@ class Worker(_Stage):
         return prepare(self._prep[0], job, *self._prep[1:])
 
     def submit(self, job: Job) -> None:
+        """Send ``job`` to the worker; at most ``depth`` frames are in flight (``result`` collects the
+        oldest)."""
+        if len(self._pending) >= self.depth:
+            raise CellsimError(f"face: frame {job.k} submitted with {len(self._pending)} frames in flight "
+                               f"(at most {self.depth}); collect one first")
         self._k = job.k
         if job.prep is None:
             job = self.ready(job)
         sh = self._shared
-        if sh is not None and job.frame.shape == sh.frame.shape and job.frame.dtype == np.uint8:
-            sh.frame[...] = job.frame
-            job = replace(job, frame=None)
+        slot = job.k % self.depth
+        if sh is not None and job.frame.shape == sh.frame[slot].shape and job.frame.dtype == np.uint8:
+            sh.frame[slot][...] = job.frame
+            job = replace(job, frame=None, slot=slot)
         self._conn.send(job)
+        self._pending.append(job.k)
 
     def result(self) -> Rendered:
-        r = self._recv("done")
+        """The oldest submitted frame's render (the worker renders them in order). A frame whose render
+        failed is collected too: the error names it."""
+        try:
+            r = self._recv("done")
+        finally:
+            k = self._pending.popleft() if self._pending else self._k
         if r.rgba is None:
-            r.rgba = self._shared.result.copy()
+            r.rgba = self._shared.result[k % self.depth].copy()
         return r
 
     def graphs(self) -> dict:
@@ -349,13 +387,21 @@ class Frame:
 
 def frames(tracker, stage, clip):
     """Track and render ``clip`` in order, the tracking of frame k + 1 overlapped with the render of frame
-    k when ``stage`` is a ``Worker``. Yields each frame once rendered; nothing new is submitted until the
-    consumer takes the next one, so what it does with a frame (timing it on the models, writing the video)
-    overlaps with neither stage. ``seconds``: from tracking frame k + 1 to collecting frame k (one stage
-    after the other with ``Inline``, so the sum of both). Raises ``FrameError`` after yielding every frame
-    before the one that failed."""
+    k when ``stage`` is a ``Worker``. Yields each frame once rendered. With one frame in flight (the
+    stage's ``depth``, 1 unless a ``Worker`` was given 2) nothing new is submitted until the consumer
+    takes the next one, so what it does with a frame (timing it on the models, writing the video) overlaps
+    with neither stage. With two, frame k is submitted while frame k - 1 is still queued or rendering, so
+    the worker takes the next frame as soon as it has sent one, instead of waiting for this process
+    (tracking and render times vary from frame to frame, and each stage's slow frames then wait for the
+    other's); it renders on while the consumer works, so only a light consumer (the benchmark's) gives a
+    frame time of the two stages alone. ``seconds``: from tracking frame k + ``depth`` to collecting frame
+    k (one stage after the other with ``Inline``, so the sum of both), None for the frames collected after
+    the clip's last is tracked. Raises ``FrameError`` after yielding every frame before the one that
+    failed."""
+    from collections import deque
     st = tracker.st
-    pending = None                      # (job, tracker result, points) of the frame being rendered
+    depth = getattr(stage, "depth", 1)
+    pending: deque = deque()            # (job, tracker result, points) of the frames in flight, oldest first
     for k in range(len(clip) + 1):
         t1 = time.perf_counter()
         job = failed = None
@@ -372,8 +418,9 @@ def frames(tracker, stage, clip):
                     job = stage.ready(job)
                 except CellsimError as err:  # (``prepare`` refused this frame's pose)
                     job, failed = None, FrameError(k, str(err))
-        if pending is not None:
-            pjob, pres, ppts = pending
+        # collect the oldest when the stage holds all it can, and every one when nothing more will come
+        while pending and (len(pending) >= depth or job is None):
+            pjob, pres, ppts = pending.popleft()
             try:
                 r = stage.result()
             except CellsimError as err:
@@ -384,17 +431,18 @@ def frames(tracker, stage, clip):
         if job is None:
             return
         stage.submit(job)
-        pending = (job, res, pts)
+        pending.append((job, res, pts))
 
 
-def renderer(host_procs: int, machine, model, cam: Camera, tex, db, device, variant: str, *, graphs: bool = True):
-    """``Worker`` when ``host_procs`` is 2 (the tracker in this process, the render in a second one),
-    ``Inline`` when it is 1."""
+def renderer(host_procs: int, machine, model, cam: Camera, tex, db, device, variant: str, *, graphs: bool = True,
+             depth: int = 1):
+    """``Worker`` when ``host_procs`` is 2 (the tracker in this process, the render in a second one, with
+    ``depth`` frames in flight), ``Inline`` when it is 1."""
     if host_procs not in (1, 2):
         raise CellsimError(f"face: --host-procs must be 1 or 2, not {host_procs}")
     if host_procs == 1:
         return Inline(machine, model, cam, tex, db, device, variant)
-    return Worker(machine, model, cam, tex, db, variant, graphs=graphs)
+    return Worker(machine, model, cam, tex, db, variant, graphs=graphs, depth=depth)
 
 
 if __name__ == "__main__":          # the render worker (``Worker``), its classes pickled under their module's name

@@ -79,15 +79,18 @@ class MainMemory:
         plans and regions, never the bytes. A functional run of it then starts from zeros."""
         self._init.clear()
 
-    def initial_image(self) -> np.ndarray:
-        """The arena as it is before any task runs: zeros plus each region's initial data."""
-        img = aligned_empty(max(self.top, 16))
+    def initial_image(self, into: np.ndarray | None = None, holding: frozenset = frozenset()) -> np.ndarray:
+        """The arena as it is before any task runs: zeros plus each region's initial data. ``into``: an
+        arena of this size to fill instead of a new one, whose regions named in ``holding`` already hold
+        their data (``runtime.Arena`` keeps them from the run before)."""
+        img = aligned_empty(max(self.top, 16)) if into is None else into
         at = 0                                  # regions are carved in address order: zero only the gaps
         for name, r in self.regions.items():
             data = self._init.get(name)
             if data is not None:
                 img[at:r.ea] = 0
-                img[r.ea:r.ea + r.size] = data
+                if name not in holding:
+                    img[r.ea:r.ea + r.size] = data
                 at = r.ea + r.size
         img[at:] = 0
         return img

@@ -822,6 +822,27 @@ def test_the_render_stage_in_a_second_process_gives_the_same_frames(cell, device
         assert not np.array_equal(two[1][1].rgba, two[4][1].rgba)
 
 
+def test_the_hairs_kept_arena_renders_what_a_new_one_renders(cell, device, stage_setup):
+    """A render stage keeps the hair's main memory from frame to frame (``runtime.Arena``), so that the
+    database views two frames share are not copied again: over frames whose views repeat, change and come
+    back, each frame's pixels are those a new arena gives, and the views were held where they repeat."""
+    from cellsim.apps.face import stages
+    from cellsim.apps.face.model import load_model
+    from cellsim.apps.face.render import rotation
+    from cellsim.runtime import Arena
+    clip, cam, chin, tex, db = stage_setup
+    model = load_model("round")
+    arena = Arena()
+    held = []
+    for k, yaw in enumerate((0, 0, 30, 30, 0)):
+        job = stages.Job(k, clip[k], rotation(yaw, 5, 0), np.array([0.0, 0.0, 0.6]), np.zeros(3))
+        got, _ = stages.render_frame(cell, job, model, cam, tex, db, device, "host", arena)
+        held.append(sorted(arena.held))
+        want, _ = stages.render_frame(cell, job, model, cam, tex, db, device, "host")
+        assert np.array_equal(got.rgba, want.rgba), k
+    assert len(held[0]) == 4 and held[0] == held[1] != held[2]
+
+
 def test_the_render_worker_holds_at_most_its_frames_in_flight(cell, stage_setup):
     """``Worker.submit`` refuses a frame beyond its ``depth`` in flight (its frame slot would be the
     uncollected frame's), and ``result`` gives the frames back oldest first."""

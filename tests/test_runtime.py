@@ -50,6 +50,57 @@ def test_saxpy_float4(cell, device):
     np.testing.assert_allclose(y, np.float32(2.5) * x - 1, rtol=1e-6, atol=1e-6)
 
 
+def test_a_kept_arena_copies_only_what_changed_and_gives_a_new_arenas_results(cell, device):
+    """``runtime.Arena``: a graph run again in the arena of its run before gives what a new arena gives,
+    while a region whose data is the same read-only memory is not copied again (a copy in the arena
+    scribbled over survives: only what changed is refilled); new read-only data, writable data, a region
+    a task wrote, and another layout are filled again."""
+    from cellsim.plan import stream_plan
+    from cellsim.runtime import Arena
+    rng = np.random.default_rng(6)
+
+    def saxpy(x, a):
+        g = TaskGraph(cell, "saxpy")
+        src, dst = g.region("x", x), g.region("y", nbytes=x.nbytes)
+        g.spe_task("s", "stream", stream_plan(g.plan("s"), src, dst, 8192, fn=2), reads=[src], writes=[dst],
+                   cost={"spu": Cost()}, params=np.array([a, -1.0], np.float32))
+        return g, src, dst
+
+    def run(x, a, arena):
+        g, src, dst = saxpy(x, a)
+        res = run_functional(g, device, arena=arena)
+        return res, src, res.read(dst, np.float32).copy()
+    arena = Arena()
+    x1 = rng.standard_normal(1 << 15).astype(np.float32)
+    x1.setflags(write=False)
+    _, src, y = run(x1, 2.0, arena)
+    assert np.array_equal(y, run(x1, 2.0, None)[2])
+    assert set(arena.held) == {"x"}                       # read-only and not written: kept
+    arena.image[src.ea:src.ea + 16] = 0                   # held memory is not copied again
+    res, _, y = run(x1, 3.0, arena)
+    assert res.image is arena.image and np.array_equal(y[4:], run(x1, 3.0, None)[2][4:])
+    assert not np.array_equal(y[:4], run(x1, 3.0, None)[2][:4])
+    xw = x1.copy()                                        # writable memory passed again, changed between
+    run(xw, 3.0, arena)
+    xw *= 2
+    assert np.array_equal(run(xw, 3.0, arena)[2], run(xw, 3.0, None)[2])
+    xr = rng.standard_normal(1 << 15).astype(np.float32)  # other read-only memory
+    xr.setflags(write=False)
+    assert np.array_equal(run(xr, 3.0, arena)[2], run(xr, 3.0, None)[2])
+    x2 = rng.standard_normal(1 << 14).astype(np.float32)  # another layout
+    x2.setflags(write=False)
+    _, _, y = run(x2, 2.0, arena)
+    assert np.array_equal(y, run(x2, 2.0, None)[2])
+    # a region a task writes is refilled even when its data is read-only memory passed again
+    g = TaskGraph(cell, "inplace")
+    r = g.region("x", x2)
+    g.spe_task("s", "stream", stream_plan(g.plan("s"), r, r, 8192, fn=2), reads=[r], writes=[r],
+               cost={"spu": Cost()}, params=np.array([2.0, 0.0], np.float32))
+    assert "x" not in (run_functional(g, device, arena=arena), arena.held)[1]
+    out = run_functional(g, device, arena=arena).read(r, np.float32)
+    assert np.array_equal(out, np.float32(2) * x2)
+
+
 def test_hotspot_puts_into_one_local_store(cell, device):
     """Several SPEs put into SPE0's local store; SPE0 then imports and writes it out."""
     g = TaskGraph(cell, "hot")

@@ -288,6 +288,7 @@ def level(db_style: np.ndarray, L: int) -> np.ndarray:
         for pi in range(P):
             for yi in range(Y):
                 nxt[pi, yi] = cv2.resize(prev[pi, yi], (S // 2, S // 2), interpolation=cv2.INTER_AREA)
+        nxt.setflags(write=False)            # a cache: read-only, so a run's arena may keep its views (Arena)
         levels.append(nxt)
     return levels[L]
 
@@ -504,14 +505,16 @@ def hair_place(R, t, cam: Camera) -> HairPlace:
 
 def apply_hair_tiles(m: Machine, frame_tiles: np.ndarray, db_style: np.ndarray, R, t, cam: Camera,
                      device=None, variant: str = "spu", place: HairPlace | None = None,
-                     footprint: tuple | None = None):
+                     footprint: tuple | None = None, arena=None):
     """``apply_hair`` on a frame in the tile-major RGBA layout (``makeup.to_tiles``), returned in it, with
     the graph. ``place``: ``hair_place(R, t, cam)``, and ``footprint``: ``hair_footprint`` at it, when the
-    caller has them already."""
+    caller has them already. ``arena``: a ``runtime.Arena`` kept between frames, so that the database
+    views a frame shares with the frame before are not copied again (the frame returned is then a view
+    of it, valid until the next call with that arena)."""
     from cellsim.runtime import run_functional
     views, w, A = place or hair_place(R, t, cam)
     g, fr = hair_graph(m, frame_tiles, db_style, views, w, A, cam, footprint=footprint)
-    return run_functional(g, device, variant=variant).read(fr, np.uint8), g
+    return run_functional(g, device, variant=variant, arena=arena).read(fr, np.uint8), g
 
 
 # ----------------------------------------------------------------------------- numpy reference

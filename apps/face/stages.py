@@ -73,10 +73,13 @@ def prepare(machine, job: Job, model, cam: Camera, tex, db) -> Job:
     return replace(job, prep=prep)
 
 
-def render_frame(machine, job: Job, model, cam: Camera, tex, db, device, variant: str) -> tuple[Rendered, dict]:
+def render_frame(machine, job: Job, model, cam: Camera, tex, db, device, variant: str,
+                 arena=None) -> tuple[Rendered, dict]:
     """Make-up and hair on ``job``'s frame at its pose, through the task graphs on PoCL: the result and the
     graphs that ran (``makeup``, ``hair``). The frame stays tile-major from the
-    camera's frame to the hair's composite. What ``job.prep`` holds (``prepare``) is used, not made again."""
+    camera's frame to the hair's composite. What ``job.prep`` holds (``prepare``) is used, not made again.
+    ``arena``: the hair's ``runtime.Arena``, kept by a stage between its frames, so that the database views
+    a frame shares with the frame before are not copied again (the result is copied out of it)."""
     if job.prep is None:
         job = prepare(machine, job, model, cam, tex, db)
     prep = job.prep
@@ -90,7 +93,8 @@ def render_frame(machine, job: Job, model, cam: Camera, tex, db, device, variant
     if db is not None:
         place = prep["place"]
         out, built["hair"] = hairmod.apply_hair_tiles(
-            machine, out, db, job.R, job.t, cam, device, variant, place=place, footprint=prep["footprint"])
+            machine, out, db, job.R, job.t, cam, device, variant, place=place, footprint=prep["footprint"],
+            arena=arena)
     return Rendered(from_tiles(out, cam.width, cam.height), *place, P), built
 
 
@@ -116,7 +120,9 @@ class Inline(_Stage):
 
     def __init__(self, machine, model, cam: Camera, tex, db, device, variant: str):
         from collections import deque
-        self._args = (model, cam, tex, db, device, variant)
+
+        from cellsim.runtime import Arena
+        self._args = (model, cam, tex, db, device, variant, Arena())
         self._machine = machine
         self._jobs: deque = deque()
         self._built = None
@@ -185,8 +191,9 @@ def _serve(conn) -> None:
     """The worker's loop: its set-up first, then render each job, send the result, then (when asked) the
     graphs it ran, without their regions' data (the models time the plans). A job without its frame finds
     it in the shared frames, and its result goes back there."""
-    from cellsim.runtime import get_device
+    from cellsim.runtime import Arena, get_device
     machine, model, cam, tex, db, variant, send_graphs, names = conn.recv()
+    arena = Arena()                 # the hair's main memory, kept from frame to frame
     try:
         db = _unshipped(db)
         device = get_device()
@@ -219,7 +226,7 @@ def _serve(conn) -> None:
         try:
             if job.frame is None:
                 job.frame = shared.frame[job.slot]
-            r, built = render_frame(machine, job, model, cam, tex, db, device, variant)
+            r, built = render_frame(machine, job, model, cam, tex, db, device, variant, arena)
         except Exception as e:      # noqa: BLE001
             msg = str(e) if isinstance(e, CellsimError) else f"{type(e).__name__}: {e}\n{traceback.format_exc()}"
             conn.send(("error", job.k, msg, isinstance(e, CellsimError)))

@@ -98,11 +98,50 @@ class _Memory:
         self.written.append(region)
 
 
+class Arena:
+    """Main memory kept from one run to the next, for a caller that runs a graph each frame and is done
+    with a run's results before the next (they share the arena): the arena's pages are reused instead of
+    a new one's being mapped and faulted in each run, and a region laid out as in the run before whose
+    initial data is the same read-only array (address and size), which no task of that run wrote, is not
+    copied again (the face's hair: the same four database views, 6.6 MB, frame after frame). Every other
+    region, and the gaps, are filled as for a new arena. (A read-only array is taken to be unchanged while
+    the same memory is passed: a mapped file's pages opened read-only, or an array made read-only; the
+    arrays are held, so their memory is not reused.)"""
+
+    def __init__(self):
+        self.buf = None                 # the pages, as large as the largest arena asked for
+        self.image = None
+        self.regions: dict = {}         # region name -> (ea, size) in the last run's arena
+        self.held: dict = {}            # region name -> its data array, as the last run's arena holds it
+
+    def image_for(self, graph: TaskGraph) -> np.ndarray:
+        mem = graph.memory
+        n = max(mem.top, 16)
+        if self.buf is None or len(self.buf) < n:
+            self.buf, self.regions, self.held = aligned_empty(n), {}, {}
+        data = mem._init
+        holding = frozenset(k for k, d in data.items()
+                            if self.regions.get(k) == (mem.regions[k].ea, mem.regions[k].size)
+                            and _same_memory(self.held.get(k), d))
+        image = mem.initial_image(self.buf[:n], holding)
+        written = {r.key for t in graph.tasks for r in t.writes}
+        self.image = image
+        self.regions = {k: (r.ea, r.size) for k, r in mem.regions.items()}
+        self.held = {k: d for k, d in data.items() if not d.flags.writeable and k not in written}
+        return image
+
+
+def _same_memory(a, b) -> bool:
+    return (a is not None and not b.flags.writeable and a.nbytes == b.nbytes
+            and a.__array_interface__["data"][0] == b.__array_interface__["data"][0])
+
+
 def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
-                   work_items: int = WORK_ITEMS, variant: str = "spu") -> FunctionalResult:
+                   work_items: int = WORK_ITEMS, variant: str = "spu", arena: Arena | None = None) -> FunctionalResult:
     """Run ``graph`` for real on the OpenCL device (PoCL by default): every SPE task's plan executes as one
     work-group (its DMA into a __local local store, its compute calls the kernel's ``spe_compute``), PPE
-    steps run in order; ``.read(region)`` gives the results to check against numpy."""
+    steps run in order; ``.read(region)`` gives the results to check against numpy. ``arena``: main memory
+    kept from the caller's run before (``Arena``), whose results this run overwrites."""
     dev = device or get_device()
     cl = dev.cl
     m = graph.machine
@@ -113,7 +152,7 @@ def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
         dev.kernel(k, variant=variant)  # build before the clock starts
 
     mf = cl.mem_flags
-    image = graph.memory.initial_image()
+    image = graph.memory.initial_image() if arena is None else arena.image_for(graph)
     t0 = time.perf_counter()
     # the arena is the device buffer's storage (PoCL's CPU device then copies nothing either way); the
     # results are read through a map, which on a device that copies hands back its own array

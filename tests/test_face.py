@@ -701,6 +701,10 @@ def test_a_frame_goes_tile_major_in_one_pass():
     rgba = np.concatenate([f, np.full((96, 160, 1), 255, np.uint8)], axis=2)
     assert np.array_equal(rgb_to_tiles(f), to_tiles(rgba))
     assert np.array_equal(from_tiles(rgb_to_tiles(f), 160, 96), rgba)
+    # written into the caller's buffers (the render stage's shared frame slots)
+    flat, rows = np.zeros(96 * 160 * 4, np.uint8), np.zeros((96, 160, 4), np.uint8)
+    assert rgb_to_tiles(f, out=flat) is flat and np.array_equal(flat, to_tiles(rgba))
+    assert from_tiles(flat, 160, 96, out=rows) is rows and np.array_equal(rows, rgba)
 
 
 def test_vertex_normals_equal_a_loop_over_the_triangles():

@@ -133,15 +133,25 @@ def to_tiles(rgba: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(q.transpose(0, 2, 1, 3)).view(np.uint8).reshape(-1)
 
 
-def rgb_to_tiles(rgb: np.ndarray) -> np.ndarray:
+def rgb_to_tiles(rgb: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """An H x W x 3 frame straight into the tile-major RGBA layout (opaque): what ``to_tiles`` gives for
-    the frame with an alpha of 255 added."""
-    return to_tiles(cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2RGBA))
+    the frame with an alpha of 255 added. ``out``: H W 4 bytes (uint8, contiguous) to write it into."""
+    rgba = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2RGBA)
+    if out is None:
+        return to_tiles(rgba)
+    H, W = rgba.shape[:2]
+    np.copyto(out.view(np.uint32).reshape(H // FT, W // FT, FT, FT),
+              rgba.view(np.uint32).reshape(H // FT, FT, W // FT, FT).transpose(0, 2, 1, 3))
+    return out
 
 
-def from_tiles(flat: np.ndarray, W: int, H: int) -> np.ndarray:
+def from_tiles(flat: np.ndarray, W: int, H: int, out: np.ndarray | None = None) -> np.ndarray:
+    """The tile-major layout back to H x W x 4 rows (into ``out``, H x W x 4 uint8, when given)."""
     q = np.ascontiguousarray(flat).view(np.uint32).reshape(H // FT, W // FT, FT, FT)
-    return np.ascontiguousarray(q.transpose(0, 2, 1, 3)).view(np.uint8).reshape(H, W, 4)
+    if out is None:
+        return np.ascontiguousarray(q.transpose(0, 2, 1, 3)).view(np.uint8).reshape(H, W, 4)
+    np.copyto(out.view(np.uint32).reshape(H // FT, FT, W // FT, FT), q.transpose(0, 2, 1, 3))
+    return out
 
 
 def tile_rows(W: int, x: np.ndarray, y: np.ndarray, ts: np.ndarray):

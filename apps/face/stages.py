@@ -74,18 +74,20 @@ def prepare(machine, job: Job, model, cam: Camera, tex, db) -> Job:
 
 
 def render_frame(machine, job: Job, model, cam: Camera, tex, db, device, variant: str,
-                 arena=None) -> tuple[Rendered, dict]:
+                 arena=None, tiles: np.ndarray | None = None, into: np.ndarray | None = None) -> tuple[Rendered, dict]:
     """Make-up and hair on ``job``'s frame at its pose, through the task graphs on PoCL: the result and the
     graphs that ran (``makeup``, ``hair``). The frame stays tile-major from the
     camera's frame to the hair's composite. What ``job.prep`` holds (``prepare``) is used, not made again.
     ``arena``: the hair's ``runtime.Arena``, kept by a stage between its frames, so that the database views
-    a frame shares with the frame before are not copied again (the result is copied out of it)."""
+    a frame shares with the frame before are not copied again (the result is copied out of it).
+    ``tiles``: the frame already in the tile-major layout (``rgb_to_tiles``), when the caller made it;
+    ``into``: where to write the result (H x W x 4 uint8)."""
     if job.prep is None:
         job = prepare(machine, job, model, cam, tex, db)
     prep = job.prep
     P = prep["P"]
     built: dict = {}
-    out = rgb_to_tiles(job.frame)
+    out = rgb_to_tiles(job.frame) if tiles is None else tiles
     if tex is not None:
         out, built["makeup"] = apply_makeup_tiles(machine, out, P, model, cam, tex, device, variant,
                                                   plan=prep["makeup"])
@@ -95,7 +97,7 @@ def render_frame(machine, job: Job, model, cam: Camera, tex, db, device, variant
         out, built["hair"] = hairmod.apply_hair_tiles(
             machine, out, db, job.R, job.t, cam, device, variant, place=place, footprint=prep["footprint"],
             arena=arena)
-    return Rendered(from_tiles(out, cam.width, cam.height), *place, P), built
+    return Rendered(from_tiles(out, cam.width, cam.height, into), *place, P), built
 
 
 class _Stage:
@@ -140,8 +142,10 @@ class Inline(_Stage):
 
 class _Frames:
     """The two frames that cross between the processes each frame, in shared memory: the camera's frame
-    (H x W x 3) in, the result (H x W x 4) out. Pickled through the socket they cost the two processes
-    about 4 ms of CPU a frame together; here a frame is one copy in and one copy out. ``slots`` of each,
+    in, already in the tile-major RGBA layout the render starts from (``rgb_to_tiles``, made by the
+    tracker's process, which has the lighter stage), and the result (H x W x 4) out, written there by the
+    render's last step. Pickled through the socket they cost the two processes about 4 ms of CPU a frame
+    together; here a frame is written once each way and copied out once. ``slots`` of each,
     one per job that can be in flight (``Worker``'s ``depth``): the parent writes frame k's into slot
     k mod ``slots`` only after collecting frame k - ``slots``, whose slot it was."""
 
@@ -149,7 +153,7 @@ class _Frames:
         from multiprocessing import shared_memory
         if names is not None:
             slots = len(names) // 2
-        shapes = [(cam.height, cam.width, 3)] * slots + [(cam.height, cam.width, 4)] * slots
+        shapes = [(cam.height * cam.width * 4,)] * slots + [(cam.height, cam.width, 4)] * slots
         if names is None:           # the parent makes them
             self.shm = [shared_memory.SharedMemory(create=True, size=int(np.prod(q))) for q in shapes]
         else:                       # the worker attaches; the parent alone removes them
@@ -224,15 +228,15 @@ def _serve(conn) -> None:
         if job is None:
             return
         try:
-            if job.frame is None:
-                job.frame = shared.frame[job.slot]
-            r, built = render_frame(machine, job, model, cam, tex, db, device, variant, arena)
+            inshm = job.frame is None           # its frame, tile-major, in the shared slot; the result to go there
+            r, built = render_frame(machine, job, model, cam, tex, db, device, variant, arena,
+                                    tiles=shared.frame[job.slot] if inshm else None,
+                                    into=shared.result[job.slot] if inshm else None)
         except Exception as e:      # noqa: BLE001
             msg = str(e) if isinstance(e, CellsimError) else f"{type(e).__name__}: {e}\n{traceback.format_exc()}"
             conn.send(("error", job.k, msg, isinstance(e, CellsimError)))
             continue
-        if shared is not None:
-            shared.result[job.slot][...] = r.rgba
+        if inshm:
             r.rgba = None
         conn.send(("done", r))
         if send_graphs:             # to be timed: without the frame and hair views they were run on (10 MB)
@@ -326,8 +330,8 @@ class Worker(_Stage):
             job = self.ready(job)
         sh = self._shared
         slot = job.k % self.depth
-        if sh is not None and job.frame.shape == sh.frame[slot].shape and job.frame.dtype == np.uint8:
-            sh.frame[slot][...] = job.frame
+        if sh is not None and job.frame.shape == sh.result[slot].shape[:2] + (3,) and job.frame.dtype == np.uint8:
+            rgb_to_tiles(job.frame, out=sh.frame[slot])
             job = replace(job, frame=None, slot=slot)
         self._conn.send(job)
         self._pending.append(job.k)

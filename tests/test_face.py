@@ -869,6 +869,19 @@ def test_the_render_worker_holds_at_most_its_frames_in_flight(cell, stage_setup)
             w.submit(job)
             assert np.array_equal(w.result().rgba, want)
     assert not np.array_equal(first, second)
+    # a render that fails is collected with its error, and the frame behind it still comes back; a worker
+    # that dies names the oldest frame in flight
+    with stages.Worker(cell, load_model("round"), cam, tex, None, "host", graphs=True, depth=2) as w:
+        w.submit(stages.Job(7, clip[1][:10], jobs[1].R, jobs[1].t, jobs[1].expr))   # not a frame of this camera
+        w.submit(jobs[1])
+        with pytest.raises(CellsimError, match="render worker failed at frame 7"):
+            w.result()
+        assert np.array_equal(w.result().rgba, second) and set(w.graphs()) == {"makeup"}
+        w.submit(jobs[0])
+        w.submit(jobs[2])
+        w._proc.kill()
+        with pytest.raises(CellsimError, match="ended at frame 0"):
+            w.result()
 
 
 def test_the_graphs_from_the_trackers_set_up_are_the_graphs_from_the_pose(cell, pc, stage_setup):

@@ -238,11 +238,14 @@ def _serve(conn) -> None:
             continue
         if inshm:
             r.rgba = None
-        conn.send(("done", r))
-        if send_graphs:             # to be timed: without the frame and hair views they were run on (10 MB)
-            for g in built.values():
-                g.memory.forget_data()
-            conn.send(("graphs", built))
+        try:
+            conn.send(("done", r))
+            if send_graphs:         # to be timed: without the frame and hair views they were run on (10 MB)
+                for g in built.values():
+                    g.memory.forget_data()
+                conn.send(("graphs", built))
+        except OSError:             # the parent stopped collecting (a frame before this one failed) and left
+            return
 
 
 class Worker(_Stage):
@@ -250,7 +253,8 @@ class Worker(_Stage):
     so the caller's main module is never imported again, as multiprocessing's spawn would) with its own
     PoCL device, talking over a local socket. ``graphs``: whether the graphs each frame ran come back
     (the app times them; pickling them costs the worker a few ms a frame, after the frame's result is
-    sent)."""
+    sent). ``depth``: how many frames may be in flight, submitted and not yet collected (1, or 2: see
+    ``frames``)."""
 
     def __init__(self, machine, model, cam: Camera, tex, db, variant: str, *, graphs: bool = True,
                  depth: int = 1):

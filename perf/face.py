@@ -169,10 +169,11 @@ def overlapped(cell, frames: int = 16, rounds: int = 3) -> None:
     print("  throughput (wall time a frame over each round):  "
           + ";  ".join(f"{kind} {' '.join(f'{v:.1f}' for v in thru[kind])} ms" for kind in kinds))
     print(f"  same pixels in every frame: {same}")
+
+    def row(xs, fmt):
+        return " ".join(format(x, fmt) for x in xs)
     for kind, rows in use.items():
         if rows and rows[0]["busy"]:
-            def row(xs, fmt):
-                return " ".join(format(x, fmt) for x in xs)
             tr_ms = [u["self"] / u["frames"] * 1e3 for u in rows]
             wk_ms = [u[u["pid"]] / u["frames"] * 1e3 for u in rows]
             print(f"  {kind} processes' CPU a frame: tracker {row(tr_ms, '5.1f')} ms, render worker "

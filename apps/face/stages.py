@@ -101,8 +101,11 @@ def render_frame(machine, job: Job, model, cam: Camera, tex, db, device, variant
 
 
 class _Stage:
-    """What both render stages share: a context manager that closes the stage, and ``ready(job)``, the
-    job with whatever set-up this stage makes before it is submitted (none here)."""
+    """What both render stages share: a context manager that closes the stage, ``ready(job)``, the job
+    with whatever set-up this stage makes before it is submitted (none here), and ``depth``, the frames
+    ``frames`` keeps in flight (one here)."""
+
+    depth = 1
 
     def ready(self, job: Job) -> Job:
         return job
@@ -403,7 +406,7 @@ class Frame:
 def frames(tracker, stage, clip):
     """Track and render ``clip`` in order, the tracking of frame k + 1 overlapped with the render of frame
     k when ``stage`` is a ``Worker``. Yields each frame once rendered. With one frame in flight (the
-    stage's ``depth``, 1 unless a ``Worker`` was given 2) nothing new is submitted until the consumer
+    stage's ``depth``: 1 unless a ``Worker`` was given 2) nothing new is submitted until the consumer
     takes the next one, so what it does with a frame (timing it on the models, writing the video) overlaps
     with neither stage. With two, frame k is submitted while frame k - 1 is still queued or rendering, so
     the worker takes the next frame as soon as it has sent one, instead of waiting for this process
@@ -415,7 +418,7 @@ def frames(tracker, stage, clip):
     failed."""
     from collections import deque
     st = tracker.st
-    depth = getattr(stage, "depth", 1)
+    depth = stage.depth
     pending: deque = deque()            # (job, tracker result, points) of the frames in flight, oldest first
     for k in range(len(clip) + 1):
         t1 = time.perf_counter()

@@ -114,7 +114,9 @@ class Arena:
         self.regions: dict = {}         # region name -> (ea, size) in the last run's arena
         self.held: dict = {}            # region name -> its data array, as the last run's arena holds it
 
-    def image_for(self, graph: TaskGraph) -> np.ndarray:
+    def image_for(self, graph: TaskGraph, writes=None) -> np.ndarray:
+        """``graph``'s arena for its run, filled in these pages; ``writes``: the regions its tasks write
+        (``_fixed``'s, when the caller has them)."""
         mem = graph.memory
         n = max(mem.top, 16)
         if self.buf is None or len(self.buf) < n:
@@ -124,7 +126,7 @@ class Arena:
                             if self.regions.get(k) == (mem.regions[k].ea, mem.regions[k].size)
                             and _same_memory(self.held.get(k), d))
         image = mem.initial_image(self.buf[:n], holding)
-        written = {r.key for t in graph.tasks for r in t.writes}
+        written = {r.key for r in (_fixed(graph).writes if writes is None else writes)}
         self.image = image
         self.regions = {k: (r.ea, r.size) for k, r in mem.regions.items()}
         self.held = {k: d for k, d in data.items() if not d.flags.writeable and k not in written}
@@ -152,7 +154,7 @@ def run_functional(graph: TaskGraph, device: OclDevice | None = None, *,
         dev.kernel(k, variant=variant)  # build before the clock starts
 
     mf = cl.mem_flags
-    image = graph.memory.initial_image() if arena is None else arena.image_for(graph)
+    image = graph.memory.initial_image() if arena is None else arena.image_for(graph, fixed.writes)
     t0 = time.perf_counter()
     # the arena is the device buffer's storage (PoCL's CPU device then copies nothing either way); the
     # results are read through a map, which on a device that copies hands back its own array

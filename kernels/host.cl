@@ -90,6 +90,25 @@
  *                 around it). src k float2 kept points, then n float2 candidates; params int k, float gap.
  *                 dst n bytes (1: clear), then (16-aligned) the cells' starts (ints) and the kept points'
  *                 order (ints). units: candidates.
+ *   fn 21 MEDIAN  np.median (the pose fit's outlier threshold after each round, apps/face/track.py fit, and
+ *                 the threshold of the points kept after the fit): the values' order-mapped bits radix
+ *                 sorted (the same work whatever the values: a selection's varies by a fifth), the mean of
+ *                 the two middle values for an even count. src n floats; dst the median (16 bytes), then
+ *                 2n keys and 256 counts. units: values.
+ *   fn 22 EXCLUDE the seeding's candidates that are not kept points (track.not_kept, np.isin): marks in a
+ *                 table of the mesh's vertices. src k kept vertex ints, n candidate ints; params int k, nv
+ *                 (a multiple of 16). dst int count (16 bytes), the candidates left (ints), then the marks.
+ *                 units: candidates.
+ *   fn 23 RANK    the candidates best-scored first, ties in order (track.rank, a stable np.argsort): an
+ *                 LSD radix sort of the scores' order-mapped bits. src n floats; dst n ints (the order),
+ *                 then n ints, 2n keys and 256 counts. units: candidates.
+ *   fn 24 PLACE   the seeding's greedy placement (track.place): in order, while fewer than want are added,
+ *                 each candidate a gap clear of those added before, on a grid of gap-sized cells over the
+ *                 frame. src n float2; params int want, float gap, int W, H. dst int examined (16 bytes), n
+ *                 bytes (1: added), the cells' lists (shorts). units: candidates examined.
+ *   fn 25 GATHER  the pose fit's point records (apps/face/pose.py records): each point's row of the model's
+ *                 table (rest position, jaw, blink and smile offsets) and its observed position. src nv x 12
+ *                 floats, n vertex ints, n float2; params int nv. dst n x 16 floats. units: points.
  */
 #include "spe.h"
 #include "pixels.h"
@@ -804,6 +823,142 @@ static void gap(__local const float *src, __local uchar *dst, int n, __global co
     }
 }
 
+/* Order-mapped bits: an unsigned key whose order is the floats' ascending order (-0 taken as +0, as
+ * numpy's comparisons take it), and back. */
+inline uint up_key(float v) {
+    const uint b = as_uint(v + 0.0f);
+    return (b & 0x80000000u) ? ~b : (b | 0x80000000u);
+}
+inline float up_value(uint u) { return as_float((u & 0x80000000u) ? (u & 0x7fffffffu) : ~u); }
+
+/* An LSD radix sort of n keys, 8 bits a pass, each pass stable; with `carry`, the ints in ord move with
+ * their keys. The result is back in key (and ord): four passes. kt, tmp: n of scratch; cnt: 256. */
+static void radix(__local uint *key, __local uint *kt, __local int *ord, __local int *tmp, __local int *cnt,
+                  int n, int carry) {
+    for (int sh = 0; sh < 32; sh += 8) {
+        for (int d = 0; d < 256; ++d) cnt[d] = 0;
+        for (int i = 0; i < n; ++i) cnt[(key[i] >> sh) & 255u] += 1;
+        int run = 0;
+        for (int d = 0; d < 256; ++d) {
+            const int c = cnt[d];
+            cnt[d] = run;
+            run += c;
+        }
+        for (int i = 0; i < n; ++i) {
+            const uint kk = key[i];
+            const int at = cnt[(kk >> sh) & 255u]++;
+            kt[at] = kk;
+            if (carry) tmp[at] = ord[i];
+        }
+        __local uint *ku = key;
+        key = kt;
+        kt = ku;
+        __local int *ou = ord;
+        ord = tmp;
+        tmp = ou;
+    }
+}
+
+/* MEDIAN: np.median of n floats: the values' keys sorted (radix, above: the same work whatever the
+ * values), the middle one, or for an even count the mean of the two middle ones. dst the median (16
+ * bytes), then 2 n keys and 256 counts. */
+static void median(__local const float *src, __local float *dst, int n) {
+    __local uint *key = (__local uint *)dst + 4, *kt = key + n;
+    for (int i = 0; i < n; ++i) key[i] = up_key(src[i]);
+    radix(key, kt, 0, 0, (__local int *)(kt + n), n, 0);
+    const float hi = up_value(key[n / 2]);
+    dst[0] = n % 2 ? hi : 0.5f * (up_value(key[n / 2 - 1]) + hi);
+}
+
+/* EXCLUDE: the seeding's candidates that are not kept points (np.isin): the kept vertices marked in a
+ * table of nv bytes (cleared 16 at a time), then the candidates without a mark, in order. src k ints
+ * (kept vertices), n ints (candidates); params int k, nv (a multiple of 16). dst int count, then (from
+ * 16 bytes) the candidates left, then (16-aligned) the marks. */
+static void exclude(__local const int *src, __local uchar *dst, int n, __global const uchar *params) {
+    const int k = P(params, 0), nv = P(params, 1);
+    __local int *out = (__local int *)dst + 4;
+    __local uchar *mark = dst + 16 + ((4 * n + 15) & ~15);
+    for (int v = 0; v < nv / 16; ++v) ((__local uint4 *)mark)[v] = (uint4)(0);
+    for (int i = 0; i < k; ++i) mark[src[i]] = 1;
+    int c = 0;
+    for (int j = 0; j < n; ++j) {
+        const int v = src[k + j];
+        out[c] = v;
+        c += 1 - mark[v];
+    }
+    ((__local int *)dst)[0] = c;
+}
+
+/* RANK: the candidates best-scored first, ties in their order (np.argsort(-s, kind="stable")): the
+ * scores' keys inverted (descending) and radix-sorted with their places. src n floats; dst n ints (the
+ * order), then n ints, 2 n keys and 256 counts of scratch. */
+static void rank(__local const float *s, __local uchar *dst, int n) {
+    __local int *ord = (__local int *)dst, *tmp = ord + n;
+    __local uint *key = (__local uint *)(tmp + n), *kt = key + n;
+    for (int i = 0; i < n; ++i) {
+        key[i] = ~up_key(s[i]);
+        ord[i] = i;
+    }
+    radix(key, kt, ord, tmp, (__local int *)(kt + n), n, 1);
+}
+
+/* PLACE: the seeding's greedy placement (apps/face/track.py place): in order, while fewer than `want`
+ * have been added, a candidate is added when it lies at least a gap from every one added before; the
+ * added points are kept in a grid of gap-sized cells over the frame (a list a cell, through each added
+ * point's successor, as shorts; the cells cleared 16 bytes at a time), so each candidate is measured
+ * against its cell's and the eight around it. src n float2 candidates (inside the frame); params int want,
+ * float gap, int W, H. dst int examined (16 bytes), n bytes (1: added; the first `examined` written), then
+ * (16-aligned) the cells' first points, (W / gap + 3) x (H / gap + 3) shorts, and the points' successors.
+ * units: candidates examined (up to the one that makes `want`). */
+static void place(__local const float *p, __local uchar *dst, int n, __global const uchar *params) {
+    const int want = P(params, 0);
+    const float g = PF(params, 1);
+    const int w = (int)(P(params, 2) / g) + 3, h = (int)(P(params, 3) / g) + 3;
+    __local uchar *flag = dst + 16;
+    __local short *head = (__local short *)(flag + ((n + 15) & ~15));
+    __local short *next = head + ((w * h + 7) & ~7);
+    for (int i = 0; i < (w * h + 7) / 8; ++i) ((__local short8 *)head)[i] = (short8)(-1);
+    int added = 0, j = 0;
+    for (; j < n && added < want; ++j) {
+        const float px = p[2 * j], py = p[2 * j + 1];
+        const int cx = (int)(px / g) + 1, cy = (int)(py / g) + 1;
+        int clear = 1;
+        for (int dy = -1; dy <= 1 && clear; ++dy)
+            for (int dx = -1; dx <= 1 && clear; ++dx)
+                for (int e = head[(cy + dy) * w + cx + dx]; e >= 0; e = next[e]) {
+                    const float ex = p[2 * e] - px, ey = p[2 * e + 1] - py;
+                    if (ex * ex + ey * ey < g * g) {
+                        clear = 0;
+                        break;
+                    }
+                }
+        flag[j] = (uchar)clear;
+        if (!clear) continue;
+        next[j] = head[cy * w + cx];
+        head[cy * w + cx] = (short)j;
+        ++added;
+    }
+    ((__local int *)dst)[0] = j;
+}
+
+/* GATHER: the pose fit's point records (apps/face/pose.py records): per point its vertex's row of the
+ * model's table (rest position and the three blend offsets, three float4) and its observed position.
+ * src the table (nv rows of 12 floats), n vertex ints, n float2; params int nv. dst n records of 16
+ * floats. */
+static void gather(__local const float *src, __local float *dst, int n, __global const uchar *params) {
+    const int nv = P(params, 0);
+    __local const int *idx = (__local const int *)(src + 12 * nv);
+    __local const float *obs = src + 12 * nv + n;
+    for (int i = 0; i < n; ++i) {
+        __local const float4 *row = (__local const float4 *)(src + 12 * idx[i]);
+        __local float4 *rec = (__local float4 *)(dst + 16 * i);
+        rec[0] = row[0];
+        rec[1] = row[1];
+        rec[2] = row[2];
+        rec[3] = (float4)(obs[2 * i], obs[2 * i + 1], 0.0f, 0.0f);
+    }
+}
+
 void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int arg,
                  __global const uchar *params) {
     if (get_local_id(0) == 0) {
@@ -828,6 +983,11 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
         else if (fn == 18) peak((__local const uint *)src, (__local float *)dst, nbytes / 704);
         else if (fn == 19) blend((__local const float *)src, (__local float *)dst, nbytes / 48, params);
         else if (fn == 20) gap((__local const float *)src, dst, arg, params);
+        else if (fn == 21) median((__local const float *)src, (__local float *)dst, nbytes / 4);
+        else if (fn == 22) exclude((__local const int *)src, dst, arg, params);
+        else if (fn == 23) rank((__local const float *)src, dst, nbytes / 4);
+        else if (fn == 24) place((__local const float *)src, dst, nbytes / 8, params);
+        else if (fn == 25) gather((__local const float *)src, (__local float *)dst, arg, params);
     }
     barrier(CLK_LOCAL_MEM_FENCE);
 }

@@ -14,21 +14,25 @@ import numpy as np
 
 NAMES = {0: "erode3", 1: "dilate3", 2: "resample", 3: "chamfer", 4: "maxfilter", 5: "align", 6: "pack",
          7: "select", 8: "leaves", 9: "resize8", 10: "prep", 11: "solve", 12: "residuals", 13: "tensor",
-         14: "project", 15: "bin", 16: "surface", 17: "normals", 18: "peak", 19: "blend", 20: "gap"}
+         14: "project", 15: "bin", 16: "surface", 17: "normals", 18: "peak", 19: "blend", 20: "gap",
+         21: "median", 22: "exclude", 23: "rank", 24: "place", 25: "gather"}
 UNITS = {0: "pixel", 1: "pixel", 2: "output pixel", 3: "pixel", 4: "pixel", 5: "fine output pixel",
          6: "pixel", 7: "node or member", 8: "sample", 9: "output pixel", 10: "pixel", 11: "part",
          12: "point", 13: "point", 14: "vertex", 15: "triangle", 16: "triangle", 17: "triangle", 18: "point",
-         19: "vertex", 20: "candidate"}
+         19: "vertex", 20: "candidate", 21: "value", 22: "candidate", 23: "candidate", 24: "candidate examined",
+         25: "point"}
 SIZES = {0: (1024, 4096, 2048), 1: (1024, 4096, 2048), 2: (1024, 4096, 2048), 3: (1024, 4096, 2048),
          4: (1024, 4096, 2048), 5: (1024, 4096, 2304), 6: (1024, 4096, 2304), 7: (256, 1024, 512),
          8: (1024, 3072, 2048), 9: (1024, 4096, 2048), 10: (1024, 4096, 2048), 11: (2, 8, 4),
          12: (16, 64, 32), 13: (4, 16, 8), 14: (64, 256, 128), 15: (48, 160, 96), 16: (48, 160, 96), 17: (64, 256, 128),
-         18: (8, 32, 16), 19: (64, 256, 128), 20: (128, 512, 256)}
+         18: (8, 32, 16), 19: (64, 256, 128), 20: (128, 512, 256), 21: (128, 512, 256), 22: (256, 1024, 512),
+         23: (256, 1024, 512), 24: (64, 256, 128), 25: (32, 128, 64)}
 # the binning's work per triangle depends on which triangles (culled or not, how many tiles each meets):
 # its linear fit is checked to 5%
 # and the surface's per triangle on whether it faces the camera and how many wanted pixels its box holds;
-# the gap test's per candidate on how many kept points the cells around it hold
-TOLERANCE = {15: 0.05, 16: 0.05, 20: 0.05}
+# the gap test's per candidate on how many kept points the cells around it hold; the placement's per
+# candidate on how many points it has added around it
+TOLERANCE = {15: 0.05, 16: 0.05, 20: 0.05, 24: 0.05}
 MAXW = 1088
 CHAMFER = (0.955, 1.3693)
 
@@ -257,6 +261,9 @@ def case(fn: int, n: int):
     if fn in (18, 19, 20):
         src, prm, dst, arg = track_input(fn, n)
         return src, dst, arg, prm, len(src)
+    if fn in (21, 22, 23, 24, 25):
+        src, prm, dst, arg = seeding_input(fn, n)
+        return src, dst, arg, prm, len(src)
     raise KeyError(fn)
 
 
@@ -332,6 +339,109 @@ def track_input(fn: int, n: int):
     cand = np.array(rest[:n])
     src, prm, dst = gap_input(x[kept], x[cand], MIN_GAP)
     return src, prm, dst, len(cand)
+
+
+# ------------------------------------------------------- the tracker's bookkeeping: fns 21 to 25
+def median_input(x: np.ndarray):
+    """MEDIAN's (src, params, dst bytes) for the values ``x`` (as float32)."""
+    return _u8(np.asarray(x, np.float32)), b"", 16 + 8 * len(x) + 4 * 256
+
+
+def exclude_input(kept: np.ndarray, cand: np.ndarray, nv: int):
+    """EXCLUDE's (src, params, dst bytes) for the kept vertices and the candidates (of a mesh of ``nv``)."""
+    k, n, nv16 = len(kept), len(cand), _pad16(nv)
+    src = np.concatenate([np.asarray(kept, np.int32), np.asarray(cand, np.int32)])
+    return _u8(src), params(k, nv16), 16 + _pad16(4 * n) + nv16
+
+
+def rank_input(scores: np.ndarray):
+    """RANK's (src, params, dst bytes) for the candidates' scores (float32)."""
+    return _u8(np.asarray(scores, np.float32)), b"", 16 * len(scores) + 4 * 256
+
+
+def place_input(pts: np.ndarray, want: int, g: float, width: int, height: int):
+    """PLACE's (src, params, dst bytes) for the candidates in order (pixels inside a ``width`` x ``height``
+    frame, [n, 2]), at most ``want`` added ``g`` apart."""
+    p = np.asarray(pts, np.float32).reshape(-1, 2)
+    return _u8(p), params(int(want), float(g), int(width), int(height)), place_bytes(len(p), g, width, height)[1]
+
+
+def place_bytes(n: int, g: float, width: int, height: int) -> tuple[int, int]:
+    """PLACE's source and destination bytes (its layout in ``kernels/host.cl``)."""
+    cells = (int(width / np.float32(g)) + 3) * (int(height / np.float32(g)) + 3)
+    return 8 * n, 16 + _pad16(n) + 2 * (-(-cells // 8) * 8) + 2 * n
+
+
+def gather_input(table: np.ndarray, idx: np.ndarray, obs: np.ndarray):
+    """GATHER's (src, params, dst bytes): the model's table ([nv, 12] float32: rest position, the jaw,
+    blink and smile offsets), the points' vertices and their observed positions."""
+    src = np.concatenate([_u8(np.asarray(table, np.float32)), _u8(np.asarray(idx, np.int32)),
+                          _u8(np.asarray(obs, np.float32).reshape(-1, 2))])
+    return src, params(len(table)), 64 * len(idx)
+
+
+def model_table(model) -> np.ndarray:
+    """[nv, 12] float32: each vertex's rest position and its jaw, blink and smile offsets (GATHER's table)."""
+    return np.concatenate([model.vertices] + [model.blend[k] for k in ("jaw", "blink", "smile")], 1).astype(np.float32)
+
+
+def seeding_bytes(fn: int, n: int, *, kept: int = 0, vertices: int = 0, width: int = 640, height: int = 480,
+                  gap: float = 5.0) -> int:
+    """The bytes fns 21 to 25 read and write (their layouts above) for ``n`` units: the models' traffic.
+    ``kept`` and ``vertices``: EXCLUDE's; ``width``, ``height`` and ``gap``: PLACE's grid."""
+    if fn == 21:
+        return 4 * n + 16 + 8 * n + 4 * 256
+    if fn == 22:
+        return 4 * (kept + n) + 16 + _pad16(4 * n) + _pad16(vertices)
+    if fn == 23:
+        return 4 * n + 16 * n + 4 * 256
+    if fn == 24:
+        return sum(place_bytes(n, gap, width, height))
+    if fn == 25:
+        return 48 * n + 12 * n + 64 * n
+    raise KeyError(fn)
+
+
+def seeding_input(fn: int, n: int):
+    """The counting inputs of fns 21 to 25 on the built-in clip's model at one of its poses (``_seen``):
+    MEDIAN on the reprojection residuals of ``n`` of the pose harness's real points (``pose.cost_input``),
+    EXCLUDE on ``n`` facing vertices against 480 kept ones (the whole mesh's marks), RANK on the Shi-Tomasi
+    scores of ``n`` facing vertices' patches in the clip's first frame, PLACE on ``n`` of them best first
+    (all may be added: every candidate examined), GATHER on ``n`` points (the table holding only their
+    rows: Oclgrind's 32 KB). Returns (src, params, dst bytes, arg)."""
+    m, R, t, cam = _face_pose()
+    x, front = _seen()
+    rng = np.random.default_rng(21)
+    if fn == 21:
+        from cellsim.apps.face.pose import cost_input as pose_input
+        data = pose_input(n)[0].view(np.float32)
+        rn, _ = ref_resid(data[:24].astype(np.float64), data[24:24 + 16 * n].reshape(n, 16).astype(np.float64))
+        src, prm, dst = median_input(rn)
+        return src, prm, dst, 0
+    if fn == 22:
+        order = rng.permutation(front)
+        pool = np.resize(order, n + 480)
+        src, prm, dst = exclude_input(pool[:480], np.sort(pool[480:480 + n]), len(m.vertices))
+        return src, prm, dst, n
+    if fn in (23, 24):
+        import cv2
+        from cellsim.apps.face.clip import builtin_clip
+        from cellsim.apps.face.track import texture_score
+        clip, _, _ = builtin_clip(n=1, progress=False)
+        gray = cv2.cvtColor(clip[0], cv2.COLOR_RGB2GRAY)
+        pick = np.sort(rng.choice(front, n, replace=len(front) < n))
+        sc = texture_score(gray, x[pick])
+        if fn == 23:
+            src, prm, dst = rank_input(sc)
+            return src, prm, dst, 0
+        from cellsim.apps.face.render import MIN_GAP
+        src, prm, dst = place_input(x[pick[np.argsort(-sc, kind="stable")]], n, MIN_GAP, cam.width, cam.height)
+        return src, prm, dst, 0
+    idx = rng.choice(front, n, replace=False)
+    rows, local = np.unique(idx, return_inverse=True)
+    obs = x[idx] + rng.normal(0, 1.5, (n, 2))
+    src, prm, dst = gather_input(model_table(m)[rows], local, obs)
+    return src, prm, dst, n
 
 
 def ref_chamfer_fast(mask: np.ndarray) -> np.ndarray:

@@ -966,7 +966,10 @@ def test_the_trackers_visibility_is_counted_on_the_models(cell, pc, device):
     the vertices projected (fn 14) and SURFACE (fn 16) at the frame's own size, before the re-seeding that
     uses it; the re-seeding's gap test (fn 20) is charged for the candidates it measured against the kept
     points, and its Shi-Tomasi scores for every candidate scored, not only the points seeded; the matched
-    points' sub-pixel peaks (fn 18) come first."""
+    points' sub-pixel peaks (fn 18) come first. The bookkeeping between is charged at the sizes the
+    frame ran: each round's records (fn 25), every matched point's residual and their median (fns 12 and
+    21) after each round, the kept points taken out of the candidates (fn 22), the candidates' order (fn
+    23), the keep test's median (fn 21) and the greedy placement over the candidates it examined (fn 24)."""
     from cellsim.apps.face.clip import builtin_clip, first_chin
     from cellsim.apps.face.pose import timing_graph
     from cellsim.apps.face.track import Tracker
@@ -980,18 +983,28 @@ def test_the_trackers_visibility_is_counted_on_the_models(cell, pc, device):
     for m in (cell, pc):
         gm = graph_machine(m)
         g = timing_graph(gm, res.pose_points, 3, res.reseeded, len(res.templates), visibility=res.visibility,
-                         width=cam.width, height=cam.height, scored=res.scored, gap=res.gap)
+                         width=cam.width, height=cam.height, scored=res.scored, gap=res.gap, seeding=res.seeding)
         step = g["pose visibility"]
         assert [(c.kernel, c.fn, c.units) for c in step.calls] == [("host", 19, nv), ("host", 17, nt),
                                                                    ("host", 14, nv), ("host", 16, nt)]
         assert step.index in g.ancestors(g["pose re-seed"].index)
         kept, cands, cells = res.gap
         assert 400 < kept <= len(res.templates) and cands > res.scored and cells > 1000
+        kept_v, facing_c, nv_s, examined, fitted = res.seeding
+        assert kept_v == kept and facing_c > cands and nv_s == nv and 0 < res.reseeded <= examined <= 400
+        assert kept <= fitted <= len(res.templates) and fitted >= int(res.ok.sum())
         c = g["pose re-seed"].calls
-        assert [(x.kernel, x.fn, x.units) for x in c[:2]] == [("host", 20, cands), ("host", 13, res.scored)]
+        assert [(x.kernel, x.fn, x.units) for x in c] == [
+            ("host", 22, facing_c), ("host", 20, cands), ("host", 13, res.scored), ("host", 23, res.scored),
+            ("host", 21, fitted), ("host", 24, examined), ("stream", 0, 64 * len(res.templates))]
         assert res.scored > res.reseeded
-        pk = g["pose peaks"].calls[0]
-        assert (pk.kernel, pk.fn, pk.units) == ("host", 18, len(res.templates))
+        pk = g["pose peaks"].calls
+        assert [(x.kernel, x.fn, x.units) for x in pk] == [("host", 18, len(res.templates)),
+                                                           ("host", 25, res.pose_points[0])]
+        for r, n in enumerate(res.pose_points):         # every matched point's residual, and their median
+            calls = [(x.kernel, x.fn, x.units) for x in g[f"pose residuals {r}"].calls]
+            nxt = [("host", 25, res.pose_points[r + 1])] if r + 1 < len(res.pose_points) else []
+            assert calls == [("host", 12, res.pose_points[0]), ("host", 21, res.pose_points[0]), *nxt]
         assert g["pose peaks"].index in g.ancestors(g[f"pose0.0 solve"].index)
         bare = timing_graph(gm, res.pose_points, 3, res.reseeded, len(res.templates))
         ms, ms_bare = (simulate(x, m).makespan_ns / 1e6 for x in (g, bare))

@@ -270,3 +270,88 @@ def test_gap_equals_a_kd_trees_nearest_distance():
     got = H.run(20, src, dst, arg=200, prm=prm)[:200].astype(bool)
     want = cKDTree(kept).query(near)[0] >= MIN_GAP
     assert np.array_equal(got, want) and 0 < want.sum() < 100
+
+
+def test_median_equals_numpys():
+    """MEDIAN: ``np.median`` (the pose fit's and the keep test's thresholds) of the pose harness's real
+    residuals, at an even and an odd count, and of values with many ties."""
+    src, _, got = _run(21, 256)
+    x = src.view(np.float32)
+    assert got[:4].view(np.float32)[0] == np.median(x)
+    rng = np.random.default_rng(2)
+    for v in (x[:255], x[:2], x[:1], rng.integers(0, 4, 301).astype(np.float32), np.ones(64, np.float32)):
+        s, prm, dst = H.median_input(v)
+        assert H.run(21, s, dst)[:4].view(np.float32)[0] == np.median(v), len(v)
+
+
+def test_exclude_equals_the_trackers_not_kept():
+    """EXCLUDE: the facing vertices that are not kept points, in order, as ``track.not_kept`` gives them,
+    with the kept vertices among the candidates (as in the tracker) and apart from them."""
+    from cellsim.apps.face.track import not_kept
+    x, front = H._seen()
+    rng = np.random.default_rng(3)
+    for kept in (rng.choice(front, 480, replace=False), np.zeros(0, int), front[:5]):
+        s, prm, dst = H.exclude_input(kept, front, 3211)
+        out = H.run(22, s, dst, arg=len(front), prm=prm).view(np.int32)
+        want = not_kept(front, kept)
+        assert out[0] == len(want) and np.array_equal(out[4:4 + out[0]], want)
+    src, prm, got = _run(22, 512)
+    v = src.view(np.int32)
+    assert np.array_equal(got.view(np.int32)[4:4 + 512], not_kept(v[480:], v[:480]))
+
+
+def test_rank_equals_the_trackers_order():
+    """RANK: the candidates best first with ties in order, as ``track.rank`` (a stable argsort) orders
+    the real Shi-Tomasi scores and values with ties, zeros of both signs and negatives."""
+    from cellsim.apps.face.track import rank
+    src, _, got = _run(23, 512)
+    s = src.view(np.float32)
+    assert np.array_equal(got[:4 * 512].view(np.int32), rank(s))
+    rng = np.random.default_rng(6)
+    tie = rng.choice(np.array([0.0, -0.0, 1e-7, -1e-6, 0.25, 0.25, 3.0], np.float32), 700)
+    for v in (tie, s[::-1].copy(), s[:1]):
+        src, prm, dst = H.rank_input(v)
+        assert np.array_equal(H.run(23, src, dst)[:4 * len(v)].view(np.int32), rank(v))
+
+
+def test_place_equals_the_trackers_greedy_placement():
+    """PLACE: which candidates the greedy placement adds, and how many it examines, as ``track.place``
+    gives them: real candidates best first with every one allowed and with a few, and candidates placed
+    just inside and just outside the gap from one another."""
+    from cellsim.apps.face.render import MIN_GAP
+    from cellsim.apps.face.track import place
+    src, prm, got = _run(24, 256)
+    pts = src.view(np.float32).reshape(-1, 2).astype(np.float64)
+    for want in (256, 40, 0):
+        s, prm, dst = H.place_input(pts, want, MIN_GAP, 640, 480)
+        out = H.run(24, s, dst, prm=prm, nbytes=len(s))
+        at, examined = place(pts, want)
+        n_ex = int(out[:4].view(np.int32)[0])
+        assert n_ex == examined and np.array_equal(np.nonzero(out[16:16 + n_ex])[0], at)
+        assert len(at) == min(want, len(at)) and (want == 0 or 0 < len(at) < examined or len(at) == want)
+    rng = np.random.default_rng(8)
+    base = rng.uniform(50, 590, (60, 2)) * [1, 0.8]
+    ang = rng.uniform(0, 2 * np.pi, 60)
+    r = np.where(np.arange(60) % 2, MIN_GAP + 0.01, MIN_GAP - 0.01)
+    near = np.concatenate([base, base + r[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)])
+    s, prm, dst = H.place_input(near, 1000, MIN_GAP, 640, 480)
+    out = H.run(24, s, dst, prm=prm, nbytes=len(s))
+    at, examined = place(near, 1000)
+    assert np.array_equal(np.nonzero(out[16:16 + examined])[0], at) and 60 < len(at) < 120
+
+
+def test_gather_equals_the_pose_records():
+    """GATHER: the pose fit's point records as ``pose.records`` builds them, from the whole model's
+    table."""
+    from cellsim.apps.face.model import load_model
+    from cellsim.apps.face.pose import records
+    m = load_model("round")
+    x, front = H._seen()
+    rng = np.random.default_rng(9)
+    idx = rng.choice(front, 300, replace=False)
+    obs = x[idx] + rng.normal(0, 1.5, (300, 2))
+    src, prm, dst = H.gather_input(H.model_table(m), idx, obs)
+    got = H.run(25, src, dst, arg=300, prm=prm).view(np.float32).reshape(-1, 16)
+    assert np.array_equal(got, records(m, idx, obs))
+    src, prm, got = _run(25, 64)
+    assert got.view(np.float32).reshape(-1, 16)[:, :12].any()

@@ -181,7 +181,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                 ph = frame_phases(gm, width=cam.width, height=cam.height, gray=gray, templates=res.templates,
                                   corners=res.corners, reseeded=res.reseeded, pose_points=res.pose_points,
                                   visibility=res.visibility, scored=res.scored, gap=res.gap,
-                                  P=r.P, model=st.model, cam=cam,
+                                  seeding=res.seeding, P=r.P, model=st.model, cam=cam,
                                   tex=tex, hair_db=db, views=r.views, weights=r.weights, hair_A=r.A,
                                   built={"track": res.graph, **built} if mach is machine else None)
                 sims[mach.name].append(time_phases(ph, mach))

@@ -21,7 +21,7 @@ from cellsim.errors import CellsimError
 from cellsim.graph import HostCall, TaskGraph
 from cellsim.machine import Machine
 
-from .render import Camera, gap_bytes, surface_bytes
+from .render import MIN_GAP, Camera, gap_bytes, surface_bytes
 
 HEADER = 24
 REC = 16
@@ -201,30 +201,42 @@ class SpePose:
 
 def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templates: int, name: str = "pose",
                  visibility: tuple | None = None, width: int = 640, height: int = 480, scored: int | None = None,
-                 gap: tuple | None = None):
-    """The pose phase as the models time it: each round's ``iters`` iterations (SPE normals, then the
-    PPE's solve) and its residual pass, chained through the header, then the PPE's visibility (the
-    vertices facing the camera, ``host.cl`` fn 17, the vertices projected, fn 14, and the z-buffer read
-    at the points' and candidates' pixels, fn 16: ``visibility`` = (vertices, triangles, distinct
-    pixels, in a ``width`` x ``height`` frame)
-    and its re-seeding: the gap test (fn 20, ``gap`` = (kept points, candidates, grid cells) as
-    ``render.gap_size`` gives them), the Shi-Tomasi scores of the ``scored`` candidates (``reseeded`` when
-    not given) and the templates cut. First, each of the ``templates`` points' best match and its
-    sub-pixel peak (fn 18) from the matcher's scores; the visibility's vertices take the expression's
-    blend shapes first (fn 19)."""
+                 gap: tuple | None = None, seeding: tuple | None = None):
+    """The pose phase as the models time it: each round's point records gathered (``host.cl`` fn 25), its
+    ``iters`` iterations (SPE normals, then the PPE's solve) and its residual pass over every matched
+    point with their median (fns 12 and 21), chained through the header, then the PPE's visibility (the
+    vertices facing the camera, fn 17, the vertices projected, fn 14, and the z-buffer read at the points'
+    and candidates' pixels, fn 16: ``visibility`` = (vertices, triangles, distinct pixels, in a ``width``
+    x ``height`` frame)) and its re-seeding: the kept points taken out of the candidates (fn 22), the gap
+    test (fn 20, ``gap`` = (kept points, candidates, grid cells) as ``render.gap_size`` gives them), the
+    Shi-Tomasi scores of the ``scored`` candidates (``reseeded`` when not given) and their order (fn 23),
+    the keep test's median (fn 21), the greedy placement (fn 24) and the templates cut; ``seeding`` =
+    ``FrameResult.seeding`` (kept points, facing candidates, mesh vertices, candidates the placement
+    examined, points fitted). First, each of the ``templates`` points' best match and its sub-pixel peak
+    (fn 18) from the matcher's scores; the visibility's vertices take the expression's blend shapes first
+    (fn 19)."""
+    from cellsim.kernels.host import seeding_bytes
     from .match import OUT, TPL
     g = TaskGraph(m, name)
     hr = g.region("pose header", nbytes=4 * HEADER)
+    recs = [g.region(f"pose points {r}", nbytes=4 * REC * n) for r, n in enumerate(counts)]
+
+    def gather(r):                              # round r's records, from the model's table
+        return [HostCall("host", 25, counts[r], seeding_bytes(25, counts[r]))] if r < len(counts) else []
+
     if templates:
         sc = g.region("match scores", nbytes=4 * OUT * templates)
-        g.ppe_step(f"{name} peaks", None, reads=[sc], writes=[hr],
-                   calls=[HostCall("host", 18, templates, (4 * OUT + 16) * templates)])
+        g.ppe_step(f"{name} peaks", None, reads=[sc], writes=[hr, *recs[:1]],
+                   calls=[HostCall("host", 18, templates, (4 * OUT + 16) * templates), *gather(0)])
+    elif counts:
+        g.ppe_step(f"{name} records 0", None, reads=[hr], writes=recs[:1], calls=gather(0))
     for r, n in enumerate(counts):
-        rr = g.region(f"pose points {r}", nbytes=4 * REC * n)
         for it in range(iters):
-            _iteration(g, f"{name}{r}.{it}", hr, rr, n)
-        g.ppe_step(f"{name} residuals {r}", None, reads=[hr, rr], writes=[hr],
-                   calls=[HostCall("host", 12, n, 4 * HEADER + 4 * REC * n + 5 * n)])
+            _iteration(g, f"{name}{r}.{it}", hr, recs[r], n)
+        every = counts[0]                       # the residuals of every matched point (round 0's records)
+        g.ppe_step(f"{name} residuals {r}", None, reads=[hr, recs[0]], writes=[hr, *recs[r + 1:r + 2]],
+                   calls=[HostCall("host", 12, every, 4 * HEADER + 4 * REC * every + 5 * every),
+                          HostCall("host", 21, every, seeding_bytes(21, every)), *gather(r + 1)])
     seen = []
     if visibility is not None:
         nv, nt, npx = visibility
@@ -236,12 +248,25 @@ def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templ
                           HostCall("host", 16, nt, sum(surface_bytes(nv, nt, npx, width, height)))])
         seen = [vr]
     tpl = g.region("templates", nbytes=max(16, TPL * TPL * templates))
-    calls = [HostCall("stream", 0, TPL * TPL * templates, 2 * TPL * TPL * templates)]
+    calls = []
+    if seeding is not None and seeding[1]:
+        kept, cands, nv, _, _ = seeding
+        calls.append(HostCall("host", 22, cands, seeding_bytes(22, cands, kept=kept, vertices=nv)))
+    if gap is not None and gap[1]:
+        calls.append(HostCall("host", 20, gap[1], sum(gap_bytes(*gap))))
     scores = reseeded if scored is None else scored
     if scores:
-        calls.insert(0, HostCall("host", 13, scores, 104 * scores))
-    if gap is not None and gap[1]:
-        calls.insert(0, HostCall("host", 20, gap[1], sum(gap_bytes(*gap))))
+        calls.append(HostCall("host", 13, scores, 104 * scores))
+        if seeding is not None:
+            calls.append(HostCall("host", 23, scores, seeding_bytes(23, scores)))
+    if seeding is not None:
+        _, _, _, examined, fitted = seeding
+        if fitted:
+            calls.append(HostCall("host", 21, fitted, seeding_bytes(21, fitted)))
+        if examined:
+            calls.append(HostCall("host", 24, examined, seeding_bytes(24, examined, width=width, height=height,
+                                                                         gap=MIN_GAP)))
+    calls.append(HostCall("stream", 0, TPL * TPL * templates, 2 * TPL * TPL * templates))
     g.ppe_step(f"{name} re-seed", None, reads=[hr, *seen], writes=[tpl], calls=calls)
     return g
 

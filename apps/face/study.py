@@ -54,6 +54,7 @@ class FaceStudy:
             rows.append({"frame": k, "gray": cv2.cvtColor(clip[k], cv2.COLOR_RGB2GRAY), "templates": r.templates,
                          "corners": r.corners, "reseeded": r.reseeded, "pose_points": r.pose_points,
                          "visibility": r.visibility, "scored": r.scored, "gap": r.gap,
+                         "seeding": r.seeding,
                          "P": to_camera(tr.st.model.shape(dict(zip(EXPR, r.expr))), r.R, r.t),
                          "views": views, "weights": w, "A": placement(r.R, r.t, cam)})
         return {"model": tr.st.model.name, "cam": cam, "frames": rows}
@@ -77,7 +78,7 @@ class FaceStudy:
         return frame_phases(gm, width=cam.width, height=cam.height, gray=row["gray"],
                             templates=row["templates"][:k], corners=row["corners"][:k], reseeded=row["reseeded"],
                             pose_points=[min(c, k) for c in row["pose_points"]], visibility=row.get("visibility"),
-                            scored=row.get("scored"), gap=row.get("gap"),
+                            scored=row.get("scored"), gap=row.get("gap"), seeding=_seeding(row.get("seeding"), k),
                             P=row["P"], model=load_model(w["model"]), cam=cam,
                             tex=makeup_layers("glam") if int(params["makeup"]) else None,
                             hair_db=database("bob", progress=False) if int(params["hair"]) else None,
@@ -96,3 +97,8 @@ class FaceStudy:
 
 def make_app(name: str = "face") -> FaceStudy:
     return FaceStudy()
+
+
+def _seeding(s, k: int):
+    """The recorded re-seeding sizes with ``k`` points tracked: the keep test's median over at most k."""
+    return None if s is None else (*s[:4], min(s[4], k))

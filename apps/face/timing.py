@@ -39,12 +39,14 @@ def prep_graph(m: Machine, width: int, height: int) -> TaskGraph:
 
 def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corners, reseeded: int, pose_points,
                  P, model, cam, tex, hair_db, views, weights, hair_A, frame_rgba=None, built: dict | None = None,
-                 visibility: tuple | None = None, scored: int | None = None, gap: tuple | None = None):
+                 visibility: tuple | None = None, scored: int | None = None, gap: tuple | None = None,
+                 seeding: tuple | None = None):
     """The phases of one frame on machine ``m`` (a cell machine, or ``graph_machine`` of a PC).
     ``built``: graphs the functional run already built for ``m`` (``track``, ``makeup``, ``hair``), used as
     they are instead of being built again. ``visibility``: the size of the tracker's z-buffer read
     (``FrameResult.visibility``); ``scored``: the candidates it scored (``FrameResult.scored``); ``gap``: its
-    seeds' gap test's size (``FrameResult.gap``)."""
+    seeds' gap test's size (``FrameResult.gap``); ``seeding``: the re-seeding's other sizes
+    (``FrameResult.seeding``)."""
     from .hair import hair_graph
     from .makeup import makeup_graph
     from .match import match_graph
@@ -55,7 +57,7 @@ def frame_phases(m: Machine, *, width: int, height: int, gray, templates, corner
     from .track import ITERS
     phases.append(("pose", timing_graph(m, list(pose_points), ITERS, reseeded, len(templates),
                                         visibility=visibility, width=width, height=height, scored=scored,
-                                        gap=gap)))
+                                        gap=gap, seeding=seeding)))
     if tex is not None:
         phases.append(("makeup", built.get("makeup") or makeup_graph(m, frame_rgba, P, model, cam, tex)[0]))
     if hair_db is not None:

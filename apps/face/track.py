@@ -251,7 +251,9 @@ def seed_candidates(st: State, gray: np.ndarray, cam: Camera, kept_idx: np.ndarr
     V, P = posed or _posed(st, cam)
     front = facing(st.model, to_camera(V, st.R, st.t), _inside(P, cam))
     cand = np.nonzero(front)[0]
-    cand = cand[~np.isin(cand, kept_idx)]
+    if work is not None:
+        work["exclude"] = (len(kept_idx), len(cand), len(V))
+    cand = not_kept(cand, kept_idx)
     if work is not None:
         work["gap"] = gap_size(kept_pos, P[cand], MIN_GAP)
     if len(kept_pos) and len(cand):
@@ -261,7 +263,7 @@ def seed_candidates(st: State, gray: np.ndarray, cam: Camera, kept_idx: np.ndarr
         else:                                   # the PPE's counted step (``kernels/host.py`` ``gap``)
             from cellsim.kernels.host import gap
             cand = cand[gap(kept_pos, P[cand], MIN_GAP, device)]
-    cand = cand[np.argsort(-texture_score(gray, P[cand]), kind="stable")]
+    cand = cand[rank(texture_score(gray, P[cand]))]
     if work is not None:
         work["scored"] = len(cand)
     if limit is not None:
@@ -276,23 +278,28 @@ def seed_candidates(st: State, gray: np.ndarray, cam: Camera, kept_idx: np.ndarr
     return vis, cand[vis[cand] & on.reshape(-1, 4).all(1)]
 
 
-def seed(st: State, gray: np.ndarray, cam: Camera, keep: np.ndarray | None = None, n: int = N_POINTS,
-         order: np.ndarray | None = None, posed: tuple | None = None) -> int:
-    """Fill ``st`` up to ``n`` points from the vertices ``seed_candidates`` offers (``order``: what it gave
-    the caller at the current pose, and ``posed``, ``_posed(st, cam)``), each new point clear of those
-    added before; returns how many were added."""
-    posed = posed or _posed(st, cam)
-    P = posed[1]
-    kept_idx = st.idx[keep] if keep is not None else np.zeros(0, int)
-    kept_pos = st.pos[keep] if keep is not None else np.zeros((0, 2))
-    if order is None:
-        _, order = seed_candidates(st, gray, cam, kept_idx, kept_pos, None, posed)
-    grid: dict = {}                          # then greedily, each new point clear of those added before
+def not_kept(cand: np.ndarray, kept_idx: np.ndarray) -> np.ndarray:
+    """The candidate vertices that are not kept points, in order (``kernels/host.cl`` fn 22 EXCLUDE, the
+    step the models count, gives the same: tests/test_host.py)."""
+    return cand[~np.isin(cand, kept_idx)]
+
+
+def rank(scores: np.ndarray) -> np.ndarray:
+    """The candidates' order, best-scored first, ties in their order (fn 23 RANK counts it)."""
+    return np.argsort(-scores, kind="stable")
+
+
+def place(pts: np.ndarray, want: int) -> tuple[np.ndarray, int]:
+    """The seeding's greedy placement (fn 24 PLACE counts it): in order, while fewer than ``want`` have
+    been added, each candidate (pixels, [n, 2]) that lies at least ``MIN_GAP`` from every one added before
+    is added. Returns the added candidates' places in ``pts`` and how many were examined."""
+    grid: dict = {}
     new = []
-    for v in order:
-        if len(kept_idx) + len(new) >= n:
+    examined = 0
+    for j, q in enumerate(pts):
+        if len(new) >= want:
             break
-        q = P[v]
+        examined += 1
         gx, gy = int(q[0] // MIN_GAP), int(q[1] // MIN_GAP)
         close = False
         for dx in (-1, 0, 1):
@@ -304,8 +311,26 @@ def seed(st: State, gray: np.ndarray, cam: Camera, keep: np.ndarray | None = Non
         if close:
             continue
         grid.setdefault((gx, gy), []).append(q)
-        new.append(v)
-    new = np.array(new, int)
+        new.append(j)
+    return np.array(new, int), examined
+
+
+def seed(st: State, gray: np.ndarray, cam: Camera, keep: np.ndarray | None = None, n: int = N_POINTS,
+         order: np.ndarray | None = None, posed: tuple | None = None, work: dict | None = None) -> int:
+    """Fill ``st`` up to ``n`` points from the vertices ``seed_candidates`` offers (``order``: what it gave
+    the caller at the current pose, and ``posed``, ``_posed(st, cam)``), each new point clear of those
+    added before (``place``); returns how many were added. ``work`` gets the candidates ``place``
+    examined."""
+    posed = posed or _posed(st, cam)
+    P = posed[1]
+    kept_idx = st.idx[keep] if keep is not None else np.zeros(0, int)
+    kept_pos = st.pos[keep] if keep is not None else np.zeros((0, 2))
+    if order is None:
+        _, order = seed_candidates(st, gray, cam, kept_idx, kept_pos, None, posed)
+    at, examined = place(P[order].reshape(-1, 2), n - len(kept_idx))
+    if work is not None:
+        work["placed"] = examined
+    new = np.asarray(order, int)[at]
     kept_ids = st.ids[keep] if keep is not None else np.zeros(0, int)
     st.idx = np.concatenate([kept_idx, new]).astype(int)
     st.pos = np.vstack([kept_pos, P[new]]) if len(new) else kept_pos
@@ -372,6 +397,8 @@ class FrameResult:
     visibility: tuple = None  # the z-buffer read's size: (vertices, triangles, distinct pixels), for the models
     scored: int = None        # the candidates whose texture was scored (the re-seeding's Shi-Tomasi scores)
     gap: tuple = None         # the seeds' gap test's size (kept points, candidates, grid cells), for the models
+    seeding: tuple = None     # the re-seeding's other sizes: (kept points, facing candidates, mesh vertices,
+    #                           candidates the placement examined, points fitted: the keep median's), for the models
 
 
 def fit(st: State, x: np.ndarray, idx: np.ndarray, cam: Camera, parts_fn, rounds: int = ROUNDS,
@@ -453,6 +480,7 @@ class Tracker:
         off = np.linalg.norm(tracked - P[st.idx], axis=1)
         lim = np.where(st.model.regions["eyelids"][st.idx] > 0.05, KEEP_LID_PX, KEEP_PX)
         near = off < np.maximum(lim, 2.5 * float(np.median(off[ok]))) if ok.any() else ok
+        work["fitted"] = int(ok.sum())
         keep = ok & vis[st.idx] & fits & near
         result = (tracked, st.idx.copy(), st.ids.copy(), keep.copy())
         st.pos = new_pos
@@ -463,7 +491,8 @@ class Tracker:
             st.tpl, st.toff, st.base = st.tpl.copy(), st.toff.copy(), st.base.copy()
             st.tpl[stale], st.toff[stale] = _cut_at(gray, new_pos[stale])   # (at the match: 0.87 px, worse)
             st.base[stale] = np.nan
-        added = seed(st, gray, cam, keep=keep, n=self.n, order=order, posed=posed)
+        added = seed(st, gray, cam, keep=keep, n=self.n, order=order, posed=posed, work=work)
         return FrameResult(*result, st.R.copy(), st.t.copy(), st.expr.copy(), added,
                            st.ids[-added:] if added else st.ids[:0], st.pos[-added:] if added else st.pos[:0],
-                           corners, tpl, g, counts, work["surface"], work["scored"], work["gap"])
+                           corners, tpl, g, counts, work["surface"], work["scored"], work["gap"],
+                           (*work["exclude"], work["placed"], work["fitted"]))

@@ -56,11 +56,14 @@
  *                 64-byte header (R 9, t 3, f, cx, cy, pad) then n float4 vertices; dst n float4
  *                 (x, y, 1/z, z). units: vertices.
  *   fn 15 BIN     triangles into screen tiles (apps/face/makeup.py records, drawn, bin_tiles): per
- *                 triangle (three vertex indices and an eye flag, int4) its 64-byte record, whether it is
- *                 drawn (skin, facing the camera), and a count in every TS x TS tile its box meets. src n
- *                 int4 triangles, the projected float4 vertices, their float2 texture coordinates; params
- *                 int W, H, TS, vertices; dst n records, the tile counts (ints), n bytes (drawn).
- *                 units: triangles.
+ *                 triangle (three vertex indices and an eye flag, int4) whether it is drawn (skin, facing
+ *                 the camera), and for the drawn ones, numbered in order, the 64-byte record and a count in
+ *                 every TS x TS tile its box meets; then (a counting sort) each tile's drawn triangles in
+ *                 order and the aligned 4-pixel quads their boxes cover in it. src n int4 triangles, the
+ *                 projected float4 vertices, their float2 texture coordinates; params int W, H, TS,
+ *                 vertices (TS a power of two); dst n records (the drawn ones first), T + 1 ints (each
+ *                 tile's first entry, T = (W / TS) (H / TS), row by row), T ints (quads), n bytes (drawn),
+ *                 (16-aligned) n int4 boxes, then the entries (drawn triangles' numbers). units: triangles.
  *   fn 16 SURFACE the face's nearest surface at wanted pixels (apps/face/render.py surface_at, the
  *                 tracker's visibility and its seeds' skin test): per triangle its screen box and 1/area,
  *                 and at each wanted pixel in the box the edge functions, the inside test and the
@@ -109,9 +112,22 @@
  *   fn 25 GATHER  the pose fit's point records (apps/face/pose.py records): each point's row of the model's
  *                 table (rest position, jaw, blink and smile offsets) and its observed position. src nv x 12
  *                 floats, n vertex ints, n float2; params int nv. dst n x 16 floats. units: points.
+ *   fn 26 HAIRPLACE where the hair goes at each pose (apps/face/hair.py hair_place, mip_level), in double:
+ *                 the head's angles, the four database views around them and their weights, the frame to
+ *                 hair-image map, the level. src 32 doubles of constants, then per pose R and t (12
+ *                 doubles); dst per pose 112 bytes (views, weights, level, the map). units: poses.
+ *   fn 27 COVER   the frame's four views' hair cover at its level (hair_footprint: the union of their
+ *                 cover_blocks) as a summed-area table, and its box. src 4 maps of n x n bytes; arg n.
+ *                 dst int4 box, (n + 1)^2 ints. units: blocks.
+ *   fn 28 HAIRTILES the frame tiles that can sample hair and their texel boxes (hair_tiles, footprint), in
+ *                 double. src the level's map (6 doubles) then COVER's dst; params int W, H, FT, S, B. dst
+ *                 int count (16 bytes), per tile kept 8 ints (tile x, y, box x0, y0, x1, y1, pad).
+ *                 units: tiles tested (those of the cover's footprint).
  */
 #include "spe.h"
 #include "pixels.h"
+
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
 
 #define CHAMFER_A 0.955f
 #define CHAMFER_B 1.3693f
@@ -597,34 +613,61 @@ static void project(__local const float *h, __local float *dst, int n) {
 
 static void bin(__local const uchar *src, __local uchar *dst, int n, __global const uchar *params) {
     const int W = P(params, 0), H = P(params, 1), TS = P(params, 2), nv = P(params, 3);
-    const int tx = W / TS, ty = H / TS;
+    const int tx = W / TS, T = tx * (H / TS);
+    int sh = 0;                                    /* TS a power of two: tiles by shifts */
+    while ((1 << sh) < TS) ++sh;
     __local const int *tri = (__local const int *)src;
     __local const float *v = (__local const float *)(src + 16 * n);
     __local const float *uv = v + 4 * nv;
     __local float *rec = (__local float *)dst;
-    __local int *count = (__local int *)(dst + 64 * n);
-    __local uchar *drawn = dst + 64 * n + 4 * tx * ty;
-    for (int t = 0; t < tx * ty; ++t) count[t] = 0;
+    __local int *start = (__local int *)(dst + 64 * n);
+    __local int *quads = start + T + 1;
+    __local uchar *drawn = (__local uchar *)(quads + T);
+    __local int *box = (__local int *)(drawn + ((n + 15) & ~15));
+    __local int *list = box + 4 * n;
+    for (int t = 0; t <= T; ++t) start[t] = 0;
+    for (int t = 0; t < T; ++t) quads[t] = 0;
+    int k = 0;                                     /* the drawn triangles, numbered in order */
     for (int t = 0; t < n; ++t) {
-        for (int j = 0; j < 3; ++j) {             /* the record: (sx, sy, 1/z, u, v) per vertex */
-            const int q = tri[4 * t + j];
-            for (int c = 0; c < 3; ++c) rec[16 * t + 5 * j + c] = v[4 * q + c];
-            rec[16 * t + 5 * j + 3] = uv[2 * q];
-            rec[16 * t + 5 * j + 4] = uv[2 * q + 1];
-        }
-        rec[16 * t + 15] = 0.0f;
         __local const float *a = v + 4 * tri[4 * t], *b = v + 4 * tri[4 * t + 1], *c = v + 4 * tri[4 * t + 2];
         const float area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
         /* drawn: skin facing the camera (negative area in y-down pixels) with every vertex in front */
         const int on = !tri[4 * t + 3] && area < -1e-6f && a[2] > 0.0f && b[2] > 0.0f && c[2] > 0.0f;
         drawn[t] = on;
         if (!on) continue;
+        for (int j = 0; j < 3; ++j) {             /* its record: (sx, sy, 1/z, u, v) per vertex */
+            const int q = tri[4 * t + j];
+            for (int e = 0; e < 3; ++e) rec[16 * k + 5 * j + e] = v[4 * q + e];
+            rec[16 * k + 5 * j + 3] = uv[2 * q];
+            rec[16 * k + 5 * j + 4] = uv[2 * q + 1];
+        }
+        rec[16 * k + 15] = 0.0f;
         const int x0 = (int)floor(min(min(a[0], b[0]), c[0]) - 0.5f), x1 = (int)ceil(max(max(a[0], b[0]), c[0]) - 0.5f);
         const int y0 = (int)floor(min(min(a[1], b[1]), c[1]) - 0.5f), y1 = (int)ceil(max(max(a[1], b[1]), c[1]) - 0.5f);
+        box[4 * k] = x0;
+        box[4 * k + 1] = x1;
+        box[4 * k + 2] = y0;
+        box[4 * k + 3] = y1;
+        ++k;
         if (x1 < 0 || y1 < 0 || x0 >= W || y0 >= H) continue;
-        for (int j = max(0, y0) / TS; j <= min(H - 1, y1) / TS; ++j)
-            for (int i = max(0, x0) / TS; i <= min(W - 1, x1) / TS; ++i) count[j * tx + i] += 1;
+        for (int j = max(0, y0) >> sh; j <= min(H - 1, y1) >> sh; ++j)
+            for (int i = max(0, x0) >> sh; i <= min(W - 1, x1) >> sh; ++i) start[j * tx + i + 1] += 1;
     }
+    for (int t = 0; t < T; ++t) start[t + 1] += start[t];
+    for (int d = 0; d < k; ++d) {                 /* each tile's triangles in order, and its 4-pixel quads */
+        const int x0 = box[4 * d], x1 = box[4 * d + 1], y0 = box[4 * d + 2], y1 = box[4 * d + 3];
+        if (x1 < 0 || y1 < 0 || x0 >= W || y0 >= H) continue;
+        for (int j = max(0, y0) >> sh; j <= min(H - 1, y1) >> sh; ++j) {
+            const int rows = min(y1, (j << sh) + TS - 1) - max(y0, j << sh) + 1;
+            for (int i = max(0, x0) >> sh; i <= min(W - 1, x1) >> sh; ++i) {
+                const int t = j * tx + i, ox = i << sh;
+                list[start[t]++] = d;
+                quads[t] += rows * (((min(x1, ox + TS - 1) - ox) >> 2) - ((max(x0, ox) - ox) >> 2) + 1);
+            }
+        }
+    }
+    for (int t = T; t > 0; --t) start[t] = start[t - 1];   /* each start moved to its tile's end: back */
+    start[0] = 0;
 }
 
 #define SMIN(a, b) ((a) < (b) ? (a) : (b))
@@ -959,6 +1002,146 @@ static void gather(__local const float *src, __local float *dst, int n, __global
     }
 }
 
+/* Floor division, and the ceiling of a / b, for any sign of a (b > 0): Python's // and -(-a // b). */
+inline int fdiv(int a, int b) { return a >= 0 ? a / b : -((b - 1 - a) / b); }
+inline int cdiv(int a, int b) { return -fdiv(-a, b); }
+
+/* HAIRPLACE: where the hair goes for each pose (apps/face/hair.py hair_place, mip_level), in double (the
+ * PPE's FPU): the head's yaw, pitch and roll from R (render.angles), the four database views around
+ * (yaw, pitch) and their bilinear weights, the 2 x 3 map from frame pixel to hair pixel (placement), and
+ * the level the frame takes (the first with at most MIP_MAX texels a frame pixel). src a header of 32
+ * doubles (focal, W, H, HPX, HS, CY, MIP_MAX, levels, then the 13 yaws and the 5 pitches of the views'
+ * grid, padded), then per pose R (9) and t (3) as doubles. dst per pose 112 bytes: 4 int2 views (pitch,
+ * yaw index), 4 float weights, the level (int), pad, then (from 64 bytes) 6 doubles A. units: poses. */
+static int bracket(double v, __local const double *g, int n, double *f) {
+    v = v < g[0] ? g[0] : (v > g[n - 1] ? g[n - 1] : v);
+    int i = 0;
+    while (i < n && g[i] < v) ++i;                  /* numpy's searchsorted (left) */
+    i = i - 1 < 0 ? 0 : (i - 1 > n - 2 ? n - 2 : i - 1);
+    *f = (v - g[i]) / (g[i + 1] - g[i]);
+    return i;
+}
+
+static void hairplace(__local const double *src, __local uchar *dst, int n) {
+#pragma OPENCL FP_CONTRACT OFF
+    const double focal = src[0], W = src[1], H = src[2], hpx = src[3], hs = src[4], cy = src[5];
+    const double mipmax = src[6];
+    const int levels = (int)src[7];
+    __local const double *yaws = src + 8, *pitches = src + 21;
+    const double deg = 180.0 / M_PI;
+    for (int p = 0; p < n; ++p) {
+        __local const double *R = src + 32 + 12 * p, *t = R + 9;
+        /* M = C_FLIP R: rows 1 and 2 negated */
+        const double m21 = -R[7], m20 = -R[6], m22 = -R[8], m01 = R[1], m11 = -R[4];
+        const double pitch = asin(m21 < -1.0 ? -1.0 : (m21 > 1.0 ? 1.0 : m21)) * deg;
+        const double yaw = atan2(-m20, m22) * deg, roll = atan2(-m01, m11) * deg;
+        double fy, fp;
+        const int yi = bracket(yaw, yaws, 13, &fy), pi = bracket(pitch, pitches, 5, &fp);
+        __local int *v = (__local int *)(dst + 112 * p);
+        __local float *w = (__local float *)(v + 8);
+        v[0] = pi; v[1] = yi; v[2] = pi; v[3] = yi + 1; v[4] = pi + 1; v[5] = yi; v[6] = pi + 1; v[7] = yi + 1;
+        w[0] = (float)((1.0 - fp) * (1.0 - fy));
+        w[1] = (float)((1.0 - fp) * fy);
+        w[2] = (float)(fp * (1.0 - fy));
+        w[3] = (float)(fp * fy);
+        const double ox = focal * t[0] / t[2] + W / 2.0, oy = focal * t[1] / t[2] + H / 2.0;
+        const double k = hpx * t[2] / focal;
+        const double c = cos(roll * (M_PI / 180.0)), s = sin(roll * (M_PI / 180.0));
+        const double a00 = c * k, a01 = -s * k, a10 = s * k, a11 = c * k;
+        __local double *A = (__local double *)(dst + 112 * p + 64);
+        A[0] = a00; A[1] = a01; A[2] = -(a00 * ox + a01 * oy) + hs / 2.0;
+        A[3] = a10; A[4] = a11; A[5] = -(a10 * ox + a11 * oy) + (hs / 2.0 - cy * hpx);
+        const double det = a00 * a11 - a01 * a10, kk = sqrt(det < 0.0 ? -det : det);
+        int L = 0;
+        while (kk / (double)(1 << L) > mipmax && L < levels - 1) ++L;
+        v[12] = L;
+    }
+}
+
+/* COVER: where the frame's four views hold hair (apps/face/hair.py hair_footprint: the union of their
+ * cover_blocks at the frame's level) as a summed-area table, and the union's bounding box. src 4 maps of
+ * n x n bytes (1: a block with hair); arg n. dst int4 box (first column, first row, last column, last
+ * row; last < first when empty), then (n + 1)^2 ints (the table, row by row). units: blocks (n^2). */
+static void cover(__local const uchar *src, __local int *dst, int n) {
+    __local int *sat = dst + 4;
+    int c0 = n, r0 = n, c1 = -1, r1 = -1;
+    for (int i = 0; i <= n; ++i) sat[i] = 0;
+    for (int r = 0; r < n; ++r) {
+        int run = 0;
+        sat[(r + 1) * (n + 1)] = 0;
+        for (int c = 0; c < n; ++c) {
+            const int q = r * n + c;
+            const int on = (src[q] | src[n * n + q] | src[2 * n * n + q] | src[3 * n * n + q]) != 0;
+            run += on;
+            sat[(r + 1) * (n + 1) + c + 1] = sat[r * (n + 1) + c + 1] + run;
+            if (on) {
+                c0 = min(c0, c); c1 = max(c1, c);
+                r0 = min(r0, r); r1 = max(r1, r);
+            }
+        }
+    }
+    dst[0] = c0; dst[1] = r0; dst[2] = c1; dst[3] = r1;
+}
+
+/* HAIRTILES: the frame tiles that can sample hair and the texel box each samples (apps/face/hair.py
+ * hair_tiles, footprint), in double: the cover's box (in texels, a texel wider) mapped back to the frame
+ * through the affine inverse of the level's map, to whole 4-pixel columns, then for each frame tile in
+ * it its corners' pixel centres mapped to texels, the box widened by a texel each way (and one more for
+ * the bilinear neighbour), clipped, its columns to whole quadwords, kept when the summed-area table
+ * says it holds a block with hair. src the level's map A (6 doubles: the frame's divided by 2^level),
+ * COVER's dst; params int W, H, FT, S (the level's side), B (texels a block). dst int count (16 bytes),
+ * then per tile kept (tx, ty, bx0, by0, bx1, by1, pad, pad) ints. units: tiles tested (the box's). */
+static void hairtiles(__local const uchar *src, __local int *dst, int nt, __global const uchar *params) {
+#pragma OPENCL FP_CONTRACT OFF
+    const int W = P(params, 0), H = P(params, 1), ft = P(params, 2), S = P(params, 3), B = P(params, 4);
+    __local const double *A = (__local const double *)src;
+    __local const int *cv = (__local const int *)(src + 48);
+    __local const int *sat = cv + 4;
+    const int n = S / B;
+    dst[0] = 0;
+    if (cv[2] < cv[0]) return;
+    const double a00 = A[0], a01 = A[1], a02 = A[2], a10 = A[3], a11 = A[4], a12 = A[5];
+    const double det = a00 * a11 - a01 * a10;
+    const double i00 = a11 / det, i01 = -a01 / det, i10 = -a10 / det, i11 = a00 / det;
+    const double t0 = -(i00 * a02 + i01 * a12), t1 = -(i10 * a02 + i11 * a12);
+    const double bx[2] = {(double)max(0, cv[0] * B - 1), (double)min(S, (cv[2] + 1) * B + 1)};
+    const double by[2] = {(double)max(0, cv[1] * B - 1), (double)min(S, (cv[3] + 1) * B + 1)};
+    double xmin = 1e300, xmax = -1e300, ymin = 1e300, ymax = -1e300;
+    for (int j = 0; j < 2; ++j)
+        for (int i = 0; i < 2; ++i) {
+            const double x = i00 * bx[i] + i01 * by[j] + t0, y = i10 * bx[i] + i11 * by[j] + t1;
+            xmin = fmin(xmin, x); xmax = fmax(xmax, x);
+            ymin = fmin(ymin, y); ymax = fmax(ymax, y);
+        }
+    const int x0 = max(0, fdiv((int)floor(xmin), 4) * 4), y0 = max(0, (int)floor(ymin));
+    const int x1 = min(W, cdiv((int)ceil(xmax), 4) * 4), y1 = min(H, (int)ceil(ymax));
+    const int bw = max(0, x1 - x0), bh = max(0, y1 - y0);
+    if (bw == 0 || bh == 0) return;
+    const double hf = ft - 0.5;
+    int k = 0;
+    for (int ty = y0 / ft; ty <= (y0 + bh - 1) / ft; ++ty)
+        for (int tx = x0 / ft; tx <= (x0 + bw - 1) / ft; ++tx) {
+            const double xa = tx * ft + 0.5, xb = tx * ft + hf, ya = ty * ft + 0.5, yb = ty * ft + hf;
+            const double h0 = a00 * xa + a01 * ya + a02 - 0.5, h1 = a00 * xb + a01 * ya + a02 - 0.5;
+            const double h2 = a00 * xa + a01 * yb + a02 - 0.5, h3 = a00 * xb + a01 * yb + a02 - 0.5;
+            const double v0 = a10 * xa + a11 * ya + a12 - 0.5, v1 = a10 * xb + a11 * ya + a12 - 0.5;
+            const double v2 = a10 * xa + a11 * yb + a12 - 0.5, v3 = a10 * xb + a11 * yb + a12 - 0.5;
+            const int hlo = (int)floor(fmin(fmin(h0, h1), fmin(h2, h3))), hhi = (int)floor(fmax(fmax(h0, h1), fmax(h2, h3)));
+            const int vlo = (int)floor(fmin(fmin(v0, v1), fmin(v2, v3))), vhi = (int)floor(fmax(fmax(v0, v1), fmax(v2, v3)));
+            const int bx0 = clamp(hlo - 1, 0, S) / 4 * 4, bx1 = (clamp(hhi + 3, 0, S) + 3) / 4 * 4;
+            const int by0 = clamp(vlo - 1, 0, S), by1 = clamp(vhi + 3, 0, S);
+            const int c0 = bx0 / B, c1 = min(n, (bx1 + B - 1) / B), r0 = by0 / B, r1 = min(n, (by1 + B - 1) / B);
+            const int hair = sat[r1 * (n + 1) + c1] - sat[r0 * (n + 1) + c1] - sat[r1 * (n + 1) + c0]
+                             + sat[r0 * (n + 1) + c0];
+            if (bx1 > bx0 && by1 > by0 && hair > 0) {
+                __local int *o = dst + 4 + 8 * k;
+                o[0] = tx; o[1] = ty; o[2] = bx0; o[3] = by0; o[4] = bx1; o[5] = by1; o[6] = 0; o[7] = 0;
+                ++k;
+            }
+        }
+    dst[0] = k;
+}
+
 void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int arg,
                  __global const uchar *params) {
     if (get_local_id(0) == 0) {
@@ -988,6 +1171,9 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
         else if (fn == 23) rank((__local const float *)src, dst, nbytes / 4);
         else if (fn == 24) place((__local const float *)src, dst, nbytes / 8, params);
         else if (fn == 25) gather((__local const float *)src, (__local float *)dst, arg, params);
+        else if (fn == 26) hairplace((__local const double *)src, dst, arg);
+        else if (fn == 27) cover(src, (__local int *)dst, arg);
+        else if (fn == 28) hairtiles(src, (__local int *)dst, arg, params);
     }
     barrier(CLK_LOCAL_MEM_FENCE);
 }

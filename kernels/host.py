@@ -15,24 +15,27 @@ import numpy as np
 NAMES = {0: "erode3", 1: "dilate3", 2: "resample", 3: "chamfer", 4: "maxfilter", 5: "align", 6: "pack",
          7: "select", 8: "leaves", 9: "resize8", 10: "prep", 11: "solve", 12: "residuals", 13: "tensor",
          14: "project", 15: "bin", 16: "surface", 17: "normals", 18: "peak", 19: "blend", 20: "gap",
-         21: "median", 22: "exclude", 23: "rank", 24: "place", 25: "gather"}
+         21: "median", 22: "exclude", 23: "rank", 24: "place", 25: "gather", 26: "hairplace", 27: "cover",
+         28: "hairtiles"}
 UNITS = {0: "pixel", 1: "pixel", 2: "output pixel", 3: "pixel", 4: "pixel", 5: "fine output pixel",
          6: "pixel", 7: "node or member", 8: "sample", 9: "output pixel", 10: "pixel", 11: "part",
          12: "point", 13: "point", 14: "vertex", 15: "triangle", 16: "triangle", 17: "triangle", 18: "point",
          19: "vertex", 20: "candidate", 21: "value", 22: "candidate", 23: "candidate", 24: "candidate examined",
-         25: "point"}
+         25: "point", 26: "pose", 27: "block", 28: "tile tested"}
 SIZES = {0: (1024, 4096, 2048), 1: (1024, 4096, 2048), 2: (1024, 4096, 2048), 3: (1024, 4096, 2048),
          4: (1024, 4096, 2048), 5: (1024, 4096, 2304), 6: (1024, 4096, 2304), 7: (256, 1024, 512),
          8: (1024, 3072, 2048), 9: (1024, 4096, 2048), 10: (1024, 4096, 2048), 11: (2, 8, 4),
          12: (16, 64, 32), 13: (4, 16, 8), 14: (64, 256, 128), 15: (48, 160, 96), 16: (48, 160, 96), 17: (64, 256, 128),
          18: (8, 32, 16), 19: (64, 256, 128), 20: (128, 512, 256), 21: (128, 512, 256), 22: (256, 1024, 512),
-         23: (256, 1024, 512), 24: (64, 256, 128), 25: (32, 128, 64)}
-# the binning's work per triangle depends on which triangles (culled or not, how many tiles each meets):
-# its linear fit is checked to 5%
+         23: (256, 1024, 512), 24: (64, 256, 128), 25: (32, 128, 64), 26: (4, 16, 8), 27: (100, 1600, 400),
+         28: (64, 224, 132)}
+# the binning's work per triangle depends on which triangles (culled or not, how many tiles each meets,
+# twice: counted, then entered): its linear fit is checked to 8%
 # and the surface's per triangle on whether it faces the camera and how many wanted pixels its box holds;
 # the gap test's per candidate on how many kept points the cells around it hold; the placement's per
-# candidate on how many points it has added around it
-TOLERANCE = {15: 0.05, 16: 0.05, 20: 0.05, 24: 0.05}
+# candidate on how many points it has added around it; the cover's per block on whether it holds hair, and
+# its rows' work grows with the side, not the blocks
+TOLERANCE = {15: 0.08, 16: 0.05, 20: 0.05, 24: 0.05, 27: 0.05}
 MAXW = 1088
 CHAMFER = (0.955, 1.3693)
 
@@ -264,6 +267,9 @@ def case(fn: int, n: int):
     if fn in (21, 22, 23, 24, 25):
         src, prm, dst, arg = seeding_input(fn, n)
         return src, dst, arg, prm, len(src)
+    if fn in (26, 27, 28):
+        src, prm, dst, arg = hair_case(fn, n)
+        return src, dst, arg, prm, len(src)
     raise KeyError(fn)
 
 
@@ -444,6 +450,100 @@ def seeding_input(fn: int, n: int):
     return src, prm, dst, n
 
 
+# ---------------------------------------------------------------- the hair's PPE step: fns 26 to 28
+def hairplace_input(poses, cam):
+    """HAIRPLACE's (src, params, dst bytes) for the poses [(R, t)] in the camera ``cam``."""
+    from cellsim.apps.face.hair import CY, HPX, HS, MIP_LEVELS, MIP_MAX, PITCHES, YAWS
+    head = np.zeros(32)
+    head[:8] = (cam.focal, cam.width, cam.height, HPX, HS, CY, MIP_MAX, MIP_LEVELS)
+    head[8:21], head[21:26] = YAWS, PITCHES
+    rows = [np.concatenate([np.asarray(R, float).ravel(), np.asarray(t, float)]) for R, t in poses]
+    return _u8(np.concatenate([head, *rows])), b"", 112 * len(poses)
+
+
+def cover_input(maps: np.ndarray):
+    """COVER's (src, params, dst bytes) for the four views' cover maps at one level ([4, n, n] bool)."""
+    n = maps.shape[-1]
+    return _u8(np.ascontiguousarray(maps, np.uint8)), b"", 16 + 4 * (n + 1) ** 2
+
+
+def hairtiles_input(A: np.ndarray, cover_out: np.ndarray, cam, ft: int, S: int, tested: int):
+    """HAIRTILES' (src, params, dst bytes): the level's map ``A`` (2 x 3), COVER's output bytes, for
+    ``tested`` tiles tested (``hair_tiles``' third figure)."""
+    from cellsim.apps.face.hair import COVER_BLOCK
+    src = np.concatenate([_u8(np.asarray(A, np.float64).ravel()), _u8(cover_out)])
+    return src, params(cam.width, cam.height, ft, S, COVER_BLOCK), 16 + 32 * tested
+
+
+def ref_cover(maps: np.ndarray) -> np.ndarray:
+    """COVER's output bytes in numpy: the four maps' union's box and summed-area table."""
+    u = np.asarray(maps).any(0)
+    n = u.shape[-1]
+    sat = np.zeros((n + 1, n + 1), np.int32)
+    sat[1:, 1:] = u.astype(np.int32).cumsum(0).cumsum(1)
+    ys, xs = np.nonzero(u)
+    box = np.array([xs.min(), ys.min(), xs.max(), ys.max()] if len(xs) else [n, n, -1, -1], np.int32)
+    return np.concatenate([_u8(box), _u8(sat)])
+
+
+def hair_bytes(fn: int, n: int, *, blocks: int = 0) -> int:
+    """The bytes fns 26 to 28 read and write (their layouts above) for ``n`` units; ``blocks``: the
+    cover's, for HAIRTILES (its summed-area table)."""
+    if fn == 26:
+        return 256 + 96 * n + 112 * n
+    if fn == 27:
+        return 4 * n + 16 + 4 * (int(np.sqrt(n)) + 1) ** 2
+    if fn == 28:
+        return 48 + 16 + 4 * (int(np.sqrt(blocks)) + 1) ** 2 + 16 + 32 * n
+    raise KeyError(fn)
+
+
+@lru_cache(maxsize=1)
+def _hair_scene():
+    """The built-in clip's poses and the bob style's cover blocks (every level), read-only."""
+    from cellsim.apps.face.clip import builtin_clip
+    from cellsim.apps.face.hair import MIP_LEVELS, cover_blocks, database, level
+    _, truth, cam = builtin_clip(n=12, progress=False)
+    db = database("bob", progress=False)
+    return truth, cam, [cover_blocks(level(db, L)) for L in range(MIP_LEVELS)]
+
+
+def hair_case(fn: int, n: int):
+    """The real inputs of fns 26 to 28 for ``n`` units, as (src, params, dst bytes, arg): HAIRPLACE for
+    ``n`` of the built-in clip's poses (moved about, to land on several views and levels), COVER for the
+    four views around its sixth pose at the level whose cover is sqrt(n) blocks a side, HAIRTILES at the
+    first of a row of that pose's depths and rolls whose footprint tests exactly ``n`` tiles."""
+    from cellsim.apps.face.hair import COVER_BLOCK, HS, hair_place, hair_tiles, mip_level
+    from cellsim.apps.face.makeup import FT
+    from cellsim.apps.face.render import rotation
+    truth, cam, covers = _hair_scene()
+    rng = np.random.default_rng(26)
+    if fn == 26:
+        poses = [(rotation(*(truth.angles[k % 12] + rng.normal(0, 10, 3))),
+                  truth.t[k % 12] * np.array([1, 1, rng.uniform(0.8, 4.0)])) for k in range(n)]
+        src, prm, dst = hairplace_input(poses, cam)
+        return src, prm, dst, n
+    pl = hair_place(rotation(*truth.angles[6]), truth.t[6], cam)
+    if fn == 27:
+        side = int(round(np.sqrt(n)))
+        L = [c.shape[-1] for c in covers].index(side)
+        src, prm, dst = cover_input(np.stack([covers[L][pi, yi] for pi, yi in pl.views]))
+        return src, prm, dst, side
+    for z in np.arange(0.45, 3.0, 0.005):
+        for roll in (0.0, 12.0, 25.0):
+            a = truth.angles[6].copy()
+            a[2] += roll
+            pl = hair_place(rotation(*a), truth.t[6] * np.array([1, 1, z / truth.t[6][2]]), cam)
+            L = mip_level(pl.A)
+            maps = np.stack([covers[L][pi, yi] for pi, yi in pl.views])
+            AL = pl.A / 2 ** L
+            tested = hair_tiles(AL, cam, maps.any(0), FT, HS >> L)[2]
+            if tested == n:                    # COVER's output, from numpy (nothing else may run here:
+                src, prm, dst = hairtiles_input(AL, ref_cover(maps), cam, FT, HS >> L, tested)   # it is counted)
+                return src, prm, dst, tested
+    raise ValueError(f"hairtiles counting input: no pose tests exactly {n} tiles")
+
+
 def ref_chamfer_fast(mask: np.ndarray) -> np.ndarray:
     import cv2
     return cv2.distanceTransform(np.pad(mask, 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
@@ -613,8 +713,31 @@ def bin_input(m, faces, eye, R, t, cam, TS: int = 32, vertices=None):
     sel = slice(None) if vertices is None else vertices
     V = projected(m, R, t, cam)[sel]
     src = np.concatenate([_u8(tris), _u8(V), _u8(m.uv.astype(np.float32)[sel])])
-    tiles = (cam.width // TS) * (cam.height // TS)
-    return src, params(cam.width, cam.height, TS, len(V)), 64 * len(faces) + 4 * tiles + len(faces)
+    return src, params(cam.width, cam.height, TS, len(V)), bin_bytes(len(V), len(faces), bin_entries(
+        tris, V, cam.width, cam.height, TS), cam.width, cam.height, TS)[1]
+
+
+def bin_entries(tris: np.ndarray, V: np.ndarray, W: int, H: int, TS: int) -> int:
+    """How many (tile, drawn triangle) entries BIN makes for these int4 triangles over the projected
+    vertices ``V`` (float4, as PROJECT gives them), in BIN's float32 arithmetic."""
+    a, b, c = (V[tris[:, j]] for j in range(3))
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    on = (tris[:, 3] == 0) & (area < np.float32(-1e-6)) & (a[:, 2] > 0) & (b[:, 2] > 0) & (c[:, 2] > 0)
+    xs, ys = np.stack([a[:, 0], b[:, 0], c[:, 0]], 1), np.stack([a[:, 1], b[:, 1], c[:, 1]], 1)
+    h = np.float32(0.5)
+    x0, x1 = np.floor(xs.min(1) - h).astype(int), np.ceil(xs.max(1) - h).astype(int)
+    y0, y1 = np.floor(ys.min(1) - h).astype(int), np.ceil(ys.max(1) - h).astype(int)
+    on &= ~((x1 < 0) | (y1 < 0) | (x0 >= W) | (y0 >= H))
+    nx = np.minimum(W - 1, x1) // TS - np.maximum(0, x0) // TS + 1
+    ny = np.minimum(H - 1, y1) // TS - np.maximum(0, y0) // TS + 1
+    return int((nx * ny)[on].sum())
+
+
+def bin_bytes(nv: int, nt: int, entries: int, W: int, H: int, TS: int = 32) -> tuple[int, int]:
+    """BIN's source and destination bytes (its layout in ``kernels/host.cl``) for ``nv`` vertices, ``nt``
+    triangles and ``entries`` (tile, drawn triangle) entries."""
+    T = (W // TS) * (H // TS)
+    return 16 * nt + 24 * nv, 64 * nt + 4 * (T + 1) + 4 * T + _pad16(nt) + 16 * nt + 4 * entries
 
 
 @lru_cache(maxsize=None)

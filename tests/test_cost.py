@@ -125,8 +125,8 @@ def test_k8_model_by_hand():
 def test_unknown_instructions_are_refused():
     with pytest.raises(UnknownInstruction, match="atomicrmw"):
         model_for("spu").cycles(Counter({V("atomicrmw", 1, 4): 1}))
-    with pytest.raises(UnknownInstruction, match="'atan2'"):
-        model_for("spu").cycles(Counter({V("call _Z5atan2Dv4_fS_", 4, 4): 1}))
+    with pytest.raises(UnknownInstruction, match="'tanh'"):
+        model_for("spu").cycles(Counter({V("call _Z4tanhDv4_f", 4, 4): 1}))
 
 
 def test_micro_kernels_meet_the_hand_figures():

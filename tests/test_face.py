@@ -145,8 +145,8 @@ def test_hair_blend_and_composite_on_the_spes_equal_the_numpy_reference(cell, de
     assert np.array_equal(got, want) and (want != rgba).any(axis=2).sum() > 50_000
     # the texels it blends are about those its tiles sample (the boxes overlap, and are widened for the
     # bilinear sample and to whole quadwords), the tiles those where the hair is
-    blended = sum(s.units for t_ in g.tasks for s in t_.plan.steps if s.op == 6 and s.fn == 0)
-    tiles = sum(s.units for t_ in g.tasks for s in t_.plan.steps if s.op == 6 and s.fn == 1) / 1024
+    blended = sum(s.units for t_ in g.tasks if t_.is_spe for s in t_.plan.steps if s.op == 6 and s.fn == 0)
+    tiles = sum(s.units for t_ in g.tasks if t_.is_spe for s in t_.plan.steps if s.op == 6 and s.fn == 1) / 1024
     sampled = tiles * 1024 * abs(np.linalg.det(A[:, :2]))
     assert 100 < tiles < 0.6 * cam.width * cam.height / 1024 and sampled < blended < 2 * sampled
 
@@ -795,6 +795,42 @@ def stage_setup(cell, device):
     return clip, cam, first_chin(truth, cam), makeup_layers("glam"), hairmod.database("bob", progress=False)
 
 
+def test_the_renders_ppe_work_is_counted_at_the_frames_sizes(cell, pc, stage_setup):
+    """The render's PPE work is charged as the kernels that do it (host.cl), at the sizes the frame's
+    own graphs were built from: the make-up's binning (BIN, per triangle, its (tile, triangle) entries
+    those of the tiles the plan draws) and, before any hair tile, the hair's placement, the four views'
+    cover and the tiles tested (fns 26 to 28: one pose, the level's blocks, the cover's footprint's
+    tiles, as ``hair_footprint`` gives them), which the hair's SPE tasks wait for."""
+    from cellsim.apps.face import hair as hairmod
+    from cellsim.apps.face.makeup import makeup_graph, makeup_plan
+    from cellsim.apps.face.model import load_model
+    from cellsim.machine import graph_machine
+    from cellsim.sim import simulate
+    _, cam, _, tex, db = stage_setup
+    m, _, R, t, _, P = _posed()
+    for mach in (cell, graph_machine(pc)):
+        L = makeup_plan(mach, P, m, cam, tex)
+        g = makeup_graph(mach, None, P, m, cam, tex, plan=L)[0]
+        calls = g["project and bin"].calls
+        assert [(c.fn, c.units) for c in calls] == [(19, len(P)), (14, len(P)), (15, len(m.faces))]
+        assert L.binned == ((32, int(L.desc[:, 2].sum())),) and L.binned[0][1] > len(L.R)
+        views, w, A = hairmod.hair_place(R, t, cam)
+        fp = hairmod.hair_footprint(db, views, A, cam)
+        h = hairmod.hair_graph(mach, None, db, views, w, A, cam, footprint=fp)[0]
+        step = h.tasks[0]
+        assert not step.is_spe and all(step.index in x.deps for x in h.tasks if x.is_spe)
+        blocks = (hairmod.HS >> fp[0]) // hairmod.COVER_BLOCK
+        assert [(c.fn, c.units) for c in step.calls] == [(26, 1), (27, blocks ** 2), (28, fp[3])]
+        assert fp[3] > len(fp[1]) > 50
+        timed = cell if mach is cell else pc
+        spans = {r["task"]: r for r in simulate(h, timed).tasks}
+        ppe = spans[step.name]
+        assert ppe["end"] > ppe["start"] + 1000, mach.name          # microseconds of PPE work, counted
+        assert all(spans[x.name]["start"] >= ppe["end"] for x in h.tasks if x.is_spe)
+        binning = {r["task"]: r for r in simulate(g, timed).tasks}["project and bin"]
+        assert binning["end"] > binning["start"] + 10_000, mach.name
+
+
 def test_the_render_stage_in_a_second_process_gives_the_same_frames(cell, device, stage_setup):
     """With the render stage in a worker process (``stages.Worker``), with one frame in flight or two, each
     frame comes back in order with the pixels, placement and graphs that rendering it here gives
@@ -913,7 +949,7 @@ def test_the_graphs_from_the_trackers_set_up_are_the_graphs_from_the_pose(cell, 
             same(got, makeup_graph(m, None, P, model, cam, tex)[0], timed)
             views, w, A = prep["place"]
             got = hairmod.hair_graph(m, None, db, views, w, A, cam, footprint=prep["footprint"])[0]
-            assert len(got.tasks) == m.spe.count
+            assert len([t for t in got.tasks if t.is_spe]) == m.spe.count and not got.tasks[0].is_spe
             same(got, hairmod.hair_graph(m, None, db, views, w, A, cam)[0], timed)
 
 

@@ -146,28 +146,44 @@ def test_project_and_bin_equal_the_makeup_records_and_tiles():
     assert np.allclose(out.view(np.float32).reshape(-1, 4), H.projected(m, R, t, cam), rtol=1e-5, atol=1e-3)
     from cellsim.runtime.ocl import get_device
     # the model's triangles in one call, or as many of the first as this device's local memory holds (PoCL
-    # sizes it from the host's cache: 512 KB on a 2-core EPYC, too small for all 9,000)
+    # sizes it from the host's cache: 512 KB on a 2-core EPYC, too small for all 6,300 with their bins)
     T = len(m.faces)
     while True:
         src, prm, dst = H.bin_input(m, m.faces[:T], m.eye_faces[:T], R, t, cam)
         if H._pad16(H._pad16(len(src)) + dst) <= get_device().local_mem_bytes:
             break
-        T = T * 3 // 4
-    assert T >= 4000
+        T = T * 9 // 10
+    assert T >= 2500
     got = H.run(15, src, dst, arg=T, prm=prm)
+    W, Hh, TS = cam.width, cam.height, 32
+    nT = (W // TS) * (Hh // TS)
     P = to_camera(m.vertices, R, t)
     Rec = records(P, m, cam)
     d = drawn(Rec, m)
     d = d[d < T]
-    assert np.allclose(got[:64 * T].view(np.float32).reshape(T, 16), Rec[:T], rtol=1e-5, atol=1e-3)
-    keep = got[-T:].astype(bool)
+    o = 64 * T
+    start = got[o:o + 4 * (nT + 1)].view(np.int32)
+    quads = got[o + 4 * (nT + 1):o + 4 * (2 * nT + 1)].view(np.int32)
+    keep = got[o + 4 * (2 * nT + 1):o + 4 * (2 * nT + 1) + T].astype(bool)
+    entries = got[o + 4 * (2 * nT + 1) + H._pad16(T) + 16 * T:].view(np.int32)
+    k = int(keep.sum())
     assert np.array_equal(np.nonzero(keep)[0], d) or (keep != np.isin(np.arange(T), d)).sum() <= 2
-    tiles, _ = bin_tiles(Rec[d], cam, 32)
-    counts = got[64 * T:-T].view(np.int32).reshape(cam.height // 32, cam.width // 32)
-    want = np.zeros_like(counts)
-    for (tx, ty), tri in tiles.items():
-        want[ty, tx] = len(tri)
-    assert np.abs(counts - want).sum() <= 0.01 * want.sum() and want.sum() > 0
+    assert np.allclose(got[:64 * k].view(np.float32).reshape(k, 16)[np.isin(np.nonzero(keep)[0], d)],
+                       Rec[np.intersect1d(d, np.nonzero(keep)[0])], rtol=1e-5, atol=1e-3)
+    # each tile's drawn triangles (as model triangles) and quads, against bin_tiles on the drawn records
+    tiles, groups = bin_tiles(Rec[d], cam, TS)
+    drawn_k = np.nonzero(keep)[0]
+    assert start[-1] == len(entries) and len(entries) > T
+    miss = 0
+    for ty in range(Hh // TS):
+        for tx in range(W // TS):
+            q = ty * (W // TS) + tx
+            mine = set(drawn_k[entries[start[q]:start[q + 1]]].tolist())
+            want = set(d[tiles[(tx, ty)]].tolist()) if (tx, ty) in tiles else set()
+            miss += len(mine ^ want)
+            if mine == want:
+                assert quads[q] == (groups[(tx, ty)] if want else 0), (tx, ty)
+    assert miss <= 0.01 * start[-1]
 
 
 def test_surface_equals_the_trackers_z_buffer_read_and_the_full_rasteriser():
@@ -355,3 +371,61 @@ def test_gather_equals_the_pose_records():
     assert np.array_equal(got, records(m, idx, obs))
     src, prm, got = _run(25, 64)
     assert got.view(np.float32).reshape(-1, 16)[:, :12].any()
+
+
+def test_hairplace_equals_the_hairs_placement():
+    """HAIRPLACE: the four views, their weights, the placement map and the level, as ``hair_place`` and
+    ``mip_level`` give them (double precision: the map to 1e-12), for the built-in clip's poses moved
+    about (several views, rolls and levels)."""
+    from cellsim.apps.face.hair import hair_place, mip_level
+    from cellsim.apps.face.render import rotation
+    src, _, got = _run(26, 16)
+    truth, cam, _ = H._hair_scene()
+    d = src.view(np.float64)[32:].reshape(16, 12)
+    levels = set()
+    for p in range(16):
+        R, t = d[p, :9].reshape(3, 3), d[p, 9:]
+        pl = hair_place(R, t, cam)
+        row = got[112 * p:112 * (p + 1)]
+        assert [tuple(v) for v in row[:32].view(np.int32).reshape(4, 2)] == [tuple(v) for v in pl.views]
+        assert np.allclose(row[32:48].view(np.float32), pl.weights, atol=1e-6)
+        assert np.allclose(row[64:112].view(np.float64).reshape(2, 3), pl.A, rtol=1e-12, atol=1e-9)
+        assert row[48:52].view(np.int32)[0] == mip_level(pl.A)
+        levels.add(mip_level(pl.A))
+    assert len(levels) >= 2
+
+
+def test_cover_and_hairtiles_equal_the_hairs_footprint():
+    """COVER then HAIRTILES: the frame tiles that can sample hair and their texel boxes, exactly as
+    ``hair_footprint`` gives them, over the built-in clip's poses at three depths (levels 0 to 2) and
+    rolls; COVER's table is the union's summed-area table, its box the union's."""
+    from cellsim.apps.face.hair import HS, hair_footprint, hair_place, mip_level
+    from cellsim.apps.face.makeup import FT
+    from cellsim.apps.face.render import rotation
+    truth, cam, covers = H._hair_scene()
+    seen = set()
+    for k in range(0, 12, 3):
+        for z, roll in ((0.6, 0.0), (1.1, 20.0), (2.2, -15.0)):
+            a = truth.angles[k] + np.array([0, 0, roll])
+            pl = hair_place(rotation(*a), truth.t[k] * np.array([1, 1, z / truth.t[k][2]]), cam)
+            L = mip_level(pl.A)
+            maps = np.stack([covers[L][pi, yi] for pi, yi in pl.views])
+            n = maps.shape[-1]
+            s, _, dst = H.cover_input(maps)
+            cov = H.run(27, s, dst, arg=n)
+            u = maps.any(0)
+            sat = np.zeros((n + 1, n + 1), np.int32)
+            sat[1:, 1:] = u.astype(np.int32).cumsum(0).cumsum(1)
+            ys, xs = np.nonzero(u)
+            assert np.array_equal(cov[16:].view(np.int32).reshape(n + 1, n + 1), sat)
+            assert tuple(cov[:16].view(np.int32)) == (xs.min(), ys.min(), xs.max(), ys.max())
+            assert np.array_equal(cov, H.ref_cover(maps))
+            Lw, tiles, boxes, tested = hair_footprint(None, pl.views, pl.A, cam, cover=u)
+            s, prm, dst = H.hairtiles_input(pl.A / 2 ** L, cov, cam, FT, HS >> L, tested)
+            out = H.run(28, s, dst, arg=tested, prm=prm).view(np.int32)
+            kept = out[4:4 + 8 * out[0]].reshape(-1, 8)
+            assert Lw == L and out[0] == len(tiles) > 0
+            assert np.array_equal(kept[:, :2], tiles) and np.array_equal(kept[:, 2:6], boxes)
+            seen.add(L)
+            assert tested > len(tiles) or L > 0
+    assert seen == {0, 1, 2}

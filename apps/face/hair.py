@@ -33,7 +33,7 @@ import numpy as np
 
 from cellsim.paths import cache_dir, cache_file
 from cellsim.errors import CellsimError, LocalStoreOverflow
-from cellsim.graph import TaskGraph
+from cellsim.graph import HostCall, TaskGraph
 from cellsim.machine import Machine
 from cellsim.plan import Computes, Gather, Scatter, item_numbers, pipelines
 
@@ -271,7 +271,8 @@ MIP_LEVELS = 4                # 640, 320, 160 and 80 texels a side
 
 def mip_level(A: np.ndarray) -> int:
     """The database level a frame's hair takes: the first with at most MIP_MAX texels a frame pixel."""
-    k = float(np.sqrt(abs(np.linalg.det(A[:, :2]))))
+    det = float(A[0, 0]) * float(A[1, 1]) - float(A[0, 1]) * float(A[1, 0])
+    k = float(np.sqrt(abs(det)))
     L = 0
     while k / 2 ** L > MIP_MAX and L < MIP_LEVELS - 1:
         L += 1
@@ -294,23 +295,30 @@ def level(db_style: np.ndarray, L: int) -> np.ndarray:
 
 
 def footprint(A: np.ndarray, cam: Camera, box=(0, 0, HS, HS)) -> tuple[int, int, int, int]:
-    """Frame box (x0, y0, w, h) the hair image's ``box`` lands in; x0 and w multiples of 4 pixels."""
-    M = np.vstack([A, [0, 0, 1]])
-    inv = np.linalg.inv(M)
+    """Frame box (x0, y0, w, h) the hair image's ``box`` lands in; x0 and w multiples of 4 pixels. The
+    box's corners go back through the affine inverse in closed form, operation for operation as the
+    PPE's HAIRTILES (``kernels/host.cl`` fn 28) takes them."""
+    (a00, a01, a02), (a10, a11, a12) = (tuple(float(v) for v in row) for row in A)
     bx0, by0, bx1, by1 = box
     if bx1 <= bx0 or by1 <= by0:
         return 0, 0, 0, 0
-    corners = np.array([[bx0, by0, 1], [bx1, by0, 1], [bx0, by1, 1], [bx1, by1, 1]], float) @ inv[:2].T
-    x0 = max(0, int(np.floor(corners[:, 0].min())) // 4 * 4)
-    y0 = max(0, int(np.floor(corners[:, 1].min())))
-    x1 = min(cam.width, -(-int(np.ceil(corners[:, 0].max())) // 4) * 4)
-    y1 = min(cam.height, int(np.ceil(corners[:, 1].max())))
+    det = a00 * a11 - a01 * a10
+    i00, i01, i10, i11 = a11 / det, -a01 / det, -a10 / det, a00 / det
+    t0, t1 = -(i00 * a02 + i01 * a12), -(i10 * a02 + i11 * a12)
+    xs = [i00 * x + i01 * y + t0 for y in (by0, by1) for x in (bx0, bx1)]
+    ys = [i10 * x + i11 * y + t1 for y in (by0, by1) for x in (bx0, bx1)]
+    x0 = max(0, int(np.floor(min(xs))) // 4 * 4)
+    y0 = max(0, int(np.floor(min(ys))))
+    x1 = min(cam.width, -(-int(np.ceil(max(xs))) // 4) * 4)
+    y1 = min(cam.height, int(np.ceil(max(ys))))
     return x0, y0, max(0, x1 - x0), max(0, y1 - y0)
 
 
-def hair_tiles(A: np.ndarray, cam: Camera, cover: np.ndarray, ft: int, S: int = HS) -> tuple[np.ndarray, np.ndarray]:
+def hair_tiles(A: np.ndarray, cam: Camera, cover: np.ndarray, ft: int,
+               S: int = HS) -> tuple[np.ndarray, np.ndarray, int]:
     """The frame tiles that can sample hair, and the texel box each one samples: (tiles [n, 2] as tile x,
-    y, row by row; boxes [n, 4] as x0, y0, x1, y1). ``cover``: the four views' union of ``cover_blocks``.
+    y, row by row; boxes [n, 4] as x0, y0, x1, y1; how many tiles were tested, those of the cover's
+    footprint). ``cover``: the four views' union of ``cover_blocks``.
     A tile's pixel centres map (affinely) into a box bounded by its corners' images, widened by a texel
     for the bilinear sample's neighbour and another for float rounding, clipped to the image, its columns
     widened to whole quadwords (4 texels). A tile whose box holds no block with hair samples only clear
@@ -318,11 +326,11 @@ def hair_tiles(A: np.ndarray, cam: Camera, cover: np.ndarray, ft: int, S: int = 
     B = COVER_BLOCK
     ys, xs = np.nonzero(cover)
     if not len(ys):
-        return np.zeros((0, 2), np.int64), np.zeros((0, 4), np.int64)
+        return np.zeros((0, 2), np.int64), np.zeros((0, 4), np.int64), 0
     x0, y0, bw, bh = footprint(A, cam, (max(0, xs.min() * B - 1), max(0, ys.min() * B - 1),
                                         min(S, (xs.max() + 1) * B + 1), min(S, (ys.max() + 1) * B + 1)))
     if bw == 0 or bh == 0:
-        return np.zeros((0, 2), np.int64), np.zeros((0, 4), np.int64)
+        return np.zeros((0, 2), np.int64), np.zeros((0, 4), np.int64), 0
     ty, tx = np.mgrid[y0 // ft:(y0 + bh - 1) // ft + 1, x0 // ft:(x0 + bw - 1) // ft + 1]
     tiles = np.stack([tx.ravel(), ty.ravel()], 1).astype(np.int64)
     x = tiles[:, 0:1] * ft + np.array([0.5, ft - 0.5, 0.5, ft - 0.5])
@@ -340,7 +348,7 @@ def hair_tiles(A: np.ndarray, cam: Camera, cover: np.ndarray, ft: int, S: int = 
     r0, r1 = by0 // B, np.minimum(n, -(-by1 // B))
     ok = (bx1 > bx0) & (by1 > by0)
     ok &= (sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]) > 0
-    return tiles[ok], np.stack([bx0, by0, bx1, by1], 1)[ok]
+    return tiles[ok], np.stack([bx0, by0, bx1, by1], 1)[ok], len(tiles)
 
 
 DESC = 32                     # a tile's descriptor: int4 (x0, y0, w, h) of its pixels, int4 (x0, y0, w, h) of its box
@@ -357,11 +365,12 @@ def hair_params(w, A: np.ndarray, S: int = HS) -> np.ndarray:
 
 
 def hair_footprint(db_style: np.ndarray | None, views, A: np.ndarray, cam: Camera,
-                   cover: np.ndarray | None = None) -> tuple[int, np.ndarray, np.ndarray]:
+                   cover: np.ndarray | None = None) -> tuple[int, np.ndarray, np.ndarray, int]:
     """Where the hair at placement ``A`` lands: the database level the frame takes (``mip_level``), and
     at that level the frame tiles that can sample hair and their texel boxes (``hair_tiles``): (level,
-    tiles, boxes). ``cover``: the four views' union of ``cover_blocks`` at that level (from ``db_style``
-    when not given). Needs only the pose, so the face app makes it in the tracker's process."""
+    tiles, boxes, tiles tested). ``cover``: the four views' union of ``cover_blocks`` at that level (from
+    ``db_style`` when not given). Needs only the pose, so the face app makes it in the tracker's
+    process."""
     from .makeup import FT
     L = mip_level(A)
     if cover is None:
@@ -389,13 +398,22 @@ def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray 
     The rest of the frame is untouched."""
     from .makeup import FT
     W, H = cam.width, cam.height
-    L, tiles, boxes = footprint if footprint is not None else hair_footprint(db_style, views, A, cam, cover)
+    L, tiles, boxes, tested = footprint if footprint is not None else hair_footprint(db_style, views, A, cam, cover)
     S = HS >> L                                # the level's side, texels
     A = A / 2 ** L                             # frame pixel -> the level's texel
     db = None if db_style is None else level(db_style, L)
     img = S * S * 4
     g = TaskGraph(m, name)
     fr = g.region("frame", frame_tiles, nbytes=4 * W * H)
+    # the PPE's part: the views, weights, placement and level at the pose (host.cl fn 26), the four views'
+    # hair cover at that level as a summed-area table (fn 27), the tiles that can sample hair (fn 28)
+    from cellsim.kernels.host import hair_bytes
+    nb = (S // COVER_BLOCK) ** 2
+    cov = g.region("hair cover", nbytes=4 * nb)
+    dr = g.region("tiles", nbytes=max(16, DESC * len(tiles)))
+    g.ppe_step(f"{name} place and tiles", None, reads=[cov], writes=[dr],
+               calls=[HostCall("host", 26, 1, hair_bytes(26, 1)), HostCall("host", 27, nb, hair_bytes(27, nb)),
+                      HostCall("host", 28, tested, hair_bytes(28, tested, blocks=nb))])
     # the four views, each where the database holds it in main memory (a region each: the graph reads no
     # other view, so a frame's functional run moves 6.6 MB instead of the whole style's 107 MB)
     vrs = [g.region(f"hair view {pi} {yi}", None if db is None else db[pi, yi].reshape(-1), nbytes=img)
@@ -405,7 +423,7 @@ def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray 
     bw, bh = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
     desc = np.concatenate([tiles * FT, np.full((len(tiles), 2), FT), boxes[:, :2], bw[:, None], bh[:, None]],
                           1).astype(np.int32)
-    dr = g.region("tiles", desc.view(np.uint8).reshape(-1))
+    g.set_data(dr, desc)
     params = hair_params(w, A, S)
     K = len(views)
     esz = m.mfc.list_element_bytes

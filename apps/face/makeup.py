@@ -266,10 +266,12 @@ def _buffer_bytes(ts: int, n: int) -> int:
     return _tile_bytes(ts, n) + 8 * (1 + ts + n) + 256
 
 
-def plan_tiles(R: np.ndarray, cam: Camera, max_bytes: int | None = None):
+def plan_tiles(R: np.ndarray, cam: Camera, max_bytes: int | None = None, binned: list | None = None):
     """The tiles to draw: every frame tile (FT = 32) whose buffer fits ``max_bytes``, else its 16 x 16
     quarters, else their 8 x 8 quarters (dense meshes around the eyes and nostrils, or a small local
-    store). Returns [(x, y, ts, triangles, quads)] ordered by frame tile."""
+    store). Returns [(x, y, ts, triangles, quads)] ordered by frame tile. ``binned`` gets, per tile side
+    the triangles were binned at (``bin_tiles``, the PPE's BIN: ``kernels/host.cl`` fn 15), (side, its
+    (tile, triangle) entries)."""
     levels: dict = {FT: bin_tiles(R, cam, FT)}
     out = []
 
@@ -289,6 +291,8 @@ def plan_tiles(R: np.ndarray, cam: Camera, max_bytes: int | None = None):
 
     for (tx, ty) in sorted(levels[FT][0], key=lambda k: (k[1], k[0])):
         place(tx, ty, FT)
+    if binned is not None:
+        binned.extend((ts, len(tiles._tri)) for ts, (tiles, _) in sorted(levels.items(), reverse=True))
     return out
 
 
@@ -304,6 +308,7 @@ class MakeupPlan(NamedTuple):
     gather: tuple            # (item, which, offset, size): per tile its descriptor, rows and records
     scatter: tuple           # (item, parity, buffer offset, frame offset, size): per tile its rows
     computes: tuple          # (item, fn, parity, task, size, units): per tile setup, visibility, shade
+    binned: tuple = ()       # per tile side binned at: (side, (tile, triangle) entries), for the PPE's BIN
 
     @property
     def tiles(self) -> int:
@@ -326,7 +331,8 @@ def makeup_plan(m: Machine, P: np.ndarray, model: FaceModel, cam: Camera, mk: Ma
     R = R[drawn(R, model)]
     # two tile buffers must fit beside the layers in what the task's local store leaves free
     free = m.spe.local_store_bytes - m.spe.reserved_bytes - mk.nbytes - 256
-    tiles = plan_tiles(R, cam, free // 2)
+    binned: list = []
+    tiles = plan_tiles(R, cam, free // 2, binned)
     i64 = np.int64
     desc = np.array([(x, y, len(t), ts) for x, y, ts, t, _ in tiles] or [(0, 0, 0, FT)], np.int32)
     spes = m.spe.count
@@ -345,7 +351,7 @@ def makeup_plan(m: Machine, P: np.ndarray, model: FaceModel, cam: Camera, mk: Ma
                    for s in range(ntask)]
     if not len(mi):
         e = np.zeros(0, i64)
-        return MakeupPlan(R, desc, own_parents, counts, e, e, (e,) * 4, (e,) * 5, (e,) * 6)
+        return MakeupPlan(R, desc, own_parents, counts, e, e, (e,) * 4, (e,) * 5, (e,) * 6, tuple(binned))
     buf_bytes = np.maximum.reduceat(sz[mi], np.cumsum(counts) - counts)
     list_bytes = esz * np.maximum.reduceat((1 + nr + nt)[mi], np.cumsum(counts) - counts)
     n = len(mi)
@@ -369,7 +375,7 @@ def makeup_plan(m: Machine, P: np.ndarray, model: FaceModel, cam: Camera, mk: Ma
     return MakeupPlan(R, desc, own_parents, counts, buf_bytes, list_bytes,
                       (item[order], g_which, g_off, g_size), (r_item, local[r_item] % 2, s_off, r_off, r_size),
                       (three, f3, local[three] % 2, np.repeat(np.arange(ntask), counts)[three],
-                       np.repeat(sz + -sz % 16, 3), np.stack([nt, vis, ts * ts], 1).ravel()))
+                       np.repeat(sz + -sz % 16, 3), np.stack([nt, vis, ts * ts], 1).ravel()), tuple(binned))
 
 
 def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model: FaceModel, cam: Camera,
@@ -386,11 +392,11 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
     nv, nt = len(P), len(model.faces)
     # the vertices with their three blend offsets, texture coordinates, triangles
     mesh = g.region("mesh", nbytes=48 * nv + 8 * nv + 16 * nt)
-    tiles_n = (W // FT) * (H // FT)
+    from cellsim.kernels.host import bin_bytes
     g.ppe_step("project and bin", None, reads=[mesh], writes=[rec, dr],
                calls=[HostCall("host", 19, nv, 64 * nv),
                       HostCall("host", 14, nv, 64 + 32 * nv),
-                      HostCall("host", 15, nt, 16 * nt + 24 * nv + 65 * nt + 4 * tiles_n)])
+                      *(HostCall("host", 15, nt, sum(bin_bytes(nv, nt, entries, W, H, ts))) for ts, entries in L.binned)])
     tr = g.region("makeup layers", mk.blob)
     # the tasks' plans and buffers, then every task's tiles at once from the plan's arrays: per tile, its
     # descriptor, its pixels' rows and its triangles' records gathered by one list; setup, visibility and

@@ -66,6 +66,12 @@ EXPANSIONS = {
     # select): instruction-count estimates of the algorithm
     "sin": [("fp", 10), ("fpconv", 1), ("int", 3)],
     "cos": [("fp", 10), ("fpconv", 1), ("int", 3)],
+    # atan2 and asin as Cephes-style sequences (atan2: the ratio of the smaller to the larger magnitude,
+    # a rational approximation in its square, the octant and quadrant fixed up by compares and selects;
+    # asin: the same approximation after a square root for large arguments): instruction-count estimates
+    # of the algorithm, like sin and cos (only the PPE's HAIRPLACE, host.cl fn 26, calls them, once a frame)
+    "atan2": [("fdiv", 2), ("fma", 10), ("fp", 4), ("int", 5)],
+    "asin": [("fdiv", 1), ("fma", 10), ("fp", 6), ("int", 3)],
 }
 LLVM_MINMAX = {"llvm.smax", "llvm.smin", "llvm.umax", "llvm.umin"}
 # where the K8 differs: SSE2 has no population count (POPCNT came with K10): the shift-and-mask sequence

@@ -865,7 +865,8 @@ def test_the_render_stage_in_a_second_process_gives_the_same_frames(cell, device
 def test_the_hairs_kept_arena_renders_what_a_new_one_renders(cell, device, stage_setup):
     """A render stage keeps the hair's main memory from frame to frame (``runtime.Arena``), so that the
     database views two frames share are not copied again: over frames whose views repeat, change and come
-    back, each frame's pixels are those a new arena gives, and the views were held where they repeat."""
+    back, each frame's pixels are those a new arena gives, and the views were held where they repeat: also
+    when the frame's hair tiles differ (the views are laid out before the tile list)."""
     from cellsim.apps.face import stages
     from cellsim.apps.face.model import load_model
     from cellsim.apps.face.render import rotation
@@ -873,14 +874,19 @@ def test_the_hairs_kept_arena_renders_what_a_new_one_renders(cell, device, stage
     clip, cam, chin, tex, db = stage_setup
     model = load_model("round")
     arena = Arena()
-    held = []
-    for k, yaw in enumerate((0, 0, 30, 30, 0)):
-        job = stages.Job(k, clip[k], rotation(yaw, 5, 0), np.array([0.0, 0.0, 0.6]), np.zeros(3))
-        got, _ = stages.render_frame(cell, job, model, cam, tex, db, device, "host", arena)
+    held, kept, tiles = [], [], []
+    # the same views at another roll and place (other tiles, so another tile list), then new views
+    for k, (yaw, roll, x) in enumerate(((-2, 0, 0.0), (-4, 6, 0.01), (27, 0, 0.0), (29, -5, -0.01), (-2, 0, 0.0))):
+        job = stages.Job(k, clip[k], rotation(yaw, 5, roll), np.array([x, 0.0, 0.6]), np.zeros(3))
+        got, g = stages.render_frame(cell, job, model, cam, tex, db, device, "host", arena)
         held.append(sorted(arena.held))
+        kept.append(sorted(arena.kept))
+        tiles.append(g["hair"].memory.regions["tiles"].size)
         want, _ = stages.render_frame(cell, job, model, cam, tex, db, device, "host")
         assert np.array_equal(got.rgba, want.rgba), k
     assert len(held[0]) == 4 and held[0] == held[1] != held[2]
+    assert tiles[0] != tiles[1] and tiles[2] != tiles[3]
+    assert kept[0] == [] and kept[1] == held[0] and kept[2] == [] and kept[3] == held[2] and kept[4] == []
 
 
 def test_the_render_worker_holds_at_most_its_frames_in_flight(cell, stage_setup):

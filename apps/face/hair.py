@@ -405,6 +405,11 @@ def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray 
     img = S * S * 4
     g = TaskGraph(m, name)
     fr = g.region("frame", frame_tiles, nbytes=4 * W * H)
+    # the four views, each where the database holds it in main memory (a region each: the graph reads no
+    # other view, so a frame's functional run moves 6.6 MB instead of the whole style's 107 MB); laid out
+    # first, so that a frame's views sit where the frame before's did (a kept arena keeps them)
+    vrs = [g.region(f"hair view {pi} {yi}", None if db is None else db[pi, yi].reshape(-1), nbytes=img)
+           for pi, yi in views]
     # the PPE's part: the views, weights, placement and level at the pose (host.cl fn 26), the four views'
     # hair cover at that level as a summed-area table (fn 27), the tiles that can sample hair (fn 28)
     from cellsim.kernels.host import hair_bytes
@@ -414,10 +419,6 @@ def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray 
     g.ppe_step(f"{name} place and tiles", None, reads=[cov], writes=[dr],
                calls=[HostCall("host", 26, 1, hair_bytes(26, 1)), HostCall("host", 27, nb, hair_bytes(27, nb)),
                       HostCall("host", 28, tested, hair_bytes(28, tested, blocks=nb))])
-    # the four views, each where the database holds it in main memory (a region each: the graph reads no
-    # other view, so a frame's functional run moves 6.6 MB instead of the whole style's 107 MB)
-    vrs = [g.region(f"hair view {pi} {yi}", None if db is None else db[pi, yi].reshape(-1), nbytes=img)
-           for pi, yi in views]
     if not len(tiles):
         return g, fr
     bw, bh = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]

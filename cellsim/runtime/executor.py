@@ -109,10 +109,12 @@ class Arena:
     arrays are held, so their memory is not reused.)"""
 
     def __init__(self):
-        self.buf = None                 # the pages, as large as the largest arena asked for
+        self.buf = None                 # the pages: the largest arena asked for, in whole MiB (a frame
+        #                                 whose arena is a little larger than the last keeps them)
         self.image = None
         self.regions: dict = {}         # region name -> (ea, size) in the last run's arena
         self.held: dict = {}            # region name -> its data array, as the last run's arena holds it
+        self.kept: frozenset = frozenset()   # the regions the last run found held and did not copy
 
     def image_for(self, graph: TaskGraph, writes=None) -> np.ndarray:
         """``graph``'s arena for its run, filled in these pages; ``writes``: the regions its tasks write
@@ -120,12 +122,13 @@ class Arena:
         mem = graph.memory
         n = max(mem.top, 16)
         if self.buf is None or len(self.buf) < n:
-            self.buf, self.regions, self.held = aligned_empty(n), {}, {}
+            self.buf, self.regions, self.held = aligned_empty(-(-n // (1 << 20)) << 20), {}, {}
         data = mem._init
         holding = frozenset(k for k, d in data.items()
                             if self.regions.get(k) == (mem.regions[k].ea, mem.regions[k].size)
                             and _same_memory(self.held.get(k), d))
         image = mem.initial_image(self.buf[:n], holding)
+        self.kept = holding
         written = {r.key for r in (_fixed(graph).writes if writes is None else writes)}
         self.image = image
         self.regions = {k: (r.ea, r.size) for k, r in mem.regions.items()}

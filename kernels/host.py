@@ -368,14 +368,9 @@ def rank_input(scores: np.ndarray):
 def place_input(pts: np.ndarray, want: int, g: float, width: int, height: int):
     """PLACE's (src, params, dst bytes) for the candidates in order (pixels inside a ``width`` x ``height``
     frame, [n, 2]), at most ``want`` added ``g`` apart."""
+    from cellsim.apps.face.render import place_bytes
     p = np.asarray(pts, np.float32).reshape(-1, 2)
     return _u8(p), params(int(want), float(g), int(width), int(height)), place_bytes(len(p), g, width, height)[1]
-
-
-def place_bytes(n: int, g: float, width: int, height: int) -> tuple[int, int]:
-    """PLACE's source and destination bytes (its layout in ``kernels/host.cl``)."""
-    cells = (int(width / np.float32(g)) + 3) * (int(height / np.float32(g)) + 3)
-    return 8 * n, 16 + _pad16(n) + 2 * (-(-cells // 8) * 8) + 2 * n
 
 
 def gather_input(table: np.ndarray, idx: np.ndarray, obs: np.ndarray):
@@ -389,23 +384,6 @@ def gather_input(table: np.ndarray, idx: np.ndarray, obs: np.ndarray):
 def model_table(model) -> np.ndarray:
     """[nv, 12] float32: each vertex's rest position and its jaw, blink and smile offsets (GATHER's table)."""
     return np.concatenate([model.vertices] + [model.blend[k] for k in ("jaw", "blink", "smile")], 1).astype(np.float32)
-
-
-def seeding_bytes(fn: int, n: int, *, kept: int = 0, vertices: int = 0, width: int = 640, height: int = 480,
-                  gap: float = 5.0) -> int:
-    """The bytes fns 21 to 25 read and write (their layouts above) for ``n`` units: the models' traffic.
-    ``kept`` and ``vertices``: EXCLUDE's; ``width``, ``height`` and ``gap``: PLACE's grid."""
-    if fn == 21:
-        return 4 * n + 16 + 8 * n + 4 * 256
-    if fn == 22:
-        return 4 * (kept + n) + 16 + _pad16(4 * n) + _pad16(vertices)
-    if fn == 23:
-        return 4 * n + 16 * n + 4 * 256
-    if fn == 24:
-        return sum(place_bytes(n, gap, width, height))
-    if fn == 25:
-        return 48 * n + 12 * n + 64 * n
-    raise KeyError(fn)
 
 
 def seeding_input(fn: int, n: int):
@@ -432,11 +410,11 @@ def seeding_input(fn: int, n: int):
     if fn in (23, 24):
         import cv2
         from cellsim.apps.face.clip import builtin_clip
-        from cellsim.apps.face.track import texture_score
         clip, _, _ = builtin_clip(n=1, progress=False)
         gray = cv2.cvtColor(clip[0], cv2.COLOR_RGB2GRAY)
         pick = np.sort(rng.choice(front, n, replace=len(front) < n))
-        sc = texture_score(gray, x[pick])
+        ev = cv2.cornerMinEigenVal(gray, 8, 3)            # the tracker's texture score (track.texture_score)
+        sc = ev[np.clip(x[pick, 1].astype(int), 0, gray.shape[0] - 1), np.clip(x[pick, 0].astype(int), 0, gray.shape[1] - 1)]
         if fn == 23:
             src, prm, dst = rank_input(sc)
             return src, prm, dst, 0
@@ -484,18 +462,6 @@ def ref_cover(maps: np.ndarray) -> np.ndarray:
     ys, xs = np.nonzero(u)
     box = np.array([xs.min(), ys.min(), xs.max(), ys.max()] if len(xs) else [n, n, -1, -1], np.int32)
     return np.concatenate([_u8(box), _u8(sat)])
-
-
-def hair_bytes(fn: int, n: int, *, blocks: int = 0) -> int:
-    """The bytes fns 26 to 28 read and write (their layouts above) for ``n`` units; ``blocks``: the
-    cover's, for HAIRTILES (its summed-area table)."""
-    if fn == 26:
-        return 256 + 96 * n + 112 * n
-    if fn == 27:
-        return 4 * n + 16 + 4 * (int(np.sqrt(n)) + 1) ** 2
-    if fn == 28:
-        return 48 + 16 + 4 * (int(np.sqrt(blocks)) + 1) ** 2 + 16 + 32 * n
-    raise KeyError(fn)
 
 
 @lru_cache(maxsize=1)
@@ -708,6 +674,7 @@ def projected(m, R, t, cam) -> np.ndarray:
 def bin_input(m, faces, eye, R, t, cam, TS: int = 32, vertices=None):
     """BIN's input: triangles (indices into ``vertices`` of the model, all when None) and those vertices
     projected, with their texture coordinates."""
+    from cellsim.apps.face.render import bin_bytes, bin_entries
     tris = np.zeros((len(faces), 4), np.int32)
     tris[:, :3], tris[:, 3] = faces, eye
     sel = slice(None) if vertices is None else vertices
@@ -715,29 +682,6 @@ def bin_input(m, faces, eye, R, t, cam, TS: int = 32, vertices=None):
     src = np.concatenate([_u8(tris), _u8(V), _u8(m.uv.astype(np.float32)[sel])])
     return src, params(cam.width, cam.height, TS, len(V)), bin_bytes(len(V), len(faces), bin_entries(
         tris, V, cam.width, cam.height, TS), cam.width, cam.height, TS)[1]
-
-
-def bin_entries(tris: np.ndarray, V: np.ndarray, W: int, H: int, TS: int) -> int:
-    """How many (tile, drawn triangle) entries BIN makes for these int4 triangles over the projected
-    vertices ``V`` (float4, as PROJECT gives them), in BIN's float32 arithmetic."""
-    a, b, c = (V[tris[:, j]] for j in range(3))
-    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-    on = (tris[:, 3] == 0) & (area < np.float32(-1e-6)) & (a[:, 2] > 0) & (b[:, 2] > 0) & (c[:, 2] > 0)
-    xs, ys = np.stack([a[:, 0], b[:, 0], c[:, 0]], 1), np.stack([a[:, 1], b[:, 1], c[:, 1]], 1)
-    h = np.float32(0.5)
-    x0, x1 = np.floor(xs.min(1) - h).astype(int), np.ceil(xs.max(1) - h).astype(int)
-    y0, y1 = np.floor(ys.min(1) - h).astype(int), np.ceil(ys.max(1) - h).astype(int)
-    on &= ~((x1 < 0) | (y1 < 0) | (x0 >= W) | (y0 >= H))
-    nx = np.minimum(W - 1, x1) // TS - np.maximum(0, x0) // TS + 1
-    ny = np.minimum(H - 1, y1) // TS - np.maximum(0, y0) // TS + 1
-    return int((nx * ny)[on].sum())
-
-
-def bin_bytes(nv: int, nt: int, entries: int, W: int, H: int, TS: int = 32) -> tuple[int, int]:
-    """BIN's source and destination bytes (its layout in ``kernels/host.cl``) for ``nv`` vertices, ``nt``
-    triangles and ``entries`` (tile, drawn triangle) entries."""
-    T = (W // TS) * (H // TS)
-    return 16 * nt + 24 * nv, 64 * nt + 4 * (T + 1) + 4 * T + _pad16(nt) + 16 * nt + 4 * entries
 
 
 @lru_cache(maxsize=None)

@@ -38,7 +38,7 @@ from cellsim.machine import Machine
 from cellsim.plan import Computes, Gather, Scatter, item_numbers, pipelines
 
 from .model import head_faces, load_model, scalp_faces, shaped_base
-from .render import LIGHT, Camera, angles, bilinear_rgba, project, rotation, surface_at
+from .render import LIGHT, Camera, angles, bilinear_rgba, hair_bytes, project, rotation, surface_at
 
 # At screen resolution: a texel of a view is at most a frame pixel over the built-in clips (the head 0.57 to
 # 0.63 m from an 800 px camera: 1.07 to 1.18 texels a frame pixel). 128 px views at 300 px a metre were
@@ -412,7 +412,6 @@ def hair_graph(m: Machine, frame_tiles: np.ndarray | None, db_style: np.ndarray 
            for pi, yi in views]
     # the PPE's part: the views, weights, placement and level at the pose (host.cl fn 26), the four views'
     # hair cover at that level as a summed-area table (fn 27), the tiles that can sample hair (fn 28)
-    from cellsim.kernels.host import hair_bytes
     nb = (S // COVER_BLOCK) ** 2
     cov = g.region("hair cover", nbytes=4 * nb)
     dr = g.region("tiles", nbytes=max(16, DESC * len(tiles)))

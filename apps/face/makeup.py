@@ -40,7 +40,7 @@ from cellsim.machine import Machine
 from cellsim.plan import Computes, Gather, Scatter, item_numbers, pipelines
 
 from .model import FaceModel, load_model
-from .render import Camera, bilinear_rgba, project, rasterise
+from .render import Camera, bilinear_rgba, bin_bytes, project, rasterise
 
 REC = 64
 SETUP = 32
@@ -392,7 +392,6 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
     nv, nt = len(P), len(model.faces)
     # the vertices with their three blend offsets, texture coordinates, triangles
     mesh = g.region("mesh", nbytes=48 * nv + 8 * nv + 16 * nt)
-    from cellsim.kernels.host import bin_bytes
     g.ppe_step("project and bin", None, reads=[mesh], writes=[rec, dr],
                calls=[HostCall("host", 19, nv, 64 * nv),
                       HostCall("host", 14, nv, 64 + 32 * nv),

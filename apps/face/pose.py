@@ -21,7 +21,7 @@ from cellsim.errors import CellsimError
 from cellsim.graph import HostCall, TaskGraph
 from cellsim.machine import Machine
 
-from .render import MIN_GAP, Camera, gap_bytes, surface_bytes
+from .render import MIN_GAP, Camera, gap_bytes, seeding_bytes, surface_bytes
 
 HEADER = 24
 REC = 16
@@ -215,7 +215,6 @@ def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templ
     examined, points fitted). First, each of the ``templates`` points' best match and its sub-pixel peak
     (fn 18) from the matcher's scores; the visibility's vertices take the expression's blend shapes first
     (fn 19)."""
-    from cellsim.kernels.host import seeding_bytes
     from .match import OUT, TPL
     g = TaskGraph(m, name)
     hr = g.region("pose header", nbytes=4 * HEADER)

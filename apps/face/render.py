@@ -261,6 +261,67 @@ def gap_bytes(k: int, n: int, cells: int) -> tuple[int, int]:
     return 8 * (k + n), -(-n // 16) * 16 + 4 * (cells + 1) + 4 * k
 
 
+# The sizes of the PPE's steps' working data (their layouts in kernels/host.cl), for the models' traffic:
+# here, beside gap_bytes and surface_bytes, so that the apps charge them without importing the kernels'
+# Python side (which imports the apps for its counting inputs).
+def _pad16(n: int) -> int:
+    return -(-n // 16) * 16
+
+
+def seeding_bytes(fn: int, n: int, *, kept: int = 0, vertices: int = 0, width: int = 640, height: int = 480,
+                  gap: float = 5.0) -> int:
+    """The bytes fns 21 to 25 read and write (their layouts above) for ``n`` units: the models' traffic.
+    ``kept`` and ``vertices``: EXCLUDE's; ``width``, ``height`` and ``gap``: PLACE's grid."""
+    if fn == 21:
+        return 4 * n + 16 + 8 * n + 4 * 256
+    if fn == 22:
+        return 4 * (kept + n) + 16 + _pad16(4 * n) + _pad16(vertices)
+    if fn == 23:
+        return 4 * n + 16 * n + 4 * 256
+    if fn == 24:
+        return sum(place_bytes(n, gap, width, height))
+    if fn == 25:
+        return 48 * n + 12 * n + 64 * n
+    raise KeyError(fn)
+
+def place_bytes(n: int, g: float, width: int, height: int) -> tuple[int, int]:
+    """PLACE's source and destination bytes (its layout in ``kernels/host.cl``)."""
+    cells = (int(width / np.float32(g)) + 3) * (int(height / np.float32(g)) + 3)
+    return 8 * n, 16 + _pad16(n) + 2 * (-(-cells // 8) * 8) + 2 * n
+
+def bin_entries(tris: np.ndarray, V: np.ndarray, W: int, H: int, TS: int) -> int:
+    """How many (tile, drawn triangle) entries BIN makes for these int4 triangles over the projected
+    vertices ``V`` (float4, as PROJECT gives them), in BIN's float32 arithmetic."""
+    a, b, c = (V[tris[:, j]] for j in range(3))
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    on = (tris[:, 3] == 0) & (area < np.float32(-1e-6)) & (a[:, 2] > 0) & (b[:, 2] > 0) & (c[:, 2] > 0)
+    xs, ys = np.stack([a[:, 0], b[:, 0], c[:, 0]], 1), np.stack([a[:, 1], b[:, 1], c[:, 1]], 1)
+    h = np.float32(0.5)
+    x0, x1 = np.floor(xs.min(1) - h).astype(int), np.ceil(xs.max(1) - h).astype(int)
+    y0, y1 = np.floor(ys.min(1) - h).astype(int), np.ceil(ys.max(1) - h).astype(int)
+    on &= ~((x1 < 0) | (y1 < 0) | (x0 >= W) | (y0 >= H))
+    nx = np.minimum(W - 1, x1) // TS - np.maximum(0, x0) // TS + 1
+    ny = np.minimum(H - 1, y1) // TS - np.maximum(0, y0) // TS + 1
+    return int((nx * ny)[on].sum())
+
+def bin_bytes(nv: int, nt: int, entries: int, W: int, H: int, TS: int = 32) -> tuple[int, int]:
+    """BIN's source and destination bytes (its layout in ``kernels/host.cl``) for ``nv`` vertices, ``nt``
+    triangles and ``entries`` (tile, drawn triangle) entries."""
+    T = (W // TS) * (H // TS)
+    return 16 * nt + 24 * nv, 64 * nt + 4 * (T + 1) + 4 * T + _pad16(nt) + 16 * nt + 4 * entries
+
+def hair_bytes(fn: int, n: int, *, blocks: int = 0) -> int:
+    """The bytes fns 26 to 28 read and write (their layouts above) for ``n`` units; ``blocks``: the
+    cover's, for HAIRTILES (its summed-area table)."""
+    if fn == 26:
+        return 256 + 96 * n + 112 * n
+    if fn == 27:
+        return 4 * n + 16 + 4 * (int(np.sqrt(n)) + 1) ** 2
+    if fn == 28:
+        return 48 + 16 + 4 * (int(np.sqrt(blocks)) + 1) ** 2 + 16 + 32 * n
+    raise KeyError(fn)
+
+
 def surface_bytes(nv: int, nt: int, npx: int, width: int, height: int) -> tuple[int, int]:
     """The source and destination bytes of the PPE's z-buffer read (``kernels/host.cl`` fn 16 SURFACE, its
     layout there) for ``nv`` vertices, ``nt`` triangles and ``npx`` wanted pixels in a ``width`` x ``height``

@@ -414,7 +414,8 @@ def seeding_input(fn: int, n: int):
         gray = cv2.cvtColor(clip[0], cv2.COLOR_RGB2GRAY)
         pick = np.sort(rng.choice(front, n, replace=len(front) < n))
         ev = cv2.cornerMinEigenVal(gray, 8, 3)            # the tracker's texture score (track.texture_score)
-        sc = ev[np.clip(x[pick, 1].astype(int), 0, gray.shape[0] - 1), np.clip(x[pick, 0].astype(int), 0, gray.shape[1] - 1)]
+        xi, yi = (np.clip(x[pick, j].astype(int), 0, gray.shape[1 - j] - 1) for j in (0, 1))
+        sc = ev[yi, xi]
         if fn == 23:
             src, prm, dst = rank_input(sc)
             return src, prm, dst, 0

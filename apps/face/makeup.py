@@ -395,7 +395,8 @@ def makeup_graph(m: Machine, frame_rgba: np.ndarray | None, P: np.ndarray, model
     g.ppe_step("project and bin", None, reads=[mesh], writes=[rec, dr],
                calls=[HostCall("host", 19, nv, 64 * nv),
                       HostCall("host", 14, nv, 64 + 32 * nv),
-                      *(HostCall("host", 15, nt, sum(bin_bytes(nv, nt, entries, W, H, ts))) for ts, entries in L.binned)])
+                      *(HostCall("host", 15, nt, sum(bin_bytes(nv, nt, entries, W, H, ts)))
+                        for ts, entries in L.binned)])
     tr = g.region("makeup layers", mk.blob)
     # the tasks' plans and buffers, then every task's tiles at once from the plan's arrays: per tile, its
     # descriptor, its pixels' rows and its triangles' records gathered by one list; setup, visibility and

@@ -255,6 +255,11 @@ class _Bins(Mapping):
     def __len__(self) -> int:
         return len(self._spans)
 
+    @property
+    def entries(self) -> int:
+        """The (tile, triangle) entries over all tiles."""
+        return len(self._tri)
+
 
 def _tile_bytes(ts, n):
     """A tile buffer's bytes for side ``ts`` and ``n`` triangles (ints, or arrays of them)."""
@@ -292,7 +297,7 @@ def plan_tiles(R: np.ndarray, cam: Camera, max_bytes: int | None = None, binned:
     for (tx, ty) in sorted(levels[FT][0], key=lambda k: (k[1], k[0])):
         place(tx, ty, FT)
     if binned is not None:
-        binned.extend((ts, len(tiles._tri)) for ts, (tiles, _) in sorted(levels.items(), reverse=True))
+        binned.extend((ts, tiles.entries) for ts, (tiles, _) in sorted(levels.items(), reverse=True))
     return out
 
 

@@ -248,8 +248,8 @@ def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templ
         seen = [vr]
     tpl = g.region("templates", nbytes=max(16, TPL * TPL * templates))
     calls = []
-    if seeding is not None and seeding[1]:
-        kept, cands, nv, _, _ = seeding
+    kept, cands, nv, examined, fitted = seeding if seeding is not None else (0,) * 5
+    if cands:
         calls.append(HostCall("host", 22, cands, seeding_bytes(22, cands, kept=kept, vertices=nv)))
     if gap is not None and gap[1]:
         calls.append(HostCall("host", 20, gap[1], sum(gap_bytes(*gap))))
@@ -258,13 +258,11 @@ def timing_graph(m: Machine, counts: list[int], iters: int, reseeded: int, templ
         calls.append(HostCall("host", 13, scores, 104 * scores))
         if seeding is not None:
             calls.append(HostCall("host", 23, scores, seeding_bytes(23, scores)))
-    if seeding is not None:
-        _, _, _, examined, fitted = seeding
-        if fitted:
-            calls.append(HostCall("host", 21, fitted, seeding_bytes(21, fitted)))
-        if examined:
-            calls.append(HostCall("host", 24, examined, seeding_bytes(24, examined, width=width, height=height,
-                                                                         gap=MIN_GAP)))
+    if fitted:
+        calls.append(HostCall("host", 21, fitted, seeding_bytes(21, fitted)))
+    if examined:
+        calls.append(HostCall("host", 24, examined, seeding_bytes(24, examined, width=width, height=height,
+                                                                     gap=MIN_GAP)))
     calls.append(HostCall("stream", 0, TPL * TPL * templates, 2 * TPL * TPL * templates))
     g.ppe_step(f"{name} re-seed", None, reads=[hr, *seen], writes=[tpl], calls=calls)
     return g

@@ -220,7 +220,7 @@ def cmd_run_face(args) -> int:
               frames=args.frames, chin=args.chin, trace=args.trace, camera_sim=args.camera_sim,
               progress=_progress(args), compare=_compare(args, m), kernel_variant=args.kernel_variant,
               show_points=args.show_points, clip_name="second" if args.second_clip else "builtin",
-              host_procs=args.host_procs)
+              host_procs=args.host_procs, frames_in_flight=args.frames_in_flight)
     _write_report(args, rep)
     q, w = rep["quality"], rep["workload"]
     fw, fh = rep["config"]["frame"]
@@ -236,9 +236,11 @@ def cmd_run_face(args) -> int:
         ph = ", ".join(f"{k} {v['ms']:.2f} ({v['bound_by']})" for k, v in s["phases"].items())
         print(f"  {name:13s} {s['ms_per_frame']:7.3f} ms/frame simulated ({s['fps']:.0f} fps; paper budget "
               f"33.3 ms): {ph}")
-    print(f"  host {rep['host']['ms_per_frame']:.1f} ms/frame on {rep['host']['device']} (median frame; the "
-          f"{rep['host']['kernel_variant']} build of the kernels; {rep['host']['host_procs']} process"
-          f"{'es, tracking and render overlapped' if rep['host']['host_procs'] == 2 else ''})")
+    h = rep["host"]
+    print(f"  host {h['ms_per_frame']:.1f} ms/frame on {h['device']} (median frame; the "
+          f"{h['kernel_variant']} build of the kernels; {h['host_procs']} process"
+          f"{'es, tracking and render overlapped' if h['host_procs'] == 2 else ''}, "
+          f"{h['frames_in_flight']} frame{'s' if h['frames_in_flight'] > 1 else ''} in flight)")
     if "stopped" in q:
         print(f"cellsim: error: stopped at frame {q['stopped']['frame']}: {q['stopped']['error']} "
               f"(the report and video hold the frames before it)", file=sys.stderr)
@@ -694,6 +696,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="2: a frame's make-up and hair render in a second process while this one tracks the next "
                         "frame; 1: one after the other here; the same results (default: 2 on a host with two "
                         "cores or more)")
+    s.add_argument("--frames-in-flight", type=int, choices=[1, 2], default=None,
+                   help="with two processes, the frames the render stage may hold: 2 sends frame k while frame "
+                        "k - 1 still renders, so neither stage waits on the other's slow frames; 1 waits for each "
+                        "frame to come back; the same results (default: 2 with two processes)")
     s.add_argument("--show-points", action="store_true",
                    help="in --video-out, draw the tracked points (green kept, red lost) and the selected model on the "
                         "camera's side (the video shows the camera's frame beside the result)")

@@ -16,8 +16,8 @@ In one run, on frames of the built-in clip (640 x 480):
    the paper's 33.3 ms budget (30 fps). Each phase is split into the Python that builds its graphs and
    the graphs' runs on PoCL (`FunctionalResult.seconds`: the transfers and the kernels);
 4. the app's own frame loop (`stages.frames`, host build) with the render stage (make-up and hair) in a
-   second process beside the tracking of the next frame, with one frame in flight (as the app runs it)
-   and with two, against the same loop in one process (the baseline), in alternating rounds, with the
+   second process beside the tracking of the next frame, with one frame in flight and with two (as the
+   app runs it by default: `--frames-in-flight`), against the same loop in one process (the baseline), in alternating rounds, with the
    pixels checked equal, each round's throughput, and each 2-process round's CPU: the tracker's and the
    render worker's seconds a frame, and the host's cores busy and stolen (Linux's /proc): this shared
    host's slow spells are the same work taking more CPU, not stolen time.
@@ -111,10 +111,11 @@ def main() -> int:
     return 0
 
 
-def overlapped(cell, frames: int = 16, rounds: int = 3) -> None:
+def overlapped(cell, frames: int = 26, rounds: int = 3) -> None:
     """The app's frame loop (``stages.frames``, host build) with the render stage in a second process, one
-    frame in flight (2, as ``cellsim run face`` runs it) or two (2+: frame k + 1 is submitted while frame
-    k still renders, so that neither stage's slow frames wait for the other's), against the same loop in
+    frame in flight (2: ``cellsim run face --frames-in-flight 1``) or two (2+, as ``cellsim run face`` runs
+    it: frame k + 1 is submitted while frame k still renders, so that neither stage's slow frames wait for
+    the other's), against the same loop in
     one process (1, the baseline), in alternating rounds so that all three meet the same spells of this
     noisy host. Each round tracks the clip from its first frame; the first three frames of a round are not
     counted (the worker's first kernel builds). A round's figure is the median of its frame times; its
@@ -160,8 +161,8 @@ def overlapped(cell, frames: int = 16, rounds: int = 3) -> None:
     print(f"the whole frame as `cellsim run face` runs it ({frames} frames, host build, median per round; "
           f"{rounds} rounds, alternating):")
     labels = {"1": "1 process: track, then render (baseline)",
-              "2": "2 processes: render of frame k beside tracking k+1",
-              "2+": "2 processes, 2 frames in flight"}
+              "2": "2 processes, 1 frame in flight",
+              "2+": "2 processes, 2 frames in flight (the app's)"}
     for kind in kinds:
         ms = np.array(per[kind])
         print(f"  {labels[kind]:52s} {' '.join(f'{v:6.1f}' for v in ms)} ms   {1e3 / np.median(ms):5.1f} fps   "

@@ -547,12 +547,19 @@ def test_face_is_sweepable(tmp_path):
     assert rows[2]["ms:track"] < rows[1]["ms:track"]                  # fewer points, less matching
 
 
-def test_a_failure_mid_clip_keeps_the_frames_done(cell, tmp_path, face_stops_at_frame_3):
+@pytest.mark.parametrize("procs, flight, chunk", [(2, 1, None), (2, 2, 2), (1, 1, None)])
+def test_a_failure_mid_clip_keeps_the_frames_done(cell, tmp_path, face_stops_at_frame_3, monkeypatch,
+                                                  procs, flight, chunk):
     """A frame that cannot be tracked stops the run with its error, and the report and the video keep
-    every frame before it."""
+    every frame before it: in one process, and in two with one frame in flight or two (in runs of two
+    frames here, so that the frame fails in the second run, with the first already timed)."""
     from cellsim.apps.face import app
+    if chunk:
+        monkeypatch.setattr(app, "CHUNK", chunk)
     out = tmp_path / "partial.mp4"
-    rep = app.run(cell, frames=6, hair=None, video_out=str(out), progress=False)
+    rep = app.run(cell, frames=6, hair=None, video_out=str(out), progress=False, host_procs=procs,
+                  frames_in_flight=flight)
+    assert rep["host"]["frames_in_flight"] == flight and rep["host"]["host_procs"] == procs
     assert rep["quality"]["stopped"] == {"frame": 3, "error": face_stops_at_frame_3}
     assert rep["workload"]["frames"] == 3 and rep["simulated"]["cell-be"]["ms_per_frame"] > 0
     cap = cv2.VideoCapture(str(out))
@@ -560,6 +567,45 @@ def test_a_failure_mid_clip_keeps_the_frames_done(cell, tmp_path, face_stops_at_
     while cap.read()[0]:
         n += 1
     assert n == 3
+
+
+def test_two_frames_in_flight_give_the_same_run_and_time_nothing_while_a_frame_renders(cell, monkeypatch):
+    """``cellsim run face`` with two frames in flight (in runs of three frames here) gives the report of
+    one frame in flight: the same quality, the same simulated frames, each frame timed once and in
+    order. Every frame is timed on the models with nothing in the render stage, with one frame in flight
+    or two (a render working on beside the models' timing would make the loop's frames look faster)."""
+    from cellsim.apps.face import app, stages
+    monkeypatch.setattr(app, "CHUNK", 3)
+    made, seen = [], []
+    real_renderer, real_phases = app.renderer, app.frame_phases
+
+    def renderer(*a, **k):
+        made.append(real_renderer(*a, **k))
+        return made[-1]
+
+    def phases(gm, **k):
+        if gm is cell:                          # (the compared PC times the same frames)
+            seen.append((len(made[-1]._pending), k["gray"].copy()))
+        return real_phases(gm, **k)
+    monkeypatch.setattr(app, "renderer", renderer)
+    monkeypatch.setattr(app, "frame_phases", phases)
+    reps, grays = {}, {}
+    for flight in (1, 2):
+        seen.clear()
+        reps[flight] = app.run(cell, frames=8, progress=False, host_procs=2, frames_in_flight=flight)
+        assert isinstance(made[-1], stages.Worker) and made[-1].depth == flight
+        assert [n for n, _ in seen] == [0] * 7, flight               # frames 1 to 7, none rendering meanwhile
+        grays[flight] = [g for _, g in seen]
+    one, two = reps[1], reps[2]
+    assert one["quality"] == two["quality"] and one["simulated"] == two["simulated"]
+    assert all(np.array_equal(a, b) for a, b in zip(grays[1], grays[2]))     # the same frames, in order
+    assert not np.array_equal(grays[2][0], grays[2][1])
+    assert two["host"]["frames_in_flight"] == 2 and one["host"]["frames_in_flight"] == 1
+    # runs of three (0-2, 3-5, 6-7): each run's last two frames come back with nothing left to track (not
+    # timed); one frame in flight times every frame but the clip's last
+    assert one["host"]["frames_timed"] == 7 and two["host"]["frames_timed"] == 2
+    with pytest.raises(CellsimError, match="second process"):
+        app.run(cell, frames=2, progress=False, host_procs=1, frames_in_flight=2)
 
 
 def test_pose_normal_equations_on_the_spes_equal_numpy_and_converge(cell, device):

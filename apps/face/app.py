@@ -43,9 +43,19 @@ KERNEL_VARIANTS = {
     "spu": "the SPE kernels as the SPU runs them, the programs the machines time"}
 HOST_PROCS = {
     1: "one process: each frame tracked, then made up and restyled",
-    2: "two processes, a pipeline one frame deep: a frame's make-up and hair render in a second process "
-       "while this one tracks the next frame (apps/face/stages.py); ms_per_frame is the time from tracking "
-       "a frame to collecting the one before"}
+    2: "two processes: a frame's make-up and hair render in a second process while this one tracks the "
+       "next frame (apps/face/stages.py)"}
+FRAMES_IN_FLIGHT = {
+    1: "one frame in flight: frame k is sent to the render once frame k - 1 is collected and timed on the "
+       "models; ms_per_frame is the time from tracking frame k + 1 to collecting frame k (the models' "
+       "timing, after it, is not counted)",
+    2: "two frames in flight: frame k is sent to the render while frame k - 1 still renders, so neither "
+       "stage's slow frames wait for the other's; the frames run in runs of CHUNK, each run tracked and "
+       "rendered with nothing else in the loop and then timed on the models, so that the render never "
+       "works on while the models' timing runs (which would make the loop's frames look faster); "
+       "ms_per_frame is the time from tracking frame k + 2 to collecting frame k, the last two frames of "
+       "a run (collected with nothing left to track) not counted"}
+CHUNK = 30                  # frames a run (two in flight): a second of video held before it is timed
 CAMERA_NOISE = 4.0          # grey levels, the gesture demo's simulated camera
 CAMERA_SEED = 3
 
@@ -104,7 +114,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         video_out: str | None = None, frames: int | None = None, chin: str | None = None,
         trace: str | None = None, camera_sim: bool = False, progress: bool = True,
         compare: list | None = None, kernel_variant: str = "host", show_points: bool = False,
-        clip_name: str = "builtin", host_procs: int | None = None) -> dict:
+        clip_name: str = "builtin", host_procs: int | None = None, frames_in_flight: int | None = None) -> dict:
     """Track, make up and restyle ``video`` (default: the built-in clip), timing every frame on ``machine``
     and on each of ``compare`` (default: the Opteron PC). ``kernel_variant``: the build of the SPE kernels
     the host runs ("host", the default, or "spu", the programs the machines time; the same results).
@@ -112,7 +122,9 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
     draws the tracked points and the selected model on the camera's side. ``clip_name``: which of the
     built-in clips (``clip.CLIPS``) runs when there is no ``video``. ``host_procs``: 2 overlaps the tracking
     of a frame with the render of the one before in a second process (``stages.py``), 1 runs them one after
-    the other here; the same results (default: 2 where the host has two cores or more)."""
+    the other here; the same results (default: 2 where the host has two cores or more).
+    ``frames_in_flight``: with two processes, how many frames the render stage may hold (1 or 2,
+    ``FRAMES_IN_FLIGHT``; default 2); the same results."""
     from tqdm import tqdm
 
     from cellsim.report import make_report
@@ -146,6 +158,14 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
     timed = [(machine, machine)] + [(c, graph_machine(c)) for c in compare]   # (timed on, graphs built for)
     if host_procs is None:
         host_procs = 2 if (os.cpu_count() or 1) >= 2 else 1
+    if host_procs not in HOST_PROCS:
+        raise CellsimError(f"face: --host-procs must be 1 or 2, not {host_procs}")
+    if frames_in_flight is None:
+        frames_in_flight = 2 if host_procs == 2 else 1
+    if frames_in_flight not in FRAMES_IN_FLIGHT:
+        raise CellsimError(f"face: --frames-in-flight must be 1 or 2, not {frames_in_flight}")
+    if frames_in_flight == 2 and host_procs == 1:
+        raise CellsimError("face: two frames in flight need the render in a second process (--host-procs 2)")
     t0 = time.perf_counter()
     if kernel_variant not in KERNEL_VARIANTS:
         raise CellsimError(f"no kernel variant {kernel_variant!r}: one of {', '.join(KERNEL_VARIANTS)}")
@@ -198,15 +218,34 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
 
     # The two host stages overlap (``stages.py``): frame k's make-up and hair render in the render stage
     # while this process tracks frame k + 1; the timing on the models and the video come after, alone.
+    # With two in flight the frames run in runs of CHUNK: each run's frames are held (with the graphs they
+    # ran) until the run is collected, then timed, so that the render does not work on while the models run.
     t_s = time.perf_counter()
-    stage = renderer(host_procs, machine, st.model, cam, tex, db, dev, kernel_variant)
+    stage = renderer(host_procs, machine, st.model, cam, tex, db, dev, kernel_variant, depth=frames_in_flight)
     stage_ms = (time.perf_counter() - t_s) * 1e3
+    run_len = len(clip) if frames_in_flight == 1 else CHUNK
+    bar = tqdm(total=len(clip), desc="face", unit="frame", disable=not progress)
+
+    def done(fr: Frame, built: dict) -> None:
+        finish(fr, built)
+        bar.update()
     try:
-        for fr in tqdm(stages.frames(tracker, stage, clip), total=len(clip), desc="face", unit="frame",
-                       disable=not progress):
-            if fr.seconds is not None:
-                host_ms.append(fr.seconds * 1e3)
-            finish(fr, stage.graphs())
+        for a in range(0, len(clip), run_len):
+            held: list = []
+            try:
+                for fr in stages.frames(tracker, stage, clip, a, min(len(clip), a + run_len)):
+                    if fr.seconds is not None:
+                        host_ms.append(fr.seconds * 1e3)
+                    if frames_in_flight == 1:
+                        done(fr, stage.graphs())
+                    else:
+                        held.append((fr, stage.graphs()))
+            except FrameError:          # the run's frames before the one that failed are kept
+                for fr, built in held:
+                    done(fr, built)
+                raise
+            for fr, built in held:
+                done(fr, built)
     except FrameError as err:      # keep what is done: report and video up to here
         if err.frame == 0:
             if vw is not None:
@@ -219,6 +258,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         raise
     finally:
         stage.close()
+        bar.close()
 
     if stopped and not any(sims.values()):    # nothing was timed: the error is the result
         if vw is not None:
@@ -279,7 +319,9 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                   "hair_image": [hs, hs], "hair_views_blended": 4},
         host={"device": dev.description, **host_times(host_ms), "init_ms": init_ms, **model_times(model_ms),
               "kernel_variant": kernel_variant, "kernel_variant_is": KERNEL_VARIANTS[kernel_variant],
-              "host_procs": host_procs, "host_procs_are": HOST_PROCS[host_procs], "render_stage_start_ms": stage_ms},
+              "host_procs": host_procs, "host_procs_are": HOST_PROCS[host_procs],
+              "frames_in_flight": frames_in_flight, "frames_in_flight_are": FRAMES_IN_FLIGHT[frames_in_flight],
+              "render_stage_start_ms": stage_ms},
         simulated=simulated, quality=q)
 
 

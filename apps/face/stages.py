@@ -403,8 +403,9 @@ class Frame:
         return self.job.k
 
 
-def frames(tracker, stage, clip):
-    """Track and render ``clip`` in order, the tracking of frame k + 1 overlapped with the render of frame
+def frames(tracker, stage, clip, start: int = 0, stop: int | None = None):
+    """Track and render ``clip`` in order (frames ``start`` to ``stop``, default all; ``tracker`` has
+    tracked frame ``start`` - 1), the tracking of frame k + 1 overlapped with the render of frame
     k when ``stage`` is a ``Worker``. Yields each frame once rendered. With one frame in flight (the
     stage's ``depth``: 1 unless a ``Worker`` was given 2) nothing new is submitted until the consumer
     takes the next one, so what it does with a frame (timing it on the models, writing the video) overlaps
@@ -414,16 +415,17 @@ def frames(tracker, stage, clip):
     other's); it renders on while the consumer works, so only a light consumer (the benchmark's) gives a
     frame time of the two stages alone. ``seconds``: from tracking frame k + ``depth`` to collecting frame
     k (one stage after the other with ``Inline``, so the sum of both), None for the frames collected after
-    the clip's last is tracked. Raises ``FrameError`` after yielding every frame before the one that
-    failed."""
+    the last (``stop`` - 1) is tracked. Raises ``FrameError`` after yielding every frame before the one
+    that failed."""
     from collections import deque
     st = tracker.st
     depth = stage.depth
     pending: deque = deque()            # (job, tracker result, points) of the frames in flight, oldest first
-    for k in range(len(clip) + 1):
+    stop = len(clip) if stop is None else stop
+    for k in range(start, stop + 1):
         t1 = time.perf_counter()
         job = failed = None
-        if k < len(clip):
+        if k < stop:
             try:
                 res = tracker.step(clip[k]) if k else None
                 R, t, e = (res.R, res.t, res.expr) if k else (st.R, st.t, st.expr)

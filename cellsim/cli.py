@@ -237,7 +237,8 @@ def cmd_run_face(args) -> int:
         print(f"  {name:13s} {s['ms_per_frame']:7.3f} ms/frame simulated ({s['fps']:.0f} fps; paper budget "
               f"33.3 ms): {ph}")
     h = rep["host"]
-    print(f"  host {h['ms_per_frame']:.1f} ms/frame on {h['device']} (median frame; the "
+    steady = f", {h['steady_ms_per_frame']:.1f} mean from frame 3" if h.get("steady_ms_per_frame") else ""
+    print(f"  host {h['ms_per_frame']:.1f} ms/frame{steady} on {h['device']} (median frame; the "
           f"{h['kernel_variant']} build of the kernels; {h['host_procs']} process"
           f"{'es, tracking and render overlapped' if h['host_procs'] == 2 else ''}, "
           f"{h['frames_in_flight']} frame{'s' if h['frames_in_flight'] > 1 else ''} in flight)")

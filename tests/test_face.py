@@ -604,6 +604,8 @@ def test_two_frames_in_flight_give_the_same_run_and_time_nothing_while_a_frame_r
     # runs of three (0-2, 3-5, 6-7): each run's last two frames come back with nothing left to track (not
     # timed); one frame in flight times every frame but the clip's last
     assert one["host"]["frames_timed"] == 7 and two["host"]["frames_timed"] == 2
+    for rep in (one, two):
+        assert rep["host"]["steady_ms_per_frame"] > 0
     with pytest.raises(CellsimError, match="second process"):
         app.run(cell, frames=2, progress=False, host_procs=1, frames_in_flight=2)
 

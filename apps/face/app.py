@@ -56,6 +56,7 @@ FRAMES_IN_FLIGHT = {
        "ms_per_frame is the time from tracking frame k + 2 to collecting frame k, the last two frames of "
        "a run (collected with nothing left to track) not counted"}
 CHUNK = 30                  # frames a run (two in flight): a second of video held before it is timed
+WARM_FRAMES = 3             # the first frames, whose times hold the render worker's first kernel builds
 CAMERA_NOISE = 4.0          # grey levels, the gesture demo's simulated camera
 CAMERA_SEED = 3
 
@@ -175,7 +176,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
     if truth is not None:
         anchors = Anchors(truth, cam)
         anchors.add(0, st.ids, st.pos)
-    host_ms, sims = [], {m.name: [] for m, _ in timed}
+    host_ms, steady_ms, sims = [], [], {m.name: [] for m, _ in timed}
     model_ms = {m.name: [] for m, _ in timed}
     from cellsim.outputs import VideoWriter
     vw = VideoWriter(video_out, FPS) if video_out else None   # frames stream to the encoder
@@ -236,6 +237,8 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                 for fr in stages.frames(tracker, stage, clip, a, min(len(clip), a + run_len)):
                     if fr.seconds is not None:
                         host_ms.append(fr.seconds * 1e3)
+                        if fr.k >= WARM_FRAMES:
+                            steady_ms.append(fr.seconds * 1e3)
                     if frames_in_flight == 1:
                         done(fr, stage.graphs())
                     else:
@@ -318,6 +321,10 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
                   "hair_views_per_style": len(hairmod.YAWS) * len(hairmod.PITCHES) if db is not None else 0,
                   "hair_image": [hs, hs], "hair_views_blended": 4},
         host={"device": dev.description, **host_times(host_ms), "init_ms": init_ms, **model_times(model_ms),
+              # the loop's throughput: the mean frame after the first kernel builds (with two in flight the
+              # frames' times vary more than with one, and their median reads lower than their mean)
+              "steady_ms_per_frame": float(np.mean(steady_ms)) if steady_ms else None,
+              "steady_fps": 1e3 / float(np.mean(steady_ms)) if steady_ms else None,
               "kernel_variant": kernel_variant, "kernel_variant_is": KERNEL_VARIANTS[kernel_variant],
               "host_procs": host_procs, "host_procs_are": HOST_PROCS[host_procs],
               "frames_in_flight": frames_in_flight, "frames_in_flight_are": FRAMES_IN_FLIGHT[frames_in_flight],

@@ -19,7 +19,8 @@ In one run, on frames of the built-in clip (640 x 480):
    second process beside the tracking of the next frame, with one frame in flight and with two (as the
    app runs it by default: `--frames-in-flight`), against the same loop in one process (the baseline), in alternating rounds, with the
    pixels checked equal, each round's throughput, and each 2-process round's CPU: the tracker's and the
-   render worker's seconds a frame, and the host's cores busy and stolen (Linux's /proc): this shared
+   render worker's seconds a frame, and the host's cores busy and stolen (Linux's /proc), and each
+   frame's latency (from the start of its tracking to its result collected): this shared
    host's slow spells are the same work taking more CPU, not stolen time.
 
 Host times are wall time, best of 3 (the whole frame: the median over frames 4 to 23 of the clip, after
@@ -133,6 +134,7 @@ def overlapped(cell, frames: int = 26, rounds: int = 3) -> None:
     kinds = ("1", "2", "2+")
     per: dict = {k: [] for k in kinds}
     thru: dict = {k: [] for k in kinds}
+    lat: dict = {k: [] for k in kinds}  # each frame's latency: from the start of its tracking to its collection
     use: dict = {"2": [], "2+": []}     # the 2-process rounds' CPU: the tracker's, the worker's, the host's
     same = True
     with stages.renderer(1, cell, model, cam, tex, db, dev, "host", graphs=False) as one, \
@@ -150,6 +152,8 @@ def overlapped(cell, frames: int = 26, rounds: int = 3) -> None:
                         cpu.start()
                     if fr.seconds is not None and fr.k >= 3:
                         ms.append(fr.seconds * 1e3)
+                    if fr.k >= 3:
+                        lat[kind].append(fr.latency * 1e3)
                     at[fr.k] = time.perf_counter()
                     out.append(fr.rendered.rgba)
                 if kind in pids:
@@ -169,6 +173,10 @@ def overlapped(cell, frames: int = 26, rounds: int = 3) -> None:
               f"{np.median(per['1']) / np.median(ms):.2f}x   {np.median(ms) / BUDGET_MS:.2f}x the 33.3 ms budget")
     print("  throughput (wall time a frame over each round):  "
           + ";  ".join(f"{kind} {' '.join(f'{v:.1f}' for v in thru[kind])} ms" for kind in kinds))
+    print("  latency (a frame's tracking begun to its result collected; median, p90 over the rounds):  "
+          + ";  ".join(f"{kind} {np.median(lat[kind]):.1f}, {np.percentile(lat[kind], 90):.1f} ms" for kind in kinds)
+          + "\n  (the loop tracks frame k + 1 before it collects frame k, in one process too, where the render "
+          "of frame k waits for it)")
     print(f"  same pixels in every frame: {same}")
 
     def row(xs, fmt):

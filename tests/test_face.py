@@ -894,13 +894,15 @@ def test_the_render_stage_in_a_second_process_gives_the_same_frames(cell, device
         with stages.renderer(procs, cell, tr.st.model, cam, tex, db, device, "host", depth=depth) as stage:
             if procs == 2:
                 assert stage._proc.pid != __import__("os").getpid() and stage._proc.poll() is None
-            got[procs, depth] = [(fr.k, fr.rendered, fr.job, fr.seconds, stage.graphs())
+            got[procs, depth] = [(fr.k, fr.rendered, fr.job, fr.seconds, stage.graphs(), fr.latency)
                                  for fr in stages.frames(tr, stage, clip)]
     for depth in (1, 2):
         two = got[2, depth]
         assert [g[0] for g in two] == list(range(len(clip))) == [g[0] for g in got[1, 1]]
-        for (k, a, ja, sa, ga), (_, b, jb, sb, gb) in zip(got[1, 1], two):
+        for (k, a, ja, sa, ga, la), (_, b, jb, sb, gb, lb) in zip(got[1, 1], two):
             assert np.array_equal(a.rgba, b.rgba) and np.array_equal(a.P, b.P) and np.array_equal(ja.R, jb.R)
+            # a frame's latency runs from the start of its own tracking, its frame time from a later one's
+            assert la > 0 and lb > 0 and (sb is None or lb >= sb) and (sa is None or la >= sa)
             assert a.views == b.views and np.array_equal(a.A, b.A)
             assert (sa is None) == (k == len(clip) - 1) and (sb is None) == (k >= len(clip) - depth)
             assert set(ga) == set(gb) == {"makeup", "hair"}

@@ -397,6 +397,8 @@ class Frame:
     rendered: Rendered
     seconds: float | None    # the host's frame time: tracking frame k + 1, then collecting frame k (None for
                              # the clip's last frame, collected with nothing left to track)
+    latency: float = 0.0     # from the start of this frame's tracking to its collection (seconds), what the
+                             # consumer did in between included
 
     @property
     def k(self) -> int:
@@ -420,7 +422,7 @@ def frames(tracker, stage, clip, start: int = 0, stop: int | None = None):
     from collections import deque
     st = tracker.st
     depth = stage.depth
-    pending: deque = deque()            # (job, tracker result, points) of the frames in flight, oldest first
+    pending: deque = deque()            # (job, tracker result, points, tracking's start) in flight, oldest first
     stop = len(clip) if stop is None else stop
     for k in range(start, stop + 1):
         t1 = time.perf_counter()
@@ -440,18 +442,19 @@ def frames(tracker, stage, clip, start: int = 0, stop: int | None = None):
                     job, failed = None, FrameError(k, str(err))
         # collect the oldest when the stage holds all it can, and every one when nothing more will come
         while pending and (len(pending) >= depth or job is None):
-            pjob, pres, ppts = pending.popleft()
+            pjob, pres, ppts, pt = pending.popleft()
             try:
                 r = stage.result()
             except CellsimError as err:
                 raise FrameError(pjob.k, str(err)) from None
-            yield Frame(pres, pjob, ppts, r, time.perf_counter() - t1 if job is not None else None)
+            now = time.perf_counter()
+            yield Frame(pres, pjob, ppts, r, now - t1 if job is not None else None, now - pt)
         if failed is not None:
             raise failed
         if job is None:
             return
         stage.submit(job)
-        pending.append((job, res, pts))
+        pending.append((job, res, pts, t1))
 
 
 def renderer(host_procs: int, machine, model, cam: Camera, tex, db, device, variant: str, *, graphs: bool = True,

@@ -24,6 +24,12 @@
  *                    rounded at the end. units: tile pixels.
  * The arithmetic is the numpy reference's (apps/face/render.py, apps/face/makeup.py), in the same order,
  * with contraction off, so both give the same pixels. Work-items own tile rows y = lid (mod lsz).
+ * The host build (CELLSIM_HOST, cellsim/runtime/ocl.py VARIANTS) gives the same bytes with less work on a
+ * CPU: VISIBILITY by one work-item, every row of every triangle in the same triangle order (PoCL runs a
+ * work-group's work-items one after another, and each of sixteen passing over every triangle cost more
+ * than the quads); SHADE row by row (no division a pixel), clamp and min as selects (library calls in
+ * PoCL's host build), and a layer skipped where its four taps are clear (they leave the pixel as it is).
+ * The SPU program the models count is the plain loops.
  */
 #pragma OPENCL FP_CONTRACT OFF
 #include "spe.h"
@@ -63,7 +69,16 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
         for (int i = lid; i < ts * ts; i += lsz) { best[i] = 0.0f; owner[i] = -1; }
         barrier(CLK_LOCAL_MEM_FENCE);
         const float4 lane = (float4)(0.5f, 1.5f, 2.5f, 3.5f);
-        for (int t = 0; t < n; ++t) {
+#ifdef CELLSIM_HOST
+        /* host build: one work-item takes every row of every triangle, the triangles in the same order, so
+           each quad sees the same updates in the same order as with the rows dealt out. PoCL runs a
+           work-group's work-items one after another on one thread, where sixteen of them each passing
+           over every triangle (a face triangle spans a row or two of a tile) cost more than the quads */
+        const int tn = lid == 0 ? n : 0, rstep = 1;
+#else
+        const int tn = n, rstep = lsz;
+#endif
+        for (int t = 0; t < tn; ++t) {
             __local const int *s = setup + SETUP_INTS * t;
             if (!s[5]) continue;
             __local const float *r = rec + REC_FLOATS * t;
@@ -71,11 +86,15 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
             const float cx = r[10], cy = r[11], izc = r[12];
             const float inv = ((__local const float *)s)[0];
             const int bx0 = s[1], bx1 = s[2], by0 = s[3], by1 = s[4];
+#ifdef CELLSIM_HOST
+            const int ys = by0;
+#else
             const int ys = by0 + ((lid - (by0 - y0)) % lsz + lsz) % lsz;
+#endif
             const int qx0 = x0 + ((bx0 - x0) & ~3);        /* the box's first aligned quad */
             __local float4 *best4 = (__local float4 *)best;
             __local int4 *owner4 = (__local int4 *)owner;
-            for (int y = ys; y <= by1; y += lsz) {
+            for (int y = ys; y <= by1; y += rstep) {
                 const float4 fy = (float4)((float)y + 0.5f);
                 for (int x = qx0; x <= bx1; x += 4) {
                     const float4 fx = (float4)((float)x) + lane;
@@ -98,12 +117,29 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
         const int nl = ((__global const int *)params)[0];
         __global const float *lt = (__global const float *)params + 4;
         __local uchar4 *px = (__local uchar4 *)tile;
+#ifdef CELLSIM_HOST
+        /* host build: the same pixels row by row (no division a pixel; which work-item takes a pixel does
+           not change it), and clamp written out as selects (a library call in PoCL's host build; the
+           same value for the finite coordinates here) */
+        for (int ry = 0; ry < ts; ++ry)
+        for (int cx = lid; cx < ts; cx += lsz) {
+            const int i = ry * ts + cx;
+            const int t = owner[i];
+            if (t < 0) continue;
+            __local const float *r = rec + REC_FLOATS * t;
+            const float inv = ((__local const float *)(setup + SETUP_INTS * t))[0];
+            const float fx = (float)(x0 + cx) + 0.5f, fy = (float)(y0 + ry) + 0.5f;
+#define RASTER_CLAMP(x, lo, hi) ((x) > (lo) ? ((x) < (hi) ? (x) : (hi)) : (lo))
+#define RASTER_MIN(a, b) ((a) < (b) ? (a) : (b))
+#else
         for (int i = lid; i < ts * ts; i += lsz) {
             const int t = owner[i];
             if (t < 0) continue;
             __local const float *r = rec + REC_FLOATS * t;
             const float inv = ((__local const float *)(setup + SETUP_INTS * t))[0];
             const float fx = (float)(x0 + i % ts) + 0.5f, fy = (float)(y0 + i / ts) + 0.5f;
+#define RASTER_CLAMP(x, lo, hi) clamp(x, lo, hi)
+#endif
             const float ax = r[0], ay = r[1], bx = r[5], by = r[6], cx = r[10], cy = r[11];
             const float w0 = ((bx - fx) * (cy - fy) - (by - fy) * (cx - fx)) * inv;
             const float w1 = ((cx - fx) * (ay - fy) - (cy - fy) * (ax - fx)) * inv;
@@ -120,8 +156,20 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
                 const float wf = e[4], hf = e[5];
                 if (!(lx >= 0.0f && ly >= 0.0f && lx < wf && ly < hf)) continue;
                 __local const uchar4 *tex = (__local const uchar4 *)(src + arg + (int)e[6]);
-                const float xf = clamp(lx - 0.5f, 0.0f, wf - 1.0f), yf = clamp(ly - 0.5f, 0.0f, hf - 1.0f);
+                const float xf = RASTER_CLAMP(lx - 0.5f, 0.0f, wf - 1.0f), yf = RASTER_CLAMP(ly - 0.5f, 0.0f, hf - 1.0f);
+#ifdef CELLSIM_HOST
+                /* host build: sample.h's bilinear sample with its four taps read first: four clear taps give
+                   c = +0, which leaves f as it is (f (1 - 0) + 0 0): the layer is skipped */
+                const int wi = (int)wf, hi = (int)hf;
+                const int xi = RASTER_MIN((int)xf, wi - 2), yi = RASTER_MIN((int)yf, hi - 2);
+                __local const uchar4 *p0 = tex + yi * wi + xi, *p1 = p0 + wi;
+                if (!(as_uint(p0[0]) | as_uint(p0[1]) | as_uint(p1[0]) | as_uint(p1[1]))) continue;
+                const float ox = xf - (float)xi, oy = yf - (float)yi;
+                const float4 c = (convert_float4(p0[0]) * (1.0f - ox) + convert_float4(p0[1]) * ox) * (1.0f - oy)
+                               + (convert_float4(p1[0]) * (1.0f - ox) + convert_float4(p1[1]) * ox) * oy;
+#else
                 const float4 c = bilinear_rgba(tex, (int)wf, (int)hf, xf, yf);
+#endif
                 const float a = c.w / 255.0f;
                 f = f * (1.0f - a) + c * a;
             }

@@ -85,19 +85,22 @@ def _posed(yaw=20.0, pitch=6.0, roll=8.0, expr=(0.3, 0.0, 0.5)):
     return m, cam, R, t, frame, to_camera(m.shape(dict(zip(("jaw", "blink", "smile"), expr))), R, t)
 
 
-def test_makeup_rasteriser_on_the_spes_equals_the_numpy_reference(cell, device):
+@pytest.mark.parametrize("variant", ["spu", "host"])
+def test_makeup_rasteriser_on_the_spes_equals_the_numpy_reference(cell, device, variant):
+    """The make-up's SPE program, and its host build (kernels/raster.cl), paint the numpy reference's pixels,
+    at the frame's 32-pixel tiles and at the quarters a smaller local store takes."""
     from cellsim.apps.face.makeup import apply_makeup, makeup_layers, makeup_reference, plan_tiles, records, drawn
     m, cam, R, t, frame, P = _posed()
     tex = makeup_layers("glam")
     assert [L.region for L in tex.layers] == ["cheeks", "eyelids", "lips"] and tex.nbytes < 64 * 1024
-    got, g = apply_makeup(cell, frame, P, m, cam, tex, device)
+    got, g = apply_makeup(cell, frame, P, m, cam, tex, device, variant)
     want = makeup_reference(frame, P, m, cam, tex)
     assert np.array_equal(got, want)
     assert (want != frame).any(axis=2).sum() > 5000                  # lips, lids and cheeks were painted
     assert len([t for t in g.tasks if t.is_spe]) == cell.spe.count
     # a smaller local store draws the dense tiles as quarters, with the same pixels
     small = cell.with_overrides({"spe.local_store_bytes": 131072})
-    got_small, _ = apply_makeup(small, frame, P, m, cam, tex, device)
+    got_small, _ = apply_makeup(small, frame, P, m, cam, tex, device, variant)
     assert np.array_equal(got_small, want)
     rec = records(P, m, cam)
     sizes = {ts for _, _, ts, _, _ in plan_tiles(rec[drawn(rec, m)], cam, 20_000)}

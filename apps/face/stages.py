@@ -16,9 +16,11 @@ frame, it would leave the worker idle for as long as it takes.
 ``Worker`` renders in a second process with its own PoCL device. Both give the same pixels and the same
 graphs (``tests/test_face.py``), and the graphs the machines time are the ones the render ran.
 
-The protocol is ``submit(job)`` then ``result()``, one job in flight: the frame loop submits frame k's
-render, tracks frame k + 1, then collects frame k. ``graphs()`` then gives the graphs frame k's render
-ran (built, and pickled across, only when asked for: the app times them, the benchmark does not).
+The protocol is ``submit(job)`` then ``result()``, with one job in flight or two (``Worker``'s
+``depth``): the frame loop (``frames``) submits frame k's render, tracks frame k + 1, then collects frame
+k (with two, frame k - 1). ``graphs()`` then gives the graphs the collected frame's render ran (built,
+and pickled across, only when asked for: the app times them, the benchmark does not). The app runs two
+in flight by default, in runs of frames it times on the models after each run (``app.CHUNK``).
 """
 from __future__ import annotations
 

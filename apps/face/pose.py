@@ -29,7 +29,6 @@ PART = 64
 USED = 56                    # of a part's floats: A (45), b (9), cost, weight sum
 NPAR = 9
 HUBER_PX = 2.0
-ITERATIONS = 6
 # The PPE's part (kernels/host.cl): per iteration, the parts summed, the damped 9 x 9 solve and the update
 # (fn 11); per round, each point's residual to pick the inliers (fn 12); per re-seeded point its Shi-Tomasi
 # score (fn 13), and each new template cut from the frame (a copy, kernels/stream.cl fn 0).
@@ -111,7 +110,7 @@ def solve_step(parts: np.ndarray, Rm, t, e, lam: float = 1e-3):
     """Sum the parts, solve the damped 9 x 9 system (Levenberg-Marquardt on the diagonal, a ridge on the
     expression weights), apply the update: (R, t, e, cost before the step). The system is filled from
     the upper triangle both ways and damped on its diagonal alone, which gives the same floats as adding
-    the full matrices (a + 0 off the diagonal) in a third of the time: this runs six times a frame."""
+    the full matrices (a + 0 off the diagonal) in a third of the time: this runs four times a frame."""
     tot = parts.sum(axis=0)
     A = np.empty((NPAR, NPAR))
     A[IU] = tot[:45]

@@ -16,7 +16,7 @@
   frame does (a random walk of the sub-pixel errors).
 * **Pose and expression** together, by Gauss-Newton on the SPEs (``pose.py``, ``kernels/pose.cl``):
   rotation, translation and the three expression weights (jaw, blink, smile) from the matched points
-  against the model, Huber-weighted, from the previous frame's values; two rounds of three iterations,
+  against the model, Huber-weighted, from the previous frame's values; two rounds of two iterations,
   the points more than ``OUTLIER_PX`` (or 2.5 medians) from their reprojection dropped after each.
   (``cv2.solvePnP`` for the pose with a separate expression step did as well: 1.08 px and 0.50 degrees
   on the built-in clip against 1.07 px and 0.44 degrees; the SPE solve gives the phase a counted cost.)
@@ -50,7 +50,11 @@ from .render import (MIN_GAP, SUPPORT_PX, Camera, facing, gap_size, project, sup
 N_POINTS = 500
 LOST_MSD = 600.0            # mean squared grey difference per template pixel
 OUTLIER_PX = 3.0
-ROUNDS, ITERS = 2, 3        # Gauss-Newton: rounds of iterations, outliers dropped after each round
+# Gauss-Newton: rounds of iterations, outliers dropped after each round. Two iterations a round track
+# as three did (the built-in clip 0.728 / 1.791 px against 0.722 / 1.797, the expression weights' errors
+# as low or lower; the second clip and the camera-noise clip within 0.02 px); one lets the blink lag
+# (its error 0.016 -> 0.029). docs/FACE.md, round thirteen.
+ROUNDS, ITERS = 2, 2
 EXPR = ("jaw", "blink", "smile")
 HALF = (WIN - TPL) // 2     # 6: the window reaches this far either side of the template
 PULL = 0.1                  # kept points move this share of the way to their reprojection

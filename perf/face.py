@@ -39,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common import CpuUse, best_of  # noqa: E402
 from cellsim.apps.face.clip import builtin_clip, first_chin  # noqa: E402
-from cellsim.apps.face.makeup import (apply_makeup, apply_makeup_tiles, from_tiles, makeup_graph,  # noqa: E402
+from cellsim.apps.face.makeup import (apply_makeup, apply_makeup_tiles, fit_lips, from_tiles, makeup_graph,  # noqa: E402
                                       makeup_layers, makeup_reference, rgb_to_tiles, to_tiles)
 from cellsim.apps.face.match import match, match_graph  # noqa: E402
 from cellsim.apps.face.model import load_model  # noqa: E402
@@ -125,12 +125,13 @@ def overlapped(cell, frames: int = 26, rounds: int = 3) -> None:
     from cellsim.apps.face import hair as hairmod
     from cellsim.apps.face import stages
     from cellsim.apps.face.app import BUDGET_MS
-    from cellsim.apps.face.track import Tracker
+    from cellsim.apps.face.track import EXPR, Tracker
     clip, truth, cam = builtin_clip(n=frames + 4, progress=False)
     chin = first_chin(truth, cam)
     tex, db, dev = makeup_layers("glam"), hairmod.database("bob", progress=False), get_device()
     tr = Tracker(cell, clip[0], cam, chin, device=dev, variant="host")
     model = tr.st.model
+    tex = fit_lips(tex, clip[0], to_camera(model.shape(dict(zip(EXPR, tr.st.expr))), tr.st.R, tr.st.t), model, cam)
     kinds = ("1", "2", "2+")
     per: dict = {k: [] for k in kinds}
     thru: dict = {k: [] for k in kinds}
@@ -218,6 +219,7 @@ def whole_frame(cell, frames: int = 20) -> None:
         for variant in ("host", "spu"):
             tr = Tracker(cell, clip[0], cam, chin, device=dev, variant=variant)
             st, rows = tr.st, []
+            mk = fit_lips(tex, clip[0], to_camera(st.model.shape(dict(zip(EXPR, st.expr))), st.R, st.t), st.model, cam)
             for k in range(1, len(clip)):
                 row = []
                 for phase in ("track", "makeup", "hair"):
@@ -227,7 +229,7 @@ def whole_frame(cell, frames: int = 20) -> None:
                         res = tr.step(clip[k])
                         P = to_camera(st.model.shape(dict(zip(EXPR, res.expr))), res.R, res.t)
                     elif phase == "makeup":
-                        out, _ = apply_makeup_tiles(cell, rgb_to_tiles(clip[k]), P, st.model, cam, tex, dev, variant)
+                        out, _ = apply_makeup_tiles(cell, rgb_to_tiles(clip[k]), P, st.model, cam, mk, dev, variant)
                     else:
                         out = hairmod.apply_hair_tiles(cell, out, db, res.R, res.t, cam, dev, variant)[0]
                         from_tiles(out, cam.width, cam.height)

@@ -282,18 +282,22 @@ def face_report(cell, face_trace, face_video):
 def test_the_lipstick_stays_on_the_lips_on_every_frame(cell, device):
     """The make-up is anchored to the model's own lip region, so it follows the tracked mouth: over all 90
     frames of the built-in clip (the jaw opens to 0.5 mid-clip), the lipstick the SPEs paint (the lips layer
-    alone) falls inside the true lip region (the clip's model at its true pose and expression, the region's
-    support widened by 2 px) for at least 97% of its pixels on every frame. Painting with the first
-    frame's pose throughout gives 18% at worst (median 45%)."""
+    alone, kept to the first frame's lips as the app keeps it: ``fit_lips``) falls inside the true lip
+    region (the clip's model at its true pose and expression, the region's support widened by 2 px) for at
+    least 97% of its pixels on every frame. Painting with the first frame's pose throughout gives 18% at
+    worst (median 45%)."""
     from cellsim.apps.face.clip import builtin_clip, first_chin
-    from cellsim.apps.face.makeup import apply_makeup, makeup_layers
+    from cellsim.apps.face.makeup import apply_makeup, fit_lips, makeup_layers
     from cellsim.apps.face.model import load_model
     from cellsim.apps.face.render import project, rasterise, to_camera
     from cellsim.apps.face.track import EXPR, Tracker
     frames, truth, cam = builtin_clip(progress=False)
     tm = load_model(truth.model)
     tr = Tracker(cell, frames[0], cam, first_chin(truth, cam), device=device, variant="host")
-    lips = makeup_layers("glam", regions=("lips",))
+    st = tr.st
+    lips = fit_lips(makeup_layers("glam", regions=("lips",)), frames[0],
+                    to_camera(st.model.shape(dict(zip(EXPR, st.expr))), st.R, st.t), st.model, cam)
+    assert lips.fit.fitted
     rolled = np.clip((tm.regions["lips"] - 0.4) / 0.4, 0, 1)
     inside = []
     for k in range(len(frames)):
@@ -309,9 +313,45 @@ def test_the_lipstick_stays_on_the_lips_on_every_frame(cell, device):
         w = np.zeros(tri.shape)
         w[hit] = (rolled[tm.faces[tri[hit]]] * bary[hit]).sum(1)
         region = cv2.dilate((w > 0).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-        assert stick.sum() > 1000, k
+        assert stick.sum() > 800, k          # the lips' pixels (1,244 at least; 2,567 before the fit)
         inside.append((stick & region).sum() / stick.sum())
     assert min(inside) >= 0.97, (int(np.argmin(inside)), min(inside))
+
+
+def test_the_lipstick_is_on_the_photographed_lips_not_the_teeth(cell):
+    """The built-in clip's photograph smiles with her teeth showing where the model's lips are, so the
+    model's lip region alone paints her teeth pink. Kept to the first frame's lips (``fit_lips``, an a*
+    split), the lipstick's strength on teeth-coloured pixels of the frame (HSV saturation under 50 and value
+    over 225: a cue the fit does not use) falls from 0.10-0.15 of it to under 0.06 on every tenth frame at
+    the true pose (measured 0.054 at most), and the frame under the lipstick is redder (CIELAB a*) on
+    both clips; the model's region without the fit fails both."""
+    from cellsim.apps.face.clip import builtin_clip, first_chin
+    from cellsim.apps.face.makeup import apply_makeup, fit_lips, makeup_layers
+    from cellsim.apps.face.model import load_model
+    from cellsim.apps.face.render import to_camera
+    from cellsim.apps.face.track import EXPR, Tracker
+    for clip_name, n in (("builtin", 90), ("second", 10)):
+        frames, truth, cam = builtin_clip(n=n, progress=False, clip=clip_name)
+        tm = load_model(truth.model)
+        st = Tracker(cell, frames[0], cam, first_chin(truth, cam), variant="host").st
+        region = makeup_layers("glam", regions=("lips",))
+        fitted = fit_lips(region, frames[0], to_camera(st.model.shape(dict(zip(EXPR, st.expr))), st.R, st.t),
+                          st.model, cam)
+        assert fitted.fit.fitted and 0.1 < fitted.fit.kept < 0.9, fitted.fit
+        for k in range(0, n, 10):
+            f = frames[k]
+            P = to_camera(tm.shape(dict(zip(EXPR, truth.expr[k]))), truth.R[k], truth.t[k])
+            hsv = cv2.cvtColor(f, cv2.COLOR_RGB2HSV).astype(int)
+            teeth = (hsv[..., 1] < 50) & (hsv[..., 2] > 225)
+            red = cv2.cvtColor(f, cv2.COLOR_RGB2LAB)[..., 1].astype(float)
+            got = {}
+            for name, mk in (("region", region), ("fitted", fitted)):
+                out, _ = apply_makeup(cell, f, P, tm, cam, mk, None, "host")
+                d = np.abs(out.astype(int) - f).sum(2).astype(float)      # the lipstick's strength
+                got[name] = ((d * teeth).sum() / d.sum(), (d * red).sum() / d.sum())
+            if clip_name == "builtin":
+                assert got["region"][0] > 0.09 and got["fitted"][0] < 0.06, (k, got)
+            assert got["fitted"][1] > got["region"][1] + 3, (clip_name, k, got)
 
 
 def test_the_second_clip_is_tracked_too(cell):

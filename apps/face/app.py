@@ -27,7 +27,7 @@ from cellsim.sim.analysis import weighted_utilisation
 
 from . import hair as hairmod, stages
 from .clip import CLIP_FRAMES, CLIPS, FPS, Anchors, builtin_clip, first_chin
-from .makeup import STYLES as MAKEUP_STYLES, makeup_layers
+from .makeup import STYLES as MAKEUP_STYLES, fit_lips, makeup_layers
 from .match import POS
 from .model import load_model
 from .render import Camera, project, rotation_error_deg, to_camera
@@ -173,6 +173,9 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
     tracker = Tracker(machine, clip[0], cam, chin_pts, device=dev, variant=kernel_variant)
     init_ms = (time.perf_counter() - t0) * 1e3
     st = tracker.st
+    if tex is not None:                     # the lipstick kept to the first frame's lips (set-up, once)
+        tex = fit_lips(tex, clip[0], to_camera(st.model.shape(dict(zip(EXPR, st.expr))), st.R, st.t), st.model,
+                       cam)
     if truth is not None:
         anchors = Anchors(truth, cam)
         anchors.add(0, st.ids, st.pos)
@@ -313,7 +316,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         "face",
         machines=[machine, *compare],
         config={"machine": machine.effective(), "compared": [c.name for c in compare], "source": source, "makeup": makeup,
-                "hair": hair, "frame": [cam.width, cam.height], "focal_px": cam.focal, "budget_ms": BUDGET_MS},
+                "lips": None if tex is None or tex.fit is None else tex.fit._asdict(), "hair": hair, "frame": [cam.width, cam.height], "focal_px": cam.focal, "budget_ms": BUDGET_MS},
         workload={"frames": done, "points": float(np.mean(points)) if points else 0.0,
                   "positions_per_point": POS * POS, "template": [8, 8], "window": [20, 20],
                   "triangles": triangles, "models": 11,

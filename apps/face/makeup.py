@@ -5,7 +5,8 @@ in screen tiles (``kernels/raster.cl``), and a numpy reference that gives the sa
   upper lids and lipstick, each covering only its region's box in texture space (about 40 KB in all).
   A layer's alpha is the style's opacity times its region's per-vertex weight (``model.REGIONS``),
   rasterised in texture space and blurred. The shade pass blends them in that order. Styles: ``natural``,
-  ``glam``, ``bold`` (``STYLES``).
+  ``glam``, ``bold`` (``STYLES``). The app keeps the lipstick to the lips its first frame shows inside
+  the model's region (``fit_lips``: not the teeth of a smile, nor the skin the region reaches over).
 * **Frame layout.** The frame is RGBA in main memory, tile-major (32 x 32 tiles of 4 KB, ``to_tiles``):
   a tile is one DMA transfer, and tasks that own different tiles own disjoint memory (the PPE converts
   the camera's rows in its frame-prep step).
@@ -27,7 +28,7 @@ in screen tiles (``kernels/raster.cl``), and a numpy reference that gives the sa
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -62,6 +63,16 @@ class Layer:
     res: int                  # texels per unit of texture coordinate
 
 
+class LipFit(NamedTuple):
+    """``fit_lips``' record: whether the lips layer was kept to the frame's lips, the a* threshold, how
+    much redder the lips were than the rest of the region (a* units), and the share of the layer's
+    alpha kept."""
+    fitted: bool
+    threshold: float
+    separation: float
+    kept: float
+
+
 @dataclass(frozen=True)
 class Makeup:
     """A style's layers packed as the SPE reads them: ``blob`` (each layer's texels, 16-byte aligned) and
@@ -71,6 +82,7 @@ class Makeup:
     layers: tuple
     blob: np.ndarray
     params: np.ndarray
+    fit: LipFit | None = None  # how the lipstick was kept to a frame's lips (``fit_lips``); None: not fitted
 
     @property
     def nbytes(self) -> int:
@@ -114,6 +126,11 @@ def makeup_layers(style: str = "glam", scale: float = 1.0, regions: tuple = ORDE
         rgba[..., :3] = rgb
         rgba[..., 3] = np.clip(a[y0:y1, x0:x1] * 255 + 0.5, 0, 255).astype(np.uint8)
         layers.append(Layer(region, rgba, int(x0), int(y0), res))
+    return _pack(style, layers)
+
+
+def _pack(style: str, layers, fit: LipFit | None = None) -> Makeup:
+    """The layers packed as the SPE reads them (``Makeup``)."""
     parts, table, off = [], [], 0
     for L in layers:
         h, w = L.rgba.shape[:2]
@@ -123,7 +140,71 @@ def makeup_layers(style: str = "glam", scale: float = 1.0, regions: tuple = ORDE
         off += len(raw) + (-len(raw) % 16)
     params = np.concatenate([np.array([len(layers), 0, 0, 0], np.int32).view(np.float32),
                              np.array(table, np.float32)])
-    return Makeup(style, tuple(layers), np.concatenate(parts), params)
+    return Makeup(style, tuple(layers), np.concatenate(parts), params, fit)
+
+
+LIP_SEPARATION = 4.0          # CIELAB a* units (OpenCV's 8-bit scale): lips at least this much redder than
+                              # the rest of the lip region, or the region is kept as it is
+LIP_RAMP = 3.0                # a* units either side of the threshold over which a texel fades in
+
+
+def fit_lips(mk: Makeup, frame_rgb: np.ndarray, P: np.ndarray, model: FaceModel, cam: Camera) -> Makeup:
+    """``mk`` with its lipstick kept to the photographed lips: the lips layer's texels are looked up in
+    ``frame_rgb`` at the posed vertices ``P`` (the tracker's first frame and its located pose), and those
+    the frame shows as lip (redder than the rest of the model's lip region: a weighted Otsu split of
+    CIELAB a*, the classic lip-versus-skin cue) keep their alpha; teeth, the mouth's inside and the skin
+    the region reaches over fade out. The layer's box, so its bytes and the SPE's work, are unchanged;
+    the lipstick never leaves the model's lip region, and it moves with the mesh as before. A region whose
+    lips are not at least ``LIP_SEPARATION`` redder than the rest (a pale mouth, a grey frame) is kept as
+    it is (``Makeup.fit.fitted`` False). Set-up, once per clip, like the layers themselves."""
+    idx = [i for i, L in enumerate(mk.layers) if L.region == "lips"]
+    if not idx:
+        return mk
+    L = mk.layers[idx[0]]
+    h, w = L.rgba.shape[:2]
+    lcam = Camera(L.res, L.res, float(L.res))
+    uvq = np.stack([model.uv[:, 0] - 0.5, model.uv[:, 1] - 0.5, np.ones(len(model.uv))], axis=1)
+    tri, bary = rasterise(uvq, model.faces, lcam, L.x0, L.y0, w, h)
+    alpha = L.rgba[..., 3]
+    on = (tri >= 0) & (alpha > 0)
+    xy = project((P[model.faces[tri[on]]] * bary[on][..., None]).sum(1), cam).astype(np.float32) - 0.5
+    inside = (xy[:, 0] >= 0) & (xy[:, 1] >= 0) & (xy[:, 0] <= cam.width - 1) & (xy[:, 1] <= cam.height - 1)
+    if inside.sum() < 16:
+        return replace(mk, fit=LipFit(False, 0.0, 0.0, 1.0))
+    rgb = cv2.remap(np.ascontiguousarray(frame_rgb), xy[None, :, 0], xy[None, :, 1], cv2.INTER_LINEAR)
+    a = cv2.cvtColor(rgb, cv2.COLOR_RGB2LAB)[0, :, 1].astype(np.float64)
+    wt = alpha[on].astype(np.float64) * inside
+    t, lo, hi = _otsu(a, wt)
+    if hi - lo < LIP_SEPARATION:
+        return replace(mk, fit=LipFit(False, t, hi - lo, 1.0))
+    keep = np.zeros((h, w), np.float32)
+    keep[on] = np.clip((a - (t - LIP_RAMP)) / (2 * LIP_RAMP), 0, 1) * inside
+    # specks of lip colour off the lips (a flushed fold, the nostril's edge) go; the lips' edges stay soft
+    core = cv2.morphologyEx((keep >= 0.5).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    keep = np.minimum(keep, cv2.dilate(core, np.ones((3, 3), np.uint8)).astype(np.float32))
+    keep = cv2.GaussianBlur(keep, (0, 0), L.res / 192)
+    rgba = L.rgba.copy()
+    rgba[..., 3] = np.clip(alpha * keep + 0.5, 0, 255).astype(np.uint8)
+    share = float((rgba[..., 3].astype(np.float64).sum()) / max(1.0, alpha.astype(np.float64).sum()))
+    layers = list(mk.layers)
+    layers[idx[0]] = replace(L, rgba=rgba)
+    return _pack(mk.style, layers, LipFit(True, t, hi - lo, share))
+
+
+def _otsu(v: np.ndarray, wt: np.ndarray) -> tuple[float, float, float]:
+    """The weighted two-class split of ``v`` (Otsu's between-class variance over integer thresholds):
+    (threshold, the lower class's mean, the upper class's)."""
+    best = (-1.0, float(v.mean()), float(v.mean()), float(v.mean()))
+    for t in range(int(np.floor(v.min())) + 1, int(np.ceil(v.max())) + 1):
+        up = v >= t
+        w1, w0 = wt[up].sum(), wt[~up].sum()
+        if w0 <= 0 or w1 <= 0:
+            continue
+        m0, m1 = (v[~up] * wt[~up]).sum() / w0, (v[up] * wt[up]).sum() / w1
+        s = w0 * w1 * (m1 - m0) ** 2
+        if s > best[0]:
+            best = (s, float(t), float(m0), float(m1))
+    return best[1:]
 
 
 def to_tiles(rgba: np.ndarray) -> np.ndarray:

@@ -955,6 +955,41 @@ def test_the_render_stage_in_a_second_process_gives_the_same_frames(cell, device
         assert not np.array_equal(two[1][1].rgba, two[4][1].rgba)
 
 
+def test_the_render_graphs_built_again_are_the_graphs_that_ran(cell, device, stage_setup):
+    """The app times a worker's frame on graphs built again from the frame's set-up
+    (``stages.render_graphs``) instead of the worker's own: over frames of the clip at tracked poses they
+    are the graphs ``render_frame`` ran, task by task (name, kernel, dependencies, declared regions, the
+    PPE's calls, the parameters, every record and list element of every plan), and time the same."""
+    from cellsim.apps.face import stages
+    from cellsim.apps.face.track import Tracker
+    from cellsim.runtime.executor import encode_plan
+    from cellsim.sim import simulate
+    clip, cam, chin, tex, db = stage_setup
+    tr = Tracker(cell, clip[0], cam, chin, device=device, variant="host")
+    model = tr.st.model
+    compared = 0
+    for k in range(1, len(clip)):
+        res = tr.step(clip[k])
+        job = stages.prepare(cell, stages.Job(k, clip[k], res.R.copy(), res.t.copy(), np.array(res.expr, float)),
+                             model, cam, tex, db)
+        _, ran = stages.render_frame(cell, job, model, cam, tex, db, device, "host")
+        again = stages.render_graphs(cell, job, model, cam, tex, db)
+        assert set(ran) == set(again) == {"makeup", "hair"}
+        for name in ran:
+            a, b = ran[name], again[name]
+            assert len(a.tasks) == len(b.tasks) > 1
+            for ta, tb in zip(a.tasks, b.tasks):
+                assert (ta.name, ta.kernel, ta.deps, ta.calls) == (tb.name, tb.kernel, tb.deps, tb.calls)
+                assert [(r.ea, r.size) for r in ta.reads] == [(r.ea, r.size) for r in tb.reads]
+                assert [(r.ea, r.size) for r in ta.writes] == [(r.ea, r.size) for r in tb.writes]
+                if ta.is_spe:
+                    assert all(np.array_equal(x, y) for x, y in zip(encode_plan(ta, 0), encode_plan(tb, 0))), ta.name
+                    assert np.array_equal(np.asarray(ta.params), np.asarray(tb.params))
+            assert simulate(a, cell).makespan_ns == simulate(b, cell).makespan_ns
+            compared += 1
+    assert compared == 2 * (len(clip) - 1)
+
+
 def test_the_hairs_kept_arena_renders_what_a_new_one_renders(cell, device, stage_setup):
     """A render stage keeps the hair's main memory from frame to frame (``runtime.Arena``), so that the
     database views two frames share are not copied again: over frames whose views repeat, change and come

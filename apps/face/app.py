@@ -192,6 +192,8 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
         """Everything after frame k's host stages: the video, the timing on each machine, the scores."""
         k, res, r = fr.k, fr.res, fr.rendered
         f = clip[k]
+        if not built and (tex is not None or db is not None):     # a worker's frame: its graphs built here
+            built = stages.render_graphs(machine, fr.job, st.model, cam, tex, db)
         if vw is not None:
             vw.write(compose(f, r.rgba, makeup=makeup, hair=hair, points=fr.points if show_points else None,
                              ok=None if res is None else res.ok, model=st.model.name))
@@ -225,7 +227,10 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
     # With two in flight the frames run in runs of CHUNK: each run's frames are held (with the graphs they
     # ran) until the run is collected, then timed, so that the render does not work on while the models run.
     t_s = time.perf_counter()
-    stage = renderer(host_procs, machine, st.model, cam, tex, db, dev, kernel_variant, depth=frames_in_flight)
+    # the render worker sends no graphs back: each frame's are built again here from its set-up when it is
+    # timed (``stages.render_graphs``), outside the frame loop
+    stage = renderer(host_procs, machine, st.model, cam, tex, db, dev, kernel_variant, depth=frames_in_flight,
+                     graphs=False)
     stage_ms = (time.perf_counter() - t_s) * 1e3
     run_len = len(clip) if frames_in_flight == 1 else CHUNK
     bar = tqdm(total=len(clip), desc="face", unit="frame", disable=not progress)

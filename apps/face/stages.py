@@ -33,7 +33,7 @@ import numpy as np
 from cellsim.errors import CellsimError
 
 from . import hair as hairmod
-from .makeup import apply_makeup_tiles, from_tiles, makeup_plan, rgb_to_tiles
+from .makeup import apply_makeup_tiles, from_tiles, makeup_graph, makeup_plan, rgb_to_tiles
 from .render import Camera, to_camera
 from .track import EXPR
 
@@ -100,6 +100,24 @@ def render_frame(machine, job: Job, model, cam: Camera, tex, db, device, variant
             machine, out, db, job.R, job.t, cam, device, variant, place=place, footprint=prep["footprint"],
             arena=arena)
     return Rendered(from_tiles(out, cam.width, cam.height, into), *place, P), built
+
+
+def render_graphs(machine, job: Job, model, cam: Camera, tex, db) -> dict:
+    """The graphs ``render_frame`` runs for ``job`` (``makeup``, ``hair``), built again from its set-up
+    (``job.prep``, made by ``prepare``) without the frame's pixels or the hair's views: what the models
+    time. The app builds them here, after a frame is collected, instead of having the render worker send
+    its own (pickling them cost the worker about 4 ms a frame, and this process as much to read them,
+    inside the frame loop); they are the graphs that ran (tests/test_face.py)."""
+    if job.prep is None:
+        job = prepare(machine, job, model, cam, tex, db)
+    prep, built = job.prep, {}
+    if tex is not None:
+        built["makeup"] = makeup_graph(machine, None, prep["P"], model, cam, tex, plan=prep["makeup"])[0]
+    if db is not None:
+        place = prep["place"]
+        built["hair"] = hairmod.hair_graph(machine, None, None, place.views, place.weights, place.A, cam,
+                                           footprint=prep["footprint"])[0]
+    return built
 
 
 class _Stage:
@@ -257,8 +275,9 @@ class Worker(_Stage):
     """The render stage in a second process: a fresh interpreter (``python -m cellsim.apps.face.stages``,
     so the caller's main module is never imported again, as multiprocessing's spawn would) with its own
     PoCL device, talking over a local socket. ``graphs``: whether the graphs each frame ran come back
-    (the app times them; pickling them costs the worker a few ms a frame, after the frame's result is
-    sent). ``depth``: how many frames may be in flight, submitted and not yet collected (1, or 2: see
+    (pickling them costs the worker about 4 ms a frame, after the frame's result is sent, and the
+    receiver as much; the app sends none and builds them again when it times a frame:
+    ``render_graphs``). ``depth``: how many frames may be in flight, submitted and not yet collected (1, or 2: see
     ``frames``)."""
 
     def __init__(self, machine, model, cam: Camera, tex, db, variant: str, *, graphs: bool = True,

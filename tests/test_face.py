@@ -354,6 +354,35 @@ def test_the_lipstick_is_on_the_photographed_lips_not_the_teeth(cell):
             assert got["fitted"][1] > got["region"][1] + 3, (clip_name, k, got)
 
 
+def test_the_first_frame_is_located_in_a_compressed_frame(cell):
+    """A user's video is compressed. Both clips' first frames, saved as JPEG at qualities 90 to 20, are
+    located with both eyes and the mouth within 10 px of the truth. The two largest eye boxes were once
+    taken as the eyes: on the second clip (Grace Hopper, in spectacles) that gave one eye twice at
+    quality 90 and 50, and no second eye at 70, 30 and 20."""
+    from cellsim.apps.face.clip import builtin_clip
+    from cellsim.apps.face.model import load_model
+    from cellsim.apps.face.render import project, to_camera
+    from cellsim.apps.face.track import eye_pair, locate
+    for clip_name in ("builtin", "second"):
+        frames, truth, cam = builtin_clip(n=1, progress=False, clip=clip_name)
+        tm = load_model(truth.model)
+        X = np.array([tm.landmarks["eye_r"], tm.landmarks["eye_l"], tm.landmarks["mouth"]])
+        g = project(to_camera(X, truth.R[0], truth.t[0]), cam)
+        for q in (90, 70, 50, 30, 20):
+            ok, b = cv2.imencode(".jpg", frames[0][..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, q])
+            gray = cv2.cvtColor(cv2.imdecode(b, cv2.IMREAD_COLOR), cv2.COLOR_BGR2GRAY)
+            loc = locate(cell, gray)
+            err = np.linalg.norm(np.vstack([loc.eyes, loc.mouth]) - g, axis=1)
+            assert err.max() < 10, (clip_name, q, err)
+    # the pair: one each side, level, a face's eye gap apart; one eye twice, or a rim beside it, is none
+    eye = (40, 50, 30, 30)
+    assert eye_pair([eye, (120, 52, 30, 30)], 200) == (eye, (120, 52, 30, 30))
+    assert eye_pair([eye, (44, 50, 28, 28)], 200) is None          # the same eye twice
+    assert eye_pair([eye, (150, 50, 30, 30)], 200) is None         # 0.55 of the face apart
+    assert eye_pair([eye, (120, 90, 30, 30)], 200) is None         # not level
+    assert eye_pair([(120, 52, 30, 30), eye], 200) == (eye, (120, 52, 30, 30))
+
+
 def test_the_second_clip_is_tracked_too(cell):
     """The second built-in clip (another photograph, Grace Hopper in spectacles, on the oval model over
     another background): the model is recovered, the mouth located (a face box reaching past the chin once

@@ -83,9 +83,32 @@ def _locator_cascades():
             load_opencv_xml(cv2.data.haarcascades + "haarcascade_eye.xml"))
 
 
+EYE_GAP = (0.28, 0.5)       # the eyes' centres apart, as a share of the face box's width (the clips: 0.36-0.40)
+EYE_LEVEL = 0.12            # and at most this share of it apart in height (a frontal start)
+
+
+def eye_pair(boxes, face_w: int):
+    """Of eye boxes (x, y, w, h) in a face box ``face_w`` wide, the two (image-left first) that look like a
+    pair of eyes: one each side of the face's middle, level within ``EYE_LEVEL`` of its width, their
+    centres ``EYE_GAP`` of it apart, neither more than 1.6 times the other's side; the pair with the most
+    area. None when no two qualify."""
+    c = [(bx + bw / 2, by + bh / 2, bw, (bx, by, bw, bh)) for bx, by, bw, bh in boxes]
+    best, area = None, -1.0
+    for lx, ly, lw, lb in c:
+        for rx, ry, rw, rb in c:
+            if not (lx < face_w / 2 <= rx):
+                continue
+            if not (EYE_GAP[0] * face_w <= rx - lx <= EYE_GAP[1] * face_w and abs(ry - ly) <= EYE_LEVEL * face_w
+                    and max(lw, rw) <= 1.6 * min(lw, rw)):
+                continue
+            if lw * lb[3] + rw * rb[3] > area:
+                best, area = (lb, rb), float(lw * lb[3] + rw * rb[3])
+    return best
+
+
 def locate(m: Machine, gray: np.ndarray, device=None, variant: str = "spu") -> Located:
     """Eyes and mouth in the first frame, on the runtime's detector."""
-    from cellsim.apps.gesture.detect import detect
+    from cellsim.apps.gesture.detect import detect, rect_classes, select_groups
     face_c, eye_c = _locator_cascades()
     faces = detect(m, [face_c], gray, min_size=(60, 60), device=device, variant=variant).boxes[face_c.name]
     if not faces:
@@ -93,12 +116,29 @@ def locate(m: Machine, gray: np.ndarray, device=None, variant: str = "spu") -> L
     x, y, w, h = max(faces, key=lambda r: r[2] * r[3])
     y1 = y + int(h * 0.6)
     roi = np.ascontiguousarray(gray[y:y1, x:x + w])
-    eyes = detect(m, [eye_c], roi, min_size=(w // 8, w // 8), max_size=(w // 3, w // 3),
-                  device=device, variant=variant).boxes[eye_c.name]
-    eyes = sorted(eyes, key=lambda r: -r[2] * r[3])[:2]
-    if len(eyes) < 2:
-        raise CellsimError(f"face: found {len(eyes)} eye(s) in the face at {(x, y, w, h)}; need two")
-    E = np.array(sorted([(x + ex + ew / 2, y + ey + eh / 2) for ex, ey, ew, eh in eyes]))
+    raw = detect(m, [eye_c], roi, min_size=(w // 8, w // 8), max_size=(w // 3, w // 3),
+                 device=device, variant=variant).raw[eye_c.name]
+    # the eyes: a pair of eye boxes that look like two eyes (``eye_pair``) at OpenCV's usual three
+    # neighbours, else two, else one (an eye in a compressed frame can have fewer windows); the two
+    # largest boxes, as before, were at times one eye twice
+    avg, cnt = rect_classes(raw)
+    pair, found = None, []
+    for need in (3, 2, 1):
+        found = select_groups(avg, cnt, need)[0]
+        pair = eye_pair(found, w)
+        if pair is not None:
+            break
+    if pair is None and found:
+        # one eye found (behind spectacles, in a compressed frame, the other's windows can be missing): the
+        # other mirrored across the face box's middle (the start is frontal, and the box centred on the face)
+        one = max(found, key=lambda r: r[2] * r[3])
+        twin = (w - one[0] - one[2], one[1], one[2], one[3])
+        pair = eye_pair([one, twin], w)
+    if pair is None:
+        raise CellsimError(f"face: found {len(found)} eye box(es) in the face at {(x, y, w, h)}, and no two of "
+                           f"them a pair of eyes (one each side of its middle, level, {EYE_GAP[0]} to "
+                           f"{EYE_GAP[1]} of its width apart)")
+    E = np.array([(x + ex + ew / 2, y + ey + eh / 2) for ex, ey, ew, eh in pair])
     # the lip line: darkest smoothed row of the lower face between the eye columns, 0.6 to 1.5 eye
     # distances below the eyes (every model's mouth is 0.83 to 1.22 below; a face box reaching past the chin
     # gave a collar's shadow instead)

@@ -125,13 +125,13 @@ def overlapped(cell, frames: int = 26, rounds: int = 3) -> None:
     from cellsim.apps.face import hair as hairmod
     from cellsim.apps.face import stages
     from cellsim.apps.face.app import BUDGET_MS
-    from cellsim.apps.face.track import EXPR, Tracker
+    from cellsim.apps.face.track import Tracker
     clip, truth, cam = builtin_clip(n=frames + 4, progress=False)
     chin = first_chin(truth, cam)
     tex, db, dev = makeup_layers("glam"), hairmod.database("bob", progress=False), get_device()
     tr = Tracker(cell, clip[0], cam, chin, device=dev, variant="host")
     model = tr.st.model
-    tex = fit_lips(tex, clip[0], to_camera(model.shape(dict(zip(EXPR, tr.st.expr))), tr.st.R, tr.st.t), model, cam)
+    tex = fit_lips(tex, clip[0], tr.st.posed(), model, cam)
     kinds = ("1", "2", "2+")
     per: dict = {k: [] for k in kinds}
     thru: dict = {k: [] for k in kinds}
@@ -219,7 +219,7 @@ def whole_frame(cell, frames: int = 20) -> None:
         for variant in ("host", "spu"):
             tr = Tracker(cell, clip[0], cam, chin, device=dev, variant=variant)
             st, rows = tr.st, []
-            mk = fit_lips(tex, clip[0], to_camera(st.model.shape(dict(zip(EXPR, st.expr))), st.R, st.t), st.model, cam)
+            mk = fit_lips(tex, clip[0], st.posed(), st.model, cam)
             for k in range(1, len(clip)):
                 row = []
                 for phase in ("track", "makeup", "hair"):

@@ -295,8 +295,7 @@ def test_the_lipstick_stays_on_the_lips_on_every_frame(cell, device):
     tm = load_model(truth.model)
     tr = Tracker(cell, frames[0], cam, first_chin(truth, cam), device=device, variant="host")
     st = tr.st
-    lips = fit_lips(makeup_layers("glam", regions=("lips",)), frames[0],
-                    to_camera(st.model.shape(dict(zip(EXPR, st.expr))), st.R, st.t), st.model, cam)
+    lips = fit_lips(makeup_layers("glam", regions=("lips",)), frames[0], st.posed(), st.model, cam)
     assert lips.fit.fitted
     rolled = np.clip((tm.regions["lips"] - 0.4) / 0.4, 0, 1)
     inside = []
@@ -304,8 +303,7 @@ def test_the_lipstick_stays_on_the_lips_on_every_frame(cell, device):
         if k:
             tr.step(frames[k])
         st = tr.st
-        P = to_camera(st.model.shape(dict(zip(EXPR, st.expr))), st.R, st.t)
-        out, _ = apply_makeup(cell, frames[k], P, st.model, cam, lips, device, "host")
+        out, _ = apply_makeup(cell, frames[k], st.posed(), st.model, cam, lips, device, "host")
         stick = np.abs(out.astype(int) - frames[k]).sum(2) >= 6
         Pt = to_camera(tm.shape(dict(zip(EXPR, truth.expr[k]))), truth.R[k], truth.t[k])
         tri, bary = rasterise(Pt, tm.faces, cam)
@@ -335,8 +333,7 @@ def test_the_lipstick_is_on_the_photographed_lips_not_the_teeth(cell):
         tm = load_model(truth.model)
         st = Tracker(cell, frames[0], cam, first_chin(truth, cam), variant="host").st
         region = makeup_layers("glam", regions=("lips",))
-        fitted = fit_lips(region, frames[0], to_camera(st.model.shape(dict(zip(EXPR, st.expr))), st.R, st.t),
-                          st.model, cam)
+        fitted = fit_lips(region, frames[0], st.posed(), st.model, cam)
         assert fitted.fit.fitted and 0.1 < fitted.fit.kept < 0.9, fitted.fit
         for k in range(0, n, 10):
             f = frames[k]

@@ -174,8 +174,7 @@ def run(machine: Machine, *, video: str | None = None, makeup: str | None = "gla
     init_ms = (time.perf_counter() - t0) * 1e3
     st = tracker.st
     if tex is not None:                     # the lipstick kept to the first frame's lips (set-up, once)
-        tex = fit_lips(tex, clip[0], to_camera(st.model.shape(dict(zip(EXPR, st.expr))), st.R, st.t), st.model,
-                       cam)
+        tex = fit_lips(tex, clip[0], st.posed(), st.model, cam)
     if truth is not None:
         anchors = Anchors(truth, cam)
         anchors.add(0, st.ids, st.pos)

@@ -93,6 +93,15 @@ LAYER_RES = {"cheeks": 96, "eyelids": 192, "lips": 192}    # blush is soft; lids
 ORDER = ("cheeks", "eyelids", "lips")                       # drawn bottom to top
 
 
+def texture_raster(model: FaceModel, res: int, x0: int = 0, y0: int = 0, w: int | None = None,
+                   h: int | None = None):
+    """``render.rasterise`` over the model's texture space at ``res`` texels a unit (the window x0, y0, w, h
+    of it): per texel its triangle (-1 where none) and barycentrics. Texture space is a camera image here:
+    (u - 0.5, v - 0.5, 1) projects to pixel (u, v) * res."""
+    P = np.stack([model.uv[:, 0] - 0.5, model.uv[:, 1] - 0.5, np.ones(len(model.uv))], axis=1)
+    return rasterise(P, model.faces, Camera(res, res, float(res)), x0, y0, w, h)
+
+
 @lru_cache(maxsize=None)
 def makeup_layers(style: str = "glam", scale: float = 1.0, regions: tuple = ORDER) -> Makeup:
     """The style's three RGBA layers (blush on the cheeks, eye shadow on the upper lids, lipstick), each
@@ -107,10 +116,7 @@ def makeup_layers(style: str = "glam", scale: float = 1.0, regions: tuple = ORDE
     for region in (r for r in ORDER if r in regions):
         rgb, opacity = STYLES[style][region]
         res = max(16, int(LAYER_RES[region] * scale))
-        cam = Camera(res, res, float(res))
-        # texture space as a camera image: (u - 0.5, v - 0.5, 1) projects to pixel (u, v) * res
-        P = np.stack([m.uv[:, 0] - 0.5, m.uv[:, 1] - 0.5, np.ones(len(m.uv))], axis=1)
-        tri, bary = rasterise(P, m.faces, cam)
+        tri, bary = texture_raster(m, res)
         hit = tri >= 0
         wv = m.regions[region]
         # lips: only the strongly rolled vertices (the roll reaches a little past the lips' edge)
@@ -162,9 +168,7 @@ def fit_lips(mk: Makeup, frame_rgb: np.ndarray, P: np.ndarray, model: FaceModel,
         return mk
     L = mk.layers[idx[0]]
     h, w = L.rgba.shape[:2]
-    lcam = Camera(L.res, L.res, float(L.res))
-    uvq = np.stack([model.uv[:, 0] - 0.5, model.uv[:, 1] - 0.5, np.ones(len(model.uv))], axis=1)
-    tri, bary = rasterise(uvq, model.faces, lcam, L.x0, L.y0, w, h)
+    tri, bary = texture_raster(model, L.res, L.x0, L.y0, w, h)
     alpha = L.rgba[..., 3]
     on = (tri >= 0) & (alpha > 0)
     xy = project((P[model.faces[tri[on]]] * bary[on][..., None]).sum(1), cam).astype(np.float32) - 0.5

@@ -172,6 +172,10 @@ class State:
     toff: np.ndarray = None         # [N, 2] the point's place in its template (from the template's top-left)
     base: np.ndarray = None         # [N] its template's first match score (mean squared difference), NaN before
 
+    def posed(self) -> np.ndarray:
+        """The model's vertices at this pose and expression, in the camera's frame."""
+        return to_camera(self.model.shape(_expr(self.expr)), self.R, self.t)
+
 
 def _expr(e) -> dict:
     return dict(zip(EXPR, e))

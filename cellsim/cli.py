@@ -521,13 +521,15 @@ def cmd_eval(args) -> int:
     sizes = args.size or list(SIZES)
     m, dev = load_machine(args.machine), get_device()
     if args.choose:
+        from .apps.gesture.config import as_point
         chosen = choose_operating_points(m, cascs, sizes=sizes, device=dev, progress=sys.stderr.isatty(),
-                                         varied=not args.plain_hands)
+                                         varied=not args.plain_hands, by=args.score)
         for c, f in zip(cascs, files):
+            c.meta.pop("min_neighbors", None)
             c.meta.update(chosen[c.name])
             c.save(f)
             v = chosen[c.name]
-            print(f"{c.name}: minNeighbors {v['min_neighbors']} (validation detection "
+            print(f"{c.name}: {as_point(v['operating_point'])} (validation detection "
                   f"{v['validation_detection_rate'] if v['validation_detection_rate'] is None else round(v['validation_detection_rate'], 3)}, "
                   f"own FP/frame {v['validation_fp_per_frame']}) -> {f}")
     res = evaluate(m, cascs, sizes=sizes, per_class=args.per_class, seed=args.seed, device=dev,
@@ -816,8 +818,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--size", action="append", type=V.frame_size,
                    metavar="WxH", help="frame size (repeatable; default 320x240 and 640x480)")
     s.add_argument("--seed", type=V.integer(0, 2**31), default=11)
-    s.add_argument("--choose", action="store_true", help="first choose each detector's minNeighbors on validation "
-                   "frames (seed 101) and write it into its file, then evaluate on the held-out frames")
+    s.add_argument("--choose", action="store_true", help="first choose each detector's operating point on "
+                   "validation frames (seed 101) and write it into its file, then evaluate on the held-out frames")
+    s.add_argument("--score", choices=["margin", "count"], default="margin",
+                   help="with --choose: score a group of detected windows by its windows' summed stage margins "
+                        "(default) or by how many they are (OpenCV's minNeighbors)")
     s.add_argument("--out", type=V.output_dir, metavar="DIR", help="write eval.json and roc.png here")
     s.add_argument("--plain-hands", action="store_true",
                    help="the held-out hands as the first evaluation drew them (the base mesh's hand, narrow "

@@ -13,7 +13,9 @@
  *                  ceil4(cw + 4); step 2, 2 * h with h = ceil4((cw + 2) / 2 + 3). units: pixels.
  *   fn 1 CASCADE   src: fn 0's dst; arg: the packed cascade's local-store offset from src (see
  *                  apps/gesture/cascade.py `Cascade.pack`); dst: tw * th bytes, the stages each window
- *                  passes (all of them: detected). Four horizontally adjacent windows run in the lanes of
+ *                  passes (all of them: detected), padded to 16, then tw * th floats: a detected
+ *                  window's summed stage margins (each stage's sum less its threshold), 0 for the rest
+ *                  (the score the app groups detections by: apps/gesture/detect.py). Four horizontally adjacent windows run in the lanes of
  *                  one vector: every corner of a rectangle is two aligned quadword loads and a shuffle
  *                  (as an SPU reads an unaligned quadword), the stage tests are lane masks, and a group
  *                  leaves the cascade when no lane is alive. Variance normalisation as OpenCV's: the inner
@@ -157,31 +159,39 @@ inline void cascade_host(__local const uint *I, __local const uint *Q, __local c
         const uint8 q8 = load8(Q, rH + cW) - load8(Q, r1 + cW) - load8(Q, rH + c1) + load8(Q, r1 + c1);
         const float8 inv = (float8)(norm_host(s8.lo, q8.lo, area), norm_host(s8.hi, q8.hi, area));
         int8 alive = live0, passed = (int8)(0);
+        float8 marg = (float8)(0.0f);
         int si = 0;
         while (si < nst && any(alive.lo) && any(alive.hi)) {
             __local const int *sr = stg + 4 * si;
             const float8 sum = stage_sum8(I, feat, weak + sr[0], sr[1], tab, row0, gx, stride, step, hrow, inv);
             alive &= sum >= (float8)(as_float(sr[2]));
+            marg += sum - (float8)(as_float(sr[2]));
             ++si;
             passed = select(passed, (int8)(si), alive);
         }
         if (si < nst && any(alive)) {
             const int hi = !any(alive.lo);
             int4 a4 = hi ? alive.hi : alive.lo, p4 = hi ? passed.hi : passed.lo;
+            float4 m4 = hi ? marg.hi : marg.lo;
             const float4 inv4 = hi ? inv.hi : inv.lo;
             for (; si < nst; ++si) {
                 __local const int *sr = stg + 4 * si;
                 const float4 sum = stage_sum4(I, feat, weak + sr[0], sr[1], tab, row0, gx + 4 * hi, stride, step,
                                               hrow, inv4);
                 a4 &= sum >= (float4)(as_float(sr[2]));
+                m4 += sum - (float4)(as_float(sr[2]));
                 p4 = select(p4, (int4)(si + 1), a4);
                 if (!any(a4)) break;
             }
-            if (hi) passed.hi = p4; else passed.lo = p4;
+            if (hi) { passed.hi = p4; marg.hi = m4; } else { passed.lo = p4; marg.lo = m4; }
         }
         const int o = wy * tw + gx;
         const int n = min(8, tw - gx);
-        for (int l = 0; l < n; ++l) dst[o + l] = (uchar)passed[l];
+        __local float *mf = (__local float *)(dst + ((tw * th + 15) & ~15));
+        for (int l = 0; l < n; ++l) {
+            dst[o + l] = (uchar)passed[l];
+            mf[o + l] = passed[l] == nst ? marg[l] : 0.0f;
+        }
     }
 }
 #endif
@@ -254,6 +264,7 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
             const float4 inv = select((float4)(1.0f), (float4)(1.0f) / sqrt(convert_float4(nf)), convert_int4(nf > 0));
             int4 alive = live0;
             int4 passed = (int4)(0);
+            float4 marg = (float4)(0.0f);                       /* the summed stage margins */
             for (int si = 0; si < nst; ++si) {
                 __local const int *sr = stg + 4 * si;
                 __local const int *wp = weak + sr[0];
@@ -279,14 +290,17 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
                     wp += 1 + 2 * F;
                 }
                 alive &= sum >= (float4)(as_float(sr[2]));
+                marg += sum - (float4)(as_float(sr[2]));
                 passed = select(passed, (int4)(si + 1), alive);
                 if (!any(alive)) break;
             }
             const int o = wy * tw + gx;
-            if (live0.x) dst[o] = (uchar)passed.x;
-            if (live0.y) dst[o + 1] = (uchar)passed.y;
-            if (live0.z) dst[o + 2] = (uchar)passed.z;
-            if (live0.w) dst[o + 3] = (uchar)passed.w;
+            __local float *mf = (__local float *)(dst + ((tw * th + 15) & ~15));
+            marg = select((float4)(0.0f), marg, passed == (int4)(nst));
+            if (live0.x) { dst[o] = (uchar)passed.x; mf[o] = marg.x; }
+            if (live0.y) { dst[o + 1] = (uchar)passed.y; mf[o + 1] = marg.y; }
+            if (live0.z) { dst[o + 2] = (uchar)passed.z; mf[o + 2] = marg.z; }
+            if (live0.w) { dst[o + 3] = (uchar)passed.w; mf[o + 3] = marg.w; }
         }
 #endif
     }

@@ -42,10 +42,29 @@ def test_kernel_stages_equal_the_numpy_reference(cell, device, face, astronaut):
         if tile.scale != 1:
             continue
         ys, xs = np.mgrid[0:tile.th, 0:tile.tw]
-        want = face.stages_passed(ii, sq, (tile.x0 + xs * sc.step).ravel(), (tile.y0 + ys * sc.step).ravel())
+        want, marg = face.stages_passed(ii, sq, (tile.x0 + xs * sc.step).ravel(), (tile.y0 + ys * sc.step).ravel(),
+                                        with_margins=True)
         o = plan.out_off[(0, t)]
-        assert np.array_equal(out[o:o + tile.tw * tile.th], want)
+        n = tile.tw * tile.th
+        assert np.array_equal(out[o:o + n], want)
+        # after the stage bytes (padded to 16), each window's summed stage margins (0 where not detected)
+        got = out[o + -(-n // 16) * 16:][:4 * n].view(np.float32)
+        np.testing.assert_allclose(got, marg, rtol=1e-5, atol=1e-4)
     assert det.feature_evaluations > det.windows   # every window evaluates at least its first stage
+    # the whole scan: each detected window's summed margins in detect()'s answer equal the reference's
+    full = detect(cell, [face], astronaut, scale_factor=1.1, min_neighbors=0, device=device)
+    hits, got = full.hits[face.name], np.array(full.margins[face.name])
+    assert len(hits) == len(got) > 10 and (got > 0).all()
+    want = np.zeros_like(got)
+    for si in {h[0] for h in hits}:
+        sc = full.plan.scales[si]
+        img = cv2.resize(astronaut, sc.size, interpolation=cv2.INTER_LINEAR_EXACT) if si else astronaut
+        k = [i for i, h in enumerate(hits) if h[0] == si]
+        passed, marg = face.stages_passed(*integrals(img), [hits[i][1] for i in k], [hits[i][2] for i in k],
+                                          with_margins=True)
+        assert (passed == len(face.stages)).all()
+        want[k] = marg
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
 
 
 def test_the_timed_detection_is_charged_the_measured_work(cell, pc, device, face, astronaut):
@@ -122,11 +141,15 @@ def test_run_gesture_takes_other_detectors(tmp_path):
     assert main(["run", "gesture", "--frames", "3", "--no-quality", "--compare", "none", "--detectors", str(plain),
                  "--report", str(rep)]) == 0
     r = json.loads(rep.read_text())
-    assert r["config"]["detectors"] == str(plain) and r["config"]["min_neighbors"] == dict.fromkeys(
+    assert r["config"]["detectors"] == str(plain) and r["config"]["operating_points"] == dict.fromkeys(
         ("palm", "fist", "vsign", "face"), 3)
     assert main(["run", "gesture", "--frames", "3", "--no-quality", "--compare", "none", "--report", str(rep)]) == 0
     r = json.loads(rep.read_text())
-    assert r["config"]["detectors"].startswith("built-in") and r["config"]["min_neighbors"]["vsign"] == 2
+    from cellsim.apps.gesture.app import detectors
+    from cellsim.apps.gesture.config import operating_points
+    assert r["config"]["detectors"].startswith("built-in")
+    assert r["config"]["operating_points"] == {n: p.to_json() for n, p in operating_points(detectors()).items()}
+    assert r["config"]["operating_points"]["vsign"]["by"] == "margin"
 
 
 def test_run_gesture_report_video_and_commands(tmp_path, capsys):
@@ -204,11 +227,16 @@ def test_the_host_build_passes_the_same_stages_as_the_spu_program(cell, device, 
     host = run_functional(g, device, variant="host")
     assert (spu.variant, host.variant) == ("spu", "host")
     # the windows' bytes (a tile's result is padded to 16 bytes; the padding is whatever the local store held)
-    at = [_windows(plan, d).at for d in range(len(cascs))]
+    ws = [_windows(plan, d) for d in range(len(cascs))]
+    at = [w.at for w in ws]
     a, b = spu.read(res), host.read(res)
     for d, c in enumerate(cascs):
         assert np.array_equal(a[at[d]], b[at[d]]), c.name
         assert a[at[d]].max() >= 0.75 * len(c.stages), c.name              # deep windows were exercised
+        # and the same summed margins, window by window (the same float operations in the same order)
+        ma, mb = a.view(np.float32)[ws[d].mat], b.view(np.float32)[ws[d].mat]
+        np.testing.assert_allclose(ma, mb, rtol=1e-6, atol=1e-6, err_msg=c.name)
+        assert (ma > 0).sum() == (a[at[d]] == len(c.stages)).sum(), c.name
     assert a[at[0]].max() == len(face.stages)                              # faces pass all 25 stages
     assert {t.tw % 8 for d in plan.tiles for t in plan.tiles[d]} - {0}    # ragged tiles were exercised
 

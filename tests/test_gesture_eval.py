@@ -207,3 +207,63 @@ def test_detect_takes_a_min_neighbors_per_detector(cell, device):
                      device=device)
     assert len(loose.boxes["face"]) > 3 and mixed.boxes["face"] == []
     assert mixed.boxes["palm"] == loose.boxes["palm"]
+
+
+def test_grouping_by_summed_margins_keeps_the_classes_above_the_point():
+    """By margin, a class of similar windows is scored by its windows' summed margins, kept above the point,
+    and dropped inside a bigger class of higher score; the classes are OpenCV's either way."""
+    from cellsim.apps.gesture.config import Point
+    from cellsim.apps.gesture.detect import group, rect_classes
+    a = [(10, 10, 40, 40), (11, 10, 40, 40), (12, 11, 41, 41)]          # three windows, margins 0.5 each
+    b = [(100, 100, 30, 30)]                                            # one window, margin 2.0
+    inner = [(106, 106, 18, 18), (107, 106, 18, 18)]                     # inside b, margins 0.25 each
+    rects = a + b + inner
+    margins = [0.5, 0.5, 0.5, 2.0, 0.25, 0.25]
+    avg, cnt, score = rect_classes(rects, weights=margins)
+    assert cnt == [3, 1, 2] and score == pytest.approx([1.5, 2.0, 0.5])
+    boxes, sc = group(rects, margins, Point("margin", 1.0))
+    assert boxes == [avg[0], avg[1]] and sc == pytest.approx([1.5, 2.0])
+    boxes, sc = group(rects, margins, Point("margin", 0.0))             # the inner class is inside b, scored less
+    assert boxes == [avg[0], avg[1]]
+    assert group(rects, margins, Point("margin", 1.75))[0] == [avg[1]]
+    # by count the same windows give OpenCV's answer: b (one window) goes at minNeighbors 1
+    assert group(rects, margins, 1)[0] == group_rectangles(rects, 1) == [avg[0], avg[2]]
+
+
+def test_support_and_arbitration_by_margins():
+    """A box's support is its score over its detector's point, so that a palm run at a strict point and a
+    fist at a loose one compare on one scale; by margin as by count."""
+    from cellsim.apps.gesture.config import Point, as_point, operating_points
+    from cellsim.apps.gesture.detect import arbitrate, support
+    assert support(6.0, Point("margin", 2.0)) == 3.0 and support(6, 2) == 3.0 and support(6, 0) == 6.0
+    box = (50, 50, 60, 60)
+    ops = {"palm": Point("margin", 2.0), "fist": Point("margin", 1.0)}
+    kept, scores = arbitrate({"palm": [box], "fist": [box]}, {"palm": [6.0], "fist": [4.0]}, ops, ("palm", "fist"))
+    assert kept == {"palm": [], "fist": [box]} and scores["fist"] == [4.0]
+    ops["fist"] = Point("margin", 2.0)
+    kept, _ = arbitrate({"palm": [box], "fist": [box]}, {"palm": [6.0], "fist": [4.0]}, ops, ("palm", "fist"))
+    assert kept == {"palm": [box], "fist": []}
+    # the files' points: a margin point as the eval writes it, an old file's minNeighbors, or the default
+    for p in (Point("margin", 0.75), Point("count", 4)):
+        assert as_point(p.to_json()) == p
+    a, b, c = _C("palm"), _C("fist"), _C("face")
+    a.meta, b.meta = {"operating_point": {"by": "margin", "at": 0.75}}, {"min_neighbors": 4}
+    assert operating_points([a, b, c]) == {"palm": Point("margin", 0.75), "fist": Point("count", 4),
+                                           "face": Point("count", 3)}
+    with pytest.raises(ValueError, match="'count' or 'margin'"):
+        Point("votes", 1)
+
+
+def test_margin_points_give_the_false_positive_rates_asked():
+    """The ROC's margin thresholds: above the k-th highest score of a detector's groups that match no object of
+    its class, k = the false positives a frame asked times the frames."""
+    box = (20, 20, 40, 40)
+    recs = []
+    for i in range(100):             # every frame: one false group of score i / 10; half hold a palm of score 9
+        t = ("palm", box) if i % 2 else None
+        cl = {"palm": ([(200, 200, 30, 30)] + ([box] if t else []), [1] + ([3] if t else []),
+                       [i / 10] + ([9.0] if t else []), [])}
+        recs.append((cl, t))
+    pts = E.margin_points(recs, "palm", targets=(0.01, 0.05, 0.5))
+    assert [p.at for p in pts] == pytest.approx([0.0, 4.9, 9.4, 9.8])
+    assert all(p.by == "margin" for p in pts)

@@ -22,7 +22,9 @@ def held_out(cell, device):
     cascs = detectors()
     r = evaluate(cell, cascs, sizes=[(320, 240)], per_class=50, seed=11, device=device, progress=False,
                  varied=True)
-    assert r["min_neighbors"] == operating_points(cascs) != {n: 3 for n in FLOORS}   # the files' chosen points
+    ops = operating_points(cascs)
+    assert r["operating_points"] == {n: p.to_json() for n, p in ops.items()} != {n: 3 for n in FLOORS}  # the files'
+    assert {p.by for p in ops.values()} == {"margin"}                              # chosen points, by margins
     return r["sizes"]["320x240"]
 
 

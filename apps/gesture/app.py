@@ -236,8 +236,8 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
         t0 = time.perf_counter()
         det = detect(machine, cascs, gray, scale_factor=SCALE_FACTOR, min_neighbors=ops,
                      max_scales=SCALES, device=dev, variant=kernel_variant)
-        boxes, counts = arbitrate(det.boxes, det.scores, ops, HANDS)
-        gesture, cmd = dec.step(boxes, {n: [support(c, ops[n]) for c in cs] for n, cs in counts.items()})
+        boxes, scores = arbitrate(det.boxes, det.scores, ops, HANDS)
+        gesture, cmd = dec.step(boxes, {n: [support(c, ops[n]) for c in cs] for n, cs in scores.items()})
         host_ms.append((time.perf_counter() - t0) * 1e3)
         windows += det.windows
         evals += det.feature_evaluations
@@ -296,7 +296,8 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
         "gesture",
         machines=[machine, *compare],
         config={"machine": machine.effective(), "compared": [c.name for c in compare], "source": source,
-                "scale_factor": SCALE_FACTOR, "min_neighbors": ops, "smooth": SMOOTH, "hold": HOLD,
+                "scale_factor": SCALE_FACTOR, "operating_points": {n: p.to_json() for n, p in ops.items()},
+                "operating_points_are": {n: str(p) for n, p in ops.items()}, "smooth": SMOOTH, "hold": HOLD,
                 "arbitration": {"among": list(HANDS), "iou": ARBITRATION_IOU},
                 "detectors": str(detectors_dir) if detectors_dir else "built-in (apps/gesture/detectors)"},
         workload={"frame": [w, h], "frames": n, "detectors": [c.name for c in cascs], "scales": SCALES,

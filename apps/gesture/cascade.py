@@ -133,10 +133,12 @@ class Cascade:
         return out
 
     # ------------------------------------------------------------------ reference evaluator
-    def stages_passed(self, ii: np.ndarray, sq: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    def stages_passed(self, ii: np.ndarray, sq: np.ndarray, xs: np.ndarray, ys: np.ndarray,
+                      with_margins: bool = False):
         """Stages each window passes (== len(stages): detected), windows at (xs, ys) of one image whose
         integral images (int64, one row and column of zeros first) are ``ii`` and ``sq``. float32 arithmetic
-        in the kernel's order, so it is the kernel's reference."""
+        in the kernel's order, so it is the kernel's reference. ``with_margins``: also each detected
+        window's summed stage margins (each stage's sum less its threshold; 0 for the other windows)."""
         W, H = self.window
         xs = np.asarray(xs, np.int64)
         ys = np.asarray(ys, np.int64)
@@ -158,6 +160,7 @@ class Cascade:
                     acc = acc + np.float32(wt) * rsum(ii, x, y, w, h).astype(np.float32)
                 cache[i] = (acc * inv).astype(np.float32)
             return cache[i]
+        marg = np.zeros(len(xs), np.float32)
         for s_i, st in enumerate(self.stages):
             tot = np.zeros(len(xs), np.float32)
             for w in st.weak:
@@ -166,8 +169,11 @@ class Cascade:
                     code |= (fval(fi) >= np.float32(t)).astype(np.int64) << b
                 tot = (tot + np.asarray(w.table, np.float32)[code]).astype(np.float32)
             ok = alive & (tot >= np.float32(st.threshold))
+            marg = (marg + (tot - np.float32(st.threshold))).astype(np.float32)
             passed[ok] = s_i + 1
             alive = ok
+        if with_margins:
+            return passed, np.where(passed == len(self.stages), marg, np.float32(0))
         return passed
 
 

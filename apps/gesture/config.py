@@ -1,4 +1,8 @@
 """The gesture app's detection settings, shared by the app, its evaluation and the benchmarks."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
 HANDS = ("palm", "fist", "vsign")
 SCALES = 12
 SCALE_FACTOR = 1.18            # 12 scales: windows of 24 to 24 x 1.18^11 = 147 pixels
@@ -8,7 +12,42 @@ FRAME_FP_BUDGET = 0.1          # false positives per frame, all detectors togeth
 ARBITRATION_IOU = 0.3          # a hand box overlapping another hand detector's better-supported box is dropped
 
 
+@dataclass(frozen=True)
+class Point:
+    """A detector's operating point: what scores a group of detected windows, and the score a group must
+    exceed to be a box. ``by="count"``: the windows in the group, ``at`` OpenCV's minNeighbors (its
+    ``groupRectangles``, exactly); ``by="margin"``: the windows' summed stage margins (each window's sum,
+    over every stage, of the stage's sum less its threshold: how far inside the cascade it is), ``at`` the
+    least summed margin kept (``detect.group``)."""
+    by: str = "count"
+    at: float = MIN_NEIGHBORS
+
+    def __post_init__(self):
+        if self.by not in ("count", "margin"):
+            raise ValueError(f"operating point scored by {self.by!r}: 'count' or 'margin'")
+
+    def to_json(self):
+        return int(self.at) if self.by == "count" else {"by": self.by, "at": float(self.at)}
+
+    def __str__(self):
+        return f"minNeighbors {int(self.at)}" if self.by == "count" else f"summed margins > {self.at:.3g}"
+
+
+def as_point(v) -> Point:
+    """A ``Point`` from a ``Point``, an int (minNeighbors) or its JSON (``Point.to_json``)."""
+    if isinstance(v, Point):
+        return v
+    if isinstance(v, dict):
+        return Point(v.get("by", "count"), float(v["at"]))
+    return Point("count", int(v))
+
+
 def operating_points(cascades) -> dict:
-    """Each detector's minNeighbors: the one chosen for it on validation frames (its file's
-    ``meta.min_neighbors``, written by ``cellsim eval gesture --choose``), else ``MIN_NEIGHBORS``."""
-    return {c.name: int(c.meta.get("min_neighbors", MIN_NEIGHBORS)) for c in cascades}
+    """Each detector's operating point: the one chosen for it on validation frames (its file's
+    ``meta.operating_point``, or ``meta.min_neighbors`` as files before scoring by margins wrote it; both
+    written by ``cellsim eval gesture --choose``), else minNeighbors ``MIN_NEIGHBORS``."""
+    out = {}
+    for c in cascades:
+        v = c.meta.get("operating_point", c.meta.get("min_neighbors", MIN_NEIGHBORS))
+        out[c.name] = as_point(v)
+    return out

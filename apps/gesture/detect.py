@@ -26,7 +26,7 @@ from cellsim.graph import HostCall, TaskGraph
 from cellsim.machine import Machine
 
 from .cascade import Cascade
-from .config import ARBITRATION_IOU, MIN_NEIGHBORS
+from .config import ARBITRATION_IOU, MIN_NEIGHBORS, as_point
 
 TILE_SIDES = (32, 24, 16, 8)
 DESC = 32
@@ -73,7 +73,7 @@ def tile_side(m: Machine, cascade_bytes: int, win, step: int) -> int:
         span = (T - 1) * step + max(win)
         work = _work_bytes(span, span, step)
         tile_in = DESC + span * -(-(span + 15) // 16) * 16
-        if 2 * (work + tile_in + -(-T * T // 16) * 16) + 2 * 8 * (span + 1) <= budget:
+        if 2 * (work + tile_in + _out_bytes(T * T)) + 2 * 8 * (span + 1) <= budget:
             return T
     return TILE_SIDES[-1]
 
@@ -91,6 +91,12 @@ def _work_bytes(cw, ch, step=1):
 
 def _tile_in_bytes(rw, ch):
     return DESC + ch * rw
+
+
+def _out_bytes(nwin: int) -> int:
+    """fn 1's results for a tile of ``nwin`` windows: a byte each (the stages passed), padded to 16, then
+    a float each (a detected window's summed stage margins), padded to 16."""
+    return -(-nwin // 16) * 16 + -(-4 * nwin // 16) * 16
 
 
 @dataclass
@@ -174,7 +180,7 @@ def build_graph(m: Machine, cascades: list[Cascade], gray: np.ndarray | None, im
         plan.tiles[d] = tl
         for t, tile in enumerate(tl):
             plan.out_off[(d, t)] = off
-            off += -(-tile.tw * tile.th // 16) * 16
+            off += _out_bytes(tile.tw * tile.th)
     results = g.region("stages", nbytes=max(off, 16))
     descs = {}
     for d in range(len(cascades)):
@@ -205,7 +211,7 @@ def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results
     max_in = max(_tile_in_bytes(t.rw, t.ch) for t in tiles)
     steps_of = [plan.scales[t.scale].step for t in tiles]
     max_work = max(_work_bytes(t.cw, t.ch, st) for t, st in zip(tiles, steps_of))
-    max_out = max(-(-t.tw * t.th // 16) * 16 for t in tiles)
+    max_out = max(_out_bytes(t.tw * t.th) for t in tiles)
     max_rows = max(t.ch for t in tiles)
     ins = [p.ls.alloc(f"tile{i}", max_in) for i in range(2)]
     lists = [p.ls.alloc(f"list{i}", esz * (1 + max_rows), align=8) for i in range(2)]
@@ -229,7 +235,7 @@ def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results
         p.compute(0, ins[k], works[k], _tile_in_bytes(t.rw, t.ch), dst_size=wb, units=npx, name="integral")
         nwin = t.tw * t.th
         u = -(-t.tw // 4) * t.th * sum(len(w.features) for w in plan.cascades[d].stages[0].weak)
-        osz = -(-nwin // 16) * 16
+        osz = _out_bytes(nwin)
         p.compute(1, works[k], outs[k], wb, dst_size=osz, units=max(1, u),
                   arg=cbuf.offset - works[k].offset, name="cascade")
         plan.steps[(d, first + i)] = (p, len(p.steps) - 1)
@@ -239,7 +245,7 @@ def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results
     p.wait_all()
     lo = plan.out_off[(d, first)]
     last = tiles[-1]
-    hi = plan.out_off[(d, first + len(tiles) - 1)] + -(-last.tw * last.th // 16) * 16
+    hi = plan.out_off[(d, first + len(tiles) - 1)] + _out_bytes(last.tw * last.th)
     g.spe_task(name, "haar", p, reads=[casc, desc, *(regions[s] for s in sorted(touched))],
                writes=[results.slice(lo, hi - lo)])
 
@@ -334,8 +340,9 @@ class Detections:
     graph: object          # the graph, charged with this run's work (shared: valid until the next detect())
     plan: Plan
     units: dict            # (detector, tile) -> group feature evaluations, to time the same work elsewhere
-    scores: dict           # detector name -> windows grouped into each box (OpenCV's neighbours)
+    scores: dict           # detector name -> each box's score at its operating point (``group``)
     variant: str = "spu"   # the build of kernels/haar.cl that ran (cellsim/runtime/ocl.py VARIANTS)
+    margins: dict = field(default_factory=dict)   # detector name -> each raw window's summed stage margins
 
 
 @dataclass
@@ -350,10 +357,11 @@ class _Windows:
     lanes: np.ndarray       # (4, groups) indices into the windows, n for a lane past a tile's last column
     tile_groups: np.ndarray  # each tile's first group (the groups are in tile order)
     cum: np.ndarray         # feature evaluations of a window that evaluated k stages, k = 0..stages
+    mat: np.ndarray         # each window's summed margins: float32 index into the results
 
 
 def _windows(plan: Plan, d: int) -> _Windows:
-    at, scale, sx, sy, box, lanes, gtile = [], [], [], [], [], [], []
+    at, scale, sx, sy, box, lanes, gtile, mat = [], [], [], [], [], [], [], []
     n = ng = 0
     for t, tl in enumerate(plan.tiles[d]):
         sc = plan.scales[tl.scale]
@@ -361,6 +369,7 @@ def _windows(plan: Plan, d: int) -> _Windows:
         x = tl.x0 + (k % tl.tw) * sc.step
         y = tl.y0 + (k // tl.tw) * sc.step
         at.append(plan.out_off[(d, t)] + k)
+        mat.append((plan.out_off[(d, t)] + -(-k.size // 16) * 16) // 4 + k)
         scale.append(np.full(k.size, tl.scale))
         sx.append(x)
         sy.append(y)
@@ -377,15 +386,16 @@ def _windows(plan: Plan, d: int) -> _Windows:
     lanes_a[lanes_a < 0] = n
     return _Windows(np.concatenate(at), np.concatenate(scale), np.concatenate(sx),
                     np.concatenate(sy), np.concatenate(box), lanes_a, np.array(gtile, np.intp),
-                    _cum_features(plan.cascades[d]))
+                    _cum_features(plan.cascades[d]), np.concatenate(mat))
 
 
 def detect(m: Machine, cascades: list[Cascade], gray: np.ndarray, *, scale_factor=1.1, min_neighbors=3,
            min_size=None, max_size=None, max_scales=None, device=None, variant: str = "host") -> Detections:
     """Run the detectors for real (PoCL) and return the grouped detections and the timed graph.
-    ``min_neighbors``: one for all detectors, or a dict by detector name. ``variant``: the build of
-    ``kernels/haar.cl`` to run, ``"host"`` (the same stages passed, by a route faster on a CPU: see the
-    kernel's header) or ``"spu"``, the program the machine models count."""
+    ``min_neighbors``: the operating point (an int: OpenCV's minNeighbors; a ``Point``), one for all
+    detectors or a dict by detector name. ``variant``: the build of ``kernels/haar.cl`` to run, ``"host"``
+    (the same results, by a route faster on a CPU: see the kernel's header) or ``"spu"``, the program the
+    machine models count."""
     from cellsim.runtime import run_functional
     if gray.ndim != 2 or gray.dtype != np.uint8:
         raise CellsimError(f"detect: expected a 2-D uint8 grey image, got {gray.dtype} {gray.shape}")
@@ -394,9 +404,10 @@ def detect(m: Machine, cascades: list[Cascade], gray: np.ndarray, *, scale_facto
     g, plan, res = cached_graph(m, cascades, wh, **scan)
     fill(g, plan, gray)
     out = run_functional(g, device, variant=variant).read(res)
+    fl = out.view(np.float32)
     if not plan.windows:
         plan.windows = [_windows(plan, d) for d in range(len(cascades))]
-    boxes, raw, units, hits, scores = {}, {}, {}, {}, {}
+    boxes, raw, units, hits, scores, margins = {}, {}, {}, {}, {}, {}
     windows = evals = 0
     for d, c in enumerate(cascades):
         w = plan.windows[d]
@@ -413,11 +424,12 @@ def detect(m: Machine, cascades: list[Cascade], gray: np.ndarray, *, scale_facto
         k = np.nonzero(passed == n)[0]
         found = [tuple(b) for b in w.box[k].tolist()]
         raw[c.name] = found
+        margins[c.name] = fl[w.mat[k]].tolist()
         hits[c.name] = list(zip(w.scale[k].tolist(), w.sx[k].tolist(), w.sy[k].tolist()))
-        mn = min_neighbors.get(c.name, 3) if isinstance(min_neighbors, dict) else min_neighbors
-        boxes[c.name], scores[c.name] = group_rectangles(found, mn, with_counts=True)
+        pt = min_neighbors.get(c.name, MIN_NEIGHBORS) if isinstance(min_neighbors, dict) else min_neighbors
+        boxes[c.name], scores[c.name] = group(found, margins[c.name], pt)
     charge(plan, units)
-    return Detections(boxes, raw, hits, windows, evals, g, plan, units, scores, variant)
+    return Detections(boxes, raw, hits, windows, evals, g, plan, units, scores, variant, margins)
 
 
 # ---------------------------------------------------------------------- OpenCV's grouping
@@ -431,13 +443,26 @@ def group_rectangles(rects, min_neighbors: int, eps: float = 0.2, with_counts: b
     return (out, counts) if with_counts else out
 
 
-def rect_classes(rects, eps: float = 0.2) -> tuple[list, list]:
+def group(rects, margins, point) -> tuple[list, list]:
+    """A detector's windows grouped at its operating point (``config.Point``, or an int minNeighbors):
+    (boxes, each box's score). By count, OpenCV's ``groupRectangles`` and the member counts; by margin,
+    the same classes of similar rectangles scored by their windows' summed margins (``select_scored``)."""
+    pt = as_point(point)
+    if pt.by == "count":
+        return group_rectangles(rects, int(pt.at), with_counts=True)
+    avg, _, score = rect_classes(rects, weights=margins)
+    return select_scored(avg, score, pt.at)
+
+
+def rect_classes(rects, eps: float = 0.2, weights=None) -> tuple:
     """groupRectangles' first half: the classes of similar rectangles (OpenCV's SimilarRects: every edge
-    within eps times the mean of the smaller sides; the transitive closure), numbered in order of their first member) as (averaged rectangles, member counts). It
-    does not depend on minNeighbors, so an ROC over minNeighbors computes it once a frame."""
+    within eps times the mean of the smaller sides; the transitive closure), numbered in order of their
+    first member, as (averaged rectangles, member counts), and with ``weights`` (one a rectangle) each
+    class's summed weights third. It does not depend on the operating point, so an ROC computes it once a
+    frame."""
     n = len(rects)
     if not n:
-        return [], []
+        return ([], [], []) if weights is not None else ([], [])
     r = np.asarray(rects, np.int64)
     x, y, w, h = r[:, 0], r[:, 1], r[:, 2], r[:, 3]
     delta = eps * (np.minimum(w[:, None], w[None, :]) + np.minimum(h[:, None], h[None, :])) * 0.5
@@ -461,7 +486,33 @@ def rect_classes(rects, eps: float = 0.2) -> tuple[list, list]:
     np.add.at(sums, cls, r)
     cnt = np.bincount(cls, minlength=k)
     avg = [tuple(int(np.rint(v / cnt[c])) for v in sums[c]) for c in range(k)]
-    return avg, [int(c) for c in cnt]
+    if weights is None:
+        return avg, [int(c) for c in cnt]
+    wsum = np.bincount(cls, weights=np.asarray(weights, np.float64), minlength=k)
+    return avg, [int(c) for c in cnt], [float(v) for v in wsum]
+
+
+def select_scored(avg: list, score: list, at: float, eps: float = 0.2) -> tuple[list, list]:
+    """The classes whose score is above ``at`` and that are not inside a class of higher score (OpenCV's
+    containment test, its margin of eps times the bigger box); (rectangles, scores)."""
+    keep = [i for i in range(len(avg)) if score[i] > at]
+    out, scores = [], []
+    for i in keep:
+        r1, s1 = avg[i], score[i]
+        inside = False
+        for j in keep:
+            r2 = avg[j]
+            if j == i or score[j] <= s1:
+                continue
+            dx, dy = int(np.rint(r2[2] * eps)), int(np.rint(r2[3] * eps))
+            if (r1[0] >= r2[0] - dx and r1[1] >= r2[1] - dy and r1[0] + r1[2] <= r2[0] + r2[2] + dx and
+                    r1[1] + r1[3] <= r2[1] + r2[3] + dy):
+                inside = True
+                break
+        if not inside:
+            out.append(r1)
+            scores.append(s1)
+    return out, scores
 
 
 def select_groups(avg: list, cnt: list, min_neighbors: int, eps: float = 0.2) -> tuple[list, list]:
@@ -490,14 +541,19 @@ def select_groups(avg: list, cnt: list, min_neighbors: int, eps: float = 0.2) ->
     return out, counts
 
 
-def support(count: int, min_neighbors: int) -> float:
-    """A grouped box's support: its member windows over its detector's operating point (minNeighbors, at
-    least 1), so that detectors run at different points compare on one scale."""
-    return count / max(1, min_neighbors)
+def support(score: float, point) -> float:
+    """A grouped box's support: its score over its detector's operating point (``config.Point``, or an int
+    minNeighbors; a count over at least 1, a summed margin over the point's if that is above 0), so that
+    detectors run at different points compare on one scale."""
+    pt = as_point(point)
+    if pt.by == "count":
+        return score / max(1, int(pt.at))
+    return score / pt.at if pt.at > 0 else score
 
 
 def dropped(boxes: dict, counts: dict, min_neighbors: dict, among, thr: float = ARBITRATION_IOU) -> set:
-    """``arbitrate``'s answer as the (detector, box index) pairs it drops."""
+    """``arbitrate``'s answer as the (detector, box index) pairs it drops (``counts``: the boxes' scores,
+    ``min_neighbors``: the detectors' points)."""
     allb = [(n, i, b, support(c, min_neighbors.get(n, MIN_NEIGHBORS)))
             for n in among for i, (b, c) in enumerate(zip(boxes.get(n, []), counts.get(n, [])))]
     drop = set()
@@ -586,7 +642,7 @@ def cascade_cost_layout(n: int):
     cw = COST_WIN - 1 + 24
     work = _work_bytes(cw, cw, 1)
     cas = _cost_cascade(k).pack().nbytes
-    return work + cas + 64, 0, work + cas, work, work
+    return work + cas + _out_bytes(COST_WIN * COST_WIN), 0, work + cas, work, work
 
 
 def cascade_cost_input(n: int):
@@ -602,5 +658,5 @@ def cascade_cost_input(n: int):
     desc = np.array([0, cw, cw, 32, COST_WIN, COST_WIN, 1, 0], np.int32)
     cas = _cost_cascade(k).pack()
     ls = np.concatenate([desc.view(np.uint8), planes[0].view(np.uint8), planes[1].view(np.uint8),
-                         cas.view(np.uint8), np.zeros(64, np.uint8)])
+                         cas.view(np.uint8), np.zeros(_out_bytes(COST_WIN * COST_WIN), np.uint8)])
     return ls, bytes(16)

@@ -30,14 +30,38 @@ import math
 import cv2
 import numpy as np
 
-from .config import (ARBITRATION_IOU, FRAME_FP_BUDGET, HANDS, SCALE_FACTOR, SCALES, VALIDATION_SEED,
-                     operating_points)
+from .config import (ARBITRATION_IOU, FRAME_FP_BUDGET, HANDS, SCALE_FACTOR, SCALES, VALIDATION_SEED, Point,
+                     as_point, operating_points)
 from .data import TEST_PHOTOS, hand_over, photo
-from .detect import detect, dropped, iou, rect_classes, select_groups, support
+from .detect import detect, dropped, iou, rect_classes, select_groups, select_scored, support
 
 MATCH_IOU = 0.4
-NEIGHBOURS = tuple(range(0, 13))     # the ROC's operating points (minNeighbors)
+NEIGHBOURS = tuple(range(0, 13))     # the ROC's operating points by count (minNeighbors)
+# by summed margins: the thresholds at which a detector's own groups that match no object of its class
+# come to these false positives a frame (on the frames at hand, before arbitration), and 0 (every group)
+FP_TARGETS = (0.005, 0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.07, 0.08, 0.1, 0.13, 0.17, 0.25)
 SIZES = ((320, 240), (640, 480))
+
+
+def count_points() -> list:
+    return [Point("count", m) for m in NEIGHBOURS]
+
+
+def margin_points(records: list, name: str, targets=FP_TARGETS) -> list:
+    """The margin thresholds of ``name``'s ROC over stored frames [(classes, truth)] (``_classes``): 0, and
+    the summed margins above which its groups that match no object of its own class number ``targets``
+    a frame (ties aside), ascending (loose to strict)."""
+    false = []
+    for cl, t in records:
+        avg, _, score, _ = cl[name]
+        own = t is not None and t[0] == name
+        false += [sc for b, sc in zip(avg, score) if not (own and iou(b, t[1]) >= MATCH_IOU)]
+    false = np.sort(np.asarray(false, np.float64))[::-1]
+    ats = {0.0}
+    for f in targets:
+        k = int(round(f * len(records)))        # k groups strictly above the (k+1)-th highest score
+        ats.add(float(false[k]) if k < len(false) else 0.0)
+    return [Point("margin", a) for a in sorted(ats)]
 
 
 def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -89,17 +113,36 @@ def held_out_frames(size=(320, 240), per_class: int = 100, seed: int = 11, varie
             yield f, t
 
 
-def _frame_groups(cascs, det, truth, neighbours) -> dict:
-    """Per detector and minNeighbors: the frame's grouped boxes, their member counts, and whether each
-    matches the object (IoU >= ``MATCH_IOU``, any class). {name: {minNeighbors: (boxes, counts, match)}}."""
+def _classes(cascs, det) -> dict:
+    """Per detector: its frame's classes of similar windows (``detect.rect_classes``: averaged boxes, member
+    counts, summed margins) and its raw windows, what every operating point's grouping starts from."""
     out = {}
     for c in cascs:
         raw = det.raw[c.name]
-        avg, cnt = rect_classes(raw)
+        avg, cnt, score = rect_classes(raw, weights=det.margins.get(c.name, [0.0] * len(raw)))
+        out[c.name] = (avg, cnt, score, raw)
+    return out
+
+
+def _frame_groups(cascs, det, truth, points) -> dict:
+    """Per detector and operating point (``points``: one list for every detector, or a list by name; ints
+    are minNeighbors): the frame's grouped boxes, their scores, and whether each matches the object
+    (IoU >= ``MATCH_IOU``, any class). {name: {Point: (boxes, scores, match)}}. ``det``: a ``Detections``
+    or ``_classes``' answer."""
+    cl = det if isinstance(det, dict) else _classes(cascs, det)
+    out = {}
+    for c in cascs:
+        avg, cnt, score, raw = cl[c.name]
         out[c.name] = {}
-        for m in neighbours:
-            boxes, counts = (list(raw), [1] * len(raw)) if m <= 0 else select_groups(avg, cnt, m)
-            out[c.name][m] = (boxes, counts, [truth is not None and iou(b, truth[1]) >= MATCH_IOU for b in boxes])
+        for p in (points[c.name] if isinstance(points, dict) else points):
+            p = as_point(p)
+            if p.by == "margin":
+                boxes, sc = select_scored(avg, score, p.at)
+            elif p.at <= 0:
+                boxes, sc = list(raw), [1] * len(raw)
+            else:
+                boxes, sc = select_groups(avg, cnt, int(p.at))
+            out[c.name][p] = (boxes, sc, [truth is not None and iou(b, truth[1]) >= MATCH_IOU for b in boxes])
     return out
 
 
@@ -107,6 +150,7 @@ def _frame_score(groups: dict, truth, ops: dict) -> tuple[dict, str]:
     """One frame at the points ``ops``, the hand detectors' boxes arbitrated (``detect.arbitrate``, as the
     app does): per detector (hit, false positives), and the hand decision (the app's rule: of the hand
     boxes matching the hand, the one with the most support; "none" when none matches it)."""
+    ops = {n: as_point(v) for n, v in ops.items()}
     at = {n: g[ops[n]] for n, g in groups.items()}
     hands = [n for n in HANDS if n in at]
     if sum(len(at[n][0]) for n in hands) > 1:                # (one box or none: nothing to arbitrate)
@@ -142,33 +186,47 @@ def _tally(frames: list, names: list, ops: dict) -> tuple[dict, dict, dict, dict
     return hits, fps, present, confusion
 
 
-def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 11, neighbours=NEIGHBOURS,
-             device=None, progress: bool = True, varied: bool = True, keep_frames: bool = False) -> dict:
+def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 11, points=None,
+             device=None, progress: bool = True, varied: bool = True, keep_frames: bool = False,
+             by: str | None = None) -> dict:
     """The held-out figures of ``cascs`` at each frame size (module docstring), at each detector's operating
     point (``config.operating_points``); ``varied``: which held-out hands (``held_out_frames``). Each
     detector's ROC varies its own point with the others at theirs (the hand detectors' boxes arbitrated at
-    every point). ``keep_frames``: also return each size's stored
-    frames (``_frame_groups`` and the truth) under ``"_frames"``, for ``choose_operating_points``."""
+    every point), over ``points`` (a list by detector name) or else, scored ``by`` "count" or "margin"
+    (default: as its operating point is), minNeighbors 0 to 12 or the margin thresholds of
+    ``margin_points`` on these frames. ``keep_frames``: also return each size's stored frames
+    (``_frame_groups`` and the truth) and the points under ``"_frames"`` and ``"_points"``, for
+    ``choose_operating_points``."""
     from tqdm import tqdm
     ops = operating_points(cascs)
-    neighbours = tuple(sorted({*neighbours, *ops.values()}))
     names = [c.name for c in cascs]
     result = {"per_class": per_class, "seed": seed, "match": f"IoU >= {MATCH_IOU} with the pasted object's square",
-              "min_neighbors": ops, "scale_factor": SCALE_FACTOR, "scales": SCALES,
+              "operating_points": {n: p.to_json() for n, p in ops.items()},
+              "scale_factor": SCALE_FACTOR, "scales": SCALES,
               "arbitration": f"hand boxes ({', '.join(HANDS)}) overlapping another hand detector's box with more "
                              f"support (IoU >= {ARBITRATION_IOU}) dropped (detect.arbitrate)",
               "held_out_photos": list(TEST_PHOTOS), "sizes": {},
               "hands": "varied: the held-out MakeHuman bodies, forearm, lighting, clutter" if varied else
               "plain: the base mesh's hand, narrow lighting"}
-    stored = {}
+    records = {}
     for W, H in sizes:
         n_frames = per_class * (len(HANDS) + 2)
-        frames = []
+        rec = records[f"{W}x{H}"] = []
         for f, t in tqdm(held_out_frames((W, H), per_class, seed, varied), total=n_frames, desc=f"eval {W}x{H}",
                          unit="frame", disable=not progress):
             det = detect(machine, cascs, f, scale_factor=SCALE_FACTOR, min_neighbors=0, max_scales=SCALES,
                          device=device)
-            frames.append((_frame_groups(cascs, det, t, neighbours), t))
+            rec.append((_classes(cascs, det), t))
+    if points is None:
+        pooled = [r for rec in records.values() for r in rec]
+        points = {n: count_points() if (by or ops[n].by) == "count" else margin_points(pooled, n) for n in names}
+    for n in names:          # the ROC's points, the operating point among them where it is scored alike
+        pts = set(map(as_point, points[n])) | ({ops[n]} if (by or ops[n].by) == ops[n].by else set())
+        points[n] = sorted(pts, key=lambda p: (p.by, p.at))
+    stored = {}
+    for size, rec in records.items():
+        n_frames = len(rec)
+        frames = [(_frame_groups(cascs, cl, t, {n: [*points[n], ops[n]] for n in names}), t) for cl, t in rec]
         hits, fps, present, confusion = _tally(frames, names, ops)
         rates = {}
         for n in names:
@@ -178,9 +236,9 @@ def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 1
         roc = {}
         for n in names:
             roc[n] = []
-            for mn in neighbours:
-                h, fp, _, _ = (hits, fps, present, None) if mn == ops[n] else _tally(frames, [n], {**ops, n: mn})
-                roc[n].append({"min_neighbors": int(mn),
+            for p in points[n]:
+                h, fp, _, _ = (hits, fps, present, None) if p == ops[n] else _tally(frames, [n], {**ops, n: p})
+                roc[n].append({"point": p.to_json(), "label": str(p),
                                "detection_rate": (h[n] / present[n]) if present[n] else None,
                                "false_positives_per_frame": fp[n] / n_frames})
         best = {}
@@ -188,7 +246,7 @@ def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 1
             ok = [p for p in roc[n] if p["false_positives_per_frame"] <= 0.1 and p["detection_rate"] is not None]
             b = max(ok, key=lambda p: (p["detection_rate"], -p["false_positives_per_frame"])) if ok else None
             best[n] = b
-        result["sizes"][f"{W}x{H}"] = {
+        result["sizes"][size] = {
             "frames": n_frames, "detection_rate": rates,
             "false_positives_per_frame": fp_total / n_frames,
             "false_positives_per_frame_ci95": list(poisson_ci(fp_total, n_frames)),
@@ -196,9 +254,10 @@ def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 1
             "roc": roc, "best_at_0.1_fppf": best, "confusion": confusion,
             "meets_target": all(rates[n]["rate"] is not None and rates[n]["rate"] >= 0.9 for n in names)
             and fp_total / n_frames <= 0.1}
-        stored[f"{W}x{H}"] = frames
+        stored[size] = frames
     if keep_frames:
         result["_frames"] = stored
+        result["_points"] = points
     return result
 
 
@@ -217,18 +276,19 @@ def plot_roc(result: dict, path) -> None:
             x = [p["false_positives_per_frame"] for p in pts]
             y = [p["detection_rate"] or 0.0 for p in pts]
             line, = ax.plot(x, y, marker=".", label=size)
-            i = [p["min_neighbors"] for p in pts].index(result["min_neighbors"][n])
-            ax.plot(x[i], y[i], "o", mfc="none", color=line.get_color(), ms=9)
+            at = [i for i, p in enumerate(pts) if p["point"] == result["operating_points"][n]]
+            for i in at:
+                ax.plot(x[i], y[i], "o", mfc="none", color=line.get_color(), ms=9)
         ax.axhline(0.9, color="grey", lw=0.8, ls="--")
         ax.axvline(0.1, color="grey", lw=0.8, ls="--")
         ax.set_xscale("symlog", linthresh=0.01)
         ax.set_xlim(left=0)
         ax.set_ylim(0, 1.02)
-        ax.set_title(f"{n} (minNeighbors {result['min_neighbors'][n]})")
+        ax.set_title(f"{n} ({as_point(result['operating_points'][n])})", fontsize=8)
         ax.set_xlabel("false positives per frame")
     np.atleast_1d(axes)[0].set_ylabel("held-out detection rate")
     np.atleast_1d(axes)[0].legend(loc="lower right", fontsize=8)
-    fig.suptitle(f"held-out ROC over minNeighbors 0..{max(NEIGHBOURS)} (circle: each detector's operating point; "
+    fig.suptitle(f"held-out ROC over each detector's points (circle: its operating point; "
                  f"{result['per_class']} frames a class)", fontsize=9)
     fig.tight_layout()
     from cellsim.outputs import save_figure
@@ -240,12 +300,12 @@ def table(result: dict) -> str:
     """The figures as the text a terminal shows."""
     lines = []
     for size, r in result["sizes"].items():
-        ops = ", ".join(f"{n} {v}" for n, v in result["min_neighbors"].items())
+        ops = ", ".join(f"{n} {as_point(v)}" for n, v in result["operating_points"].items())
         lines.append(f"{size}: {r['frames']} held-out frames ({result['per_class']} a class, and as many empty; "
-                     f"{result.get('hands', 'plain').split(':')[0]} hands), minNeighbors {ops}")
+                     f"{result.get('hands', 'plain').split(':')[0]} hands), operating points: {ops}")
         for n, d in r["detection_rate"].items():
             b = r["best_at_0.1_fppf"][n]
-            best = (f"best at <= 0.1 own FP/frame: {b['detection_rate']:.2f} (minNeighbors {b['min_neighbors']})"
+            best = (f"best at <= 0.1 own FP/frame: {b['detection_rate']:.2f} ({b['label']})"
                     if b else "never at <= 0.1 FP/frame")
             lines.append(f"  {n:6s} detection {d['rate']:.2f}  [{d['ci95'][0]:.2f}, {d['ci95'][1]:.2f}]  "
                          f"own FP/frame {r['false_positives_per_frame_by_detector'][n]:.3f}  {best}")
@@ -261,26 +321,28 @@ def table(result: dict) -> str:
 
 def choose_operating_points(machine, cascs, *, sizes=SIZES, per_class: int = 60, seed: int = VALIDATION_SEED,
                             budget: float = FRAME_FP_BUDGET, device=None, progress: bool = True,
-                            varied: bool = True) -> dict:
-    """Each detector's minNeighbors, chosen together on validation frames (another seed than the
-    evaluation's, so the reported figures are not the ones the choice was made on): of every combination
-    of minNeighbors (0..12 each), the one whose false positives per frame, all detectors together, stay
-    within ``budget`` at every frame size and whose weakest detector's detection rate (over the sizes
-    together) is highest: the target asks every detector for 0.9. Ties go to the higher mean rate, then to
-    fewer false positives, then to the stricter points. The hand detectors are scored together, their
-    boxes arbitrated as the app does (so one hand detector's point changes another's figures); every other
-    detector on its own. Returns {name: (minNeighbors, the validation figures)}."""
+                            varied: bool = True, by: str = "margin") -> dict:
+    """Each detector's operating point, chosen together on validation frames (another seed than the
+    evaluation's, so the reported figures are not the ones the choice was made on), its groups scored
+    ``by`` "count" (minNeighbors 0..12) or "margin" (``margin_points``' thresholds): of every combination
+    of points, the one whose false positives per frame, all detectors together, stay within ``budget`` at
+    every frame size and whose weakest detector's detection rate (over the sizes together) is highest: the
+    target asks every detector for 0.9. Ties go to the higher mean rate, then to fewer false positives, then
+    to the stricter points. The hand detectors are scored together, their boxes arbitrated as the app does
+    (so one hand detector's point changes another's figures); every other detector on its own. Returns
+    {name: the point and the validation figures}."""
     r = evaluate(machine, cascs, sizes=sizes, per_class=per_class, seed=seed, device=device, progress=progress,
-                 varied=varied, keep_frames=True)
-    return _choose(r["_frames"], [c.name for c in cascs], budget, seed, per_class)
+                 varied=varied, keep_frames=True, by=by)
+    return _choose(r["_frames"], [c.name for c in cascs], budget, seed, per_class, r["_points"])
 
 
-def _choose(frames: dict, names: list, budget: float, seed=None, per_class=None) -> dict:
-    """``choose_operating_points``' search over stored frames {size: [(groups, truth)]}."""
+def _choose(frames: dict, names: list, budget: float, seed=None, per_class=None, points=None) -> dict:
+    """``choose_operating_points``' search over stored frames {size: [(groups, truth)]} and each detector's
+    candidate points, loose to strict (default: minNeighbors 0..12)."""
+    points = {n: list(points[n]) if points else count_points() for n in names}
     hands = [n for n in names if n in HANDS]
     others = [n for n in names if n not in HANDS]
     keys = list(frames)
-    P = len(NEIGHBOURS)
 
     cut: dict = {}              # the frames' groups of a subset of the detectors, made once
 
@@ -295,45 +357,51 @@ def _choose(frames: dict, names: list, budget: float, seed=None, per_class=None)
                         {n: fps[n] / len(fr) for n in subset}))
         return out
     # the other detectors alone: rate over the sizes and false positives at each size, per point
-    o_rate = np.zeros((len(others), P))
-    o_fp = np.zeros((len(others), P, len(keys)))
+    o_rate = [np.zeros(len(points[n])) for n in others]
+    o_fp = [np.zeros((len(points[n]), len(keys))) for n in others]
     for d, n in enumerate(others):
-        for i, mn in enumerate(NEIGHBOURS):
-            got = tally([n], {n: mn})
-            o_rate[d, i] = np.mean([r_[n] for r_, _ in got])
-            o_fp[d, i] = [f_[n] for _, f_ in got]
+        for i, p in enumerate(points[n]):
+            got = tally([n], {n: p})
+            o_rate[d][i] = np.mean([r_[n] for r_, _ in got])
+            o_fp[d][i] = [f_[n] for _, f_ in got]
     best = None
     h_figs = {}
-    for hc in itertools.product(range(P), repeat=len(hands)):
-        ops_h = {n: NEIGHBOURS[i] for n, i in zip(hands, hc)}
+    for hc in itertools.product(*(range(len(points[n])) for n in hands)):
+        ops_h = {n: points[n][i] for n, i in zip(hands, hc)}
         got = tally(hands, ops_h) if hands else [({}, {})] * len(keys)
         fp_h = np.array([sum(f_.values()) for _, f_ in got])
         if (fp_h > budget + 1e-12).any():
             continue
         h_rate = [float(np.mean([r_[n] for r_, _ in got])) for n in hands]
         h_fp = {n: [f_[n] for _, f_ in got] for n in hands}
-        for oc in itertools.product(range(P), repeat=len(others)):
-            total = fp_h + sum((o_fp[d, i] for d, i in enumerate(oc)), np.zeros(len(keys)))
+        for oc in itertools.product(*(range(len(points[n])) for n in others)):
+            total = fp_h + sum((o_fp[d][i] for d, i in enumerate(oc)), np.zeros(len(keys)))
             if (total > budget + 1e-12).any():
                 continue
-            rates = h_rate + [o_rate[d, i] for d, i in enumerate(oc)]
+            rates = h_rate + [o_rate[d][i] for d, i in enumerate(oc)]
             key = (min(rates), float(np.mean(rates)), -float(total.max()), sum(hc) + sum(oc))
             if best is None or key > best[0]:
                 best = (key, hc, oc)
                 h_figs = {"rate": h_rate, "fp": h_fp}
     out = {}
     if best is None:                        # nothing within budget: the strictest point for every detector
-        hc, oc = (P - 1,) * len(hands), (P - 1,) * len(others)
-        got = tally(hands, {n: NEIGHBOURS[-1] for n in hands}) if hands else []
+        hc = tuple(len(points[n]) - 1 for n in hands)
+        oc = tuple(len(points[n]) - 1 for n in others)
+        got = tally(hands, {n: points[n][-1] for n in hands}) if hands else []
         h_figs = {"rate": [float(np.mean([r_[n] for r_, _ in got])) for n in hands],
                   "fp": {n: [f_[n] for _, f_ in got] for n in hands}}
     else:
         _, hc, oc = best
     for d, (n, i) in enumerate(zip(hands, hc)):
-        out[n] = (int(NEIGHBOURS[i]), h_figs["rate"][d], h_figs["fp"][n])
+        out[n] = (points[n][i], h_figs["rate"][d], h_figs["fp"][n])
     for d, (n, i) in enumerate(zip(others, oc)):
-        out[n] = (int(NEIGHBOURS[i]), float(o_rate[d, i]), [float(v) for v in o_fp[d, i]])
-    return {n: {"min_neighbors": out[n][0], "validation_detection_rate": float(out[n][1]),
-                "validation_fp_per_frame": [float(v) for v in out[n][2]], "validation_seed": seed,
-                "validation_per_class": per_class, "frame_fp_budget": budget,
-                "arbitrated": n in HANDS} for n in names}
+        out[n] = (points[n][i], float(o_rate[d][i]), [float(v) for v in o_fp[d][i]])
+    res = {}
+    for n in names:
+        p = as_point(out[n][0])
+        res[n] = {"operating_point": p.to_json(), "validation_detection_rate": float(out[n][1]),
+                  "validation_fp_per_frame": [float(v) for v in out[n][2]], "validation_seed": seed,
+                  "validation_per_class": per_class, "frame_fp_budget": budget, "arbitrated": n in HANDS}
+        if p.by == "count":
+            res[n]["min_neighbors"] = int(p.at)
+    return res

@@ -523,15 +523,16 @@ def cmd_eval(args) -> int:
     if args.choose:
         from .apps.gesture.config import as_point
         chosen = choose_operating_points(m, cascs, sizes=sizes, device=dev, progress=sys.stderr.isatty(),
-                                         varied=not args.plain_hands, by=args.score)
+                                         varied=not args.plain_hands, by=args.score,
+                                         per_class=args.validation_per_class)
         for c, f in zip(cascs, files):
             c.meta.pop("min_neighbors", None)
             c.meta.update(chosen[c.name])
             c.save(f)
             v = chosen[c.name]
-            print(f"{c.name}: {as_point(v['operating_point'])} (validation detection "
-                  f"{v['validation_detection_rate'] if v['validation_detection_rate'] is None else round(v['validation_detection_rate'], 3)}, "
-                  f"own FP/frame {v['validation_fp_per_frame']}) -> {f}")
+            print(f"{c.name} -> {f}: " + "; ".join(
+                f"{k} {as_point(p)} (validation detection {v['validation_detection_rate'][k]:.3f}, own FP/frame "
+                f"{v['validation_fp_per_frame'][k]:.3f})" for k, p in v["operating_point"].items()))
     res = evaluate(m, cascs, sizes=sizes, per_class=args.per_class, seed=args.seed, device=dev,
                    progress=sys.stderr.isatty(), varied=not args.plain_hands)
     res["detectors"] = str(d) if d else "built-in (apps/gesture/detectors)"
@@ -553,14 +554,26 @@ def cmd_detect(args) -> int:
     img = cv2.imread(args.image, cv2.IMREAD_GRAYSCALE)
     if img is None:
         raise CellsimError(f"--image {args.image}: not an image OpenCV can read")
+    from .apps.gesture.config import Point, operating_points
     m = load_machine(args.machine)
-    det = detect(m, [casc], img, scale_factor=args.scale_factor, min_neighbors=args.min_neighbors)
+    if args.chosen:
+        if "operating_point" not in casc.meta and "min_neighbors" not in casc.meta:
+            raise CellsimError(f"--chosen: cascade {args.cascade} carries no chosen point (`cellsim eval gesture "
+                               f"--choose` writes one); give --min-neighbors or --min-margin")
+        point = operating_points([casc], (img.shape[1], img.shape[0]))[casc.name]
+    elif args.min_margin is not None:
+        point = Point("margin", args.min_margin)
+    else:
+        point = Point("count", args.min_neighbors)
+    det = detect(m, [casc], img, scale_factor=args.scale_factor, min_neighbors=point)
     boxes = det.boxes[casc.name]
     if args.json:
         from .sim import simulate
         print(json.dumps({"cascade": casc.name, "image": args.image, "size": [img.shape[1], img.shape[0]],
-                          "scale_factor": args.scale_factor, "min_neighbors": args.min_neighbors,
-                          "detections": [list(map(int, b)) for b in boxes], "windows": det.windows,
+                          "scale_factor": args.scale_factor, "operating_point": point.to_json(),
+                          "operating_point_is": str(point),
+                          "detections": [list(map(int, b)) for b in boxes],
+                          "scores": [float(v) for v in det.scores[casc.name]], "windows": det.windows,
                           "feature_evaluations": det.feature_evaluations,
                           "simulated_ms": {m.name: simulate(det.graph, m).makespan_ns / 1e6}}, indent=1))
     else:
@@ -820,6 +833,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=V.integer(0, 2**31), default=11)
     s.add_argument("--choose", action="store_true", help="first choose each detector's operating point on "
                    "validation frames (seed 101) and write it into its file, then evaluate on the held-out frames")
+    s.add_argument("--validation-per-class", type=V.integer(1, 100_000), default=100,
+                   help="with --choose: validation frames per class the points are chosen on")
     s.add_argument("--score", choices=["margin", "count"], default="margin",
                    help="with --choose: score a group of detected windows by its windows' summed stage margins "
                         "(default) or by how many they are (OpenCV's minNeighbors)")
@@ -836,7 +851,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--image", required=True, type=V.input_file)
     s.add_argument("--scale-factor", type=V.real(1.01, 4.0), default=1.1,
                    help="each scale's size over the last's (1.01..4; default 1.1)")
-    s.add_argument("--min-neighbors", type=V.integer(0, 1000), default=3)
+    pt = s.add_mutually_exclusive_group()
+    pt.add_argument("--min-neighbors", type=V.integer(0, 1000), default=3,
+                    help="keep a group of detected windows with more windows than this (OpenCV's; default 3)")
+    pt.add_argument("--min-margin", type=V.real(0.0, 1e9), metavar="SCORE",
+                    help="keep a group whose windows' summed stage margins are above SCORE instead")
+    pt.add_argument("--chosen", action="store_true",
+                    help="the point chosen for the detector at this image's size (its file's, written by "
+                         "`cellsim eval gesture --choose`)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(fn=cmd_detect)
 

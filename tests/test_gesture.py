@@ -148,7 +148,8 @@ def test_run_gesture_takes_other_detectors(tmp_path):
     from cellsim.apps.gesture.app import detectors
     from cellsim.apps.gesture.config import operating_points
     assert r["config"]["detectors"].startswith("built-in")
-    assert r["config"]["operating_points"] == {n: p.to_json() for n, p in operating_points(detectors()).items()}
+    assert r["config"]["operating_points"] == {n: p.to_json()                     # the points chosen at its size
+                                               for n, p in operating_points(detectors(), (320, 240)).items()}
     assert r["config"]["operating_points"]["vsign"]["by"] == "margin"
 
 
@@ -187,7 +188,19 @@ def test_cli_detect_prints_boxes(tmp_path, capsys, astronaut):
     cv = cv2.CascadeClassifier(cv2.data.haarcascades + "haarcascade_frontalface_default.xml")
     want = [list(map(int, b)) for b in cv.detectMultiScale(astronaut, scaleFactor=1.1, minNeighbors=3)]
     assert sorted(out["detections"]) == sorted(want) and out["simulated_ms"]["cell-be"] > 0
+    assert out["operating_point"] == 3 and len(out["scores"]) == len(want)
     assert main(["detect", "--cascade", "palm", "--image", str(tmp_path / "none.png")]) == 2
+    # by summed margins: a threshold of 0 keeps a box on every class; the OpenCV cascade has no chosen point
+    assert main(["detect", "--cascade", "haarcascade_frontalface_default", "--image", str(p), "--json",
+                 "--min-margin", "0"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["operating_point"] == {"by": "margin", "at": 0.0} and len(out["detections"]) >= len(want)
+    assert min(out["scores"]) > 0
+    assert main(["detect", "--cascade", "haarcascade_frontalface_default", "--image", str(p), "--chosen"]) == 2
+    assert "carries no chosen point" in capsys.readouterr().err
+    assert main(["detect", "--cascade", "palm", "--image", str(p), "--chosen", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["operating_point"]["by"] == "margin" and out["operating_point"]["at"] > 0
 
 
 def test_a_cascade_changed_in_place_gets_a_fresh_graph(cell, device, face, astronaut):

@@ -252,6 +252,11 @@ def test_support_and_arbitration_by_margins():
                                            "face": Point("count", 3)}
     with pytest.raises(ValueError, match="'count' or 'margin'"):
         Point("votes", 1)
+    # points by frame size: the size's own, else the nearest in pixels, else (no size) the smallest
+    a.meta = {"operating_point": {"320x240": {"by": "margin", "at": 5.0}, "640x480": {"by": "margin", "at": 9.0}}}
+    assert operating_points([a], (320, 240))["palm"].at == 5.0 and operating_points([a], (640, 480))["palm"].at == 9.0
+    assert operating_points([a], (600, 400))["palm"].at == 9.0 and operating_points([a], (160, 120))["palm"].at == 5.0
+    assert operating_points([a])["palm"].at == 5.0
 
 
 def test_margin_points_give_the_false_positive_rates_asked():

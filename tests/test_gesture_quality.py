@@ -9,12 +9,13 @@ from cellsim.apps.gesture.evaluate import evaluate
 
 # The shipped detectors (apps/gesture/detectors: trained on seven MakeHuman bodies' hands with forearm,
 # lighting and clutter, negatives mined from 47 photographs), on the varied held-out set (the three held-out
-# bodies), 320 x 240, 50 frames a class and 50 empty, seed 11, at their chosen operating points (palm 6,
-# fist 6, V sign 2, face 6), the hand boxes arbitrated. Measured (2026-12-24): palm 0.60, fist 0.74, V sign
-# 0.78, face 0.84, 0.076 false positives a frame, all four together (docs/GESTURE.md gives the 100-a-class
-# figures at both sizes). The floors are about one standard error (0.05 to 0.07 at 50) under them.
-FLOORS = {"palm": 0.52, "fist": 0.66, "vsign": 0.70, "face": 0.76}
-FP_CEILING = 0.12
+# bodies), 320 x 240, 50 frames a class and 50 empty, seed 11, at their operating points for 320 x 240 (groups
+# scored by their windows' summed stage margins, chosen on validation frames), the hand boxes arbitrated.
+# Measured (2026-12-25): palm 0.76, fist 0.80, V sign 0.82, face 0.90, 0.14 false positives a frame, all four
+# together (docs/GESTURE.md gives the 100-a-class figures at both sizes). The floors are about one standard
+# error (0.05 to 0.06 at 50) under them; scored by count, as before, the palm measured 0.60 here.
+FLOORS = {"palm": 0.70, "fist": 0.74, "vsign": 0.76, "face": 0.84}
+FP_CEILING = 0.18
 
 
 @pytest.fixture(scope="module")
@@ -22,9 +23,9 @@ def held_out(cell, device):
     cascs = detectors()
     r = evaluate(cell, cascs, sizes=[(320, 240)], per_class=50, seed=11, device=device, progress=False,
                  varied=True)
-    ops = operating_points(cascs)
-    assert r["operating_points"] == {n: p.to_json() for n, p in ops.items()} != {n: 3 for n in FLOORS}  # the files'
-    assert {p.by for p in ops.values()} == {"margin"}                              # chosen points, by margins
+    ops = operating_points(cascs, (320, 240))                       # the files' points for 320 x 240, by margins
+    assert r["operating_points"]["320x240"] == {n: p.to_json() for n, p in ops.items()} != {n: 3 for n in FLOORS}
+    assert {p.by for p in ops.values()} == {"margin"} and ops != operating_points(cascs, (640, 480))
     return r["sizes"]["320x240"]
 
 

@@ -199,7 +199,6 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
     if machine.kind != "cell":
         raise CellsimError(f"gesture builds its task graphs for a cell machine; {machine.name!r} is {machine.kind}")
     cascs = detectors(detectors_dir)
-    ops = operating_points(cascs)
     truth = None
     if video:
         from cellsim.apps.mocap.video import read_video
@@ -218,6 +217,7 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
         clip, truth = (clip[:frames], truth[:frames]) if frames else (clip, truth)
         source = {(False, False): "built-in demo clip", (False, True): "camera-sim",
                   (True, False): "held-out clip", (True, True): "held-out clip, camera-sim"}[(held_out, camera_sim)]
+    ops = operating_points(cascs, (clip[0].shape[1], clip[0].shape[0]))    # the points chosen for its size
     compare = [load_machine("opteron280x2")] if compare is None else list(compare)
     timed = [(c, graph_machine(c)) for c in compare]      # (timed on, graphs built for)
     scan = dict(scale_factor=SCALE_FACTOR, min_size=None, max_size=None, max_scales=SCALES)

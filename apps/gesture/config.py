@@ -42,12 +42,29 @@ def as_point(v) -> Point:
     return Point("count", int(v))
 
 
-def operating_points(cascades) -> dict:
-    """Each detector's operating point: the one chosen for it on validation frames (its file's
-    ``meta.operating_point``, or ``meta.min_neighbors`` as files before scoring by margins wrote it; both
-    written by ``cellsim eval gesture --choose``), else minNeighbors ``MIN_NEIGHBORS``."""
-    out = {}
-    for c in cascades:
-        v = c.meta.get("operating_point", c.meta.get("min_neighbors", MIN_NEIGHBORS))
-        out[c.name] = as_point(v)
-    return out
+def _size_key(size) -> str:
+    return f"{int(size[0])}x{int(size[1])}"
+
+
+def point_for(v, size=None) -> Point:
+    """One detector's point from what its file holds: a point, or points by frame size ({"320x240": point,
+    ...}: a frame of W x H pixels has W x H / 4 windows at the first scale, and its false positives a frame
+    grow with them, so a point is chosen for each size). A size not chosen for takes the nearest in
+    pixels; no size, the smallest."""
+    if isinstance(v, dict) and "at" not in v:
+        if not v:
+            return Point("count", MIN_NEIGHBORS)
+        px = {k: int(k.split("x")[0]) * int(k.split("x")[1]) for k in v}
+        want = size[0] * size[1] if size is not None else min(px.values())
+        k = _size_key(size) if size is not None and _size_key(size) in v else min(px, key=lambda k: abs(px[k] - want))
+        return as_point(v[k])
+    return as_point(v)
+
+
+def operating_points(cascades, size=None) -> dict:
+    """Each detector's operating point for frames of ``size`` (W, H): the one chosen for it on validation
+    frames (its file's ``meta.operating_point``, or ``meta.min_neighbors`` as files before scoring by
+    margins wrote it; both written by ``cellsim eval gesture --choose``), else minNeighbors
+    ``MIN_NEIGHBORS``."""
+    return {c.name: point_for(c.meta.get("operating_point", c.meta.get("min_neighbors", MIN_NEIGHBORS)), size)
+            for c in cascades}

@@ -198,10 +198,10 @@ def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 1
     (``_frame_groups`` and the truth) and the points under ``"_frames"`` and ``"_points"``, for
     ``choose_operating_points``."""
     from tqdm import tqdm
-    ops = operating_points(cascs)
     names = [c.name for c in cascs]
+    ops_by = {f"{W}x{H}": operating_points(cascs, (W, H)) for W, H in sizes}
     result = {"per_class": per_class, "seed": seed, "match": f"IoU >= {MATCH_IOU} with the pasted object's square",
-              "operating_points": {n: p.to_json() for n, p in ops.items()},
+              "operating_points": {k: {n: p.to_json() for n, p in o.items()} for k, o in ops_by.items()},
               "scale_factor": SCALE_FACTOR, "scales": SCALES,
               "arbitration": f"hand boxes ({', '.join(HANDS)}) overlapping another hand detector's box with more "
                              f"support (IoU >= {ARBITRATION_IOU}) dropped (detect.arbitrate)",
@@ -217,15 +217,21 @@ def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 1
             det = detect(machine, cascs, f, scale_factor=SCALE_FACTOR, min_neighbors=0, max_scales=SCALES,
                          device=device)
             rec.append((_classes(cascs, det), t))
-    if points is None:
-        pooled = [r for rec in records.values() for r in rec]
-        points = {n: count_points() if (by or ops[n].by) == "count" else margin_points(pooled, n) for n in names}
-    for n in names:          # the ROC's points, the operating point among them where it is scored alike
-        pts = set(map(as_point, points[n])) | ({ops[n]} if (by or ops[n].by) == ops[n].by else set())
-        points[n] = sorted(pts, key=lambda p: (p.by, p.at))
+    points_by = {}
+    for size, rec in records.items():     # each size's ROC points, its operating point among them if alike
+        ops = ops_by[size]
+        given = (points.get(size, points) if points is not None else None)
+        pts_size = {}
+        for n in names:
+            pts = (list(map(as_point, given[n])) if given is not None else
+                   count_points() if (by or ops[n].by) == "count" else margin_points(rec, n))
+            pts = set(pts) | ({ops[n]} if (by or ops[n].by) == ops[n].by else set())
+            pts_size[n] = sorted(pts, key=lambda p: (p.by, p.at))
+        points_by[size] = pts_size
     stored = {}
     for size, rec in records.items():
         n_frames = len(rec)
+        ops, points = ops_by[size], points_by[size]
         frames = [(_frame_groups(cascs, cl, t, {n: [*points[n], ops[n]] for n in names}), t) for cl, t in rec]
         hits, fps, present, confusion = _tally(frames, names, ops)
         rates = {}
@@ -247,7 +253,8 @@ def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 1
             b = max(ok, key=lambda p: (p["detection_rate"], -p["false_positives_per_frame"])) if ok else None
             best[n] = b
         result["sizes"][size] = {
-            "frames": n_frames, "detection_rate": rates,
+            "frames": n_frames, "operating_points": {n: p.to_json() for n, p in ops.items()},
+            "detection_rate": rates,
             "false_positives_per_frame": fp_total / n_frames,
             "false_positives_per_frame_ci95": list(poisson_ci(fp_total, n_frames)),
             "false_positives_per_frame_by_detector": {n: fps[n] / n_frames for n in names},
@@ -257,7 +264,7 @@ def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 1
         stored[size] = frames
     if keep_frames:
         result["_frames"] = stored
-        result["_points"] = points
+        result["_points"] = points_by
     return result
 
 
@@ -275,19 +282,19 @@ def plot_roc(result: dict, path) -> None:
             pts = r["roc"][n]
             x = [p["false_positives_per_frame"] for p in pts]
             y = [p["detection_rate"] or 0.0 for p in pts]
-            line, = ax.plot(x, y, marker=".", label=size)
-            at = [i for i, p in enumerate(pts) if p["point"] == result["operating_points"][n]]
-            for i in at:
+            op = r.get("operating_points", {}).get(n)
+            line, = ax.plot(x, y, marker=".", label=f"{size}: {as_point(op)}" if op is not None else size)
+            for i in [i for i, p in enumerate(pts) if p["point"] == op]:
                 ax.plot(x[i], y[i], "o", mfc="none", color=line.get_color(), ms=9)
         ax.axhline(0.9, color="grey", lw=0.8, ls="--")
         ax.axvline(0.1, color="grey", lw=0.8, ls="--")
         ax.set_xscale("symlog", linthresh=0.01)
         ax.set_xlim(left=0)
         ax.set_ylim(0, 1.02)
-        ax.set_title(f"{n} ({as_point(result['operating_points'][n])})", fontsize=8)
+        ax.set_title(n)
+        ax.legend(loc="lower right", fontsize=6)
         ax.set_xlabel("false positives per frame")
     np.atleast_1d(axes)[0].set_ylabel("held-out detection rate")
-    np.atleast_1d(axes)[0].legend(loc="lower right", fontsize=8)
     fig.suptitle(f"held-out ROC over each detector's points (circle: its operating point; "
                  f"{result['per_class']} frames a class)", fontsize=9)
     fig.tight_layout()
@@ -300,7 +307,7 @@ def table(result: dict) -> str:
     """The figures as the text a terminal shows."""
     lines = []
     for size, r in result["sizes"].items():
-        ops = ", ".join(f"{n} {as_point(v)}" for n, v in result["operating_points"].items())
+        ops = ", ".join(f"{n} {as_point(v)}" for n, v in r["operating_points"].items())
         lines.append(f"{size}: {r['frames']} held-out frames ({result['per_class']} a class, and as many empty; "
                      f"{result.get('hands', 'plain').split(':')[0]} hands), operating points: {ops}")
         for n, d in r["detection_rate"].items():
@@ -319,21 +326,31 @@ def table(result: dict) -> str:
     return "\n".join(lines)
 
 
-def choose_operating_points(machine, cascs, *, sizes=SIZES, per_class: int = 60, seed: int = VALIDATION_SEED,
+def choose_operating_points(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = VALIDATION_SEED,
                             budget: float = FRAME_FP_BUDGET, device=None, progress: bool = True,
                             varied: bool = True, by: str = "margin") -> dict:
     """Each detector's operating point, chosen together on validation frames (another seed than the
     evaluation's, so the reported figures are not the ones the choice was made on), its groups scored
-    ``by`` "count" (minNeighbors 0..12) or "margin" (``margin_points``' thresholds): of every combination
-    of points, the one whose false positives per frame, all detectors together, stay within ``budget`` at
-    every frame size and whose weakest detector's detection rate (over the sizes together) is highest: the
-    target asks every detector for 0.9. Ties go to the higher mean rate, then to fewer false positives, then
+    ``by`` "count" (minNeighbors 0..12) or "margin" (``margin_points``' thresholds), for each frame size
+    apart (a frame of four times the pixels has four times the windows to fire on): of every combination
+    of points, the one whose false positives per frame, all detectors together, stay within ``budget``
+    and whose weakest detector's detection rate is highest: the target asks every detector for 0.9. Ties go to the higher mean rate, then to fewer false positives, then
     to the stricter points. The hand detectors are scored together, their boxes arbitrated as the app does
     (so one hand detector's point changes another's figures); every other detector on its own. Returns
-    {name: the point and the validation figures}."""
+    {name: the points by size ({"320x240": point, ...}) and the validation figures}."""
     r = evaluate(machine, cascs, sizes=sizes, per_class=per_class, seed=seed, device=device, progress=progress,
                  varied=varied, keep_frames=True, by=by)
-    return _choose(r["_frames"], [c.name for c in cascs], budget, seed, per_class, r["_points"])
+    names = [c.name for c in cascs]
+    by_size = {k: _choose({k: fr}, names, budget, seed, per_class, r["_points"][k]) for k, fr in r["_frames"].items()}
+    out = {}
+    for n in names:
+        first = next(iter(by_size.values()))[n]
+        out[n] = {"operating_point": {k: v[n]["operating_point"] for k, v in by_size.items()},
+                  "validation_detection_rate": {k: v[n]["validation_detection_rate"] for k, v in by_size.items()},
+                  "validation_fp_per_frame": {k: v[n]["validation_fp_per_frame"][0] for k, v in by_size.items()},
+                  **{key: first[key] for key in ("validation_seed", "validation_per_class", "frame_fp_budget",
+                                                 "arbitrated")}}
+    return out
 
 
 def _choose(frames: dict, names: list, budget: float, seed=None, per_class=None, points=None) -> dict:

@@ -524,7 +524,7 @@ def cmd_eval(args) -> int:
         from .apps.gesture.config import as_point
         chosen = choose_operating_points(m, cascs, sizes=sizes, device=dev, progress=sys.stderr.isatty(),
                                          varied=not args.plain_hands, by=args.score,
-                                         per_class=args.validation_per_class)
+                                         per_class=args.validation_per_class, pyramid=args.pyramid)
         for c, f in zip(cascs, files):
             c.meta.pop("min_neighbors", None)
             c.meta.update(chosen[c.name])
@@ -534,7 +534,7 @@ def cmd_eval(args) -> int:
                 f"{k} {as_point(p)} (validation detection {v['validation_detection_rate'][k]:.3f}, own FP/frame "
                 f"{v['validation_fp_per_frame'][k]:.3f})" for k, p in v["operating_point"].items()))
     res = evaluate(m, cascs, sizes=sizes, per_class=args.per_class, seed=args.seed, device=dev,
-                   progress=sys.stderr.isatty(), varied=not args.plain_hands)
+                   progress=sys.stderr.isatty(), varied=not args.plain_hands, pyramid=args.pyramid)
     res["detectors"] = str(d) if d else "built-in (apps/gesture/detectors)"
     print(table(res))
     if args.out:
@@ -833,6 +833,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=V.integer(0, 2**31), default=11)
     s.add_argument("--choose", action="store_true", help="first choose each detector's operating point on "
                    "validation frames (seed 101) and write it into its file, then evaluate on the held-out frames")
+    s.add_argument("--pyramid", choices=["linear", "area"],
+                   help="the scan's scales bilinear from the frame as OpenCV makes them or by area averaging "
+                        "(detects better here, costs the PPE more: docs/GESTURE.md); default: the detectors' own "
+                        "(their files' meta.pyramid, written with --choose, which the app then runs with)"),
     s.add_argument("--validation-per-class", type=V.integer(1, 100_000), default=100,
                    help="with --choose: validation frames per class the points are chosen on")
     s.add_argument("--score", choices=["margin", "count"], default="margin",

@@ -123,6 +123,17 @@
  *                 double. src the level's map (6 doubles) then COVER's dst; params int W, H, FT, S, B. dst
  *                 int count (16 bytes), per tile kept 8 ints (tile x, y, box x0, y0, x1, y1, pad).
  *                 units: tiles tested (those of the cover's footprint).
+ *   fn 29 AREAX   an area-averaging downscale of a byte image, its first pass (apps/gesture/detect.py
+ *                 area_resize): each output column's exact share of each row, in integers. Output column x
+ *                 covers input [x sw/dw, (x+1) sw/dw); scaled by dw, input pixel i covers [i dw, (i+1) dw)
+ *                 and the overlaps are whole numbers, at most two columns a pixel (dw <= sw). src sw*sh
+ *                 bytes; params int sw, sh, dw; dst sh*dw uints. units: input pixels.
+ *   fn 30 AREAY   its second pass: the rows' shares the same way (dh <= sh), two output rows of sums at a
+ *                 time, each finished row rounded to bytes as (sum * M + 2^31) >> 32, M = round(2^32 /
+ *                 (sw sh)). src AREAX's dst; params int sw, sh, dw, dh, dst stride; dst dh rows of the
+ *                 stride, then 2 dw uints of work. units: AREAX's outputs (sh * dw); the rounding and the
+ *                 zeroing per output pixel ride on them at the counted ratio (sh / dh = 1.18; a smaller
+ *                 output is charged a little more than it does).
  */
 #include "spe.h"
 #include "pixels.h"
@@ -459,6 +470,55 @@ static void resize8(__local const uchar *src, __local uchar *dst, __global const
             const int t = r0[i0] * a0 + r0[i1] * a1;
             const int b = r1[i0] * a0 + r1[i1] * a1;
             out[x] = (uchar)((t * b0 + b * b1 + (1 << 15)) >> 16);
+        }
+    }
+}
+
+static void areax(__local const uchar *src, __local uint *dst, __global const uchar *params) {
+    const int sw = P(params, 0), sh = P(params, 1), dw = P(params, 2);
+    for (int y = 0; y < sh; ++y) {
+        __local const uchar *r = src + y * sw;
+        __local uint *o = dst + y * dw;
+        for (int x = 0; x < dw; ++x) o[x] = 0u;
+        int x0 = 0, b = sw;                   /* the current output column and where it ends (times dw) */
+        for (int i = 0; i < sw; ++i) {
+            const int lo = i * dw, hi = lo + dw;
+            const uint v = r[i];
+            if (hi <= b) {
+                o[x0] += v * (uint)dw;
+            } else {
+                o[x0] += v * (uint)(b - lo);
+                o[x0 + 1] += v * (uint)(hi - b);
+            }
+            if (hi >= b) { ++x0; b += sw; }
+        }
+    }
+}
+
+static void areay(__local const uint *src, __local uchar *dst, __global const uchar *params) {
+    const int sw = P(params, 0), sh = P(params, 1), dw = P(params, 2), dh = P(params, 3), ds = P(params, 4);
+    const ulong den = (ulong)sw * (ulong)sh;
+    const ulong M = ((1UL << 33) + den) / (2UL * den);
+    __local uint *acc0 = (__local uint *)(dst + ((dh * ds + 15) & ~15)), *acc1 = acc0 + dw;
+    for (int x = 0; x < dw; ++x) { acc0[x] = 0u; acc1[x] = 0u; }
+    int y = 0, b = sh;
+    for (int j = 0; j < sh; ++j) {
+        __local const uint *row = src + j * dw;
+        const int lo = j * dh, hi = lo + dh;
+        if (hi <= b) {
+            for (int x = 0; x < dw; ++x) acc0[x] += (uint)dh * row[x];
+        } else {
+            const uint w0 = (uint)(b - lo), w1 = (uint)(hi - b);
+            for (int x = 0; x < dw; ++x) { acc0[x] += w0 * row[x]; acc1[x] += w1 * row[x]; }
+        }
+        if (hi >= b) {                        /* output row y is complete */
+            __local uchar *out = dst + y * ds;
+            for (int x = 0; x < dw; ++x) {
+                out[x] = (uchar)min((ulong)255, ((ulong)acc0[x] * M + (1UL << 31)) >> 32);
+                acc0[x] = 0u;
+            }
+            __local uint *t = acc0; acc0 = acc1; acc1 = t;
+            ++y; b += sh;
         }
     }
 }
@@ -1174,6 +1234,8 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
         else if (fn == 26) hairplace((__local const double *)src, dst, arg);
         else if (fn == 27) cover(src, (__local int *)dst, arg);
         else if (fn == 28) hairtiles(src, (__local int *)dst, arg, params);
+        else if (fn == 29) areax(src, (__local uint *)dst, params);
+        else if (fn == 30) areay((__local const uint *)src, dst, params);
     }
     barrier(CLK_LOCAL_MEM_FENCE);
 }

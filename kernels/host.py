@@ -16,19 +16,19 @@ NAMES = {0: "erode3", 1: "dilate3", 2: "resample", 3: "chamfer", 4: "maxfilter",
          7: "select", 8: "leaves", 9: "resize8", 10: "prep", 11: "solve", 12: "residuals", 13: "tensor",
          14: "project", 15: "bin", 16: "surface", 17: "normals", 18: "peak", 19: "blend", 20: "gap",
          21: "median", 22: "exclude", 23: "rank", 24: "place", 25: "gather", 26: "hairplace", 27: "cover",
-         28: "hairtiles"}
+         28: "hairtiles", 29: "areax", 30: "areay"}
 UNITS = {0: "pixel", 1: "pixel", 2: "output pixel", 3: "pixel", 4: "pixel", 5: "fine output pixel",
          6: "pixel", 7: "node or member", 8: "sample", 9: "output pixel", 10: "pixel", 11: "part",
          12: "point", 13: "point", 14: "vertex", 15: "triangle", 16: "triangle", 17: "triangle", 18: "point",
          19: "vertex", 20: "candidate", 21: "value", 22: "candidate", 23: "candidate", 24: "candidate examined",
-         25: "point", 26: "pose", 27: "block", 28: "tile tested"}
+         25: "point", 26: "pose", 27: "block", 28: "tile tested", 29: "input pixel", 30: "row share"}
 SIZES = {0: (1024, 4096, 2048), 1: (1024, 4096, 2048), 2: (1024, 4096, 2048), 3: (1024, 4096, 2048),
          4: (1024, 4096, 2048), 5: (1024, 4096, 2304), 6: (1024, 4096, 2304), 7: (256, 1024, 512),
          8: (1024, 3072, 2048), 9: (1024, 4096, 2048), 10: (1024, 4096, 2048), 11: (2, 8, 4),
          12: (16, 64, 32), 13: (4, 16, 8), 14: (64, 256, 128), 15: (48, 160, 96), 16: (48, 160, 96), 17: (64, 256, 128),
          18: (8, 32, 16), 19: (64, 256, 128), 20: (128, 512, 256), 21: (128, 512, 256), 22: (256, 1024, 512),
          23: (256, 1024, 512), 24: (64, 256, 128), 25: (32, 128, 64), 26: (4, 16, 8), 27: (100, 1600, 400),
-         28: (64, 224, 132)}
+         28: (64, 224, 132), 29: (1024, 4096, 2048), 30: (1024, 4096, 2048)}
 # the binning's work per triangle depends on which triangles (culled or not, how many tiles each meets,
 # twice: counted, then entered): its linear fit is checked to 8%
 # and the surface's per triangle on whether it faces the camera and how many wanted pixels its box holds;
@@ -270,7 +270,32 @@ def case(fn: int, n: int):
     if fn in (26, 27, 28):
         src, prm, dst, arg = hair_case(fn, n)
         return src, dst, arg, prm, len(src)
+    if fn in (29, 30):
+        src, prm, dst = area_case(fn, n)
+        return src, dst, 0, prm, len(src)
     raise KeyError(fn)
+
+
+AREA_RATIO = 1.18       # the counted inputs' downscale (the gesture scan's first step: the largest scale)
+
+
+def area_sums(img: np.ndarray, dw: int) -> np.ndarray:
+    """fn 29's output: each row's exact integer shares of ``dw`` columns (apps/gesture/detect.py)."""
+    from cellsim.apps.gesture.detect import _area_pass
+    return _area_pass(img.astype(np.int64), dw).astype(np.uint32)
+
+
+def area_case(fn: int, n: int):
+    """(src, params, dst bytes) of ``n`` units of fn 29 (input pixels of a W x H crop of the camera
+    photograph, to W / 1.18 columns) or fn 30 (row shares: the same crop's fn 29 output, to H / 1.18 rows)."""
+    W, H = _wh(n)
+    if fn == 29:
+        g = np.ascontiguousarray(_gray()[100:100 + H, 150:150 + W])
+        dw = int(round(W / AREA_RATIO))
+        return _u8(g), params(W, H, dw), 4 * H * dw
+    sw, dh = int(round(W * AREA_RATIO)), int(round(H / AREA_RATIO))     # H rows of W shares: n units
+    g = np.ascontiguousarray(_gray()[100:100 + H, 150:150 + sw])
+    return _u8(area_sums(g, W)), params(sw, H, W, dh, W), _pad16(dh * W) + 8 * W
 
 
 def peak_input(scores: np.ndarray):

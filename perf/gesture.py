@@ -25,7 +25,7 @@ import cv2
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common import best_of  # noqa: E402
-from cellsim.apps.gesture.app import MIN_NEIGHBORS, SCALE_FACTOR, SCALES, detectors, scene  # noqa: E402
+from cellsim.apps.gesture.app import MIN_NEIGHBORS, SCALE_FACTOR, SCALES, detectors, pyramid_of, scene  # noqa: E402
 from cellsim.apps.gesture.cascade import load_cascade  # noqa: E402
 from cellsim.apps.gesture.detect import detect  # noqa: E402
 from cellsim.machine import load_machine  # noqa: E402
@@ -65,7 +65,7 @@ def main() -> int:
             print(f"  cellsim on PoCL, {label:12s}      {1 / best[k]:7.2f} fps   {best['cv'] / best[k]:.2f}x   "
                   f"same detections: {same}   ({out[k].variant} build ran)")
         t_m, dm = best_of(lambda: detect(cell, mine, gray, scale_factor=SCALE_FACTOR, max_scales=SCALES,
-                                         min_neighbors=MIN_NEIGHBORS, device=dev), 5, warm=True)
+                                         min_neighbors=MIN_NEIGHBORS, device=dev, pyramid=pyramid_of(mine)), 5, warm=True)
         ms_cell = simulate(dm.graph, cell).makespan_ns / 1e6
         print(f"{w}x{h}, cellsim's four detectors, 12 scales ({dm.windows} windows, "
               f"{dm.feature_evaluations} feature evaluations):")
@@ -74,7 +74,7 @@ def main() -> int:
         from cellsim.apps.gesture.detect import timed_graph
         from cellsim.machine import graph_machine
         g = timed_graph(graph_machine(pc), mine, (w, h), dm.units, scale_factor=SCALE_FACTOR, min_size=None,
-                        max_size=None, max_scales=SCALES)
+                        max_size=None, max_scales=SCALES, pyramid=pyramid_of(mine))
         ms_pc = simulate(g, pc).makespan_ns / 1e6
         print(f"  predicted opteron280x2             {1e3 / ms_pc:7.2f} fps   ({ms_pc:.2f} ms)")
     return 0

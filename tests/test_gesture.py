@@ -332,3 +332,31 @@ def test_a_missing_photograph_is_named():
     from cellsim.apps.gesture import data
     with pytest.raises(CellsimError, match="mvtb:no-such.png"):
         data._load("mvtb:no-such.png")
+
+
+def test_scales_made_by_area_are_timed_as_the_area_passes(cell, device):
+    """``pyramid="area"`` scans scales made by area averaging (as the training windows are), not OpenCV's
+    bilinear taps: the scaled images the detection reads are ``area_resize``'s, which host.cl fn 29 and 30
+    compute (tests/test_host.py), and the graph's PPE step charges exactly those two passes a scale, with
+    the units they count. OpenCV's pyramid stays the default of ``detect`` and the app's."""
+    from cellsim.apps.gesture.app import PYRAMID, SCALE_FACTOR, SCALES, detectors, scene
+    from cellsim.apps.gesture.detect import area_resize, pyramid_level
+    from cellsim.runtime import run_functional
+    assert PYRAMID == "linear"
+    gray = cv2.cvtColor(scene(320, 240), cv2.COLOR_RGB2GRAY)
+    det = detect(cell, detectors(), gray, scale_factor=SCALE_FACTOR, max_scales=SCALES, min_neighbors=0,
+                 device=device, pyramid="area")
+    plan = det.plan
+    assert plan.pyramid == "area" and len(plan.scales) == SCALES
+    res = run_functional(det.graph, device)
+    for si in (1, 6, 11):
+        sc = plan.scales[si]
+        img = res.read(plan.levels[si]).reshape(-1, plan.strides[si])[:sc.size[1], :sc.size[0]]
+        assert np.array_equal(img, area_resize(gray, *sc.size))
+        assert not np.array_equal(img, pyramid_level(gray, sc.size, "linear"))
+    step = next(t for t in det.graph.tasks if t.name == "pyramid")
+    calls = [(c.fn, c.units) for c in step.calls if c.kernel == "host"]
+    assert calls == [c for sc in plan.scales[1:] for c in ((29, 320 * 240), (30, 240 * sc.size[0]))]
+    linear = detect(cell, detectors(), gray, scale_factor=SCALE_FACTOR, max_scales=SCALES, device=device)
+    assert linear.plan.pyramid == "linear" and {c.fn for c in next(
+        t for t in linear.graph.tasks if t.name == "pyramid").calls if c.kernel == "host"} == {9}

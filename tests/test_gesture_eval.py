@@ -272,3 +272,17 @@ def test_margin_points_give_the_false_positive_rates_asked():
     pts = E.margin_points(recs, "palm", targets=(0.01, 0.05, 0.5))
     assert [p.at for p in pts] == pytest.approx([0.0, 4.9, 9.4, 9.8])
     assert all(p.by == "margin" for p in pts)
+
+
+def test_the_detectors_pyramid_goes_with_their_points():
+    """The pyramid a folder's points were chosen over is the one the app scans with (its files'
+    ``meta.pyramid``); detectors chosen over different pyramids are refused by name."""
+    from cellsim.apps.gesture.config import pyramid_of
+    from cellsim.errors import CellsimError
+    a, b = _C("palm"), _C("fist")
+    assert pyramid_of([a, b]) == "linear"
+    a.meta = b.meta = {"pyramid": "area"}
+    assert pyramid_of([a, b]) == "area"
+    b.meta = {}
+    with pytest.raises(CellsimError, match="palm, fist.*different pyramids"):
+        pyramid_of([a, b])

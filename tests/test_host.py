@@ -94,6 +94,27 @@ def test_resize8_is_opencvs_bit_exact_bilinear():
         assert np.array_equal(got, want)
 
 
+def test_area_resize_passes_equal_the_numpy_area_average_and_opencvs_within_one():
+    """fn 29 and 30 (the gesture scan's scales by area) give apps/gesture/detect.area_resize's bytes exactly,
+    at the scan's ratios and at ratios that split pixels unevenly; that is the exact mean of the covered
+    pixels (float64 here, an independent route) rounded, and within one grey level of cv2's INTER_AREA."""
+    from cellsim.apps.gesture.detect import area_resize
+    g = np.ascontiguousarray(H._gray()[50:200, 60:260])
+    for dw, dh in ((169, 127), (100, 75), (57, 43), (33, 25), (200, 150)):
+        sums = H.run(29, g, 4 * 150 * dw, prm=H.params(200, 150, dw)).view(np.uint32).reshape(150, dw)
+        assert np.array_equal(sums, H.area_sums(g, dw))
+        got = H.run(30, sums, -(-dw * dh // 16) * 16 + 8 * dw, prm=H.params(200, 150, dw, dh, dw))[:dw * dh]
+        want = area_resize(g, dw, dh)
+        assert np.array_equal(got.reshape(dh, dw), want), (dw, dh)
+        # the exact area mean: the frame upsampled to a common grid (pixel replication) and block-averaged
+        up = g.astype(np.float64).repeat(dh, 0).repeat(dw, 1)
+        mean = up.reshape(dh, 150, dw, 200).mean(axis=(1, 3))
+        assert np.abs(want - mean).max() <= 0.5 + 255 * 200 * 150 / 2 ** 33   # (the rounding's 2^32 / (w h))
+        assert np.abs(want.astype(int) - cv2.resize(g, (dw, dh), interpolation=cv2.INTER_AREA)).max() <= 1
+    with pytest.raises(Exception, match="a downscale only"):
+        area_resize(g, 201, 150)
+
+
 def test_prep_equals_opencv_grey_and_the_tile_layout():
     from skimage import data
     rgb = np.ascontiguousarray(data.astronaut()[:64, :96])

@@ -20,7 +20,8 @@ from cellsim.report import host_times, model_times
 from cellsim.sim.analysis import weighted_utilisation
 
 from .cascade import load_cascade
-from .config import ARBITRATION_IOU, HANDS, MIN_NEIGHBORS, SCALE_FACTOR, SCALES, operating_points  # noqa: F401
+from .config import (ARBITRATION_IOU, HANDS, MIN_NEIGHBORS, PYRAMID, SCALE_FACTOR, SCALES,  # noqa: F401
+                     operating_points, pyramid_of)
 from .data import DETECTORS, WIN, photo
 from .detect import arbitrate, detect, support, timed_graph
 
@@ -220,7 +221,8 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
     ops = operating_points(cascs, (clip[0].shape[1], clip[0].shape[0]))    # the points chosen for its size
     compare = [load_machine("opteron280x2")] if compare is None else list(compare)
     timed = [(c, graph_machine(c)) for c in compare]      # (timed on, graphs built for)
-    scan = dict(scale_factor=SCALE_FACTOR, min_size=None, max_size=None, max_scales=SCALES)
+    pyramid = pyramid_of(cascs)                     # the scales the detectors' points were chosen over
+    scan = dict(scale_factor=SCALE_FACTOR, min_size=None, max_size=None, max_scales=SCALES, pyramid=pyramid)
     dec = Decider()
     log, sims, host_ms = [], {m.name: [] for m in (machine, *compare)}, []
     model_ms = {m.name: [] for m in (machine, *compare)}
@@ -235,7 +237,7 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
         gray = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
         t0 = time.perf_counter()
         det = detect(machine, cascs, gray, scale_factor=SCALE_FACTOR, min_neighbors=ops,
-                     max_scales=SCALES, device=dev, variant=kernel_variant)
+                     max_scales=SCALES, device=dev, variant=kernel_variant, pyramid=pyramid)
         boxes, scores = arbitrate(det.boxes, det.scores, ops, HANDS)
         gesture, cmd = dec.step(boxes, {n: [support(c, ops[n]) for c in cs] for n, cs in scores.items()})
         host_ms.append((time.perf_counter() - t0) * 1e3)
@@ -296,7 +298,7 @@ def run(machine: Machine, *, video: str | None = None, camera_sim: bool = False,
         "gesture",
         machines=[machine, *compare],
         config={"machine": machine.effective(), "compared": [c.name for c in compare], "source": source,
-                "scale_factor": SCALE_FACTOR, "operating_points": {n: p.to_json() for n, p in ops.items()},
+                "scale_factor": SCALE_FACTOR, "pyramid": pyramid, "operating_points": {n: p.to_json() for n, p in ops.items()},
                 "operating_points_are": {n: str(p) for n, p in ops.items()}, "smooth": SMOOTH, "hold": HOLD,
                 "arbitration": {"among": list(HANDS), "iou": ARBITRATION_IOU},
                 "detectors": str(detectors_dir) if detectors_dir else "built-in (apps/gesture/detectors)"},

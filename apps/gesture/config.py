@@ -6,6 +6,7 @@ from dataclasses import dataclass
 HANDS = ("palm", "fist", "vsign")
 SCALES = 12
 SCALE_FACTOR = 1.18            # 12 scales: windows of 24 to 24 x 1.18^11 = 147 pixels
+PYRAMID = "linear"             # the scales as OpenCV makes them; "area" (detect.area_resize) detects better, costs the PPE more (docs/GESTURE.md)
 MIN_NEIGHBORS = 3
 VALIDATION_SEED = 101           # the frames operating points are chosen on (the evaluation's are seed 11)
 FRAME_FP_BUDGET = 0.1          # false positives per frame, all detectors together, at the chosen points
@@ -59,6 +60,18 @@ def point_for(v, size=None) -> Point:
         k = _size_key(size) if size is not None and _size_key(size) in v else min(px, key=lambda k: abs(px[k] - want))
         return as_point(v[k])
     return as_point(v)
+
+
+def pyramid_of(cascades) -> str:
+    """How the scan's scales are made for these detectors: the pyramid their points were chosen over (their
+    files' ``meta.pyramid``, written by ``cellsim eval gesture --choose``), else OpenCV's ``PYRAMID``."""
+    got = {c.meta.get("pyramid", PYRAMID) for c in cascades}
+    if len(got) > 1:
+        from cellsim.errors import CellsimError
+        raise CellsimError(f"detectors {', '.join(c.name for c in cascades)}: their points were chosen over "
+                           f"different pyramids ({', '.join(sorted(got))}); choose them together again "
+                           f"(`cellsim eval gesture --choose`)")
+    return got.pop() if got else PYRAMID
 
 
 def operating_points(cascades, size=None) -> dict:

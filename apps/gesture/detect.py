@@ -124,6 +124,7 @@ class Plan:
     steps: dict = field(default_factory=dict)        # (detector, tile index) -> (plan, step index) of fn 1
     windows: list = field(default_factory=list)      # per detector: its _Windows, made at the first detect()
     charges: list = field(default_factory=list)      # (plan, its fn 1 step indices, their keys), made once
+    pyramid: str = "linear"                           # how the scales are made (``pyramid_level``)
 
 
 def _tiles(sc: Scale, si: int, win, T: int) -> list[Tile]:
@@ -141,9 +142,12 @@ def _tiles(sc: Scale, si: int, win, T: int) -> list[Tile]:
 
 
 def build_graph(m: Machine, cascades: list[Cascade], gray: np.ndarray | None, img_wh, *, scale_factor=1.1,
-                min_size=None, max_size=None, max_scales=None, name="detect"):
+                min_size=None, max_size=None, max_scales=None, name="detect", pyramid: str = "linear"):
     """The detection graph of ``cascades`` over one frame (``gray``: its pixels, or None to fill later).
-    Each tile is charged its first stage until a run measures its work (``charge``)."""
+    Each tile is charged its first stage until a run measures its work (``charge``). ``pyramid``: the
+    scales bilinear from the frame as OpenCV makes them ("linear"), or by area ("area", ``area_resize``)."""
+    if pyramid not in ("linear", "area"):
+        raise CellsimError(f"pyramid {pyramid!r}: 'linear' (OpenCV's) or 'area'")
     g = TaskGraph(m, name)
     packed = [c.pack() for c in cascades]
     win = cascades[0].window
@@ -163,11 +167,16 @@ def build_graph(m: Machine, cascades: list[Cascade], gray: np.ndarray | None, im
         regions.append(g.region(f"scale{si}", nbytes=(sh + 1) * stride))
     W, H = img_wh
     frame = g.region("frame", nbytes=W * H)
+    if pyramid == "area":       # two passes a scale: the rows' shares into H x dw sums, then the columns'
+        resize = [c for s, st in zip(scs[1:], levels[1:]) for c in
+                  (HostCall("host", 29, W * H, W * H + 4 * H * s.size[0]),
+                   HostCall("host", 30, H * s.size[0], 4 * H * s.size[0] + (s.size[1] + 1) * st))]
+    else:
+        resize = [HostCall("host", 9, s.size[0] * s.size[1], W * H + (s.size[1] + 1) * st)
+                  for s, st in zip(scs[1:], levels[1:])]
     g.ppe_step("pyramid", None, reads=[frame], writes=regions,
-               calls=[HostCall("stream", 0, W * H, 2 * W * H)]      # the frame into its padded rows
-               + [HostCall("host", 9, s.size[0] * s.size[1], W * H + (s.size[1] + 1) * st)
-                  for s, st in zip(scs[1:], levels[1:])])
-    plan = Plan(cascades, scs, levels=regions, strides=levels)
+               calls=[HostCall("stream", 0, W * H, 2 * W * H)] + resize)   # the frame into its padded rows
+    plan = Plan(cascades, scs, levels=regions, strides=levels, pyramid=pyramid)
     if gray is not None:
         fill(g, plan, gray)
     off = 0
@@ -250,12 +259,60 @@ def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results
                writes=[results.slice(lo, hi - lo)])
 
 
+def _area_pass(a: np.ndarray, n_out: int) -> np.ndarray:
+    """``area_resize``'s pass along the last axis: each of ``n_out`` outputs' exact integer share of the
+    inputs (an input pixel i covers [i n_out, (i+1) n_out) and an output x covers [x n, (x+1) n)): its
+    first and last inputs' overlaps, and n_out times the inputs between (running sums)."""
+    n = a.shape[-1]
+    x = np.arange(n_out, dtype=np.int64)
+    ia, ib = x * n // n_out, ((x + 1) * n - 1) // n_out
+    one = ia == ib
+    wa = np.where(one, n, (ia + 1) * n_out - x * n).astype(np.uint32)
+    wb = np.where(one, 0, (x + 1) * n - ib * n_out).astype(np.uint32)
+    a = a.astype(np.uint32, copy=False)           # the kernel's uints (area_resize bounds the sums)
+    c = np.zeros(a.shape[:-1] + (n + 1,), np.uint32)
+    np.cumsum(a, axis=-1, out=c[..., 1:])
+    mid = c[..., ib] - c[..., np.minimum(ia + 1, ib)]
+    return wa * a[..., ia] + wb * a[..., ib] + np.uint32(n_out) * mid
+
+
+MAX_AREA_PIXELS = (1 << 32) // 256      # 255 w h below 2^32: the kernel's uint sums
+
+
+def area_resize(img: np.ndarray, dw: int, dh: int) -> np.ndarray:
+    """An area-averaging downscale of a byte image to dw x dh, in integers: the mean of the input pixels
+    each output pixel covers, each weighted by its exact overlap, rounded as ``kernels/host.cl`` fn 29 and
+    30 do it (the sum times round(2^32 / (w h)), plus 2^31, over 2^32). A window scanned at a coarse scale
+    then sees the frame as a training window sees its render (``data``: INTER_AREA), not the aliasing of
+    bilinear taps 6 pixels apart. tests/test_host.py holds the kernel to it."""
+    sh, sw = img.shape
+    if not (1 <= dw <= sw and 1 <= dh <= sh):
+        raise CellsimError(f"area_resize: {sw}x{sh} to {dw}x{dh}: a downscale only")
+    if sw * sh > MAX_AREA_PIXELS:
+        raise CellsimError(f"area_resize: a {sw}x{sh} image: its sums need more than 32 bits (at most "
+                           f"{MAX_AREA_PIXELS} pixels)")
+    h = _area_pass(img, dw)
+    v = _area_pass(np.ascontiguousarray(h.T), dh).T
+    den = sw * sh
+    M = ((1 << 33) + den) // (2 * den)
+    return np.minimum(255, (v.astype(np.uint64) * np.uint64(M) + np.uint64(1 << 31)) >> np.uint64(32)).astype(np.uint8)
+
+
+def pyramid_level(gray: np.ndarray, size, pyramid: str = "linear") -> np.ndarray:
+    """One scale of the scan: the frame itself, or resized from it to ``size`` (w, h), bilinear as OpenCV's
+    ``detectMultiScale`` (``INTER_LINEAR_EXACT``, host.cl fn 9) or by area (``area_resize``, fn 29 and 30)."""
+    if tuple(size) == (gray.shape[1], gray.shape[0]):
+        return gray
+    if pyramid == "area":
+        return area_resize(gray, *size)
+    return cv2.resize(gray, tuple(size), interpolation=cv2.INTER_LINEAR_EXACT)
+
+
 def fill(g: TaskGraph, plan: Plan, gray: np.ndarray) -> None:
-    """Write a frame's scaled images (OpenCV's pyramid: bilinear, ``INTER_LINEAR_EXACT``) into the graph."""
+    """Write a frame's scaled images (``pyramid_level``, the plan's pyramid) into the graph."""
     for si, (sc, reg, stride) in enumerate(zip(plan.scales, plan.levels, plan.strides)):
         sw, sh = sc.size
-        img = gray if sc.size == (gray.shape[1], gray.shape[0]) else \
-            cv2.resize(gray, (sw, sh), interpolation=cv2.INTER_LINEAR_EXACT)
+        img = pyramid_level(gray, sc.size, plan.pyramid)
         data = np.zeros((sh + 1, stride), np.uint8)
         data[:sh, :sw] = img
         g.set_data(reg, data)
@@ -288,6 +345,7 @@ def cached_graph(m: Machine, cascades: list[Cascade], wh, **scan):
     """The detection graph for this machine, detectors, frame size and scan, built once and reused: a
     frame only refills its scaled images and recharges the cascade steps. A cascade changed since its graph
     was built (a stage added) gets a new graph: the packed cascade is in the graph's arena."""
+    scan = {"pyramid": "linear", **scan}
     key = (id(m), tuple((id(c), _shape(c)) for c in cascades), tuple(wh), tuple(sorted(scan.items())))
     hit = _GRAPHS.get(key)
     if hit is None or hit[0] is not m or any(a is not b for a, b in zip(hit[1], cascades)):
@@ -390,17 +448,20 @@ def _windows(plan: Plan, d: int) -> _Windows:
 
 
 def detect(m: Machine, cascades: list[Cascade], gray: np.ndarray, *, scale_factor=1.1, min_neighbors=3,
-           min_size=None, max_size=None, max_scales=None, device=None, variant: str = "host") -> Detections:
+           min_size=None, max_size=None, max_scales=None, device=None, variant: str = "host",
+           pyramid: str = "linear") -> Detections:
     """Run the detectors for real (PoCL) and return the grouped detections and the timed graph.
     ``min_neighbors``: the operating point (an int: OpenCV's minNeighbors; a ``Point``), one for all
     detectors or a dict by detector name. ``variant``: the build of ``kernels/haar.cl`` to run, ``"host"``
     (the same results, by a route faster on a CPU: see the kernel's header) or ``"spu"``, the program the
-    machine models count."""
+    machine models count. ``pyramid``: how the scales are made (``build_graph``; "linear" gives OpenCV's
+    detections exactly)."""
     from cellsim.runtime import run_functional
     if gray.ndim != 2 or gray.dtype != np.uint8:
         raise CellsimError(f"detect: expected a 2-D uint8 grey image, got {gray.dtype} {gray.shape}")
     wh = (gray.shape[1], gray.shape[0])
-    scan = dict(scale_factor=scale_factor, min_size=min_size, max_size=max_size, max_scales=max_scales)
+    scan = dict(scale_factor=scale_factor, min_size=min_size, max_size=max_size, max_scales=max_scales,
+                pyramid=pyramid)
     g, plan, res = cached_graph(m, cascades, wh, **scan)
     fill(g, plan, gray)
     out = run_functional(g, device, variant=variant).read(res)

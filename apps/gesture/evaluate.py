@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from .config import (ARBITRATION_IOU, FRAME_FP_BUDGET, HANDS, SCALE_FACTOR, SCALES, VALIDATION_SEED, Point,
-                     as_point, operating_points)
+                     as_point, operating_points, pyramid_of)
 from .data import TEST_PHOTOS, hand_over, photo
 from .detect import detect, dropped, iou, rect_classes, select_groups, select_scored, support
 
@@ -188,21 +188,24 @@ def _tally(frames: list, names: list, ops: dict) -> tuple[dict, dict, dict, dict
 
 def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 11, points=None,
              device=None, progress: bool = True, varied: bool = True, keep_frames: bool = False,
-             by: str | None = None) -> dict:
+             by: str | None = None, pyramid: str | None = None) -> dict:
     """The held-out figures of ``cascs`` at each frame size (module docstring), at each detector's operating
     point (``config.operating_points``); ``varied``: which held-out hands (``held_out_frames``). Each
     detector's ROC varies its own point with the others at theirs (the hand detectors' boxes arbitrated at
     every point), over ``points`` (a list by detector name) or else, scored ``by`` "count" or "margin"
     (default: as its operating point is), minNeighbors 0 to 12 or the margin thresholds of
-    ``margin_points`` on these frames. ``keep_frames``: also return each size's stored frames
+    ``margin_points`` on these frames. ``pyramid``: how the scan's scales are made (``detect.build_graph``;
+    default: the detectors' own, ``config.pyramid_of``).
+    ``keep_frames``: also return each size's stored frames
     (``_frame_groups`` and the truth) and the points under ``"_frames"`` and ``"_points"``, for
     ``choose_operating_points``."""
     from tqdm import tqdm
     names = [c.name for c in cascs]
+    pyramid = pyramid or pyramid_of(cascs)
     ops_by = {f"{W}x{H}": operating_points(cascs, (W, H)) for W, H in sizes}
     result = {"per_class": per_class, "seed": seed, "match": f"IoU >= {MATCH_IOU} with the pasted object's square",
               "operating_points": {k: {n: p.to_json() for n, p in o.items()} for k, o in ops_by.items()},
-              "scale_factor": SCALE_FACTOR, "scales": SCALES,
+              "scale_factor": SCALE_FACTOR, "scales": SCALES, "pyramid": pyramid,
               "arbitration": f"hand boxes ({', '.join(HANDS)}) overlapping another hand detector's box with more "
                              f"support (IoU >= {ARBITRATION_IOU}) dropped (detect.arbitrate)",
               "held_out_photos": list(TEST_PHOTOS), "sizes": {},
@@ -215,7 +218,7 @@ def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 1
         for f, t in tqdm(held_out_frames((W, H), per_class, seed, varied), total=n_frames, desc=f"eval {W}x{H}",
                          unit="frame", disable=not progress):
             det = detect(machine, cascs, f, scale_factor=SCALE_FACTOR, min_neighbors=0, max_scales=SCALES,
-                         device=device)
+                         device=device, pyramid=pyramid)
             rec.append((_classes(cascs, det), t))
     points_by = {}
     for size, rec in records.items():     # each size's ROC points, its operating point among them if alike
@@ -328,7 +331,7 @@ def table(result: dict) -> str:
 
 def choose_operating_points(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = VALIDATION_SEED,
                             budget: float = FRAME_FP_BUDGET, device=None, progress: bool = True,
-                            varied: bool = True, by: str = "margin") -> dict:
+                            varied: bool = True, by: str = "margin", pyramid: str | None = None) -> dict:
     """Each detector's operating point, chosen together on validation frames (another seed than the
     evaluation's, so the reported figures are not the ones the choice was made on), its groups scored
     ``by`` "count" (minNeighbors 0..12) or "margin" (``margin_points``' thresholds), for each frame size
@@ -339,7 +342,7 @@ def choose_operating_points(machine, cascs, *, sizes=SIZES, per_class: int = 100
     (so one hand detector's point changes another's figures); every other detector on its own. Returns
     {name: the points by size ({"320x240": point, ...}) and the validation figures}."""
     r = evaluate(machine, cascs, sizes=sizes, per_class=per_class, seed=seed, device=device, progress=progress,
-                 varied=varied, keep_frames=True, by=by)
+                 varied=varied, keep_frames=True, by=by, pyramid=pyramid)
     names = [c.name for c in cascs]
     by_size = {k: _choose({k: fr}, names, budget, seed, per_class, r["_points"][k]) for k, fr in r["_frames"].items()}
     out = {}
@@ -348,6 +351,7 @@ def choose_operating_points(machine, cascs, *, sizes=SIZES, per_class: int = 100
         out[n] = {"operating_point": {k: v[n]["operating_point"] for k, v in by_size.items()},
                   "validation_detection_rate": {k: v[n]["validation_detection_rate"] for k, v in by_size.items()},
                   "validation_fp_per_frame": {k: v[n]["validation_fp_per_frame"][0] for k, v in by_size.items()},
+                  "pyramid": r["pyramid"],
                   **{key: first[key] for key in ("validation_seed", "validation_per_class", "frame_fp_budget",
                                                  "arbitrated")}}
     return out

@@ -40,7 +40,7 @@ class GestureStudy:
 
     def evaluate(self, w, m: Machine, params: dict) -> list[dict]:
         from cellsim.sim.analysis import time_phases
-        from .app import MIN_NEIGHBORS, detectors
+        from .app import MIN_NEIGHBORS, detectors, pyramid_of
         from .detect import detect
         scales, sf = int(params["scales"]), float(params["scale_factor"])
         if scales < 1 or sf <= 1.0:
@@ -49,15 +49,17 @@ class GestureStudy:
         gm = graph_machine(m)
         out = []
         for gray in w:
-            det = detect(gm, cascs, gray, scale_factor=sf, min_neighbors=MIN_NEIGHBORS, max_scales=scales)
+            det = detect(gm, cascs, gray, scale_factor=sf, min_neighbors=MIN_NEIGHBORS, max_scales=scales,
+                         pyramid=pyramid_of(cascs))
             out.append(time_phases([("detect", det.graph)], m))     # charged with this frame's work
         return out
 
     def roofline_graphs(self, w, m: Machine) -> list:
-        from .app import detectors
+        from .app import detectors, pyramid_of
         from .detect import detect
         gm = graph_machine(m)
-        det = detect(gm, detectors(), w[len(w) // 2], scale_factor=1.18, max_scales=12)
+        cascs = detectors()
+        det = detect(gm, cascs, w[len(w) // 2], scale_factor=1.18, max_scales=12, pyramid=pyramid_of(cascs))
         return [("detect (4 detectors, 12 scales)", det.graph)]
 
 

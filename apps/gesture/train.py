@@ -308,7 +308,8 @@ def mine_negatives(machine, casc: Cascade, n: int, rng: np.random.Generator, dev
         acc = others[stage_accept(casc, others)]
         hard = acc[rng.permutation(len(acc))[:int(n * others_share)]]
         n -= len(hard)
-    from .detect import detect
+    from .config import PYRAMID
+    from .detect import detect, pyramid_level
     out = []
     variants = negative_variants()
     per = max(8, 4 * n // len(variants))     # at most this many from one variant, so that many contribute
@@ -316,7 +317,8 @@ def mine_negatives(machine, casc: Cascade, n: int, rng: np.random.Generator, dev
         if len(out) >= 2 * n:                # enough to draw n from; later stages scan every variant
             break
         variant = variants[k]
-        det = detect(machine, [casc], variant, scale_factor=scale_factor, min_neighbors=0, device=device)
+        det = detect(machine, [casc], variant, scale_factor=scale_factor, min_neighbors=0, device=device,
+                     pyramid=PYRAMID)
         hits = det.hits[casc.name]
         if not hits:
             continue
@@ -326,7 +328,7 @@ def mine_negatives(machine, casc: Cascade, n: int, rng: np.random.Generator, dev
             si, x, y = hits[i]
             if si not in cache:
                 sc = det.plan.scales[si]
-                cache[si] = variant if si == 0 else cv2.resize(variant, sc.size, interpolation=cv2.INTER_LINEAR_EXACT)
+                cache[si] = pyramid_level(variant, sc.size, PYRAMID)       # the windows the scan saw
             out.append(cache[si][y:y + WIN, x:x + WIN])
     if not out:
         return hard

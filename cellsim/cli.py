@@ -834,9 +834,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--choose", action="store_true", help="first choose each detector's operating point on "
                    "validation frames (seed 101) and write it into its file, then evaluate on the held-out frames")
     s.add_argument("--pyramid", choices=["linear", "area"],
-                   help="the scan's scales bilinear from the frame as OpenCV makes them or by area averaging "
-                        "(detects better here, costs the PPE more: docs/GESTURE.md); default: the detectors' own "
-                        "(their files' meta.pyramid, written with --choose, which the app then runs with)"),
+                   help="the scan's scales by area averaging on the SPEs (the app's) or bilinear from the frame "
+                        "as OpenCV makes them, on the PPE; default: the detectors' own (their files' "
+                        "meta.pyramid, written with --choose, which the app then runs with)"),
     s.add_argument("--validation-per-class", type=V.integer(1, 100_000), default=100,
                    help="with --choose: validation frames per class the points are chosen on")
     s.add_argument("--score", choices=["margin", "count"], default="margin",

@@ -126,14 +126,16 @@
  *   fn 29 AREAX   an area-averaging downscale of a byte image, its first pass (apps/gesture/detect.py
  *                 area_resize): each output column's exact share of each row, in integers. Output column x
  *                 covers input [x sw/dw, (x+1) sw/dw); scaled by dw, input pixel i covers [i dw, (i+1) dw)
- *                 and the overlaps are whole numbers, at most two columns a pixel (dw <= sw). src sw*sh
- *                 bytes; params int sw, sh, dw; dst sh*dw uints. units: input pixels.
+ *                 and the overlaps are whole numbers, at most two columns a pixel (dw <= sw). src rows of
+ *                 sw bytes a stride apart; params (row arg of 8 ints) sw, rows, dw, stride; dst rows * dw
+ *                 uints. units: input pixels.
  *   fn 30 AREAY   its second pass: the rows' shares the same way (dh <= sh), two output rows of sums at a
  *                 time, each finished row rounded to bytes as (sum * M + 2^31) >> 32, M = round(2^32 /
- *                 (sw sh)). src AREAX's dst; params int sw, sh, dw, dh, dst stride; dst dh rows of the
- *                 stride, then 2 dw uints of work. units: AREAX's outputs (sh * dw); the rounding and the
- *                 zeroing per output pixel ride on them at the counted ratio (sh / dh = 1.18; a smaller
- *                 output is charged a little more than it does).
+ *                 (sw sh)). A band: output rows y0 .. y0+ny-1 from input rows j0 = y0 sh / dh on. src
+ *                 AREAX's dst for those rows; params (row arg) sw, sh, dw, dh, dst stride, j0, y0, ny; dst
+ *                 ny rows of the stride, then 2 dw uints of work. units: AREAX's outputs read (rows * dw);
+ *                 the rounding and the zeroing per output pixel ride on them at the counted ratio (sh / dh
+ *                 = 1.18; a smaller output is charged a little more than it does).
  */
 #include "spe.h"
 #include "pixels.h"
@@ -474,10 +476,10 @@ static void resize8(__local const uchar *src, __local uchar *dst, __global const
     }
 }
 
-static void areax(__local const uchar *src, __local uint *dst, __global const uchar *params) {
-    const int sw = P(params, 0), sh = P(params, 1), dw = P(params, 2);
-    for (int y = 0; y < sh; ++y) {
-        __local const uchar *r = src + y * sw;
+static void areax(__local const uchar *src, __local uint *dst, __global const uchar *prm) {
+    const int sw = P(prm, 0), rows = P(prm, 1), dw = P(prm, 2), ss = P(prm, 3);
+    for (int y = 0; y < rows; ++y) {
+        __local const uchar *r = src + y * ss;
         __local uint *o = dst + y * dw;
         for (int x = 0; x < dw; ++x) o[x] = 0u;
         int x0 = 0, b = sw;                   /* the current output column and where it ends (times dw) */
@@ -495,30 +497,32 @@ static void areax(__local const uchar *src, __local uint *dst, __global const uc
     }
 }
 
-static void areay(__local const uint *src, __local uchar *dst, __global const uchar *params) {
-    const int sw = P(params, 0), sh = P(params, 1), dw = P(params, 2), dh = P(params, 3), ds = P(params, 4);
+static void areay(__local const uint *src, __local uchar *dst, __global const uchar *prm) {
+    const int sw = P(prm, 0), sh = P(prm, 1), dw = P(prm, 2), dh = P(prm, 3), ds = P(prm, 4);
+    const int j0 = P(prm, 5), y0 = P(prm, 6), ny = P(prm, 7);
     const ulong den = (ulong)sw * (ulong)sh;
     const ulong M = ((1UL << 33) + den) / (2UL * den);
-    __local uint *acc0 = (__local uint *)(dst + ((dh * ds + 15) & ~15)), *acc1 = acc0 + dw;
+    __local uint *acc0 = (__local uint *)(dst + ((ny * ds + 15) & ~15)), *acc1 = acc0 + dw;
     for (int x = 0; x < dw; ++x) { acc0[x] = 0u; acc1[x] = 0u; }
-    int y = 0, b = sh;
-    for (int j = 0; j < sh; ++j) {
-        __local const uint *row = src + j * dw;
+    int y = y0, a = y0 * sh, b = a + sh;      /* the current output row and its span (times dh) */
+    for (int j = j0; y < y0 + ny; ++j) {
+        __local const uint *row = src + (j - j0) * dw;
         const int lo = j * dh, hi = lo + dh;
+        const uint w0 = (uint)(min(hi, b) - max(lo, a));
         if (hi <= b) {
-            for (int x = 0; x < dw; ++x) acc0[x] += (uint)dh * row[x];
+            for (int x = 0; x < dw; ++x) acc0[x] += w0 * row[x];
         } else {
-            const uint w0 = (uint)(b - lo), w1 = (uint)(hi - b);
+            const uint w1 = (uint)(hi - b);
             for (int x = 0; x < dw; ++x) { acc0[x] += w0 * row[x]; acc1[x] += w1 * row[x]; }
         }
         if (hi >= b) {                        /* output row y is complete */
-            __local uchar *out = dst + y * ds;
+            __local uchar *out = dst + (y - y0) * ds;
             for (int x = 0; x < dw; ++x) {
                 out[x] = (uchar)min((ulong)255, ((ulong)acc0[x] * M + (1UL << 31)) >> 32);
                 acc0[x] = 0u;
             }
             __local uint *t = acc0; acc0 = acc1; acc1 = t;
-            ++y; b += sh;
+            ++y; a = b; b += sh;
         }
     }
 }
@@ -1234,8 +1238,8 @@ void spe_compute(int fn, __local uchar *src, __local uchar *dst, int nbytes, int
         else if (fn == 26) hairplace((__local const double *)src, dst, arg);
         else if (fn == 27) cover(src, (__local int *)dst, arg);
         else if (fn == 28) hairtiles(src, (__local int *)dst, arg, params);
-        else if (fn == 29) areax(src, (__local uint *)dst, params);
-        else if (fn == 30) areay((__local const uint *)src, dst, params);
+        else if (fn == 29) areax(src, (__local uint *)dst, params + 32 * arg);
+        else if (fn == 30) areay((__local const uint *)src, dst, params + 32 * arg);
     }
     barrier(CLK_LOCAL_MEM_FENCE);
 }

@@ -292,10 +292,10 @@ def area_case(fn: int, n: int):
     if fn == 29:
         g = np.ascontiguousarray(_gray()[100:100 + H, 150:150 + W])
         dw = int(round(W / AREA_RATIO))
-        return _u8(g), params(W, H, dw), 4 * H * dw
+        return _u8(g), params(W, H, dw, W), 4 * H * dw
     sw, dh = int(round(W * AREA_RATIO)), int(round(H / AREA_RATIO))     # H rows of W shares: n units
     g = np.ascontiguousarray(_gray()[100:100 + H, 150:150 + sw])
-    return _u8(area_sums(g, W)), params(sw, H, W, dh, W), _pad16(dh * W) + 8 * W
+    return _u8(area_sums(g, W)), params(sw, H, W, dh, W, 0, 0, dh), _pad16(dh * W) + 8 * W
 
 
 def peak_input(scores: np.ndarray):

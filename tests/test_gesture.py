@@ -334,29 +334,38 @@ def test_a_missing_photograph_is_named():
         data._load("mvtb:no-such.png")
 
 
-def test_scales_made_by_area_are_timed_as_the_area_passes(cell, device):
+def test_scales_made_by_area_are_made_on_the_spes_and_timed_as_what_ran(cell, device):
     """``pyramid="area"`` scans scales made by area averaging (as the training windows are), not OpenCV's
-    bilinear taps: the scaled images the detection reads are ``area_resize``'s, which host.cl fn 29 and 30
-    compute (tests/test_host.py), and the graph's PPE step charges exactly those two passes a scale, with
-    the units they count. OpenCV's pyramid stays the default of ``detect`` and the app's."""
-    from cellsim.apps.gesture.app import PYRAMID, SCALE_FACTOR, SCALES, detectors, scene
+    bilinear taps: the SPEs make them, a band of rows each, with host.cl fn 29 and 30 run in their local
+    stores, and the scaled images the detection then reads are ``area_resize``'s exactly (the kernels'
+    bytes, not a copy: the functional run fills only the frame). The timed graph charges those steps, with
+    the units they count; the PPE only pads the frame. It is the app's; OpenCV's pyramid stays the default
+    of ``detect`` (OpenCV's cascades give detectMultiScale's boxes)."""
+    from cellsim.apps.gesture.app import PYRAMID, SCALE_FACTOR, SCALES, detectors, pyramid_of, scene
     from cellsim.apps.gesture.detect import area_resize, pyramid_level
     from cellsim.runtime import run_functional
-    assert PYRAMID == "linear"
-    gray = cv2.cvtColor(scene(320, 240), cv2.COLOR_RGB2GRAY)
-    det = detect(cell, detectors(), gray, scale_factor=SCALE_FACTOR, max_scales=SCALES, min_neighbors=0,
-                 device=device, pyramid="area")
-    plan = det.plan
-    assert plan.pyramid == "area" and len(plan.scales) == SCALES
-    res = run_functional(det.graph, device)
-    for si in (1, 6, 11):
-        sc = plan.scales[si]
-        img = res.read(plan.levels[si]).reshape(-1, plan.strides[si])[:sc.size[1], :sc.size[0]]
-        assert np.array_equal(img, area_resize(gray, *sc.size))
+    assert PYRAMID == "area" and pyramid_of(detectors()) == "area"
+    for size in ((320, 240), (333, 251)):
+        gray = cv2.resize(cv2.cvtColor(scene(320, 240), cv2.COLOR_RGB2GRAY), size, interpolation=cv2.INTER_AREA)
+        det = detect(cell, detectors(), gray, scale_factor=SCALE_FACTOR, max_scales=SCALES, min_neighbors=0,
+                     device=device, pyramid="area")
+        plan = det.plan
+        assert plan.pyramid == "area" and len(plan.scales) == SCALES
+        res = run_functional(det.graph, device)
+        for si in range(1, SCALES):
+            sc = plan.scales[si]
+            img = res.read(plan.levels[si]).reshape(-1, plan.strides[si])[:sc.size[1], :sc.size[0]]
+            assert np.array_equal(img, area_resize(gray, *sc.size)), (size, si)
         assert not np.array_equal(img, pyramid_level(gray, sc.size, "linear"))
-    step = next(t for t in det.graph.tasks if t.name == "pyramid")
-    calls = [(c.fn, c.units) for c in step.calls if c.kernel == "host"]
-    assert calls == [c for sc in plan.scales[1:] for c in ((29, 320 * 240), (30, 240 * sc.size[0]))]
+        ppe = next(t for t in det.graph.tasks if t.name == "pyramid")
+        assert [c.kernel for c in ppe.calls] == ["stream"]
+        tasks = [t for t in det.graph.tasks if t.name.startswith("pyramid.spe")]
+        assert len(tasks) == cell.spe.count and {t.kernel for t in tasks} == {"host"}
+        steps = [s for t in tasks for s in t.plan.steps if s.op.name == "COMPUTE"]
+        units29 = sum(s.units for s in steps if s.fn == 29)
+        W, H = size
+        # every scale's rows are made once; a band's first and last input rows are read by both neighbours
+        assert sum(sc.size[1] for sc in plan.scales[1:]) <= units29 / W <= (SCALES - 1) * (H + 2 * cell.spe.count)
     linear = detect(cell, detectors(), gray, scale_factor=SCALE_FACTOR, max_scales=SCALES, device=device)
     assert linear.plan.pyramid == "linear" and {c.fn for c in next(
         t for t in linear.graph.tasks if t.name == "pyramid").calls if c.kernel == "host"} == {9}

@@ -277,12 +277,12 @@ def test_margin_points_give_the_false_positive_rates_asked():
 def test_the_detectors_pyramid_goes_with_their_points():
     """The pyramid a folder's points were chosen over is the one the app scans with (its files'
     ``meta.pyramid``); detectors chosen over different pyramids are refused by name."""
-    from cellsim.apps.gesture.config import pyramid_of
+    from cellsim.apps.gesture.config import PYRAMID, pyramid_of
     from cellsim.errors import CellsimError
     a, b = _C("palm"), _C("fist")
+    assert pyramid_of([a, b]) == PYRAMID == "area"              # files without one: the app's
+    a.meta = b.meta = {"pyramid": "linear"}
     assert pyramid_of([a, b]) == "linear"
-    a.meta = b.meta = {"pyramid": "area"}
-    assert pyramid_of([a, b]) == "area"
     b.meta = {}
     with pytest.raises(CellsimError, match="palm, fist.*different pyramids"):
         pyramid_of([a, b])

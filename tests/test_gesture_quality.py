@@ -9,13 +9,15 @@ from cellsim.apps.gesture.evaluate import evaluate
 
 # The shipped detectors (apps/gesture/detectors: trained on seven MakeHuman bodies' hands with forearm,
 # lighting and clutter, negatives mined from 47 photographs), on the varied held-out set (the three held-out
-# bodies), 320 x 240, 50 frames a class and 50 empty, seed 11, at their operating points for 320 x 240 (groups
-# scored by their windows' summed stage margins, chosen on validation frames), the hand boxes arbitrated.
-# Measured (2026-12-25): palm 0.76, fist 0.80, V sign 0.82, face 0.90, 0.14 false positives a frame, all four
-# together (docs/GESTURE.md gives the 100-a-class figures at both sizes). The floors are about one standard
-# error (0.05 to 0.06 at 50) under them; scored by count, as before, the palm measured 0.60 here.
-FLOORS = {"palm": 0.70, "fist": 0.74, "vsign": 0.76, "face": 0.84}
-FP_CEILING = 0.18
+# bodies), 320 x 240, 50 frames a class and 50 empty, seed 11, scanned over scales made by area averaging on
+# the SPEs, at their operating points for 320 x 240 (groups scored by their windows' summed stage margins,
+# chosen on validation frames), the hand boxes arbitrated. Measured (2026-12-25): palm 0.76, fist 0.88, V sign
+# 0.92, face 0.86, 0.104 false positives a frame, all four together (docs/GESTURE.md gives the 100-a-class
+# figures at both sizes). The floors are about one standard error (0.04 to 0.06 at 50) under them. Scored by
+# count, as before round ten, the palm measured 0.60; over OpenCV's bilinear scales the fist 0.80 and the V
+# sign 0.82.
+FLOORS = {"palm": 0.70, "fist": 0.82, "vsign": 0.86, "face": 0.80}
+FP_CEILING = 0.15
 
 
 @pytest.fixture(scope="module")
@@ -26,6 +28,7 @@ def held_out(cell, device):
     ops = operating_points(cascs, (320, 240))                       # the files' points for 320 x 240, by margins
     assert r["operating_points"]["320x240"] == {n: p.to_json() for n, p in ops.items()} != {n: 3 for n in FLOORS}
     assert {p.by for p in ops.values()} == {"margin"} and ops != operating_points(cascs, (640, 480))
+    assert r["pyramid"] == "area"                                   # the scales the points were chosen over
     return r["sizes"]["320x240"]
 
 

@@ -101,11 +101,22 @@ def test_area_resize_passes_equal_the_numpy_area_average_and_opencvs_within_one(
     from cellsim.apps.gesture.detect import area_resize
     g = np.ascontiguousarray(H._gray()[50:200, 60:260])
     for dw, dh in ((169, 127), (100, 75), (57, 43), (33, 25), (200, 150)):
-        sums = H.run(29, g, 4 * 150 * dw, prm=H.params(200, 150, dw)).view(np.uint32).reshape(150, dw)
+        sums = H.run(29, g, 4 * 150 * dw, prm=H.params(200, 150, dw, 200)).view(np.uint32).reshape(150, dw)
         assert np.array_equal(sums, H.area_sums(g, dw))
-        got = H.run(30, sums, -(-dw * dh // 16) * 16 + 8 * dw, prm=H.params(200, 150, dw, dh, dw))[:dw * dh]
+        got = H.run(30, sums, -(-dw * dh // 16) * 16 + 8 * dw, prm=H.params(200, 150, dw, dh, dw, 0, 0, dh))
         want = area_resize(g, dw, dh)
-        assert np.array_equal(got.reshape(dh, dw), want), (dw, dh)
+        assert np.array_equal(got[:dw * dh].reshape(dh, dw), want), (dw, dh)
+        # a band of output rows from the input rows it covers (as an SPE makes its share), the parameters
+        # in the table's second row (arg 1), the rows a stride of 208 bytes apart
+        y0, ny = dh // 3, max(1, dh // 4)
+        j0, j1 = y0 * 150 // dh, ((y0 + ny) * 150 - 1) // dh + 1
+        padded = np.zeros((j1 - j0, 208), np.uint8)
+        padded[:, :200] = g[j0:j1]
+        prm = H.params(*[0] * 8) + H.params(200, j1 - j0, dw, 208)
+        band = H.run(29, padded, 4 * (j1 - j0) * dw, prm=prm[:32] + prm[64:96], arg=1)
+        prm = H.params(*[0] * 8)[:32] + H.params(200, 150, dw, dh, dw, j0, y0, ny)[:32]
+        got = H.run(30, band, -(-dw * ny // 16) * 16 + 8 * dw, prm=prm, arg=1)[:dw * ny]
+        assert np.array_equal(got.reshape(ny, dw), want[y0:y0 + ny]), (dw, dh, y0, ny)
         # the exact area mean: the frame upsampled to a common grid (pixel replication) and block-averaged
         up = g.astype(np.float64).repeat(dh, 0).repeat(dw, 1)
         mean = up.reshape(dh, 150, dw, 200).mean(axis=(1, 3))

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 HANDS = ("palm", "fist", "vsign")
 SCALES = 12
 SCALE_FACTOR = 1.18            # 12 scales: windows of 24 to 24 x 1.18^11 = 147 pixels
-PYRAMID = "linear"             # the scales as OpenCV makes them; "area" (detect.area_resize) detects better, costs the PPE more (docs/GESTURE.md)
+PYRAMID = "area"               # the scales by area averaging on the SPEs, as training windows are made (detect.area_resize)
 MIN_NEIGHBORS = 3
 VALIDATION_SEED = 101           # the frames operating points are chosen on (the evaluation's are seed 11)
 FRAME_FP_BUDGET = 0.1          # false positives per frame, all detectors together, at the chosen points
@@ -64,7 +64,7 @@ def point_for(v, size=None) -> Point:
 
 def pyramid_of(cascades) -> str:
     """How the scan's scales are made for these detectors: the pyramid their points were chosen over (their
-    files' ``meta.pyramid``, written by ``cellsim eval gesture --choose``), else OpenCV's ``PYRAMID``."""
+    files' ``meta.pyramid``, written by ``cellsim eval gesture --choose``), else ``PYRAMID``."""
     got = {c.meta.get("pyramid", PYRAMID) for c in cascades}
     if len(got) > 1:
         from cellsim.errors import CellsimError

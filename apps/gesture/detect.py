@@ -167,15 +167,14 @@ def build_graph(m: Machine, cascades: list[Cascade], gray: np.ndarray | None, im
         regions.append(g.region(f"scale{si}", nbytes=(sh + 1) * stride))
     W, H = img_wh
     frame = g.region("frame", nbytes=W * H)
-    if pyramid == "area":       # two passes a scale: the rows' shares into H x dw sums, then the columns'
-        resize = [c for s, st in zip(scs[1:], levels[1:]) for c in
-                  (HostCall("host", 29, W * H, W * H + 4 * H * s.size[0]),
-                   HostCall("host", 30, H * s.size[0], 4 * H * s.size[0] + (s.size[1] + 1) * st))]
-    else:
-        resize = [HostCall("host", 9, s.size[0] * s.size[1], W * H + (s.size[1] + 1) * st)
-                  for s, st in zip(scs[1:], levels[1:])]
-    g.ppe_step("pyramid", None, reads=[frame], writes=regions,
-               calls=[HostCall("stream", 0, W * H, 2 * W * H)] + resize)   # the frame into its padded rows
+    copy = HostCall("stream", 0, W * H, 2 * W * H)                      # the frame into its padded rows
+    if pyramid == "area":       # the PPE pads the frame; the SPEs make the other scales, a band each
+        g.ppe_step("pyramid", None, reads=[frame], writes=regions[:1], calls=[copy])
+        _area_tasks(g, scs, regions, levels)
+    else:                       # the PPE makes every scale from the frame, as OpenCV does
+        g.ppe_step("pyramid", None, reads=[frame], writes=regions,
+                   calls=[copy] + [HostCall("host", 9, s.size[0] * s.size[1], W * H + (s.size[1] + 1) * st)
+                                   for s, st in zip(scs[1:], levels[1:])])
     plan = Plan(cascades, scs, levels=regions, strides=levels, pyramid=pyramid)
     if gray is not None:
         fill(g, plan, gray)
@@ -209,6 +208,74 @@ def build_graph(m: Machine, cascades: list[Cascade], gray: np.ndarray | None, im
             _detect_task(g, f"{c.name}#{d}.band{b}", d, tl[lo:hi], lo, regions, levels, casc_regions[d], descs[d],
                          results, plan)
     return g, plan, results
+
+
+AREA_ROWS = (16, 8, 4, 2, 1)      # output rows an SPE makes at a time, the most whose buffers fit
+
+
+def _area_bytes(W, H, sc, strides, k, ny) -> tuple[int, int, int, int]:
+    """(input rows, sums, output, list entries) bytes of ``ny`` output rows of scale ``k`` by area."""
+    dw, dh = sc.size
+    nj = -(-ny * H // dh) + 1
+    pad = lambda n: -(-n // 16) * 16       # noqa: E731
+    return pad(nj * strides[0]), pad(4 * nj * dw), pad(ny * strides[k]) + 8 * dw, nj
+
+
+def _area_tasks(g: TaskGraph, scs: list, regions: list, strides: list) -> None:
+    """Scales 1.. by area averaging (``area_resize``) on the SPEs: each SPE makes a band of each scale's
+    rows, ``AREA_ROWS`` rows at a time: it gets the frame's rows they cover (scale 0's padded rows) by one
+    DMA list, runs host.cl fn 29 (the rows' column shares) and fn 30 (the band's rows, rounded to bytes)
+    in its local store, and puts the rows. A chunk's parameters are rows of the task's table (``arg``)."""
+    m = g.machine
+    W, H = scs[0].size
+    if W * H > MAX_AREA_PIXELS:
+        raise CellsimError(f"area pyramid of a {W}x{H} frame: its sums need more than 32 bits (at most "
+                           f"{MAX_AREA_PIXELS} pixels; pyramid='linear' has no such limit)")
+    esz = m.mfc.list_element_bytes
+    budget = m.ls_data_bytes - 8 * m.mfc.best_alignment
+    fits = [ny for ny in AREA_ROWS
+            if max(sum(_area_bytes(W, H, sc, strides, k, ny)[:3]) + esz * _area_bytes(W, H, sc, strides, k, ny)[3]
+                   for k, sc in enumerate(scs) if k) <= budget]
+    if not fits:
+        from cellsim.errors import LocalStoreOverflow
+        raise LocalStoreOverflow(f"area pyramid of a {W}x{H} frame: one output row's buffers do not fit an "
+                                 f"SPE's {m.ls_data_bytes} B of local store")
+    ny_max = fits[0]
+    spes = m.spe.count
+    for b in range(spes):
+        chunks = []                                   # (scale, first output row, rows)
+        for k, sc in enumerate(scs):
+            if not k:
+                continue
+            dh = sc.size[1]
+            lo, hi = dh * b // spes, dh * (b + 1) // spes
+            chunks += [(k, y, min(ny_max, hi - y)) for y in range(lo, hi, ny_max)]
+        if not chunks:
+            continue
+        name = f"pyramid.spe{b}"
+        p = g.plan(name)
+        need = [_area_bytes(W, H, scs[k], strides, k, ny) for k, _, ny in chunks]
+        rows = p.ls.alloc("rows", max(n[0] for n in need))
+        lst = p.ls.alloc("list", esz * max(n[3] for n in need), align=8)
+        sums = p.ls.alloc("sums", max(n[1] for n in need))
+        out = p.ls.alloc("out", max(n[2] for n in need))
+        table = []
+        for k, y0, ny in chunks:
+            dw, dh = scs[k].size
+            j0, j1 = y0 * H // dh, ((y0 + ny) * H - 1) // dh + 1
+            nj = j1 - j0
+            p.getl(rows, lst, [(regions[0], j * strides[0], strides[0]) for j in range(j0, j1)], 1)
+            p.wait(1)
+            table.append([W, nj, dw, strides[0], 0, 0, 0, 0])
+            p.compute(29, rows, sums, nj * strides[0], dst_size=4 * nj * dw, units=nj * W, arg=len(table) - 1,
+                      name="area rows")
+            table.append([W, H, dw, dh, strides[k], j0, y0, ny])
+            p.compute(30, sums, out, 4 * nj * dw, dst_size=_area_bytes(W, H, scs[k], strides, k, ny)[2],
+                      units=nj * dw, arg=len(table) - 1, name="area columns")
+            p.put_span(out, regions[k], ny * strides[k], 2, dst_off=y0 * strides[k])
+            p.wait(2)
+        writes = [regions[k].slice(y0 * strides[k], ny * strides[k]) for k, y0, ny in chunks]
+        g.spe_task(name, "host", p, reads=[regions[0]], writes=writes, params=np.array(table, np.int32).ravel())
 
 
 def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results, plan) -> None:
@@ -309,8 +376,11 @@ def pyramid_level(gray: np.ndarray, size, pyramid: str = "linear") -> np.ndarray
 
 
 def fill(g: TaskGraph, plan: Plan, gray: np.ndarray) -> None:
-    """Write a frame's scaled images (``pyramid_level``, the plan's pyramid) into the graph."""
+    """Write a frame's scaled images (``pyramid_level``, the plan's pyramid) into the graph; by area only
+    the frame itself: the SPEs make the other scales (``_area_tasks``)."""
     for si, (sc, reg, stride) in enumerate(zip(plan.scales, plan.levels, plan.strides)):
+        if si and plan.pyramid == "area":
+            break
         sw, sh = sc.size
         img = pyramid_level(gray, sc.size, plan.pyramid)
         data = np.zeros((sh + 1, stride), np.uint8)

@@ -56,9 +56,10 @@ def point_for(v, size=None) -> Point:
         if not v:
             return Point("count", MIN_NEIGHBORS)
         px = {k: int(k.split("x")[0]) * int(k.split("x")[1]) for k in v}
+        if size is not None and _size_key(size) in v:
+            return as_point(v[_size_key(size)])
         want = size[0] * size[1] if size is not None else min(px.values())
-        k = _size_key(size) if size is not None and _size_key(size) in v else min(px, key=lambda k: abs(px[k] - want))
-        return as_point(v[k])
+        return as_point(v[min(px, key=lambda k: abs(px[k] - want))])
     return as_point(v)
 
 

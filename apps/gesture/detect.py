@@ -93,10 +93,15 @@ def _tile_in_bytes(rw, ch):
     return DESC + ch * rw
 
 
+def _stage_bytes(nwin: int) -> int:
+    """fn 1's stage bytes for a tile of ``nwin`` windows (one each), padded to 16: where its margins begin."""
+    return -(-nwin // 16) * 16
+
+
 def _out_bytes(nwin: int) -> int:
     """fn 1's results for a tile of ``nwin`` windows: a byte each (the stages passed), padded to 16, then
     a float each (a detected window's summed stage margins), padded to 16."""
-    return -(-nwin // 16) * 16 + -(-4 * nwin // 16) * 16
+    return _stage_bytes(nwin) + _stage_bytes(4 * nwin)
 
 
 @dataclass
@@ -233,9 +238,11 @@ def _area_tasks(g: TaskGraph, scs: list, regions: list, strides: list) -> None:
                            f"{MAX_AREA_PIXELS} pixels; pyramid='linear' has no such limit)")
     esz = m.mfc.list_element_bytes
     budget = m.ls_data_bytes - 8 * m.mfc.best_alignment
-    fits = [ny for ny in AREA_ROWS
-            if max(sum(_area_bytes(W, H, sc, strides, k, ny)[:3]) + esz * _area_bytes(W, H, sc, strides, k, ny)[3]
-                   for k, sc in enumerate(scs) if k) <= budget]
+
+    def ls_bytes(k, ny):
+        rows, sums, out, nj = _area_bytes(W, H, scs[k], strides, k, ny)
+        return rows + sums + out + esz * nj
+    fits = [ny for ny in AREA_ROWS if max(ls_bytes(k, ny) for k in range(1, len(scs))) <= budget]
     if not fits:
         from cellsim.errors import LocalStoreOverflow
         raise LocalStoreOverflow(f"area pyramid of a {W}x{H} frame: one output row's buffers do not fit an "
@@ -260,7 +267,7 @@ def _area_tasks(g: TaskGraph, scs: list, regions: list, strides: list) -> None:
         sums = p.ls.alloc("sums", max(n[1] for n in need))
         out = p.ls.alloc("out", max(n[2] for n in need))
         table = []
-        for k, y0, ny in chunks:
+        for (k, y0, ny), (_, _, out_bytes, _) in zip(chunks, need):
             dw, dh = scs[k].size
             j0, j1 = y0 * H // dh, ((y0 + ny) * H - 1) // dh + 1
             nj = j1 - j0
@@ -270,8 +277,8 @@ def _area_tasks(g: TaskGraph, scs: list, regions: list, strides: list) -> None:
             p.compute(29, rows, sums, nj * strides[0], dst_size=4 * nj * dw, units=nj * W, arg=len(table) - 1,
                       name="area rows")
             table.append([W, H, dw, dh, strides[k], j0, y0, ny])
-            p.compute(30, sums, out, 4 * nj * dw, dst_size=_area_bytes(W, H, scs[k], strides, k, ny)[2],
-                      units=nj * dw, arg=len(table) - 1, name="area columns")
+            p.compute(30, sums, out, 4 * nj * dw, dst_size=out_bytes, units=nj * dw, arg=len(table) - 1,
+                      name="area columns")
             p.put_span(out, regions[k], ny * strides[k], 2, dst_off=y0 * strides[k])
             p.wait(2)
         writes = [regions[k].slice(y0 * strides[k], ny * strides[k]) for k, y0, ny in chunks]
@@ -497,7 +504,7 @@ def _windows(plan: Plan, d: int) -> _Windows:
         x = tl.x0 + (k % tl.tw) * sc.step
         y = tl.y0 + (k // tl.tw) * sc.step
         at.append(plan.out_off[(d, t)] + k)
-        mat.append((plan.out_off[(d, t)] + -(-k.size // 16) * 16) // 4 + k)
+        mat.append((plan.out_off[(d, t)] + _stage_bytes(k.size)) // 4 + k)
         scale.append(np.full(k.size, tl.scale))
         sx.append(x)
         sy.append(y)
@@ -579,10 +586,21 @@ def group(rects, margins, point) -> tuple[list, list]:
     (boxes, each box's score). By count, OpenCV's ``groupRectangles`` and the member counts; by margin,
     the same classes of similar rectangles scored by their windows' summed margins (``select_scored``)."""
     pt = as_point(point)
-    if pt.by == "count":
+    if pt.by == "count":        # (at minNeighbors 0 no classes: every window is a box, as OpenCV's)
         return group_rectangles(rects, int(pt.at), with_counts=True)
-    avg, _, score = rect_classes(rects, weights=margins)
-    return select_scored(avg, score, pt.at)
+    return select_at(*rect_classes(rects, weights=margins), rects, pt)
+
+
+def select_at(avg: list, cnt: list, score: list, rects, point) -> tuple[list, list]:
+    """``rect_classes``' classes (``avg``, ``cnt``, summed margins ``score``) of the windows ``rects``
+    selected at ``point``: (boxes, scores). By count, ``groupRectangles``' answer (at minNeighbors 0 every
+    window, a count of 1 each); by margin, ``select_scored``'s."""
+    pt = as_point(point)
+    if pt.by == "margin":
+        return select_scored(avg, score, pt.at)
+    if pt.at <= 0:
+        return list(rects), [1] * len(rects)
+    return select_groups(avg, cnt, int(pt.at))
 
 
 def rect_classes(rects, eps: float = 0.2, weights=None) -> tuple:
@@ -623,26 +641,22 @@ def rect_classes(rects, eps: float = 0.2, weights=None) -> tuple:
     return avg, [int(c) for c in cnt], [float(v) for v in wsum]
 
 
+def _inside(r1, r2, eps: float) -> bool:
+    """groupRectangles' containment test: r1 within r2 grown by eps times r2's size."""
+    dx, dy = int(np.rint(r2[2] * eps)), int(np.rint(r2[3] * eps))
+    return (r1[0] >= r2[0] - dx and r1[1] >= r2[1] - dy and r1[0] + r1[2] <= r2[0] + r2[2] + dx and
+            r1[1] + r1[3] <= r2[1] + r2[3] + dy)
+
+
 def select_scored(avg: list, score: list, at: float, eps: float = 0.2) -> tuple[list, list]:
     """The classes whose score is above ``at`` and that are not inside a class of higher score (OpenCV's
     containment test, its margin of eps times the bigger box); (rectangles, scores)."""
     keep = [i for i in range(len(avg)) if score[i] > at]
     out, scores = [], []
     for i in keep:
-        r1, s1 = avg[i], score[i]
-        inside = False
-        for j in keep:
-            r2 = avg[j]
-            if j == i or score[j] <= s1:
-                continue
-            dx, dy = int(np.rint(r2[2] * eps)), int(np.rint(r2[3] * eps))
-            if (r1[0] >= r2[0] - dx and r1[1] >= r2[1] - dy and r1[0] + r1[2] <= r2[0] + r2[2] + dx and
-                    r1[1] + r1[3] <= r2[1] + r2[3] + dy):
-                inside = True
-                break
-        if not inside:
-            out.append(r1)
-            scores.append(s1)
+        if not any(j != i and score[j] > score[i] and _inside(avg[i], avg[j], eps) for j in keep):
+            out.append(avg[i])
+            scores.append(score[i])
     return out, scores
 
 
@@ -660,10 +674,7 @@ def select_groups(avg: list, cnt: list, min_neighbors: int, eps: float = 0.2) ->
             n2 = cnt[j]
             if j == i or n2 <= min_neighbors:
                 continue
-            r2 = avg[j]
-            dx, dy = int(np.rint(r2[2] * eps)), int(np.rint(r2[3] * eps))
-            if (r1[0] >= r2[0] - dx and r1[1] >= r2[1] - dy and r1[0] + r1[2] <= r2[0] + r2[2] + dx and
-                    r1[1] + r1[3] <= r2[1] + r2[3] + dy and (n2 > max(3, n1) or n1 < 3)):
+            if _inside(r1, avg[j], eps) and (n2 > max(3, n1) or n1 < 3):
                 inside = True
                 break
         if not inside:

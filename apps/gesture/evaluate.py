@@ -5,7 +5,7 @@ a random place and scale to the frame size, with one held-out object pasted at a
 hand shape rendered with the held-out seed (``data.hand_over``) or one of the 20 held-out LFW faces; and as
 many empty frames. Each frame is detected once, through the runtime's task graph on PoCL, with every window
 that passes a detector's whole cascade kept (minNeighbors 0). The grouping is then applied at each
-minNeighbors of the ROC (``detect.rect_classes`` once a frame, ``detect.select_groups`` per point), and the
+operating point of the ROC (``detect.rect_classes`` once a frame, ``detect.select_at`` per point), and the
 hand detectors' boxes are arbitrated as the app does (``detect.arbitrate``: of two overlapping boxes of
 different hand shapes, the one with less support goes):
 
@@ -33,7 +33,7 @@ import numpy as np
 from .config import (ARBITRATION_IOU, FRAME_FP_BUDGET, HANDS, SCALE_FACTOR, SCALES, VALIDATION_SEED, Point,
                      as_point, operating_points, pyramid_of)
 from .data import TEST_PHOTOS, hand_over, photo
-from .detect import detect, dropped, iou, rect_classes, select_groups, select_scored, support
+from .detect import detect, dropped, iou, rect_classes, select_at, support
 
 MATCH_IOU = 0.4
 NEIGHBOURS = tuple(range(0, 13))     # the ROC's operating points by count (minNeighbors)
@@ -134,14 +134,8 @@ def _frame_groups(cascs, det, truth, points) -> dict:
     for c in cascs:
         avg, cnt, score, raw = cl[c.name]
         out[c.name] = {}
-        for p in (points[c.name] if isinstance(points, dict) else points):
-            p = as_point(p)
-            if p.by == "margin":
-                boxes, sc = select_scored(avg, score, p.at)
-            elif p.at <= 0:
-                boxes, sc = list(raw), [1] * len(raw)
-            else:
-                boxes, sc = select_groups(avg, cnt, int(p.at))
+        for p in map(as_point, points[c.name] if isinstance(points, dict) else points):
+            boxes, sc = select_at(avg, cnt, score, raw, p)
             out[c.name][p] = (boxes, sc, [truth is not None and iou(b, truth[1]) >= MATCH_IOU for b in boxes])
     return out
 
@@ -220,21 +214,17 @@ def evaluate(machine, cascs, *, sizes=SIZES, per_class: int = 100, seed: int = 1
             det = detect(machine, cascs, f, scale_factor=SCALE_FACTOR, min_neighbors=0, max_scales=SCALES,
                          device=device, pyramid=pyramid)
             rec.append((_classes(cascs, det), t))
-    points_by = {}
-    for size, rec in records.items():     # each size's ROC points, its operating point among them if alike
-        ops = ops_by[size]
-        given = (points.get(size, points) if points is not None else None)
-        pts_size = {}
-        for n in names:
-            pts = (list(map(as_point, given[n])) if given is not None else
-                   count_points() if (by or ops[n].by) == "count" else margin_points(rec, n))
-            pts = set(pts) | ({ops[n]} if (by or ops[n].by) == ops[n].by else set())
-            pts_size[n] = sorted(pts, key=lambda p: (p.by, p.at))
-        points_by[size] = pts_size
-    stored = {}
+    stored, points_by = {}, {}
+    given = points
     for size, rec in records.items():
         n_frames = len(rec)
-        ops, points = ops_by[size], points_by[size]
+        ops = ops_by[size]
+        points = points_by[size] = {}      # the size's ROC points, its operating point among them if alike
+        for n in names:
+            pts = (list(map(as_point, given.get(size, given)[n])) if given is not None else
+                   count_points() if (by or ops[n].by) == "count" else margin_points(rec, n))
+            pts = set(pts) | ({ops[n]} if (by or ops[n].by) == ops[n].by else set())
+            points[n] = sorted(pts, key=lambda p: (p.by, p.at))
         frames = [(_frame_groups(cascs, cl, t, {n: [*points[n], ops[n]] for n in names}), t) for cl, t in rec]
         hits, fps, present, confusion = _tally(frames, names, ops)
         rates = {}

@@ -332,6 +332,11 @@ def test_a_missing_photograph_is_named():
     from cellsim.apps.gesture import data
     with pytest.raises(CellsimError, match="mvtb:no-such.png"):
         data._load("mvtb:no-such.png")
+    # a video's frame past its end (the traffic video has 351) is named with the frame
+    with pytest.raises(CellsimError, match="traffic_sequence.mpg#351.*with a frame 351"):
+        data._load("mvtb:traffic_sequence.mpg#351")
+    last = data._load("mvtb:traffic_sequence.mpg#350")
+    assert last.ndim == 3 and last.shape[2] == 3 and last.std() > 10     # a real frame, not a blank one
 
 
 def test_scales_made_by_area_are_made_on_the_spes_and_timed_as_what_ran(cell, device):

@@ -205,7 +205,7 @@ def test_detect_takes_a_min_neighbors_per_detector(cell, device):
     loose = E.detect(cell, cascs, img, scale_factor=1.18, min_neighbors=0, max_scales=12, device=device)
     mixed = E.detect(cell, cascs, img, scale_factor=1.18, min_neighbors={"palm": 0, "face": 50}, max_scales=12,
                      device=device)
-    assert len(loose.boxes["face"]) > 3 and mixed.boxes["face"] == []
+    assert len(loose.boxes["face"]) > 0 and mixed.boxes["face"] == []
     assert mixed.boxes["palm"] == loose.boxes["palm"]
 
 

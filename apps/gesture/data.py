@@ -23,7 +23,8 @@ from cellsim.errors import CellsimError
 WIN = 24
 # A name is scikit-image's ``data.NAME``, or ``sklearn:FILE`` (``sklearn.datasets.load_sample_image``), or
 # ``mpl:FILE`` (matplotlib's sample data).
-# ``mvtb:FILE`` (the mvtb-images package), shrunk to at most MVTB_SIDE pixels on the long side.
+# ``mvtb:FILE`` (the mvtb-images package), shrunk to at most MVTB_SIDE pixels on the long side;
+# ``mvtb:FILE#K``: frame K of the package's video FILE, shrunk the same way.
 TRAIN_PHOTOS = ("coffee", "chelsea", "rocket", "coins", "moon", "page", "text", "brick", "grass", "gravel",
                 "immunohistochemistry", "hubble_deep_field", "clock", "cell", "horse", "logo", "microaneurysms",
                 "shepp_logan_phantom", "sklearn:china.jpg", "mpl:Minduka_Present_Blue_Pack.png", "mpl:logo2.png",
@@ -33,7 +34,11 @@ TRAIN_PHOTOS = ("coffee", "chelsea", "rocket", "coins", "moon", "page", "text", 
                 "mvtb:flowers5.png", "mvtb:flowers6.png", "mvtb:flowers7.png", "mvtb:flowers8.png",
                 "mvtb:notre-dame.png", "mvtb:parks.png", "mvtb:road.png", "mvtb:rocks2-l.png", "mvtb:rocks2-r.png",
                 "mvtb:roof.png", "mvtb:tomato_124.png", "mvtb:tomato_14.png", "mvtb:tomato_35.png",
-                "mvtb:yellowtargets.png")
+                "mvtb:yellowtargets.png",
+                # mvtb's image sequence (a model house, a cup and toys on a table, nine views) and frames of its
+                # traffic video (a street from above), every 39th of its 351: one scene each, so training only
+                *(f"mvtb:seq/im.{k:03d}.png" for k in range(1, 10)),
+                *(f"mvtb:traffic_sequence.mpg#{k}" for k in range(0, 351, 39)))
 # Held out: never a negative or a training background. A stereo pair (walls-l, walls-r) stays on one side.
 TEST_PHOTOS = ("retina", "colorwheel", "stereo_motorcycle", "sklearn:flower.jpg",
                "mvtb:church.png", "mvtb:eiffel2-2.png", "mvtb:flowers9.png", "mvtb:penguins.png",
@@ -42,18 +47,34 @@ MVTB_SIDE = 640     # the largest frame the detectors are evaluated on
 DETECTORS = ("palm", "fist", "vsign", "face")
 
 
+def _video_frame(path: str, k: int):
+    """Frame ``k`` (from 0) of a video file as BGR, or None where the file or the frame is missing."""
+    cap = cv2.VideoCapture(path)
+    try:
+        img = None
+        for _ in range(k + 1):
+            ok, img = cap.read()
+            if not ok:
+                return None
+        return img
+    finally:
+        cap.release()
+
+
 def _load(name: str) -> np.ndarray:
     """A photograph as shipped (uint8 or float, grey, RGB or RGBA), by the names above."""
     if name.startswith("mvtb:"):
         from importlib import resources
+        file, _, frame = name.split(":", 1)[1].partition("#")
         try:
-            path = resources.files("mvtbimages") / name.split(":", 1)[1]
+            path = resources.files("mvtbimages") / file
         except ModuleNotFoundError:
             raise CellsimError(f"photograph {name!r}: the package mvtb-images is not installed (`make install` "
                                "installs it; see README, Dependencies)") from None
-        img = cv2.imread(str(path))
+        img = _video_frame(str(path), int(frame)) if frame else cv2.imread(str(path))
         if img is None:
-            raise CellsimError(f"photograph {name!r}: {path} is missing or not an image")
+            raise CellsimError(f"photograph {name!r}: {path} is missing or not an image"
+                               + (f" with a frame {frame}" if frame else ""))
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
         f = MVTB_SIDE / max(img.shape[:2])
         if f < 1:

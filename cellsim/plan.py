@@ -67,6 +67,28 @@ class Buffer:
         behind data already in the buffer."""
         return Buffer(self.name, self.offset + off, self.size - off)
 
+    def parts(self, names: Sequence[str], sizes: Sequence[int], align: int) -> "list[Buffer]":
+        """Consecutive named parts of this buffer, each starting ``align``-aligned: one item's buffers laid
+        in a slot sized by ``parts_bytes`` for the largest item, where items differ in which part is
+        biggest (sizing each part by its own largest could need more than any one item does)."""
+        out, off = [], 0
+        for name, size in zip(names, sizes, strict=True):
+            off = -(-off // align) * align
+            if size <= 0 or off + size > self.size:
+                raise PlanError(f"buffer {self.name!r}: part {name!r} ({size} B at {off}) does not fit its "
+                                f"{self.size} B")
+            out.append(Buffer(name, self.offset + off, size))
+            off += size
+        return out
+
+
+def parts_bytes(sizes: Sequence[int], align: int) -> int:
+    """The bytes ``Buffer.parts`` needs for parts of ``sizes`` (from an ``align``-aligned start)."""
+    off = 0
+    for size in sizes:
+        off = -(-off // align) * align + size
+    return off
+
 
 class LocalStore:
     """The local-store layout of one task: reserved code/stack at the bottom, then 128-byte aligned buffers."""

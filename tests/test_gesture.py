@@ -82,8 +82,37 @@ def test_the_timed_detection_is_charged_the_measured_work(cell, pc, device, face
 
 def test_a_local_store_too_small_for_the_cascade_is_refused(cell, face):
     small = cell.with_overrides({"spe.local_store_bytes": 131072})
-    with pytest.raises(CellsimError, match="LocalStore|does not fit"):
+    with pytest.raises(CellsimError, match=r"detector 'haarcascade_frontalface_default': its cascade \(\d+ B\) "
+                                           r"and two buffers of the smallest tile .* do not fit"):
         build_graph(small, [face], None, (128, 128))
+
+
+def test_a_band_of_tiles_of_different_sides_fits_where_each_tile_does(cell, device):
+    """At 128 KB the shipped detectors get smaller tiles at the fine scales (2 positions apart) than at the
+    coarse ones, and an SPE's band spans both. Its two buffers are slots sized by its largest tile, so it
+    fits (it overflowed when each of a tile's four buffers took the largest over the band), and the windows
+    it finds, with their margins, are those found at 256 KB with every tile at its largest side."""
+    from cellsim.apps.gesture.app import SCALE_FACTOR, SCALES, detectors, scene
+    small = cell.with_overrides({"spe.local_store_bytes": 131072})
+    gray = cv2.cvtColor(scene(320, 240), cv2.COLOR_RGB2GRAY)
+    kw = dict(scale_factor=SCALE_FACTOR, max_scales=SCALES, min_neighbors=0, device=device, pyramid="area")
+    got, want = detect(small, detectors(), gray, **kw), detect(cell, detectors(), gray, **kw)
+    mixed = [t for t in got.graph.tasks if ".band" in t.name
+             and len({(tl.tw, tl.th) for tl in _band_tiles(got.plan, t.name)}) > 1
+             and len({tl.scale for tl in _band_tiles(got.plan, t.name)}) > 1]
+    assert mixed, "no band spans scales of different tile sides: the test no longer covers the case"
+    assert max(t.plan.ls.used for t in got.graph.tasks if t.is_spe) <= 131072
+    assert sum(len(v) for v in want.hits.values()) > 0
+    for name in want.hits:
+        assert sorted(got.hits[name]) == sorted(want.hits[name]), name
+        mine = dict(zip(map(tuple, got.hits[name]), got.margins[name]))
+        np.testing.assert_allclose([mine[tuple(h)] for h in want.hits[name]], want.margins[name], rtol=1e-6)
+
+
+def _band_tiles(plan, task):
+    """The tiles of detection task ``task`` (``NAME#D.bandB``): its detector's, by the graph's band cuts."""
+    d = int(task.split("#")[1].split(".")[0])
+    return [plan.tiles[d][t] for (dd, t), (p, _) in plan.steps.items() if dd == d and p.task == task]
 
 
 def test_bad_cascade_files_are_named(tmp_path):

@@ -4,7 +4,7 @@ from hypothesis import example, given, settings, strategies as st
 from cellsim.errors import (DmaAlignmentError, DmaListError, DmaRangeError, DmaSizeError, DmaTagError,
                             LocalStoreOverflow, PlanError)
 from cellsim.graph import TaskGraph
-from cellsim.plan import DmaPlan, LocalStore, Op, check_transfer, stream_plan
+from cellsim.plan import DmaPlan, LocalStore, Op, check_transfer, parts_bytes, stream_plan
 
 
 @pytest.fixture
@@ -52,6 +52,22 @@ def test_local_store_overflow_names_the_buffer_and_shortfall(cell):
     msg = str(e.value)
     assert "task 'big'" in msg and "'b'" in msg and "262144" in msg and "32768 B reserved" in msg
     assert "short by" in msg
+
+
+def test_a_slot_holds_each_items_parts_aligned_and_refuses_a_part_past_its_end(g):
+    """``Buffer.parts`` lays one item's buffers in a slot ``parts_bytes`` sized for the largest item: two
+    items whose biggest parts differ fit a slot smaller than their parts' maxima summed."""
+    a, b = (100, 3000, 200), (2900, 100, 260)
+    size = max(parts_bytes(a, 128), parts_bytes(b, 128))
+    assert size == 128 * 25 + 200 < 2900 + 3000 + 260
+    slot = g.plan("t").ls.alloc("slot", size)
+    for sizes in (a, b):
+        parts = slot.parts(("x", "y", "z"), sizes, 128)
+        assert [p.size for p in parts] == list(sizes) and all(p.offset % 128 == 0 for p in parts)
+        assert all(p.offset + p.size <= q.offset for p, q in zip(parts, parts[1:]))
+        assert parts[-1].offset + parts[-1].size <= slot.offset + slot.size
+    with pytest.raises(PlanError, match=r"buffer 'slot': part 'z' \(400 B at 3200\) does not fit its 3400 B"):
+        slot.parts(("x", "y", "z"), (100, 3000, 400), 128)
 
 
 def test_lists_check_length_and_each_element(g, cell):

@@ -147,16 +147,15 @@ def test_cli_sweep_records_the_workload_and_reports(tmp_path, small, capsys):
 
 
 def test_a_gesture_sweep_measures_and_times_each_point(tmp_path):
-    """Gesture points run the detectors for real at the point's local store, then time them. (At 128 KB
-    the retrained face detector's band overflows by 64 B, a named LocalStoreOverflow: a band's buffers
-    take the largest of its tiles over scales whose tile sides were each fitted alone; docs/GESTURE.md,
-    Shortfalls.)"""
-    pts = [{"spes": 2}, {"spes": 8}, {"spes": 8, "local_store": 524288}, {"spes": 8, "scales": 6}]
+    """Gesture points run the detectors for real at the point's local store, then time them: half the
+    local store gives smaller tiles, so more DMA commands and a slower frame."""
+    pts = [{"spes": 2}, {"spes": 8}, {"spes": 8, "local_store": 131072}, {"spes": 8, "scales": 6}]
     c = run_sweep(Sweep("gesture", tmp_path / "g", pts, record={"frames": 2}), workers=0, progress=False)
     assert c["ok"] == 4 and c["failed"] == 0
     rows = {(r["spes"], r["local_store"], r["scales"]): r for r in read_results(tmp_path / "g")[1]}
     assert rows[(2, "", "")]["ms_per_frame"] > rows[(8, "", "")]["ms_per_frame"]
     assert rows[(8, "", 6)]["ms_per_frame"] < rows[(8, "", "")]["ms_per_frame"]
+    assert rows[(8, 131072, "")]["ms_per_frame"] > rows[(8, "", "")]["ms_per_frame"]
     assert rows[(8, "", "")]["bound_by"] in ("compute", "parallelism", "ppe")
 
 

@@ -5,11 +5,13 @@ The frame is scaled as OpenCV does (factor 1, f, f^2 ... while the scaled image 
 ``cv2.resize`` with ``INTER_LINEAR_EXACT``; on the machines a PPE step of ``kernels/host.cl`` fn 9, which
 tests/test_host.py holds bit-exact to it), window positions ``step`` apart (2 while the factor is
 at most 2, else 1). Each scale's positions are cut into tiles of T x T positions; a **task** is one
-detector over a band of tiles of one scale: it gets its packed cascade into the local store once, then
-for each tile gets the tile's descriptor and pixel rows by one DMA list (double-buffered), computes the
-tile's integral images (fn 0) and the cascade (fn 1), and puts the stages each window passed. T is the
-largest of 32, 24, 16 and 8 whose two work buffers fit the local store beside the cascade, so a big cascade
-gets small tiles and a local store too small for the cascade is a ``LocalStoreOverflow``.
+detector over a band of consecutive tiles (an SPE's share, which can span scales): it gets its packed
+cascade into the local store once, then for each tile gets the tile's descriptor and pixel rows by one DMA
+list (double-buffered), computes the tile's integral images (fn 0) and the cascade (fn 1), and puts the
+stages each window passed. T is the largest of 32, 24, 16 and 8 whose two work buffers fit the local store
+beside the cascade, scale by scale, so a big cascade gets small tiles and a local store too small for the
+cascade is a ``LocalStoreOverflow``. Each of the two buffers is one slot holding a tile's list, pixels,
+sums and results, so a band whose tiles have different sides fits wherever each of its tiles does.
 
 Detections are OpenCV's: windows passing every stage, grouped by ``group_rectangles`` (``minNeighbors``,
 eps 0.2), so OpenCV's own cascades give what ``cv2.CascadeClassifier.detectMultiScale`` gives.
@@ -21,9 +23,10 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from cellsim.errors import CellsimError
+from cellsim.errors import CellsimError, LocalStoreOverflow
 from cellsim.graph import HostCall, TaskGraph
 from cellsim.machine import Machine
+from cellsim.plan import parts_bytes
 
 from .cascade import Cascade
 from .config import ARBITRATION_IOU, MIN_NEIGHBORS, as_point
@@ -66,16 +69,22 @@ def scales(img_wh, win, scale_factor=1.1, min_size=None, max_size=None, max_scal
     return out
 
 
-def tile_side(m: Machine, cascade_bytes: int, win, step: int) -> int:
-    """The largest tile (positions per side) whose two work buffers fit beside the cascade."""
+def tile_side(m: Machine, cascade_bytes: int, win, step: int, name: str = "detector") -> int:
+    """The largest tile (positions per side) whose two work buffers fit beside the cascade; a
+    ``LocalStoreOverflow`` naming ``name`` where even the smallest does not."""
     budget = m.ls_data_bytes - cascade_bytes - 8 * m.mfc.best_alignment
     for T in TILE_SIDES:
         span = (T - 1) * step + max(win)
         work = _work_bytes(span, span, step)
         tile_in = DESC + span * -(-(span + 15) // 16) * 16
-        if 2 * (work + tile_in + _out_bytes(T * T)) + 2 * 8 * (span + 1) <= budget:
+        need = 2 * (work + tile_in + _out_bytes(T * T)) + 2 * m.mfc.list_element_bytes * (span + 1)
+        if need <= budget:
             return T
-    return TILE_SIDES[-1]
+    total = cascade_bytes + need + 8 * m.mfc.best_alignment
+    raise LocalStoreOverflow(
+        f"{name}: its cascade ({cascade_bytes} B) and two buffers of the smallest tile ({T} x {T} positions, "
+        f"{need} B) need {total} B with alignment: they do not fit an SPE's {m.ls_data_bytes} B of "
+        f"local-store data ({m.spe.local_store_bytes} B less {m.spe.reserved_bytes} B reserved)")
 
 
 def integral_stride(cw: int, step: int) -> int:
@@ -188,7 +197,7 @@ def build_graph(m: Machine, cascades: list[Cascade], gray: np.ndarray | None, im
     for d, c in enumerate(cascades):
         tl = []
         for si, sc in enumerate(scs):
-            T = tile_side(m, packed[d].nbytes, win, sc.step)
+            T = tile_side(m, packed[d].nbytes, win, sc.step, f"detector {c.name!r}")
             tl += _tiles(sc, si, win, T)
         plan.tiles[d] = tl
         for t, tile in enumerate(tl):
@@ -244,7 +253,6 @@ def _area_tasks(g: TaskGraph, scs: list, regions: list, strides: list) -> None:
         return rows + sums + out + esz * nj
     fits = [ny for ny in AREA_ROWS if max(ls_bytes(k, ny) for k in range(1, len(scs))) <= budget]
     if not fits:
-        from cellsim.errors import LocalStoreOverflow
         raise LocalStoreOverflow(f"area pyramid of a {W}x{H} frame: one output row's buffers do not fit an "
                                  f"SPE's {m.ls_data_bytes} B of local store")
     ny_max = fits[0]
@@ -262,12 +270,13 @@ def _area_tasks(g: TaskGraph, scs: list, regions: list, strides: list) -> None:
         name = f"pyramid.spe{b}"
         p = g.plan(name)
         need = [_area_bytes(W, H, scs[k], strides, k, ny) for k, _, ny in chunks]
-        rows = p.ls.alloc("rows", max(n[0] for n in need))
-        lst = p.ls.alloc("list", esz * max(n[3] for n in need), align=8)
-        sums = p.ls.alloc("sums", max(n[1] for n in need))
-        out = p.ls.alloc("out", max(n[2] for n in need))
+        # one slot for a chunk's rows, list, sums and output, sized by the largest chunk (as _detect_task's)
+        sizes = [(rows, esz * nj, sums, out) for rows, sums, out, nj in need]
+        align = m.mfc.best_alignment
+        slot = p.ls.alloc("slot", max(parts_bytes(z, align) for z in sizes))
         table = []
-        for (k, y0, ny), (_, _, out_bytes, _) in zip(chunks, need):
+        for (k, y0, ny), (_, _, out_bytes, _), z in zip(chunks, need, sizes):
+            rows, lst, sums, out = slot.parts(("rows", "list", "sums", "out"), z, align)
             dw, dh = scs[k].size
             j0, j1 = y0 * H // dh, ((y0 + ny) * H - 1) // dh + 1
             nj = j1 - j0
@@ -291,38 +300,43 @@ def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results
     esz = m.mfc.list_element_bytes
     cbuf = p.ls.alloc("cascade", casc.size)
     p.get_span(cbuf, casc, casc.size, 0)
-    max_in = max(_tile_in_bytes(t.rw, t.ch) for t in tiles)
+    # a band's tiles can come from scales of different tile sides, so each of the two buffers of the double
+    # buffering is one slot holding a tile's list, pixels, sums and results, sized by the largest tile:
+    # tile_side fits each tile, while the largest list, pixels, sums and results taken apart may not fit
     steps_of = [plan.scales[t.scale].step for t in tiles]
-    max_work = max(_work_bytes(t.cw, t.ch, st) for t, st in zip(tiles, steps_of))
-    max_out = max(_out_bytes(t.tw * t.th) for t in tiles)
-    max_rows = max(t.ch for t in tiles)
-    ins = [p.ls.alloc(f"tile{i}", max_in) for i in range(2)]
-    lists = [p.ls.alloc(f"list{i}", esz * (1 + max_rows), align=8) for i in range(2)]
-    works = [p.ls.alloc(f"sums{i}", max_work) for i in range(2)]
-    outs = [p.ls.alloc(f"out{i}", max_out) for i in range(2)]
+    sizes = [(esz * (1 + t.ch), _tile_in_bytes(t.rw, t.ch), _work_bytes(t.cw, t.ch, st), _out_bytes(t.tw * t.th))
+             for t, st in zip(tiles, steps_of)]
+    align = m.mfc.best_alignment
+    slots = [p.ls.alloc(f"slot{k}", max(parts_bytes(z, align) for z in sizes)) for k in range(2)]
     p.wait(0)
+
+    def bufs(i):
+        """Tile i's list, pixels, sums and results in its slot."""
+        k = i % 2
+        return slots[k].parts((f"list{k}", f"tile{k}", f"sums{k}", f"out{k}"), sizes[i], align)
 
     def fetch(i):
         t = tiles[i]
+        lst, tin, _, _ = bufs(i)
         base = t.y0 * strides[t.scale] + (t.x0 - t.ox)
         els = [(desc, (first + i) * DESC, DESC)] + \
               [(regions[t.scale], base + r * strides[t.scale], t.rw) for r in range(t.ch)]
-        p.getl(ins[i % 2], lists[i % 2], els, 1 + i % 2)
+        p.getl(tin, lst, els, 1 + i % 2)
     touched = set()
 
     def step(i):
         t = tiles[i]
         k = i % 2
+        _, tin, work, out = bufs(i)
         npx = t.cw * t.ch
         wb = _work_bytes(t.cw, t.ch, steps_of[i])
-        p.compute(0, ins[k], works[k], _tile_in_bytes(t.rw, t.ch), dst_size=wb, units=npx, name="integral")
+        p.compute(0, tin, work, _tile_in_bytes(t.rw, t.ch), dst_size=wb, units=npx, name="integral")
         nwin = t.tw * t.th
         u = -(-t.tw // 4) * t.th * sum(len(w.features) for w in plan.cascades[d].stages[0].weak)
         osz = _out_bytes(nwin)
-        p.compute(1, works[k], outs[k], wb, dst_size=osz, units=max(1, u),
-                  arg=cbuf.offset - works[k].offset, name="cascade")
+        p.compute(1, work, out, wb, dst_size=osz, units=max(1, u), arg=cbuf.offset - work.offset, name="cascade")
         plan.steps[(d, first + i)] = (p, len(p.steps) - 1)
-        p.put_span(outs[k], results, osz, 3 + k, dst_off=plan.out_off[(d, first + i)])
+        p.put_span(out, results, osz, 3 + k, dst_off=plan.out_off[(d, first + i)])
         touched.add(t.scale)
     p.double_buffered(len(tiles), fetch, step)
     p.wait_all()

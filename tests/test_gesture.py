@@ -334,16 +334,17 @@ def test_detect_counts_the_work_tile_by_tile(cell, device):
 
 
 def test_the_photographs_split_into_training_and_held_out_sets_that_share_none():
-    """Every named photograph loads, the mvtb-images scenes among them, and no held-out photograph is a
-    training photograph under another name or at another size: the held-out false positives are measured
-    on backgrounds the mining never saw. (mvtb's stereo pairs are far apart at 32 x 32, 27 to 37 grey
-    levels; a pair is still kept on one side.)"""
+    """Every named photograph loads, the mvtb-images and mvtb-data scenes among them, and no held-out
+    photograph is a training photograph under another name or at another size: the held-out false
+    positives are measured on backgrounds the mining never saw. (mvtb's stereo pairs are far apart at
+    32 x 32, 27 to 37 grey levels; a pair is still kept on one side.)"""
     import hashlib
 
     from cellsim.apps.gesture import data
     assert not set(data.TRAIN_PHOTOS) & set(data.TEST_PHOTOS)
     mvtb = [n for n in data.TRAIN_PHOTOS + data.TEST_PHOTOS if n.startswith("mvtb:")]
     assert len(mvtb) >= 30, len(mvtb)
+    assert len([n for n in data.TRAIN_PHOTOS if n.startswith("mvtbdata:")]) >= 29     # mvtb-data's scenes
     digest, small = {}, {}
     for n in data.TRAIN_PHOTOS + data.TEST_PHOTOS:
         img = data.photo(n)
@@ -361,6 +362,8 @@ def test_a_missing_photograph_is_named():
     from cellsim.apps.gesture import data
     with pytest.raises(CellsimError, match="mvtb:no-such.png"):
         data._load("mvtb:no-such.png")
+    with pytest.raises(CellsimError, match=r"'mvtbdata:campus/no-such.png': .*mvtbdata/images/campus/no-such.png"):
+        data._load("mvtbdata:campus/no-such.png")
     # a video's frame past its end (the traffic video has 351) is named with the frame
     with pytest.raises(CellsimError, match="traffic_sequence.mpg#351.*with a frame 351"):
         data._load("mvtb:traffic_sequence.mpg#351")

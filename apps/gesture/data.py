@@ -1,10 +1,12 @@
 """Training and test windows for the detectors, all real or rendered from real models.
 
 - Backgrounds and negatives: every photograph the installed wheels ship (scikit-image's data, scikit-learn's
-  sample images, matplotlib's sample data, and the Machine Vision Toolbox's ``mvtb-images``), split once into
-  a training set and a held-out test set. Photographs of people (``astronaut``, ``camera``, ``grace_hopper``;
-  mvtb's ``lena``, ``monalisa``, ``street``, ``eiffel2-1``, ``greenscreen`` and the Where's Wally pages) are
-  never negatives, and neither are mvtb's drawn test patterns (blobs, sharks, targets, AprilTags).
+  sample images, matplotlib's sample data, and the Machine Vision Toolbox's ``mvtb-images`` and
+  ``mvtb-data``), split once into a training set and a held-out test set. Photographs of people
+  (``astronaut``, ``camera``, ``grace_hopper``; mvtb's ``lena``, ``monalisa``, ``street``, ``eiffel2-1``,
+  ``greenscreen``, ``image3``, the calibration views and the Where's Wally pages) are never negatives, and
+  neither are mvtb's drawn test patterns (blobs, sharks, targets, AprilTags). mvtb-data's campus views
+  show a few people far off, a few pixels tall, far below the smallest window.
 - Faces: scikit-image's ``lfw_subset`` (100 faces of Labeled Faces in the Wild, 25 x 25): the first 80
   train (each mirrored and jittered), the last 20 are held out.
 - Hands: MakeHuman's hand posed and rendered (``hand.py``) with a random skin albedo, light, roll and
@@ -24,7 +26,8 @@ WIN = 24
 # A name is scikit-image's ``data.NAME``, or ``sklearn:FILE`` (``sklearn.datasets.load_sample_image``), or
 # ``mpl:FILE`` (matplotlib's sample data).
 # ``mvtb:FILE`` (the mvtb-images package), shrunk to at most MVTB_SIDE pixels on the long side;
-# ``mvtb:FILE#K``: frame K of the package's video FILE, shrunk the same way.
+# ``mvtb:FILE#K``: frame K of the package's video FILE, shrunk the same way; ``mvtbdata:FILE`` the same from
+# the mvtb-data package (the toolbox's newer data package, with scenes mvtb-images lacks).
 TRAIN_PHOTOS = ("coffee", "chelsea", "rocket", "coins", "moon", "page", "text", "brick", "grass", "gravel",
                 "immunohistochemistry", "hubble_deep_field", "clock", "cell", "horse", "logo", "microaneurysms",
                 "shepp_logan_phantom", "sklearn:china.jpg", "mpl:Minduka_Present_Blue_Pack.png", "mpl:logo2.png",
@@ -38,12 +41,22 @@ TRAIN_PHOTOS = ("coffee", "chelsea", "rocket", "coins", "moon", "page", "text", 
                 # mvtb's image sequence (a model house, a cup and toys on a table, nine views) and frames of its
                 # traffic video (a street from above), every 39th of its 351: one scene each, so training only
                 *(f"mvtb:seq/im.{k:03d}.png" for k in range(1, 10)),
-                *(f"mvtb:traffic_sequence.mpg#{k}" for k in range(0, 351, 39)))
+                *(f"mvtb:traffic_sequence.mpg#{k}" for k in range(0, 351, 39)),
+                # mvtb-data's scenes that mvtb-images lacks: a lab bench and a robot lab, a floor, 20 views of a
+                # university campus (brick and stone buildings, trees; a few people far off, a few pixels tall:
+                # not the package's own campus/holdout five) and six aerial photographs of a city
+                "mvtbdata:arucoboard.png", "mvtbdata:lab-scene.png", "mvtbdata:tags.png",
+                *(f"mvtbdata:campus/P10704{k}.png" for k in (91, 93, 94, 95, 96, 97, 98, 99)),
+                *(f"mvtbdata:campus/P10705{k:02d}.png" for k in (0, 1, 3, 4, 5, 6, 7, 9, 10, 12, 14, 15)),
+                "mvtbdata:mosaic/aerial-08.png", "mvtbdata:mosaic/aerial-10.png",
+                *(f"mvtbdata:mosaic/aerial2-{k:03d}.png" for k in (1, 4, 7, 10)))
 # Held out: never a negative or a training background. A stereo pair (walls-l, walls-r) stays on one side.
 TEST_PHOTOS = ("retina", "colorwheel", "stereo_motorcycle", "sklearn:flower.jpg",
                "mvtb:church.png", "mvtb:eiffel2-2.png", "mvtb:flowers9.png", "mvtb:penguins.png",
                "mvtb:tomato_54.png", "mvtb:walls-l.png", "mvtb:walls-r.png")
 MVTB_SIDE = 640     # the largest frame the detectors are evaluated on
+# name prefix -> (module, folder in it, the package to install)
+MVTB_PACKAGES = {"mvtb": ("mvtbimages", "", "mvtb-images"), "mvtbdata": ("mvtbdata", "images", "mvtb-data")}
 DETECTORS = ("palm", "fist", "vsign", "face")
 
 
@@ -63,13 +76,15 @@ def _video_frame(path: str, k: int):
 
 def _load(name: str) -> np.ndarray:
     """A photograph as shipped (uint8 or float, grey, RGB or RGBA), by the names above."""
-    if name.startswith("mvtb:"):
+    prefix = name.split(":", 1)[0]
+    if prefix in MVTB_PACKAGES:
         from importlib import resources
+        module, folder, package = MVTB_PACKAGES[prefix]
         file, _, frame = name.split(":", 1)[1].partition("#")
         try:
-            path = resources.files("mvtbimages") / file
+            path = resources.files(module) / folder / file
         except ModuleNotFoundError:
-            raise CellsimError(f"photograph {name!r}: the package mvtb-images is not installed (`make install` "
+            raise CellsimError(f"photograph {name!r}: the package {package} is not installed (`make install` "
                                "installs it; see README, Dependencies)") from None
         img = _video_frame(str(path), int(frame)) if frame else cv2.imread(str(path))
         if img is None:

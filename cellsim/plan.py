@@ -107,10 +107,12 @@ class LocalStore:
         base = -(-self.top // align) * align
         if base + size > self.capacity:
             used = sum(b.size for b in self.buffers)
+            pad = base - self.reserved - used          # every buffer's alignment padding, this one's included
             raise LocalStoreOverflow(
                 f"task {self.task!r}: buffer {name!r} ({size} B) does not fit: {self.reserved} B reserved "
-                f"+ {used} B of buffers already placed + {size} B = {base + size - (base - self.top)} B "
-                f"> local store {self.capacity} B (short by {base + size - self.capacity} B)")
+                f"+ {used} B of buffers already placed + {size} B"
+                + (f" + {pad} B of alignment padding" if pad else "")
+                + f" = {base + size} B > local store {self.capacity} B (short by {base + size - self.capacity} B)")
         buf = Buffer(name, base, size)
         self.buffers.append(buf)
         self.top = base + size

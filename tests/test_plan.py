@@ -52,6 +52,13 @@ def test_local_store_overflow_names_the_buffer_and_shortfall(cell):
     msg = str(e.value)
     assert "task 'big'" in msg and "'b'" in msg and "262144" in msg and "32768 B reserved" in msg
     assert "short by" in msg
+    # the figures add up, alignment padding included
+    ls = LocalStore(cell, "pad")
+    ls.alloc("a", 100)
+    with pytest.raises(LocalStoreOverflow, match=r"32768 B reserved \+ 100 B of buffers already placed \+ "
+                                                 r"229376 B \+ 28 B of alignment padding = 262272 B > local "
+                                                 r"store 262144 B \(short by 128 B\)"):
+        ls.alloc("b", 229376)
 
 
 def test_a_slot_holds_each_items_parts_aligned_and_refuses_a_part_past_its_end(g):

@@ -71,23 +71,27 @@ class Buffer:
         """Consecutive named parts of this buffer, each starting ``align``-aligned: one item's buffers laid
         in a slot sized by ``parts_bytes`` for the largest item, where items differ in which part is
         biggest (sizing each part by its own largest could need more than any one item does)."""
-        out, off = [], 0
-        for name, size in zip(names, sizes, strict=True):
-            off = -(-off // align) * align
+        out = []
+        for name, size, off in zip(names, sizes, _part_offsets(sizes, align), strict=True):
             if size <= 0 or off + size > self.size:
                 raise PlanError(f"buffer {self.name!r}: part {name!r} ({size} B at {off}) does not fit its "
                                 f"{self.size} B")
             out.append(Buffer(name, self.offset + off, size))
-            off += size
         return out
+
+
+def _part_offsets(sizes: Sequence[int], align: int) -> list[int]:
+    """Where ``Buffer.parts`` lays parts of ``sizes``: each ``align``-aligned after the one before."""
+    offs, end = [], 0
+    for size in sizes:
+        offs.append(-(-end // align) * align)
+        end = offs[-1] + size
+    return offs
 
 
 def parts_bytes(sizes: Sequence[int], align: int) -> int:
     """The bytes ``Buffer.parts`` needs for parts of ``sizes`` (from an ``align``-aligned start)."""
-    off = 0
-    for size in sizes:
-        off = -(-off // align) * align + size
-    return off
+    return _part_offsets(sizes, align)[-1] + sizes[-1] if len(sizes) else 0
 
 
 class LocalStore:

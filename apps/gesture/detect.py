@@ -303,21 +303,19 @@ def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results
     # a band's tiles can come from scales of different tile sides, so each of the two buffers of the double
     # buffering is one slot holding a tile's list, pixels, sums and results, sized by the largest tile:
     # tile_side fits each tile, while the largest list, pixels, sums and results taken apart may not fit
-    steps_of = [plan.scales[t.scale].step for t in tiles]
-    sizes = [(esz * (1 + t.ch), _tile_in_bytes(t.rw, t.ch), _work_bytes(t.cw, t.ch, st), _out_bytes(t.tw * t.th))
-             for t, st in zip(tiles, steps_of)]
+    sizes = [(esz * (1 + t.ch), _tile_in_bytes(t.rw, t.ch), _work_bytes(t.cw, t.ch, plan.scales[t.scale].step),
+              _out_bytes(t.tw * t.th)) for t in tiles]
     align = m.mfc.best_alignment
     slots = [p.ls.alloc(f"slot{k}", max(parts_bytes(z, align) for z in sizes)) for k in range(2)]
     p.wait(0)
 
-    def bufs(i):
-        """Tile i's list, pixels, sums and results in its slot."""
-        k = i % 2
-        return slots[k].parts((f"list{k}", f"tile{k}", f"sums{k}", f"out{k}"), sizes[i], align)
+    # each tile's list, pixels, sums and results in its slot
+    bufs = [slots[i % 2].parts((f"list{i % 2}", f"tile{i % 2}", f"sums{i % 2}", f"out{i % 2}"), z, align)
+            for i, z in enumerate(sizes)]
 
     def fetch(i):
         t = tiles[i]
-        lst, tin, _, _ = bufs(i)
+        lst, tin, _, _ = bufs[i]
         base = t.y0 * strides[t.scale] + (t.x0 - t.ox)
         els = [(desc, (first + i) * DESC, DESC)] + \
               [(regions[t.scale], base + r * strides[t.scale], t.rw) for r in range(t.ch)]
@@ -327,13 +325,11 @@ def _detect_task(g, name, d, tiles, first, regions, strides, casc, desc, results
     def step(i):
         t = tiles[i]
         k = i % 2
-        _, tin, work, out = bufs(i)
+        _, tin, work, out = bufs[i]
+        _, in_b, wb, osz = sizes[i]
         npx = t.cw * t.ch
-        wb = _work_bytes(t.cw, t.ch, steps_of[i])
-        p.compute(0, tin, work, _tile_in_bytes(t.rw, t.ch), dst_size=wb, units=npx, name="integral")
-        nwin = t.tw * t.th
+        p.compute(0, tin, work, in_b, dst_size=wb, units=npx, name="integral")
         u = -(-t.tw // 4) * t.th * sum(len(w.features) for w in plan.cascades[d].stages[0].weak)
-        osz = _out_bytes(nwin)
         p.compute(1, work, out, wb, dst_size=osz, units=max(1, u), arg=cbuf.offset - work.offset, name="cascade")
         plan.steps[(d, first + i)] = (p, len(p.steps) - 1)
         p.put_span(out, results, osz, 3 + k, dst_off=plan.out_off[(d, first + i)])

@@ -496,10 +496,10 @@ def cmd_study(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from .apps.gesture.train import MAX_WEAK, MIN_TPR, MINE_SCALE, train_all
+    from .apps.gesture.train import MIN_TPR, MINE_SCALE, train_all
     m = load_machine(args.machine)
     out = train_all(m, args.out, detectors=args.detector, stages=args.stages, pool=args.pool, hands=args.positives,
-                    n_neg=args.negatives, max_weak=args.max_weak or MAX_WEAK, min_tpr=args.min_hit_rate or MIN_TPR,
+                    n_neg=args.negatives, max_weak=args.max_weak, min_tpr=args.min_hit_rate or MIN_TPR,
                     progress=sys.stderr.isatty(), varied=not args.plain_hands,
                     mine_scale=args.mine_scale_factor or MINE_SCALE)
     for name, path in out.items():
@@ -810,7 +810,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rendered hands per shape (default: the shipped detectors' 2500)")
     s.add_argument("--negatives", type=V.integer(10, 10_000_000), default=2000, help="negative windows per stage")
     s.add_argument("--max-weak", type=V.integer(2, 10_000), default=None, metavar="N",
-                   help="weak classifiers a stage at most (default 40)")
+                   help="weak classifiers a stage at most (default: the shipped detectors', 80 for the V sign "
+                        "and 40 for the others)")
     s.add_argument("--min-hit-rate", type=V.real(0.5, 0.99999), default=None, metavar="R",
                    help="the share of the training hands every stage must pass (default 0.995)")
     s.add_argument("--mine-scale-factor", type=V.real(1.01, 2.0), default=None, metavar="F",

@@ -92,9 +92,11 @@ def test_a_band_of_tiles_of_different_sides_fits_where_each_tile_does(cell, devi
     coarse ones, and an SPE's band spans both. Its two buffers are slots sized by its largest tile, so it
     fits (it overflowed when each of a tile's four buffers took the largest over the band), and the windows
     it finds, with their margins, are those found at 256 KB with every tile at its largest side."""
-    from cellsim.apps.gesture.app import SCALE_FACTOR, SCALES, detectors, scene
+    from cellsim.apps.gesture.app import SCALE_FACTOR, SCALES, demo_clip, detectors
     small = cell.with_overrides({"spe.local_store_bytes": 131072})
-    gray = cv2.cvtColor(scene(320, 240), cv2.COLOR_RGB2GRAY)
+    frames, truth = demo_clip()
+    assert ("palm", (98, 69, 72, 72)) in truth[20]
+    gray = cv2.cvtColor(frames[20], cv2.COLOR_RGB2GRAY)       # a palm: windows for the comparison to see
     kw = dict(scale_factor=SCALE_FACTOR, max_scales=SCALES, min_neighbors=0, device=device, pyramid="area")
     got, want = detect(small, detectors(), gray, **kw), detect(cell, detectors(), gray, **kw)
     mixed = [t for t in got.graph.tasks if ".band" in t.name
@@ -255,12 +257,16 @@ def test_the_host_build_passes_the_same_stages_as_the_spu_program(cell, device, 
     """The host build of kernels/haar.cl (eight windows a vector, then four; one-pass integrals) gives every
     window the stages the SPU program gives it: OpenCV's face cascade (three-rectangle features, 25 stages)
     and the shipped Joint Haar detectors (several features a weak classifier), step 2 and step 1 scales,
-    tiles whose width is not a multiple of 8. The frame is the demo clip's with a fist and a face in it, so
-    that windows pass deep into every cascade."""
+    tiles whose width is not a multiple of 8. The frame is the demo clip's with a fist and a face in it, and
+    a held-out LFW face at 72 pixels (the corner face, a 25-pixel crop shown at 56, is not one the shipped
+    face detector finds), so that windows pass deep into every cascade."""
     from cellsim.apps.gesture.app import SCALE_FACTOR, SCALES, demo_clip, detectors
+    from cellsim.apps.gesture.data import faces
     from cellsim.apps.gesture.detect import _windows, cached_graph, fill
     from cellsim.runtime import run_functional
-    gray = cv2.resize(cv2.cvtColor(demo_clip()[0][85], cv2.COLOR_RGB2GRAY), size, interpolation=cv2.INTER_AREA)
+    gray = cv2.cvtColor(demo_clip()[0][85], cv2.COLOR_RGB2GRAY)
+    gray[150:222, 10:82] = cv2.resize(faces("test", per_face=1)[1], (72, 72), interpolation=cv2.INTER_CUBIC)
+    gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
     cascs = [face, *detectors()]
     g, plan, res = cached_graph(cell, cascs, size, scale_factor=SCALE_FACTOR, min_size=None, max_size=None,
                                 max_scales=SCALES)

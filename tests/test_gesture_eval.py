@@ -200,7 +200,7 @@ def test_operating_points_maximise_the_weakest_detector_within_the_frame_budget(
 
 def test_detect_takes_a_min_neighbors_per_detector(cell, device):
     from cellsim.apps.gesture.data import photo
-    img = cv2.resize(photo("astronaut"), (320, 320))
+    img = cv2.resize(photo("astronaut"), (400, 400))       # a size at which the face detector finds her face
     cascs = [load_cascade("palm"), load_cascade("face")]
     loose = E.detect(cell, cascs, img, scale_factor=1.18, min_neighbors=0, max_scales=12, device=device)
     mixed = E.detect(cell, cascs, img, scale_factor=1.18, min_neighbors={"palm": 0, "face": 50}, max_scales=12,

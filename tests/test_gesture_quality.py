@@ -8,16 +8,17 @@ from cellsim.apps.gesture.config import operating_points
 from cellsim.apps.gesture.evaluate import evaluate
 
 # The shipped detectors (apps/gesture/detectors: trained on seven MakeHuman bodies' hands with forearm,
-# lighting and clutter; the fist and the V sign mined their negatives from 94 photographs, the palm and the
-# face from 65), on the varied held-out set (the three held-out bodies), 320 x 240, 50 frames a class and 50
+# lighting and clutter, their negatives mined from 94 photographs; the V sign's stages up to 80 weak
+# classifiers), on the varied held-out set (the three held-out bodies), 320 x 240, 50 frames a class and 50
 # empty, seed 11, scanned over scales made by area averaging on the SPEs, at their operating points for
 # 320 x 240 (groups scored by their windows' summed stage margins, chosen on 300 validation frames a class),
-# the hand boxes arbitrated. Measured (2026-12-25, round twelve): palm 0.78, fist 0.94, V sign 0.88, face
-# 0.92, 0.076 false positives a frame, all four together (docs/GESTURE.md gives the 100- and 300-a-class
-# figures at both sizes; on 300 a class the palm is 0.88). The floors are about one standard error (0.04 to
-# 0.06 at 50) under them. Round eleven's set measured 0.84, 0.88, 0.88 and 0.92 at 0.112; round ten's 0.76,
-# 0.88, 0.92 and 0.86 at 0.104; scored by count, as before round ten, the palm measured 0.60.
-FLOORS = {"palm": 0.72, "fist": 0.88, "vsign": 0.82, "face": 0.86}
+# the hand boxes arbitrated. Measured (2026-12-25, round thirteen): palm 0.78, fist 0.92, V sign 0.92, face
+# 0.88, 0.068 false positives a frame, all four together (docs/GESTURE.md gives the 100- and 300-a-class
+# figures at both sizes; on 300 a class the palm is 0.89). The floors are about one standard error (0.04 to
+# 0.06 at 50) under them. Round twelve's set measured 0.78, 0.94, 0.88 and 0.92 at 0.076; round eleven's
+# 0.84, 0.88, 0.88 and 0.92 at 0.112; round ten's 0.76, 0.88, 0.92 and 0.86 at 0.104; scored by count, as
+# before round ten, the palm measured 0.60.
+FLOORS = {"palm": 0.72, "fist": 0.86, "vsign": 0.86, "face": 0.82}
 FP_CEILING = 0.12
 
 

@@ -342,11 +342,22 @@ DETECTOR_DIR = __import__("pathlib").Path(__file__).parent / "detectors"
 # what the shipped detectors (apps/gesture/detectors) were trained with: stages by detector, rendered positives
 SHIPPED_STAGES = {"palm": 18, "fist": 18, "vsign": 18, "face": 16}
 SHIPPED_POSITIVES = 2500
+# weak classifiers a stage at most, by detector: the V sign's late stages stopped at 40 with 73% to 87% of
+# their negatives passing (round twelve); with 80 they reach the 40% target through stage 15 (round thirteen)
+SHIPPED_MAX_WEAK = {"palm": MAX_WEAK, "fist": MAX_WEAK, "vsign": 80, "face": MAX_WEAK}
+
+
+def photographs_key(names) -> str:
+    """What identifies a set of training photographs (``data.TRAIN_PHOTOS``): the SHA-1 of their names in
+    order, so a checkpoint mined from other photographs is not resumed, and a cascade file says which set
+    trained it."""
+    import hashlib
+    return hashlib.sha1("\n".join(names).encode()).hexdigest()[:12]
 
 
 def train_all(machine, out_dir=None, *, detectors=None, stages: int | None = None, pool: int = 4000,
               hands: int = SHIPPED_POSITIVES,
-              n_neg: int = 2000, max_weak: int = MAX_WEAK, min_tpr: float = MIN_TPR, progress: bool = True,
+              n_neg: int = 2000, max_weak: int | None = None, min_tpr: float = MIN_TPR, progress: bool = True,
               seed: int = 0, device=None, varied: bool = True, cross: bool = True,
               mine_scale: float = MINE_SCALE) -> dict:
     """Train the detectors (three hand shapes and the face) and write ``NAME.cascade.json`` files.
@@ -355,13 +366,18 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int | None = Non
     ``varied``: the hands with the positive variety of ``data._render_hand`` (bodies, forearm, lighting,
     clutter); otherwise the plain renders the first detectors were trained on. ``cross``: each hand detector
     also mines the other two shapes' renders as negatives (``mine_negatives``). ``mine_scale``: the scale step
-    negatives are mined at. ``max_weak``: at most this many weak classifiers a stage; ``min_tpr``: the share of
-    the training positives each stage must pass (its threshold is set there).
+    negatives are mined at. ``max_weak``: at most this many weak classifiers a stage (None: the shipped
+    detectors' ``SHIPPED_MAX_WEAK``); ``min_tpr``: the share of the training positives each stage must pass
+    (its threshold is set there).
 
-    Resumable: ``.train-gesture.json`` in the output folder names the training and the detectors it has
-    finished, and ``.NAME.checkpoint.json`` holds the one in progress after each stage. A run interrupted
-    (Ctrl-C, a killed job) and started again with the same arguments skips the finished detectors and goes on
-    from the last finished stage, giving the files an uninterrupted run gives; both are removed at the end."""
+    Each file's meta records its stages' limits (``max_weak``, ``min_hit_rate``) and the training
+    photographs (``training_photographs``: how many; ``training_photographs_sha1``: ``photographs_key``).
+
+    Resumable: ``.train-gesture.json`` in the output folder names the training (its photographs too) and
+    the detectors it has finished, and ``.NAME.checkpoint.json`` holds the one in progress after each stage.
+    A run interrupted (Ctrl-C, a killed job) and started again with the same arguments and photographs skips
+    the finished detectors and goes on from the last finished stage, giving the files an uninterrupted run
+    gives; both are removed at the end."""
     import json
     from pathlib import Path
 
@@ -369,14 +385,15 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int | None = Non
 
     from cellsim.outputs import write_text
 
-    from .data import DETECTORS, positives
+    from .data import DETECTORS, TRAIN_PHOTOS, positives
     out = Path(out_dir) if out_dir else DETECTOR_DIR
     out.mkdir(parents=True, exist_ok=True)
     names = list(detectors or DETECTORS)
     per = {n: stages if stages is not None else SHIPPED_STAGES[n] for n in names}
+    weak = {n: max_weak if max_weak is not None else SHIPPED_MAX_WEAK[n] for n in names}
     run_key = {"detectors": names, "stages": stages, "pool": pool, "hands": hands, "n_neg": n_neg,
-               "max_weak": max_weak, "min_tpr": min_tpr, "seed": seed, "machine": machine.name, "varied": varied,
-               "cross": cross, "mine_scale": mine_scale}
+               "max_weak": weak, "min_tpr": min_tpr, "seed": seed, "machine": machine.name, "varied": varied,
+               "cross": cross, "mine_scale": mine_scale, "photographs": photographs_key(TRAIN_PHOTOS)}
     run_file = out / ".train-gesture.json"
     done_names: list = []
     try:
@@ -416,9 +433,12 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int | None = Non
         casc = train_cascade(name, pos, lambda c, n, _rng=rng, _o=others: mine_negatives(machine, c, n, _rng, device,
                                                                                         others=_o,
                                                                                         scale_factor=mine_scale),
-                             stages=per[name], pool=pool, n_neg=n_neg, max_weak=max_weak, min_tpr=min_tpr,
-                             progress=note, seed=seed, checkpoint=ck, rng=rng)
+                             stages=per[name], pool=pool, n_neg=n_neg, max_weak=weak[name],
+                             min_tpr=min_tpr, progress=note, seed=seed, checkpoint=ck, rng=rng)
         bar.update(per[name] - done[0])
+        casc.meta["max_weak"], casc.meta["min_hit_rate"] = weak[name], min_tpr
+        casc.meta["training_photographs"] = len(TRAIN_PHOTOS)
+        casc.meta["training_photographs_sha1"] = photographs_key(TRAIN_PHOTOS)
         casc.save(path)
         done_names.append(name)
         write_text(run_file, json.dumps({"key": run_key, "done": done_names}), now=True)

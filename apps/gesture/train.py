@@ -391,9 +391,10 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int | None = Non
     names = list(detectors or DETECTORS)
     per = {n: stages if stages is not None else SHIPPED_STAGES[n] for n in names}
     weak = {n: max_weak if max_weak is not None else SHIPPED_MAX_WEAK[n] for n in names}
+    photos_key = photographs_key(TRAIN_PHOTOS)
     run_key = {"detectors": names, "stages": stages, "pool": pool, "hands": hands, "n_neg": n_neg,
                "max_weak": weak, "min_tpr": min_tpr, "seed": seed, "machine": machine.name, "varied": varied,
-               "cross": cross, "mine_scale": mine_scale, "photographs": photographs_key(TRAIN_PHOTOS)}
+               "cross": cross, "mine_scale": mine_scale, "photographs": photos_key}
     run_file = out / ".train-gesture.json"
     done_names: list = []
     try:
@@ -438,7 +439,7 @@ def train_all(machine, out_dir=None, *, detectors=None, stages: int | None = Non
         bar.update(per[name] - done[0])
         casc.meta["max_weak"], casc.meta["min_hit_rate"] = weak[name], min_tpr
         casc.meta["training_photographs"] = len(TRAIN_PHOTOS)
-        casc.meta["training_photographs_sha1"] = photographs_key(TRAIN_PHOTOS)
+        casc.meta["training_photographs_sha1"] = photos_key
         casc.save(path)
         done_names.append(name)
         write_text(run_file, json.dumps({"key": run_key, "done": done_names}), now=True)
